@@ -1,0 +1,22 @@
+//! msnerf: anti-aliasing in neural radiance fields, as a pipeline of stages.
+//!
+//! `synth` → `prep` → `train` → `render` → `score`, exchanging `.npy` and EXR files.
+//! One concept a module; the binaries in `bin/` only parse arguments and call these.
+
+pub mod camera;
+pub mod config;
+pub mod image_io;
+pub mod io;
+pub mod manifest;
+
+// Datasets and the multiscale pyramid (prep stage).
+pub mod dataset;
+pub mod prep;
+pub mod pyramid;
+
+// Procedural scenes (synth stage).
+pub mod synth;
+
+// Metrics (score stage).
+pub mod metrics;
+pub mod score;

@@ -1,0 +1,263 @@
+//! `manifest.json` of a prepared split, and the ray table it describes.
+//!
+//! `prep` writes, per split, one `.npy` per ray attribute (rays ordered image-major, then
+//! pyramid level, then row-major pixels) and a manifest listing every array with shape,
+//! dtype and meaning, every (image, level) block with its offset into the tables, the
+//! pyramid levels and the config used. Everything downstream reads the split through
+//! [`SplitManifest::load`] and [`RayTable::load`], which check the arrays against it.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::config::Background;
+
+pub const MANIFEST_VERSION: u32 = 1;
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ArrayInfo {
+    /// File name inside the split directory (`origins.npy`).
+    pub file: String,
+    pub shape: Vec<usize>,
+    /// numpy dtype string (`float32`, `uint8`, `uint16`, `uint32`).
+    pub dtype: String,
+    pub units: String,
+    pub meaning: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct LevelInfo {
+    pub level: u32,
+    /// Downsampling factor 2^level.
+    pub factor: u32,
+    /// Loss multiplier 4^level: each scale then carries the same total weight.
+    pub lossmult: f32,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ImageEntry {
+    /// Index of the source image within the split.
+    pub image: usize,
+    /// Stem of the source file (`r_0`).
+    pub name: String,
+    pub level: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Focal length in pixels at this level.
+    pub focal: f32,
+    /// Camera-to-world 4×4, row-major, OpenGL axes.
+    pub c2w: [[f32; 4]; 4],
+    /// First ray of this block in the tables, and the number of rays (width × height).
+    pub ray_offset: usize,
+    pub ray_count: usize,
+    /// The ground-truth image of this level, relative to the split directory.
+    pub image_file: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct SplitManifest {
+    pub format_version: u32,
+    pub split: String,
+    /// Dataset directory the split was prepared from.
+    pub source: String,
+    /// Scene name (config in `pipelines/scenes`).
+    pub scene: String,
+    /// Pyramid mode: `exact` or `mipnerf`.
+    pub mode: String,
+    pub background: Background,
+    pub near: f32,
+    pub far: f32,
+    pub num_rays: usize,
+    pub levels: Vec<LevelInfo>,
+    pub images: Vec<ImageEntry>,
+    /// Array name → description.
+    pub arrays: std::collections::BTreeMap<String, ArrayInfo>,
+    /// The prep options used, verbatim.
+    pub config: serde_json::Value,
+}
+
+impl SplitManifest {
+    pub fn path(split_dir: &Path) -> PathBuf {
+        split_dir.join("manifest.json")
+    }
+
+    /// Reads a manifest and checks that every array it lists exists with the shape and
+    /// dtype it claims (from the `.npy` header) and that the image blocks tile the tables.
+    pub fn load(split_dir: &Path) -> Result<Self> {
+        let path = Self::path(split_dir);
+        if !path.is_file() {
+            bail!("{}: no manifest (run `prep` for this split first)", path.display());
+        }
+        let m: SplitManifest = crate::io::read_json(&path)?;
+        if m.format_version != MANIFEST_VERSION {
+            bail!("{}: format_version {}, expected {}", path.display(), m.format_version, MANIFEST_VERSION);
+        }
+        let mut offset = 0;
+        for e in &m.images {
+            if e.ray_offset != offset || e.ray_count != (e.width * e.height) as usize {
+                bail!(
+                    "{}: image block {} level {} has offset {} and count {}, expected {} and {}",
+                    path.display(), e.name, e.level, e.ray_offset, e.ray_count, offset, e.width * e.height
+                );
+            }
+            offset += e.ray_count;
+        }
+        if offset != m.num_rays {
+            bail!("{}: image blocks cover {} rays but num_rays = {}", path.display(), offset, m.num_rays);
+        }
+        for (name, info) in &m.arrays {
+            let file = split_dir.join(&info.file);
+            let (dtype, shape) = read_npy_header(&file)?;
+            if dtype != info.dtype || shape != info.shape {
+                bail!(
+                    "{}: array '{}' is {} {:?} on disk but the manifest says {} {:?}",
+                    path.display(), name, dtype, shape, info.dtype, info.shape
+                );
+            }
+            if shape.first() != Some(&m.num_rays) {
+                bail!("{}: array '{}' has {} rows, expected num_rays = {}", path.display(), name, shape.first().copied().unwrap_or(0), m.num_rays);
+            }
+        }
+        Ok(m)
+    }
+
+    pub fn array_path(&self, split_dir: &Path, name: &str) -> Result<PathBuf> {
+        let info = self
+            .arrays
+            .get(name)
+            .with_context(|| format!("{}: no array '{}' in the manifest", Self::path(split_dir).display(), name))?;
+        Ok(split_dir.join(&info.file))
+    }
+
+    pub fn num_levels(&self) -> usize {
+        self.levels.len()
+    }
+}
+
+/// Reads only the header of a `.npy` file: (numpy dtype name, shape). Errors name the file.
+pub fn read_npy_header(path: &Path) -> Result<(String, Vec<usize>)> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut pre = [0u8; 10];
+    f.read_exact(&mut pre).with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    if &pre[..6] != b"\x93NUMPY" {
+        bail!("{}: not a .npy file (bad magic)", path.display());
+    }
+    let (hlen, skip) = match pre[6] {
+        1 => (u16::from_le_bytes([pre[8], pre[9]]) as usize, 0),
+        2 | 3 => {
+            let mut more = [0u8; 2];
+            f.read_exact(&mut more)?;
+            (u32::from_le_bytes([pre[8], pre[9], more[0], more[1]]) as usize, 2)
+        }
+        v => bail!("{}: unsupported .npy version {v}", path.display()),
+    };
+    let mut header = vec![0u8; hlen];
+    f.read_exact(&mut header).with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    let header = String::from_utf8_lossy(&header).to_string();
+    let descr = header
+        .split("'descr':")
+        .nth(1)
+        .and_then(|s| s.split('\'').nth(1))
+        .with_context(|| format!("{}: .npy header without descr", path.display()))?;
+    let dtype = match descr {
+        "<f4" => "float32",
+        "<f8" => "float64",
+        "|u1" | "<u1" => "uint8",
+        "<u2" => "uint16",
+        "<u4" => "uint32",
+        "<i4" => "int32",
+        "<i8" => "int64",
+        other => other,
+    }
+    .to_string();
+    if header.contains("'fortran_order': True") {
+        bail!("{}: Fortran-order arrays are not supported", path.display());
+    }
+    let shape_str = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|s| s.split('(').nth(1))
+        .and_then(|s| s.split(')').next())
+        .with_context(|| format!("{}: .npy header without shape", path.display()))?;
+    let shape: Vec<usize> = shape_str
+        .split(',')
+        .map(|s| s.trim())
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<usize>())
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("{}: bad shape in .npy header", path.display()))?;
+    // The data must be all there: a truncated table is caught here, not mid-training.
+    let elem = match dtype.as_str() {
+        "float32" | "uint32" | "int32" => 4,
+        "float64" | "int64" => 8,
+        "uint16" => 2,
+        _ => 1,
+    };
+    let data_len = f.metadata()?.len() as usize - (10 + skip + hlen);
+    let want = shape.iter().product::<usize>() * elem;
+    if data_len < want {
+        bail!("{}: truncated: {} data bytes, expected {} for shape {:?}", path.display(), data_len, want, shape);
+    }
+    Ok((dtype, shape))
+}
+
+/// The per-ray tables of a split, in memory (struct of arrays).
+#[derive(Clone, Debug, Default)]
+pub struct RayTable {
+    pub origins: Vec<[f32; 3]>,
+    /// Unnormalised directions with camera-space depth component 1 (t = camera depth).
+    pub directions: Vec<[f32; 3]>,
+    pub focal: Vec<f32>,
+    pub radius: Vec<f32>,
+    pub near: Vec<f32>,
+    pub far: Vec<f32>,
+    pub level: Vec<u8>,
+    pub rgb: Vec<[f32; 3]>,
+    pub lossmult: Vec<f32>,
+}
+
+fn rows3(v: Vec<f32>) -> Vec<[f32; 3]> {
+    v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
+impl RayTable {
+    /// Loads the tables the renderer and trainer need, checking them against the manifest.
+    pub fn load(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
+        let n = m.num_rays;
+        let f1 = |name: &str| -> Result<Vec<f32>> {
+            let a: ndarray::Array1<f32> = crate::io::read_npy_checked(&m.array_path(split_dir, name)?, &[Some(n)])?;
+            Ok(a.into_raw_vec())
+        };
+        let f3 = |name: &str| -> Result<Vec<[f32; 3]>> {
+            let a: ndarray::Array2<f32> = crate::io::read_npy_checked(&m.array_path(split_dir, name)?, &[Some(n), Some(3)])?;
+            Ok(rows3(a.into_raw_vec()))
+        };
+        let level: ndarray::Array1<u8> = crate::io::read_npy_checked(&m.array_path(split_dir, "level")?, &[Some(n)])?;
+        let t = RayTable {
+            origins: f3("origins")?,
+            directions: f3("directions")?,
+            focal: f1("focal")?,
+            radius: f1("radius")?,
+            near: f1("near")?,
+            far: f1("far")?,
+            level: level.into_raw_vec(),
+            rgb: f3("rgb")?,
+            lossmult: f1("lossmult")?,
+        };
+        for (name, v) in [("origins", t.origins.iter().flatten().copied().find(|x| !x.is_finite())), ("directions", t.directions.iter().flatten().copied().find(|x| !x.is_finite()))] {
+            if let Some(x) = v {
+                bail!("{}: array '{}' contains a non-finite value ({x})", split_dir.display(), name);
+            }
+        }
+        Ok(t)
+    }
+
+    pub fn len(&self) -> usize {
+        self.origins.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.origins.is_empty()
+    }
+}
