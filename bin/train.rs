@@ -1,1 +1,90 @@
-fn main() {}
+//! `train`: fits a method's networks to a prepared dataset.
+
+use clap::Parser;
+use std::path::PathBuf;
+
+/// Trains NeRF / scale-conditioned NeRF / Mip-NeRF on prepared multiscale rays.
+///
+/// Reads `<prep>/train` (rays drawn uniformly over every image and scale) and `<prep>/val`
+/// (a fixed subset for validation PSNR per scale). Writes `<out>/checkpoint.npz`
+/// (weights, Adam state, config, iteration; opens with numpy.load) and
+/// `<out>/train_log.csv` (iteration, loss, train PSNR, learning rate, elapsed seconds,
+/// validation PSNR per scale). Ctrl-C or SIGTERM writes a checkpoint and stops;
+/// `--resume` continues from it and ends bitwise identical to an uninterrupted run
+/// (same seed and thread count).
+#[derive(Parser, Debug)]
+#[command(name = "train", version)]
+struct Args {
+    /// Prepared dataset directory (the output of `prep`, with train/ and val/ inside).
+    #[arg(long)]
+    prep: PathBuf,
+    /// Output directory for the checkpoint and the training log.
+    #[arg(long)]
+    out: PathBuf,
+    /// Method: nerf, scale_raw, scale_pe, mipnerf (or a path to a method .toml).
+    #[arg(long, default_value = "scale_pe")]
+    method: String,
+    /// Preset: tiny, cpu, paper (or a path to a preset .toml).
+    #[arg(long, default_value = "cpu")]
+    preset: String,
+    /// Continue from <out>/checkpoint.npz if it exists (must be the same method and preset).
+    #[arg(long)]
+    resume: bool,
+    /// Override the preset's iteration count.
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Override how often (iterations) a checkpoint is written.
+    #[arg(long)]
+    checkpoint_every: Option<usize>,
+    /// Multiply the learning rate (for stress tests of the non-finite-step guard).
+    #[arg(long, default_value_t = 1.0)]
+    lr_scale: f32,
+    /// Add to the density bias (for stress tests of the non-finite-step guard).
+    #[arg(long, default_value_t = 0.0)]
+    density_bias_offset: f32,
+    /// Do not draw a progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+fn main() {
+    let args = Args::parse();
+    let run = || -> anyhow::Result<()> {
+        let method = msnerf::config::load_method(&args.method)?;
+        let preset = msnerf::config::load_preset(&args.preset)?;
+        let opts = msnerf::train::TrainOptions {
+            prep_dir: args.prep.clone(),
+            out_dir: args.out.clone(),
+            method,
+            preset,
+            resume: args.resume,
+            iterations: args.iterations,
+            checkpoint_every: args.checkpoint_every,
+            lr_scale: args.lr_scale,
+            density_bias_offset: args.density_bias_offset,
+            progress: !args.no_progress,
+        };
+        let s = msnerf::train::train(&opts)?;
+        let val: Vec<String> = s.val_psnr.iter().map(|p| format!("{p:.2}")).collect();
+        println!(
+            "train: {} / {}: {} iterations in {:.1} s ({} parameters){}",
+            opts.method.name,
+            opts.preset.name,
+            s.iterations,
+            s.elapsed_seconds,
+            s.num_params,
+            if s.interrupted { ", interrupted" } else { "" }
+        );
+        println!("  train PSNR {:.2} dB; validation PSNR per scale [{}] dB; skipped steps {}", s.final_train_psnr, val.join(", "), s.skipped_steps);
+        println!("  wrote {}", s.checkpoint.display());
+        println!("  wrote {}", s.log.display());
+        if s.interrupted {
+            std::process::exit(130);
+        }
+        Ok(())
+    };
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -181,6 +181,8 @@ pub struct MethodConfig {
     pub shared_mlp: bool,
     /// Fine pass evaluates coarse ∪ fine samples (NeRF) or only the resampled ones.
     pub merge_coarse_samples: bool,
+    /// Weight each ray's loss by its level's 4^level multiplier (Mip-NeRF's area loss).
+    pub use_lossmult: bool,
     pub coarse_loss_weight: f32,
     pub density_activation: DensityActivation,
     pub density_bias: f32,

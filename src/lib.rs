@@ -20,3 +20,16 @@ pub mod synth;
 // Metrics (score stage).
 pub mod metrics;
 pub mod score;
+
+// The radiance field: encodings, sampling, compositing, network, optimiser.
+pub mod activations;
+pub mod encoding;
+pub mod model;
+pub mod sampling;
+pub mod volume;
+pub mod checkpoint;
+pub mod optim;
+pub mod progress;
+pub mod renderer;
+pub mod train;
+pub mod render;

@@ -1,0 +1,56 @@
+//! Output activations of the radiance field, applied on the host after the MLP, with
+//! their derivatives (the backward pass of compositing flows through them).
+//!
+//! - density: NeRF `relu(raw)`; Mip-NeRF `softplus(raw + bias)`, bias −1;
+//! - colour: `sigmoid(raw)·(1 + 2p) − p` (p = 0 for NeRF, 0.001 for Mip-NeRF).
+
+use crate::config::{DensityActivation, MethodConfig};
+
+/// `stable_sigmoid`: 1/(1+e^{−x}) without overflow for |x| large (±100 → 0/1 exactly,
+/// never NaN; NaN input → 0.5).
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    if x.is_nan() {
+        0.5
+    } else if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+/// `stable_softplus`: ln(1 + e^x) = max(x, 0) + ln(1 + e^{−|x|}); finite for any finite x
+/// (softplus(100) = 100, softplus(−100) ≈ 3.7e−44), NaN input → 0.
+#[inline]
+pub fn softplus(x: f32) -> f32 {
+    if x.is_nan() {
+        0.0
+    } else {
+        x.max(0.0) + (-x.abs()).exp().ln_1p()
+    }
+}
+
+/// Density and dσ/draw for one raw network output.
+#[inline]
+pub fn density(raw: f32, method: &MethodConfig) -> (f32, f32) {
+    let x = raw + method.density_bias;
+    match method.density_activation {
+        DensityActivation::Relu => {
+            if x > 0.0 {
+                (x, 1.0)
+            } else {
+                (0.0, 0.0)
+            }
+        }
+        DensityActivation::Softplus => (softplus(x), sigmoid(x)),
+    }
+}
+
+/// Colour channel and dc/draw for one raw network output.
+#[inline]
+pub fn colour(raw: f32, padding: f32) -> (f32, f32) {
+    let s = sigmoid(raw);
+    let scale = 1.0 + 2.0 * padding;
+    (s * scale - padding, s * (1.0 - s) * scale)
+}

@@ -1,0 +1,153 @@
+//! Checkpoints: weights, optimiser state, config and iteration in one `.npz`.
+//!
+//! numpy opens it unchanged: `np.load("ckpt.npz")` lists `mlp0.layer0.weight`, …
+//! (`mlp0` = coarse or shared MLP, `mlp1` = fine MLP), `adam.mlp0.m.<param>`,
+//! `adam.mlp0.v.<param>`, and `meta`, the UTF-8 JSON of [`CheckpointMeta`] as uint8.
+//! Written to a temporary name and renamed, so a crash mid-write leaves the previous
+//! checkpoint intact.
+
+use anyhow::{bail, Context, Result};
+use ndarray::Array1;
+use ndarray_npy::{NpzReader, NpzWriter};
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::path::Path;
+
+use crate::config::{MethodConfig, PresetConfig};
+use crate::optim::Adam;
+use crate::renderer::Networks;
+
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CheckpointMeta {
+    pub format_version: u32,
+    pub method: MethodConfig,
+    pub preset: PresetConfig,
+    pub scene: String,
+    /// Iterations completed.
+    pub iteration: usize,
+    /// Training wall-clock seconds so far (summed over resumed runs).
+    pub elapsed_seconds: f64,
+    /// Steps skipped because the loss or a gradient was not finite.
+    pub skipped_steps: usize,
+    /// Adam update counts, one per optimiser.
+    pub adam_steps: Vec<u64>,
+    /// Parameter names and sizes per MLP, for validation on load.
+    pub params: Vec<Vec<(String, usize)>>,
+}
+
+fn mlps(nets: &mut Networks) -> Vec<&mut Box<dyn crate::model::Field>> {
+    let mut v = vec![&mut nets.coarse];
+    if let Some(f) = nets.fine.as_mut() {
+        v.push(f);
+    }
+    v
+}
+
+/// Parameter names and sizes of every MLP.
+pub fn param_layout(nets: &mut Networks) -> Vec<Vec<(String, usize)>> {
+    mlps(nets)
+        .into_iter()
+        .map(|m| m.params_mut().into_iter().map(|(n, p)| (n, p.len())).collect())
+        .collect()
+}
+
+/// Refuses to write non-finite weights: a NaN checkpoint would cost a day to discover.
+pub fn check_finite(nets: &mut Networks) -> Result<()> {
+    for (k, m) in mlps(nets).into_iter().enumerate() {
+        for (name, p) in m.params_mut() {
+            if p.read().iter().any(|v| !v.is_finite()) {
+                bail!("parameter mlp{k}.{name} is not finite: refusing to write a checkpoint");
+            }
+        }
+    }
+    Ok(())
+}
+
+pub fn save(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: &[Adam]) -> Result<()> {
+    check_finite(nets)?;
+    crate::io::write_atomic(path, |tmp| {
+        let f = File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let mut npz = NpzWriter::new(std::io::BufWriter::new(f));
+        let meta_bytes = serde_json::to_vec(meta)?;
+        npz.add_array("meta.npy", &Array1::from(meta_bytes))?;
+        for (k, m) in mlps(nets).into_iter().enumerate() {
+            for (i, (name, p)) in m.params_mut().into_iter().enumerate() {
+                npz.add_array(format!("mlp{k}.{name}.npy"), &Array1::from(p.read()))?;
+                npz.add_array(format!("adam.mlp{k}.m.{name}.npy"), &Array1::from(opts[k].m[i].clone()))?;
+                npz.add_array(format!("adam.mlp{k}.v.{name}.npy"), &Array1::from(opts[k].v[i].clone()))?;
+            }
+        }
+        npz.finish().with_context(|| format!("cannot write {}", tmp.display()))?;
+        Ok(())
+    })
+}
+
+fn open(path: &Path) -> Result<NpzReader<File>> {
+    let f = File::open(path).with_context(|| format!("cannot open checkpoint {}", path.display()))?;
+    NpzReader::new(f).with_context(|| format!("{}: not a readable checkpoint (truncated or corrupt .npz)", path.display()))
+}
+
+/// Reads only the metadata of a checkpoint.
+pub fn read_meta(path: &Path) -> Result<CheckpointMeta> {
+    let mut npz = open(path)?;
+    let bytes: Array1<u8> = npz
+        .by_name("meta.npy")
+        .with_context(|| format!("{}: no readable 'meta' entry (truncated or not a msnerf checkpoint)", path.display()))?;
+    let meta: CheckpointMeta = serde_json::from_slice(bytes.as_slice().unwrap_or(&[]))
+        .with_context(|| format!("{}: malformed checkpoint metadata", path.display()))?;
+    if meta.format_version != CHECKPOINT_VERSION {
+        bail!("{}: checkpoint format {}, expected {}", path.display(), meta.format_version, CHECKPOINT_VERSION);
+    }
+    Ok(meta)
+}
+
+/// Checks that a checkpoint belongs to this method and preset, naming both when not.
+pub fn check_compatible(path: &Path, meta: &CheckpointMeta, method: &MethodConfig, preset: &PresetConfig) -> Result<()> {
+    if meta.method.name != method.name || meta.preset.name != preset.name {
+        bail!(
+            "{}: checkpoint of method '{}' with preset '{}' cannot be loaded as method '{}' with preset '{}'",
+            path.display(), meta.method.name, meta.preset.name, method.name, preset.name
+        );
+    }
+    if meta.method != *method || meta.preset.model != preset.model {
+        bail!(
+            "{}: checkpoint of method '{}' / preset '{}' was made with a different configuration of them (edited pipelines/ file?)",
+            path.display(), meta.method.name, meta.preset.name
+        );
+    }
+    Ok(())
+}
+
+/// Loads weights (and, if `opts` is given, Adam moments) into networks built for the
+/// same method and preset.
+pub fn load_into(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: Option<&mut [Adam]>) -> Result<()> {
+    let layout = param_layout(nets);
+    if layout != meta.params {
+        bail!("{}: parameter layout differs from the network built for method '{}' / preset '{}'", path.display(), meta.method.name, meta.preset.name);
+    }
+    let mut npz = open(path)?;
+    let mut read = |name: String, len: usize| -> Result<Vec<f32>> {
+        let a: Array1<f32> = npz
+            .by_name(&format!("{name}.npy"))
+            .with_context(|| format!("{}: entry '{name}' missing or truncated", path.display()))?;
+        if a.len() != len {
+            bail!("{}: entry '{name}' has {} values, expected {len}", path.display(), a.len());
+        }
+        Ok(a.into_raw_vec())
+    };
+    let mut opts = opts;
+    for (k, m) in mlps(nets).into_iter().enumerate() {
+        for (i, (name, p)) in m.params_mut().into_iter().enumerate() {
+            let w = read(format!("mlp{k}.{name}"), p.len())?;
+            p.write(&w);
+            if let Some(o) = opts.as_deref_mut() {
+                o[k].m[i] = read(format!("adam.mlp{k}.m.{name}"), p.len())?;
+                o[k].v[i] = read(format!("adam.mlp{k}.v.{name}"), p.len())?;
+                o[k].step = meta.adam_steps[k];
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,136 @@
+//! Input encodings: positional encoding (NeRF), footprint encoding (scale-conditioned
+//! NeRF), integrated positional encoding over Gaussians (Mip-NeRF), and the guards
+//! they need.
+//!
+//! Layouts follow the references (REFERENCE.md §4, §5):
+//! - PE, NeRF layout: `[x, sin(2^0 x), cos(2^0 x), …, sin(2^{L−1} x), cos(2^{L−1} x)]`,
+//!   each sin/cos over the 3 coordinates, frequencies without π (as in the code): 3 + 6L.
+//! - Footprint PE (the study's Eq. 4, with π): `[sin(2^l π s), cos(2^l π s)]`, l < L.
+//! - IPE, Mip-NeRF layout: `[sin(y)·e^{−v/2} for (l, xyz)] ++ [cos(y)·e^{−v/2}]` with
+//!   y = 2^l μ, v = 4^l σ², l < L, no identity term: 6L.
+
+/// `safe_sin`: sine that stays finite and accurate for any f32 argument.
+///
+/// Frequencies up to 2^15 times coordinates up to 1e4 give arguments near 3e8 rad, where
+/// cheap f32 range reduction loses all precision. The argument 2^l·x is exact in f32
+/// (scaling by a power of two), so the sine is evaluated in f64, whose range reduction
+/// is exact: the error against an f64 reference of the same f32 input is one f32
+/// rounding (≤ 6e-8). Non-finite input (NaN, ±inf) gives 0 instead of NaN.
+#[inline]
+pub fn safe_sin(x: f32) -> f32 {
+    if x.is_finite() {
+        (x as f64).sin() as f32
+    } else {
+        0.0
+    }
+}
+
+/// `safe_cos`: cosine with the same guard as [`safe_sin`].
+#[inline]
+pub fn safe_cos(x: f32) -> f32 {
+    if x.is_finite() {
+        (x as f64).cos() as f32
+    } else {
+        0.0
+    }
+}
+
+/// Width of the NeRF positional encoding of a 3-vector with identity: 3 + 6L.
+pub const fn pe_width(bands: usize) -> usize {
+    3 + 6 * bands
+}
+
+/// Writes the NeRF positional encoding of `x` (identity included) into `out`
+/// (length 3 + 6·bands).
+pub fn positional_encoding(x: [f32; 3], bands: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), pe_width(bands));
+    out[..3].copy_from_slice(&x);
+    for l in 0..bands {
+        let freq = (1u32 << l) as f32;
+        let base = 3 + 6 * l;
+        for c in 0..3 {
+            let y = freq * x[c];
+            out[base + c] = safe_sin(y);
+            out[base + 3 + c] = safe_cos(y);
+        }
+    }
+}
+
+/// Writes the study's footprint encoding `[sin(2^l π s), cos(2^l π s)]`, l < bands,
+/// into `out` (length 2·bands).
+pub fn footprint_encoding(s: f32, bands: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), 2 * bands);
+    for l in 0..bands {
+        let y = (1u32 << l) as f32 * std::f32::consts::PI * s;
+        out[2 * l] = safe_sin(y);
+        out[2 * l + 1] = safe_cos(y);
+    }
+}
+
+/// `safe_normalize`: unit vector of `d`, with the squared length clamped to at least
+/// 1e-20 so a zero direction gives a finite (zero) vector rather than NaN.
+pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
+    let n2 = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).max(1e-20);
+    let inv = 1.0 / n2.sqrt();
+    [d[0] * inv, d[1] * inv, d[2] * inv]
+}
+
+/// Integrated positional encoding of a Gaussian with mean `mean` and diagonal covariance
+/// `var` (Mip-NeRF Eq. 14): E[sin(2^l x)] = sin(2^l μ)·exp(−4^l σ²/2), likewise cos.
+/// `out` has length 6·degrees. A zero variance gives plain PE (without identity); a huge
+/// or infinite variance gives 0 (the feature is averaged away), never NaN.
+pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), 6 * degrees);
+    let half = 3 * degrees;
+    for l in 0..degrees {
+        let freq = (1u32 << l) as f32;
+        let freq2 = freq * freq;
+        for c in 0..3 {
+            let y = freq * mean[c];
+            // Variance clamped at 0: a negative rounding residue must not amplify.
+            let v = (freq2 * var[c]).max(0.0);
+            let damp = if v.is_nan() { 0.0 } else { (-0.5 * v).exp() };
+            out[3 * l + c] = safe_sin(y) * damp;
+            out[half + 3 * l + c] = safe_cos(y) * damp;
+        }
+    }
+}
+
+/// Mean and variances of a conical frustum [t0, t1] of a cone with base radius `radius`
+/// (at t = 1) along direction `d` (unnormalised), lifted to a 3-D Gaussian with diagonal
+/// covariance (Mip-NeRF Eq. 7–8, the numerically stable μ/h form).
+///
+/// Returns (mean, diagonal variance). Guards: ‖d‖² clamped at 1e-10; the denominator
+/// 3μ² + h² clamped at f32::MIN_POSITIVE (t0 = t1 = 0).
+pub fn conical_frustum_gaussian(
+    origin: [f32; 3],
+    d: [f32; 3],
+    t0: f32,
+    t1: f32,
+    radius: f32,
+) -> ([f32; 3], [f32; 3]) {
+    let (t_mean, t_var, r_var) = frustum_moments(t0, t1, radius);
+    let d2 = [d[0] * d[0], d[1] * d[1], d[2] * d[2]];
+    let dn2 = (d2[0] + d2[1] + d2[2]).max(1e-10);
+    let mut mean = [0f32; 3];
+    let mut var = [0f32; 3];
+    for c in 0..3 {
+        mean[c] = origin[c] + t_mean * d[c];
+        var[c] = t_var * d2[c] + r_var * (1.0 - d2[c] / dn2).max(0.0);
+    }
+    (mean, var)
+}
+
+/// Moments of a conical frustum along t (stable form): (mean t, variance of t along the
+/// ray, variance perpendicular to it). Exposed for tests.
+pub fn frustum_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
+    let mu = 0.5 * (t0 + t1);
+    let hw = 0.5 * (t1 - t0);
+    let mu2 = mu * mu;
+    let hw2 = hw * hw;
+    let denom = (3.0 * mu2 + hw2).max(f32::MIN_POSITIVE);
+    let t_mean = mu + 2.0 * mu * hw2 / denom;
+    let t_var = (hw2 / 3.0 - (4.0 / 15.0) * (hw2 * hw2 * (12.0 * mu2 - hw2)) / (denom * denom)).max(0.0);
+    let r_var = radius * radius * (mu2 / 4.0 + (5.0 / 12.0) * hw2 - (4.0 / 15.0) * (hw2 * hw2) / denom);
+    (t_mean, t_var, r_var.max(0.0))
+}

@@ -1,0 +1,59 @@
+//! Adam with state we own (dfdx's `Adam` keeps its moments private, so it could not be
+//! checkpointed, and exact resume needs them), and the learning-rate schedule.
+
+use crate::model::Param;
+
+/// Adam (Kingma & Ba) with PyTorch's bias correction. β = (0.9, 0.999), ε = 1e-8 as in
+/// nerf-pytorch and Mip-NeRF (REFERENCE.md §4, §5).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Adam {
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    /// Number of updates applied so far.
+    pub step: u64,
+    /// First and second moments, one buffer per parameter.
+    pub m: Vec<Vec<f32>>,
+    pub v: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    pub fn new(sizes: &[usize]) -> Self {
+        Self {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            step: 0,
+            m: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+            v: sizes.iter().map(|&n| vec![0.0; n]).collect(),
+        }
+    }
+
+    /// Applies one update with learning rate `lr` to `params` given their gradients.
+    pub fn update(&mut self, params: Vec<(String, &mut dyn Param)>, grads: &[Vec<f32>], lr: f32) {
+        self.step += 1;
+        let t = self.step as i32;
+        let bc1 = 1.0 - self.beta1.powi(t);
+        let bc2 = 1.0 - self.beta2.powi(t);
+        let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
+        for (k, (_, p)) in params.into_iter().enumerate() {
+            let mut w = p.read();
+            let (m, v, g) = (&mut self.m[k], &mut self.v[k], &grads[k]);
+            for i in 0..w.len() {
+                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+                let mh = m[i] / bc1;
+                let vh = v[i] / bc2;
+                w[i] -= lr * mh / (vh.sqrt() + eps);
+            }
+            p.write(&w);
+        }
+    }
+}
+
+/// Log-linear decay from `lr_init` at iteration 0 to `lr_final` at `total` (NeRF's
+/// `5e-4·0.1^(step/decay_steps)` with the end point set by the preset).
+pub fn learning_rate(iteration: usize, total: usize, lr_init: f32, lr_final: f32) -> f32 {
+    let frac = (iteration as f64 / total.max(1) as f64).clamp(0.0, 1.0);
+    ((lr_init as f64).ln() * (1.0 - frac) + (lr_final as f64).ln() * frac).exp() as f32
+}

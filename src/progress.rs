@@ -1,0 +1,18 @@
+//! Progress bars with ETA for the long stages (hidden when disabled or not on a terminal).
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// A progress bar of `len` steps labelled `label`; hidden when `enabled` is false.
+pub fn bar(enabled: bool, len: u64, label: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    if !enabled {
+        pb.set_draw_target(ProgressDrawTarget::hidden());
+        return pb;
+    }
+    pb.set_style(
+        ProgressStyle::with_template("{prefix:>7} [{elapsed_precise}] {wide_bar} {pos}/{len} (ETA {eta}) {msg}")
+            .expect("valid template"),
+    );
+    pb.set_prefix(label.to_string());
+    pb
+}

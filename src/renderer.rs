@@ -1,0 +1,410 @@
+//! From rays to pixels: sample placement, network input features, compositing, and the
+//! hierarchical coarse → fine pass, shared by training, validation and the render stage.
+//!
+//! Everything here is method-generic: what differs between `nerf`, `scale_raw`,
+//! `scale_pe` and `mipnerf` is read from the [`MethodConfig`] (encoding, footprint input,
+//! points vs intervals, activations, resampling).
+
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use rayon::prelude::*;
+
+use crate::activations;
+use crate::config::{MethodConfig, PositionEncoding, SamplingConfig, ScaleInput};
+use crate::encoding;
+use crate::model::{Field, DIR_FEATURES};
+use crate::sampling::{self, Variates};
+use crate::volume::{self, Spacing};
+
+/// A batch of rays, gathered from a ray table (struct of arrays).
+#[derive(Clone, Debug, Default)]
+pub struct RayBatch {
+    pub origins: Vec<[f32; 3]>,
+    pub directions: Vec<[f32; 3]>,
+    pub focal: Vec<f32>,
+    pub radius: Vec<f32>,
+    pub near: Vec<f32>,
+    pub far: Vec<f32>,
+}
+
+impl RayBatch {
+    pub fn len(&self) -> usize {
+        self.origins.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.origins.is_empty()
+    }
+    /// Gathers rows `indices` of a ray table.
+    pub fn gather(table: &crate::manifest::RayTable, indices: &[usize]) -> Self {
+        Self {
+            origins: indices.iter().map(|&i| table.origins[i]).collect(),
+            directions: indices.iter().map(|&i| table.directions[i]).collect(),
+            focal: indices.iter().map(|&i| table.focal[i]).collect(),
+            radius: indices.iter().map(|&i| table.radius[i]).collect(),
+            near: indices.iter().map(|&i| table.near[i]).collect(),
+            far: indices.iter().map(|&i| table.far[i]).collect(),
+        }
+    }
+    /// Rows `range` of a ray table.
+    pub fn slice(table: &crate::manifest::RayTable, range: std::ops::Range<usize>) -> Self {
+        Self {
+            origins: table.origins[range.clone()].to_vec(),
+            directions: table.directions[range.clone()].to_vec(),
+            focal: table.focal[range.clone()].to_vec(),
+            radius: table.radius[range.clone()].to_vec(),
+            near: table.near[range.clone()].to_vec(),
+            far: table.far[range].to_vec(),
+        }
+    }
+}
+
+/// The networks of a method: two MLPs (NeRF) or one shared by both levels (Mip-NeRF).
+pub struct Networks {
+    pub coarse: Box<dyn Field>,
+    /// `None` when the method shares one MLP between the coarse and fine levels.
+    pub fine: Option<Box<dyn Field>>,
+}
+
+impl Networks {
+    pub fn fine(&self) -> &dyn Field {
+        self.fine.as_deref().unwrap_or(self.coarse.as_ref())
+    }
+    pub fn num_params(&self) -> usize {
+        self.coarse.num_params() + self.fine.as_ref().map_or(0, |f| f.num_params())
+    }
+}
+
+/// Sample positions of a batch: `per_ray` values of t per ray, ray-major.
+#[derive(Clone, Debug)]
+pub struct Samples {
+    pub per_ray: usize,
+    pub t: Vec<f32>,
+    pub spacing: Spacing,
+}
+
+impl Samples {
+    /// Network evaluations per ray (points, or intervals between fenceposts).
+    pub fn evals_per_ray(&self) -> usize {
+        match self.spacing {
+            Spacing::Points => self.per_ray,
+            Spacing::Intervals => self.per_ray - 1,
+        }
+    }
+    pub fn ray(&self, r: usize) -> &[f32] {
+        &self.t[r * self.per_ray..(r + 1) * self.per_ray]
+    }
+}
+
+/// A reproducible random stream per (seed, ray): results do not depend on thread count.
+pub fn ray_rng(seed: u64, ray: usize) -> Pcg64 {
+    Pcg64::seed_from_u64(seed ^ (ray as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
+}
+
+fn variates(rng: &mut Option<Pcg64>) -> Variates<'_, Pcg64> {
+    match rng {
+        Some(g) => Variates::Stratified(g),
+        None => Variates::Deterministic,
+    }
+}
+
+fn spacing_of(method: &MethodConfig) -> Spacing {
+    if method.uses_intervals() { Spacing::Intervals } else { Spacing::Points }
+}
+
+/// Coarse samples: stratified (jittered when `seed` is given, else evenly spaced).
+pub fn coarse_samples(batch: &RayBatch, method: &MethodConfig, sampling: &SamplingConfig, seed: Option<u64>) -> Samples {
+    let spacing = spacing_of(method);
+    let per_ray = match spacing {
+        Spacing::Points => sampling.n_coarse,
+        Spacing::Intervals => sampling.n_coarse + 1,
+    };
+    let mut t = vec![0f32; batch.len() * per_ray];
+    t.par_chunks_mut(per_ray).enumerate().for_each(|(r, out)| {
+        let (near, far) = (batch.near[r], batch.far[r]);
+        match seed {
+            Some(s) => sampling::stratified_points(near, far, per_ray, Some(&mut ray_rng(s, r)), out),
+            None => sampling::stratified_points::<Pcg64>(near, far, per_ray, None, out),
+        }
+    });
+    Samples { per_ray, t, spacing }
+}
+
+/// Fine samples by inverse-CDF resampling of the coarse weights (`weights`: coarse
+/// evaluations per ray, ray-major). NeRF: bins between coarse midpoints, interior weights,
+/// merged with the coarse points. Mip-NeRF: blurred weights over the coarse intervals,
+/// new fenceposts only.
+pub fn fine_samples(
+    batch: &RayBatch,
+    coarse: &Samples,
+    weights: &[f32],
+    method: &MethodConfig,
+    sampling: &SamplingConfig,
+    seed: Option<u64>,
+) -> Samples {
+    let n_c = coarse.evals_per_ray();
+    let spacing = coarse.spacing;
+    let per_ray = match spacing {
+        Spacing::Points if method.merge_coarse_samples => coarse.per_ray + sampling.n_fine,
+        Spacing::Points => sampling.n_fine,
+        Spacing::Intervals => sampling.n_fine + 1,
+    };
+    let mut t = vec![0f32; batch.len() * per_ray];
+    t.par_chunks_mut(per_ray).enumerate().for_each(|(r, out)| {
+        let tc = coarse.ray(r);
+        let w = &weights[r * n_c..(r + 1) * n_c];
+        let mut rng = seed.map(|s| ray_rng(s ^ 0xF1E5_F1E5, r));
+        match spacing {
+            Spacing::Points => {
+                // Bins between the coarse midpoints; the end weights have no bin (NeRF).
+                let edges: Vec<f32> = tc.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
+                let interior = &w[1..n_c - 1];
+                let mut new = vec![0f32; sampling.n_fine];
+                if n_c >= 3 {
+                    sampling::sample_pdf(&edges, interior, method.resample_padding, variates(&mut rng), &mut new);
+                } else {
+                    sampling::stratified_points::<Pcg64>(tc[0], tc[n_c - 1], sampling.n_fine, None, &mut new);
+                }
+                if method.merge_coarse_samples {
+                    sampling::merge_sorted(tc, &new, out);
+                } else {
+                    out.copy_from_slice(&new);
+                }
+            }
+            Spacing::Intervals => {
+                let mut blurred = vec![0f32; n_c];
+                if method.resample_blur {
+                    sampling::blur_weights(w, &mut blurred);
+                } else {
+                    blurred.copy_from_slice(w);
+                }
+                sampling::sample_pdf(tc, &blurred, method.resample_padding, variates(&mut rng), out);
+            }
+        }
+    });
+    Samples { per_ray, t, spacing }
+}
+
+/// Network inputs for every evaluation of a pass: position features (rows of
+/// `method.position_features()`) and view-direction features (rows of 27).
+pub fn features(batch: &RayBatch, samples: &Samples, method: &MethodConfig) -> (Vec<f32>, Vec<f32>, usize) {
+    let in_f = method.position_features();
+    let evals = samples.evals_per_ray();
+    let n = batch.len() * evals;
+    let mut x = vec![0f32; n * in_f];
+    let mut d = vec![0f32; n * DIR_FEATURES];
+    let pos_w = in_f - method.scale_features();
+    x.par_chunks_mut(evals * in_f)
+        .zip(d.par_chunks_mut(evals * DIR_FEATURES))
+        .enumerate()
+        .for_each(|(r, (xr, dr))| {
+            let o = batch.origins[r];
+            let dir = batch.directions[r];
+            let t = samples.ray(r);
+            let mut dir_enc = [0f32; DIR_FEATURES];
+            encoding::positional_encoding(encoding::safe_normalize(dir), method.direction_bands, &mut dir_enc);
+            for k in 0..evals {
+                let row = &mut xr[k * in_f..(k + 1) * in_f];
+                let depth = match method.position_encoding {
+                    PositionEncoding::Pe => {
+                        let p = [o[0] + t[k] * dir[0], o[1] + t[k] * dir[1], o[2] + t[k] * dir[2]];
+                        encoding::positional_encoding(p, method.position_bands, &mut row[..pos_w]);
+                        t[k]
+                    }
+                    PositionEncoding::Ipe => {
+                        let (mean, var) = encoding::conical_frustum_gaussian(o, dir, t[k], t[k + 1], batch.radius[r]);
+                        encoding::integrated_positional_encoding(mean, var, method.position_bands, &mut row[..pos_w]);
+                        0.5 * (t[k] + t[k + 1])
+                    }
+                };
+                // The footprint s = z/f: t is camera depth because directions have z = −1.
+                let s = crate::camera::footprint(depth, batch.focal[r]) * method.scale_multiplier;
+                match method.scale_input {
+                    ScaleInput::None => {}
+                    ScaleInput::Raw => row[pos_w] = s,
+                    ScaleInput::Pe => encoding::footprint_encoding(s, method.scale_bands, &mut row[pos_w..]),
+                }
+                dr[k * DIR_FEATURES..(k + 1) * DIR_FEATURES].copy_from_slice(&dir_enc);
+            }
+        });
+    (x, d, n)
+}
+
+/// Composited pixels of one pass.
+#[derive(Clone, Debug, Default)]
+pub struct PassOutput {
+    pub rgb: Vec<[f32; 3]>,
+    pub depth: Vec<f32>,
+    pub acc: Vec<f32>,
+    /// Compositing weights, evaluations per ray, ray-major.
+    pub weights: Vec<f32>,
+}
+
+/// Supervision of one pass: targets, per-ray loss multipliers and the loss weight.
+pub struct Supervision<'a> {
+    pub target: &'a [[f32; 3]],
+    pub lossmult: &'a [f32],
+    /// Σ lossmult over the batch (the loss normaliser).
+    pub lossmult_sum: f32,
+    /// This level's weight in the total loss (Mip-NeRF: 0.1 coarse, 1 fine).
+    pub weight: f32,
+}
+
+/// Per-pass results of a training pass: pixels, the weighted loss, raw-output gradients.
+pub struct PassGrad {
+    pub out: PassOutput,
+    /// Σ_r m_r Σ_c (C − C*)² / (3 Σ m): the multiscale weighted per-channel MSE.
+    pub loss: f64,
+    pub grad_sigma: Vec<f32>,
+    pub grad_rgb: Vec<f32>,
+}
+
+/// Composites every ray of a pass from raw network outputs; with `sup`, also the loss and
+/// dL/d(raw outputs) through activations and compositing.
+pub fn composite_pass(
+    batch: &RayBatch,
+    samples: &Samples,
+    raw_sigma: &[f32],
+    raw_rgb: &[f32],
+    method: &MethodConfig,
+    background: Option<f32>,
+    sup: Option<&Supervision>,
+) -> PassGrad {
+    let evals = samples.evals_per_ray();
+    let n_rays = batch.len();
+    let mut out = PassOutput {
+        rgb: vec![[0.0; 3]; n_rays],
+        depth: vec![0.0; n_rays],
+        acc: vec![0.0; n_rays],
+        weights: vec![0.0; n_rays * evals],
+    };
+    let with_grad = sup.is_some();
+    let mut grad_sigma = vec![0f32; if with_grad { n_rays * evals } else { 0 }];
+    let mut grad_rgb = vec![0f32; if with_grad { n_rays * evals * 3 } else { 0 }];
+    let mut ray_loss = vec![0f64; n_rays];
+
+    let per_ray = |r: usize,
+                   rgb_o: &mut [f32; 3],
+                   depth_o: &mut f32,
+                   acc_o: &mut f32,
+                   w_o: &mut [f32],
+                   gs_o: &mut [f32],
+                   gc_o: &mut [f32],
+                   loss_o: &mut f64| {
+        let dir = batch.directions[r];
+        let dir_norm = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+        let mut sigma = vec![0f32; evals];
+        let mut dsigma = vec![0f32; evals];
+        let mut col = vec![[0f32; 3]; evals];
+        let mut dcol = vec![[0f32; 3]; evals];
+        for k in 0..evals {
+            let i = r * evals + k;
+            let (s, ds) = activations::density(raw_sigma[i], method);
+            sigma[k] = s;
+            dsigma[k] = ds;
+            for c in 0..3 {
+                let (v, dv) = activations::colour(raw_rgb[3 * i + c], method.rgb_padding);
+                col[k][c] = v;
+                dcol[k][c] = dv;
+            }
+        }
+        let mut delta = vec![0f32; evals];
+        let mut mid = vec![0f32; evals];
+        volume::deltas_and_mids(samples.ray(r), samples.spacing, dir_norm, &mut delta, &mut mid);
+        let comp = volume::composite(&sigma, &col, &delta, &mid, background, w_o);
+        *rgb_o = comp.rgb;
+        *depth_o = comp.depth;
+        *acc_o = comp.acc;
+        if let Some(sup) = sup {
+            let m = sup.lossmult[r];
+            let norm = 3.0 * sup.lossmult_sum;
+            let mut g = [0f32; 3];
+            let mut l = 0f64;
+            for c in 0..3 {
+                let e = comp.rgb[c] - sup.target[r][c];
+                l += (m * e * e) as f64;
+                g[c] = sup.weight * 2.0 * m * e / norm;
+            }
+            *loss_o = l / norm as f64;
+            let mut gsig = vec![0f32; evals];
+            let mut gcol = vec![[0f32; 3]; evals];
+            volume::composite_backward(&sigma, &col, &delta, background, g, &mut gsig, &mut gcol);
+            for k in 0..evals {
+                gs_o[k] = gsig[k] * dsigma[k];
+                for c in 0..3 {
+                    gc_o[3 * k + c] = gcol[k][c] * dcol[k][c];
+                }
+            }
+        }
+    };
+
+    if with_grad {
+        out.rgb
+            .par_iter_mut()
+            .zip(out.depth.par_iter_mut())
+            .zip(out.acc.par_iter_mut())
+            .zip(out.weights.par_chunks_mut(evals))
+            .zip(grad_sigma.par_chunks_mut(evals))
+            .zip(grad_rgb.par_chunks_mut(3 * evals))
+            .zip(ray_loss.par_iter_mut())
+            .enumerate()
+            .for_each(|(r, ((((((c, d), a), w), gs), gc), l))| per_ray(r, c, d, a, w, gs, gc, l));
+    } else {
+        out.rgb
+            .par_iter_mut()
+            .zip(out.depth.par_iter_mut())
+            .zip(out.acc.par_iter_mut())
+            .zip(out.weights.par_chunks_mut(evals))
+            .zip(ray_loss.par_iter_mut())
+            .enumerate()
+            .for_each(|(r, ((((c, d), a), w), l))| per_ray(r, c, d, a, w, &mut [], &mut [], l));
+    }
+    // Serial sum: the same order whatever the thread count.
+    let loss = ray_loss.iter().sum();
+    PassGrad { out, loss, grad_sigma, grad_rgb }
+}
+
+/// Renders rays without gradients (deterministic samples): the coarse and fine passes.
+/// Returns (coarse, fine, coarse samples, fine samples).
+pub fn render_batch(
+    nets: &Networks,
+    method: &MethodConfig,
+    sampling: &SamplingConfig,
+    background: Option<f32>,
+    batch: &RayBatch,
+) -> (PassOutput, PassOutput, Samples, Samples) {
+    let coarse = coarse_samples(batch, method, sampling, None);
+    let (x, d, n) = features(batch, &coarse, method);
+    let (s, c) = nets.coarse.forward(x, d, n);
+    let cpass = composite_pass(batch, &coarse, &s, &c, method, background, None).out;
+    let fine = fine_samples(batch, &coarse, &cpass.weights, method, sampling, None);
+    let (x, d, n) = features(batch, &fine, method);
+    let (s, c) = nets.fine().forward(x, d, n);
+    let fpass = composite_pass(batch, &fine, &s, &c, method, background, None).out;
+    (cpass, fpass, coarse, fine)
+}
+
+/// Renders many rays in chunks of `chunk` rays (bounded memory); returns the fine pass.
+pub fn render_chunked(
+    nets: &Networks,
+    method: &MethodConfig,
+    sampling: &SamplingConfig,
+    background: Option<f32>,
+    table: &crate::manifest::RayTable,
+    range: std::ops::Range<usize>,
+    chunk: usize,
+    mut on_chunk: impl FnMut(usize),
+) -> PassOutput {
+    let mut out = PassOutput::default();
+    let mut start = range.start;
+    while start < range.end {
+        let end = (start + chunk.max(1)).min(range.end);
+        let batch = RayBatch::slice(table, start..end);
+        let (_, fine, _, _) = render_batch(nets, method, sampling, background, &batch);
+        out.rgb.extend(fine.rgb);
+        out.depth.extend(fine.depth);
+        out.acc.extend(fine.acc);
+        on_chunk(end - start);
+        start = end;
+    }
+    out
+}
