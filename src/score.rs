@@ -1,1 +1,439 @@
-//! (being written)
+//! The `score` stage: PSNR and SSIM of rendered images against a prepared split.
+//!
+//! For every (image, level) block of a split manifest, the render
+//! `<render>/<name>_d<level>.exr` (linear RGB, plus A and Z which are ignored) is converted to
+//! sRGB-encoded values clamped to [0, 1] and compared with the ground truth of that block in
+//! the split's `rgb.npy` (sRGB-encoded, already composited on the background). Per-level
+//! means are taken over images and "Avg" is the mean of the per-level means, as mipnerf's
+//! evaluation does (REFERENCE.md §2, §6). Results go to `scores.json` ([`Scores`]) and
+//! `scores.md` ([`markdown_table`]), written atomically.
+//!
+//! A PSNR of identical images is +∞; it is stored in JSON as the string `"inf"` (JSON has no
+//! infinity) and propagates to the means. SSIM is `null` for images smaller than the 11-px
+//! SSIM window (and then so are the level mean and Avg), rather than failing the stage.
+
+use anyhow::{bail, Context, Result};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+use crate::image_io::{linear_to_srgb, read_exr, read_png};
+use crate::manifest::{ImageEntry, SplitManifest};
+use crate::metrics;
+
+/// Version of the `scores.json` layout.
+pub const SCORES_VERSION: u32 = 1;
+
+/// The scores of one rendered image at one pyramid level.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ImageScore {
+    /// Index of the source image within the split.
+    pub image: usize,
+    /// Stem of the source file (`r_0`).
+    pub name: String,
+    pub level: u32,
+    pub width: u32,
+    pub height: u32,
+    /// The render scored, relative to [`Scores::render`] (`r_0_d0.exr`).
+    pub render_file: String,
+    /// PSNR in dB (`"inf"` in JSON for a perfect render).
+    #[serde(with = "metric_value")]
+    pub psnr: f64,
+    /// SSIM; `None` (`null`) if the image is smaller than the 11-px window.
+    pub ssim: Option<f64>,
+}
+
+/// Means over the images of one pyramid level.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct LevelScore {
+    pub level: u32,
+    /// Downsampling factor 2^level.
+    pub factor: u32,
+    /// Column label: `Full`, `1/2`, `1/4`, …
+    pub label: String,
+    pub num_images: usize,
+    #[serde(with = "metric_value")]
+    pub psnr: f64,
+    pub ssim: Option<f64>,
+}
+
+/// A pair of metric values (used for the average over levels).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct MetricPair {
+    #[serde(with = "metric_value")]
+    pub psnr: f64,
+    pub ssim: Option<f64>,
+}
+
+/// Contents of `scores.json`: every image's scores, the per-level means and their average.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Scores {
+    pub format_version: u32,
+    /// Method name given with `--method`, if any.
+    pub method: Option<String>,
+    pub scene: String,
+    pub split: String,
+    /// The prepared split directory and the render directory, as given.
+    pub prep: String,
+    pub render: String,
+    /// Per-level means, by increasing level.
+    pub levels: Vec<LevelScore>,
+    /// Mean of the per-level means (the study's "Avg").
+    pub avg: MetricPair,
+    /// Per (image, level), in manifest order (image-major).
+    pub images: Vec<ImageScore>,
+}
+
+impl Scores {
+    /// The name of this row in a table: the method if given, else the render directory.
+    pub fn display_name(&self) -> String {
+        self.method.clone().unwrap_or_else(|| self.render.clone())
+    }
+}
+
+/// Label of a pyramid level's column: `Full` for factor 1, else `1/<factor>`.
+pub fn level_label(factor: u32) -> String {
+    if factor == 1 {
+        "Full".to_string()
+    } else {
+        format!("1/{factor}")
+    }
+}
+
+/// The render file that the `render` stage writes for one (image, level) block.
+pub fn render_path(render_dir: &Path, entry: &ImageEntry) -> PathBuf {
+    render_dir.join(format!("{}_d{}.exr", entry.name, entry.level))
+}
+
+// ------------------------------------------------------------------ image loading
+
+/// Linear float channels → sRGB-encoded RGB clamped to [0, 1]. A NaN is an error naming `path`.
+fn linear_channels_to_srgb(path: &Path, rgb: &[Vec<f32>]) -> Result<Vec<[f32; 3]>> {
+    let n = rgb[0].len();
+    let nan = rgb.iter().map(|c| c.iter().filter(|v| v.is_nan()).count()).sum::<usize>();
+    if nan > 0 {
+        bail!("{}: {nan} NaN values in R, G, B (a broken render; re-run `render`)", path.display());
+    }
+    Ok((0..n)
+        .map(|i| [0, 1, 2].map(|c| linear_to_srgb(rgb[c][i]).clamp(0.0, 1.0)))
+        .collect())
+}
+
+/// Reads the R, G, B channels of an EXR (linear light) as sRGB-encoded values in [0, 1].
+/// Other channels (A, Z) are ignored. Returns (width, height, pixels).
+pub fn read_exr_srgb(path: &Path) -> Result<(usize, usize, Vec<[f32; 3]>)> {
+    let (w, h, ch) = read_exr(path, &["R", "G", "B"])?;
+    Ok((w, h, linear_channels_to_srgb(path, &ch)?))
+}
+
+/// Reads an image as sRGB-encoded RGB in [0, 1]: an `.exr` is linear light and converted
+/// (its alpha is ignored: renders are already composited); anything else is read as a PNG,
+/// whose straight alpha, if any, is composited over `background` (rgb·a + bg·(1 − a)).
+pub fn read_image_srgb(path: &Path, background: f32) -> Result<(usize, usize, Vec<[f32; 3]>)> {
+    if !path.is_file() {
+        bail!("{}: no such file", path.display());
+    }
+    if path.extension().map_or(false, |e| e.eq_ignore_ascii_case("exr")) {
+        return read_exr_srgb(path);
+    }
+    let img = read_png(path)?;
+    let pixels = img
+        .pixels
+        .iter()
+        .map(|p| [0, 1, 2].map(|c| p[c] * p[3] + background * (1.0 - p[3])))
+        .collect();
+    Ok((img.width as usize, img.height as usize, pixels))
+}
+
+/// Byte offset of the data in a `.npy` file (after the magic, version, length and header).
+fn npy_data_offset(path: &Path, f: &mut std::fs::File) -> Result<u64> {
+    let mut pre = [0u8; 12];
+    f.read_exact(&mut pre).with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    if &pre[..6] != b"\x93NUMPY" {
+        bail!("{}: not a .npy file (bad magic)", path.display());
+    }
+    Ok(match pre[6] {
+        1 => 10 + u16::from_le_bytes([pre[8], pre[9]]) as u64,
+        2 | 3 => 12 + u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]) as u64,
+        v => bail!("{}: unsupported .npy version {v}", path.display()),
+    })
+}
+
+/// The ground-truth colours of a split, read block by block from `rgb.npy` (a whole test
+/// split at full resolution is gigabytes; one block is one image).
+struct GroundTruth {
+    path: PathBuf,
+    data_offset: u64,
+}
+
+impl GroundTruth {
+    fn open(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
+        let path = m.array_path(split_dir, "rgb")?;
+        let info = m.arrays.get("rgb").with_context(|| format!("{}: no array 'rgb'", SplitManifest::path(split_dir).display()))?;
+        // SplitManifest::load checked the file against this description.
+        if info.dtype != "float32" || info.shape != [m.num_rays, 3] {
+            bail!(
+                "{}: array 'rgb' is {} {:?}, expected float32 [{}, 3]",
+                SplitManifest::path(split_dir).display(), info.dtype, info.shape, m.num_rays
+            );
+        }
+        let mut f = std::fs::File::open(&path).with_context(|| format!("cannot open {}", path.display()))?;
+        let data_offset = npy_data_offset(&path, &mut f)?;
+        Ok(Self { path, data_offset })
+    }
+
+    /// Rows `offset..offset + count` of the (N, 3) little-endian float32 table.
+    fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
+        let mut f = std::fs::File::open(&self.path).with_context(|| format!("cannot open {}", self.path.display()))?;
+        f.seek(SeekFrom::Start(self.data_offset + offset as u64 * 12))
+            .with_context(|| format!("cannot seek in {}", self.path.display()))?;
+        let mut bytes = vec![0u8; count * 12];
+        f.read_exact(&mut bytes)
+            .with_context(|| format!("{}: truncated (rows {offset}..{})", self.path.display(), offset + count))?;
+        let px: Vec<[f32; 3]> = bytes
+            .chunks_exact(12)
+            .map(|c| [0, 4, 8].map(|o| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]])))
+            .collect();
+        if px.iter().flatten().any(|v| !v.is_finite()) {
+            bail!("{}: non-finite ground-truth colours in rows {offset}..{}", self.path.display(), offset + count);
+        }
+        Ok(px)
+    }
+}
+
+// ------------------------------------------------------------------ scoring
+
+/// PSNR and SSIM of one pair; SSIM is `None` below the 11-px window.
+fn psnr_ssim(pred: &[[f32; 3]], gt: &[[f32; 3]], width: usize, height: usize) -> Result<(f64, Option<f64>)> {
+    let psnr = metrics::psnr(pred, gt)?;
+    let ssim = if width < metrics::SSIM_WINDOW || height < metrics::SSIM_WINDOW {
+        None
+    } else {
+        Some(metrics::ssim(pred, gt, width, height)?)
+    };
+    Ok((psnr, ssim))
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    s / n as f64
+}
+
+/// Mean of optional values: `None` if any is `None` (a partial mean would not be comparable).
+fn mean_opt(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let v: Option<Vec<f64>> = values.collect();
+    v.map(|v| mean(v.into_iter()))
+}
+
+fn score_entry(gt: &GroundTruth, render_dir: &Path, e: &ImageEntry) -> Result<ImageScore> {
+    let path = render_path(render_dir, e);
+    let (w, h, pred) = read_exr_srgb(&path)?;
+    if (w, h) != (e.width as usize, e.height as usize) {
+        bail!(
+            "{}: render is {w}×{h} but image {} level {} of the split is {}×{}",
+            path.display(), e.name, e.level, e.width, e.height
+        );
+    }
+    let truth = gt.block(e.ray_offset, e.ray_count)?;
+    let (psnr, ssim) = psnr_ssim(&pred, &truth, w, h).with_context(|| format!("scoring {}", path.display()))?;
+    Ok(ImageScore {
+        image: e.image,
+        name: e.name.clone(),
+        level: e.level,
+        width: e.width,
+        height: e.height,
+        render_file: path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        psnr,
+        ssim,
+    })
+}
+
+/// Scores every (image, level) render of `render_dir` against the prepared split in
+/// `split_dir`. Fails, naming the file and the stage to run, if the split or any render is
+/// missing, or if a render has the wrong size.
+pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) -> Result<Scores> {
+    let m = SplitManifest::load(split_dir)?;
+    if m.images.is_empty() {
+        bail!("{}: the split has no images", SplitManifest::path(split_dir).display());
+    }
+    if !render_dir.is_dir() {
+        bail!("{}: no render directory (run `render` for split '{}' first)", render_dir.display(), m.split);
+    }
+    // All missing renders up front, in manifest order, so the message is deterministic.
+    let missing: Vec<PathBuf> = m.images.iter().map(|e| render_path(render_dir, e)).filter(|p| !p.is_file()).collect();
+    if let Some(first) = missing.first() {
+        let more = match missing.len() {
+            1 => String::new(),
+            n => format!(" (and {} more of {})", n - 1, m.images.len()),
+        };
+        bail!("{}: render not found{more}; run `render` for split '{}' first", first.display(), m.split);
+    }
+    let gt = GroundTruth::open(split_dir, &m)?;
+    let results: Vec<Result<ImageScore>> = m.images.par_iter().map(|e| score_entry(&gt, render_dir, e)).collect();
+    let images = results.into_iter().collect::<Result<Vec<_>>>()?;
+
+    let mut level_ids: Vec<u32> = images.iter().map(|s| s.level).collect();
+    level_ids.sort_unstable();
+    level_ids.dedup();
+    let levels: Vec<LevelScore> = level_ids
+        .iter()
+        .map(|&level| {
+            let of_level = || images.iter().filter(move |s| s.level == level);
+            let factor = m.levels.iter().find(|l| l.level == level).map_or(1u32 << level.min(31), |l| l.factor);
+            LevelScore {
+                level,
+                factor,
+                label: level_label(factor),
+                num_images: of_level().count(),
+                psnr: mean(of_level().map(|s| s.psnr)),
+                ssim: mean_opt(of_level().map(|s| s.ssim)),
+            }
+        })
+        .collect();
+    let avg = MetricPair {
+        psnr: mean(levels.iter().map(|l| l.psnr)),
+        ssim: mean_opt(levels.iter().map(|l| l.ssim)),
+    };
+    Ok(Scores {
+        format_version: SCORES_VERSION,
+        method: method.map(str::to_string),
+        scene: m.scene.clone(),
+        split: m.split.clone(),
+        prep: split_dir.display().to_string(),
+        render: render_dir.display().to_string(),
+        levels,
+        avg,
+        images,
+    })
+}
+
+/// Writes `scores.json` and `scores.md` into `out_dir` (atomically); returns their paths.
+pub fn write_scores(out_dir: &Path, scores: &Scores) -> Result<(PathBuf, PathBuf)> {
+    let json = out_dir.join("scores.json");
+    let md = out_dir.join("scores.md");
+    crate::io::write_json(&json, scores)?;
+    let text = format!(
+        "# Scores: scene {}, split {}\n\nRender `{}`, ground truth `{}`. PSNR in dB; SSIM as mipnerf (11-tap Gaussian, σ = 1.5). Avg = mean of the per-level means.\n\n{}",
+        scores.scene,
+        scores.split,
+        scores.render,
+        scores.prep,
+        markdown_table(&[(scores.display_name(), scores)])
+    );
+    crate::io::write_bytes_atomic(&md, text.as_bytes())?;
+    Ok((json, md))
+}
+
+/// Reads a `scores.json` written by [`write_scores`].
+pub fn load_scores(path: &Path) -> Result<Scores> {
+    let s: Scores = crate::io::read_json(path)?;
+    if s.format_version != SCORES_VERSION {
+        bail!("{}: format_version {}, expected {}", path.display(), s.format_version, SCORES_VERSION);
+    }
+    Ok(s)
+}
+
+fn fmt_psnr(v: Option<f64>) -> String {
+    match v {
+        Some(v) if v == f64::INFINITY => "inf".to_string(),
+        Some(v) => format!("{v:.3}"),
+        None => "—".to_string(),
+    }
+}
+
+fn fmt_ssim(v: Option<f64>) -> String {
+    v.map_or("—".to_string(), |v| format!("{v:.4}"))
+}
+
+/// A Markdown table in the study's layout, one row per (name, scores):
+/// `Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | 1/2 | 1/4 | 1/8 | Avg`.
+/// The level columns are the union of the rows' levels (a row without a level shows "—");
+/// each row's Avg is its own mean over its levels. PSNR has 3 decimals, SSIM 4.
+pub fn markdown_table(rows: &[(String, &Scores)]) -> String {
+    // Level → factor, over all rows, by increasing level.
+    let mut cols: Vec<(u32, u32)> = rows.iter().flat_map(|(_, s)| s.levels.iter().map(|l| (l.level, l.factor))).collect();
+    cols.sort_unstable();
+    cols.dedup_by_key(|c| c.0);
+    let labels: Vec<String> = cols.iter().map(|&(_, f)| level_label(f)).collect();
+    let block = |metric: &str| -> Vec<String> {
+        let mut v: Vec<String> = labels.iter().enumerate().map(|(i, l)| if i == 0 { format!("{metric} {l}") } else { l.clone() }).collect();
+        v.push(if labels.is_empty() { format!("{metric} Avg") } else { "Avg".to_string() });
+        v
+    };
+    let mut header = vec!["Method".to_string()];
+    header.extend(block("PSNR"));
+    header.extend(block("SSIM"));
+    let mut out = format!("| {} |\n", header.join(" | "));
+    out.push_str(&format!("|---|{}\n", "---:|".repeat(header.len() - 1)));
+    for (name, s) in rows {
+        let level = |l: u32| s.levels.iter().find(|x| x.level == l);
+        let mut cells = vec![name.replace('|', "\\|")];
+        cells.extend(cols.iter().map(|&(l, _)| fmt_psnr(level(l).map(|x| x.psnr))));
+        cells.push(fmt_psnr(Some(s.avg.psnr)));
+        cells.extend(cols.iter().map(|&(l, _)| fmt_ssim(level(l).and_then(|x| x.ssim))));
+        cells.push(fmt_ssim(s.avg.ssim));
+        out.push_str(&format!("| {} |\n", cells.join(" | ")));
+    }
+    out
+}
+
+// ------------------------------------------------------------------ single pair
+
+/// Scores of a single prediction / ground-truth pair.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairScore {
+    pub width: usize,
+    pub height: usize,
+    pub psnr: f64,
+    /// `None` if the images are smaller than the 11-px SSIM window.
+    pub ssim: Option<f64>,
+}
+
+/// Scores one pair of image files (see [`read_image_srgb`] for the formats): `background`
+/// (0 or 1) is what PNG alpha is composited over. The sizes must match.
+pub fn score_pair(pred: &Path, gt: &Path, background: f32) -> Result<PairScore> {
+    let (pw, ph, p) = read_image_srgb(pred, background)?;
+    let (gw, gh, g) = read_image_srgb(gt, background)?;
+    if (pw, ph) != (gw, gh) {
+        bail!("{} is {pw}×{ph} but {} is {gw}×{gh}: sizes must match", pred.display(), gt.display());
+    }
+    let (psnr, ssim) = psnr_ssim(&p, &g, pw, ph).with_context(|| format!("scoring {} against {}", pred.display(), gt.display()))?;
+    Ok(PairScore { width: pw, height: ph, psnr, ssim })
+}
+
+/// serde for metric values that may be ±∞ or NaN: finite values are JSON numbers, the others
+/// the strings `"inf"`, `"-inf"`, `"nan"` (serde_json would write `null` and fail to read it).
+mod metric_value {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else if v.is_nan() {
+            s.serialize_str("nan")
+        } else if *v > 0.0 {
+            s.serialize_str("inf")
+        } else {
+            s.serialize_str("-inf")
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum V {
+            Num(f64),
+            Str(String),
+        }
+        match V::deserialize(d)? {
+            V::Num(x) => Ok(x),
+            V::Str(s) => match s.as_str() {
+                "inf" => Ok(f64::INFINITY),
+                "-inf" => Ok(f64::NEG_INFINITY),
+                "nan" => Ok(f64::NAN),
+                other => Err(serde::de::Error::custom(format!("expected a number, \"inf\", \"-inf\" or \"nan\", got \"{other}\""))),
+            },
+        }
+    }
+}
