@@ -107,7 +107,7 @@ impl SplitManifest {
         }
         for (name, info) in &m.arrays {
             let file = split_dir.join(&info.file);
-            let (dtype, shape) = read_npy_header(&file)?;
+            let NpyHeader { dtype, shape, .. } = read_npy_header(&file)?;
             if dtype != info.dtype || shape != info.shape {
                 bail!(
                     "{}: array '{}' is {} {:?} on disk but the manifest says {} {:?}",
@@ -134,8 +134,19 @@ impl SplitManifest {
     }
 }
 
-/// Reads only the header of a `.npy` file: (numpy dtype name, shape). Errors name the file.
-pub fn read_npy_header(path: &Path) -> Result<(String, Vec<usize>)> {
+/// What the header of a `.npy` file says.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NpyHeader {
+    /// numpy dtype name (`float32`, `uint8`, …).
+    pub dtype: String,
+    pub shape: Vec<usize>,
+    /// Byte offset of the first element.
+    pub data_offset: u64,
+}
+
+/// Reads only the header of a `.npy` file and checks the data is all there.
+/// Errors name the file.
+pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
     use std::io::Read;
     let mut f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let mut pre = [0u8; 10];
@@ -199,7 +210,49 @@ pub fn read_npy_header(path: &Path) -> Result<(String, Vec<usize>)> {
     if data_len < want {
         bail!("{}: truncated: {} data bytes, expected {} for shape {:?}", path.display(), data_len, want, shape);
     }
-    Ok((dtype, shape))
+    Ok(NpyHeader { dtype, shape, data_offset: (10 + skip + hlen) as u64 })
+}
+
+/// Reads rows `offset..offset + count` of a C-order `.npy` array of `T` with `row_len`
+/// elements per row, without loading the rest of the file (a full test split is
+/// gigabytes; one image is one block).
+pub fn read_rows<T: NpyPod>(path: &Path, row_len: usize, offset: usize, count: usize) -> Result<Vec<T>> {
+    use std::io::{Read, Seek, SeekFrom};
+    let h = read_npy_header(path)?;
+    if h.dtype != T::DTYPE {
+        bail!("{}: dtype {}, expected {}", path.display(), h.dtype, T::DTYPE);
+    }
+    let rows = h.shape.first().copied().unwrap_or(0);
+    let per_row: usize = h.shape.iter().skip(1).product();
+    if per_row != row_len || offset + count > rows {
+        bail!("{}: shape {:?} cannot give rows {}..{} of {} values", path.display(), h.shape, offset, offset + count, row_len);
+    }
+    let size = std::mem::size_of::<T>();
+    let mut f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    f.seek(SeekFrom::Start(h.data_offset + (offset * row_len * size) as u64))
+        .with_context(|| format!("cannot seek in {}", path.display()))?;
+    let mut bytes = vec![0u8; count * row_len * size];
+    f.read_exact(&mut bytes)
+        .with_context(|| format!("{}: truncated (rows {offset}..{})", path.display(), offset + count))?;
+    Ok(bytes.chunks_exact(size).map(T::from_le).collect())
+}
+
+/// Element types [`read_rows`] can decode.
+pub trait NpyPod: Copy {
+    const DTYPE: &'static str;
+    fn from_le(bytes: &[u8]) -> Self;
+}
+impl NpyPod for f32 {
+    const DTYPE: &'static str = "float32";
+    fn from_le(b: &[u8]) -> Self {
+        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    }
+}
+impl NpyPod for u8 {
+    const DTYPE: &'static str = "uint8";
+    fn from_le(b: &[u8]) -> Self {
+        b[0]
+    }
 }
 
 /// The per-ray tables of a split, in memory (struct of arrays).
@@ -222,18 +275,16 @@ fn rows3(v: Vec<f32>) -> Vec<[f32; 3]> {
 }
 
 impl RayTable {
-    /// Loads the tables the renderer and trainer need, checking them against the manifest.
+    /// Loads the whole tables the trainer needs, checked against the manifest.
     pub fn load(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
-        let n = m.num_rays;
-        let f1 = |name: &str| -> Result<Vec<f32>> {
-            let a: ndarray::Array1<f32> = crate::io::read_npy_checked(&m.array_path(split_dir, name)?, &[Some(n)])?;
-            Ok(a.into_raw_vec())
-        };
-        let f3 = |name: &str| -> Result<Vec<[f32; 3]>> {
-            let a: ndarray::Array2<f32> = crate::io::read_npy_checked(&m.array_path(split_dir, name)?, &[Some(n), Some(3)])?;
-            Ok(rows3(a.into_raw_vec()))
-        };
-        let level: ndarray::Array1<u8> = crate::io::read_npy_checked(&m.array_path(split_dir, "level")?, &[Some(n)])?;
+        Self::load_range(split_dir, m, 0..m.num_rays)
+    }
+
+    /// Loads rows `range` of the tables (e.g. one image block for rendering).
+    pub fn load_range(split_dir: &Path, m: &SplitManifest, range: std::ops::Range<usize>) -> Result<Self> {
+        let (off, n) = (range.start, range.len());
+        let f1 = |name: &str| read_rows::<f32>(&m.array_path(split_dir, name)?, 1, off, n);
+        let f3 = |name: &str| read_rows::<f32>(&m.array_path(split_dir, name)?, 3, off, n).map(rows3);
         let t = RayTable {
             origins: f3("origins")?,
             directions: f3("directions")?,
@@ -241,13 +292,18 @@ impl RayTable {
             radius: f1("radius")?,
             near: f1("near")?,
             far: f1("far")?,
-            level: level.into_raw_vec(),
+            level: read_rows::<u8>(&m.array_path(split_dir, "level")?, 1, off, n)?,
             rgb: f3("rgb")?,
             lossmult: f1("lossmult")?,
         };
-        for (name, v) in [("origins", t.origins.iter().flatten().copied().find(|x| !x.is_finite())), ("directions", t.directions.iter().flatten().copied().find(|x| !x.is_finite()))] {
-            if let Some(x) = v {
-                bail!("{}: array '{}' contains a non-finite value ({x})", split_dir.display(), name);
+        for (name, bad) in [
+            ("origins", t.origins.iter().flatten().any(|x| !x.is_finite())),
+            ("directions", t.directions.iter().flatten().any(|x| !x.is_finite())),
+            ("focal", t.focal.iter().any(|x| !(x.is_finite() && *x > 0.0))),
+            ("near", t.near.iter().zip(&t.far).any(|(a, b)| !(a.is_finite() && b.is_finite() && a <= b))),
+        ] {
+            if bad {
+                bail!("{}: array '{}' holds invalid values (non-finite, non-positive focal, or near > far)", split_dir.display(), name);
             }
         }
         Ok(t)

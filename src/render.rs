@@ -51,7 +51,6 @@ pub fn load_networks(path: &Path) -> Result<(Networks, checkpoint::CheckpointMet
 pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let (nets, meta) = load_networks(&opts.checkpoint)?;
     let manifest = SplitManifest::load(&opts.split_dir)?;
-    let table = RayTable::load(&opts.split_dir, &manifest)?;
     let sampling = meta.preset.sampling_for(&meta.method.name);
     let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
     let background = manifest.background.colour();
@@ -67,13 +66,15 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let t0 = Instant::now();
     let mut files = Vec::new();
     for e in entries {
+        // One image block at a time: memory stays bounded whatever the split size.
+        let table = RayTable::load_range(&opts.split_dir, &manifest, e.ray_offset..e.ray_offset + e.ray_count)?;
         let out = renderer::render_chunked(
             &nets,
             &meta.method,
             &sampling,
             background,
             &table,
-            e.ray_offset..e.ray_offset + e.ray_count,
+            0..e.ray_count,
             chunk,
             |n| pb.inc(n as u64),
         );

@@ -15,7 +15,6 @@
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use crate::image_io::{linear_to_srgb, read_exr, read_png};
@@ -146,55 +145,21 @@ pub fn read_image_srgb(path: &Path, background: f32) -> Result<(usize, usize, Ve
     Ok((img.width as usize, img.height as usize, pixels))
 }
 
-/// Byte offset of the data in a `.npy` file (after the magic, version, length and header).
-fn npy_data_offset(path: &Path, f: &mut std::fs::File) -> Result<u64> {
-    let mut pre = [0u8; 12];
-    f.read_exact(&mut pre).with_context(|| format!("{}: truncated .npy header", path.display()))?;
-    if &pre[..6] != b"\x93NUMPY" {
-        bail!("{}: not a .npy file (bad magic)", path.display());
-    }
-    Ok(match pre[6] {
-        1 => 10 + u16::from_le_bytes([pre[8], pre[9]]) as u64,
-        2 | 3 => 12 + u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]) as u64,
-        v => bail!("{}: unsupported .npy version {v}", path.display()),
-    })
-}
-
 /// The ground-truth colours of a split, read block by block from `rgb.npy` (a whole test
 /// split at full resolution is gigabytes; one block is one image).
 struct GroundTruth {
     path: PathBuf,
-    data_offset: u64,
 }
 
 impl GroundTruth {
     fn open(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
-        let path = m.array_path(split_dir, "rgb")?;
-        let info = m.arrays.get("rgb").with_context(|| format!("{}: no array 'rgb'", SplitManifest::path(split_dir).display()))?;
-        // SplitManifest::load checked the file against this description.
-        if info.dtype != "float32" || info.shape != [m.num_rays, 3] {
-            bail!(
-                "{}: array 'rgb' is {} {:?}, expected float32 [{}, 3]",
-                SplitManifest::path(split_dir).display(), info.dtype, info.shape, m.num_rays
-            );
-        }
-        let mut f = std::fs::File::open(&path).with_context(|| format!("cannot open {}", path.display()))?;
-        let data_offset = npy_data_offset(&path, &mut f)?;
-        Ok(Self { path, data_offset })
+        Ok(Self { path: m.array_path(split_dir, "rgb")? })
     }
 
-    /// Rows `offset..offset + count` of the (N, 3) little-endian float32 table.
+    /// Rows `offset..offset + count` of the (N, 3) float32 table.
     fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
-        let mut f = std::fs::File::open(&self.path).with_context(|| format!("cannot open {}", self.path.display()))?;
-        f.seek(SeekFrom::Start(self.data_offset + offset as u64 * 12))
-            .with_context(|| format!("cannot seek in {}", self.path.display()))?;
-        let mut bytes = vec![0u8; count * 12];
-        f.read_exact(&mut bytes)
-            .with_context(|| format!("{}: truncated (rows {offset}..{})", self.path.display(), offset + count))?;
-        let px: Vec<[f32; 3]> = bytes
-            .chunks_exact(12)
-            .map(|c| [0, 4, 8].map(|o| f32::from_le_bytes([c[o], c[o + 1], c[o + 2], c[o + 3]])))
-            .collect();
+        let v = crate::manifest::read_rows::<f32>(&self.path, 3, offset, count)?;
+        let px: Vec<[f32; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         if px.iter().flatten().any(|v| !v.is_finite()) {
             bail!("{}: non-finite ground-truth colours in rows {offset}..{}", self.path.display(), offset + count);
         }

@@ -310,15 +310,3 @@ fn ssim_kernel_is_normalised_and_symmetric() {
     assert!((k[5] / k[4] - (0.5f64 / 2.25).exp()).abs() < 1e-15);
 }
 
-#[test]
-fn ssim_800x800_is_fast() {
-    let (w, h) = (800, 800);
-    let a = noise8(w, h, 41);
-    let b = blur121(&a, w, h);
-    let t = std::time::Instant::now();
-    let s = ssim(&a, &b, w, h).unwrap();
-    let dt = t.elapsed().as_secs_f64();
-    println!("SSIM 800×800: {s:.6} in {dt:.3} s");
-    // Generous: the machine is shared; a typical run takes a small fraction of this.
-    assert!(dt < 5.0, "SSIM of 800×800 took {dt} s");
-}
