@@ -310,6 +310,9 @@ pub fn checkpoint_path(out_dir: &Path) -> PathBuf {
 pub fn log_path(out_dir: &Path) -> PathBuf {
     out_dir.join("train_log.csv")
 }
+pub fn summary_path(out_dir: &Path) -> PathBuf {
+    out_dir.join("train_summary.json")
+}
 
 /// Trains a method on a prepared dataset. Checkpoints every `checkpoint_every`
 /// iterations, at the end, and on SIGINT/SIGTERM (then returns with `interrupted`).
@@ -439,7 +442,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         pb.println(format!("interrupted at iteration {it}: checkpoint written; continue with --resume"));
     }
     pb.finish_and_clear();
-    Ok(TrainSummary {
+    let summary = TrainSummary {
         checkpoint: ckpt,
         log,
         iterations: it,
@@ -449,5 +452,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         final_train_psnr: last_psnr,
         val_psnr: last_val,
         num_params: trainer.nets.num_params(),
-    })
+    };
+    // Written only when training completed: `make` uses it as the stage's output.
+    if !interrupted {
+        crate::io::write_json(&summary_path(&opts.out_dir), &summary)?;
+    }
+    Ok(summary)
 }

@@ -1,0 +1,98 @@
+# msnerf: the stage pipeline synth → prep → train → render → score.
+#
+#   make                                   embedded scene, method scale_pe, preset cpu
+#   make scene=lego method=nerf            real nerf_synthetic data in data/nerf_synthetic/lego
+#   make prep|train|render|score scene=… method=… preset=…   one stage (and what it needs)
+#   make test                              the test suite
+#   make clean                             remove work/ (outputs); `make distclean` also target/
+#
+# Each stage's outputs depend on its real inputs (data, configs), so only stages whose
+# inputs changed rerun. The binaries are order-only prerequisites: rebuilding the code
+# does not retrain; use `make -B` (or delete work/<scene>/<method>) to force a stage.
+
+scene  ?= checkers
+method ?= scale_pe
+preset ?= cpu
+mode   ?= exact
+split  ?= test
+
+CARGO ?= cargo
+BIN   := target/release
+WORK  := work/$(scene)
+PREP  := $(WORK)/prep
+RUN   := $(WORK)/$(method)
+
+SCENE_TOML  := $(firstword $(wildcard pipelines/scenes/$(scene).toml))
+METHOD_TOML := $(firstword $(wildcard pipelines/methods/$(method).toml))
+PRESET_TOML := $(firstword $(wildcard pipelines/presets/$(preset).toml))
+SCENE_KIND  := $(shell sed -n 's/^kind *= *"\([a-z]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
+
+ifeq ($(SCENE_KIND),synthetic)
+DATA := $(WORK)/data
+else
+DATA := $(shell sed -n 's/^data *= *"\([^"]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
+endif
+
+BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score
+SOURCES := Cargo.toml $(wildcard Cargo.lock src/*.rs src/*/*.rs bin/*.rs pipelines/*/*.toml)
+
+.PHONY: all build synth prep train render score test clean distclean check-config
+.DELETE_ON_ERROR:
+
+all: score
+	@echo
+	@cat $(RUN)/scores.md
+	@echo
+	@echo "outputs: $(RUN)/ (checkpoint.npz, train_log.csv, render/$(split)/, scores.json, scores.md)"
+
+check-config:
+	@test -n "$(SCENE_TOML)" || { echo "error: unknown scene '$(scene)': valid scenes are $(notdir $(basename $(wildcard pipelines/scenes/*.toml)))" >&2; exit 2; }
+	@test -n "$(METHOD_TOML)" || { echo "error: unknown method '$(method)': valid methods are $(notdir $(basename $(wildcard pipelines/methods/*.toml)))" >&2; exit 2; }
+	@test -n "$(PRESET_TOML)" || { echo "error: unknown preset '$(preset)': valid presets are $(notdir $(basename $(wildcard pipelines/presets/*.toml)))" >&2; exit 2; }
+
+build: $(BIN)/.built
+$(BIN)/.built: $(SOURCES)
+	$(CARGO) build --release
+	@touch $@
+$(BINS): $(BIN)/.built
+
+# ---- synth (synthetic scenes) or the real dataset
+synth: check-config $(DATA)/transforms_train.json
+$(DATA)/transforms_train.json: $(SCENE_TOML) | $(BIN)/.built
+ifeq ($(SCENE_KIND),synthetic)
+	$(BIN)/synth --scene $(scene) --out $(DATA)
+else
+	@echo "error: $(DATA) not found. Download nerf_synthetic and put the '$(scene)' scene at $(DATA) (see README.md, 'Real data')." >&2; exit 1
+endif
+
+# ---- prep: pyramid and per-ray tables for every split
+prep: check-config $(PREP)/$(split)/manifest.json
+$(PREP)/test/manifest.json: $(DATA)/transforms_train.json $(SCENE_TOML) | $(BIN)/.built
+	$(BIN)/prep --data $(DATA) --out $(PREP) --scene $(scene) --mode $(mode)
+$(PREP)/train/manifest.json $(PREP)/val/manifest.json: $(PREP)/test/manifest.json
+
+# ---- train (resumes an interrupted run; a checkpoint older than its inputs is stale)
+train: check-config $(RUN)/train_summary.json
+$(RUN)/train_summary.json: $(PREP)/train/manifest.json $(PREP)/val/manifest.json $(METHOD_TOML) $(PRESET_TOML) | $(BIN)/.built
+	@if [ -f $(RUN)/checkpoint.npz ] && [ -n "$$(find $^ -newer $(RUN)/checkpoint.npz)" ]; then \
+		echo "inputs changed since $(RUN)/checkpoint.npz: training from scratch"; rm -f $(RUN)/checkpoint.npz; fi
+	$(BIN)/train --prep $(PREP) --out $(RUN) --method $(method) --preset $(preset) --resume
+
+# ---- render the chosen split (default: test)
+render: check-config $(RUN)/render/$(split)/render_summary.json
+$(RUN)/render/$(split)/render_summary.json: $(RUN)/train_summary.json $(PREP)/$(split)/manifest.json | $(BIN)/.built
+	$(BIN)/render --checkpoint $(RUN)/checkpoint.npz --split $(PREP)/$(split) --out $(RUN)/render/$(split)
+
+# ---- score: PSNR / SSIM per image and scale, the study's table layout
+score: check-config $(RUN)/scores.json
+$(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json | $(BIN)/.built
+	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method)
+
+test:
+	$(CARGO) test --release
+
+clean:
+	rm -rf work
+
+distclean: clean
+	$(CARGO) clean
