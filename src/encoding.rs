@@ -9,30 +9,33 @@
 //! - IPE, Mip-NeRF layout: `[sin(y)·e^{−v/2} for (l, xyz)] ++ [cos(y)·e^{−v/2}]` with
 //!   y = 2^l μ, v = 4^l σ², l < L, no identity term: 6L.
 
-/// `safe_sin`: sine that stays finite and accurate for any f32 argument.
+/// `safe_sin_cos`: sine and cosine that stay finite and accurate for any f32 argument.
 ///
 /// Frequencies up to 2^15 times coordinates up to 1e4 give arguments near 3e8 rad, where
-/// cheap f32 range reduction loses all precision. The argument 2^l·x is exact in f32
-/// (scaling by a power of two), so the sine is evaluated in f64, whose range reduction
-/// is exact: the error against an f64 reference of the same f32 input is one f32
-/// rounding (≤ 6e-8). Non-finite input (NaN, ±inf) gives 0 instead of NaN.
+/// a naive range reduction (x mod 2π in f32) loses every digit. Two facts keep the error
+/// bounded: the argument 2^l·x is exact in f32 (scaling by a power of two), and the
+/// platform's `sinf`/`cosf` reduce the argument exactly (Payne–Hanek), so the result
+/// is within about one f32 ulp of the f64 sine of the same f32 input. Non-finite input
+/// (NaN, ±inf) gives (0, 0) instead of NaN.
 #[inline]
-pub fn safe_sin(x: f32) -> f32 {
+pub fn safe_sin_cos(x: f32) -> (f32, f32) {
     if x.is_finite() {
-        (x as f64).sin() as f32
+        x.sin_cos()
     } else {
-        0.0
+        (0.0, 0.0)
     }
 }
 
-/// `safe_cos`: cosine with the same guard as [`safe_sin`].
+/// `safe_sin`: see [`safe_sin_cos`].
+#[inline]
+pub fn safe_sin(x: f32) -> f32 {
+    safe_sin_cos(x).0
+}
+
+/// `safe_cos`: see [`safe_sin_cos`].
 #[inline]
 pub fn safe_cos(x: f32) -> f32 {
-    if x.is_finite() {
-        (x as f64).cos() as f32
-    } else {
-        0.0
-    }
+    safe_sin_cos(x).1
 }
 
 /// Width of the NeRF positional encoding of a 3-vector with identity: 3 + 6L.
@@ -49,9 +52,9 @@ pub fn positional_encoding(x: [f32; 3], bands: usize, out: &mut [f32]) {
         let freq = (1u32 << l) as f32;
         let base = 3 + 6 * l;
         for c in 0..3 {
-            let y = freq * x[c];
-            out[base + c] = safe_sin(y);
-            out[base + 3 + c] = safe_cos(y);
+            let (s, co) = safe_sin_cos(freq * x[c]);
+            out[base + c] = s;
+            out[base + 3 + c] = co;
         }
     }
 }
@@ -61,9 +64,9 @@ pub fn positional_encoding(x: [f32; 3], bands: usize, out: &mut [f32]) {
 pub fn footprint_encoding(s: f32, bands: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), 2 * bands);
     for l in 0..bands {
-        let y = (1u32 << l) as f32 * std::f32::consts::PI * s;
-        out[2 * l] = safe_sin(y);
-        out[2 * l + 1] = safe_cos(y);
+        let (sn, co) = safe_sin_cos((1u32 << l) as f32 * std::f32::consts::PI * s);
+        out[2 * l] = sn;
+        out[2 * l + 1] = co;
     }
 }
 
@@ -90,8 +93,9 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
             // Variance clamped at 0: a negative rounding residue must not amplify.
             let v = (freq2 * var[c]).max(0.0);
             let damp = if v.is_nan() { 0.0 } else { (-0.5 * v).exp() };
-            out[3 * l + c] = safe_sin(y) * damp;
-            out[half + 3 * l + c] = safe_cos(y) * damp;
+            let (sn, co) = safe_sin_cos(y);
+            out[3 * l + c] = sn * damp;
+            out[half + 3 * l + c] = co * damp;
         }
     }
 }

@@ -74,7 +74,8 @@ pub trait Field: Send {
     fn forward(&self, x: Vec<f32>, d: Vec<f32>, n: usize) -> (Vec<f32>, Vec<f32>);
     /// Forward with a tape, then backward. `upstream` receives the raw outputs and returns
     /// dL/d(raw density) and dL/d(raw colour); the parameter gradients are *added* to
-    /// `grad_acc` (one buffer per parameter, in `params_mut` order).
+    /// `grad_acc` (one buffer per parameter, in `params_mut` order). Returns the seconds
+    /// spent in the forward and in the backward pass (excluding `upstream`).
     fn forward_backward(
         &mut self,
         x: Vec<f32>,
@@ -82,7 +83,7 @@ pub trait Field: Send {
         n: usize,
         upstream: &mut dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>),
         grad_acc: &mut [Vec<f32>],
-    );
+    ) -> (f64, f64);
 }
 
 /// NeRF MLP with `IN` position features, hidden width `W`, view width `H`.
@@ -221,12 +222,16 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         n: usize,
         upstream: &mut dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>),
         grad_acc: &mut [Vec<f32>],
-    ) {
+    ) -> (f64, f64) {
+        let t0 = std::time::Instant::now();
         let dev = device();
         let x = dev.tensor_from_vec(x, (n, Const::<IN>)).leaky_traced();
         let d = dev.tensor_from_vec(d, (n, Const::<DIR_FEATURES>)).leaky_traced();
         let (s, c) = self.run(x, d);
-        let (gs, gc) = upstream(&s.as_vec(), &c.as_vec());
+        let (sv, cv) = (s.as_vec(), c.as_vec());
+        let forward = t0.elapsed().as_secs_f64();
+        let (gs, gc) = upstream(&sv, &cv);
+        let t1 = std::time::Instant::now();
         // Injects the host-computed upstream gradient: d/dθ Σ raw·g = Σ g·d raw/dθ.
         let gs = dev.tensor_from_vec(gs, (n, Const::<1>));
         let gc = dev.tensor_from_vec(gc, (n, Const::<3>));
@@ -239,6 +244,7 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
                 *a += v;
             }
         }
+        (forward, t1.elapsed().as_secs_f64())
     }
 }
 

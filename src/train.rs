@@ -211,6 +211,31 @@ pub struct StepStats {
     pub loss: f64,
     pub train_psnr: f64,
     pub applied: bool,
+    pub times: StepTimes,
+}
+
+/// Where a step's time went, in seconds (the benchmark's breakdown).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StepTimes {
+    pub sampling: f64,
+    pub encoding: f64,
+    pub mlp_forward: f64,
+    pub mlp_backward: f64,
+    pub compositing: f64,
+    pub optimizer: f64,
+    pub total: f64,
+}
+
+impl std::ops::AddAssign for StepTimes {
+    fn add_assign(&mut self, o: Self) {
+        self.sampling += o.sampling;
+        self.encoding += o.encoding;
+        self.mlp_forward += o.mlp_forward;
+        self.mlp_backward += o.mlp_backward;
+        self.compositing += o.compositing;
+        self.optimizer += o.optimizer;
+        self.total += o.total;
+    }
 }
 
 /// The state of a run: networks, optimisers, data.
@@ -241,6 +266,14 @@ impl Trainer {
 
     /// One step at iteration `it` with learning rate `lr`.
     pub fn step(&mut self, table: &RayTable, it: usize, lr: f32) -> StepStats {
+        let t_step = Instant::now();
+        let mut times = StepTimes::default();
+        let lap = |t: &mut Instant| {
+            let s = t.elapsed().as_secs_f64();
+            *t = Instant::now();
+            s
+        };
+        let mut t = Instant::now();
         let seed = iteration_seed(self.preset.train.seed, it);
         let mut rng = Pcg64::seed_from_u64(seed);
         let b = self.preset.train.batch_rays;
@@ -255,31 +288,47 @@ impl Trainer {
 
         // Coarse pass.
         let coarse = renderer::coarse_samples(&batch, method, sampling, Some(seed ^ 0xC0A5));
+        times.sampling += lap(&mut t);
         let (x, d, n) = renderer::features(&batch, &coarse, method);
+        times.encoding += lap(&mut t);
         let sup_c = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: method.coarse_loss_weight };
         let mut coarse_out = None;
-        self.nets.coarse.forward_backward(x, d, n, &mut |s, c| {
+        let mut comp_s = 0.0;
+        let (f_s, b_s) = self.nets.coarse.forward_backward(x, d, n, &mut |s, c| {
+            let tc = Instant::now();
             let pg = renderer::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
             let g = (pg.grad_sigma, pg.grad_rgb);
             coarse_out = Some((pg.out, pg.loss));
+            comp_s += tc.elapsed().as_secs_f64();
             g
         }, &mut grads[0]);
+        times.mlp_forward += f_s;
+        times.mlp_backward += b_s;
         let (cpass, closs) = coarse_out.expect("upstream called");
+        lap(&mut t);
 
         // Fine pass on resampled depths (no gradient through the resampling).
         let fine = renderer::fine_samples(&batch, &coarse, &cpass.weights, method, sampling, Some(seed ^ 0xF1E));
+        times.sampling += lap(&mut t);
         let (x, d, n) = renderer::features(&batch, &fine, method);
+        times.encoding += lap(&mut t);
         let sup_f = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: 1.0 };
         let mut fine_out = None;
         let fine_index = if self.nets.fine.is_some() { 1 } else { 0 };
         let fine_net = match self.nets.fine.as_mut() { Some(f) => f, None => &mut self.nets.coarse };
-        fine_net.forward_backward(x, d, n, &mut |s, c| {
+        let (f_s, b_s) = fine_net.forward_backward(x, d, n, &mut |s, c| {
+            let tc = Instant::now();
             let pg = renderer::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
             let g = (pg.grad_sigma, pg.grad_rgb);
             fine_out = Some((pg.out, pg.loss));
+            comp_s += tc.elapsed().as_secs_f64();
             g
         }, &mut grads[fine_index]);
+        times.mlp_forward += f_s;
+        times.mlp_backward += b_s;
+        times.compositing = comp_s;
         let (fpass, floss) = fine_out.expect("upstream called");
+        lap(&mut t);
 
         let loss = method.coarse_loss_weight as f64 * closs + floss;
         let mut sse = 0f64;
@@ -299,7 +348,9 @@ impl Trainer {
                 self.opts[k].update(net.params_mut(), &grads[k], lr);
             }
         }
-        StepStats { loss, train_psnr, applied: finite }
+        times.optimizer = lap(&mut t);
+        times.total = t_step.elapsed().as_secs_f64();
+        StepStats { loss, train_psnr, applied: finite, times }
     }
 }
 
