@@ -1,1 +1,460 @@
-//! (being written)
+//! The prep stage: a Blender-format dataset → per-split multiscale ray tables.
+//!
+//! For each split, `<out>/<split>/` receives:
+//! - `images/…png`: every pyramid level of every image, as [`ImageEntry::image_file`] names it
+//!   (exact mode `images/d{j}/<name>.png`, composited RGB; mipnerf mode
+//!   `images/{i:03}_d{j}.png`, straight RGBA as Mip-NeRF's converter writes it);
+//! - one plain `.npy` (C order, little-endian, version 1.0: `numpy.load` opens it) per ray
+//!   attribute, rays ordered image-major, then level, then row-major pixels — see
+//!   [`array_infos`] for each file's shape, dtype, units and convention;
+//! - `manifest.json` ([`SplitManifest`]), written last, after every table has been renamed
+//!   into place, so an interrupted prep never leaves a manifest pointing at missing or
+//!   stale tables (a previous manifest is removed before anything else is written).
+//!
+//! Images are decoded one at a time and the tables streamed ([`NpyStreamWriter`]), so memory
+//! stays at a few blocks of rays whatever the split's size. Ray generation and the pyramid are
+//! parallel (rayon) and the output is deterministic.
+
+use anyhow::{bail, Context, Result};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::camera::{cone_radius, Camera};
+use crate::config::{Background, SceneConfig};
+use crate::dataset::BlenderSplit;
+use crate::io::NpyStreamWriter;
+use crate::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
+use crate::pyramid::{self, Level, Mode, ModeComparison};
+
+/// What to prepare. `near`, `far` and `background` normally come from the scene config
+/// ([`PrepOptions::new`]).
+#[derive(Clone, Debug, Serialize)]
+pub struct PrepOptions {
+    /// Blender-format dataset directory (holds `transforms_{split}.json`).
+    pub data: PathBuf,
+    /// Output root: split `s` is written to `<out>/<s>/`.
+    pub out: PathBuf,
+    /// Scene name, recorded in the manifest.
+    pub scene: String,
+    pub mode: Mode,
+    pub splits: Vec<String>,
+    /// Number of pyramid levels (4: full, 1/2, 1/4, 1/8).
+    pub levels: u32,
+    /// Background the images are composited over.
+    pub background: Background,
+    /// Ray bounds in camera depth (t along the unnormalised direction).
+    pub near: f32,
+    pub far: f32,
+    /// Draw a progress bar on stderr.
+    #[serde(skip)]
+    pub progress: bool,
+}
+
+impl PrepOptions {
+    /// Options for `scene` with the defaults: exact mode, train/val/test, 4 levels.
+    pub fn new(data: &Path, out: &Path, scene: &SceneConfig) -> Self {
+        Self {
+            data: data.to_path_buf(),
+            out: out.to_path_buf(),
+            scene: scene.name.clone(),
+            mode: Mode::Exact,
+            splits: ["train", "val", "test"].map(String::from).to_vec(),
+            levels: pyramid::DEFAULT_LEVELS,
+            background: scene.background,
+            near: scene.near,
+            far: scene.far,
+            progress: false,
+        }
+    }
+}
+
+/// What was written for one split.
+#[derive(Clone, Debug)]
+pub struct SplitSummary {
+    pub split: String,
+    /// `<out>/<split>`.
+    pub dir: PathBuf,
+    pub images: usize,
+    /// Rays of each level, summed over images.
+    pub rays_per_level: Vec<usize>,
+    pub num_rays: usize,
+    /// Every file written, relative to `dir` (tables, level images, manifest).
+    pub files: Vec<String>,
+    /// Total size of the `.npy` tables in bytes.
+    pub table_bytes: u64,
+    pub seconds: f64,
+}
+
+/// What a whole prep run wrote.
+#[derive(Clone, Debug)]
+pub struct PrepSummary {
+    pub splits: Vec<SplitSummary>,
+    pub seconds: f64,
+    /// Peak resident memory of this process (VmHWM), if the OS reports it.
+    pub peak_rss_bytes: Option<u64>,
+}
+
+/// Number of rays of one image over `levels` levels: Σ_j (W/2^j)(H/2^j).
+pub fn rays_per_image(width: u32, height: u32, levels: u32) -> usize {
+    (0..levels).map(|j| {
+        let (w, h) = pyramid::level_size(width, height, j);
+        w as usize * h as usize
+    }).sum()
+}
+
+/// Peak resident set size of this process in bytes, from `VmHWM` in `/proc/self/status`.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Every table prep writes, for `n` rays: name → file, shape, numpy dtype, units, meaning.
+/// This is the documentation of the `.npy` files and goes verbatim into the manifest.
+pub fn array_infos(n: usize) -> BTreeMap<String, ArrayInfo> {
+    let a = |name: &str, cols: usize, dtype: &str, units: &str, meaning: &str| {
+        let shape = if cols == 1 { vec![n] } else { vec![n, cols] };
+        (name.to_string(), ArrayInfo { file: format!("{name}.npy"), shape, dtype: dtype.into(), units: units.into(), meaning: meaning.into() })
+    };
+    [
+        a("origins", 3, "float32", "world units", "ray origin = camera centre, world coordinates (the c2w translation)"),
+        a("directions", 3, "float32", "world units per unit of camera depth",
+          "ray direction, NOT normalised: c2w rotation × ((x + 0.5 − W/2)/f, −(y + 0.5 − H/2)/f, −1) at the ray's level \
+           (OpenGL camera: +x right, +y up, looking down −z; pixel centres at +0.5), so camera-space z = −1 and t = camera depth"),
+        a("focal", 1, "float32", "pixels", "focal length at the ray's level, f0 / 2^level"),
+        a("radius", 1, "float32", "world units per unit of t",
+          "Mip-NeRF base cone radius 2/√12 · (1/focal) = 1/(√3 · focal): the cone's radius at t = 1 along the unnormalised direction"),
+        a("near", 1, "float32", "camera depth (t)", "near bound of the ray, from the scene config"),
+        a("far", 1, "float32", "camera depth (t)", "far bound of the ray, from the scene config"),
+        a("level", 1, "uint8", "pyramid level", "pyramid level j of the ray: 0 = full resolution, j = 1/2^j"),
+        a("image", 1, "uint32", "index", "index of the source image within the split (frames[] order)"),
+        a("pixel_x", 1, "uint16", "pixels", "column of the ray's pixel at its level (0 = left)"),
+        a("pixel_y", 1, "uint16", "pixels", "row of the ray's pixel at its level (0 = top)"),
+        a("rgb", 3, "float32", "sRGB-encoded, [0, 1]",
+          "target colour = the ground truth of the ray's pixel, composited over the background (see config.ground_truth)"),
+        a("lossmult", 1, "float32", "weight", "loss multiplier 4^level: every scale carries the same total weight"),
+    ]
+    .into_iter()
+    .collect()
+}
+
+/// How `rgb.npy` and the level images relate, per mode (recorded in the manifest's config).
+fn ground_truth_note(mode: Mode) -> &'static str {
+    match mode {
+        Mode::Exact => "exact: level j = area average over 2^j×2^j blocks of premultiplied linear-light RGBA, composited over the \
+                        background in linear light (none: un-premultiplied), sRGB-encoded, rounded to 8 bits; image_file is that \
+                        RGB PNG and rgb = its value / 255",
+        Mode::Mipnerf => "mipnerf: level j = iterated 2×2 f32 means of straight sRGB RGBA (Mip-NeRF convert_blender_data.py), \
+                          truncated to 8 bits; image_file is that straight RGBA PNG; rgb = r·a + bg·(1 − a) of its values / 255 \
+                          (f32; no background: r), i.e. the ground truth is the composited RGBA image, not re-quantised",
+    }
+}
+
+/// Checks the options and opens (validates) every split; nothing is written.
+pub fn open_splits(opts: &PrepOptions) -> Result<Vec<BlenderSplit>> {
+    if opts.splits.is_empty() {
+        bail!("--splits is empty: name at least one split (train, val, test)");
+    }
+    for (i, s) in opts.splits.iter().enumerate() {
+        if s.is_empty() || !s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            bail!("--splits: '{s}' is not a split name (letters, digits, '_' or '-')");
+        }
+        if opts.splits[..i].contains(s) {
+            bail!("--splits: '{s}' is listed twice");
+        }
+    }
+    if !(opts.near >= 0.0 && opts.far > opts.near && opts.far.is_finite()) {
+        bail!("near = {} and far = {}: expected 0 <= near < far < inf", opts.near, opts.far);
+    }
+    if !opts.data.is_dir() {
+        bail!("{}: dataset directory not found (--data, or `data` in the scene config)", opts.data.display());
+    }
+    opts.splits.iter().map(|s| BlenderSplit::open(&opts.data, s, opts.levels)).collect()
+}
+
+/// Prepares every split in `opts.splits`. All splits are validated before anything is written.
+pub fn run(opts: &PrepOptions) -> Result<PrepSummary> {
+    let start = Instant::now();
+    let splits = open_splits(opts)?;
+    let mut out = Vec::new();
+    for split in &splits {
+        out.push(prep_split(split, opts)?);
+    }
+    Ok(PrepSummary { splits: out, seconds: start.elapsed().as_secs_f64(), peak_rss_bytes: peak_rss_bytes() })
+}
+
+/// Measures exact vs mipnerf ground truth on every split in `opts.splits`; writes nothing.
+pub fn compare(opts: &PrepOptions) -> Result<Vec<ModeComparison>> {
+    open_splits(opts)?.iter().map(|s| pyramid::compare_modes(s, opts.levels, opts.background)).collect()
+}
+
+/// The streamed tables of one split (see [`array_infos`]).
+struct Tables {
+    origins: NpyStreamWriter<f32>,
+    directions: NpyStreamWriter<f32>,
+    focal: NpyStreamWriter<f32>,
+    radius: NpyStreamWriter<f32>,
+    near: NpyStreamWriter<f32>,
+    far: NpyStreamWriter<f32>,
+    level: NpyStreamWriter<u8>,
+    image: NpyStreamWriter<u32>,
+    pixel_x: NpyStreamWriter<u16>,
+    pixel_y: NpyStreamWriter<u16>,
+    rgb: NpyStreamWriter<f32>,
+    lossmult: NpyStreamWriter<f32>,
+}
+
+impl Tables {
+    fn create(dir: &Path, infos: &BTreeMap<String, ArrayInfo>) -> Result<Self> {
+        fn w<T: crate::io::NpyElement>(dir: &Path, infos: &BTreeMap<String, ArrayInfo>, name: &str) -> Result<NpyStreamWriter<T>> {
+            let info = &infos[name];
+            NpyStreamWriter::create(&dir.join(&info.file), &info.shape)
+        }
+        Ok(Self {
+            origins: w(dir, infos, "origins")?,
+            directions: w(dir, infos, "directions")?,
+            focal: w(dir, infos, "focal")?,
+            radius: w(dir, infos, "radius")?,
+            near: w(dir, infos, "near")?,
+            far: w(dir, infos, "far")?,
+            level: w(dir, infos, "level")?,
+            image: w(dir, infos, "image")?,
+            pixel_x: w(dir, infos, "pixel_x")?,
+            pixel_y: w(dir, infos, "pixel_y")?,
+            rgb: w(dir, infos, "rgb")?,
+            lossmult: w(dir, infos, "lossmult")?,
+        })
+    }
+
+    /// Appends the rays of one (image, level) block.
+    fn write(&mut self, b: &RayBlock, opts: &PrepOptions) -> Result<()> {
+        let n = b.pixel_x.len();
+        let origins: Vec<f32> = std::iter::repeat(b.origin).take(n).flatten().collect();
+        self.origins.write(&origins)?;
+        self.directions.write(&b.directions)?;
+        self.focal.write(&vec![b.focal; n])?;
+        self.radius.write(&vec![cone_radius(b.focal); n])?;
+        self.near.write(&vec![opts.near; n])?;
+        self.far.write(&vec![opts.far; n])?;
+        self.level.write(&vec![b.level as u8; n])?;
+        self.image.write(&vec![b.image; n])?;
+        self.pixel_x.write(&b.pixel_x)?;
+        self.pixel_y.write(&b.pixel_y)?;
+        self.rgb.write(&b.rgb)?;
+        self.lossmult.write(&vec![pyramid::lossmult(b.level); n])
+    }
+
+    /// Checks every table is complete and renames them into place.
+    fn finish(self) -> Result<()> {
+        self.origins.finish()?;
+        self.directions.finish()?;
+        self.focal.finish()?;
+        self.radius.finish()?;
+        self.near.finish()?;
+        self.far.finish()?;
+        self.level.finish()?;
+        self.image.finish()?;
+        self.pixel_x.finish()?;
+        self.pixel_y.finish()?;
+        self.rgb.finish()?;
+        self.lossmult.finish()
+    }
+}
+
+/// The rays of one image at one level, row-major pixels.
+struct RayBlock {
+    image: u32,
+    level: u32,
+    focal: f32,
+    origin: [f32; 3],
+    /// (n·3) flattened.
+    directions: Vec<f32>,
+    pixel_x: Vec<u16>,
+    pixel_y: Vec<u16>,
+    /// (n·3) flattened.
+    rgb: Vec<f32>,
+}
+
+impl RayBlock {
+    fn new(image: u32, cam: &Camera, level: &Level) -> Self {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let mut directions = vec![0f32; 3 * w * h];
+        directions.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
+            for x in 0..w {
+                let (_, d) = cam.pixel_ray(x as u32, y as u32);
+                row[3 * x..3 * x + 3].copy_from_slice(&d.to_array());
+            }
+        });
+        RayBlock {
+            image,
+            level: level.level,
+            focal: cam.focal,
+            origin: cam.origin().to_array(),
+            directions,
+            pixel_x: (0..h).flat_map(|_| 0..w as u16).collect(),
+            pixel_y: (0..h as u16).flat_map(|y| std::iter::repeat(y).take(w)).collect(),
+            rgb: level.rgb.iter().flatten().copied().collect(),
+        }
+    }
+}
+
+/// The level image's path relative to the split directory.
+fn image_file(mode: Mode, index: usize, name: &str, level: u32) -> String {
+    match mode {
+        Mode::Exact => format!("images/d{level}/{name}.png"),
+        // The reference converter's naming: images_{split}/{i:03d}_d{j}.png.
+        Mode::Mipnerf => format!("images/{index:03}_d{level}.png"),
+    }
+}
+
+/// Prepares one (already validated) split into `<out>/<split>/`. On error, the files this
+/// call wrote are removed, so no partial split is left behind.
+pub fn prep_split(split: &BlenderSplit, opts: &PrepOptions) -> Result<SplitSummary> {
+    let start = Instant::now();
+    let dir = opts.out.join(&split.split);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    // The old manifest would describe tables about to be replaced: remove it first.
+    let manifest_path = SplitManifest::path(&dir);
+    if manifest_path.exists() {
+        std::fs::remove_file(&manifest_path).with_context(|| format!("cannot remove old {}", manifest_path.display()))?;
+    }
+    let mut written: Vec<String> = Vec::new();
+    match write_split(split, opts, &dir, &mut written) {
+        Ok(mut summary) => {
+            summary.seconds = start.elapsed().as_secs_f64();
+            Ok(summary)
+        }
+        Err(e) => {
+            for f in &written {
+                let _ = std::fs::remove_file(dir.join(f));
+            }
+            // Directories this call created, if now empty (remove_dir refuses non-empty ones).
+            for j in 0..opts.levels {
+                let _ = std::fs::remove_dir(dir.join(format!("images/d{j}")));
+            }
+            let _ = std::fs::remove_dir(dir.join("images"));
+            let _ = std::fs::remove_dir(&dir);
+            Err(e)
+        }
+    }
+}
+
+fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &mut Vec<String>) -> Result<SplitSummary> {
+    let per_image = rays_per_image(split.width, split.height, opts.levels);
+    let n = per_image * split.len();
+    let infos = array_infos(n);
+    let mut tables = Tables::create(dir, &infos)?;
+    let mut entries = Vec::with_capacity(split.len() * opts.levels as usize);
+    let mut rays_per_level = vec![0usize; opts.levels as usize];
+
+    let bar = if opts.progress {
+        indicatif::ProgressBar::new(split.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix:>6} [{bar:40}] {pos}/{len} images  {elapsed_precise} elapsed, ETA {eta_precise}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(split.split.clone());
+
+    let mut offset = 0usize;
+    for (i, frame) in split.frames.iter().enumerate() {
+        let img = split.load_image(i)?;
+        let levels = pyramid::build(&img, opts.levels, opts.mode, opts.background)
+            .with_context(|| format!("{}", frame.image_path.display()))?;
+        drop(img);
+        let cam0 = split.camera(i);
+        for lv in &levels {
+            let cam = cam0.downscaled(lv.level);
+            let file = image_file(opts.mode, i, &frame.name, lv.level);
+            // Record before writing: a half-written file is removed on error too.
+            written.push(file.clone());
+            lv.write_png(&dir.join(&file))?;
+            let block = RayBlock::new(i as u32, &cam, lv);
+            tables.write(&block, opts)?;
+            let count = (cam.width * cam.height) as usize;
+            entries.push(ImageEntry {
+                image: i,
+                name: frame.name.clone(),
+                level: lv.level,
+                width: cam.width,
+                height: cam.height,
+                focal: cam.focal,
+                c2w: frame.c2w_rows(),
+                ray_offset: offset,
+                ray_count: count,
+                image_file: file,
+            });
+            offset += count;
+            rays_per_level[lv.level as usize] += count;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    written.extend(infos.values().map(|a| a.file.clone()));
+    tables.finish()?;
+
+    let manifest = SplitManifest {
+        format_version: MANIFEST_VERSION,
+        split: split.split.clone(),
+        source: std::fs::canonicalize(&split.dir).unwrap_or_else(|_| split.dir.clone()).display().to_string(),
+        scene: opts.scene.clone(),
+        mode: opts.mode.name().to_string(),
+        background: opts.background,
+        near: opts.near,
+        far: opts.far,
+        num_rays: n,
+        levels: pyramid::level_infos(opts.levels),
+        images: entries,
+        arrays: infos.clone(),
+        config: serde_json::json!({
+            "options": opts,
+            "camera_angle_x": split.camera_angle_x,
+            "full_resolution": [split.width, split.height],
+            "focal_full_resolution": split.focal,
+            "ray_order": "image-major, then level, then row-major pixels",
+            "ground_truth": ground_truth_note(opts.mode),
+            "program": concat!("msnerf prep ", env!("CARGO_PKG_VERSION")),
+        }),
+    };
+    written.push("manifest.json".into());
+    crate::io::write_json(&SplitManifest::path(dir), &manifest)?;
+    // The contract downstream relies on: the manifest loads and matches the tables on disk.
+    SplitManifest::load(dir)?;
+
+    let table_bytes = infos.values().filter_map(|a| std::fs::metadata(dir.join(&a.file)).ok()).map(|m| m.len()).sum();
+    Ok(SplitSummary {
+        split: split.split.clone(),
+        dir: dir.to_path_buf(),
+        images: split.len(),
+        rays_per_level,
+        num_rays: n,
+        files: written.clone(),
+        table_bytes,
+        seconds: 0.0,
+    })
+}
+
+impl std::fmt::Display for PrepSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for s in &self.splits {
+            let tables: Vec<&str> = s.files.iter().filter(|f| f.ends_with(".npy")).map(|f| f.trim_end_matches(".npy")).collect();
+            let pngs = s.files.iter().filter(|f| f.ends_with(".png")).count();
+            writeln!(f, "{}: {} images → {}", s.split, s.images, s.dir.display())?;
+            writeln!(f, "  manifest.json")?;
+            writeln!(f, "  {} tables (.npy, {:.1} MiB): {}", tables.len(), s.table_bytes as f64 / (1u64 << 20) as f64, tables.join(", "))?;
+            writeln!(f, "  {pngs} level images under images/")?;
+            let per: Vec<String> = s.rays_per_level.iter().enumerate().map(|(j, r)| format!("d{j} {r}")).collect();
+            writeln!(f, "  {} rays ({}) in {:.1} s", s.num_rays, per.join(", "), s.seconds)?;
+        }
+        let total: usize = self.splits.iter().map(|s| s.num_rays).sum();
+        let rss = self.peak_rss_bytes.map_or("unknown".to_string(), |b| format!("{:.0} MiB", b as f64 / (1u64 << 20) as f64));
+        write!(f, "total: {total} rays in {:.1} s wall, peak RSS {rss}", self.seconds)
+    }
+}
