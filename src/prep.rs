@@ -357,45 +357,70 @@ fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &m
         indicatif::ProgressBar::hidden()
     };
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix:>6} [{bar:40}] {pos}/{len} images  {elapsed_precise} elapsed, ETA {eta_precise}")
+        indicatif::ProgressStyle::with_template("{prefix:>5} [{wide_bar}] {pos}/{len} images, {elapsed_precise} elapsed, ETA {eta_precise}")
             .expect("valid template")
             .progress_chars("=> "),
     );
     bar.set_prefix(split.split.clone());
 
-    let mut offset = 0usize;
-    for (i, frame) in split.frames.iter().enumerate() {
-        let img = split.load_image(i)?;
-        let levels = pyramid::build(&img, opts.levels, opts.mode, opts.background)
-            .with_context(|| format!("{}", frame.image_path.display()))?;
-        drop(img);
-        let cam0 = split.camera(i);
-        for lv in &levels {
-            let cam = cam0.downscaled(lv.level);
-            let file = image_file(opts.mode, i, &frame.name, lv.level);
-            // Record before writing: a half-written file is removed on error too.
-            written.push(file.clone());
-            lv.write_png(&dir.join(&file))?;
-            let block = RayBlock::new(i as u32, &cam, lv);
-            tables.write(&block, opts)?;
-            let count = (cam.width * cam.height) as usize;
-            entries.push(ImageEntry {
-                image: i,
-                name: frame.name.clone(),
-                level: lv.level,
-                width: cam.width,
-                height: cam.height,
-                focal: cam.focal,
-                c2w: frame.c2w_rows(),
-                ray_offset: offset,
-                ray_count: count,
-                image_file: file,
-            });
-            offset += count;
-            rays_per_level[lv.level as usize] += count;
-        }
-        bar.inc(1);
-    }
+    // Two stages overlap: this thread decodes an image and builds its pyramid and rays
+    // (in parallel), a writer thread appends the previous image's blocks to the tables.
+    // The channel holds one image, so at most three images' rays are in memory.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<(Level, RayBlock, PathBuf)>>(1);
+    let tables = std::thread::scope(|scope| -> Result<Tables> {
+        let writer = scope.spawn(move || -> Result<Tables> {
+            for blocks in rx {
+                for (lv, block, png) in &blocks {
+                    lv.write_png(png)?;
+                    tables.write(block, opts)?;
+                }
+            }
+            Ok(tables)
+        });
+        let produced = (|| -> Result<()> {
+            let mut offset = 0usize;
+            for (i, frame) in split.frames.iter().enumerate() {
+                let img = split.load_image(i)?;
+                let levels = pyramid::build(&img, opts.levels, opts.mode, opts.background)
+                    .with_context(|| format!("{}", frame.image_path.display()))?;
+                drop(img);
+                let cam0 = split.camera(i);
+                let mut blocks = Vec::with_capacity(levels.len());
+                for lv in levels {
+                    let cam = cam0.downscaled(lv.level);
+                    let file = image_file(opts.mode, i, &frame.name, lv.level);
+                    // Recorded before it is written: a half-written file is removed on error too.
+                    written.push(file.clone());
+                    let count = (cam.width * cam.height) as usize;
+                    entries.push(ImageEntry {
+                        image: i,
+                        name: frame.name.clone(),
+                        level: lv.level,
+                        width: cam.width,
+                        height: cam.height,
+                        focal: cam.focal,
+                        c2w: frame.c2w_rows(),
+                        ray_offset: offset,
+                        ray_count: count,
+                        image_file: file.clone(),
+                    });
+                    offset += count;
+                    rays_per_level[lv.level as usize] += count;
+                    let block = RayBlock::new(i as u32, &cam, &lv);
+                    blocks.push((lv, block, dir.join(file)));
+                }
+                if tx.send(blocks).is_err() {
+                    break; // the writer stopped on an error, which join reports
+                }
+                bar.inc(1);
+            }
+            Ok(())
+        })();
+        drop(tx);
+        let written_tables = writer.join().map_err(|_| anyhow::anyhow!("the table writer thread panicked"))?;
+        produced?;
+        written_tables
+    })?;
     bar.finish_and_clear();
     written.extend(infos.values().map(|a| a.file.clone()));
     tables.finish()?;

@@ -166,6 +166,15 @@ fn decode_lut(bit_depth: u8) -> &'static [f64] {
     }
 }
 
+/// Linear light → the nearest 8-bit sRGB code, i.e. round(255 · linear_to_srgb(l)) for l
+/// clamped to [0, 1], without a `powf`: the code is the number of rounding thresholds
+/// (the linear values of codes k + 0.5) at or below l, found by binary search.
+pub fn encode_u8(l: f64) -> u8 {
+    static THRESHOLDS: OnceLock<Vec<f64>> = OnceLock::new();
+    let t = THRESHOLDS.get_or_init(|| (0..255).map(|k| srgb_to_linear_f64((k as f64 + 0.5) / 255.0)).collect());
+    t.partition_point(|&x| x <= l) as u8
+}
+
 fn build_exact(img: &RgbaImage, levels: u32, background: Background) -> Vec<Level> {
     let lut = decode_lut(img.bit_depth);
     let max = (lut.len() - 1) as f32;
@@ -205,7 +214,7 @@ fn build_exact(img: &RgbaImage, levels: u32, background: Background) -> Vec<Leve
                     None if a > 0.0 => p[k] / a,
                     None => straight.as_ref().map_or(0.0, |s| s[i][k]),
                 };
-                let q = |k: usize| (linear_to_srgb_f64(c(k).clamp(0.0, 1.0)) * 255.0).round() as u8;
+                let q = |k: usize| encode_u8(c(k));
                 ([q(0), q(1), q(2)], a as f32)
             })
             .collect();

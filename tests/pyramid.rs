@@ -331,3 +331,34 @@ fn baked_levels_are_aligned_and_equally_weighted() {
     // Σ lossmult per scale = the full-resolution pixel count, the same for every scale.
     assert_eq!(weight, [2.0 * 32.0 * 16.0; 4]);
 }
+
+#[test]
+fn encode_u8_is_rounded_srgb_encoding() {
+    // Every code's own linear value maps back to it, and a dense sweep agrees with
+    // round(255 · encode(l)) computed with powf.
+    for k in 0..=255u32 {
+        assert_eq!(pyramid::encode_u8(s2l(k as f64 / 255.0)), k as u8);
+    }
+    for i in 0..=1_000_000u32 {
+        let l = i as f64 / 1e6 + 1.234e-8;
+        assert_eq!(pyramid::encode_u8(l), (l2s(l) * 255.0).round() as u8, "l = {l}");
+    }
+    assert_eq!((pyramid::encode_u8(-0.5), pyramid::encode_u8(2.0), pyramid::encode_u8(f64::NAN)), (0, 255, 0));
+}
+
+/// The measurement behind the report: exact vs mipnerf on generated 400×400 data whose
+/// transparent pixels hold black, then white (same pictures otherwise), so the silhouette
+/// term of straight-alpha averaging shows up as the difference between the two tables.
+/// `cargo test --release --test pyramid -- --ignored --nocapture mode_comparison_report`
+#[test]
+#[ignore]
+fn mode_comparison_report() {
+    for (tag, rgb) in [("black", [0u8; 3]), ("white", [255u8; 3])] {
+        let data = temp_dir(&format!("report-{tag}")).join("data");
+        write_split(&data, "train", &FixtureSpec { width: 400, height: 400, images: 20, transparent_rgb: rgb, ..Default::default() }).unwrap();
+        let split = msnerf::dataset::BlenderSplit::open(&data, "train", 4).unwrap();
+        let c = pyramid::compare_modes(&split, 4, Background::White).unwrap();
+        println!("transparent pixels hold {tag}:\n{c}");
+        let _ = std::fs::remove_dir_all(data.parent().unwrap());
+    }
+}
