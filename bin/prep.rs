@@ -28,10 +28,8 @@ struct Args {
     #[arg(long, value_name = "NAME_OR_TOML")]
     scene: String,
 
-    /// How the lower levels are made. exact: area average of premultiplied linear light,
-    /// composited, sRGB, rounded (a camera with bigger pixels). mipnerf: Mip-NeRF's
-    /// converter bit for bit (2×2 means of straight sRGB RGBA, truncated to 8 bits,
-    /// composited at load time).
+    /// How the lower levels are made: exact = what a camera with 2^j× bigger pixels sees;
+    /// mipnerf = Mip-NeRF's convert_blender_data.py bit for bit, composited at load time.
     #[arg(long, value_enum, default_value_t = Mode::Exact)]
     mode: Mode,
 

@@ -1,9 +1,9 @@
 //! The prep stage: a Blender-format dataset → per-split multiscale ray tables.
 //!
 //! For each split, `<out>/<split>/` receives:
-//! - `images/…png`: every pyramid level of every image, as [`ImageEntry::image_file`] names it
-//!   (exact mode `images/d{j}/<name>.png`, composited RGB; mipnerf mode
-//!   `images/{i:03}_d{j}.png`, straight RGBA as Mip-NeRF's converter writes it);
+//! - `images/d{j}/<name>.png`: level j of every image, as [`ImageEntry::image_file`] names
+//!   it — composited RGB in exact mode, straight RGBA in mipnerf mode (as Mip-NeRF's
+//!   converter writes it; the ground truth is then its composite, which `rgb.npy` holds);
 //! - one plain `.npy` (C order, little-endian, version 1.0: `numpy.load` opens it) per ray
 //!   attribute, rays ordered image-major, then level, then row-major pixels — see
 //!   [`array_infos`] for each file's shape, dtype, units and convention;
@@ -302,13 +302,11 @@ impl RayBlock {
     }
 }
 
-/// The level image's path relative to the split directory.
-fn image_file(mode: Mode, index: usize, name: &str, level: u32) -> String {
-    match mode {
-        Mode::Exact => format!("images/d{level}/{name}.png"),
-        // The reference converter's naming: images_{split}/{i:03d}_d{j}.png.
-        Mode::Mipnerf => format!("images/{index:03}_d{level}.png"),
-    }
+/// The level image's path relative to the split directory, the same in both modes so
+/// that tools can find it without the manifest (the reference converter's own naming,
+/// `{i:03d}_d{j}.png`, would only help a byte comparison, which works on contents).
+fn image_file(name: &str, level: u32) -> String {
+    format!("images/d{level}/{name}.png")
 }
 
 /// Prepares one (already validated) split into `<out>/<split>/`. On error, the files this
@@ -388,7 +386,7 @@ fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &m
                 let mut blocks = Vec::with_capacity(levels.len());
                 for lv in levels {
                     let cam = cam0.downscaled(lv.level);
-                    let file = image_file(opts.mode, i, &frame.name, lv.level);
+                    let file = image_file(&frame.name, lv.level);
                     // Recorded before it is written: a half-written file is removed on error too.
                     written.push(file.clone());
                     let count = (cam.width * cam.height) as usize;

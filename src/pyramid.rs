@@ -178,7 +178,16 @@ pub fn encode_u8(l: f64) -> u8 {
 fn build_exact(img: &RgbaImage, levels: u32, background: Background) -> Vec<Level> {
     let lut = decode_lut(img.bit_depth);
     let max = (lut.len() - 1) as f32;
-    let lin = |v: f32| lut[(v.clamp(0.0, 1.0) * max).round() as usize];
+    // Values from read_png are codes / max: look them up; anything else (an image made in
+    // memory) is converted directly.
+    let lin = |v: f32| {
+        let code = (v.clamp(0.0, 1.0) * max).round();
+        if code / max == v {
+            lut[code as usize]
+        } else {
+            srgb_to_linear_f64(v.clamp(0.0, 1.0) as f64)
+        }
+    };
     // Premultiplied linear RGB and alpha.
     let mut premul: Vec<[f64; 4]> = img
         .pixels

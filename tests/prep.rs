@@ -185,7 +185,7 @@ fn mipnerf_mode_targets_are_the_composited_rgba_levels() {
     assert_eq!(m.mode, "mipnerf");
     let t = RayTable::load(&dir, &m).unwrap();
     for e in &m.images {
-        assert_eq!(e.image_file, format!("images/{:03}_d{}.png", e.image, e.level));
+        assert_eq!(e.image_file, format!("images/d{}/r_{}.png", e.level, e.image));
         let png = image::open(dir.join(&e.image_file)).unwrap();
         assert_eq!(png.color(), image::ColorType::Rgba8);
         let png = png.into_rgba8();

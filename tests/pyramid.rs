@@ -362,3 +362,14 @@ fn mode_comparison_report() {
         let _ = std::fs::remove_dir_all(data.parent().unwrap());
     }
 }
+
+#[test]
+fn exact_mode_accepts_values_off_the_8_bit_grid() {
+    // An image made in memory (not read from a PNG): values are used as they are.
+    let v = [0.3337f32, 0.0021, 0.9, 1.0];
+    let img = RgbaImage { width: 2, height: 2, pixels: vec![v; 4], bit_depth: 8, had_alpha: true };
+    let l = build(&img, 2, Mode::Exact, Background::Black).unwrap();
+    let want = [0, 1, 2].map(|c| (v[c] as f64 * 255.0).round() as u8);
+    assert_eq!(&l[0].bytes[..3], &want);
+    assert_eq!(&l[1].bytes[..], &want);
+}
