@@ -12,18 +12,35 @@ use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn temp_dir(tag: &str) -> PathBuf {
+/// A fresh, empty directory for one test, removed when dropped.
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+fn temp_dir(tag: &str) -> TempDir {
     let d = std::env::temp_dir().join(format!("msnerf-test-dataset-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TempDir(d)
 }
 
 /// A valid 16×16, 3-image train split in `<tmp>/<tag>/data`.
-fn good_split(tag: &str) -> PathBuf {
-    let data = temp_dir(tag).join("data");
+fn good_split(tag: &str) -> (TempDir, PathBuf) {
+    let tmp = temp_dir(tag);
+    let data = tmp.join("data");
     write_split(&data, "train", &FixtureSpec { width: 16, height: 16, images: 3, ..Default::default() }).unwrap();
-    data
+    (tmp, data)
 }
 
 fn transforms(data: &Path) -> Value {
@@ -95,7 +112,8 @@ fn dist_to_ray(p: [f64; 3], o: [f32; 3], d: [f32; 3]) -> f64 {
 
 #[test]
 fn a_known_point_lies_on_the_ray_of_the_pixel_it_projects_to() {
-    let data = temp_dir("project").join("data");
+    let tmp = temp_dir("project");
+    let data = tmp.join("data");
     write_split(&data, "train", &FixtureSpec { width: 64, height: 64, images: 3, ..Default::default() }).unwrap();
     let out = data.parent().unwrap().join("out");
     run(&prep_opts(&data, &out)).unwrap();
@@ -147,7 +165,7 @@ fn a_known_point_lies_on_the_ray_of_the_pixel_it_projects_to() {
 
 #[test]
 fn gray_rgb_and_16_bit_pngs_are_read_and_give_the_right_targets() {
-    let data = good_split("formats");
+    let (_tmp, data) = good_split("formats");
     let train = data.join("train");
     // r_0: 8-bit gray (alpha 1); r_1: RGB without alpha; r_2: 16-bit RGBA, opaque.
     image::GrayImage::from_fn(16, 16, |x, y| image::Luma([(x * 16 + y) as u8])).save(train.join("r_0.png")).unwrap();
@@ -177,7 +195,7 @@ fn gray_rgb_and_16_bit_pngs_are_read_and_give_the_right_targets() {
 
 #[test]
 fn missing_transforms_file() {
-    let data = good_split("no-transforms");
+    let (_tmp, data) = good_split("no-transforms");
     std::fs::remove_file(data.join("transforms_train.json")).unwrap();
     let e = open_err(&data);
     assert!(e.contains("transforms_train.json") && e.contains("no such file"), "{e}");
@@ -187,7 +205,7 @@ fn missing_transforms_file() {
 
 #[test]
 fn malformed_json() {
-    let data = good_split("malformed");
+    let (_tmp, data) = good_split("malformed");
     std::fs::write(data.join("transforms_train.json"), "{\"camera_angle_x\": 0.69, \"frames\": [").unwrap();
     let e = open_err(&data);
     assert!(e.contains("transforms_train.json") && e.contains("malformed JSON"), "{e}");
@@ -213,7 +231,7 @@ fn missing_fields() {
         }),
     ];
     for (want, edit) in cases {
-        let data = good_split("fields");
+        let (_tmp, data) = good_split("fields");
         let mut v = transforms(&data);
         edit(&mut v);
         set_transforms(&data, &v);
@@ -225,7 +243,7 @@ fn missing_fields() {
 #[test]
 fn camera_angle_x_out_of_range() {
     for bad in [json!(0.0), json!(-0.5), json!(3.2), json!(std::f64::consts::PI), json!("wide")] {
-        let data = good_split("fov");
+        let (_tmp, data) = good_split("fov");
         let mut v = transforms(&data);
         v["camera_angle_x"] = bad.clone();
         set_transforms(&data, &v);
@@ -236,7 +254,7 @@ fn camera_angle_x_out_of_range() {
 
 #[test]
 fn missing_image() {
-    let data = good_split("no-image");
+    let (_tmp, data) = good_split("no-image");
     std::fs::remove_file(data.join("train/r_1.png")).unwrap();
     let e = open_err(&data);
     assert!(e.contains("r_1.png") && e.contains("frames[1]") && e.contains("not found"), "{e}");
@@ -248,7 +266,7 @@ fn missing_image() {
 fn truncated_png_is_caught_and_leaves_no_partial_output() {
     // Image 2 keeps its header (so the split opens) but loses its pixel data: prep has
     // already written images 0 and 1 when it finds out, and must remove them again.
-    let data = good_split("truncated");
+    let (_tmp, data) = good_split("truncated");
     let p = data.join("train/r_2.png");
     let bytes = std::fs::read(&p).unwrap();
     std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
@@ -262,7 +280,7 @@ fn truncated_png_is_caught_and_leaves_no_partial_output() {
 
 #[test]
 fn images_of_different_sizes() {
-    let data = good_split("sizes");
+    let (_tmp, data) = good_split("sizes");
     image::RgbaImage::new(32, 32).save(data.join("train/r_1.png")).unwrap();
     let e = open_err(&data);
     assert!(e.contains("r_1.png") && e.contains("same size") && e.contains("frames[1]"), "{e}");
@@ -270,7 +288,8 @@ fn images_of_different_sizes() {
 
 #[test]
 fn size_not_divisible_by_8() {
-    let data = temp_dir("divisible").join("data");
+    let tmp = temp_dir("divisible");
+    let data = tmp.join("data");
     write_split(&data, "train", &FixtureSpec { width: 20, height: 16, images: 2, ..Default::default() }).unwrap();
     let e = open_err(&data);
     assert!(e.contains("r_0.png") && e.contains("not divisible by 8") && e.contains("4 pyramid levels"), "{e}");
@@ -283,7 +302,7 @@ fn size_not_divisible_by_8() {
 #[test]
 fn nonfinite_transform_matrix() {
     for token in ["NaN", "Infinity", "-Infinity"] {
-        let data = good_split("nonfinite");
+        let (_tmp, data) = good_split("nonfinite");
         // Python's json.dump writes these bare tokens.
         let text = std::fs::read_to_string(data.join("transforms_train.json")).unwrap();
         let v = transforms(&data);
@@ -318,7 +337,7 @@ fn non_rigid_transform_matrix() {
         }),
     ];
     for (want, edit) in cases {
-        let data = good_split("rigid");
+        let (_tmp, data) = good_split("rigid");
         let mut v = transforms(&data);
         edit(&mut v["frames"][2]["transform_matrix"]);
         set_transforms(&data, &v);
@@ -326,7 +345,7 @@ fn non_rigid_transform_matrix() {
         assert!(e.contains("transforms_train.json") && e.contains("frames[2]") && e.contains("transform_matrix") && e.contains(want), "want '{want}': {e}");
     }
     // A matrix off by less than the tolerance is accepted.
-    let data = good_split("rigid-ok");
+    let (_tmp, data) = good_split("rigid-ok");
     let mut v = transforms(&data);
     let m = &mut v["frames"][0]["transform_matrix"];
     m[0][0] = json!(m[0][0].as_f64().unwrap() + 1e-4);
@@ -336,7 +355,7 @@ fn non_rigid_transform_matrix() {
 
 #[test]
 fn duplicate_image_names_are_refused() {
-    let data = good_split("dupes");
+    let (_tmp, data) = good_split("dupes");
     let mut v = transforms(&data);
     v["frames"][2]["file_path"] = json!("./train/r_0");
     set_transforms(&data, &v);
@@ -346,7 +365,7 @@ fn duplicate_image_names_are_refused() {
 
 #[test]
 fn a_good_split_opens_with_its_intrinsics() {
-    let data = good_split("good");
+    let (_tmp, data) = good_split("good");
     let s = BlenderSplit::open(&data, "train", 4).unwrap();
     assert_eq!((s.len(), s.width, s.height), (3, 16, 16));
     let want = 8.0 / (0.5 * FixtureSpec::default().camera_angle_x as f64).tan();

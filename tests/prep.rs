@@ -10,21 +10,37 @@ use msnerf::pyramid::Mode;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A fresh, empty directory for one test.
-fn temp_dir(tag: &str) -> PathBuf {
+/// A fresh, empty directory for one test, removed when dropped.
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+fn temp_dir(tag: &str) -> TempDir {
     let d = std::env::temp_dir().join(format!("msnerf-test-prep-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TempDir(d)
 }
 
-fn tiny_dataset(tag: &str, size: u32, images: usize, splits: &[&str]) -> PathBuf {
-    let data = temp_dir(tag).join("data");
+fn tiny_dataset(tag: &str, size: u32, images: usize, splits: &[&str]) -> (TempDir, PathBuf) {
+    let tmp = temp_dir(tag);
+    let data = tmp.join("data");
     for (k, s) in splits.iter().enumerate() {
         let spec = FixtureSpec { width: size, height: size, images, seed: k as u64, ..Default::default() };
         write_split(&data, s, &spec).unwrap();
     }
-    data
+    (tmp, data)
 }
 
 fn options(data: &Path, out: &Path, mode: Mode, splits: &[&str]) -> PrepOptions {
@@ -66,7 +82,7 @@ fn focal0(width: u32) -> f64 {
 
 #[test]
 fn tiny_split_satisfies_the_manifest_contract() {
-    let data = tiny_dataset("contract", 16, 2, &["train", "val"]);
+    let (_tmp, data) = tiny_dataset("contract", 16, 2, &["train", "val"]);
     let out = data.parent().unwrap().join("out");
     let summary = run(&options(&data, &out, Mode::Exact, &["train", "val"])).unwrap();
     assert_eq!(summary.splits.len(), 2);
@@ -103,7 +119,7 @@ fn tiny_split_satisfies_the_manifest_contract() {
 
 #[test]
 fn npy_headers_are_plain_numpy_v1() {
-    let data = tiny_dataset("headers", 16, 2, &["train"]);
+    let (_tmp, data) = tiny_dataset("headers", 16, 2, &["train"]);
     let out = data.parent().unwrap().join("out");
     run(&options(&data, &out, Mode::Exact, &["train"])).unwrap();
     let n = 2 * (256 + 64 + 16 + 4);
@@ -135,7 +151,7 @@ fn npy_headers_are_plain_numpy_v1() {
 
 #[test]
 fn tables_hold_what_the_manifest_says() {
-    let data = tiny_dataset("tables", 16, 2, &["train"]);
+    let (_tmp, data) = tiny_dataset("tables", 16, 2, &["train"]);
     let out = data.parent().unwrap().join("out");
     run(&options(&data, &out, Mode::Exact, &["train"])).unwrap();
     let dir = out.join("train");
@@ -177,7 +193,7 @@ fn tables_hold_what_the_manifest_says() {
 
 #[test]
 fn mipnerf_mode_targets_are_the_composited_rgba_levels() {
-    let data = tiny_dataset("mipnerf", 16, 2, &["train"]);
+    let (_tmp, data) = tiny_dataset("mipnerf", 16, 2, &["train"]);
     let out = data.parent().unwrap().join("out");
     run(&options(&data, &out, Mode::Mipnerf, &["train"])).unwrap();
     let dir = out.join("train");
@@ -200,7 +216,7 @@ fn mipnerf_mode_targets_are_the_composited_rgba_levels() {
 
 #[test]
 fn output_is_deterministic() {
-    let data = tiny_dataset("determinism", 16, 3, &["train"]);
+    let (_tmp, data) = tiny_dataset("determinism", 16, 3, &["train"]);
     let root = data.parent().unwrap();
     run(&options(&data, &root.join("a"), Mode::Exact, &["train"])).unwrap();
     run(&options(&data, &root.join("b"), Mode::Exact, &["train"])).unwrap();
@@ -213,7 +229,7 @@ fn output_is_deterministic() {
 
 #[test]
 fn binary_prepares_and_summarises() {
-    let data = tiny_dataset("binary", 16, 2, &["train", "test"]);
+    let (_tmp, data) = tiny_dataset("binary", 16, 2, &["train", "test"]);
     let out = data.parent().unwrap().join("out");
     let r = Command::new(env!("CARGO_BIN_EXE_prep"))
         .args(["--scene", "checkers", "--splits", "train,test", "--mode", "exact"])
@@ -237,7 +253,7 @@ fn binary_prepares_and_summarises() {
 
 #[test]
 fn binary_compare_modes_prints_the_table_and_writes_nothing() {
-    let data = tiny_dataset("compare", 32, 2, &["train"]);
+    let (_tmp, data) = tiny_dataset("compare", 32, 2, &["train"]);
     let r = Command::new(env!("CARGO_BIN_EXE_prep"))
         .args(["--scene", "checkers", "--splits", "train", "--compare-modes"])
         .arg("--data").arg(&data)

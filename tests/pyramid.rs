@@ -8,13 +8,29 @@ use msnerf::image_io::RgbaImage;
 use msnerf::manifest::{RayTable, SplitManifest};
 use msnerf::pyramid::{self, build, Mode};
 use rand::{Rng, SeedableRng};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-fn temp_dir(tag: &str) -> PathBuf {
+/// A fresh, empty directory for one test, removed when dropped.
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+fn temp_dir(tag: &str) -> TempDir {
     let d = std::env::temp_dir().join(format!("msnerf-test-pyramid-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TempDir(d)
 }
 
 /// An 8-bit image from codes, as `read_png` would return it.
@@ -299,7 +315,8 @@ fn intrinsics_and_loss_multipliers_per_level() {
 
 #[test]
 fn baked_levels_are_aligned_and_equally_weighted() {
-    let data = temp_dir("aligned").join("data");
+    let tmp = temp_dir("aligned");
+    let data = tmp.join("data");
     let spec = FixtureSpec { width: 32, height: 16, images: 2, ..Default::default() };
     write_split(&data, "train", &spec).unwrap();
     let out = data.parent().unwrap().join("out");
@@ -354,7 +371,8 @@ fn encode_u8_is_rounded_srgb_encoding() {
 #[ignore]
 fn mode_comparison_report() {
     for (tag, rgb) in [("black", [0u8; 3]), ("white", [255u8; 3])] {
-        let data = temp_dir(&format!("report-{tag}")).join("data");
+        let tmp = temp_dir(&format!("report-{tag}"));
+    let data = tmp.join("data");
         write_split(&data, "train", &FixtureSpec { width: 400, height: 400, images: 20, transparent_rgb: rgb, ..Default::default() }).unwrap();
         let split = msnerf::dataset::BlenderSplit::open(&data, "train", 4).unwrap();
         let c = pyramid::compare_modes(&split, 4, Background::White).unwrap();
