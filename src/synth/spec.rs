@@ -1,0 +1,643 @@
+//! The `[synth]` table of a scene config: its serde schema, its validation, and the
+//! resolved [`SynthScene`] the renderer works from.
+//!
+//! Parsing goes `toml::Value` → private `Raw*` structs (serde, `deny_unknown_fields`) →
+//! checks with messages that name the file and the field → [`SynthScene`], whose colours
+//! are linear and whose materials are referenced by index. Command-line overrides
+//! ([`SynthOptions`]) are applied before the checks, and a message about an overridden
+//! value names the flag instead of the file.
+
+use anyhow::{anyhow, bail, Result};
+use glam::Vec3;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+use crate::config::{load_scene, load_text, SceneConfig};
+use crate::image_io::srgb_to_linear;
+
+use super::geometry::{Primitive, Shape};
+
+/// Samples a pixel when neither the scene nor the command line says (a 4×4 grid).
+pub const DEFAULT_SPP: u32 = 16;
+/// Largest accepted width or height (a guard against typos that would exhaust memory).
+pub const MAX_SIZE: u32 = 16384;
+/// Largest accepted samples per pixel (32×32).
+pub const MAX_SPP: u32 = 1024;
+/// Highest camera elevation in degrees: at 90° the camera's up vector (world +z) would be
+/// parallel to its viewing direction and `look_at` would be undefined.
+pub const MAX_ELEVATION_DEG: f32 = 89.0;
+
+// ---------------------------------------------------------------- raw schema
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSynth {
+    width: u32,
+    height: u32,
+    n_train: u32,
+    n_val: u32,
+    n_test: u32,
+    seed: u64,
+    #[serde(default)]
+    spp: Option<u32>,
+    effects: Vec<Effect>,
+    camera: RawCamera,
+    #[serde(default)]
+    light: Option<RawLight>,
+    materials: BTreeMap<String, RawMaterial>,
+    /// Kept as values so that an error inside one primitive can name its index.
+    primitives: Vec<toml::Value>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCamera {
+    radius: f32,
+    camera_angle_x: f32,
+    elevation_deg: [f32; 2],
+    test_elevation_deg: f32,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLight {
+    #[serde(default)]
+    direction: Option<[f32; 3]>,
+    #[serde(default)]
+    colour: Option<[f32; 3]>,
+    #[serde(default)]
+    ambient: Option<[f32; 3]>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMaterial {
+    #[serde(default)]
+    colour: Option<[f32; 3]>,
+    #[serde(default)]
+    checker: Option<RawChecker>,
+    #[serde(default)]
+    stripes: Option<RawStripes>,
+    #[serde(default)]
+    specular: Option<f32>,
+    #[serde(default)]
+    shininess: Option<f32>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawChecker {
+    colours: [[f32; 3]; 2],
+    period: f32,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStripes {
+    colours: [[f32; 3]; 2],
+    period: f32,
+    direction: [f32; 3],
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "shape", rename_all = "lowercase")]
+enum RawPrimitive {
+    Sphere(RawSphere),
+    Box(RawBox),
+    Cylinder(RawCylinder),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSphere {
+    centre: [f32; 3],
+    radius: f32,
+    material: String,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBox {
+    min: [f32; 3],
+    max: [f32; 3],
+    material: String,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCylinder {
+    base: [f32; 3],
+    radius: f32,
+    height: f32,
+    material: String,
+}
+
+// ---------------------------------------------------------------- resolved scene
+
+/// A shading term a scene may declare in `effects`. The renderer evaluates exactly the
+/// declared terms (see [`SynthScene::effects`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Effect {
+    /// Uniform ambient light: `albedo · light.ambient`.
+    Ambient,
+    /// Diffuse reflection of the directional light: `albedo · light.colour · max(0, n·l)`.
+    Lambert,
+    /// Blinn-Phong highlight, the one view-dependent term:
+    /// `specular · light.colour · max(0, n·h)^shininess` where n·l > 0.
+    Specular,
+    /// The directional terms are zero where a ray towards the light hits geometry.
+    Shadows,
+}
+
+/// The declared effects as flags.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Effects {
+    pub ambient: bool,
+    pub lambert: bool,
+    pub specular: bool,
+    pub shadows: bool,
+}
+
+impl Effects {
+    /// The flags as the list a config declares, in a fixed order.
+    pub fn list(&self) -> Vec<Effect> {
+        let mut v = Vec::new();
+        if self.ambient {
+            v.push(Effect::Ambient);
+        }
+        if self.lambert {
+            v.push(Effect::Lambert);
+        }
+        if self.specular {
+            v.push(Effect::Specular);
+        }
+        if self.shadows {
+            v.push(Effect::Shadows);
+        }
+        v
+    }
+
+    /// Whether a term needs the directional light.
+    pub fn directional(&self) -> bool {
+        self.lambert || self.specular
+    }
+}
+
+/// The lights, in linear radiometric units. Terms the scene does not declare are zero.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Light {
+    /// Unit vector from a surface towards the directional light.
+    pub direction: Vec3,
+    /// Irradiance of the directional light (RGB).
+    pub colour: Vec3,
+    /// Ambient irradiance (RGB).
+    pub ambient: Vec3,
+}
+
+/// How a material's diffuse colour (albedo, linear) varies over space. Textures are solid
+/// 3-D functions of the world-space hit point, so no surface parametrisation is needed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Albedo {
+    Uniform(Vec3),
+    /// 3-D checkerboard of cubes of side `cell` (half the period): colour 0 where
+    /// ⌊x/cell⌋ + ⌊y/cell⌋ + ⌊z/cell⌋ is even.
+    Checker { colours: [Vec3; 2], cell: f32 },
+    /// Slabs of thickness `cell` (half the period) across the unit vector `direction`:
+    /// colour 0 where ⌊p·direction / cell⌋ is even.
+    Stripes { colours: [Vec3; 2], cell: f32, direction: Vec3 },
+}
+
+impl Albedo {
+    /// The linear albedo at world point `p`.
+    pub fn at(&self, p: Vec3) -> Vec3 {
+        match *self {
+            Albedo::Uniform(c) => c,
+            Albedo::Checker { colours, cell } => {
+                let q = (p / cell).floor();
+                // The sum of three floors of |x| < 2^24 is exact in f32's integer range.
+                let parity = (q.x as i64 + q.y as i64 + q.z as i64).rem_euclid(2);
+                colours[parity as usize]
+            }
+            Albedo::Stripes { colours, cell, direction } => {
+                let parity = ((p.dot(direction) / cell).floor() as i64).rem_euclid(2);
+                colours[parity as usize]
+            }
+        }
+    }
+
+    /// The cell size of a texture (half its period), `None` for a uniform colour.
+    pub fn cell(&self) -> Option<f32> {
+        match *self {
+            Albedo::Uniform(_) => None,
+            Albedo::Checker { cell, .. } | Albedo::Stripes { cell, .. } => Some(cell),
+        }
+    }
+}
+
+/// A named material.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Material {
+    pub name: String,
+    pub albedo: Albedo,
+    /// Strength of the Blinn-Phong highlight (0 unless the scene declares `specular`).
+    pub specular: f32,
+    /// Blinn-Phong exponent.
+    pub shininess: f32,
+}
+
+/// Where the cameras are: on a sphere of `radius` around the origin, looking at it, with
+/// world +z up (the nerf_synthetic convention).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraRig {
+    pub radius: f32,
+    /// Horizontal field of view in radians (the transforms' `camera_angle_x`).
+    pub camera_angle_x: f32,
+    /// Train and val cameras: elevation range in degrees, sampled uniformly by area of
+    /// the spherical band, azimuth uniform.
+    pub elevation_deg: [f32; 2],
+    /// Test cameras: a regular orbit at this elevation (degrees).
+    pub test_elevation_deg: f32,
+}
+
+/// A validated procedural scene with its render settings (command-line overrides
+/// applied). Built by [`SynthScene::load`] or [`SynthScene::from_scene`], which check
+/// every field; the renderer relies on those checks.
+#[derive(Clone, Debug)]
+pub struct SynthScene {
+    /// The scene's `name`.
+    pub name: String,
+    /// Where the config came from (a path or "embedded ..."), for messages.
+    pub source: String,
+    pub width: u32,
+    pub height: u32,
+    pub n_train: u32,
+    pub n_val: u32,
+    pub n_test: u32,
+    pub seed: u64,
+    /// Samples a pixel, a perfect square (a stratified √spp × √spp grid).
+    pub spp: u32,
+    pub effects: Effects,
+    pub camera: CameraRig,
+    pub light: Light,
+    pub materials: Vec<Material>,
+    pub primitives: Vec<Primitive>,
+    /// A sphere (centre, radius) enclosing every primitive.
+    pub bound: (Vec3, f32),
+}
+
+/// Overrides of the scene's render settings (the `synth` binary's flags); `None` keeps
+/// the scene's value.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SynthOptions {
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    pub n_train: Option<u32>,
+    pub n_val: Option<u32>,
+    pub n_test: Option<u32>,
+    pub seed: Option<u64>,
+    pub spp: Option<u32>,
+}
+
+impl SynthScene {
+    /// Loads a scene by name or `.toml` path (as [`crate::config::load_scene`] does),
+    /// parses its `[synth]` table and applies `opts`.
+    pub fn load(name_or_path: &str, opts: &SynthOptions) -> Result<Self> {
+        let (source, _) = load_text("scenes", name_or_path)?;
+        let scene = load_scene(name_or_path)?;
+        Self::from_scene(&scene, &source, opts)
+    }
+
+    /// Parses and checks `scene.synth`; `source` names the config file in messages.
+    pub fn from_scene(scene: &SceneConfig, source: &str, opts: &SynthOptions) -> Result<Self> {
+        let value = scene
+            .synth
+            .as_ref()
+            .ok_or_else(|| anyhow!("{source}: scene '{}' has no [synth] table", scene.name))?;
+        let raw: RawSynth = deserialize(value, source, "synth")?;
+        build(scene, source, raw, opts)
+    }
+
+    /// Number of views over all splits.
+    pub fn n_views(&self) -> u64 {
+        self.n_train as u64 + self.n_val as u64 + self.n_test as u64
+    }
+
+    /// Total pixel rows a dataset render goes through (the unit of its progress reports).
+    pub fn total_rows(&self) -> u64 {
+        self.n_views() * self.height as u64
+    }
+}
+
+/// Deserialises a TOML value; the message names the file, the table and the field
+/// (toml reports the key path as "in `a.b`").
+fn deserialize<T: serde::de::DeserializeOwned>(value: &toml::Value, source: &str, table: &str) -> Result<T> {
+    T::deserialize(value.clone()).map_err(|e| {
+        let msg = e.to_string().trim().replace('\n', " ");
+        anyhow!("{source}: [{table}]: {msg}")
+    })
+}
+
+/// Names a field of the config file in messages ("<file>: synth.<field>").
+struct Namer<'a> {
+    source: &'a str,
+}
+
+impl Namer<'_> {
+    fn field(&self, name: &str) -> String {
+        format!("{}: synth.{name}", self.source)
+    }
+}
+
+fn finite3(v: [f32; 3]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+fn check_colour(c: [f32; 3], what: &str) -> Result<Vec3> {
+    if !c.iter().all(|x| (0.0..=1.0).contains(x)) {
+        bail!("{what} = {c:?}: colour components must lie in [0, 1] (sRGB-encoded)");
+    }
+    Ok(Vec3::from(c.map(srgb_to_linear)))
+}
+
+fn check_radiance(c: [f32; 3], what: &str) -> Result<Vec3> {
+    if !c.iter().all(|x| x.is_finite() && *x >= 0.0) {
+        bail!("{what} = {c:?}: components must be finite and >= 0 (linear)");
+    }
+    Ok(Vec3::from(c))
+}
+
+fn check_period(p: f32, what: &str) -> Result<f32> {
+    if !(p.is_finite() && p > 0.0) {
+        bail!("{what} = {p}: must be a positive length in world units");
+    }
+    Ok(p)
+}
+
+fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) -> Result<SynthScene> {
+    let n = Namer { source };
+
+    // Resolution, views, seed, samples: the override wins, and its message names the flag.
+    let pick = |v: u32, o: Option<u32>, field: &str, flag: &str| -> (u32, String) {
+        match o {
+            Some(x) => (x, format!("{flag} {x}")),
+            None => (v, format!("{} = {v}", n.field(field))),
+        }
+    };
+    let (width, wl) = pick(raw.width, opts.width, "width", "--width");
+    let (height, hl) = pick(raw.height, opts.height, "height", "--height");
+    for (v, l) in [(width, &wl), (height, &hl)] {
+        if v == 0 || v % 8 != 0 || v > MAX_SIZE {
+            bail!("{l}: must be a positive multiple of 8 (for the 1/2, 1/4, 1/8 pyramid), at most {MAX_SIZE}");
+        }
+    }
+    let (n_train, tl) = pick(raw.n_train, opts.n_train, "n_train", "--n-train");
+    if n_train == 0 {
+        bail!("{tl}: at least one training view is needed");
+    }
+    let (n_val, _) = pick(raw.n_val, opts.n_val, "n_val", "--n-val");
+    let (n_test, _) = pick(raw.n_test, opts.n_test, "n_test", "--n-test");
+    let seed = opts.seed.unwrap_or(raw.seed);
+    let (spp, sl) = match (opts.spp, raw.spp) {
+        (Some(x), _) => (x, format!("--spp {x}")),
+        (None, Some(x)) => (x, format!("{} = {x}", n.field("spp"))),
+        (None, None) => (DEFAULT_SPP, format!("default spp {DEFAULT_SPP}")),
+    };
+    let side = (spp as f64).sqrt().round() as u32;
+    if spp == 0 || spp > MAX_SPP || side * side != spp {
+        bail!("{sl}: samples per pixel must be a perfect square (a stratified n×n grid: 1, 4, 9, 16, 25, 64, ...) of at most {MAX_SPP}");
+    }
+
+    // Effects.
+    if raw.effects.is_empty() {
+        bail!("{}: declare at least one shading term (\"ambient\", \"lambert\", \"specular\", \"shadows\")", n.field("effects"));
+    }
+    let mut effects = Effects::default();
+    for (i, e) in raw.effects.iter().enumerate() {
+        if raw.effects[..i].contains(e) {
+            bail!("{}: {:?} is listed twice", n.field("effects"), e);
+        }
+        match e {
+            Effect::Ambient => effects.ambient = true,
+            Effect::Lambert => effects.lambert = true,
+            Effect::Specular => effects.specular = true,
+            Effect::Shadows => effects.shadows = true,
+        }
+    }
+    if effects.shadows && !effects.directional() {
+        bail!("{}: \"shadows\" needs a directional term (\"lambert\" or \"specular\") to shadow", n.field("effects"));
+    }
+    if !effects.ambient && !effects.directional() {
+        bail!("{}: declare \"ambient\", \"lambert\" or \"specular\" (nothing would emit light)", n.field("effects"));
+    }
+
+    // Light: exactly the parameters the declared effects use.
+    let raw_light = raw.light.unwrap_or(RawLight { direction: None, colour: None, ambient: None });
+    let mut light = Light { direction: Vec3::Z, colour: Vec3::ZERO, ambient: Vec3::ZERO };
+    if effects.directional() {
+        let d = raw_light.direction.ok_or_else(|| {
+            anyhow!("{}: missing; \"lambert\"/\"specular\" need the direction towards the light", n.field("light.direction"))
+        })?;
+        let dv = Vec3::from(d);
+        if !finite3(d) || dv.length() < 1e-6 {
+            bail!("{} = {d:?}: must be a finite non-zero vector", n.field("light.direction"));
+        }
+        light.direction = dv.normalize();
+        let c = raw_light.colour.ok_or_else(|| {
+            anyhow!("{}: missing; \"lambert\"/\"specular\" need the light's colour", n.field("light.colour"))
+        })?;
+        light.colour = check_radiance(c, &n.field("light.colour"))?;
+    } else {
+        for (v, f) in [(raw_light.direction, "light.direction"), (raw_light.colour, "light.colour")] {
+            if v.is_some() {
+                bail!("{}: set, but effects lists neither \"lambert\" nor \"specular\" (the renderer simulates only declared effects; remove it or declare the effect)", n.field(f));
+            }
+        }
+    }
+    match (effects.ambient, raw_light.ambient) {
+        (true, Some(a)) => light.ambient = check_radiance(a, &n.field("light.ambient"))?,
+        (true, None) => bail!("{}: missing; \"ambient\" needs the ambient light's colour", n.field("light.ambient")),
+        (false, Some(_)) => bail!("{}: set, but effects does not list \"ambient\" (remove it or declare the effect)", n.field("light.ambient")),
+        (false, None) => {}
+    }
+
+    // Materials.
+    let mut materials = Vec::with_capacity(raw.materials.len());
+    for (name, m) in &raw.materials {
+        let f = |k: &str| n.field(&format!("materials.{name}.{k}"));
+        let albedo = match (m.colour, &m.checker, &m.stripes) {
+            (Some(c), None, None) => Albedo::Uniform(check_colour(c, &f("colour"))?),
+            (None, Some(t), None) => Albedo::Checker {
+                colours: [check_colour(t.colours[0], &f("checker.colours"))?, check_colour(t.colours[1], &f("checker.colours"))?],
+                cell: 0.5 * check_period(t.period, &f("checker.period"))?,
+            },
+            (None, None, Some(t)) => {
+                let d = Vec3::from(t.direction);
+                if !finite3(t.direction) || d.length() < 1e-6 {
+                    bail!("{} = {:?}: must be a finite non-zero vector", f("stripes.direction"), t.direction);
+                }
+                Albedo::Stripes {
+                    colours: [check_colour(t.colours[0], &f("stripes.colours"))?, check_colour(t.colours[1], &f("stripes.colours"))?],
+                    cell: 0.5 * check_period(t.period, &f("stripes.period"))?,
+                    direction: d.normalize(),
+                }
+            }
+            _ => bail!("{}: give exactly one of colour, checker, stripes", n.field(&format!("materials.{name}"))),
+        };
+        let (specular, shininess) = match (effects.specular, m.specular, m.shininess) {
+            (false, None, None) => (0.0, 1.0),
+            (false, _, _) => bail!("{}: specular/shininess set, but effects does not list \"specular\" (remove them or declare the effect)", n.field(&format!("materials.{name}"))),
+            (true, s, k) => {
+                let s = s.unwrap_or(0.0);
+                let k = k.unwrap_or(32.0);
+                if !(0.0..=1.0).contains(&s) {
+                    bail!("{} = {s}: must lie in [0, 1]", f("specular"));
+                }
+                if !(k.is_finite() && k >= 1.0) {
+                    bail!("{} = {k}: must be a finite exponent >= 1", f("shininess"));
+                }
+                (s, k)
+            }
+        };
+        materials.push(Material { name: name.clone(), albedo, specular, shininess });
+    }
+
+    // Primitives.
+    if raw.primitives.is_empty() {
+        bail!("{}: the scene has no primitives", n.field("primitives"));
+    }
+    let mut primitives = Vec::with_capacity(raw.primitives.len());
+    for (i, v) in raw.primitives.iter().enumerate() {
+        let table = format!("synth.primitives[{i}]");
+        let p: RawPrimitive = deserialize(v, source, &table)?;
+        let f = |k: &str| n.field(&format!("primitives[{i}].{k}"));
+        let positive = |x: f32, k: &str| -> Result<f32> {
+            if !(x.is_finite() && x > 0.0) {
+                bail!("{} = {x}: must be positive", f(k));
+            }
+            Ok(x)
+        };
+        let point = |x: [f32; 3], k: &str| -> Result<Vec3> {
+            if !finite3(x) {
+                bail!("{} = {x:?}: must be finite", f(k));
+            }
+            Ok(Vec3::from(x))
+        };
+        let (shape, material) = match p {
+            RawPrimitive::Sphere(s) => (
+                Shape::Sphere { centre: point(s.centre, "centre")?, radius: positive(s.radius, "radius")? },
+                s.material,
+            ),
+            RawPrimitive::Box(b) => {
+                let (lo, hi) = (point(b.min, "min")?, point(b.max, "max")?);
+                if !lo.cmplt(hi).all() {
+                    bail!("{}: min = {:?} must be below max = {:?} on every axis", n.field(&format!("primitives[{i}]")), b.min, b.max);
+                }
+                (Shape::Box { min: lo, max: hi }, b.material)
+            }
+            RawPrimitive::Cylinder(c) => (
+                Shape::Cylinder {
+                    base: point(c.base, "base")?,
+                    radius: positive(c.radius, "radius")?,
+                    height: positive(c.height, "height")?,
+                },
+                c.material,
+            ),
+        };
+        let material = materials.iter().position(|m| m.name == material).ok_or_else(|| {
+            let names: Vec<&str> = materials.iter().map(|m| m.name.as_str()).collect();
+            anyhow!("{} = \"{material}\": no such material (defined: {})", f("material"), names.join(", "))
+        })?;
+        check_faces_off_boundaries(&shape, &materials[material], &f(""))?;
+        primitives.push(Primitive { shape, material });
+    }
+
+    // Camera rig, and the scene's extent against its depth range.
+    let c = &raw.camera;
+    if !(c.radius.is_finite() && c.radius > 0.0) {
+        bail!("{} = {}: must be positive", n.field("camera.radius"), c.radius);
+    }
+    if !(c.camera_angle_x > 0.0 && c.camera_angle_x < 3.0) {
+        bail!("{} = {}: horizontal field of view in radians, expected in (0, 3)", n.field("camera.camera_angle_x"), c.camera_angle_x);
+    }
+    let [lo, hi] = c.elevation_deg;
+    if !(lo >= 0.0 && lo <= hi && hi <= MAX_ELEVATION_DEG) {
+        bail!("{} = [{lo}, {hi}]: expected 0 <= min <= max <= {MAX_ELEVATION_DEG} degrees (upper hemisphere)", n.field("camera.elevation_deg"));
+    }
+    let te = c.test_elevation_deg;
+    if !(0.0..=MAX_ELEVATION_DEG).contains(&te) {
+        bail!("{} = {te}: expected 0 <= elevation <= {MAX_ELEVATION_DEG} degrees", n.field("camera.test_elevation_deg"));
+    }
+    let bound = bounding_sphere(&primitives);
+    // A camera at distance r from the origin looking at it sees a point p at depth
+    // r − p·ê, |p·ê| <= |p|, so every depth lies in [r − R, r + R], R = max |p|.
+    let extent = bound.0.length() + bound.1;
+    if !(c.radius - extent >= scene.near && c.radius + extent <= scene.far && c.radius > extent) {
+        bail!(
+            "{}: camera.radius = {} with primitives reaching {extent:.3} from the origin gives depths [{:.3}, {:.3}], outside the scene's near = {} .. far = {}",
+            source, c.radius, c.radius - extent, c.radius + extent, scene.near, scene.far
+        );
+    }
+
+    Ok(SynthScene {
+        name: scene.name.clone(),
+        source: source.to_string(),
+        width,
+        height,
+        n_train,
+        n_val,
+        n_test,
+        seed,
+        spp,
+        effects,
+        camera: CameraRig { radius: c.radius, camera_angle_x: c.camera_angle_x, elevation_deg: [lo, hi], test_elevation_deg: te },
+        light,
+        materials,
+        primitives,
+        bound,
+    })
+}
+
+/// A sphere enclosing every primitive: centred on the union of their boxes.
+fn bounding_sphere(prims: &[Primitive]) -> (Vec3, f32) {
+    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+    for p in prims {
+        let (a, b) = p.shape.aabb();
+        lo = lo.min(a);
+        hi = hi.max(b);
+    }
+    let centre = 0.5 * (lo + hi);
+    let radius = prims.iter().map(|p| p.shape.farthest_from(centre)).fold(0.0, f32::max);
+    (centre, radius * (1.0 + 1e-5) + 1e-6)
+}
+
+/// A flat face lying on a texture cell boundary would flicker between the two colours
+/// with rounding noise; reject it so the author shifts the face (or the pattern).
+fn check_faces_off_boundaries(shape: &Shape, m: &Material, what: &str) -> Result<()> {
+    let Some(cell) = m.albedo.cell() else { return Ok(()) };
+    // Flat faces as (axis, coordinate).
+    let faces: Vec<(usize, f32)> = match *shape {
+        Shape::Sphere { .. } => Vec::new(),
+        Shape::Box { min, max } => (0..3).flat_map(|k| [(k, min[k]), (k, max[k])]).collect(),
+        Shape::Cylinder { base, height, .. } => vec![(2, base.z), (2, base.z + height)],
+    };
+    for (axis, coord) in faces {
+        let relevant = match m.albedo {
+            Albedo::Checker { .. } => true,
+            // Stripe boundaries are planes across `direction`: parallel to the face only
+            // when the direction is the face's axis.
+            Albedo::Stripes { direction, .. } => (direction[axis].abs() - 1.0).abs() < 1e-6,
+            Albedo::Uniform(_) => false,
+        };
+        let x = coord / cell;
+        if relevant && (x - x.round()).abs() < 1e-3 {
+            bail!(
+                "{}: the flat face at {} = {coord} lies on a cell boundary of material {}'s texture (cell = period/2 = {cell}); shift the face",
+                what.trim_end_matches('.'),
+                ["x", "y", "z"][axis],
+                m.name
+            );
+        }
+    }
+    Ok(())
+}
