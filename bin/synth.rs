@@ -83,7 +83,10 @@ fn run() -> Result<()> {
         println!("  {}", p.display());
     }
     for (dir, n) in &summary.image_dirs {
-        println!("  {}/r_0..r_{}.png ({n} images)", dir.display(), n.saturating_sub(1));
+        match n {
+            0 => println!("  {}/ (no images)", dir.display()),
+            _ => println!("  {}/r_0..r_{}.png ({n} images)", dir.display(), n - 1),
+        }
     }
     println!("  {}", summary.info.display());
     println!(

@@ -100,7 +100,7 @@ impl Shape {
                 let top = base.z + height;
                 let mut best: Option<(f32, Vec3)> = None;
                 let mut consider = |t: f32, n: Vec3| {
-                    if t > t_min && best.map_or(true, |(bt, _)| t < bt) {
+                    if t > t_min && best.is_none_or(|(bt, _)| t < bt) {
                         best = Some((t, n));
                     }
                 };
@@ -111,14 +111,16 @@ impl Shape {
                     let b = ox * d.x + oy * d.y;
                     let cross = ox * d.y - oy * d.x;
                     let disc = a * radius * radius - cross * cross;
-                    if disc >= 0.0 {
-                        let s = disc.sqrt();
-                        for t in [(-b - s) / a, (-b + s) / a] {
-                            let z = o.z + t * d.z;
-                            if z >= base.z && z <= top {
-                                let p = o + t * d;
-                                consider(t, Vec3::new(p.x - base.x, p.y - base.y, 0.0) / radius);
-                            }
+                    // Missing the infinite cylinder misses the caps too (they lie inside it).
+                    if disc < 0.0 {
+                        return None;
+                    }
+                    let s = disc.sqrt();
+                    for t in [(-b - s) / a, (-b + s) / a] {
+                        let z = o.z + t * d.z;
+                        if z >= base.z && z <= top {
+                            let p = o + t * d;
+                            consider(t, Vec3::new(p.x - base.x, p.y - base.y, 0.0) / radius);
                         }
                     }
                 }
@@ -178,10 +180,22 @@ pub fn misses_sphere(o: Vec3, d: Vec3, centre: Vec3, radius: f32) -> bool {
 
 /// The nearest hit of the ray over `prims` with t > `t_min`.
 pub fn trace(prims: &[Primitive], o: Vec3, d: Vec3, t_min: f32) -> Option<Hit> {
+    trace_among(prims, 0..prims.len(), o, d, t_min)
+}
+
+/// [`trace`] over the primitives at `candidates` (ascending indices, so that ties between
+/// equal t resolve as over the full list).
+pub fn trace_among(
+    prims: &[Primitive],
+    candidates: impl IntoIterator<Item = usize>,
+    o: Vec3,
+    d: Vec3,
+    t_min: f32,
+) -> Option<Hit> {
     let mut best: Option<(f32, Vec3, usize)> = None;
-    for (i, p) in prims.iter().enumerate() {
-        if let Some((t, n)) = p.shape.intersect(o, d, t_min) {
-            if best.map_or(true, |(bt, _, _)| t < bt) {
+    for i in candidates {
+        if let Some((t, n)) = prims[i].shape.intersect(o, d, t_min) {
+            if best.is_none_or(|(bt, _, _)| t < bt) {
                 best = Some((t, n, i));
             }
         }

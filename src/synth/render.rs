@@ -9,7 +9,7 @@ use std::f32::consts::TAU;
 use crate::camera::{focal_from_fov_x, look_at, Camera};
 use crate::image_io::{linear_to_srgb, to_u8_round};
 
-use super::geometry::{misses_sphere, occluded, trace, Hit};
+use super::geometry::{misses_sphere, occluded, trace, trace_among, Hit};
 use super::spec::SynthScene;
 
 /// A dataset split of the nerf_synthetic layout.
@@ -162,10 +162,21 @@ impl SynthScene {
     /// Renders one view: each pixel is the box-filtered area average of √spp × √spp
     /// stratified jittered samples over its square. Premultiplied linear colour and
     /// coverage are averaged; colour is then divided by coverage (straight alpha) and
-    /// sRGB-encoded; RGB is 0 where alpha rounds to 0. The jitter of row j comes from a
-    /// generator seeded by (`key`, j), so the image depends on `key` but not on how rayon
-    /// schedules the rows. `on_row` is called once per finished row (for progress).
+    /// sRGB-encoded; RGB is 0 where alpha rounds to 0. The jitter of pixel (i, j) comes
+    /// from a generator seeded by (`key`, j, i), so the image depends on `key` but not on
+    /// how rayon schedules the rows. `on_row` is called once per finished row (progress).
     pub fn render_view(&self, camera: &Camera, key: u64, on_row: &(dyn Fn() + Sync)) -> Rgba8Image {
+        self.render_view_culled(camera, key, on_row, true)
+    }
+
+    /// [`Self::render_view`] by brute force: every sample tests every primitive, with no
+    /// screen-space culling. Slower; the reference that `render_view` must equal byte for
+    /// byte (for tests).
+    pub fn render_view_reference(&self, camera: &Camera, key: u64) -> Rgba8Image {
+        self.render_view_culled(camera, key, &|| {}, false)
+    }
+
+    fn render_view_culled(&self, camera: &Camera, key: u64, on_row: &(dyn Fn() + Sync), cull: bool) -> Rgba8Image {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut data = vec![0u8; 4 * w * h];
         let side = (self.spp as f64).sqrt().round() as u32;
@@ -173,9 +184,23 @@ impl SynthScene {
         let inv_spp = 1.0 / (side * side) as f32;
         let origin = camera.origin();
         let rot: Mat3 = camera.rotation();
+        let boxes = if cull { self.screen_boxes(camera) } else { vec![None; self.primitives.len()] };
         data.par_chunks_mut(4 * w).enumerate().for_each(|(j, row)| {
-            let mut rng = Pcg64::seed_from_u64(derive(&[key, j as u64]));
+            let (v0, v1) = (j as f32, j as f32 + 1.0);
+            let row_candidates: Vec<usize> = (0..self.primitives.len())
+                .filter(|&k| boxes[k].map_or(true, |b| b[2] <= v1 && b[3] >= v0))
+                .collect();
+            let mut candidates = Vec::with_capacity(row_candidates.len());
             for (i, px) in row.chunks_exact_mut(4).enumerate() {
+                let (u0, u1) = (i as f32, i as f32 + 1.0);
+                candidates.clear();
+                candidates.extend(
+                    row_candidates.iter().copied().filter(|&k| boxes[k].map_or(true, |b| b[0] <= u1 && b[1] >= u0)),
+                );
+                if candidates.is_empty() {
+                    continue; // nothing projects onto this pixel: transparent
+                }
+                let mut rng = Pcg64::seed_from_u64(derive(&[key, j as u64, i as u64]));
                 let mut sum = Vec3::ZERO;
                 let mut hits = 0u32;
                 for sy in 0..side {
@@ -183,7 +208,10 @@ impl SynthScene {
                         let u = i as f32 + (sx as f32 + rng.gen::<f32>()) * inv_side;
                         let v = j as f32 + (sy as f32 + rng.gen::<f32>()) * inv_side;
                         let d = rot * camera.camera_dir(u, v);
-                        if let Some(hit) = self.trace(origin, d) {
+                        if misses_sphere(origin, d, self.bound.0, self.bound.1) {
+                            continue;
+                        }
+                        if let Some(hit) = trace_among(&self.primitives, candidates.iter().copied(), origin, d, 0.0) {
                             sum += self.shade(&hit, d);
                             hits += 1;
                         }
@@ -204,5 +232,30 @@ impl SynthScene {
             on_row();
         });
         Rgba8Image { width: camera.width, height: camera.height, data }
+    }
+
+    /// Conservative pixel-space bounds `[u0, u1, v0, v1]` of each primitive in a view: the
+    /// box of its bounding box's projected corners (which contains the projection of the
+    /// whole box when every corner is in front of the camera), widened by half a pixel
+    /// against rounding. `None` (always test it) when a corner is not in front.
+    fn screen_boxes(&self, camera: &Camera) -> Vec<Option<[f32; 4]>> {
+        const MARGIN: f32 = 0.5;
+        self.primitives
+            .iter()
+            .map(|p| {
+                let (lo, hi) = p.shape.aabb();
+                let mut b = [f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY];
+                for k in 0..8 {
+                    let corner = Vec3::new(
+                        if k & 1 == 0 { lo.x } else { hi.x },
+                        if k & 2 == 0 { lo.y } else { hi.y },
+                        if k & 4 == 0 { lo.z } else { hi.z },
+                    );
+                    let (u, v, _) = camera.project(corner)?;
+                    b = [b[0].min(u), b[1].max(u), b[2].min(v), b[3].max(v)];
+                }
+                Some([b[0] - MARGIN, b[1] + MARGIN, b[2] - MARGIN, b[3] + MARGIN])
+            })
+            .collect()
     }
 }

@@ -12,7 +12,7 @@ use glam::Vec3;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 
-use crate::config::{load_scene, load_text, SceneConfig};
+use crate::config::{load_scene, load_text, SceneConfig, SceneKind};
 use crate::image_io::srgb_to_linear;
 
 use super::geometry::{Primitive, Shape};
@@ -99,12 +99,36 @@ struct RawStripes {
     direction: [f32; 3],
 }
 
-#[derive(Deserialize)]
-#[serde(tag = "shape", rename_all = "lowercase")]
+/// A primitive table: `shape` picks the struct its other keys are read into.
 enum RawPrimitive {
     Sphere(RawSphere),
     Box(RawBox),
     Cylinder(RawCylinder),
+}
+
+/// The accepted `shape` values.
+const SHAPES: &str = "\"sphere\", \"box\", \"cylinder\"";
+
+impl RawPrimitive {
+    /// Reads `shape`, then the rest of the table as that shape's struct. (A serde
+    /// internally tagged enum would buffer the table and lose the key path in messages.)
+    fn parse(v: &toml::Value, source: &str, table: &str) -> Result<Self> {
+        let t = v.as_table().ok_or_else(|| anyhow!("{source}: {table}: expected a table"))?;
+        let shape = match t.get("shape") {
+            Some(toml::Value::String(s)) => s.as_str(),
+            Some(other) => bail!("{source}: {table}.shape = {other}: expected a string, one of {SHAPES}"),
+            None => bail!("{source}: {table}: missing field `shape` (one of {SHAPES})"),
+        };
+        let mut rest = t.clone();
+        rest.remove("shape");
+        let rest = toml::Value::Table(rest);
+        Ok(match shape {
+            "sphere" => RawPrimitive::Sphere(deserialize(&rest, source, table)?),
+            "box" => RawPrimitive::Box(deserialize(&rest, source, table)?),
+            "cylinder" => RawPrimitive::Cylinder(deserialize(&rest, source, table)?),
+            other => bail!("{source}: {table}.shape = \"{other}\": unknown shape, expected one of {SHAPES}"),
+        })
+    }
 }
 
 #[derive(Deserialize)]
@@ -310,6 +334,9 @@ impl SynthScene {
 
     /// Parses and checks `scene.synth`; `source` names the config file in messages.
     pub fn from_scene(scene: &SceneConfig, source: &str, opts: &SynthOptions) -> Result<Self> {
+        if scene.kind != SceneKind::Synthetic {
+            bail!("{source}: scene '{}' has kind = \"{}\"; synth renders only kind = \"synthetic\" scenes", scene.name, format!("{:?}", scene.kind).to_lowercase());
+        }
         let value = scene
             .synth
             .as_ref()
@@ -334,7 +361,7 @@ impl SynthScene {
 fn deserialize<T: serde::de::DeserializeOwned>(value: &toml::Value, source: &str, table: &str) -> Result<T> {
     T::deserialize(value.clone()).map_err(|e| {
         let msg = e.to_string().trim().replace('\n', " ");
-        anyhow!("{source}: [{table}]: {msg}")
+        anyhow!("{source}: {table}: {msg}")
     })
 }
 
@@ -508,8 +535,7 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
     }
     let mut primitives = Vec::with_capacity(raw.primitives.len());
     for (i, v) in raw.primitives.iter().enumerate() {
-        let table = format!("synth.primitives[{i}]");
-        let p: RawPrimitive = deserialize(v, source, &table)?;
+        let p = RawPrimitive::parse(v, source, &format!("synth.primitives[{i}]"))?;
         let f = |k: &str| n.field(&format!("primitives[{i}].{k}"));
         let positive = |x: f32, k: &str| -> Result<f32> {
             if !(x.is_finite() && x > 0.0) {
@@ -574,8 +600,8 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
     let extent = bound.0.length() + bound.1;
     if !(c.radius - extent >= scene.near && c.radius + extent <= scene.far && c.radius > extent) {
         bail!(
-            "{}: camera.radius = {} with primitives reaching {extent:.3} from the origin gives depths [{:.3}, {:.3}], outside the scene's near = {} .. far = {}",
-            source, c.radius, c.radius - extent, c.radius + extent, scene.near, scene.far
+            "{} = {} with primitives reaching {extent:.3} from the origin gives depths [{:.3}, {:.3}], outside the scene's near = {} .. far = {}",
+            n.field("camera.radius"), c.radius, c.radius - extent, c.radius + extent, scene.near, scene.far
         );
     }
 
