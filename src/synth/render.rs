@@ -179,6 +179,9 @@ impl SynthScene {
     fn render_view_culled(&self, camera: &Camera, key: u64, on_row: &(dyn Fn() + Sync), cull: bool) -> Rgba8Image {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut data = vec![0u8; 4 * w * h];
+        if w == 0 || h == 0 {
+            return Rgba8Image { width: camera.width, height: camera.height, data };
+        }
         let side = (self.spp as f64).sqrt().round() as u32;
         let inv_side = 1.0 / side as f32;
         let inv_spp = 1.0 / (side * side) as f32;
@@ -188,14 +191,14 @@ impl SynthScene {
         data.par_chunks_mut(4 * w).enumerate().for_each(|(j, row)| {
             let (v0, v1) = (j as f32, j as f32 + 1.0);
             let row_candidates: Vec<usize> = (0..self.primitives.len())
-                .filter(|&k| boxes[k].map_or(true, |b| b[2] <= v1 && b[3] >= v0))
+                .filter(|&k| boxes[k].is_none_or(|b| b[2] <= v1 && b[3] >= v0))
                 .collect();
             let mut candidates = Vec::with_capacity(row_candidates.len());
             for (i, px) in row.chunks_exact_mut(4).enumerate() {
                 let (u0, u1) = (i as f32, i as f32 + 1.0);
                 candidates.clear();
                 candidates.extend(
-                    row_candidates.iter().copied().filter(|&k| boxes[k].map_or(true, |b| b[0] <= u1 && b[1] >= u0)),
+                    row_candidates.iter().copied().filter(|&k| boxes[k].is_none_or(|b| b[0] <= u1 && b[1] >= u0)),
                 );
                 if candidates.is_empty() {
                     continue; // nothing projects onto this pixel: transparent
