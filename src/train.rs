@@ -434,6 +434,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         checkpoint::save(&ckpt, &meta, &mut trainer.nets, &trainer.opts)
     };
 
+    if start == 0 && rows.is_empty() {
+        // Iteration 0: the untrained network, so curves start where training starts.
+        let v = val_set.evaluate(&trainer.nets, &trainer.method, &trainer.sampling, background, preset.render.chunk_rays);
+        rows.push(LogRow { iteration: 0, loss: f64::NAN, train_psnr: f64::NAN, lr: learning_rate(0, total, preset.train.lr_init, preset.train.lr_final) * opts.lr_scale, elapsed: 0.0, val_psnr: Some(v), note: "untrained".into() });
+        write_log(&log, levels, &rows)?;
+    }
     let mut consecutive_bad = 0usize;
     let mut last_val = rows.iter().rev().find_map(|r| r.val_psnr.clone()).unwrap_or_default();
     let mut last_psnr = f64::NAN;

@@ -1,0 +1,99 @@
+//! End to end through the stage binaries: synth → prep → train → render → score, on a
+//! tiny version of the embedded scene with the `tiny` preset. Checks that every stage
+//! writes what the next one reads, and that training learns: validation PSNR rises by at
+//! least 5 dB over the first iterations.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn run(bin: &str, args: &[&str]) -> String {
+    let out = Command::new(bin).args(args).output().expect("stage binary runs");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{bin} {args:?} failed:\n{text}");
+    assert!(!text.contains("panicked"), "{bin} panicked:\n{text}");
+    text
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("msnerf-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Validation PSNR per scale of each validation row of a training log.
+fn val_rows(log: &Path) -> Vec<(usize, Vec<f64>)> {
+    let text = std::fs::read_to_string(log).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let cols: Vec<usize> = (0..header.len()).filter(|&i| header[i].starts_with("val_psnr_d")).collect();
+    text.lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let v: Vec<f64> = cols.iter().filter_map(|&c| f[c].parse().ok()).collect();
+            (v.len() == cols.len()).then(|| (f[0].parse().unwrap(), v))
+        })
+        .collect()
+}
+
+#[test]
+fn all_stages_run_and_training_learns() {
+    let dir = tmp_dir("pipeline");
+    let (data, prep, run_dir) = (dir.join("data"), dir.join("prep"), dir.join("nerf"));
+    run(env!("CARGO_BIN_EXE_synth"), &[
+        "--scene", "checkers", "--out", s(&data), "--width", "32", "--height", "32",
+        "--n-train", "16", "--n-val", "2", "--n-test", "2", "--spp", "4",
+    ]);
+    assert!(data.join("transforms_train.json").is_file());
+    run(env!("CARGO_BIN_EXE_prep"), &["--data", s(&data), "--out", s(&prep), "--scene", "checkers", "--no-progress"]);
+    for split in ["train", "val", "test"] {
+        assert!(prep.join(split).join("manifest.json").is_file(), "{split} manifest");
+    }
+    run(env!("CARGO_BIN_EXE_train"), &[
+        "--prep", s(&prep), "--out", s(&run_dir), "--method", "nerf", "--preset", "tiny", "--no-progress",
+    ]);
+    let rows = val_rows(&run_dir.join("train_log.csv"));
+    assert!(rows.len() >= 3, "validation rows: {rows:?}");
+    let mean = |v: &Vec<f64>| v.iter().sum::<f64>() / v.len() as f64;
+    let (first, last) = (&rows[0], rows.last().unwrap());
+    assert_eq!(first.0, 0, "the first validation is the untrained network");
+    assert!(
+        mean(&last.1) >= mean(&first.1) + 5.0,
+        "validation PSNR rose only from {:.2} to {:.2} dB",
+        mean(&first.1),
+        mean(&last.1)
+    );
+    assert!(run_dir.join("checkpoint.npz").is_file() && run_dir.join("train_summary.json").is_file());
+
+    let render_dir = run_dir.join("render");
+    run(env!("CARGO_BIN_EXE_render"), &[
+        "--checkpoint", s(&run_dir.join("checkpoint.npz")), "--split", s(&prep.join("test")), "--out", s(&render_dir), "--no-progress",
+    ]);
+    for level in 0..4 {
+        assert!(render_dir.join(format!("r_0_d{level}.exr")).is_file(), "level {level} EXR");
+        assert!(render_dir.join(format!("r_1_d{level}.png")).is_file(), "level {level} PNG");
+    }
+    let out = run(env!("CARGO_BIN_EXE_score"), &[
+        "--prep", s(&prep.join("test")), "--render", s(&render_dir), "--out", s(&run_dir), "--method", "nerf",
+    ]);
+    assert!(out.contains("| nerf |"), "score prints the table:\n{out}");
+    let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run_dir.join("scores.json")).unwrap()).unwrap();
+    let psnr0 = scores["levels"][0]["psnr"].as_f64().unwrap();
+    assert!(psnr0.is_finite() && psnr0 > 12.0, "full-resolution test PSNR {psnr0}");
+    // No temporary files left behind by any stage.
+    let mut stack = vec![dir.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            assert!(!p.to_string_lossy().ends_with(".tmp"), "left behind: {}", p.display());
+            if p.is_dir() {
+                stack.push(p);
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
