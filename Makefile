@@ -19,8 +19,10 @@ split  ?= test
 CARGO ?= cargo
 BIN   := target/release
 WORK  := work/$(scene)
-PREP  := $(WORK)/prep
-RUN   := $(WORK)/$(method)
+# Runs are kept apart by preset (and by pyramid mode when it is not the default).
+MODE_SUFFIX := $(if $(filter-out exact,$(mode)),-$(mode))
+PREP  := $(WORK)/prep$(MODE_SUFFIX)
+RUN   := $(WORK)/$(method)/$(preset)$(MODE_SUFFIX)
 
 SCENE_TOML  := $(firstword $(wildcard pipelines/scenes/$(scene).toml))
 METHOD_TOML := $(firstword $(wildcard pipelines/methods/$(method).toml))
@@ -33,10 +35,10 @@ else
 DATA := $(shell sed -n 's/^data *= *"\([^"]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
 endif
 
-BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score
+BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare
 SOURCES := Cargo.toml $(wildcard Cargo.lock src/*.rs src/*/*.rs bin/*.rs pipelines/*/*.toml)
 
-.PHONY: all build synth prep train render score test clean distclean check-config
+.PHONY: all build synth prep train render score compare test clean distclean check-config
 .DELETE_ON_ERROR:
 
 all: score
@@ -87,6 +89,15 @@ $(RUN)/render/$(split)/render_summary.json: $(RUN)/train_summary.json $(PREP)/$(
 score: check-config $(RUN)/scores.json
 $(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json | $(BIN)/.built
 	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method)
+
+# ---- compare: every method on the same prepared data, same seed and budget
+METHODS ?= nerf scale_raw scale_pe mipnerf
+comma := ,
+empty :=
+space := $(empty) $(empty)
+compare: check-config
+	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) || exit 1; done
+	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(preset)$(MODE_SUFFIX) --prep $(PREP)
 
 test:
 	$(CARGO) test --release

@@ -33,3 +33,4 @@ pub mod progress;
 pub mod renderer;
 pub mod train;
 pub mod render;
+pub mod report;

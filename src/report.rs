@@ -1,0 +1,165 @@
+//! The method comparison report (`make compare`): the study's Table 1 layout for every
+//! method trained on the same data, with training time, render time and parameter count,
+//! and side-by-side figures (ground truth, then each method) with a zoomed crop, like the
+//! study's Figures 2 and 3.
+
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+use crate::image_io;
+use crate::manifest::SplitManifest;
+use crate::score::{self, Scores};
+
+/// One method's results, read from its run directory.
+pub struct MethodRun {
+    pub method: String,
+    pub scores: Scores,
+    pub train_seconds: Option<f64>,
+    pub render_seconds: Option<f64>,
+    pub num_params: Option<u64>,
+    pub render_dir: PathBuf,
+}
+
+fn json_field(path: &Path, field: &str) -> Option<f64> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get(field)?.as_f64()
+}
+
+/// Reads a run directory's `scores.json`, `train_summary.json` and `render/<split>/`.
+pub fn load_run(dir: &Path, method: &str, split: &str) -> Result<MethodRun> {
+    let dir = dir.to_path_buf();
+    let scores_path = dir.join("scores.json");
+    let scores = score::load_scores(&scores_path)
+        .with_context(|| format!("method '{method}': no scores (run `make score method={method}` first)"))?;
+    let render_dir = dir.join("render").join(split);
+    Ok(MethodRun {
+        method: method.to_string(),
+        scores,
+        train_seconds: json_field(&dir.join("train_summary.json"), "elapsed_seconds"),
+        render_seconds: json_field(&render_dir.join("render_summary.json"), "seconds"),
+        num_params: json_field(&dir.join("train_summary.json"), "num_params").map(|v| v as u64),
+        render_dir,
+    })
+}
+
+/// Nearest-neighbour upscale of an RGB8 image by an integer factor.
+fn upscale(px: &[[u8; 3]], w: usize, h: usize, k: usize) -> Vec<[u8; 3]> {
+    let mut out = Vec::with_capacity(w * h * k * k);
+    for y in 0..h * k {
+        for x in 0..w * k {
+            out.push(px[(y / k) * w + x / k]);
+        }
+    }
+    out
+}
+
+/// The square window of side `side` with the most detail (largest luminance variance) in
+/// the ground truth: where methods differ most visibly.
+fn detail_window(px: &[[u8; 3]], w: usize, h: usize, side: usize) -> (usize, usize) {
+    let lum = |p: [u8; 3]| (p[0] as f64 * 0.2126 + p[1] as f64 * 0.7152 + p[2] as f64 * 0.0722) / 255.0;
+    let mut best = (0, 0, -1.0);
+    let step = (side / 4).max(1);
+    for y0 in (0..=h.saturating_sub(side)).step_by(step) {
+        for x0 in (0..=w.saturating_sub(side)).step_by(step) {
+            let (mut s, mut s2, mut n) = (0.0, 0.0, 0.0);
+            for y in y0..y0 + side {
+                for x in x0..x0 + side {
+                    let l = lum(px[y * w + x]);
+                    s += l;
+                    s2 += l * l;
+                    n += 1.0;
+                }
+            }
+            let var = s2 / n - (s / n) * (s / n);
+            if var > best.2 {
+                best = (x0, y0, var);
+            }
+        }
+    }
+    (best.0, best.1)
+}
+
+/// Writes one comparison figure per (test image, level): a top row with ground truth and
+/// each method's render, upscaled to `display` pixels, and a bottom row with the same
+/// zoomed crop of each. Columns: ground truth, then `runs` in order, 4 px gaps.
+pub fn write_figures(prep_split: &Path, runs: &[MethodRun], levels: &[u32], out_dir: &Path, display: usize) -> Result<Vec<PathBuf>> {
+    let m = SplitManifest::load(prep_split)?;
+    let rgb_path = m.array_path(prep_split, "rgb")?;
+    let mut written = Vec::new();
+    for e in m.images.iter().filter(|e| levels.contains(&e.level)) {
+        let (w, h) = (e.width as usize, e.height as usize);
+        let gt: Vec<[u8; 3]> = crate::manifest::read_rows::<f32>(&rgb_path, 3, e.ray_offset, e.ray_count)?
+            .chunks_exact(3)
+            .map(|c| [image_io::to_u8_round(c[0]), image_io::to_u8_round(c[1]), image_io::to_u8_round(c[2])])
+            .collect();
+        let mut columns = vec![gt];
+        for r in runs {
+            let path = r.render_dir.join(format!("{}_d{}.png", e.name, e.level));
+            let img = image_io::read_png(&path)?;
+            columns.push(img.pixels.iter().map(|p| [0, 1, 2].map(|c| image_io::to_u8_round(p[c]))).collect());
+        }
+        let k = (display / w.max(1)).max(1);
+        let side = (w / 4).max(4).min(w);
+        let (cx, cy) = detail_window(&columns[0], w, h, side);
+        let zk = (display / side).max(1);
+        let (tw, th) = (w * k, h * k);
+        let (zw, zh) = (side * zk, side * zk);
+        let gap = 4;
+        let cols = columns.len();
+        let fig_w = cols * tw.max(zw) + (cols - 1) * gap;
+        let fig_h = th + gap + zh;
+        let mut fig = vec![[255u8; 3]; fig_w * fig_h];
+        for (c, px) in columns.iter().enumerate() {
+            let x0 = c * (tw.max(zw) + gap);
+            let big = upscale(px, w, h, k);
+            for y in 0..th {
+                fig[y * fig_w + x0..y * fig_w + x0 + tw].copy_from_slice(&big[y * tw..(y + 1) * tw]);
+            }
+            let crop: Vec<[u8; 3]> = (0..side).flat_map(|y| (0..side).map(move |x| (x, y))).map(|(x, y)| px[(cy + y) * w + cx + x]).collect();
+            let zoom = upscale(&crop, side, side, zk);
+            for y in 0..zh {
+                let row = (th + gap + y) * fig_w + x0;
+                fig[row..row + zw].copy_from_slice(&zoom[y * zw..(y + 1) * zw]);
+            }
+        }
+        let path = out_dir.join(format!("{}_d{}.png", e.name, e.level));
+        let bytes: Vec<u8> = fig.iter().flatten().copied().collect();
+        image_io::write_png_rgb8(&path, fig_w as u32, fig_h as u32, &bytes)?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("—".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// The Markdown report: the per-scale table, the cost table and the figure list.
+pub fn markdown(scene: &str, preset: &str, runs: &[MethodRun], figures: &[PathBuf], figure_base: &Path) -> String {
+    let rows: Vec<(String, &Scores)> = runs.iter().map(|r| (r.method.clone(), &r.scores)).collect();
+    let mut s = format!("# Method comparison: scene `{scene}`, preset `{preset}`\n\n");
+    s.push_str("All methods trained on the same multiscale rays with the same seed and iteration budget.\n");
+    s.push_str("PSNR (dB) and SSIM on the test views per scale; Avg is the mean over scales.\n\n");
+    s.push_str(&score::markdown_table(&rows));
+    s.push_str("\n| Method | Train (s) | Render (s) | Parameters |\n|---|---:|---:|---:|\n");
+    for r in runs {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} |\n",
+            r.method,
+            fmt_opt(r.train_seconds, 1),
+            fmt_opt(r.render_seconds, 1),
+            r.num_params.map_or("—".into(), |n| n.to_string())
+        ));
+    }
+    let names: Vec<&str> = runs.iter().map(|r| r.method.as_str()).collect();
+    s.push_str(&format!(
+        "\n## Figures\n\nColumns: ground truth, {}. Top: the whole view (nearest-neighbour upscaled); bottom: the ground truth's most detailed window, zoomed.\n\n",
+        names.join(", ")
+    ));
+    for f in figures {
+        let rel = f.strip_prefix(figure_base).unwrap_or(f);
+        s.push_str(&format!("![{}]({})\n\n", rel.display(), rel.display()));
+    }
+    s
+}
