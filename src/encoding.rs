@@ -100,8 +100,10 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
 /// (at t = 1) along direction `d` (unnormalised), lifted to a 3-D Gaussian with diagonal
 /// covariance (Mip-NeRF Eq. 7–8, the numerically stable μ/h form).
 ///
-/// Returns (mean, diagonal variance). Guards: ‖d‖² clamped at 1e-10; the denominator
-/// 3μ² + h² clamped at f32::MIN_POSITIVE (t0 = t1 = 0).
+/// Returns (mean, diagonal variance). Guards: ‖d‖² clamped at f32::MIN_POSITIVE (a zero
+/// direction gives d_i²/‖d‖² = 0, not NaN; the references' 1e-10 would also distort every
+/// direction shorter than 1e-5); the denominator 3μ² + h² clamped at f32::MIN_POSITIVE
+/// (t0 = t1 = 0).
 pub fn conical_frustum_gaussian(
     origin: [f32; 3],
     d: [f32; 3],
@@ -111,7 +113,7 @@ pub fn conical_frustum_gaussian(
 ) -> ([f32; 3], [f32; 3]) {
     let (t_mean, t_var, r_var) = frustum_moments(t0, t1, radius);
     let d2 = [d[0] * d[0], d[1] * d[1], d[2] * d[2]];
-    let dn2 = (d2[0] + d2[1] + d2[2]).max(1e-10);
+    let dn2 = (d2[0] + d2[1] + d2[2]).max(f32::MIN_POSITIVE);
     let mut mean = [0f32; 3];
     let mut var = [0f32; 3];
     for c in 0..3 {
