@@ -1,0 +1,227 @@
+//! Tests of `msnerf::model`: network input widths per method, parameter counts against
+//! NeRF's layer list (595,844 per MLP for the paper architecture), and the parameter
+//! gradients of `Field::forward_backward` (host-injected upstream gradient) against central
+//! finite differences of `Field::forward`. Run from the repository root (cargo does), so
+//! that `pipelines/` resolves. Fixed seeds throughout.
+
+use msnerf::config::{load_method, load_preset, METHOD_NAMES};
+use msnerf::model::{build_field, Field, DIR_FEATURES, SUPPORTED_IN};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// NeRF's parameter count from nerf-pytorch's layer list (REFERENCE §4): Linear(in, W),
+/// then D − 1 Linear(W, W) of which the one after the skip takes W + in, the density head
+/// Linear(W, 1), the feature layer Linear(W, W), the view layer Linear(W + 27, H) and the
+/// RGB head Linear(H, 3). `skip` is the index of the layer that takes the concatenation
+/// (nerf-pytorch's skips = [4] concatenates after layer 4, so layer 5 takes it).
+fn nerf_reference_count(inp: usize, w: usize, depth: usize, skip: usize, h: usize) -> usize {
+    let lin = |i: usize, o: usize| i * o + o;
+    let mut total = lin(inp, w);
+    for layer in 1..depth {
+        total += lin(if layer == skip { w + inp } else { w }, w);
+    }
+    total + lin(w, 1) + lin(w, w) + lin(w + DIR_FEATURES, h) + lin(h, 3)
+}
+
+fn param_lens(net: &mut dyn Field) -> Vec<usize> {
+    net.params_mut().iter().map(|(_, p)| p.len()).collect()
+}
+
+#[test]
+fn position_features_per_method_and_network_input_widths() {
+    let expect = [("nerf", 63usize), ("scale_raw", 64), ("scale_pe", 71), ("mipnerf", 96)];
+    assert_eq!(METHOD_NAMES.len(), expect.len());
+    for (name, width) in expect {
+        let m = load_method(name).unwrap();
+        assert_eq!(m.position_features(), width, "{name}: position features");
+        assert_eq!(m.direction_features(), DIR_FEATURES, "{name}: view features");
+        assert!(SUPPORTED_IN.contains(&width));
+        // Every preset's architecture builds for every method, with that input width.
+        for preset in ["tiny", "cpu", "paper"] {
+            let p = load_preset(preset).unwrap();
+            let mut net = build_field(width, p.model.width, p.model.depth, p.model.skip, 0).unwrap();
+            assert_eq!(net.in_features(), width, "{name}/{preset}: in_features");
+            assert_eq!((net.width(), net.depth()), (p.model.width, p.model.depth));
+            let counted = nerf_reference_count(width, p.model.width, p.model.depth, p.model.skip, p.model.view_width);
+            assert_eq!(net.num_params(), counted, "{name}/{preset}: num_params vs NeRF's layer list");
+            assert_eq!(param_lens(net.as_mut()).iter().sum::<usize>(), counted, "{name}/{preset}: Σ params_mut lengths");
+        }
+    }
+    // An unsupported width is an error, not a panic.
+    assert!(build_field(65, 32, 4, 2, 0).is_err());
+    assert!(build_field(63, 48, 4, 2, 0).is_err());
+}
+
+#[test]
+fn paper_architecture_has_nerfs_parameter_count() {
+    // 8×256, skip into layer 5, 63 inputs: 595,844 per MLP, 1,191,688 for coarse + fine
+    // (REFERENCE §4). The skip layer is split here into Linear(256, 256) + UnbiasedLinear(63,
+    // 256): 256·256 + 256 + 63·256 = 319·256 + 256, exactly nerf-pytorch's Linear(319, 256),
+    // and the view layer likewise (256·128 + 128 + 27·128 = Linear(283, 128)). So the split
+    // layout changes no count.
+    let mut net = build_field(63, 256, 8, 5, 0).unwrap();
+    assert_eq!(nerf_reference_count(63, 256, 8, 5, 128), 595_844);
+    assert_eq!(net.num_params(), 595_844);
+    assert_eq!(param_lens(net.as_mut()).iter().sum::<usize>(), 595_844);
+    assert_eq!(2 * net.num_params(), 1_191_688);
+    // Mip-NeRF's single MLP on 96 IPE features: 612,740 (REFERENCE §5).
+    let mip = build_field(96, 256, 8, 5, 0).unwrap();
+    assert_eq!(mip.num_params(), 612_740);
+    // Names are unique and ordered as documented.
+    let names: Vec<String> = net.params_mut().into_iter().map(|(n, _)| n).collect();
+    assert_eq!(names[0], "layer0.weight");
+    assert!(names.contains(&"skip_input.weight".to_string()) && names.contains(&"view_dir.weight".to_string()));
+    let mut sorted = names.clone();
+    sorted.sort();
+    sorted.dedup();
+    assert_eq!(sorted.len(), names.len(), "duplicate parameter names");
+}
+
+#[test]
+fn initialisation_is_seeded_and_within_pytorch_bounds() {
+    let read_all = |net: &mut dyn Field| -> Vec<Vec<f32>> { net.params_mut().iter().map(|(_, p)| p.read()).collect() };
+    let mut a = build_field(63, 32, 4, 2, 42).unwrap();
+    let mut b = build_field(63, 32, 4, 2, 42).unwrap();
+    let mut c = build_field(63, 32, 4, 2, 43).unwrap();
+    let (pa, pb, pc) = (read_all(a.as_mut()), read_all(b.as_mut()), read_all(c.as_mut()));
+    assert_eq!(pa, pb, "same seed, same weights");
+    assert_ne!(pa, pc, "different seed, different weights");
+    // PyTorch's default Linear init: U(±1/√fan_in); the skip layer's fan-in is W + IN.
+    let names: Vec<String> = a.params_mut().into_iter().map(|(n, _)| n).collect();
+    for (name, values) in names.iter().zip(&pa) {
+        let fan_in = match name.as_str() {
+            "layer0.weight" | "layer0.bias" => 63,
+            "layer2.weight" | "layer2.bias" | "skip_input.weight" => 32 + 63,
+            _ => continue,
+        };
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        assert!(values.iter().all(|v| v.abs() <= bound), "{name} exceeds ±1/√{fan_in}");
+        assert!(values.iter().any(|v| v.abs() > 0.5 * bound), "{name} looks unscaled");
+    }
+}
+
+// ------------------------------------------------------------------ gradients
+
+struct Case {
+    x: Vec<f32>,
+    d: Vec<f32>,
+    n: usize,
+    gs: Vec<f32>,
+    gc: Vec<f32>,
+}
+
+impl Case {
+    fn new(inp: usize, n: usize, seed: u64) -> Self {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let mut r = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.gen_range(-1.0f32..1.0)).collect() };
+        Case { x: r(n * inp), d: r(n * DIR_FEATURES), n, gs: r(n), gc: r(3 * n) }
+    }
+    /// The linear upstream loss L = Σ g_σ·σ_raw + Σ g_c·c_raw, in f64.
+    fn loss(&self, net: &dyn Field) -> f64 {
+        let (s, c) = net.forward(self.x.clone(), self.d.clone(), self.n);
+        let a: f64 = s.iter().zip(&self.gs).map(|(&v, &g)| v as f64 * g as f64).sum();
+        let b: f64 = c.iter().zip(&self.gc).map(|(&v, &g)| v as f64 * g as f64).sum();
+        a + b
+    }
+    fn analytic(&self, net: &mut dyn Field, acc: &mut [Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+        let mut seen = (Vec::new(), Vec::new());
+        let (gs, gc) = (self.gs.clone(), self.gc.clone());
+        net.forward_backward(self.x.clone(), self.d.clone(), self.n, &mut |s: &[f32], c: &[f32]| {
+            seen = (s.to_vec(), c.to_vec());
+            (gs.clone(), gc.clone())
+        }, acc);
+        seen
+    }
+}
+
+fn set_param(net: &mut dyn Field, k: usize, i: usize, value: f32) {
+    let mut ps = net.params_mut();
+    let p = &mut ps[k].1;
+    let mut v = p.read();
+    v[i] = value;
+    p.write(&v);
+}
+
+#[test]
+fn forward_backward_parameter_gradients_match_finite_differences() {
+    // Tiny nets (width 32, depth 4, skip into layer 2) for the narrowest and widest inputs,
+    // 6 samples, a random linear upstream; 6 random entries of every parameter tensor.
+    //
+    // The raw outputs are piecewise linear in any one parameter (ReLU net, linear heads), so
+    // between ReLU kinks differences are exact up to the f32 rounding of the forward (L is
+    // good to ~4e-8, measured; allowance 1e-6/ε on a difference quotient). A step is used
+    // only where it is kink-free, i.e. the forward and backward one-sided quotients agree
+    // (|fwd − bwd| ≤ 2e-6/ε + 1e-3·|fwd|); steps ε = 1e-2, 1e-3, 1e-4 are tried in turn.
+    // There the central difference must match: |analytic − FD| ≤ 1e-2·|analytic| + 1e-6/ε.
+    // At most 5% of the entries may have a kink within 1e-4 (then they are not checked).
+    for &inp in &[63usize, 96] {
+        let mut net = build_field(inp, 32, 4, 2, 5).unwrap();
+        let case = Case::new(inp, 6, 6);
+        let lens = param_lens(net.as_mut());
+        let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
+        let (s_seen, c_seen) = case.analytic(net.as_mut(), &mut acc);
+        // The upstream sees the forward's raw outputs.
+        let (s0, c0) = net.forward(case.x.clone(), case.d.clone(), case.n);
+        for (a, b) in s_seen.iter().chain(&c_seen).zip(s0.iter().chain(&c0)) {
+            assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "upstream saw {a}, forward gives {b}");
+        }
+        let l0 = case.loss(net.as_ref());
+        let names: Vec<String> = net.params_mut().into_iter().map(|(n, _)| n).collect();
+        let mut rng = Pcg64::seed_from_u64(7);
+        let (mut checks, mut kinked) = (0usize, 0usize);
+        for k in 0..lens.len() {
+            // Every parameter tensor receives gradient (the skip input and the view input too).
+            assert!(acc[k].iter().any(|g| g.abs() > 1e-6), "{}: no gradient reached it", names[k]);
+            for _ in 0..6 {
+                let i = rng.gen_range(0..lens[k]);
+                let orig = net.params_mut()[k].1.read()[i];
+                let an = acc[k][i] as f64;
+                checks += 1;
+                let mut verified = false;
+                for eps in [1e-2f32, 1e-3, 1e-4] {
+                    set_param(net.as_mut(), k, i, orig + eps);
+                    let lp = case.loss(net.as_ref());
+                    set_param(net.as_mut(), k, i, orig - eps);
+                    let lm = case.loss(net.as_ref());
+                    set_param(net.as_mut(), k, i, orig);
+                    // The actual f32 steps, not the nominal ones.
+                    let (hp, hm) = ((orig + eps) as f64 - orig as f64, orig as f64 - (orig - eps) as f64);
+                    let (fwd, bwd) = ((lp - l0) / hp, (l0 - lm) / hm);
+                    let noise = 1e-6 / eps as f64;
+                    if (fwd - bwd).abs() > 2.0 * noise + 1e-3 * fwd.abs() {
+                        continue; // a ReLU kink within ±ε
+                    }
+                    let fd = (lp - lm) / (hp + hm);
+                    assert!((an - fd).abs() <= 1e-2 * an.abs() + noise, "IN={inp} {}[{i}]: analytic {an} vs FD {fd} (ε = {eps})", names[k]);
+                    verified = true;
+                    break;
+                }
+                kinked += usize::from(!verified);
+            }
+        }
+        assert!(kinked * 20 <= checks, "{kinked} of {checks} entries sit on a kink");
+        // The parameters were restored exactly.
+        let (s1, c1) = net.forward(case.x.clone(), case.d.clone(), case.n);
+        assert_eq!((s1, c1), (s0, c0));
+    }
+}
+
+#[test]
+fn forward_backward_adds_to_the_gradient_buffers() {
+    let mut net = build_field(71, 32, 4, 2, 8).unwrap();
+    let case = Case::new(71, 4, 9);
+    let lens = param_lens(net.as_mut());
+    let mut once: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
+    case.analytic(net.as_mut(), &mut once);
+    let mut twice: Vec<Vec<f32>> = lens.iter().map(|&k| vec![1.0; k]).collect();
+    case.analytic(net.as_mut(), &mut twice);
+    case.analytic(net.as_mut(), &mut twice);
+    for (a, b) in once.iter().flatten().zip(twice.iter().flatten()) {
+        assert!((b - (1.0 + 2.0 * a)).abs() <= 1e-5 * (1.0 + a.abs()), "accumulated {b}, expected 1 + 2·{a}");
+    }
+    // A zero upstream gives zero gradient.
+    let zero = Case { gs: vec![0.0; 4], gc: vec![0.0; 12], ..Case::new(71, 4, 9) };
+    let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
+    zero.analytic(net.as_mut(), &mut acc);
+    assert!(acc.iter().flatten().all(|&g| g == 0.0));
+}
