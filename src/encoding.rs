@@ -77,8 +77,8 @@ pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
 
 /// Integrated positional encoding of a Gaussian with mean `mean` and diagonal covariance
 /// `var` (Mip-NeRF Eq. 14): E[sin(2^l x)] = sin(2^l μ)·exp(−4^l σ²/2), likewise cos.
-/// `out` has length 6·degrees. A zero variance gives plain PE (without identity); a huge
-/// or infinite variance gives 0 (the feature is averaged away), never NaN.
+/// `out` has length 6·degrees. A zero variance gives plain PE (without identity); a huge,
+/// infinite or NaN variance gives 0 (the feature is averaged away), never NaN.
 pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), 6 * degrees);
     let half = 3 * degrees;
@@ -87,9 +87,11 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
         let freq2 = freq * freq;
         for c in 0..3 {
             let y = freq * mean[c];
-            // Variance clamped at 0: a negative rounding residue must not amplify.
-            let v = (freq2 * var[c]).max(0.0);
-            let damp = if v.is_nan() { 0.0 } else { (-0.5 * v).exp() };
+            // Variance clamped at 0: a negative rounding residue must not amplify. NaN is
+            // tested before the clamp: f32::max returns the non-NaN operand, so a NaN
+            // variance would otherwise become 0 and pass the feature through undamped.
+            let v = freq2 * var[c];
+            let damp = if v.is_nan() { 0.0 } else { (-0.5 * v.max(0.0)).exp() };
             out[3 * l + c] = safe_sin(y) * damp;
             out[half + 3 * l + c] = safe_cos(y) * damp;
         }
