@@ -1,0 +1,759 @@
+//! Numerical hard cases (REFERENCE §8) across the core modules: compositing with extreme,
+//! infinite and NaN densities, zero-length and coincident samples; degenerate rays through
+//! the renderer (near == far, zero direction components, direction lengths 1e-6 and 1e6);
+//! hierarchical sampling with degenerate weights; PE/IPE at huge arguments and variances;
+//! footprint limits; activations at ±100 and NaN; and rendering-loss gradients against
+//! central finite differences in f64, saturated cases included.
+//!
+//! General properties are checked with proptest (fixed RNG seed, no failure persistence);
+//! the named extreme values are also checked one by one.
+
+use msnerf::activations::{colour, density, sigmoid, softplus};
+use msnerf::camera::{cone_radius, footprint};
+use msnerf::config::{load_method, MethodConfig, SamplingConfig};
+use msnerf::encoding::{
+    conical_frustum_gaussian, footprint_encoding, integrated_positional_encoding, positional_encoding, safe_cos, safe_sin,
+};
+use msnerf::model::build_field;
+use msnerf::renderer::{coarse_samples, composite_pass, features, fine_samples, RayBatch, Samples, Supervision};
+use msnerf::sampling::{sample_pdf, Variates};
+use msnerf::volume::{composite, composite_backward, deltas_and_mids, Spacing};
+use proptest::prelude::*;
+use proptest::test_runner::RngSeed;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+fn config(cases: u32, seed: u64) -> ProptestConfig {
+    ProptestConfig { cases, failure_persistence: None, rng_seed: RngSeed::Fixed(seed), ..ProptestConfig::default() }
+}
+
+fn is_sorted(v: &[f32]) -> bool {
+    v.windows(2).all(|p| p[0] <= p[1])
+}
+
+const EXTREME_DENSITIES: [f32; 6] = [0.0, 1e-30, 1e6, 1e30, f32::INFINITY, f32::NAN];
+
+// ------------------------------------------------------------------ compositing
+
+/// Checks every invariant of one composited ray (f32) and of its backward pass; returns
+/// the weights. Colours and background in [0, 1] (or NaN colours, which count as 0).
+fn check_composite(sigma: &[f32], rgb: &[[f32; 3]], delta: &[f32], mid: &[f32], bg: Option<f32>) -> Result<Vec<f32>, String> {
+    let n = sigma.len();
+    let mut w = vec![0f32; n];
+    let out = composite(sigma, rgb, delta, mid, bg, &mut w);
+    let sum: f32 = w.iter().sum();
+    for (i, &wi) in w.iter().enumerate() {
+        if !(wi.is_finite() && (0.0..=1.0).contains(&wi)) {
+            return Err(format!("w[{i}] = {wi}"));
+        }
+    }
+    // Σw ≤ 1 up to f32 rounding of the cumulative optical depth (tolerance 1e-5).
+    if sum > 1.0 + 1e-5 {
+        return Err(format!("Σw = {sum}"));
+    }
+    // Transmittance implied by the weights, 1 − Σ_{k<i} w_k: non-increasing, never below 0.
+    let mut trans = 1.0f32;
+    for &wi in &w {
+        let next = trans - wi;
+        if next > trans || next < -1e-5 {
+            return Err(format!("transmittance {trans} → {next}"));
+        }
+        trans = next;
+    }
+    if !(out.acc.is_finite() && (0.0..=1.0).contains(&out.acc) && (out.acc - sum.min(1.0)).abs() <= 1e-6) {
+        return Err(format!("acc = {} with Σw = {sum}", out.acc));
+    }
+    for c in 0..3 {
+        if !(out.rgb[c].is_finite() && out.rgb[c] >= 0.0 && out.rgb[c] <= 1.0 + 1e-5) {
+            return Err(format!("rgb[{c}] = {}", out.rgb[c]));
+        }
+    }
+    if n > 0 && !(out.depth.is_finite() && out.depth >= mid[0] && out.depth <= mid[n - 1]) {
+        return Err(format!("depth {} outside [{}, {}]", out.depth, mid[0], mid[n - 1]));
+    }
+    // The same ray in f64 (inputs converted exactly): weights agree to 1e-5 (f32 rounding of
+    // the products σδ and of the cumulative optical depth).
+    let to64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    let rgb64: Vec<[f64; 3]> = rgb.iter().map(|c| c.map(|x| x as f64)).collect();
+    let mut w64 = vec![0f64; n];
+    composite(&to64(sigma), &rgb64, &to64(delta), &to64(mid), bg.map(|b| b as f64), &mut w64);
+    for i in 0..n {
+        if (w[i] as f64 - w64[i]).abs() > 1e-5 {
+            return Err(format!("w[{i}] = {} but {} in f64", w[i], w64[i]));
+        }
+    }
+    let (mut gs, mut gc) = (vec![0f32; n], vec![[0f32; 3]; n]);
+    composite_backward(sigma, rgb, delta, bg, [1.0, -0.5, 2.0], &mut gs, &mut gc);
+    if !(gs.iter().all(|g| g.is_finite()) && gc.iter().flatten().all(|g| g.is_finite())) {
+        return Err(format!("non-finite gradient: {gs:?}"));
+    }
+    Ok(w)
+}
+
+fn density_strategy() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        3 => prop::sample::select(EXTREME_DENSITIES.to_vec()),
+        1 => prop::sample::select(vec![-1.0f32, f32::NEG_INFINITY, f32::MAX, f32::MIN_POSITIVE, 1e-45]),
+        3 => (-6.0f32..4.0).prop_map(|e| 10f32.powf(e)),
+        1 => 0.0f32..10.0,
+    ]
+}
+
+fn gap_strategy() -> impl Strategy<Value = f32> {
+    prop_oneof![2 => Just(0.0f32), 1 => Just(1e-7f32), 4 => 0.0f32..0.5, 1 => Just(50.0f32)]
+}
+
+fn colour_strategy() -> impl Strategy<Value = [f32; 3]> {
+    prop_oneof![9 => [0.0f32..=1.0, 0.0f32..=1.0, 0.0f32..=1.0], 1 => Just([f32::NAN, 0.5, f32::INFINITY])]
+}
+
+prop_compose! {
+    fn ray_strategy()(n in 1usize..40)(
+        sigma in prop::collection::vec(density_strategy(), n),
+        gaps in prop::collection::vec(gap_strategy(), n + 1),
+        rgb in prop::collection::vec(colour_strategy(), n),
+        start in 0.0f32..6.0,
+        dir_norm in prop::sample::select(vec![0.0f32, 1e-6, 1.0, 1.7, 1e6]),
+        points in any::<bool>(),
+        bg in prop::option::of(0.0f32..=1.0),
+    ) -> (Vec<f32>, Vec<[f32; 3]>, Vec<f32>, Vec<f32>, Option<f32>) {
+        let n = sigma.len();
+        let mut t = vec![start];
+        for g in &gaps { let last = *t.last().unwrap(); t.push(last + g); }
+        let (spacing, t) = if points { (Spacing::Points, t[..n].to_vec()) } else { (Spacing::Intervals, t[..n + 1].to_vec()) };
+        let (mut delta, mut mid) = (vec![0f32; n], vec![0f32; n]);
+        deltas_and_mids(&t, spacing, dir_norm, &mut delta, &mut mid);
+        (sigma, rgb, delta, mid, bg)
+    }
+}
+
+proptest! {
+    #![proptest_config(config(2000, 101))]
+    #[test]
+    fn compositing_stays_bounded_for_any_densities_and_spacings((sigma, rgb, delta, mid, bg) in ray_strategy()) {
+        if let Err(e) = check_composite(&sigma, &rgb, &delta, &mid, bg) {
+            return Err(TestCaseError::fail(format!("{e}\nσ = {sigma:?}\nδ = {delta:?}")));
+        }
+    }
+}
+
+#[test]
+fn named_extreme_densities_composite_to_the_expected_pixels() {
+    let n = 64;
+    for points in [false, true] {
+        let spacing = if points { Spacing::Points } else { Spacing::Intervals };
+        let t: Vec<f32> = (0..n + usize::from(!points)).map(|i| 2.0 + 4.0 * i as f32 / n as f32).collect();
+        let (mut delta, mut mid) = (vec![0f32; n], vec![0f32; n]);
+        deltas_and_mids(&t, spacing, 1.0, &mut delta, &mut mid);
+        let rgb: Vec<[f32; 3]> = (0..n).map(|i| [0.2, 0.4, i as f32 / n as f32]).collect();
+        for &s in &EXTREME_DENSITIES {
+            let sigma = vec![s; n];
+            let w = check_composite(&sigma, &rgb, &delta, &mid, Some(1.0)).unwrap_or_else(|e| panic!("σ = {s}, points {points}: {e}"));
+            let acc: f32 = w.iter().sum();
+            if s.is_nan() || s == 0.0 || (s == 1e-30 && !points) {
+                // Empty space (NaN counts as empty): nothing is hit.
+                assert!(acc <= 1e-20, "σ = {s}: acc {acc}");
+            } else if s >= 1e6 {
+                // Opaque at the first sample.
+                assert_eq!(w[0], 1.0, "σ = {s}, points {points}");
+            }
+        }
+        // 1e-30 on NeRF points: the last δ = 1e10 gives optical depth 1e-20, still empty.
+        let sigma = vec![1e-30f32; n];
+        let w = check_composite(&sigma, &rgb, &delta, &mid, None).unwrap();
+        assert!(w.iter().sum::<f32>() < 1e-18);
+    }
+}
+
+#[test]
+fn zero_length_and_coincident_samples() {
+    let rgb = vec![[0.3f32, 0.6, 0.9]; 5];
+    // All fenceposts coincide (near == far): every δ is 0, so even σ = ∞ contributes nothing
+    // (∞·0 is guarded), the pixel is the background and the depth the (single) sample depth.
+    let t = [4.0f32; 6];
+    let (mut delta, mut mid) = ([0f32; 5], [0f32; 5]);
+    deltas_and_mids(&t, Spacing::Intervals, 1.0, &mut delta, &mut mid);
+    assert_eq!(delta, [0.0; 5]);
+    for &s in &EXTREME_DENSITIES {
+        let w = check_composite(&[s; 5], &rgb, &delta, &mid, Some(1.0)).unwrap();
+        assert_eq!(w, vec![0.0; 5]);
+        let mut ww = [0f32; 5];
+        let out = composite(&[s; 5], &rgb, &delta, &mid, Some(1.0), &mut ww);
+        assert_eq!((out.rgb, out.acc, out.depth), ([1.0; 3], 0.0, 4.0));
+    }
+    // NeRF points all at one depth: only the last (δ = 1e10) can absorb.
+    let (mut delta, mut mid) = ([0f32; 5], [0f32; 5]);
+    deltas_and_mids(&[4.0f32; 5], Spacing::Points, 1.0, &mut delta, &mut mid);
+    let w = check_composite(&[f32::INFINITY; 5], &rgb, &delta, &mid, Some(1.0)).unwrap();
+    assert_eq!(w, vec![0.0, 0.0, 0.0, 0.0, 1.0]);
+    // Coincident samples inside a ray, σ = ∞ on the zero-length ones: the next sample with
+    // δ > 0 and σ = ∞ takes everything.
+    let t = [2.0f32, 3.0, 3.0, 3.0, 5.0, 6.0];
+    let (mut delta, mut mid) = ([0f32; 5], [0f32; 5]);
+    deltas_and_mids(&t, Spacing::Intervals, 1.0, &mut delta, &mut mid);
+    let sigma = [0.0, f32::INFINITY, f32::INFINITY, f32::INFINITY, 1.0];
+    let w = check_composite(&sigma, &rgb, &delta, &mid, Some(0.0)).unwrap();
+    assert_eq!(w, vec![0.0, 0.0, 0.0, 1.0, 0.0]);
+}
+
+// ------------------------------------------------------------------ the renderer on degenerate rays
+
+const METHODS: [&str; 4] = ["nerf", "scale_raw", "scale_pe", "mipnerf"];
+
+fn sampling() -> SamplingConfig {
+    SamplingConfig { n_coarse: 16, n_fine: 16 }
+}
+
+fn batch(dirs: &[[f32; 3]], near: f32, far: f32) -> RayBatch {
+    let focal = 138.9f32; // 100 px at Blender's field of view
+    RayBatch {
+        origins: dirs.iter().enumerate().map(|(i, _)| [0.1 * i as f32, -0.2, 3.0]).collect(),
+        directions: dirs.to_vec(),
+        focal: vec![focal; dirs.len()],
+        radius: vec![cone_radius(focal); dirs.len()],
+        near: vec![near; dirs.len()],
+        far: vec![far; dirs.len()],
+    }
+}
+
+fn check_samples(b: &RayBatch, s: &Samples, what: &str) {
+    for r in 0..b.len() {
+        let t = s.ray(r);
+        assert!(t.iter().all(|v| v.is_finite()), "{what}: non-finite t on ray {r}: {t:?}");
+        assert!(is_sorted(t), "{what}: unsorted t on ray {r}: {t:?}");
+        assert!(t[0] >= b.near[r] && t[t.len() - 1] <= b.far[r], "{what}: t outside [near, far] on ray {r}: {t:?}");
+    }
+}
+
+/// Runs the coarse and fine passes of `method` on `b` through a tiny real network, with a
+/// supervised (gradient-producing) compositing pass, and checks that everything is finite.
+fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
+    let sc = sampling();
+    let net = build_field(method.position_features(), 32, 4, 2, 3).unwrap();
+    let target = vec![[0.5f32, 0.25, 1.0]; b.len()];
+    let lossmult = vec![1.0f32; b.len()];
+    let sup = Supervision { target: &target, lossmult: &lossmult, lossmult_sum: b.len() as f32, weight: 1.0 };
+    let name = &method.name;
+    let coarse = coarse_samples(b, method, &sc, seed);
+    check_samples(b, &coarse, &format!("{name} coarse"));
+    let mut samples = coarse.clone();
+    for pass in ["coarse", "fine"] {
+        let (x, d, n) = features(b, &samples, method);
+        assert_eq!(n, b.len() * samples.evals_per_ray());
+        assert!(x.iter().all(|v| v.is_finite()), "{name} {pass}: non-finite position features");
+        assert!(d.iter().all(|v| v.is_finite()), "{name} {pass}: non-finite direction features");
+        let (s, c) = net.forward(x, d, n);
+        assert!(s.iter().chain(&c).all(|v| v.is_finite()), "{name} {pass}: non-finite network output");
+        for bg in [None, Some(1.0)] {
+            let pg = composite_pass(b, &samples, &s, &c, method, bg, Some(&sup));
+            let o = &pg.out;
+            assert!(o.rgb.iter().flatten().chain(&o.depth).chain(&o.acc).chain(&o.weights).all(|v| v.is_finite()), "{name} {pass}: non-finite pixel");
+            assert!(o.acc.iter().all(|a| (0.0..=1.0).contains(a)));
+            assert!(pg.loss.is_finite(), "{name} {pass}: loss {}", pg.loss);
+            assert!(pg.grad_sigma.iter().chain(&pg.grad_rgb).all(|g| g.is_finite()), "{name} {pass}: non-finite gradient");
+        }
+        if pass == "coarse" {
+            let w = composite_pass(b, &samples, &s, &c, method, Some(1.0), None).out.weights;
+            samples = fine_samples(b, &coarse, &w, method, &sc, seed);
+            check_samples(b, &samples, &format!("{name} fine"));
+        }
+    }
+}
+
+#[test]
+fn renderer_is_finite_for_degenerate_directions() {
+    let s3 = 1.0 / 3f32.sqrt();
+    let dirs = [
+        [0.0f32, 0.0, -1.0],          // components exactly 0
+        [1.0, 0.0, 0.0],
+        [0.0, 1e-6, 0.0],             // length 1e-6
+        [1e-6 * s3, -1e-6 * s3, -1e-6 * s3],
+        [0.0, 0.0, -1e6],             // length 1e6
+        [5e5, -5e5, 7.0710678e5],
+        [0.0, 0.0, 0.0],              // no direction at all
+    ];
+    let b = batch(&dirs, 2.0, 6.0);
+    for name in METHODS {
+        let m = load_method(name).unwrap();
+        run_renderer(&m, &b, None);
+        run_renderer(&m, &b, Some(7));
+    }
+}
+
+#[test]
+fn renderer_is_finite_when_near_equals_far() {
+    let b = batch(&[[0.0, 0.0, -1.0], [0.3, -0.2, -1.0]], 4.0, 4.0);
+    for name in METHODS {
+        let m = load_method(name).unwrap();
+        let coarse = coarse_samples(&b, &m, &sampling(), Some(1));
+        assert!(coarse.t.iter().all(|&t| t == 4.0), "{name}: every sample at near = far");
+        run_renderer(&m, &b, None);
+        run_renderer(&m, &b, Some(2));
+    }
+}
+
+// ------------------------------------------------------------------ hierarchical sampling
+
+fn weight_patterns(m: usize) -> Vec<(&'static str, Vec<f32>)> {
+    let one = |k: usize, v: f32, rest: f32| (0..m).map(|i| if i == k { v } else { rest }).collect::<Vec<f32>>();
+    vec![
+        ("all zero", vec![0.0; m]),
+        ("single first", one(0, 0.7, 0.0)),
+        ("single middle", one(m / 2, 1e-3, 0.0)),
+        ("single last", one(m - 1, 1.0, 0.0)),
+        ("one bin, rest 1e-30", one(m / 3, 1.0, 1e-30)),
+        ("all NaN", vec![f32::NAN; m]),
+        ("NaN mixed", (0..m).map(|i| if i % 3 == 0 { f32::NAN } else { 0.2 }).collect()),
+        ("infinite", one(2, f32::INFINITY, 0.5)),
+        ("negative", (0..m).map(|i| if i % 2 == 0 { -1.0 } else { 0.1 }).collect()),
+        ("f32::MAX", vec![f32::MAX; m]),
+        ("tiny", vec![1e-38; m]),
+    ]
+}
+
+#[test]
+fn sample_pdf_with_degenerate_weights_is_sorted_finite_and_in_range() {
+    let m = 15;
+    let edge_sets: Vec<(&str, Vec<f32>)> = vec![
+        ("linspace", (0..=m).map(|i| 2.0 + 4.0 * i as f32 / m as f32).collect()),
+        ("zero-width bins", (0..=m).map(|i| 2.0 + 0.5 * (i / 2) as f32).collect()),
+        ("all equal", vec![4.0; m + 1]),
+    ];
+    let mut rng = Pcg64::seed_from_u64(31);
+    for (ename, edges) in &edge_sets {
+        for (wname, w) in weight_patterns(m) {
+            for padding in [0.0f32, 1e-5, 0.01] {
+                for det in [true, false] {
+                    let mut out = vec![0f32; 33];
+                    if det {
+                        sample_pdf::<Pcg64>(edges, &w, padding, Variates::Deterministic, &mut out);
+                    } else {
+                        sample_pdf(edges, &w, padding, Variates::Stratified(&mut rng), &mut out);
+                    }
+                    let what = format!("{ename} / {wname} / padding {padding} / det {det}");
+                    assert!(out.iter().all(|v| v.is_finite()), "{what}: {out:?}");
+                    assert!(is_sorted(&out), "{what}: unsorted {out:?}");
+                    assert!(out[0] >= edges[0] && out[32] <= edges[m], "{what}: outside the edges {out:?}");
+                }
+            }
+        }
+    }
+    // One-bin mass with padding 0 keeps every sample in that bin, even with 1e-30 elsewhere.
+    let edges: Vec<f32> = (0..=m).map(|i| i as f32).collect();
+    let mut out = vec![0f32; 64];
+    sample_pdf(&edges, &weight_patterns(m)[4].1, 0.0, Variates::Stratified(&mut rng), &mut out);
+    assert!(out.iter().all(|&s| (5.0..=6.0).contains(&s)), "{out:?}");
+}
+
+proptest! {
+    #![proptest_config(config(1000, 102))]
+    #[test]
+    fn sample_pdf_is_sorted_finite_and_in_range_for_any_input(
+        gaps in prop::collection::vec(prop_oneof![Just(0.0f32), 0.0f32..1.0, Just(1e-6f32)], 1..40),
+        wseed in any::<u64>(),
+        padding in prop::sample::select(vec![0.0f32, 1e-5, 0.01]),
+        n in 1usize..130,
+        det in any::<bool>(),
+        start in -5.0f32..5.0,
+    ) {
+        let mut edges = vec![start];
+        for g in &gaps { let last = *edges.last().unwrap(); edges.push(last + g); }
+        let m = gaps.len();
+        let mut rng = Pcg64::seed_from_u64(wseed);
+        let w: Vec<f32> = (0..m).map(|_| match rng.gen_range(0..6) {
+            0 => 0.0,
+            1 => f32::NAN,
+            2 => 10f32.powf(rng.gen_range(-40.0f32..38.0)),
+            3 => -rng.gen::<f32>(),
+            _ => rng.gen(),
+        }).collect();
+        let mut out = vec![0f32; n];
+        if det {
+            sample_pdf::<Pcg64>(&edges, &w, padding, Variates::Deterministic, &mut out);
+        } else {
+            sample_pdf(&edges, &w, padding, Variates::Stratified(&mut rng), &mut out);
+        }
+        prop_assert!(out.iter().all(|v| v.is_finite()), "{:?}", out);
+        prop_assert!(is_sorted(&out), "{:?}", out);
+        prop_assert!(out[0] >= edges[0] && out[n - 1] <= edges[m], "{:?} outside [{}, {}]", out, edges[0], edges[m]);
+    }
+}
+
+#[test]
+fn fine_samples_with_degenerate_coarse_weights() {
+    let b = batch(&[[0.0, 0.0, -1.0], [0.5, 0.1, -1.0]], 2.0, 6.0);
+    let sc = sampling();
+    for name in ["nerf", "mipnerf"] {
+        let m = load_method(name).unwrap();
+        for seed in [None, Some(5)] {
+            let coarse = coarse_samples(&b, &m, &sc, seed);
+            let evals = coarse.evals_per_ray();
+            for (wname, w) in weight_patterns(evals) {
+                let weights: Vec<f32> = (0..b.len()).flat_map(|_| w.clone()).collect();
+                let fine = fine_samples(&b, &coarse, &weights, &m, &sc, seed);
+                // NeRF merges 16 coarse + 16 fine points; Mip-NeRF draws 17 new fenceposts.
+                let expect = if name == "nerf" { 32 } else { 17 };
+                assert_eq!(fine.per_ray, expect);
+                check_samples(&b, &fine, &format!("{name} / {wname} / seed {seed:?}"));
+            }
+        }
+    }
+}
+
+// ------------------------------------------------------------------ encodings at extremes
+
+/// Mip-NeRF's safe_sin in f32: x mod 100π once |x| ≥ 100π (REFERENCE §8), with 100π rounded
+/// to f32 as JAX does when it meets an f32 array; the remainder itself is exact (fmod).
+fn mipnerf_style_safe_sin(x: f32) -> f64 {
+    let y = (100.0 * std::f64::consts::PI) as f32;
+    let r = if x.abs() < y { x } else { x % y };
+    (r as f64).sin()
+}
+
+#[test]
+fn pe_at_huge_arguments_matches_f64_of_the_same_input() {
+    // |x| up to 1e4 and frequencies up to 2^15: arguments up to 3.3e8 rad. 2^l·x is exact in
+    // f32 and sin/cos are evaluated in f64, so the error against f64 of the same f32 input is
+    // one rounding of the result: ≤ 6e-8 (asserted ≤ 1e-7). Against the decimal x before its
+    // own f32 rounding no f32 code can do better than chance at 2^15·1e4: ulp(1e4)/2·2^15 ≈ 16
+    // rad, so that comparison is meaningless and IPE relies on damping such degrees away.
+    let mut rng = Pcg64::seed_from_u64(41);
+    let mut xs: Vec<f32> = vec![1e4, -1e4, 9999.999, 0.0, -0.0, 1e-30, 3.1415927, 5000.5];
+    xs.extend((0..2000).map(|_| rng.gen_range(-1e4f32..1e4)));
+    let mut out = vec![0f32; 3 + 6 * 16];
+    let (mut worst, mut mip_worst) = (0f64, 0f64);
+    for chunk in xs.chunks(3) {
+        let p = [chunk[0], *chunk.get(1).unwrap_or(&0.5), *chunk.get(2).unwrap_or(&-2.0)];
+        positional_encoding(p, 16, &mut out);
+        assert_eq!(&out[..3], &p[..]);
+        for l in 0..16 {
+            for c in 0..3 {
+                let y = 2f64.powi(l) * p[c] as f64;
+                let (es, ec) = ((out[3 + 6 * l as usize + c] as f64 - y.sin()).abs(), (out[6 + 6 * l as usize + c] as f64 - y.cos()).abs());
+                worst = worst.max(es).max(ec);
+                mip_worst = mip_worst.max((mipnerf_style_safe_sin((2f32.powi(l)) * p[c]) - y.sin()).abs());
+            }
+        }
+    }
+    assert!(worst <= 1e-7, "PE error vs f64 of the same input: {worst}");
+    // Mip-NeRF's reduction by an f32-rounded 100π is off by O(1) at these arguments
+    // (~1e6 periods × 1e-5 rounding of the modulus): documented, not ours.
+    assert!(mip_worst > 0.5, "mipnerf-style safe_sin error {mip_worst}");
+    // safe_sin/safe_cos for any finite f32, up to f32::MAX: f64 of the same input, ≤ 6e-8.
+    for &x in &[1e10f32, -1e10, 1e20, 1e30, f32::MAX, -f32::MAX, 16777217.0, 2f32.powi(100)] {
+        assert!((safe_sin(x) as f64 - (x as f64).sin()).abs() <= 6e-8, "sin({x})");
+        assert!((safe_cos(x) as f64 - (x as f64).cos()).abs() <= 6e-8, "cos({x})");
+    }
+    for x in [f32::INFINITY, f32::NEG_INFINITY, f32::NAN] {
+        assert_eq!((safe_sin(x), safe_cos(x)), (0.0, 0.0));
+    }
+}
+
+proptest! {
+    #![proptest_config(config(3000, 103))]
+    #[test]
+    fn safe_sin_and_cos_are_f64_accurate_for_any_finite_f32(bits in any::<u32>()) {
+        let x = f32::from_bits(bits);
+        if x.is_finite() {
+            prop_assert!((safe_sin(x) as f64 - (x as f64).sin()).abs() <= 6e-8, "sin({})", x);
+            prop_assert!((safe_cos(x) as f64 - (x as f64).cos()).abs() <= 6e-8, "cos({})", x);
+        } else {
+            prop_assert_eq!((safe_sin(x), safe_cos(x)), (0.0, 0.0));
+        }
+    }
+
+    #[test]
+    fn ipe_is_bounded_by_its_damping_for_any_variance(
+        mean in prop::array::uniform3(-1e4f32..1e4),
+        var_exp in prop::array::uniform3(-45.0f32..38.0),
+        special in 0usize..8,
+    ) {
+        let mut var = var_exp.map(|e| 10f32.powf(e));
+        match special {
+            0 => var[0] = 0.0,
+            1 => var[1] = f32::INFINITY,
+            2 => var[2] = f32::NAN,
+            3 => var[0] = -1e-12,
+            _ => {}
+        }
+        let mut out = vec![0f32; 96];
+        integrated_positional_encoding(mean, var, 16, &mut out);
+        for l in 0..16 {
+            for c in 0..3 {
+                // Documented semantics: negative (rounding residue) → 0; NaN → feature 0.
+                let damp = if var[c].is_nan() { 0.0 } else { (-0.5 * 4f64.powi(l as i32) * (var[c] as f64).max(0.0)).exp() };
+                let y = 2f64.powi(l as i32) * mean[c] as f64;
+                for (a, e) in [(out[3 * l + c], y.sin() * damp), (out[48 + 3 * l + c], y.cos() * damp)] {
+                    prop_assert!(a.is_finite());
+                    // f64 closed form of the same f32 inputs, tolerance 5e-7 (as in tests/encoding.rs).
+                    prop_assert!((a as f64 - e).abs() <= 5e-7, "l={} c={} var={}: {} vs {}", l, c, var[c], a, e);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn ipe_with_zero_huge_infinite_and_nan_variance() {
+    let mean = [1e4f32, -3.7, 0.25];
+    let (mut ipe, mut pe) = (vec![0f32; 96], vec![0f32; 99]);
+    positional_encoding(mean, 16, &mut pe);
+    // Zero, subnormal and slightly negative (rounding residue) variances: exactly PE.
+    for v in [0.0f32, 1e-45, -1e-12, -0.0] {
+        integrated_positional_encoding(mean, [v; 3], 16, &mut ipe);
+        for l in 0..16 {
+            for c in 0..3 {
+                assert_eq!(ipe[3 * l + c], pe[3 + 6 * l + c], "var {v}");
+                assert_eq!(ipe[48 + 3 * l + c], pe[6 + 6 * l + c], "var {v}");
+            }
+        }
+    }
+    // Huge, infinite and NaN variances average every feature away: exactly 0, never NaN.
+    for v in [1e30f32, f32::MAX, f32::INFINITY, f32::NAN] {
+        integrated_positional_encoding(mean, [v; 3], 16, &mut ipe);
+        assert!(ipe.iter().all(|&f| f == 0.0), "var {v}: {ipe:?}");
+    }
+    // Non-finite means give 0 features too (no NaN into the network).
+    integrated_positional_encoding([f32::NAN, f32::INFINITY, 1.0], [0.1; 3], 16, &mut ipe);
+    assert!(ipe.iter().all(|f| f.is_finite()));
+    // Blender-sized frustum at 800 px, an interval of 4/128 at t ≈ 6 on a ray of length 1.4:
+    // degree 15 is damped to exactly 0 (e^{−hundreds}), so its meaningless f32 argument never
+    // reaches the network; the low degrees are untouched.
+    let (m, v) = conical_frustum_gaussian([0.5, -3.0, 2.0], [0.8, 1.0, -0.4], 5.9, 5.93125, cone_radius(1111.1));
+    integrated_positional_encoding(m, v, 16, &mut ipe);
+    let mut pe_m = vec![0f32; 99];
+    positional_encoding(m, 16, &mut pe_m);
+    for c in 0..3 {
+        assert_eq!(ipe[3 * 15 + c], 0.0);
+        assert_eq!(ipe[48 + 3 * 15 + c], 0.0);
+        assert!((ipe[c] - pe_m[3 + c]).abs() < 1e-4, "degree 0 is essentially PE");
+    }
+}
+
+#[test]
+fn footprint_limits() {
+    // f → ∞ and z → 0 give s → 0; nothing gives NaN.
+    for f in [f32::INFINITY, f32::MAX, 1e30] {
+        let s = footprint(4.0, f);
+        assert!(s.is_finite() && s >= 0.0 && s <= 4.0 / 1e30, "f = {f}: s = {s}");
+    }
+    assert_eq!(footprint(4.0, f32::INFINITY), 0.0);
+    for z in [0.0f32, -0.0, 1e-45, 1e-30, -1.0, f32::NAN, f32::NEG_INFINITY] {
+        let s = footprint(z, 1111.1);
+        assert!(s.is_finite() && (0.0..=1e-30).contains(&s), "z = {z}: s = {s}");
+    }
+    // f → 0 (or NaN) and z → ∞ saturate at f32::MAX rather than inf/NaN.
+    for (z, f) in [(4.0f32, 0.0f32), (4.0, 1e-45), (f32::INFINITY, 1.0), (4.0, f32::NAN), (f32::MAX, 0.5)] {
+        let s = footprint(z, f);
+        assert!(s.is_finite() && s >= 0.0, "z = {z}, f = {f}: s = {s}");
+    }
+    // Exact small-z behaviour: s = z/f for tiny but normal z.
+    assert_eq!(footprint(1e-30, 2.0), 5e-31);
+    // The footprint encoding of any of these is finite and in [−1, 1].
+    let mut enc = [0f32; 8];
+    for s in [0.0f32, 1e-30, f32::MAX, footprint(4.0, 0.0)] {
+        footprint_encoding(s, 4, &mut enc);
+        assert!(enc.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "s = {s}: {enc:?}");
+    }
+    for f in [f32::INFINITY, 0.0, 1e-45] {
+        assert!(cone_radius(f).is_finite() && cone_radius(f) >= 0.0, "cone_radius({f})");
+    }
+}
+
+// ------------------------------------------------------------------ activations
+
+#[test]
+fn activations_at_extremes_and_against_f64() {
+    assert_eq!(sigmoid(100.0), 1.0);
+    assert!((0.0..1e-43).contains(&sigmoid(-100.0)), "sigmoid(−100) = {}", sigmoid(-100.0));
+    assert_eq!((sigmoid(f32::INFINITY), sigmoid(f32::NEG_INFINITY)), (1.0, 0.0));
+    assert_eq!(sigmoid(f32::NAN), 0.5);
+    assert_eq!(softplus(100.0), 100.0);
+    assert!(softplus(-100.0) > 0.0 && softplus(-100.0) < 1e-43, "softplus(−100) = {}", softplus(-100.0));
+    assert_eq!(softplus(f32::NAN), 0.0);
+    assert_eq!(softplus(f32::NEG_INFINITY), 0.0);
+    assert_eq!(softplus(1e30), 1e30);
+    // f64 references on [−80, 80]: relative error ≤ 1e-6 (values down to 1.8e-35 are normal f32).
+    for i in 0..=1600 {
+        let x = -80.0 + 0.1 * i as f32;
+        let xd = x as f64;
+        let s = 1.0 / (1.0 + (-xd).exp());
+        let sp = xd.max(0.0) + (-xd.abs()).exp().ln_1p();
+        assert!(((sigmoid(x) as f64 - s) / s).abs() <= 1e-6, "sigmoid({x})");
+        assert!(((softplus(x) as f64 - sp) / sp).abs() <= 1e-6, "softplus({x})");
+    }
+    // Density and colour activations with their derivatives: finite for ±100, ±∞ and NaN.
+    let nerf = load_method("nerf").unwrap();
+    let mip = load_method("mipnerf").unwrap();
+    for raw in [100.0f32, -100.0, 0.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1e30, -1e30] {
+        for m in [&nerf, &mip] {
+            let (sigma, ds) = density(raw, m);
+            assert!(sigma >= 0.0 && !sigma.is_nan() && ds.is_finite() && ds >= 0.0, "{}: density({raw}) = ({sigma}, {ds})", m.name);
+            let (c, dc) = colour(raw, m.rgb_padding);
+            let p = m.rgb_padding;
+            assert!(c.is_finite() && c >= -p - 1e-7 && c <= 1.0 + p + 1e-7 && dc.is_finite() && dc >= 0.0, "{}: colour({raw}) = ({c}, {dc})", m.name);
+        }
+    }
+    // Mip-NeRF: softplus(raw − 1), and at raw = 100 the density is 99 with derivative 1.
+    assert_eq!(density(100.0, &mip), (99.0, 1.0));
+    let (c, _) = colour(100.0, mip.rgb_padding);
+    assert!((c - 1.001).abs() < 1e-6);
+}
+
+// ------------------------------------------------------------------ loss gradients vs finite differences
+
+/// Squared-error loss of one ray in f64: Σ_c (C_c − C*_c)².
+fn sq_loss(sigma: &[f64], rgb: &[[f64; 3]], delta: &[f64], mid: &[f64], bg: Option<f64>, target: [f64; 3]) -> f64 {
+    let mut w = vec![0.0; sigma.len()];
+    let c = composite(sigma, rgb, delta, mid, bg, &mut w);
+    (0..3).map(|k| (c.rgb[k] - target[k]).powi(2)).sum()
+}
+
+#[test]
+fn rendering_loss_gradients_match_finite_differences_in_f64() {
+    // dL/dσ and dL/dc of L = ‖C − C*‖² via composite_backward with dL/dC = 2(C − C*), against
+    // 5-point central differences (h = 1e-3·max(σ, 0.01); colours h = 1e-6). Cases range from
+    // thin to saturated (total optical depth up to ~700) and include σ = 1e6 and σ = ∞ samples.
+    // Tolerance as in tests/volume.rs: 1e-4 relative + 1e-8 absolute.
+    let mut rng = Pcg64::seed_from_u64(51);
+    let mut worst = 0f64;
+    for case in 0..300 {
+        let n = rng.gen_range(2..20);
+        let mut t: Vec<f64> = (0..=n).map(|_| rng.gen_range(2.0..6.0)).collect();
+        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let (mut delta, mut mid) = (vec![0.0; n], vec![0.0; n]);
+        deltas_and_mids(&t, Spacing::Intervals, rng.gen_range(0.5..2.0), &mut delta, &mut mid);
+        let top = [0.0, 1.0, 2.0, 3.0][case % 4];
+        let mut sigma: Vec<f64> = (0..n).map(|_| 10f64.powf(rng.gen_range(-3.0..top))).collect();
+        if case % 7 == 0 {
+            sigma[rng.gen_range(0..n)] = if case % 2 == 0 { 1e6 } else { f64::INFINITY };
+        }
+        let rgb: Vec<[f64; 3]> = (0..n).map(|_| [rng.gen(), rng.gen(), rng.gen()]).collect();
+        let bg = if case % 3 == 0 { None } else { Some(1.0) };
+        let target = [rng.gen(), rng.gen(), rng.gen()];
+        let mut w = vec![0.0; n];
+        let c = composite(&sigma, &rgb, &delta, &mid, bg, &mut w);
+        let g = [0, 1, 2].map(|k| 2.0 * (c.rgb[k] - target[k]));
+        let (mut gs, mut gc) = (vec![0.0; n], vec![[0.0; 3]; n]);
+        composite_backward(&sigma, &rgb, &delta, bg, g, &mut gs, &mut gc);
+        for j in 0..n {
+            assert!(gs[j].is_finite() && gc[j].iter().all(|v| v.is_finite()));
+            if sigma[j].is_finite() && sigma[j] < 1e5 {
+                let h = 1e-3 * sigma[j].max(1e-2);
+                let at = |k: f64| {
+                    let mut s = sigma.clone();
+                    s[j] += k * h;
+                    sq_loss(&s, &rgb, &delta, &mid, bg, target)
+                };
+                let fd = (-at(2.0) + 8.0 * at(1.0) - 8.0 * at(-1.0) + at(-2.0)) / (12.0 * h);
+                assert!((gs[j] - fd).abs() <= 1e-4 * fd.abs() + 1e-8 * (1.0 + delta[j]), "case {case} dL/dσ[{j}] = {} vs FD {fd}", gs[j]);
+                if fd.abs() > 1e-5 {
+                    worst = worst.max((gs[j] - fd).abs() / fd.abs());
+                }
+            } else {
+                // Saturated beyond the reach of differences: an opaque sample's own density
+                // gradient is exactly 0 in the limit.
+                assert!(gs[j].abs() <= 1e-12, "case {case}: σ = {} has gradient {}", sigma[j], gs[j]);
+            }
+            for k in 0..3 {
+                let (mut cp, mut cm) = (rgb.clone(), rgb.clone());
+                cp[j][k] += 1e-6;
+                cm[j][k] -= 1e-6;
+                let fd = (sq_loss(&sigma, &cp, &delta, &mid, bg, target) - sq_loss(&sigma, &cm, &delta, &mid, bg, target)) / 2e-6;
+                assert!((gc[j][k] - fd).abs() <= 1e-4 * fd.abs() + 1e-8, "case {case} dL/dc[{j}][{k}] = {} vs FD {fd}", gc[j][k]);
+            }
+        }
+    }
+    assert!(worst <= 1e-4, "worst relative error {worst}");
+}
+
+/// The study's per-pass loss in f64 from raw network outputs, written independently of
+/// `renderer::composite_pass`: activations (relu/softplus with bias, padded sigmoid),
+/// compositing, Σ_r m_r ‖C_r − C*_r‖² / (3 Σ m), times the level weight.
+#[allow(clippy::too_many_arguments)]
+fn pass_loss_f64(m: &MethodConfig, t: &[Vec<f32>], dir_norm: &[f64], raw_s: &[f64], raw_c: &[f64], bg: Option<f64>, target: &[[f32; 3]], weight: f64) -> f64 {
+    let spacing = if m.uses_intervals() { Spacing::Intervals } else { Spacing::Points };
+    let evals = raw_s.len() / t.len();
+    let mut total = 0.0;
+    for r in 0..t.len() {
+        let tr: Vec<f64> = t[r].iter().map(|&v| v as f64).collect();
+        let (mut delta, mut mid) = (vec![0.0; evals], vec![0.0; evals]);
+        deltas_and_mids(&tr, spacing, dir_norm[r], &mut delta, &mut mid);
+        let sigma: Vec<f64> = (0..evals)
+            .map(|k| {
+                let x = raw_s[r * evals + k] + m.density_bias as f64;
+                match m.density_activation {
+                    msnerf::config::DensityActivation::Relu => x.max(0.0),
+                    msnerf::config::DensityActivation::Softplus => x.max(0.0) + (-x.abs()).exp().ln_1p(),
+                }
+            })
+            .collect();
+        let p = m.rgb_padding as f64;
+        let rgb: Vec<[f64; 3]> = (0..evals)
+            .map(|k| [0, 1, 2].map(|c| (1.0 + 2.0 * p) / (1.0 + (-raw_c[3 * (r * evals + k) + c]).exp()) - p))
+            .collect();
+        let mut w = vec![0.0; evals];
+        let out = composite(&sigma, &rgb, &delta, &mid, bg, &mut w);
+        total += (0..3).map(|c| (out.rgb[c] - target[r][c] as f64).powi(2)).sum::<f64>();
+    }
+    weight * total / (3.0 * t.len() as f64)
+}
+
+#[test]
+fn composite_pass_gradients_match_finite_differences_of_an_f64_reference() {
+    // The f32 training path (activations → compositing → loss → backward, as train.rs uses
+    // it) against 5-point central differences of the f64 reference above, for NeRF (relu,
+    // points, δ_last) and Mip-NeRF (softplus − 1, padding, intervals), from thin to saturated
+    // raw densities. Tolerance for the f32 gradients: 2e-4 relative + 1e-6·max|∇| absolute
+    // (f32 compositing of up to 17 samples, cancellation in T_{j+1}c_j − suffix included).
+    let mut rng = Pcg64::seed_from_u64(52);
+    for name in ["nerf", "mipnerf"] {
+        let m = load_method(name).unwrap();
+        let b = batch(&[[0.0, 0.0, -1.0], [0.6, -0.3, -1.0], [-0.2, 0.9, -1.1]], 2.0, 6.0);
+        let coarse = coarse_samples(&b, &m, &sampling(), Some(3));
+        let evals = coarse.evals_per_ray();
+        let t: Vec<Vec<f32>> = (0..b.len()).map(|r| coarse.ray(r).to_vec()).collect();
+        let dir_norm: Vec<f64> = b.directions.iter().map(|d| (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f64).collect();
+        for scale in [1.0f32, 10.0, 60.0] {
+            let n = b.len() * evals;
+            // Raw densities away from relu's kink at 0 (|raw| ≥ 0.05).
+            let raw_s: Vec<f32> = (0..n)
+                .map(|_| {
+                    let v: f32 = rng.gen_range(0.05..1.0) * scale;
+                    if rng.gen_bool(0.3) { -v } else { v }
+                })
+                .collect();
+            let raw_c: Vec<f32> = (0..3 * n).map(|_| rng.gen_range(-4.0..4.0)).collect();
+            let target: Vec<[f32; 3]> = (0..b.len()).map(|_| [rng.gen(), rng.gen(), rng.gen()]).collect();
+            let lossmult = vec![1.0f32; b.len()];
+            let weight = 0.7f32;
+            let sup = Supervision { target: &target, lossmult: &lossmult, lossmult_sum: b.len() as f32, weight };
+            let bg = Some(1.0f32);
+            let pg = composite_pass(&b, &coarse, &raw_s, &raw_c, &m, bg, Some(&sup));
+            let (rs, rc): (Vec<f64>, Vec<f64>) = (raw_s.iter().map(|&v| v as f64).collect(), raw_c.iter().map(|&v| v as f64).collect());
+            let l64 = pass_loss_f64(&m, &t, &dir_norm, &rs, &rc, Some(1.0), &target, 1.0);
+            assert!((pg.loss - l64).abs() <= 1e-5 * l64 + 1e-9, "{name} scale {scale}: loss {} vs f64 {l64}", pg.loss);
+            let gmax = pg.grad_sigma.iter().chain(&pg.grad_rgb).fold(0f32, |a, &g| a.max(g.abs())) as f64;
+            let fd = |is_sigma: bool, i: usize| -> f64 {
+                let x0 = if is_sigma { rs[i] } else { rc[i] };
+                let h = 1e-4 * x0.abs().max(1.0);
+                let at = |k: f64| {
+                    let (mut s, mut c) = (rs.clone(), rc.clone());
+                    if is_sigma { s[i] += k * h } else { c[i] += k * h }
+                    pass_loss_f64(&m, &t, &dir_norm, &s, &c, Some(1.0), &target, weight as f64)
+                };
+                (-at(2.0) + 8.0 * at(1.0) - 8.0 * at(-1.0) + at(-2.0)) / (12.0 * h)
+            };
+            for i in 0..n {
+                let f = fd(true, i);
+                let a = pg.grad_sigma[i] as f64;
+                assert!((a - f).abs() <= 2e-4 * f.abs() + 1e-6 * gmax, "{name} scale {scale}: dL/draw_σ[{i}] = {a} vs FD {f}");
+            }
+            for i in 0..3 * n {
+                let f = fd(false, i);
+                let a = pg.grad_rgb[i] as f64;
+                assert!((a - f).abs() <= 2e-4 * f.abs() + 1e-6 * gmax, "{name} scale {scale}: dL/draw_c[{i}] = {a} vs FD {f}");
+            }
+        }
+    }
+}
