@@ -104,8 +104,8 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
 ///
 /// Returns (mean, diagonal variance). Guards: ‖d‖² clamped at f32::MIN_POSITIVE (a zero
 /// direction gives d_i²/‖d‖² = 0, not NaN; the references' 1e-10 would also distort every
-/// direction shorter than 1e-5); the denominator 3μ² + h² clamped at f32::MIN_POSITIVE
-/// (t0 = t1 = 0).
+/// direction shorter than 1e-5); the moments are evaluated scale-free (see
+/// [`frustum_moments`]), with the denominator clamped at f32::MIN_POSITIVE (t0 = t1 = 0).
 pub fn conical_frustum_gaussian(
     origin: [f32; 3],
     d: [f32; 3],
@@ -127,14 +127,23 @@ pub fn conical_frustum_gaussian(
 
 /// Moments of a conical frustum along t (stable form): (mean t, variance of t along the
 /// ray, variance perpendicular to it). Exposed for tests.
+///
+/// Eq. 7 is evaluated through the scale-free ratios q = h²/(3μ² + h²) ∈ [0, 1] and
+/// p = (12μ² − h²)/(3μ² + h²), computed on μ and h divided by the larger of the two:
+/// t_mean = μ(1 + 2q), t_var = h²(1/3 − (4/15)qp), r_var = (rμ)²/4 + (rh)²(5/12 − (4/15)q).
+/// Written with h⁴ and (3μ² + h²)² as in the paper, f32 intermediates underflow already at
+/// t ≈ 1e-9 (and overflow at t ≈ 1e10), silently turning t_var into h²/3 or 0.
 pub fn frustum_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
     let mu = 0.5 * (t0 + t1);
     let hw = 0.5 * (t1 - t0);
-    let mu2 = mu * mu;
-    let hw2 = hw * hw;
-    let denom = (3.0 * mu2 + hw2).max(f32::MIN_POSITIVE);
-    let t_mean = mu + 2.0 * mu * hw2 / denom;
-    let t_var = (hw2 / 3.0 - (4.0 / 15.0) * (hw2 * hw2 * (12.0 * mu2 - hw2)) / (denom * denom)).max(0.0);
-    let r_var = radius * radius * (mu2 / 4.0 + (5.0 / 12.0) * hw2 - (4.0 / 15.0) * (hw2 * hw2) / denom);
+    let scale = mu.abs().max(hw.abs());
+    let (m, h) = if scale > 0.0 && scale.is_finite() { (mu / scale, hw / scale) } else { (mu, hw) };
+    let denom = (3.0 * m * m + h * h).max(f32::MIN_POSITIVE);
+    let q = h * h / denom;
+    let p = (12.0 * m * m - h * h) / denom;
+    let t_mean = mu + 2.0 * mu * q;
+    let t_var = (hw * hw * (1.0 / 3.0 - (4.0 / 15.0) * q * p)).max(0.0);
+    let (rm, rh) = (radius * mu, radius * hw);
+    let r_var = rm * rm / 4.0 + rh * rh * (5.0 / 12.0 - (4.0 / 15.0) * q);
     (t_mean, t_var, r_var.max(0.0))
 }
