@@ -12,7 +12,8 @@ use msnerf::activations::{colour, density, sigmoid, softplus};
 use msnerf::camera::{cone_radius, footprint};
 use msnerf::config::{load_method, MethodConfig, SamplingConfig};
 use msnerf::encoding::{
-    conical_frustum_gaussian, footprint_encoding, integrated_positional_encoding, positional_encoding, safe_cos, safe_sin,
+    conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding, positional_encoding,
+    safe_cos, safe_sin,
 };
 use msnerf::model::build_field;
 use msnerf::renderer::{coarse_samples, composite_pass, features, fine_samples, RayBatch, Samples, Supervision};
@@ -527,6 +528,51 @@ fn ipe_with_zero_huge_infinite_and_nan_variance() {
         assert_eq!(ipe[3 * 15 + c], 0.0);
         assert_eq!(ipe[48 + 3 * 15 + c], 0.0);
         assert!((ipe[c] - pe_m[3 + c]).abs() < 1e-4, "degree 0 is essentially PE");
+    }
+}
+
+/// Exact frustum moments (E[t], Var[t], E[t²]) by 3-point Gauss–Legendre in f64 (exact for
+/// these polynomial integrands; as in tests/encoding.rs). f64 has room for t⁶ down to
+/// t ≈ 1e-50, below every f32 t used here.
+fn frustum_quadrature(t0: f64, t1: f64) -> (f64, f64, f64) {
+    let nodes = [-(0.6f64).sqrt(), 0.0, (0.6f64).sqrt()];
+    let weights = [5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0];
+    let (mu, h) = (0.5 * (t0 + t1), 0.5 * (t1 - t0));
+    let integrate = |f: &dyn Fn(f64) -> f64| -> f64 { nodes.iter().zip(weights).map(|(&u, w)| w * f(mu + h * u)).sum::<f64>() * h };
+    let z = integrate(&|t| t * t);
+    let mean = integrate(&|t| t * t * t) / z;
+    let var = integrate(&|t| t * t * (t - mean) * (t - mean)) / z;
+    (mean, var, integrate(&|t| t * t * t * t) / z)
+}
+
+#[test]
+fn frustum_moments_across_scale_sweeps() {
+    // multinerf's sweep (REFERENCE §8): t scaled by e^{−100…10} and radii by e^{−100…10}.
+    // Everything must be finite with t_mean in [t0, t1] and variances ≥ 0; and wherever the
+    // exact value is comfortably representable in f32 (≥ 1e-30) it must match the f64
+    // quadrature to 2e-5 relative — including very small and very large t, where the f32
+    // intermediates of a naively evaluated stable formula (h⁴, (3μ² + h²)²) under/overflow.
+    for (a, b) in [(2.0f64, 2.03125f64), (2.0, 6.0), (0.0, 1.0), (1.0, 1.001)] {
+        for te in (-100..=10).step_by(5) {
+            let k = (te as f64).exp();
+            let (t0, t1) = ((a * k) as f32, (b * k) as f32);
+            // The reference takes the f32 endpoints themselves: their rounding alone moves h
+            // of a 0.1%-wide frustum by 6e-5.
+            let (m, v, et2) = frustum_quadrature(t0 as f64, t1 as f64);
+            for re in (-100..=10).step_by(10) {
+                let r = (re as f32).exp();
+                let (tm, tv, rv) = frustum_moments(t0, t1, r);
+                let what = format!("[{a}, {b}]·e^{te}, radius e^{re}: ({tm}, {tv}, {rv})");
+                assert!(tm.is_finite() && tv.is_finite() && rv.is_finite() && tv >= 0.0 && rv >= 0.0, "{what}");
+                assert!(tm >= t0 && tm <= t1, "{what}: mean outside [t0, t1]");
+                let exact = [(tm, m), (tv, v), (rv, (r as f64).powi(2) * et2 / 4.0)];
+                for (i, (got, want)) in exact.into_iter().enumerate() {
+                    if want >= 1e-30 && want <= 1e30 {
+                        assert!(((got as f64 - want) / want).abs() <= 2e-5, "{what}: moment {i} = {got}, exact {want}");
+                    }
+                }
+            }
+        }
     }
 }
 
