@@ -76,6 +76,12 @@ pub fn sample_pdf<R: Rng>(edges: &[f32], weights: &[f32], padding: f32, variates
     if n == 0 {
         return;
     }
+    if m == 0 {
+        // No bins: the density is a point mass at the single edge (the CDF search below
+        // needs at least one bin).
+        out.fill(edges[0]);
+        return;
+    }
     let mut w: Vec<f64> = weights
         .iter()
         .map(|&x| if x.is_finite() && x > 0.0 { x as f64 } else { 0.0 } + padding.max(0.0) as f64)
