@@ -27,6 +27,9 @@ pub fn stratified_fenceposts<R: Rng>(near: f32, far: f32, n_intervals: usize, ji
 
 fn linspace(a: f32, b: f32, out: &mut [f32]) {
     let n = out.len();
+    if n == 0 {
+        return;
+    }
     if n == 1 {
         out[0] = a;
         return;
