@@ -803,3 +803,21 @@ fn composite_pass_gradients_match_finite_differences_of_an_f64_reference() {
         }
     }
 }
+
+#[test]
+fn empty_sample_lists_and_bin_free_edges_do_not_panic() {
+    // No bins (a single edge): every sample is that edge.
+    let mut out = [7f32; 5];
+    sample_pdf::<Pcg64>(&[3.0], &[], 0.0, Variates::Deterministic, &mut out);
+    assert_eq!(out, [3.0; 5]);
+    let mut rng = Pcg64::seed_from_u64(61);
+    sample_pdf(&[3.0], &[], 0.01, Variates::Stratified(&mut rng), &mut out);
+    assert_eq!(out, [3.0; 5]);
+    // No samples requested: nothing happens.
+    sample_pdf::<Pcg64>(&[2.0, 6.0], &[1.0], 0.0, Variates::Deterministic, &mut []);
+    msnerf::sampling::stratified_points::<Pcg64>(2.0, 6.0, 0, None, &mut []);
+    msnerf::sampling::stratified_points(2.0, 6.0, 0, Some(&mut rng), &mut []);
+    let mut one = [0f32; 1];
+    msnerf::sampling::stratified_fenceposts::<Pcg64>(2.0, 6.0, 0, None, &mut one);
+    assert_eq!(one, [2.0]);
+}
