@@ -821,3 +821,28 @@ fn empty_sample_lists_and_bin_free_edges_do_not_panic() {
     msnerf::sampling::stratified_fenceposts::<Pcg64>(2.0, 6.0, 0, None, &mut one);
     assert_eq!(one, [2.0]);
 }
+
+#[test]
+fn safe_normalize_gives_unit_view_directions_at_any_length() {
+    // The view-direction PE is fed d/‖d‖. For every length from 1e-30 to 1e30 (squares
+    // under- and overflowing f32), the result must be the unit vector (‖·‖ = 1 ± 1e-6,
+    // direction within 1e-6 of the f64 one); zero and non-finite directions give 0, not NaN.
+    let base = [[0.3f32, -0.8, -1.1], [0.0, 0.0, -1.0], [1.0, 1e-3, 0.0], [-2.0, 3.0, 5.0]];
+    for b in base {
+        let bn = (b.iter().map(|&v| (v as f64).powi(2)).sum::<f64>()).sqrt();
+        for e in (-30..=30).step_by(3) {
+            let k = 10f32.powi(e);
+            let d = b.map(|v| v * k);
+            let u = msnerf::encoding::safe_normalize(d);
+            let n = (u.iter().map(|&v| (v as f64).powi(2)).sum::<f64>()).sqrt();
+            assert!((n - 1.0).abs() <= 1e-6, "|d| = {k:e}·{bn}: ‖u‖ = {n} ({u:?})");
+            for c in 0..3 {
+                assert!((u[c] as f64 - b[c] as f64 / bn).abs() <= 1e-6, "|d| = {k:e}: u = {u:?}");
+            }
+        }
+    }
+    for d in [[0.0f32; 3], [f32::NAN, 0.0, 1.0], [f32::INFINITY, 0.0, 0.0], [1e-45, 0.0, 0.0]] {
+        let u = msnerf::encoding::safe_normalize(d);
+        assert!(u.iter().all(|v| v.is_finite()), "{d:?} → {u:?}");
+    }
+}
