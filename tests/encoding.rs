@@ -242,6 +242,43 @@ fn ipe_tends_to_pe_as_the_frustum_shrinks() {
 }
 
 #[test]
+fn ipe_of_perpendicular_coordinates_tends_to_pe_as_the_radius_shrinks() {
+    // With the interval fixed, the along-ray variance stays, so only the coordinates
+    // perpendicular to d see the radius alone: for d along −z, x and y have variance r_var
+    // = r²E[t²]/4 and must converge to PE as r → 0, the gap bounded by v/2 = 4^l r_var/2
+    // (∝ r²), while z keeps its along-ray damping.
+    let (o, d) = ([0.2f32, -0.4, 1.0], [0.0f32, 0.0, -1.0]);
+    let (mut ipe, mut pe) = (vec![0f32; 96], vec![0f32; pe_width(16)]);
+    let mut prev = f64::INFINITY;
+    for &r in &[1e-1f32, 1e-2, 1e-3, 1e-4, 1e-5, 0.0] {
+        let (mean, var) = conical_frustum_gaussian(o, d, 2.0, 2.5, r);
+        assert_eq!(var[0], var[1]);
+        assert!(var[2] > 0.02, "the along-ray variance (≈ h²/3 = 0.0208) does not depend on r");
+        integrated_positional_encoding(mean, var, 16, &mut ipe);
+        positional_encoding(mean, 16, &mut pe);
+        let mut gap = 0f64; // degrees ≤ 5, coordinates x and y
+        for l in 0..16 {
+            for c in 0..2 {
+                let v = 4f64.powi(l as i32) * var[c] as f64;
+                for (a, b) in [(ipe[3 * l + c], pe[3 + 6 * l + c]), (ipe[48 + 3 * l + c], pe[3 + 6 * l + 3 + c])] {
+                    let diff = (a as f64 - b as f64).abs();
+                    assert!(diff <= 0.5 * v + 3e-7, "r={r} l={l} c={c}: |IPE − PE| = {diff} > v/2");
+                    if l <= 5 {
+                        gap = gap.max(diff);
+                    }
+                }
+            }
+        }
+        assert!(gap <= prev, "r={r}: gap {gap} grew from {prev}");
+        prev = gap;
+        if r == 0.0 {
+            assert_eq!(var[0], 0.0);
+            assert_eq!(gap, 0.0, "radius 0: the perpendicular features are exactly PE");
+        }
+    }
+}
+
+#[test]
 fn ipe_matches_monte_carlo_over_the_frustum_at_low_frequencies() {
     // IPE is E[sin(2^l x)] under the Gaussian with the frustum's first two moments; the true
     // frustum average differs by the Gaussian approximation's error. To fourth order it is
