@@ -6,7 +6,7 @@
 
 use crate::config::{DensityActivation, MethodConfig};
 
-/// `stable_sigmoid`: 1/(1+e^{−x}) without overflow for |x| large (±100 → 0/1 exactly,
+/// `stable_sigmoid`: 1/(1+e^{−x}) without overflow for |x| large (100 → 1 exactly, −100 → 3.7e−44,
 /// never NaN; NaN input → 0.5).
 #[inline]
 pub fn sigmoid(x: f32) -> f32 {
