@@ -70,18 +70,29 @@ pub fn footprint_encoding(s: f32, bands: usize, out: &mut [f32]) {
     }
 }
 
-/// `safe_normalize`: unit vector of `d`, with the squared length clamped to at least
-/// 1e-20 so a zero direction gives a finite (zero) vector rather than NaN.
+/// `safe_normalize`: unit vector of `d`. When ‖d‖² is not a normal f32 (lengths below
+/// ~1e-19 or above ~1e19) `d` is first divided by its largest component, so the result is
+/// still a unit vector; a zero or non-finite direction gives a finite (zero) vector rather
+/// than NaN.
 pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
-    let n2 = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).max(1e-20);
-    let inv = 1.0 / n2.sqrt();
-    [d[0] * inv, d[1] * inv, d[2] * inv]
+    let n2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    if n2 >= f32::MIN_POSITIVE && n2.is_finite() {
+        let inv = 1.0 / n2.sqrt();
+        return [d[0] * inv, d[1] * inv, d[2] * inv];
+    }
+    let s = d[0].abs().max(d[1].abs()).max(d[2].abs());
+    if !(s > 0.0 && s.is_finite() && d.iter().all(|v| v.is_finite())) {
+        return [0.0; 3];
+    }
+    let e = [d[0] / s, d[1] / s, d[2] / s];
+    let inv = 1.0 / (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+    [e[0] * inv, e[1] * inv, e[2] * inv]
 }
 
 /// Integrated positional encoding of a Gaussian with mean `mean` and diagonal covariance
 /// `var` (Mip-NeRF Eq. 14): E[sin(2^l x)] = sin(2^l μ)·exp(−4^l σ²/2), likewise cos.
-/// `out` has length 6·degrees. A zero variance gives plain PE (without identity); a huge
-/// or infinite variance gives 0 (the feature is averaged away), never NaN.
+/// `out` has length 6·degrees. A zero variance gives plain PE (without identity); a huge,
+/// infinite or NaN variance gives 0 (the feature is averaged away), never NaN.
 pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), 6 * degrees);
     let half = 3 * degrees;
@@ -90,9 +101,11 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
         let freq2 = freq * freq;
         for c in 0..3 {
             let y = freq * mean[c];
-            // Variance clamped at 0: a negative rounding residue must not amplify.
-            let v = (freq2 * var[c]).max(0.0);
-            let damp = if v.is_nan() { 0.0 } else { (-0.5 * v).exp() };
+            // Variance clamped at 0: a negative rounding residue must not amplify. NaN is
+            // tested before the clamp: f32::max returns the non-NaN operand, so a NaN
+            // variance would otherwise become 0 and pass the feature through undamped.
+            let v = freq2 * var[c];
+            let damp = if v.is_nan() { 0.0 } else { (-0.5 * v.max(0.0)).exp() };
             let (sn, co) = safe_sin_cos(y);
             out[3 * l + c] = sn * damp;
             out[half + 3 * l + c] = co * damp;
@@ -104,8 +117,10 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
 /// (at t = 1) along direction `d` (unnormalised), lifted to a 3-D Gaussian with diagonal
 /// covariance (Mip-NeRF Eq. 7–8, the numerically stable μ/h form).
 ///
-/// Returns (mean, diagonal variance). Guards: ‖d‖² clamped at 1e-10; the denominator
-/// 3μ² + h² clamped at f32::MIN_POSITIVE (t0 = t1 = 0).
+/// Returns (mean, diagonal variance). Guards: ‖d‖² clamped at f32::MIN_POSITIVE (a zero
+/// direction gives d_i²/‖d‖² = 0, not NaN; the references' 1e-10 would also distort every
+/// direction shorter than 1e-5); the moments are evaluated scale-free (see
+/// [`frustum_moments`]), with the denominator clamped at f32::MIN_POSITIVE (t0 = t1 = 0).
 pub fn conical_frustum_gaussian(
     origin: [f32; 3],
     d: [f32; 3],
@@ -115,7 +130,7 @@ pub fn conical_frustum_gaussian(
 ) -> ([f32; 3], [f32; 3]) {
     let (t_mean, t_var, r_var) = frustum_moments(t0, t1, radius);
     let d2 = [d[0] * d[0], d[1] * d[1], d[2] * d[2]];
-    let dn2 = (d2[0] + d2[1] + d2[2]).max(1e-10);
+    let dn2 = (d2[0] + d2[1] + d2[2]).max(f32::MIN_POSITIVE);
     let mut mean = [0f32; 3];
     let mut var = [0f32; 3];
     for c in 0..3 {
@@ -127,14 +142,23 @@ pub fn conical_frustum_gaussian(
 
 /// Moments of a conical frustum along t (stable form): (mean t, variance of t along the
 /// ray, variance perpendicular to it). Exposed for tests.
+///
+/// Eq. 7 is evaluated through the scale-free ratios q = h²/(3μ² + h²) ∈ [0, 1] and
+/// p = (12μ² − h²)/(3μ² + h²), computed on μ and h divided by the larger of the two:
+/// t_mean = μ(1 + 2q), t_var = h²(1/3 − (4/15)qp), r_var = (rμ)²/4 + (rh)²(5/12 − (4/15)q).
+/// Written with h⁴ and (3μ² + h²)² as in the paper, f32 intermediates underflow already at
+/// t ≈ 1e-9 (and overflow at t ≈ 1e10), silently turning t_var into h²/3 or 0.
 pub fn frustum_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
     let mu = 0.5 * (t0 + t1);
     let hw = 0.5 * (t1 - t0);
-    let mu2 = mu * mu;
-    let hw2 = hw * hw;
-    let denom = (3.0 * mu2 + hw2).max(f32::MIN_POSITIVE);
-    let t_mean = mu + 2.0 * mu * hw2 / denom;
-    let t_var = (hw2 / 3.0 - (4.0 / 15.0) * (hw2 * hw2 * (12.0 * mu2 - hw2)) / (denom * denom)).max(0.0);
-    let r_var = radius * radius * (mu2 / 4.0 + (5.0 / 12.0) * hw2 - (4.0 / 15.0) * (hw2 * hw2) / denom);
+    let scale = mu.abs().max(hw.abs());
+    let (m, h) = if scale > 0.0 && scale.is_finite() { (mu / scale, hw / scale) } else { (mu, hw) };
+    let denom = (3.0 * m * m + h * h).max(f32::MIN_POSITIVE);
+    let q = h * h / denom;
+    let p = (12.0 * m * m - h * h) / denom;
+    let t_mean = mu + 2.0 * mu * q;
+    let t_var = (hw * hw * (1.0 / 3.0 - (4.0 / 15.0) * q * p)).max(0.0);
+    let (rm, rh) = (radius * mu, radius * hw);
+    let r_var = rm * rm / 4.0 + rh * rh * (5.0 / 12.0 - (4.0 / 15.0) * q);
     (t_mean, t_var, r_var.max(0.0))
 }

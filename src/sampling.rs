@@ -27,6 +27,9 @@ pub fn stratified_fenceposts<R: Rng>(near: f32, far: f32, n_intervals: usize, ji
 
 fn linspace(a: f32, b: f32, out: &mut [f32]) {
     let n = out.len();
+    if n == 0 {
+        return;
+    }
     if n == 1 {
         out[0] = a;
         return;
@@ -74,6 +77,12 @@ pub fn sample_pdf<R: Rng>(edges: &[f32], weights: &[f32], padding: f32, variates
     debug_assert_eq!(edges.len(), m + 1);
     let n = out.len();
     if n == 0 {
+        return;
+    }
+    if m == 0 {
+        // No bins: the density is a point mass at the single edge (the CDF search below
+        // needs at least one bin).
+        out.fill(edges[0]);
         return;
     }
     let mut w: Vec<f64> = weights
