@@ -26,6 +26,12 @@ struct Args {
     /// Render only these image indices (comma-separated).
     #[arg(long, value_delimiter = ',')]
     images: Option<Vec<usize>>,
+    /// Dump every coarse and fine sample (depth, footprint s = z/f or the frustum Gaussian,
+    /// density, compositing weight) of these pixels as .npy under <out>/samples/:
+    /// comma-separated image:level:x:y, e.g. `0:0:64:64,0:3:8:8` (the same point at full
+    /// and 1/8 resolution).
+    #[arg(long, value_delimiter = ',')]
+    dump: Vec<msnerf::render::PixelRef>,
     /// Do not draw a progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -39,6 +45,7 @@ fn main() {
         out_dir: args.out,
         chunk_rays: args.chunk,
         images: args.images,
+        dump: args.dump,
         progress: !args.no_progress,
     };
     match msnerf::render::render(&opts) {

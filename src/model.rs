@@ -18,21 +18,27 @@ use anyhow::{bail, Result};
 use dfdx::nn::modules::{Linear, UnbiasedLinear};
 use dfdx::prelude::*;
 use rand::{Rng, SeedableRng};
-use std::sync::OnceLock;
 
 /// View-direction features: PE with 4 bands and identity.
 pub const DIR_FEATURES: usize = 27;
 
-/// The one CPU device, with dfdx's tensor cache on (REFERENCE: NOTES-dfdx — without it,
-/// every intermediate is a fresh zeroed buffer and page faults dominate the step).
+/// This thread's CPU device, with dfdx's tensor cache on (without it every intermediate
+/// is a fresh zeroed buffer and page faults dominate the step: NOTES-dfdx).
+///
+/// One device per thread, not per process: dfdx 0.13's cache checks for a free buffer
+/// under a read lock and pops it under a separate write lock (`TensorCache::try_pop`),
+/// so two threads allocating through one device can both see the last buffer and one
+/// panics on `unwrap()` of an empty list. Networks are used from the thread that built
+/// them.
 pub fn device() -> Cpu {
-    static DEV: OnceLock<Cpu> = OnceLock::new();
-    DEV.get_or_init(|| {
-        let dev = Cpu::seed_from_u64(0);
-        dev.enable_cache();
-        dev
-    })
-    .clone()
+    thread_local! {
+        static DEV: Cpu = {
+            let dev = Cpu::seed_from_u64(0);
+            dev.enable_cache();
+            dev
+        };
+    }
+    DEV.with(|d| d.clone())
 }
 
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.

@@ -15,6 +15,7 @@ use crate::checkpoint;
 use crate::image_io::{self, ExrChannel};
 use crate::manifest::{RayTable, SplitManifest};
 use crate::renderer::{self, Networks};
+use anyhow::Context as _;
 use crate::train::build_networks;
 
 #[derive(Clone, Debug)]
@@ -27,7 +28,77 @@ pub struct RenderOptions {
     pub chunk_rays: Option<usize>,
     /// Only these image indices (None: all).
     pub images: Option<Vec<usize>>,
+    /// Pixels whose every sample is dumped as `.npy` (see [`dump_pixel`]).
+    pub dump: Vec<PixelRef>,
     pub progress: bool,
+}
+
+/// A pixel of a prepared split: image index, pyramid level, column, row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PixelRef {
+    pub image: usize,
+    pub level: u32,
+    pub x: u32,
+    pub y: u32,
+}
+
+impl std::str::FromStr for PixelRef {
+    type Err = String;
+    /// `image:level:x:y`, e.g. `0:3:7:9`.
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let f: Vec<&str> = s.split(':').collect();
+        let bad = || format!("pixel '{s}': expected image:level:x:y (four non-negative integers)");
+        if f.len() != 4 {
+            return Err(bad());
+        }
+        let n: Vec<u64> = f.iter().map(|v| v.parse::<u64>()).collect::<std::result::Result<_, _>>().map_err(|_| bad())?;
+        Ok(PixelRef { image: n[0] as usize, level: n[1] as u32, x: n[2] as u32, y: n[3] as u32 })
+    }
+}
+
+/// Writes every coarse and fine sample of one pixel's ray into
+/// `<out>/samples/<name>_d<level>_x<x>_y<y>/`: `{coarse,fine}_t.npy` (n,) sample depth
+/// (interval midpoints for Mip-NeRF), `{coarse,fine}_footprint.npy` (n,) s = t/f,
+/// `{coarse,fine}_density.npy` (n,) σ after activation, `{coarse,fine}_weight.npy` (n,)
+/// compositing weights, and for Mip-NeRF `{coarse,fine}_mean.npy` / `_var.npy` (n,3)
+/// frustum Gaussian means and diagonal variances (world units). All float32.
+pub fn dump_pixel(
+    nets: &Networks,
+    meta: &checkpoint::CheckpointMeta,
+    split_dir: &Path,
+    manifest: &SplitManifest,
+    px: PixelRef,
+    out_dir: &Path,
+) -> Result<PathBuf> {
+    let e = manifest
+        .images
+        .iter()
+        .find(|e| e.image == px.image && e.level == px.level)
+        .with_context(|| format!("pixel {}:{}:{}:{}: the split has no image {} at level {}", px.image, px.level, px.x, px.y, px.image, px.level))?;
+    if px.x >= e.width || px.y >= e.height {
+        anyhow::bail!("pixel {}:{}:{}:{}: outside the {}×{} image {} at level {}", px.image, px.level, px.x, px.y, e.width, e.height, e.name, e.level);
+    }
+    let row = e.ray_offset + (px.y * e.width + px.x) as usize;
+    let table = RayTable::load_range(split_dir, manifest, row..row + 1)?;
+    let ray = renderer::RayBatch::slice(&table, 0..1);
+    let sampling = meta.preset.sampling_for(&meta.method.name);
+    let (coarse, fine) = renderer::inspect_ray(nets, &meta.method, &sampling, manifest.background.colour(), &ray);
+    let dir = out_dir.join("samples").join(format!("{}_d{}_x{}_y{}", e.name, e.level, px.x, px.y));
+    for (pass, s) in [("coarse", &coarse), ("fine", &fine)] {
+        let one = |name: &str, v: &[f32]| crate::io::write_npy(&dir.join(format!("{pass}_{name}.npy")), &ndarray::Array1::from(v.to_vec()));
+        one("t", &s.t)?;
+        one("footprint", &s.footprint)?;
+        one("density", &s.density)?;
+        one("weight", &s.weight)?;
+        if !s.mean.is_empty() {
+            for (name, v) in [("mean", &s.mean), ("var", &s.var)] {
+                let flat: Vec<f32> = v.iter().flatten().copied().collect();
+                let a = ndarray::Array2::from_shape_vec((v.len(), 3), flat).expect("n×3");
+                crate::io::write_npy(&dir.join(format!("{pass}_{name}.npy")), &a)?;
+            }
+        }
+    }
+    Ok(dir)
 }
 
 #[derive(Clone, Debug, serde::Serialize)]
@@ -102,6 +173,9 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     }
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
+    for px in &opts.dump {
+        files.push(dump_pixel(&nets, &meta, &opts.split_dir, &manifest, *px, &opts.out_dir)?);
+    }
     let summary = RenderSummary {
         method: meta.method.name.clone(),
         preset: meta.preset.name.clone(),

@@ -408,3 +408,54 @@ pub fn render_chunked(
     }
     out
 }
+
+/// Every sample of one pass of one ray, as `render --dump` writes it.
+#[derive(Clone, Debug, Default)]
+pub struct PassSamples {
+    /// Sample depth t (points), or interval midpoints (Mip-NeRF).
+    pub t: Vec<f32>,
+    /// Footprint s = t / f at each sample (what scale_raw / scale_pe are fed, before
+    /// `scale_multiplier`).
+    pub footprint: Vec<f32>,
+    /// Mip-NeRF: frustum Gaussian means (n×3) and diagonal variances (n×3); empty otherwise.
+    pub mean: Vec<[f32; 3]>,
+    pub var: Vec<[f32; 3]>,
+    pub density: Vec<f32>,
+    pub weight: Vec<f32>,
+}
+
+/// Renders one ray deterministically and returns every coarse and fine sample with its
+/// depth, footprint (or frustum Gaussian), density and compositing weight.
+pub fn inspect_ray(
+    nets: &Networks,
+    method: &MethodConfig,
+    sampling: &SamplingConfig,
+    background: Option<f32>,
+    ray: &RayBatch,
+) -> (PassSamples, PassSamples) {
+    let (cpass, fpass, cs, fs) = render_batch(nets, method, sampling, background, ray);
+    let describe = |samples: &Samples, pass: &PassOutput, net: &dyn Field| {
+        let (x, d, n) = features(ray, samples, method);
+        let (raw_sigma, _) = net.forward(x, d, n);
+        let t = samples.ray(0);
+        let evals = samples.evals_per_ray();
+        let mut out = PassSamples::default();
+        for k in 0..evals {
+            let tk = match samples.spacing {
+                Spacing::Points => t[k],
+                Spacing::Intervals => {
+                    let (m, v) = encoding::conical_frustum_gaussian(ray.origins[0], ray.directions[0], t[k], t[k + 1], ray.radius[0]);
+                    out.mean.push(m);
+                    out.var.push(v);
+                    0.5 * (t[k] + t[k + 1])
+                }
+            };
+            out.t.push(tk);
+            out.footprint.push(crate::camera::footprint(tk, ray.focal[0]));
+            out.density.push(activations::density(raw_sigma[k], method).0);
+            out.weight.push(pass.weights[k]);
+        }
+        out
+    };
+    (describe(&cs, &cpass, nets.coarse.as_ref()), describe(&fs, &fpass, nets.fine()))
+}

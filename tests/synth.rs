@@ -659,9 +659,11 @@ fn config_errors_name_the_file_and_field() {
 
 // ---------------------------------------------------------------- the default scene
 
-/// The shipped `checkers` scene keeps its design: view-independent shading, textures of
-/// 3-5 full-resolution pixels a period at the view-sphere radius, rods of radius under a
-/// pixel, and an object that fills a good part of every test frame without leaving it.
+/// The shipped `checkers` scene keeps its design: view-independent shading; textures of
+/// 8–16 full-resolution pixels a period at the view-sphere radius, i.e. resolved (and
+/// learnable) at full resolution but at or below the Nyquist period of 2 pixels at 1/8,
+/// where a point-sampling renderer aliases; rods of radius under a pixel; and an object
+/// that fills a good part of every test frame without leaving it.
 #[test]
 fn checkers_scene_keeps_its_design() {
     let opts = SynthOptions { spp: Some(4), ..Default::default() };
@@ -673,7 +675,7 @@ fn checkers_scene_keeps_its_design() {
     for m in &scene.materials {
         if let Some(cell) = m.albedo.cell() {
             let period_px = 2.0 * cell / px;
-            assert!((3.0..=5.0).contains(&period_px), "{}: period {period_px} px", m.name);
+            assert!((8.0..=16.0).contains(&period_px), "{}: period {period_px} px", m.name);
             textured += 1;
         }
     }

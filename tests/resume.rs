@@ -1,0 +1,116 @@
+//! Nothing is lost on interruption, and an unstable run never writes NaN:
+//! - a training run killed with SIGKILL at a random moment and resumed ends with weights
+//!   and optimiser state bitwise identical to an uninterrupted run (same seed, threads);
+//! - a deliberately unstable run (learning rate ×1000, large density bias) either skips
+//!   its non-finite steps and says so, or stops with a clear message, and every
+//!   checkpoint it leaves holds finite weights.
+
+use ndarray::Array1;
+use ndarray_npy::NpzReader;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("msnerf-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn ok(bin: &str, args: &[&str]) {
+    let out = Command::new(bin).args(args).output().unwrap();
+    assert!(out.status.success(), "{bin} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A tiny prepared dataset (16 views of 32×32).
+fn prepared(dir: &Path) -> PathBuf {
+    let (data, prep) = (dir.join("data"), dir.join("prep"));
+    ok(env!("CARGO_BIN_EXE_synth"), &["--scene", "checkers", "--out", s(&data), "--width", "32", "--height", "32", "--n-train", "16", "--n-val", "2", "--n-test", "1", "--spp", "4"]);
+    ok(env!("CARGO_BIN_EXE_prep"), &["--data", s(&data), "--out", s(&prep), "--scene", "checkers", "--no-progress"]);
+    prep
+}
+
+/// Every weight and optimiser array of a checkpoint, by name (the metadata excluded: it
+/// holds wall-clock seconds).
+fn arrays(ckpt: &Path) -> Vec<(String, Vec<u32>)> {
+    let mut npz = NpzReader::new(std::fs::File::open(ckpt).unwrap()).unwrap();
+    let mut names = npz.names().unwrap();
+    names.sort();
+    names
+        .into_iter()
+        .filter(|n| n != "meta.npy")
+        .map(|n| {
+            let a: Array1<f32> = npz.by_name(&n).unwrap();
+            (n, a.iter().map(|v| v.to_bits()).collect())
+        })
+        .collect()
+}
+
+fn train_args<'a>(prep: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec!["--prep", s(prep), "--out", s(out), "--method", "nerf", "--preset", "tiny", "--checkpoint-every", "20", "--no-progress"]
+}
+
+#[test]
+fn killed_and_resumed_run_is_bitwise_identical() {
+    let dir = tmp_dir("resume");
+    let prep = prepared(&dir);
+    let (full, killed) = (dir.join("full"), dir.join("killed"));
+    let t0 = Instant::now();
+    ok(env!("CARGO_BIN_EXE_train"), &train_args(&prep, &full));
+    let run_time = t0.elapsed();
+
+    // Kill at a random moment inside the run (not a fixed one: every moment must be safe).
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos() as u64;
+    let frac = 0.15 + 0.7 * (nanos % 1000) as f64 / 1000.0;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train")).args(train_args(&prep, &killed)).spawn().unwrap();
+    std::thread::sleep(Duration::from_secs_f64(run_time.as_secs_f64() * frac));
+    child.kill().unwrap(); // SIGKILL: no handler runs
+    child.wait().unwrap();
+    println!("killed after {:.0}% of the run's time", frac * 100.0);
+    assert!(!killed.join("train_summary.json").exists() || killed.join("checkpoint.npz").exists());
+
+    let mut resume = train_args(&prep, &killed);
+    resume.push("--resume");
+    ok(env!("CARGO_BIN_EXE_train"), &resume);
+    let (a, b) = (arrays(&full.join("checkpoint.npz")), arrays(&killed.join("checkpoint.npz")));
+    assert_eq!(a.len(), b.len());
+    for ((na, va), (nb, vb)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        assert!(va == vb, "{na} differs after kill and resume");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn unstable_run_never_writes_nan() {
+    let dir = tmp_dir("unstable");
+    let prep = prepared(&dir);
+    let out_dir = dir.join("run");
+    let mut args = train_args(&prep, &out_dir);
+    args.extend(["--lr-scale", "1000", "--density-bias-offset", "50", "--iterations", "120"]);
+    let out = Command::new(env!("CARGO_BIN_EXE_train")).args(&args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let log = std::fs::read_to_string(out_dir.join("train_log.csv")).unwrap_or_default();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    if out.status.success() {
+        // Survived: any non-finite step must have been skipped and logged.
+        let summary = std::fs::read_to_string(out_dir.join("train_summary.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+        let skipped = v["skipped_steps"].as_u64().unwrap();
+        assert_eq!(skipped as usize, log.matches("skipped step").count(), "every skipped step is logged");
+    } else {
+        assert!(stderr.contains("diverged") && log.contains("stopped"), "a clear stop: {stderr}");
+    }
+    let ckpt = out_dir.join("checkpoint.npz");
+    if ckpt.exists() {
+        for (name, bits) in arrays(&ckpt) {
+            assert!(bits.iter().all(|b| f32::from_bits(*b).is_finite()), "{name} holds a non-finite value");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
