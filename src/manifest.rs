@@ -110,8 +110,8 @@ impl SplitManifest {
             let NpyHeader { dtype, shape, .. } = read_npy_header(&file)?;
             if dtype != info.dtype || shape != info.shape {
                 bail!(
-                    "{}: array '{}' is {} {:?} on disk but the manifest says {} {:?}",
-                    path.display(), name, dtype, shape, info.dtype, info.shape
+                    "{}: array '{}' ({}) is {} {:?} on disk but the manifest says {} {:?}",
+                    path.display(), name, file.display(), dtype, shape, info.dtype, info.shape
                 );
             }
             if shape.first() != Some(&m.num_rays) {

@@ -659,10 +659,11 @@ fn config_errors_name_the_file_and_field() {
 
 // ---------------------------------------------------------------- the default scene
 
-/// The shipped `checkers` scene keeps its design: view-independent shading; textures of
-/// 8–16 full-resolution pixels a period at the view-sphere radius, i.e. resolved (and
-/// learnable) at full resolution but at or below the Nyquist period of 2 pixels at 1/8,
-/// where a point-sampling renderer aliases; rods of radius under a pixel; and an object
+/// The shipped `checkers` scene keeps its design: view-independent shading; every texture
+/// period between 2 and 16 full-resolution pixels at the view-sphere radius, i.e. above
+/// the 2-px Nyquist period at full resolution (resolved there) and below it at 1/8
+/// (where a point-sampling renderer aliases), with at least one coarse texture (≥ 8 px)
+/// that a small network can learn sharply; rods of radius under a pixel; and an object
 /// that fills a good part of every test frame without leaving it.
 #[test]
 fn checkers_scene_keeps_its_design() {
@@ -672,14 +673,16 @@ fn checkers_scene_keeps_its_design() {
     assert_eq!(scene.width % 8, 0);
     let px = scene.camera.radius / scene.focal(); // world size of a pixel at the centre depth
     let mut textured = 0;
+    let mut coarse = 0;
     for m in &scene.materials {
         if let Some(cell) = m.albedo.cell() {
             let period_px = 2.0 * cell / px;
-            assert!((8.0..=16.0).contains(&period_px), "{}: period {period_px} px", m.name);
+            assert!(period_px > 2.0 && period_px < 16.0, "{}: period {period_px} px", m.name);
             textured += 1;
+            coarse += (period_px >= 8.0) as usize;
         }
     }
-    assert!(textured >= 2);
+    assert!(textured >= 2 && coarse >= 1, "{textured} textures, {coarse} coarse");
     let rods = scene
         .primitives
         .iter()
