@@ -35,10 +35,10 @@ else
 DATA := $(shell sed -n 's/^data *= *"\([^"]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
 endif
 
-BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare
+BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare $(BIN)/bench $(BIN)/tradeoff
 SOURCES := Cargo.toml $(wildcard Cargo.lock src/*.rs src/*/*.rs bin/*.rs pipelines/*/*.toml)
 
-.PHONY: all build synth prep train render score compare test clean distclean check-config
+.PHONY: all build synth prep train render score compare bench tradeoff test clean distclean check-config
 .DELETE_ON_ERROR:
 
 all: score
@@ -98,6 +98,15 @@ space := $(empty) $(empty)
 compare: check-config
 	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) || exit 1; done
 	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(preset)$(MODE_SUFFIX) --prep $(PREP)
+
+# ---- tradeoff: accuracy vs training time and vs samples per ray, for every method
+tradeoff: check-config
+	@for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m preset=$(preset) mode=$(mode) || exit 1; done
+	$(BIN)/tradeoff --scene-dir $(WORK) --run $(preset)$(MODE_SUFFIX) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
+
+# ---- bench: training-step and render throughput (reports, asserts nothing)
+bench: $(BIN)/.built
+	$(BIN)/bench --out work/bench.json
 
 test:
 	$(CARGO) test --release

@@ -34,3 +34,5 @@ pub mod renderer;
 pub mod train;
 pub mod render;
 pub mod report;
+pub mod bench;
+pub mod tradeoff;

@@ -41,6 +41,14 @@ pub fn device() -> Cpu {
     DEV.with(|d| d.clone())
 }
 
+/// Returns this thread's cached tensor buffers to the allocator. dfdx's cache keeps every
+/// freed buffer for reuse by a tensor of the same size, which is what a training loop
+/// wants (fixed shapes) but lets memory grow without bound when shapes keep changing
+/// (rendering many image sizes, sweeping sample counts): call this between such phases.
+pub fn release_cached_buffers() {
+    device().empty_cache();
+}
+
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.
 pub trait Param {
     fn len(&self) -> usize;
@@ -73,6 +81,8 @@ pub trait Field: Send {
     fn width(&self) -> usize;
     fn depth(&self) -> usize;
     fn num_params(&self) -> usize;
+    /// Multiply-adds of one forward evaluation (the weights, biases excluded).
+    fn macs_per_sample(&self) -> usize;
     /// Parameters in a fixed order with stable names (`layer0.weight`, …).
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)>;
     /// Forward without a tape: raw density (n) and raw colour (n×3) for n samples.
@@ -196,6 +206,10 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
     fn num_params(&self) -> usize {
         let lin = |i: usize, o: usize| i * o + o;
         lin(IN, W) + self.trunk.len() * lin(W, W) + IN * W + lin(W, 1) + lin(W, W) + lin(W, H) + DIR_FEATURES * H + lin(H, 3)
+    }
+
+    fn macs_per_sample(&self) -> usize {
+        IN * W + self.trunk.len() * W * W + IN * W + W + W * W + W * H + DIR_FEATURES * H + H * 3
     }
 
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {

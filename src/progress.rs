@@ -16,3 +16,13 @@ pub fn bar(enabled: bool, len: u64, label: &str) -> ProgressBar {
     pb.set_prefix(label.to_string());
     pb
 }
+
+/// Prints a line above the bar, or to stderr when the bar is hidden (not a terminal,
+/// e.g. a log file), so that logs keep the messages a terminal shows.
+pub fn say(pb: &ProgressBar, msg: impl AsRef<str>) {
+    if pb.is_hidden() {
+        eprintln!("{}", msg.as_ref());
+    } else {
+        pb.println(msg.as_ref());
+    }
+}

@@ -15,7 +15,6 @@ use crate::checkpoint;
 use crate::image_io::{self, ExrChannel};
 use crate::manifest::{RayTable, SplitManifest};
 use crate::renderer::{self, Networks};
-use anyhow::Context as _;
 use crate::train::build_networks;
 
 #[derive(Clone, Debug)]
@@ -170,6 +169,8 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         image_io::write_png_rgb_f32(&png, e.width, e.height, &encoded)?;
         files.push(exr);
         files.push(png);
+        // Image blocks differ in size; keep the tensor cache from holding one set each.
+        crate::model::release_cached_buffers();
     }
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();

@@ -459,7 +459,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             skipped += 1;
             consecutive_bad += 1;
             note = format!("skipped step: non-finite loss or gradient (loss = {})", st.loss);
-            pb.println(format!("iteration {it}: {note}"));
+            crate::progress::say(&pb, format!("iteration {it}: {note}"));
             if consecutive_bad >= 20 {
                 rows.push(LogRow { iteration: it, loss: st.loss, train_psnr: st.train_psnr, lr, elapsed: elapsed(&t0), val_psnr: None, note: "stopped: 20 consecutive non-finite steps".into() });
                 write_log(&log, levels, &rows)?;
@@ -486,7 +486,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             pb.set_message(format!("loss {:.2e}  psnr {:.2} dB", st.loss, st.train_psnr));
             if let Some(v) = val {
                 let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
-                pb.println(format!("iteration {it}: val PSNR per scale [{}] dB", vs.join(", ")));
+                crate::progress::say(&pb, format!("iteration {it} ({:.0} s): val PSNR per scale [{}] dB", elapsed(&t0), vs.join(", ")));
             }
         }
         if it % preset.train.checkpoint_every == 0 || it == total {
@@ -496,7 +496,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     }
     if interrupted {
         save(&mut trainer, it, elapsed(&t0), skipped)?;
-        pb.println(format!("interrupted at iteration {it}: checkpoint written; continue with --resume"));
+        crate::progress::say(&pb, format!("interrupted at iteration {it}: checkpoint written; continue with --resume"));
     }
     pb.finish_and_clear();
     let summary = TrainSummary {

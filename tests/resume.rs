@@ -114,3 +114,33 @@ fn unstable_run_never_writes_nan() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn sigterm_writes_a_checkpoint_and_resume_finishes_identically() {
+    let dir = tmp_dir("sigterm");
+    let prep = prepared(&dir);
+    let (full, stopped) = (dir.join("full"), dir.join("stopped"));
+    ok(env!("CARGO_BIN_EXE_train"), &train_args(&prep, &full));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train")).args(train_args(&prep, &stopped)).spawn().unwrap();
+    // Wait until training is under way (the log exists), then ask it to stop.
+    let t0 = Instant::now();
+    while !stopped.join("train_log.csv").exists() && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let code = child.wait().unwrap().code();
+    if code == Some(130) {
+        // Stopped early: a checkpoint was written and the run is not marked complete.
+        assert!(stopped.join("checkpoint.npz").exists());
+        assert!(!stopped.join("train_summary.json").exists());
+    } else {
+        assert_eq!(code, Some(0), "finished before the signal arrived");
+    }
+    let mut resume = train_args(&prep, &stopped);
+    resume.push("--resume");
+    ok(env!("CARGO_BIN_EXE_train"), &resume);
+    assert_eq!(arrays(&full.join("checkpoint.npz")), arrays(&stopped.join("checkpoint.npz")));
+    let _ = std::fs::remove_dir_all(&dir);
+}

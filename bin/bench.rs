@@ -1,0 +1,54 @@
+//! `bench`: training-step and render throughput per method and architecture.
+
+use clap::Parser;
+use std::path::PathBuf;
+
+/// Measures, for each architecture (preset) and method, the training step (broken down
+/// into sampling, encoding, MLP forward, MLP backward, compositing, optimizer), its rays/s,
+/// samples/s and GFLOP/s, render rays/s, and peak memory, against a matrix-product
+/// ceiling measured in the same run with the same thread count (RAYON_NUM_THREADS).
+/// Prints a Markdown table and writes JSON. It reports; it asserts nothing.
+#[derive(Parser, Debug)]
+#[command(name = "bench", version)]
+struct Args {
+    /// Architectures, as preset names (their model and sample counts are used).
+    #[arg(long, value_delimiter = ',', default_value = "cpu,paper")]
+    archs: Vec<String>,
+    /// Methods.
+    #[arg(long, value_delimiter = ',', default_value = "nerf,scale_raw,scale_pe,mipnerf")]
+    methods: Vec<String>,
+    /// MLP evaluations per training step (the batch is sized to match).
+    #[arg(long, default_value_t = 65536)]
+    samples: usize,
+    /// Timed steps per configuration (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    steps: usize,
+    /// Where to write the JSON report.
+    #[arg(long, default_value = "work/bench.json")]
+    out: PathBuf,
+}
+
+fn main() {
+    let a = Args::parse();
+    let run = || -> anyhow::Result<()> {
+        let sgemm = msnerf::bench::sgemm_ceiling(65536, 256, 5);
+        let mut rows = Vec::new();
+        for arch in &a.archs {
+            let preset = msnerf::config::load_preset(arch)?;
+            for m in &a.methods {
+                let method = msnerf::config::load_method(m)?;
+                eprintln!("bench: {arch} / {m} …");
+                rows.push(msnerf::bench::bench_one(&method, &preset, a.samples, a.steps)?);
+            }
+        }
+        let report = msnerf::bench::BenchReport { threads: rayon::current_num_threads(), sgemm_gflops: sgemm, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };
+        println!("{}", msnerf::bench::markdown(&report));
+        msnerf::io::write_json(&a.out, &report)?;
+        println!("wrote {}", a.out.display());
+        Ok(())
+    };
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

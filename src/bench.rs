@@ -1,0 +1,177 @@
+//! The benchmark suite (`make bench`): training-step and render throughput of every
+//! method for the `cpu` and `paper` architectures, with a breakdown of where a step's
+//! time goes, achieved GFLOP/s against a matrix-product ceiling measured in the same run
+//! with the same thread count, and peak memory. It reports; it asserts nothing.
+
+use anyhow::Result;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use std::time::Instant;
+
+use crate::config::{MethodConfig, PresetConfig};
+use crate::manifest::RayTable;
+use crate::renderer::{self, RayBatch};
+use crate::train::{StepTimes, Trainer};
+
+/// Rays through a unit-ish scene from cameras on a sphere of radius 4, random targets:
+/// the work per ray is what matters here, not what is learnt.
+pub fn synthetic_rays(n: usize, seed: u64) -> RayTable {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+    let mut t = RayTable::default();
+    for _ in 0..n {
+        let az: f32 = rng.gen_range(0.0..std::f32::consts::TAU);
+        let el: f32 = rng.gen_range(0.2..1.2);
+        let eye = glam::Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * 4.0;
+        let c2w = crate::camera::look_at(eye, glam::Vec3::ZERO, glam::Vec3::Z);
+        let cam = crate::camera::Camera::new(c2w, 128, 128, 178.0);
+        let (o, d) = cam.pixel_ray(rng.gen_range(0..128), rng.gen_range(0..128));
+        t.origins.push(o.into());
+        t.directions.push(d.into());
+        t.focal.push(178.0);
+        t.radius.push(crate::camera::cone_radius(178.0));
+        t.near.push(2.0);
+        t.far.push(6.0);
+        t.level.push(0);
+        t.rgb.push([rng.gen(), rng.gen(), rng.gen()]);
+        t.lossmult.push(1.0);
+    }
+    t
+}
+
+/// MLP evaluations per ray of a method in a preset (coarse + fine).
+pub fn evals_per_ray(method: &MethodConfig, preset: &PresetConfig) -> usize {
+    let s = preset.sampling_for(&method.name);
+    if method.uses_intervals() {
+        s.n_coarse + s.n_fine
+    } else if method.merge_coarse_samples {
+        2 * s.n_coarse + s.n_fine
+    } else {
+        s.n_coarse + s.n_fine
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchRow {
+    pub arch: String,
+    pub method: String,
+    pub threads: usize,
+    pub batch_rays: usize,
+    pub samples_per_step: usize,
+    pub macs_per_sample: usize,
+    /// Mean seconds per step, and its breakdown.
+    pub step: StepTimes,
+    pub train_rays_per_s: f64,
+    pub train_samples_per_s: f64,
+    /// MLP FLOPs (6 × MACs × samples: forward + backward) over the MLP's forward+backward
+    /// time, and over the whole step.
+    pub mlp_gflops: f64,
+    pub step_gflops: f64,
+    pub render_rays_per_s: f64,
+    pub render_gflops: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    pub threads: usize,
+    /// (65,536 × 256)·(256 × 256) through dfdx's matmul (the gemm crate), same threads.
+    pub sgemm_gflops: f64,
+    pub rows: Vec<BenchRow>,
+    pub peak_rss_mib: f64,
+}
+
+/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through dfdx.
+pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
+    use dfdx::prelude::*;
+    let dev = crate::model::device();
+    let a: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(n, k));
+    let b: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(k, k));
+    let mut times: Vec<f64> = (0..reps + 1)
+        .map(|_| {
+            let t = Instant::now();
+            let c = a.clone().matmul(b.clone());
+            drop(c);
+            t.elapsed().as_secs_f64()
+        })
+        .skip(1)
+        .collect();
+    times.sort_by(|x, y| x.total_cmp(y));
+    2.0 * (n * k * k) as f64 / times[times.len() / 2] / 1e9
+}
+
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).map(|l| l.to_string()))
+        .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// Benchmarks one method on one architecture: `steps` timed training steps of about
+/// `samples` MLP evaluations each (after one warm-up step), then rendering.
+pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, steps: usize) -> Result<BenchRow> {
+    let evals = evals_per_ray(method, preset);
+    let mut p = preset.clone();
+    p.train.batch_rays = (samples / evals).max(1);
+    let table = synthetic_rays(100_000, 7);
+    let mut trainer = Trainer::new(method.clone(), p.clone(), Some(1.0))?;
+    trainer.step(&table, 0, 1e-4);
+    let mut acc = StepTimes::default();
+    for it in 1..=steps {
+        acc += trainer.step(&table, it, 1e-4).times;
+    }
+    let k = steps as f64;
+    let step = StepTimes {
+        sampling: acc.sampling / k,
+        encoding: acc.encoding / k,
+        mlp_forward: acc.mlp_forward / k,
+        mlp_backward: acc.mlp_backward / k,
+        compositing: acc.compositing / k,
+        optimizer: acc.optimizer / k,
+        total: acc.total / k,
+    };
+    let macs = trainer.nets.coarse.macs_per_sample();
+    let samples_per_step = p.train.batch_rays * evals;
+    let flops = 6.0 * macs as f64 * samples_per_step as f64;
+    // Rendering: the same number of rays a step trains on, forward only, deterministic.
+    let idx: Vec<usize> = (0..(4 * p.train.batch_rays).min(table.len())).collect();
+    let batch = RayBatch::gather(&table, &idx);
+    let sampling = p.sampling_for(&method.name);
+    renderer::render_batch(&trainer.nets, method, &sampling, Some(1.0), &batch);
+    let t = Instant::now();
+    renderer::render_batch(&trainer.nets, method, &sampling, Some(1.0), &batch);
+    let render_s = t.elapsed().as_secs_f64();
+    Ok(BenchRow {
+        arch: preset.name.clone(),
+        method: method.name.clone(),
+        threads: rayon::current_num_threads(),
+        batch_rays: p.train.batch_rays,
+        samples_per_step,
+        macs_per_sample: macs,
+        step,
+        train_rays_per_s: p.train.batch_rays as f64 / step.total,
+        train_samples_per_s: samples_per_step as f64 / step.total,
+        mlp_gflops: flops / (step.mlp_forward + step.mlp_backward) / 1e9,
+        step_gflops: flops / step.total / 1e9,
+        render_rays_per_s: batch.len() as f64 / render_s,
+        render_gflops: 2.0 * macs as f64 * (batch.len() * evals) as f64 / render_s / 1e9,
+    })
+}
+
+/// The report as a Markdown table.
+pub fn markdown(r: &BenchReport) -> String {
+    let mut s = format!(
+        "threads {}, sgemm ceiling (65536×256·256×256 through dfdx/gemm) {:.1} GFLOP/s, peak RSS {:.0} MiB\n\n",
+        r.threads, r.sgemm_gflops, r.peak_rss_mib
+    );
+    s.push_str("| arch | method | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for x in &r.rows {
+        let t = &x.step;
+        s.push_str(&format!(
+            "| {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.1} | {:.1} | {:.0}% | {:.0} |\n",
+            x.arch, x.method, x.samples_per_step, t.total, t.sampling, t.encoding, t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
+            x.train_rays_per_s, x.train_samples_per_s, x.mlp_gflops, x.step_gflops, 100.0 * x.step_gflops / r.sgemm_gflops, x.render_rays_per_s
+        ));
+    }
+    s
+}
