@@ -5,21 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("msnerf-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn ok(bin: &str, args: &[&str]) {
-    let out = Command::new(bin).args(args).output().unwrap();
-    assert!(out.status.success(), "{bin} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-}
+mod common;
+use common::{ok, s, temp_dir};
 
 /// Runs a stage expected to fail; returns its stderr after checking exit code and panics.
 fn fails(bin: &str, args: &[&str], must_mention: &[&str]) -> String {
@@ -56,7 +43,7 @@ fn fixture(dir: &Path) -> (PathBuf, PathBuf) {
 
 #[test]
 fn bad_arrays_manifests_checkpoints_and_names_are_clear_errors() {
-    let dir = tmp_dir("bad-input");
+    let dir = temp_dir("bad-input");
     let (prep, ckpt) = fixture(&dir);
     let train = env!("CARGO_BIN_EXE_train");
     let render = env!("CARGO_BIN_EXE_render");
@@ -109,5 +96,4 @@ fn bad_arrays_manifests_checkpoints_and_names_are_clear_errors() {
     fails(train, &["--prep", s(&prep), "--out", s(&dir.join("x")), "--method", "nerff", "--no-progress"], &["nerff", "scale_pe", "mipnerf"]);
     fails(train, &["--prep", s(&prep), "--out", s(&dir.join("x")), "--preset", "huge", "--no-progress"], &["huge", "tiny", "paper"]);
     fails(env!("CARGO_BIN_EXE_synth"), &["--scene", "lgeo", "--out", s(&dir.join("x"))], &["lgeo", "checkers", "lego"]);
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,27 +3,10 @@
 //! writes what the next one reads, and that training learns: validation PSNR rises by at
 //! least 5 dB over the first iterations.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-fn run(bin: &str, args: &[&str]) -> String {
-    let out = Command::new(bin).args(args).output().expect("stage binary runs");
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "{bin} {args:?} failed:\n{text}");
-    assert!(!text.contains("panicked"), "{bin} panicked:\n{text}");
-    text
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("msnerf-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod common;
+use common::{ok as run, s, temp_dir};
 
 /// Validation PSNR per scale of each validation row of a training log.
 fn val_rows(log: &Path) -> Vec<(usize, Vec<f64>)> {
@@ -42,7 +25,7 @@ fn val_rows(log: &Path) -> Vec<(usize, Vec<f64>)> {
 
 #[test]
 fn all_stages_run_and_training_learns() {
-    let dir = tmp_dir("pipeline");
+    let dir = temp_dir("pipeline");
     let (data, prep, run_dir) = (dir.join("data"), dir.join("prep"), dir.join("nerf"));
     run(env!("CARGO_BIN_EXE_synth"), &[
         "--scene", "checkers", "--out", s(&data), "--width", "32", "--height", "32",
@@ -85,7 +68,7 @@ fn all_stages_run_and_training_learns() {
     let psnr0 = scores["levels"][0]["psnr"].as_f64().unwrap();
     assert!(psnr0.is_finite() && psnr0 > 12.0, "full-resolution test PSNR {psnr0}");
     // No temporary files left behind by any stage.
-    let mut stack = vec![dir.clone()];
+    let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).unwrap().flatten() {
             let p = e.path();
@@ -95,5 +78,4 @@ fn all_stages_run_and_training_learns() {
             }
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

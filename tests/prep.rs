@@ -10,28 +10,8 @@ use msnerf::pyramid::Mode;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A fresh, empty directory for one test, removed when dropped.
-struct TempDir(PathBuf);
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-impl std::ops::Deref for TempDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-fn temp_dir(tag: &str) -> TempDir {
-    let d = std::env::temp_dir().join(format!("msnerf-test-prep-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    TempDir(d)
-}
+mod common;
+use common::{temp_dir, TempDir};
 
 fn tiny_dataset(tag: &str, size: u32, images: usize, splits: &[&str]) -> (TempDir, PathBuf) {
     let tmp = temp_dir(tag);

@@ -8,30 +8,9 @@ use msnerf::image_io::RgbaImage;
 use msnerf::manifest::{RayTable, SplitManifest};
 use msnerf::pyramid::{self, build, Mode};
 use rand::{Rng, SeedableRng};
-use std::path::{Path, PathBuf};
 
-/// A fresh, empty directory for one test, removed when dropped.
-struct TempDir(PathBuf);
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-impl std::ops::Deref for TempDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-fn temp_dir(tag: &str) -> TempDir {
-    let d = std::env::temp_dir().join(format!("msnerf-test-pyramid-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    TempDir(d)
-}
+mod common;
+use common::temp_dir;
 
 /// An 8-bit image from codes, as `read_png` would return it.
 fn image_from_codes(w: u32, h: u32, codes: &[[u8; 4]]) -> RgbaImage {

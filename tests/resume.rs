@@ -11,21 +11,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn tmp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("msnerf-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn ok(bin: &str, args: &[&str]) {
-    let out = Command::new(bin).args(args).output().unwrap();
-    assert!(out.status.success(), "{bin} {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-}
+mod common;
+use common::{ok, s, temp_dir};
 
 /// A tiny prepared dataset (16 views of 32×32).
 fn prepared(dir: &Path) -> PathBuf {
@@ -57,7 +44,7 @@ fn train_args<'a>(prep: &'a Path, out: &'a Path) -> Vec<&'a str> {
 
 #[test]
 fn killed_and_resumed_run_is_bitwise_identical() {
-    let dir = tmp_dir("resume");
+    let dir = temp_dir("resume");
     let prep = prepared(&dir);
     let (full, killed) = (dir.join("full"), dir.join("killed"));
     let t0 = Instant::now();
@@ -83,12 +70,11 @@ fn killed_and_resumed_run_is_bitwise_identical() {
         assert_eq!(na, nb);
         assert!(va == vb, "{na} differs after kill and resume");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn unstable_run_never_writes_nan() {
-    let dir = tmp_dir("unstable");
+    let dir = temp_dir("unstable");
     let prep = prepared(&dir);
     let out_dir = dir.join("run");
     let mut args = train_args(&prep, &out_dir);
@@ -112,12 +98,11 @@ fn unstable_run_never_writes_nan() {
             assert!(bits.iter().all(|b| f32::from_bits(*b).is_finite()), "{name} holds a non-finite value");
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn sigterm_writes_a_checkpoint_and_resume_finishes_identically() {
-    let dir = tmp_dir("sigterm");
+    let dir = temp_dir("sigterm");
     let prep = prepared(&dir);
     let (full, stopped) = (dir.join("full"), dir.join("stopped"));
     ok(env!("CARGO_BIN_EXE_train"), &train_args(&prep, &full));
@@ -142,5 +127,4 @@ fn sigterm_writes_a_checkpoint_and_resume_finishes_identically() {
     resume.push("--resume");
     ok(env!("CARGO_BIN_EXE_train"), &resume);
     assert_eq!(arrays(&full.join("checkpoint.npz")), arrays(&stopped.join("checkpoint.npz")));
-    let _ = std::fs::remove_dir_all(&dir);
 }

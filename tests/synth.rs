@@ -6,30 +6,15 @@ use glam::{DVec3, Mat4, Vec3};
 use msnerf::camera::{focal_from_fov_x, look_at, Camera};
 use msnerf::image_io::{read_png, srgb_to_linear};
 use msnerf::synth::{render_dataset, view_key, Rgba8Image, Split, SynthOptions, SynthScene, Transforms};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 // ---------------------------------------------------------------- helpers
 
 /// nerf_synthetic's horizontal field of view (radians), as f32.
 const FOV_X: f32 = 0.691_111_2;
 
-/// A scratch directory removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("msnerf-synth-test-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+mod common;
+use common::temp_dir;
 
 /// A scene config file around a `[synth]` body (depth range wide enough for any test).
 fn scene_text(synth: &str) -> String {
@@ -180,7 +165,7 @@ fn no_progress() -> impl Fn() + Sync {
 /// rendered colour is that primitive's (when the whole pixel sees it).
 #[test]
 fn known_points_project_to_pixels_that_see_them() {
-    let tmp = TempDir::new("project");
+    let tmp = temp_dir("project");
     let red = [0.8, 0.2, 0.2];
     let blue = [0.2, 0.4, 0.8];
     let green = [0.2, 0.8, 0.4];
@@ -269,7 +254,7 @@ fn known_points_project_to_pixels_that_see_them() {
 /// extension and name 8-bit RGBA PNGs of the right size whose transparent pixels are 0.
 #[test]
 fn transforms_round_trip_into_the_same_cameras() {
-    let tmp = TempDir::new("json");
+    let tmp = temp_dir("json");
     let body = synth_body(48, &(unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &sphere([0.0, 0.0, 0.0], 0.6, "m")));
     let scene = load(&tmp.0, &body, &SynthOptions::default()).unwrap();
     let out = tmp.0.join("data");
@@ -331,7 +316,7 @@ fn transforms_round_trip_into_the_same_cameras() {
 /// With another jitter key only pixels straddling the silhouette may change.
 #[test]
 fn sphere_coverage_is_the_analytic_disc_area() {
-    let tmp = TempDir::new("disc");
+    let tmp = temp_dir("disc");
     let colour = [0.6, 0.3, 0.9];
     let (radius, dist, w) = (0.5f64, 4.0f64, 96u32);
     let body = synth_body(w, &(unlit_materials(&[("m", colour)]) + &sphere([0.0, 0.0, 0.0], radius, "m")));
@@ -378,7 +363,7 @@ fn sphere_coverage_is_the_analytic_disc_area() {
 /// and right of it full.
 #[test]
 fn edge_pixels_hold_the_covered_fraction() {
-    let tmp = TempDir::new("edge");
+    let tmp = temp_dir("edge");
     let w = 40u32;
     let colour = [0.3, 0.7, 0.5];
     let focal = focal_from_fov_x(FOV_X, w) as f64;
@@ -415,7 +400,7 @@ fn edge_pixels_hold_the_covered_fraction() {
 /// white cells give linear 0.5 (code 188), not code 128.
 #[test]
 fn supersampling_averages_linear_light() {
-    let tmp = TempDir::new("linear");
+    let tmp = temp_dir("linear");
     let w = 32u32;
     let rest = "effects = [\"ambient\"]\n\n[synth.light]\nambient = [1.0, 1.0, 1.0]\n\n\
                 [synth.materials.fine]\nchecker = { colours = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], period = 0.0021 }\n"
@@ -442,7 +427,7 @@ fn supersampling_averages_linear_light() {
 /// the random train/val poses but not the test orbit.
 #[test]
 fn same_seed_gives_identical_bytes_with_any_thread_count() {
-    let tmp = TempDir::new("determinism");
+    let tmp = temp_dir("determinism");
     let rest = unlit_materials(&[("m", [0.5, 0.6, 0.7]), ("n", [0.9, 0.1, 0.4])])
         + &sphere([0.0, 0.0, 0.0], 0.5, "m")
         + &cuboid([-0.8, -0.8, -0.6], [0.8, 0.8, -0.5], "n");
@@ -523,7 +508,7 @@ fn lit(effects: &str, dir: [f64; 3], extra_material: &str) -> String {
 /// declared.
 #[test]
 fn only_declared_effects_are_simulated() {
-    let tmp = TempDir::new("effects");
+    let tmp = temp_dir("effects");
     let w = 96u32;
     let base = [0.8f32, 0.5, 0.3];
     let focal = focal_from_fov_x(FOV_X, w);
@@ -582,7 +567,7 @@ fn only_declared_effects_are_simulated() {
 /// declared).
 #[test]
 fn shadows_only_when_declared() {
-    let tmp = TempDir::new("shadows");
+    let tmp = temp_dir("shadows");
     let w = 64u32;
     let prims = sphere([0.0, 0.0, 0.3], 0.3, "m") + &cuboid([-1.0, -1.0, -0.3], [1.0, 1.0, -0.1], "m");
     let focal = focal_from_fov_x(FOV_X, w);
@@ -617,7 +602,7 @@ fn shadows_only_when_declared() {
 /// Every bad config is an error (not a panic) naming the file and the field.
 #[test]
 fn config_errors_name_the_file_and_field() {
-    let tmp = TempDir::new("errors");
+    let tmp = temp_dir("errors");
     let path = tmp.0.join("scene.toml").display().to_string();
     let good_rest = unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &sphere([0.0, 0.0, 0.0], 0.5, "m");
     let good = synth_body(32, &good_rest);

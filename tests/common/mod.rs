@@ -1,0 +1,43 @@
+//! Helpers shared by the integration tests: scratch directories and running stage binaries.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A fresh, empty directory for one test, removed when dropped (also when the test fails).
+pub struct TempDir(pub PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+impl std::ops::Deref for TempDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+/// `$TMPDIR/msnerf-test-<test file>-<tag>-<pid>`, empty.
+pub fn temp_dir(tag: &str) -> TempDir {
+    let d = std::env::temp_dir().join(format!("msnerf-test-{}-{tag}-{}", env!("CARGO_CRATE_NAME"), std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    TempDir(d)
+}
+
+/// A path as a command-line argument.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// Runs a stage binary that must succeed and not panic; returns stdout + stderr.
+pub fn ok(bin: &str, args: &[&str]) -> String {
+    let out = Command::new(bin).args(args).output().expect("stage binary runs");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{bin} {args:?} failed:\n{text}");
+    assert!(!text.contains("panicked"), "{bin} panicked:\n{text}");
+    text
+}
