@@ -23,6 +23,9 @@ struct Args {
     /// Timed steps per configuration (after one warm-up step).
     #[arg(long, default_value_t = 3)]
     steps: usize,
+    /// Data-parallel shard counts to measure side by side (1 = one pass over the batch).
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    shards: Vec<usize>,
     /// Where to write the JSON report.
     #[arg(long, default_value = "work/bench.json")]
     out: PathBuf,
@@ -37,8 +40,10 @@ fn main() {
             let preset = msnerf::config::load_preset(arch)?;
             for m in &a.methods {
                 let method = msnerf::config::load_method(m)?;
-                eprintln!("bench: {arch} / {m} …");
-                rows.push(msnerf::bench::bench_one(&method, &preset, a.samples, a.steps)?);
+                for &k in &a.shards {
+                    eprintln!("bench: {arch} / {m} / {k} shard(s) …");
+                    rows.push(msnerf::bench::bench_one(&method, &preset, a.samples, a.steps, k)?);
+                }
             }
         }
         let report = msnerf::bench::BenchReport { threads: rayon::current_num_threads(), sgemm_gflops: sgemm, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };

@@ -54,6 +54,8 @@ pub fn evals_per_ray(method: &MethodConfig, preset: &PresetConfig) -> usize {
 pub struct BenchRow {
     pub arch: String,
     pub method: String,
+    /// Data-parallel shards per step (1 = one pass over the whole batch).
+    pub shards: usize,
     pub threads: usize,
     pub batch_rays: usize,
     pub samples_per_step: usize,
@@ -108,12 +110,13 @@ pub fn peak_rss_mib() -> f64 {
 
 /// Benchmarks one method on one architecture: `steps` timed training steps of about
 /// `samples` MLP evaluations each (after one warm-up step), then rendering.
-pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, steps: usize) -> Result<BenchRow> {
+pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, steps: usize, shards: usize) -> Result<BenchRow> {
     let evals = evals_per_ray(method, preset);
     let mut p = preset.clone();
     p.train.batch_rays = (samples / evals).max(1);
     let table = synthetic_rays(100_000, 7);
     let mut trainer = Trainer::new(method.clone(), p.clone(), Some(1.0))?;
+    trainer.set_shards(shards)?;
     trainer.step(&table, 0, 1e-4);
     let mut acc = StepTimes::default();
     for it in 1..=steps {
@@ -143,6 +146,7 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
     Ok(BenchRow {
         arch: preset.name.clone(),
         method: method.name.clone(),
+        shards,
         threads: rayon::current_num_threads(),
         batch_rays: p.train.batch_rays,
         samples_per_step,
@@ -163,13 +167,13 @@ pub fn markdown(r: &BenchReport) -> String {
         "threads {}, sgemm ceiling (65536×256·256×256 through dfdx/gemm) {:.1} GFLOP/s, peak RSS {:.0} MiB\n\n",
         r.threads, r.sgemm_gflops, r.peak_rss_mib
     );
-    s.push_str("| arch | method | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s |\n");
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| arch | method | shards | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for x in &r.rows {
         let t = &x.step;
         s.push_str(&format!(
-            "| {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.1} | {:.1} | {:.0}% | {:.0} |\n",
-            x.arch, x.method, x.samples_per_step, t.total, t.sampling, t.encoding, t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.1} | {:.1} | {:.0}% | {:.0} |\n",
+            x.arch, x.method, x.shards, x.samples_per_step, t.total, t.sampling, t.encoding, t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
             x.train_rays_per_s, x.train_samples_per_s, x.mlp_gflops, x.step_gflops, 100.0 * x.step_gflops / r.sgemm_gflops, x.render_rays_per_s
         ));
     }

@@ -41,6 +41,14 @@ pub fn device() -> Cpu {
     DEV.with(|d| d.clone())
 }
 
+/// The device parameters live on: shared by every thread, with the cache off (so that
+/// gradient buffers allocated for the weights from several threads at once are plain
+/// allocations; parameters are small, so nothing is lost).
+pub fn param_device() -> Cpu {
+    static DEV: std::sync::OnceLock<Cpu> = std::sync::OnceLock::new();
+    DEV.get_or_init(|| Cpu::seed_from_u64(0)).clone()
+}
+
 /// Returns this thread's cached tensor buffers to the allocator. dfdx's cache keeps every
 /// freed buffer for reuse by a tensor of the same size, which is what a training loop
 /// wants (fixed shapes) but lets memory grow without bound when shapes keep changing
@@ -78,6 +86,8 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
 pub trait Field: Send {
     /// Position-feature width the network was built for.
     fn in_features(&self) -> usize;
+    /// A copy of the network (for a shard running on another thread).
+    fn clone_box(&self) -> Box<dyn Field>;
     fn width(&self) -> usize;
     fn depth(&self) -> usize;
     fn num_params(&self) -> usize;
@@ -103,6 +113,7 @@ pub trait Field: Send {
 }
 
 /// NeRF MLP with `IN` position features, hidden width `W`, view width `H`.
+#[derive(Clone)]
 pub struct Mlp<const IN: usize, const W: usize, const H: usize> {
     first: Linear<IN, W, f32, Cpu>,
     /// Layers 1..depth−1.
@@ -142,7 +153,7 @@ fn unbiased<const I: usize, const O: usize>(dev: &Cpu, fan_in: usize, rng: &mut 
 impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
     /// Builds the network with seeded initialisation (same seed → same weights).
     pub fn new(depth: usize, skip: usize, seed: u64) -> Self {
-        let dev = device();
+        let dev = param_device();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
         let first = linear::<IN, W>(&dev, IN, &mut rng);
         let trunk = (1..depth)
@@ -196,6 +207,9 @@ macro_rules! visit_linear {
 impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
     fn in_features(&self) -> usize {
         IN
+    }
+    fn clone_box(&self) -> Box<dyn Field> {
+        Box::new(self.clone())
     }
     fn width(&self) -> usize {
         W

@@ -66,6 +66,10 @@ pub struct Networks {
 }
 
 impl Networks {
+    /// A copy for another thread: the weight buffers are shared (read-only during a pass).
+    pub fn clone_networks(&self) -> Networks {
+        Networks { coarse: self.coarse.clone_box(), fine: self.fine.as_ref().map(|f| f.clone_box()) }
+    }
     pub fn fine(&self) -> &dyn Field {
         self.fine.as_deref().unwrap_or(self.coarse.as_ref())
     }

@@ -246,6 +246,8 @@ pub struct Trainer {
     pub nets: Networks,
     pub opts: Vec<Adam>,
     pub background: Option<f32>,
+    /// One single-threaded pool per shard of a batch (as many as rayon has threads).
+    pools: Vec<rayon::ThreadPool>,
 }
 
 /// The seed of iteration k's random stream.
@@ -261,84 +263,75 @@ impl Trainer {
         let mut nets = build_networks(&method, &preset)?;
         let opts = optimisers(&mut nets);
         let sampling = preset.sampling_for(&method.name);
-        Ok(Self { method, preset, sampling, nets, opts, background })
+        let pools = (0..rayon::current_num_threads().max(1))
+            .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .context("cannot start the training threads")?;
+        Ok(Self { method, preset, sampling, nets, opts, background, pools })
+    }
+
+    /// Uses `n` data-parallel shards per step (default: rayon's thread count; 1 = the
+    /// whole batch through one pass, whose matrix products still use every thread).
+    pub fn set_shards(&mut self, n: usize) -> Result<()> {
+        self.pools = (0..n.max(1))
+            .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .context("cannot start the training threads")?;
+        Ok(())
     }
 
     /// One step at iteration `it` with learning rate `lr`.
     pub fn step(&mut self, table: &RayTable, it: usize, lr: f32) -> StepStats {
         let t_step = Instant::now();
-        let mut times = StepTimes::default();
-        let lap = |t: &mut Instant| {
-            let s = t.elapsed().as_secs_f64();
-            *t = Instant::now();
-            s
-        };
-        let mut t = Instant::now();
         let seed = iteration_seed(self.preset.train.seed, it);
         let mut rng = Pcg64::seed_from_u64(seed);
         let b = self.preset.train.batch_rays;
         let idx: Vec<usize> = (0..b).map(|_| rng.gen_range(0..table.len())).collect();
-        let batch = RayBatch::gather(table, &idx);
-        let target: Vec<[f32; 3]> = idx.iter().map(|&i| table.rgb[i]).collect();
-        let lossmult: Vec<f32> = idx.iter().map(|&i| if self.method.use_lossmult { table.lossmult[i] } else { 1.0 }).collect();
-        let lossmult_sum: f32 = lossmult.iter().sum();
+        let lossmult_sum: f32 = idx.iter().map(|&i| if self.method.use_lossmult { table.lossmult[i] } else { 1.0 }).sum();
+        // Data parallel over the cores: each shard of rays runs the whole pass (encoding,
+        // MLP, compositing) on one thread, so the single-threaded parts of dfdx (bias,
+        // activation and reduction kernels) no longer leave the other core idle.
+        // Gradients are summed in shard order: the same thread count gives the same bits.
+        let shards = self.pools.len().clamp(1, b);
+        let per = b.div_ceil(shards);
         let (method, sampling, bg) = (&self.method, &self.sampling, self.background);
-        let layout = checkpoint::param_layout(&mut self.nets);
-        let mut grads: Vec<Vec<Vec<f32>>> = layout.iter().map(|l| l.iter().map(|(_, n)| vec![0f32; *n]).collect()).collect();
-
-        // Coarse pass.
-        let coarse = renderer::coarse_samples(&batch, method, sampling, Some(seed ^ 0xC0A5));
-        times.sampling += lap(&mut t);
-        let (x, d, n) = renderer::features(&batch, &coarse, method);
-        times.encoding += lap(&mut t);
-        let sup_c = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: method.coarse_loss_weight };
-        let mut coarse_out = None;
-        let mut comp_s = 0.0;
-        let (f_s, b_s) = self.nets.coarse.forward_backward(x, d, n, &mut |s, c| {
-            let tc = Instant::now();
-            let pg = renderer::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
-            let g = (pg.grad_sigma, pg.grad_rgb);
-            coarse_out = Some((pg.out, pg.loss));
-            comp_s += tc.elapsed().as_secs_f64();
-            g
-        }, &mut grads[0]);
-        times.mlp_forward += f_s;
-        times.mlp_backward += b_s;
-        let (cpass, closs) = coarse_out.expect("upstream called");
-        lap(&mut t);
-
-        // Fine pass on resampled depths (no gradient through the resampling).
-        let fine = renderer::fine_samples(&batch, &coarse, &cpass.weights, method, sampling, Some(seed ^ 0xF1E));
-        times.sampling += lap(&mut t);
-        let (x, d, n) = renderer::features(&batch, &fine, method);
-        times.encoding += lap(&mut t);
-        let sup_f = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: 1.0 };
-        let mut fine_out = None;
-        let fine_index = if self.nets.fine.is_some() { 1 } else { 0 };
-        let fine_net = match self.nets.fine.as_mut() { Some(f) => f, None => &mut self.nets.coarse };
-        let (f_s, b_s) = fine_net.forward_backward(x, d, n, &mut |s, c| {
-            let tc = Instant::now();
-            let pg = renderer::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
-            let g = (pg.grad_sigma, pg.grad_rgb);
-            fine_out = Some((pg.out, pg.loss));
-            comp_s += tc.elapsed().as_secs_f64();
-            g
-        }, &mut grads[fine_index]);
-        times.mlp_forward += f_s;
-        times.mlp_backward += b_s;
-        times.compositing = comp_s;
-        let (fpass, floss) = fine_out.expect("upstream called");
-        lap(&mut t);
-
-        let loss = method.coarse_loss_weight as f64 * closs + floss;
-        let mut sse = 0f64;
-        for (p, t) in fpass.rgb.iter().zip(&target) {
-            for c in 0..3 {
-                sse += ((p[c] - t[c]) as f64).powi(2);
+        let results: Vec<ShardResult> = if shards == 1 {
+            vec![shard_pass(&mut self.nets, method, sampling, bg, table, &idx, lossmult_sum, seed)]
+        } else {
+            let mut clones: Vec<Networks> = (0..shards).map(|_| self.nets.clone_networks()).collect();
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = clones
+                    .iter_mut()
+                    .zip(idx.chunks(per))
+                    .zip(&self.pools)
+                    .enumerate()
+                    .map(|(k, ((nets, ids), pool))| {
+                        let shard_seed = iteration_seed(seed, k);
+                        scope.spawn(move || pool.install(|| shard_pass(nets, method, sampling, bg, table, ids, lossmult_sum, shard_seed)))
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().expect("shard thread")).collect()
+            })
+        };
+        let mut times = StepTimes::default();
+        let mut grads = results[0].grads.clone();
+        let (mut loss, mut sse) = (0f64, 0f64);
+        for (k, r) in results.iter().enumerate() {
+            if k > 0 {
+                for (acc, g) in grads.iter_mut().flatten().zip(r.grads.iter().flatten()) {
+                    acc.iter_mut().zip(g).for_each(|(a, v)| *a += v);
+                }
+            }
+            loss += r.loss;
+            sse += r.sse;
+            // Shards run concurrently: report the slowest shard's breakdown.
+            if r.times.total > times.total {
+                times = r.times;
             }
         }
         let train_psnr = mse_to_psnr(sse / (3 * b) as f64);
         let finite = loss.is_finite() && grads.iter().flatten().flatten().all(|g| g.is_finite());
+        let t_opt = Instant::now();
         if finite {
             let mut nets: Vec<&mut Box<dyn crate::model::Field>> = vec![&mut self.nets.coarse];
             if let Some(f) = self.nets.fine.as_mut() {
@@ -348,10 +341,99 @@ impl Trainer {
                 self.opts[k].update(net.params_mut(), &grads[k], lr);
             }
         }
-        times.optimizer = lap(&mut t);
+        times.optimizer = t_opt.elapsed().as_secs_f64();
         times.total = t_step.elapsed().as_secs_f64();
         StepStats { loss, train_psnr, applied: finite, times }
     }
+}
+
+/// What one shard of a training batch produced.
+struct ShardResult {
+    /// Parameter gradients per MLP (coarse or shared, then fine).
+    grads: Vec<Vec<Vec<f32>>>,
+    /// Its share of the total loss (normalised by the whole batch's Σ lossmult).
+    loss: f64,
+    /// Σ squared error of the fine colours (for the train PSNR).
+    sse: f64,
+    times: StepTimes,
+}
+
+/// The coarse and fine passes of rays `idx` of `table`, forward and backward.
+#[allow(clippy::too_many_arguments)]
+fn shard_pass(
+    nets: &mut Networks,
+    method: &MethodConfig,
+    sampling: &SamplingConfig,
+    bg: Option<f32>,
+    table: &RayTable,
+    idx: &[usize],
+    lossmult_sum: f32,
+    seed: u64,
+) -> ShardResult {
+    let t_all = Instant::now();
+    let mut times = StepTimes::default();
+    let lap = |t: &mut Instant| {
+        let s = t.elapsed().as_secs_f64();
+        *t = Instant::now();
+        s
+    };
+    let mut t = Instant::now();
+    let batch = RayBatch::gather(table, idx);
+    let target: Vec<[f32; 3]> = idx.iter().map(|&i| table.rgb[i]).collect();
+    let lossmult: Vec<f32> = idx.iter().map(|&i| if method.use_lossmult { table.lossmult[i] } else { 1.0 }).collect();
+    let layout = checkpoint::param_layout(nets);
+    let mut grads: Vec<Vec<Vec<f32>>> = layout.iter().map(|l| l.iter().map(|(_, n)| vec![0f32; *n]).collect()).collect();
+
+    // Coarse pass.
+    let coarse = renderer::coarse_samples(&batch, method, sampling, Some(seed ^ 0xC0A5));
+    times.sampling += lap(&mut t);
+    let (x, d, n) = renderer::features(&batch, &coarse, method);
+    times.encoding += lap(&mut t);
+    let sup_c = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: method.coarse_loss_weight };
+    let mut coarse_out = None;
+    let mut comp_s = 0.0;
+    let (f_s, b_s) = nets.coarse.forward_backward(x, d, n, &mut |s, c| {
+        let tc = Instant::now();
+        let pg = renderer::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
+        let g = (pg.grad_sigma, pg.grad_rgb);
+        coarse_out = Some((pg.out, pg.loss));
+        comp_s += tc.elapsed().as_secs_f64();
+        g
+    }, &mut grads[0]);
+    times.mlp_forward += f_s;
+    times.mlp_backward += b_s;
+    let (cpass, closs) = coarse_out.expect("upstream called");
+    lap(&mut t);
+
+    // Fine pass on resampled depths (no gradient through the resampling).
+    let fine = renderer::fine_samples(&batch, &coarse, &cpass.weights, method, sampling, Some(seed ^ 0xF1E));
+    times.sampling += lap(&mut t);
+    let (x, d, n) = renderer::features(&batch, &fine, method);
+    times.encoding += lap(&mut t);
+    let sup_f = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: 1.0 };
+    let mut fine_out = None;
+    let fine_index = if nets.fine.is_some() { 1 } else { 0 };
+    let fine_net = match nets.fine.as_mut() { Some(f) => f, None => &mut nets.coarse };
+    let (f_s, b_s) = fine_net.forward_backward(x, d, n, &mut |s, c| {
+        let tc = Instant::now();
+        let pg = renderer::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
+        let g = (pg.grad_sigma, pg.grad_rgb);
+        fine_out = Some((pg.out, pg.loss));
+        comp_s += tc.elapsed().as_secs_f64();
+        g
+    }, &mut grads[fine_index]);
+    times.mlp_forward += f_s;
+    times.mlp_backward += b_s;
+    times.compositing = comp_s;
+    let (fpass, floss) = fine_out.expect("upstream called");
+    let mut sse = 0f64;
+    for (p, q) in fpass.rgb.iter().zip(&target) {
+        for c in 0..3 {
+            sse += ((p[c] - q[c]) as f64).powi(2);
+        }
+    }
+    times.total = t_all.elapsed().as_secs_f64();
+    ShardResult { grads, loss: method.coarse_loss_weight as f64 * closs + floss, sse, times }
 }
 
 /// Paths of a run's outputs inside its directory.
