@@ -170,7 +170,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         files.push(exr);
         files.push(png);
         // Image blocks differ in size; keep the tensor cache from holding one set each.
-        crate::model::release_cached_buffers();
+        crate::renderer::release_cached_buffers();
     }
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();

@@ -387,7 +387,29 @@ pub fn render_batch(
     (cpass, fpass, coarse, fine)
 }
 
-/// Renders many rays in chunks of `chunk` rays (bounded memory); returns the fine pass.
+/// One single-threaded pool per core, for data-parallel rendering (see
+/// `Trainer::step` for why shards beat one multi-threaded pass on dfdx).
+fn shard_pools() -> &'static [rayon::ThreadPool] {
+    static POOLS: std::sync::OnceLock<Vec<rayon::ThreadPool>> = std::sync::OnceLock::new();
+    POOLS.get_or_init(|| {
+        (0..rayon::current_num_threads().max(1))
+            .filter_map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
+            .collect()
+    })
+}
+
+/// Empties the tensor caches of this thread and of the rendering shards (see
+/// [`crate::model::release_cached_buffers`]).
+pub fn release_cached_buffers() {
+    crate::model::release_cached_buffers();
+    for p in shard_pools() {
+        p.install(crate::model::release_cached_buffers);
+    }
+}
+
+/// Renders many rays in chunks of `chunk` rays (bounded memory), each chunk split into one
+/// shard per core; returns the fine pass, in ray order.
+#[allow(clippy::too_many_arguments)]
 pub fn render_chunked(
     nets: &Networks,
     method: &MethodConfig,
@@ -398,15 +420,33 @@ pub fn render_chunked(
     chunk: usize,
     mut on_chunk: impl FnMut(usize),
 ) -> PassOutput {
+    let pools = shard_pools();
     let mut out = PassOutput::default();
     let mut start = range.start;
     while start < range.end {
         let end = (start + chunk.max(1)).min(range.end);
-        let batch = RayBatch::slice(table, start..end);
-        let (_, fine, _, _) = render_batch(nets, method, sampling, background, &batch);
-        out.rgb.extend(fine.rgb);
-        out.depth.extend(fine.depth);
-        out.acc.extend(fine.acc);
+        let n = end - start;
+        let shards = pools.len().clamp(1, n);
+        let parts: Vec<PassOutput> = if shards == 1 {
+            vec![render_batch(nets, method, sampling, background, &RayBatch::slice(table, start..end)).1]
+        } else {
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..shards)
+                    .map(|k| {
+                        let (a, b) = (start + k * n / shards, start + (k + 1) * n / shards);
+                        let nets = nets.clone_networks();
+                        let pool = &pools[k];
+                        scope.spawn(move || pool.install(move || render_batch(&nets, method, sampling, background, &RayBatch::slice(table, a..b)).1))
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().expect("render shard")).collect()
+            })
+        };
+        for fine in parts {
+            out.rgb.extend(fine.rgb);
+            out.depth.extend(fine.depth);
+            out.acc.extend(fine.acc);
+        }
         on_chunk(end - start);
         start = end;
     }

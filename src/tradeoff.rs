@@ -73,7 +73,7 @@ pub fn render_point(checkpoint: &Path, split_dir: &Path, n_coarse: usize, n_fine
         let t = Instant::now();
         let out = renderer::render_chunked(&nets, &meta.method, &sampling, bg, &table, 0..e.ray_count, meta.preset.render.chunk_rays, |_| {});
         seconds += t.elapsed().as_secs_f64();
-        crate::model::release_cached_buffers();
+        crate::renderer::release_cached_buffers();
         let pred: Vec<[f32; 3]> = out.rgb.iter().map(|p| p.map(|v| v.clamp(0.0, 1.0))).collect();
         let psnr = crate::metrics::psnr(&pred, &table.rgb)?;
         sum[e.level as usize] += psnr.min(100.0);
