@@ -143,6 +143,8 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
     let t = Instant::now();
     renderer::render_batch(&trainer.nets, method, &sampling, Some(1.0), &batch);
     let render_s = t.elapsed().as_secs_f64();
+    // Each configuration has its own tensor shapes: drop the cached buffers of this one.
+    crate::renderer::release_cached_buffers();
     Ok(BenchRow {
         arch: preset.name.clone(),
         method: method.name.clone(),
