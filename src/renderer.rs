@@ -45,6 +45,17 @@ impl RayBatch {
             far: indices.iter().map(|&i| table.far[i]).collect(),
         }
     }
+    /// Rays `range` of this batch.
+    pub fn rows(&self, range: std::ops::Range<usize>) -> Self {
+        Self {
+            origins: self.origins[range.clone()].to_vec(),
+            directions: self.directions[range.clone()].to_vec(),
+            focal: self.focal[range.clone()].to_vec(),
+            radius: self.radius[range.clone()].to_vec(),
+            near: self.near[range.clone()].to_vec(),
+            far: self.far[range].to_vec(),
+        }
+    }
     /// Rows `range` of a ray table.
     pub fn slice(table: &crate::manifest::RayTable, range: std::ops::Range<usize>) -> Self {
         Self {

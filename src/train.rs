@@ -182,17 +182,9 @@ impl ValidationSet {
         let mut start = 0;
         while start < n {
             let end = (start + chunk).min(n);
-            let idx: Vec<usize> = (start..end).collect();
-            let b = RayBatch {
-                origins: idx.iter().map(|&i| self.batch.origins[i]).collect(),
-                directions: idx.iter().map(|&i| self.batch.directions[i]).collect(),
-                focal: idx.iter().map(|&i| self.batch.focal[i]).collect(),
-                radius: idx.iter().map(|&i| self.batch.radius[i]).collect(),
-                near: idx.iter().map(|&i| self.batch.near[i]).collect(),
-                far: idx.iter().map(|&i| self.batch.far[i]).collect(),
-            };
+            let b = self.batch.rows(start..end);
             let (_, fine, _, _) = renderer::render_batch(nets, method, sampling, bg, &b);
-            for (k, &i) in idx.iter().enumerate() {
+            for (k, i) in (start..end).enumerate() {
                 let j = self.level[i] as usize;
                 for c in 0..3 {
                     let e = (fine.rgb[k][c] - self.target[i][c]) as f64;
