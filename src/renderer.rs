@@ -398,15 +398,17 @@ pub fn render_batch(
     (cpass, fpass, coarse, fine)
 }
 
+/// `n` single-threaded pools, one per data-parallel shard (training and rendering).
+pub fn single_thread_pools(n: usize) -> Result<Vec<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
+    (0..n.max(1)).map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build()).collect()
+}
+
 /// One single-threaded pool per core, for data-parallel rendering (see
-/// `Trainer::step` for why shards beat one multi-threaded pass on dfdx).
+/// `Trainer::step` for why shards beat one multi-threaded pass on dfdx). If the pools
+/// cannot be started, rendering falls back to one pass.
 fn shard_pools() -> &'static [rayon::ThreadPool] {
     static POOLS: std::sync::OnceLock<Vec<rayon::ThreadPool>> = std::sync::OnceLock::new();
-    POOLS.get_or_init(|| {
-        (0..rayon::current_num_threads().max(1))
-            .filter_map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().ok())
-            .collect()
-    })
+    POOLS.get_or_init(|| single_thread_pools(rayon::current_num_threads()).unwrap_or_default())
 }
 
 /// Empties the tensor caches of this thread and of the rendering shards (see

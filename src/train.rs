@@ -255,20 +255,15 @@ impl Trainer {
         let mut nets = build_networks(&method, &preset)?;
         let opts = optimisers(&mut nets);
         let sampling = preset.sampling_for(&method.name);
-        let pools = (0..rayon::current_num_threads().max(1))
-            .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
-            .collect::<std::result::Result<Vec<_>, _>>()
-            .context("cannot start the training threads")?;
-        Ok(Self { method, preset, sampling, nets, opts, background, pools })
+        let mut trainer = Self { method, preset, sampling, nets, opts, background, pools: Vec::new() };
+        trainer.set_shards(rayon::current_num_threads())?;
+        Ok(trainer)
     }
 
     /// Uses `n` data-parallel shards per step (default: rayon's thread count; 1 = the
     /// whole batch through one pass, whose matrix products still use every thread).
     pub fn set_shards(&mut self, n: usize) -> Result<()> {
-        self.pools = (0..n.max(1))
-            .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
-            .collect::<std::result::Result<Vec<_>, _>>()
-            .context("cannot start the training threads")?;
+        self.pools = renderer::single_thread_pools(n).context("cannot start the training threads")?;
         Ok(())
     }
 
