@@ -2,6 +2,8 @@
 #
 #   make                                   embedded scene, method scale_pe, preset cpu
 #   make scene=lego method=nerf            real nerf_synthetic data in data/nerf_synthetic/lego
+#   make scene=alcove                      the embedded forward-facing scene (LLFF layout, NDC rays)
+#   make scene=fern                        a real LLFF capture in data/nerf_llff_data/fern
 #   make prep|train|render|score scene=… method=… preset=…   one stage (and what it needs)
 #   make test                              the test suite
 #   make clean                             remove work/ (outputs); `make distclean` also target/
@@ -29,10 +31,21 @@ METHOD_TOML := $(firstword $(wildcard pipelines/methods/$(method).toml))
 PRESET_TOML := $(firstword $(wildcard pipelines/presets/$(preset).toml))
 SCENE_KIND  := $(shell sed -n 's/^kind *= *"\([a-z]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
 
+SCENE_FORMAT := $(shell sed -n 's/^format *= *"\([a-z]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
+
 ifeq ($(SCENE_KIND),synthetic)
 DATA := $(WORK)/data
 else
 DATA := $(shell sed -n 's/^data *= *"\([^"]*\)".*/\1/p' $(SCENE_TOML) 2>/dev/null)
+endif
+# The file whose presence marks a complete dataset: LLFF captures (kind or format "llff")
+# hold poses_bounds.npy, Blender datasets transforms_train.json.
+ifneq ($(filter llff,$(SCENE_KIND) $(SCENE_FORMAT)),)
+DATA_MARK := $(DATA)/poses_bounds.npy
+DATA_HELP := Put the LLFF capture '$(scene)' at $(DATA): poses_bounds.npy and images/ (images_4/ ...)
+else
+DATA_MARK := $(DATA)/transforms_train.json
+DATA_HELP := Download nerf_synthetic and put the '$(scene)' scene at $(DATA)
 endif
 
 BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare $(BIN)/bench $(BIN)/tradeoff
@@ -59,17 +72,17 @@ $(BIN)/.built: $(SOURCES)
 $(BINS): $(BIN)/.built
 
 # ---- synth (synthetic scenes) or the real dataset
-synth: check-config $(DATA)/transforms_train.json
-$(DATA)/transforms_train.json: $(SCENE_TOML) | $(BIN)/.built
+synth: check-config $(DATA_MARK)
+$(DATA_MARK): $(SCENE_TOML) | $(BIN)/.built
 ifeq ($(SCENE_KIND),synthetic)
 	$(BIN)/synth --scene $(scene) --out $(DATA)
 else
-	@echo "error: $(DATA) not found. Download nerf_synthetic and put the '$(scene)' scene at $(DATA) (see README.md, 'Real data')." >&2; exit 1
+	@echo "error: $(DATA_MARK) not found. $(DATA_HELP) (see README.md, 'Real data')." >&2; exit 1
 endif
 
 # ---- prep: pyramid and per-ray tables for every split
 prep: check-config $(PREP)/$(split)/manifest.json
-$(PREP)/test/manifest.json: $(DATA)/transforms_train.json $(SCENE_TOML) | $(BIN)/.built
+$(PREP)/test/manifest.json: $(DATA_MARK) $(SCENE_TOML) | $(BIN)/.built
 	$(BIN)/prep --data $(DATA) --out $(PREP) --scene $(scene) --mode $(mode)
 $(PREP)/train/manifest.json $(PREP)/val/manifest.json: $(PREP)/test/manifest.json
 

@@ -9,8 +9,9 @@ use std::path::PathBuf;
 use msnerf::synth::{render_dataset, SynthOptions, SynthScene};
 
 /// Render a procedural scene (the [synth] table of a scene config) into the
-/// nerf_synthetic layout: transforms_{train,val,test}.json and straight-alpha RGBA PNGs
-/// with a transparent background, each pixel a supersampled area average.
+/// nerf_synthetic layout (orbit scenes: transforms_{train,val,test}.json and straight-alpha
+/// RGBA PNGs with a transparent background) or the LLFF layout (forward-facing scenes:
+/// poses_bounds.npy, images/ and images_<factor>/), each pixel a supersampled area average.
 #[derive(Parser, Debug)]
 #[command(name = "synth", version)]
 struct Args {
@@ -65,10 +66,16 @@ fn run() -> Result<()> {
         spp: args.spp,
     };
     let scene = SynthScene::load(&args.scene, &opts)?;
-    eprintln!(
-        "synth: scene '{}' ({}): {}×{}, {}+{}+{} views, {} spp, seed {}",
-        scene.name, scene.source, scene.width, scene.height, scene.n_train, scene.n_val, scene.n_test, scene.spp, scene.seed
-    );
+    match scene.forward {
+        Some(f) => eprintln!(
+            "synth: scene '{}' ({}): forward-facing, {}×{}, {} views ({}×{} grid), {} spp, seed {}, LLFF layout",
+            scene.name, scene.source, scene.width, scene.height, scene.n_views(), f.grid[0], f.grid[1], scene.spp, scene.seed
+        ),
+        None => eprintln!(
+            "synth: scene '{}' ({}): {}×{}, {}+{}+{} views, {} spp, seed {}",
+            scene.name, scene.source, scene.width, scene.height, scene.n_train, scene.n_val, scene.n_test, scene.spp, scene.seed
+        ),
+    }
     let bar = ProgressBar::new(scene.total_rows());
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{wide_bar}] {percent:>3}% rows {pos}/{len}, ETA {eta}")
@@ -83,9 +90,10 @@ fn run() -> Result<()> {
         println!("  {}", p.display());
     }
     for (dir, n) in &summary.image_dirs {
-        match n {
-            0 => println!("  {}/ (no images)", dir.display()),
-            _ => println!("  {}/r_0..r_{}.png ({n} images)", dir.display(), n - 1),
+        match (n, scene.forward.is_some()) {
+            (0, _) => println!("  {}/ (no images)", dir.display()),
+            (_, false) => println!("  {}/r_0..r_{}.png ({n} images)", dir.display(), n - 1),
+            (_, true) => println!("  {}/000..{:03}.png ({n} images)", dir.display(), n - 1),
         }
     }
     println!("  {}", summary.info.display());

@@ -28,6 +28,7 @@ pub fn synthetic_rays(n: usize, seed: u64) -> RayTable {
         t.origins.push(o.into());
         t.directions.push(d.into());
         t.focal.push(178.0);
+        t.footprint.push([0.0, 1.0 / 178.0]);
         t.radius.push(crate::camera::cone_radius(178.0));
         t.near.push(2.0);
         t.far.push(6.0);

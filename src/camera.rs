@@ -8,6 +8,7 @@
 //! t equals camera-space depth, and the pixel footprint at a sample is simply s = t / f.
 
 use glam::{Mat3, Mat4, Vec3, Vec4Swizzles};
+use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
@@ -120,4 +121,88 @@ pub fn footprint(depth: f32, focal: f32) -> f32 {
 /// pixel directions (exactly 1/f, REFERENCE.md §3) times 2/√12.
 pub fn cone_radius(focal: f32) -> f32 {
     (1.0 / focal.max(f32::MIN_POSITIVE)) * (2.0 / 12f32.sqrt())
+}
+
+/// The pixel footprint at ray parameter t, s(t) = s0 + s1·t (`safe_footprint_at`):
+/// the distance between this pixel's ray and its neighbour's at the same t, in the
+/// coordinates the network sees. Blender scenes: (s0, s1) = (0, 1/f), so s = t/f
+/// exactly as [`footprint`]; NDC scenes: see [`ndc_footprint`]. Negative, NaN and
+/// overflowing values are clamped like [`footprint`]'s.
+pub fn footprint_at(s0: f32, s1: f32, t: f32) -> f32 {
+    let s = s0 + s1 * t.max(0.0);
+    if s.is_nan() {
+        0.0
+    } else {
+        s.clamp(0.0, f32::MAX)
+    }
+}
+
+/// The normalised device coordinates of forward-facing scenes (REFERENCE.md §9): the
+/// perspective projection of the reference camera (the recentred world frame: camera at
+/// the origin looking down −z) that maps its near plane z = −`near` to NDC z = −1 and
+/// z = −∞ to +1, and its field of view to x, y ∈ [−1, 1]. Straight lines stay straight, so
+/// a ray maps to a ray, and the NDC ray parameter t ∈ [0, 1] is linear in disparity.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NdcProjection {
+    /// 2f/W and 2f/H of the reference camera (independent of the resolution: the ratio
+    /// of focal length to image size is the same at every pyramid level).
+    pub scale_x: f64,
+    pub scale_y: f64,
+    /// Distance of the near plane (1 after the bounds rescaling, as the references use).
+    pub near: f64,
+}
+
+impl NdcProjection {
+    /// The projection of a camera of `width`×`height` pixels and focal `focal` (pixels).
+    pub fn new(width: f64, height: f64, focal: f64, near: f64) -> Self {
+        Self { scale_x: 2.0 * focal / width, scale_y: 2.0 * focal / height, near }
+    }
+
+    /// The NDC image of a world point p with p_z < 0 (in front of the reference camera).
+    pub fn point(&self, p: [f64; 3]) -> [f64; 3] {
+        [-self.scale_x * p[0] / p[2], -self.scale_y * p[1] / p[2], 1.0 + 2.0 * self.near / p[2]]
+    }
+
+    /// The NDC ray (origin, direction) of the world ray o + t·d: the origin is moved
+    /// along the ray onto the near plane first, so the NDC ray starts at z = −1 (t = 0)
+    /// and reaches z = +1 (the point at infinity) at t = 1. Needs d_z < 0 (the ray heads
+    /// into the scene); `None` otherwise.
+    pub fn ray(&self, o: [f64; 3], d: [f64; 3]) -> Option<([f64; 3], [f64; 3])> {
+        if !(d[2] < 0.0) {
+            return None;
+        }
+        let t_near = -(self.near + o[2]) / d[2];
+        let o = [o[0] + t_near * d[0], o[1] + t_near * d[1], o[2] + t_near * d[2]];
+        let origin = [-self.scale_x * o[0] / o[2], -self.scale_y * o[1] / o[2], 1.0 + 2.0 * self.near / o[2]];
+        let direction = [
+            -self.scale_x * (d[0] / d[2] - o[0] / o[2]),
+            -self.scale_y * (d[1] / d[2] - o[1] / o[2]),
+            -2.0 * self.near / o[2],
+        ];
+        Some((origin, direction))
+    }
+}
+
+/// The NDC pixel footprint (s0, s1) of pixel (u, v) of `cam` (continuous coordinates of
+/// its centre): s(t) = s0 + s1·t approximates the distance, at NDC ray parameter t,
+/// between this pixel's NDC ray and those of its right and lower neighbours (the mean of
+/// the two), exactly at t = 0 (the near plane) and t = 1 (infinity). It is the same
+/// quantity as Blender's s = z/f — the size of one pixel measured in the coordinates the
+/// network is fed — only those coordinates are NDC here. For the reference camera the
+/// NDC rays of one image are parallel and s = (2/W + 2/H)/2 at every t (one pixel is 2/W
+/// of NDC x and 2/H of NDC y); for cameras moved off it, nearly so. `None` if a ray does not head into the scene.
+pub fn ndc_footprint(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Option<(f32, f32)> {
+    let ray = |u: f32, v: f32| {
+        let (o, d) = cam.ray_at(u, v);
+        ndc.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array())
+    };
+    let (o, d) = ray(u, v)?;
+    let (ox, dx) = ray(u + 1.0, v)?;
+    let (oy, dy) = ray(u, v + 1.0)?;
+    let dist = |a: [f64; 3], b: [f64; 3], t: f64, da: [f64; 3], db: [f64; 3]| -> f64 {
+        (0..3).map(|k| (a[k] + t * da[k]) - (b[k] + t * db[k])).map(|x| x * x).sum::<f64>().sqrt()
+    };
+    let at = |t: f64| 0.5 * (dist(ox, o, t, dx, d) + dist(oy, o, t, dy, d));
+    let (s_near, s_far) = (at(0.0), at(1.0));
+    Some((s_near as f32, (s_far - s_near) as f32))
 }

@@ -20,6 +20,8 @@ const EMBEDDED: &[(&str, &str, &str)] = &[
     ("methods", "mipnerf", include_str!("../pipelines/methods/mipnerf.toml")),
     ("scenes", "checkers", include_str!("../pipelines/scenes/checkers.toml")),
     ("scenes", "lego", include_str!("../pipelines/scenes/lego.toml")),
+    ("scenes", "alcove", include_str!("../pipelines/scenes/alcove.toml")),
+    ("scenes", "fern", include_str!("../pipelines/scenes/fern.toml")),
 ];
 
 /// Names of the embedded configs of one kind (`presets`, `methods`, `scenes`).
@@ -107,6 +109,19 @@ pub enum SceneKind {
     Synthetic,
     /// A real nerf_synthetic (Blender) dataset on disk.
     Blender,
+    /// A real LLFF forward-facing capture on disk (`poses_bounds.npy` + `images/`).
+    Llff,
+}
+
+/// The on-disk layout of a scene's dataset.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetFormat {
+    /// `transforms_{split}.json` + RGBA PNGs (nerf_synthetic).
+    #[default]
+    Blender,
+    /// `poses_bounds.npy` + `images/` (`images_N/`), LLFF.
+    Llff,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -121,9 +136,31 @@ pub struct SceneConfig {
     /// Ray bounds in camera depth (t along the unnormalised direction).
     pub near: f32,
     pub far: f32,
+    /// Dataset layout of a `synthetic` scene (what `synth` writes); `llff` scenes are LLFF
+    /// and `blender` scenes Blender whatever this says (a contradiction is an error).
+    #[serde(default)]
+    pub format: Option<DatasetFormat>,
+    /// The scene is forward-facing: rays are mapped to NDC (LLFF layout only).
+    #[serde(default)]
+    pub forward_facing: bool,
+    /// LLFF: the images used are 1/factor of the originals (`images_<factor>/`, or
+    /// `images/` shrunk at load). Default 4, as Mip-NeRF's LLFF config.
+    #[serde(default)]
+    pub factor: Option<u32>,
     /// Procedural description, read by `synth` (only for `synthetic` scenes).
     #[serde(default)]
     pub synth: Option<toml::Value>,
+}
+
+impl SceneConfig {
+    /// The layout of the scene's dataset on disk.
+    pub fn format(&self) -> DatasetFormat {
+        match self.kind {
+            SceneKind::Llff => DatasetFormat::Llff,
+            SceneKind::Blender => DatasetFormat::Blender,
+            SceneKind::Synthetic => self.format.unwrap_or_default(),
+        }
+    }
 }
 
 pub fn load_scene(name_or_path: &str) -> Result<SceneConfig> {
@@ -133,6 +170,20 @@ pub fn load_scene(name_or_path: &str) -> Result<SceneConfig> {
     }
     if scene.kind == SceneKind::Synthetic && scene.synth.is_none() {
         bail!("{source}: a synthetic scene needs a [synth] table");
+    }
+    if let Some(f) = scene.format {
+        if scene.kind != SceneKind::Synthetic && f != scene.format() {
+            bail!("{source}: format = \"{}\" contradicts kind = \"{}\" (format is only for synthetic scenes)", format!("{f:?}").to_lowercase(), format!("{:?}", scene.kind).to_lowercase());
+        }
+    }
+    if scene.forward_facing && scene.format() != DatasetFormat::Llff {
+        bail!("{source}: forward_facing = true needs the LLFF layout (kind = \"llff\", or format = \"llff\" for a synthetic scene)");
+    }
+    if scene.factor.is_some() && scene.format() != DatasetFormat::Llff {
+        bail!("{source}: factor is an LLFF setting (images_<factor>/); this scene is in the Blender layout");
+    }
+    if scene.factor == Some(0) {
+        bail!("{source}: factor = 0: expected a downsampling factor >= 1");
     }
     Ok(scene)
 }

@@ -128,7 +128,39 @@ pub fn conical_frustum_gaussian(
     t1: f32,
     radius: f32,
 ) -> ([f32; 3], [f32; 3]) {
-    let (t_mean, t_var, r_var) = frustum_moments(t0, t1, radius);
+    lift_gaussian(origin, d, frustum_moments(t0, t1, radius))
+}
+
+/// The shape of the region a pixel's ray stands for (Mip-NeRF's `ray_shape`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RayShape {
+    /// A cone with its apex at the ray origin, radius `radius`·t (perspective rays).
+    #[default]
+    Cone,
+    /// A cylinder of constant radius `radius`: rays in NDC, where one image's pixel
+    /// rays are (nearly) parallel and a pixel keeps its size along the ray.
+    Cylinder,
+}
+
+/// Mean and diagonal variance of the segment [t0, t1] of a ray of shape `shape`.
+pub fn frustum_gaussian(shape: RayShape, origin: [f32; 3], d: [f32; 3], t0: f32, t1: f32, radius: f32) -> ([f32; 3], [f32; 3]) {
+    match shape {
+        RayShape::Cone => conical_frustum_gaussian(origin, d, t0, t1, radius),
+        RayShape::Cylinder => lift_gaussian(origin, d, cylinder_moments(t0, t1, radius)),
+    }
+}
+
+/// Moments of a cylinder segment [t0, t1] of radius r, uniform in its volume: mean t at
+/// the midpoint, variance (t1 − t0)²/12 along the ray, r²/4 across it.
+pub fn cylinder_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
+    let hw = 0.5 * (t1 - t0);
+    (0.5 * (t0 + t1), hw * hw / 3.0, radius * radius / 4.0)
+}
+
+/// Lifts (t mean, t variance, radial variance) along direction d to a world-space
+/// Gaussian with diagonal covariance: mean o + t̄·d, variance σ_t²·d_i² + σ_r²(1 − d_i²/‖d‖²).
+fn lift_gaussian(origin: [f32; 3], d: [f32; 3], (t_mean, t_var, r_var): (f32, f32, f32)) -> ([f32; 3], [f32; 3]) {
     let d2 = [d[0] * d[0], d[1] * d[1], d[2] * d[2]];
     let dn2 = (d2[0] + d2[1] + d2[2]).max(f32::MIN_POSITIVE);
     let mut mean = [0f32; 3];

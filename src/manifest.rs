@@ -12,7 +12,8 @@ use std::path::{Path, PathBuf};
 
 use crate::config::Background;
 
-pub const MANIFEST_VERSION: u32 = 1;
+/// 2: `footprint.npy`, optional `viewdirs.npy`, `ray_shape` and `ndc` (forward-facing scenes).
+pub const MANIFEST_VERSION: u32 = 2;
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct ArrayInfo {
@@ -67,6 +68,11 @@ pub struct SplitManifest {
     pub background: Background,
     pub near: f32,
     pub far: f32,
+    /// Cone (perspective rays) or cylinder (NDC rays): the pixel regions Mip-NeRF integrates.
+    pub ray_shape: crate::encoding::RayShape,
+    /// The NDC projection the rays were mapped through, for forward-facing scenes; `None`
+    /// when rays are in world space.
+    pub ndc: Option<crate::camera::NdcProjection>,
     pub num_rays: usize,
     pub levels: Vec<LevelInfo>,
     pub images: Vec<ImageEntry>,
@@ -90,7 +96,7 @@ impl SplitManifest {
         }
         let m: SplitManifest = crate::io::read_json(&path)?;
         if m.format_version != MANIFEST_VERSION {
-            bail!("{}: format_version {}, expected {}", path.display(), m.format_version, MANIFEST_VERSION);
+            bail!("{}: format_version {}, expected {} (prepared by another msnerf version: rerun `prep`)", path.display(), m.format_version, MANIFEST_VERSION);
         }
         let mut offset = 0;
         for e in &m.images {
@@ -248,6 +254,12 @@ impl NpyPod for f32 {
         f32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
 }
+impl NpyPod for f64 {
+    const DTYPE: &'static str = "float64";
+    fn from_le(b: &[u8]) -> Self {
+        f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
+    }
+}
 impl NpyPod for u8 {
     const DTYPE: &'static str = "uint8";
     fn from_le(b: &[u8]) -> Self {
@@ -259,15 +271,22 @@ impl NpyPod for u8 {
 #[derive(Clone, Debug, Default)]
 pub struct RayTable {
     pub origins: Vec<[f32; 3]>,
-    /// Unnormalised directions with camera-space depth component 1 (t = camera depth).
+    /// Unnormalised directions with camera-space depth component 1 (t = camera depth),
+    /// or NDC directions (t ∈ [0, 1]) for forward-facing scenes.
     pub directions: Vec<[f32; 3]>,
+    /// Unit world-space view directions: only NDC scenes store them (their `directions`
+    /// are NDC); empty otherwise, and the view direction is `directions` normalised.
+    pub viewdirs: Vec<[f32; 3]>,
     pub focal: Vec<f32>,
+    /// Pixel footprint (s0, s1): s(t) = s0 + s1·t ([`crate::camera::footprint_at`]).
+    pub footprint: Vec<[f32; 2]>,
     pub radius: Vec<f32>,
     pub near: Vec<f32>,
     pub far: Vec<f32>,
     pub level: Vec<u8>,
     pub rgb: Vec<[f32; 3]>,
     pub lossmult: Vec<f32>,
+    pub shape: crate::encoding::RayShape,
 }
 
 fn rows3(v: Vec<f32>) -> Vec<[f32; 3]> {
@@ -288,22 +307,33 @@ impl RayTable {
         let t = RayTable {
             origins: f3("origins")?,
             directions: f3("directions")?,
+            viewdirs: if m.arrays.contains_key("viewdirs") { f3("viewdirs")? } else { Vec::new() },
             focal: f1("focal")?,
+            footprint: read_rows::<f32>(&m.array_path(split_dir, "footprint")?, 2, off, n)?
+                .chunks_exact(2)
+                .map(|c| [c[0], c[1]])
+                .collect(),
             radius: f1("radius")?,
             near: f1("near")?,
             far: f1("far")?,
             level: read_rows::<u8>(&m.array_path(split_dir, "level")?, 1, off, n)?,
             rgb: f3("rgb")?,
             lossmult: f1("lossmult")?,
+            shape: m.ray_shape,
         };
         for (name, bad) in [
             ("origins", t.origins.iter().flatten().any(|x| !x.is_finite())),
             ("directions", t.directions.iter().flatten().any(|x| !x.is_finite())),
+            ("viewdirs", t.viewdirs.iter().flatten().any(|x| !x.is_finite())),
             ("focal", t.focal.iter().any(|x| !(x.is_finite() && *x > 0.0))),
+            // s(t) = s0 + s1·t must be a size (>= 0) over the ray's whole [near, far].
+            ("footprint", t.footprint.iter().zip(&t.far).any(|(&[s0, s1], &far)| {
+                !(s0.is_finite() && s1.is_finite() && s0 >= 0.0 && s0 + s1 * far >= 0.0)
+            })),
             ("near", t.near.iter().zip(&t.far).any(|(a, b)| !(a.is_finite() && b.is_finite() && a <= b))),
         ] {
             if bad {
-                bail!("{}: array '{}' holds invalid values (non-finite, non-positive focal, or near > far)", split_dir.display(), name);
+                bail!("{}: array '{}' holds invalid values (non-finite, non-positive focal, negative footprint, or near > far)", split_dir.display(), name);
             }
         }
         Ok(t)

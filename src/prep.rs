@@ -22,8 +22,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::camera::{cone_radius, Camera};
-use crate::config::{Background, SceneConfig};
+use crate::camera::{cone_radius, ndc_footprint, Camera, NdcProjection};
+use crate::encoding::RayShape;
+use crate::config::{Background, DatasetFormat, SceneConfig};
+use crate::dataset::llff::LlffOptions;
 use crate::dataset::BlenderSplit;
 use crate::io::NpyStreamWriter;
 use crate::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
@@ -45,9 +47,13 @@ pub struct PrepOptions {
     pub levels: u32,
     /// Background the images are composited over.
     pub background: Background,
-    /// Ray bounds in camera depth (t along the unnormalised direction).
+    /// Ray bounds in camera depth (t along the unnormalised direction); LLFF captures
+    /// prescribe their own ([`crate::dataset::llff`]), which replace these.
     pub near: f32,
     pub far: f32,
+    /// Dataset layout, and for LLFF how it is read (factor, hold-out, NDC).
+    pub format: DatasetFormat,
+    pub llff: LlffOptions,
     /// Draw a progress bar on stderr.
     #[serde(skip)]
     pub progress: bool,
@@ -66,6 +72,8 @@ impl PrepOptions {
             background: scene.background,
             near: scene.near,
             far: scene.far,
+            format: scene.format(),
+            llff: LlffOptions { factor: scene.factor.unwrap_or(4), ndc: scene.forward_facing, ..LlffOptions::default() },
             progress: false,
         }
     }
@@ -115,21 +123,51 @@ pub fn peak_rss_bytes() -> Option<u64> {
 
 /// Every table prep writes, for `n` rays: name → file, shape, numpy dtype, units, meaning.
 /// This is the documentation of the `.npy` files and goes verbatim into the manifest.
-pub fn array_infos(n: usize) -> BTreeMap<String, ArrayInfo> {
+/// With `ndc`, origins and directions are NDC and `viewdirs` is added.
+pub fn array_infos(n: usize, ndc: bool) -> BTreeMap<String, ArrayInfo> {
     let a = |name: &str, cols: usize, dtype: &str, units: &str, meaning: &str| {
         let shape = if cols == 1 { vec![n] } else { vec![n, cols] };
         (name.to_string(), ArrayInfo { file: format!("{name}.npy"), shape, dtype: dtype.into(), units: units.into(), meaning: meaning.into() })
     };
-    [
-        a("origins", 3, "float32", "world units", "ray origin = camera centre, world coordinates (the c2w translation)"),
-        a("directions", 3, "float32", "world units per unit of camera depth",
-          "ray direction, NOT normalised: c2w rotation × ((x + 0.5 − W/2)/f, −(y + 0.5 − H/2)/f, −1) at the ray's level \
-           (OpenGL camera: +x right, +y up, looking down −z; pixel centres at +0.5), so camera-space z = −1 and t = camera depth"),
+    let mut infos: BTreeMap<String, ArrayInfo> = if ndc {
+        [
+            a("origins", 3, "float32", "NDC",
+              "ray origin in normalised device coordinates of the reference (average) camera: the world ray moved onto the near plane \
+               z = -1 (world) and projected, so origins have NDC z = -1 (REFERENCE.md §9)"),
+            a("directions", 3, "float32", "NDC per unit of t",
+              "NDC ray direction: origin + 1·direction is the NDC image of the world ray's point at infinity (NDC z = +1), so t ∈ [0, 1] \
+               is linear in disparity"),
+            a("viewdirs", 3, "float32", "unit vector",
+              "world-space unit view direction of the ray (recentred world, OpenGL axes), fed to the direction encoding as the references do"),
+            a("radius", 1, "float32", "NDC units",
+              "Mip-NeRF cylinder radius 2/√12 · s0: NDC rays of one image are (nearly) parallel, so the pixel's region is a cylinder (ray_shape)"),
+            a("footprint", 2, "float32", "NDC units, NDC units per unit of t",
+              "(s0, s1): pixel footprint s(t) = s0 + s1·t = mean distance, at NDC parameter t, to the NDC rays of the right and lower \
+               neighbour pixels (exact at t = 0 and t = 1); about 1/W + 1/H at level size W×H (NDC spans the view with 2/W per pixel \
+               across, 2/H up): the pixel's size in the coordinates the MLP sees"),
+            a("near", 1, "float32", "NDC t", "near bound of the ray: 0 (the near plane)"),
+            a("far", 1, "float32", "NDC t", "far bound of the ray: 1 (infinity)"),
+        ]
+        .into_iter()
+        .collect()
+    } else {
+        [
+            a("origins", 3, "float32", "world units", "ray origin = camera centre, world coordinates (the c2w translation)"),
+            a("directions", 3, "float32", "world units per unit of camera depth",
+              "ray direction, NOT normalised: c2w rotation × ((x + 0.5 − cx)/f, −(y + 0.5 − cy)/f, −1) at the ray's level \
+               (OpenGL camera: +x right, +y up, looking down −z; pixel centres at +0.5), so camera-space z = −1 and t = camera depth"),
+            a("radius", 1, "float32", "world units per unit of t",
+              "Mip-NeRF base cone radius 2/√12 · (1/focal) = 1/(√3 · focal): the cone's radius at t = 1 along the unnormalised direction"),
+            a("footprint", 2, "float32", "world units, world units per unit of t",
+              "(s0, s1) = (0, 1/focal): pixel footprint s(t) = s0 + s1·t = t/f, the distance between neighbouring pixel rays at camera depth t"),
+            a("near", 1, "float32", "camera depth (t)", "near bound of the ray, from the scene config"),
+            a("far", 1, "float32", "camera depth (t)", "far bound of the ray, from the scene config"),
+        ]
+        .into_iter()
+        .collect()
+    };
+    infos.extend([
         a("focal", 1, "float32", "pixels", "focal length at the ray's level, f0 / 2^level"),
-        a("radius", 1, "float32", "world units per unit of t",
-          "Mip-NeRF base cone radius 2/√12 · (1/focal) = 1/(√3 · focal): the cone's radius at t = 1 along the unnormalised direction"),
-        a("near", 1, "float32", "camera depth (t)", "near bound of the ray, from the scene config"),
-        a("far", 1, "float32", "camera depth (t)", "far bound of the ray, from the scene config"),
         a("level", 1, "uint8", "pyramid level", "pyramid level j of the ray: 0 = full resolution, j = 1/2^j"),
         a("image", 1, "uint32", "index", "index of the source image within the split (frames[] order)"),
         a("pixel_x", 1, "uint16", "pixels", "column of the ray's pixel at its level (0 = left)"),
@@ -137,9 +175,8 @@ pub fn array_infos(n: usize) -> BTreeMap<String, ArrayInfo> {
         a("rgb", 3, "float32", "sRGB-encoded, [0, 1]",
           "target colour = the ground truth of the ray's pixel, composited over the background (see config.ground_truth)"),
         a("lossmult", 1, "float32", "weight", "loss multiplier 4^level: every scale carries the same total weight"),
-    ]
-    .into_iter()
-    .collect()
+    ]);
+    infos
 }
 
 /// How `rgb.npy` and the level images relate, per mode (recorded in the manifest's config).
@@ -173,7 +210,20 @@ pub fn open_splits(opts: &PrepOptions) -> Result<Vec<BlenderSplit>> {
     if !opts.data.is_dir() {
         bail!("{}: dataset directory not found (--data, or `data` in the scene config)", opts.data.display());
     }
-    opts.splits.iter().map(|s| BlenderSplit::open(&opts.data, s, opts.levels)).collect()
+    match opts.format {
+        DatasetFormat::Blender => opts.splits.iter().map(|s| BlenderSplit::open(&opts.data, s, opts.levels)).collect(),
+        DatasetFormat::Llff => {
+            let all = crate::dataset::llff::open(&opts.data, &LlffOptions { levels: opts.levels, ..opts.llff })?;
+            opts.splits
+                .iter()
+                .map(|s| {
+                    all.iter().find(|x| &x.split == s).cloned().with_context(|| {
+                        format!("--splits: an LLFF capture has the splits train, val (= test) and test, not '{s}'")
+                    })
+                })
+                .collect()
+        }
+    }
 }
 
 /// Prepares every split in `opts.splits`. All splits are validated before anything is written.
@@ -196,6 +246,8 @@ pub fn compare(opts: &PrepOptions) -> Result<Vec<ModeComparison>> {
 struct Tables {
     origins: NpyStreamWriter<f32>,
     directions: NpyStreamWriter<f32>,
+    viewdirs: Option<NpyStreamWriter<f32>>,
+    footprint: NpyStreamWriter<f32>,
     focal: NpyStreamWriter<f32>,
     radius: NpyStreamWriter<f32>,
     near: NpyStreamWriter<f32>,
@@ -217,6 +269,8 @@ impl Tables {
         Ok(Self {
             origins: w(dir, infos, "origins")?,
             directions: w(dir, infos, "directions")?,
+            viewdirs: if infos.contains_key("viewdirs") { Some(w(dir, infos, "viewdirs")?) } else { None },
+            footprint: w(dir, infos, "footprint")?,
             focal: w(dir, infos, "focal")?,
             radius: w(dir, infos, "radius")?,
             near: w(dir, infos, "near")?,
@@ -231,15 +285,18 @@ impl Tables {
     }
 
     /// Appends the rays of one (image, level) block.
-    fn write(&mut self, b: &RayBlock, opts: &PrepOptions) -> Result<()> {
+    fn write(&mut self, b: &RayBlock, (near, far): (f32, f32)) -> Result<()> {
         let n = b.pixel_x.len();
-        let origins: Vec<f32> = std::iter::repeat(b.origin).take(n).flatten().collect();
-        self.origins.write(&origins)?;
+        self.origins.write(&b.origins)?;
         self.directions.write(&b.directions)?;
+        if let Some(v) = &mut self.viewdirs {
+            v.write(&b.viewdirs)?;
+        }
+        self.footprint.write(&b.footprint)?;
         self.focal.write(&vec![b.focal; n])?;
-        self.radius.write(&vec![cone_radius(b.focal); n])?;
-        self.near.write(&vec![opts.near; n])?;
-        self.far.write(&vec![opts.far; n])?;
+        self.radius.write(&b.radius)?;
+        self.near.write(&vec![near; n])?;
+        self.far.write(&vec![far; n])?;
         self.level.write(&vec![b.level as u8; n])?;
         self.image.write(&vec![b.image; n])?;
         self.pixel_x.write(&b.pixel_x)?;
@@ -252,6 +309,10 @@ impl Tables {
     fn finish(self) -> Result<()> {
         self.origins.finish()?;
         self.directions.finish()?;
+        if let Some(v) = self.viewdirs {
+            v.finish()?;
+        }
+        self.footprint.finish()?;
         self.focal.finish()?;
         self.radius.finish()?;
         self.near.finish()?;
@@ -265,40 +326,82 @@ impl Tables {
     }
 }
 
-/// The rays of one image at one level, row-major pixels.
+/// The rays of one image at one level, row-major pixels; every vector flattened.
 struct RayBlock {
     image: u32,
     level: u32,
     focal: f32,
-    origin: [f32; 3],
-    /// (n·3) flattened.
+    /// (n·3): world origins, or NDC origins.
+    origins: Vec<f32>,
+    /// (n·3): unnormalised world directions (camera z = −1), or NDC directions.
     directions: Vec<f32>,
+    /// (n·3): world unit view directions, NDC only (empty otherwise).
+    viewdirs: Vec<f32>,
+    /// (n·2): footprint (s0, s1).
+    footprint: Vec<f32>,
+    /// (n): Mip-NeRF radius (cone at t = 1, or cylinder).
+    radius: Vec<f32>,
     pixel_x: Vec<u16>,
     pixel_y: Vec<u16>,
     /// (n·3) flattened.
     rgb: Vec<f32>,
 }
 
-impl RayBlock {
-    fn new(image: u32, cam: &Camera, level: &Level) -> Self {
-        let (w, h) = (cam.width as usize, cam.height as usize);
-        let mut directions = vec![0f32; 3 * w * h];
-        directions.par_chunks_mut(3 * w).enumerate().for_each(|(y, row)| {
-            for x in 0..w {
-                let (_, d) = cam.pixel_ray(x as u32, y as u32);
-                row[3 * x..3 * x + 3].copy_from_slice(&d.to_array());
-            }
+/// One pixel's ray as the tables store it (see [`array_infos`]).
+struct PixelRay {
+    origin: [f32; 3],
+    direction: [f32; 3],
+    viewdir: [f32; 3],
+    footprint: [f32; 2],
+    radius: f32,
+}
+
+/// The ray of pixel (x, y): world (Blender) or NDC (forward-facing) — NDC needs every ray
+/// to head into the scene (d_z < 0 in the recentred frame); a camera that does not is an error.
+fn pixel_ray(cam: &Camera, ndc: Option<&NdcProjection>, x: u32, y: u32) -> Result<PixelRay> {
+    let (o, d) = cam.pixel_ray(x, y);
+    let Some(p) = ndc else {
+        return Ok(PixelRay {
+            origin: o.to_array(),
+            direction: d.to_array(),
+            viewdir: [0.0; 3],
+            footprint: [0.0, 1.0 / cam.focal],
+            radius: cone_radius(cam.focal),
         });
-        RayBlock {
+    };
+    let (u, v) = (x as f32 + 0.5, y as f32 + 0.5);
+    let fail = || anyhow::anyhow!("pixel ({x}, {y}): its ray does not head into the scene (world d_z >= 0 after recentring): cannot map it to NDC; is the capture really forward-facing?");
+    let (on, dn) = p.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array()).ok_or_else(fail)?;
+    let (s0, s1) = ndc_footprint(cam, p, u, v).ok_or_else(fail)?;
+    Ok(PixelRay {
+        origin: on.map(|c| c as f32),
+        direction: dn.map(|c| c as f32),
+        viewdir: crate::encoding::safe_normalize(d.to_array()),
+        footprint: [s0, s1],
+        radius: s0 * (2.0 / 12f32.sqrt()),
+    })
+}
+
+impl RayBlock {
+    fn new(image: u32, cam: &Camera, level: &Level, ndc: Option<&NdcProjection>) -> Result<Self> {
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let rays: Vec<PixelRay> = (0..w * h)
+            .into_par_iter()
+            .map(|i| pixel_ray(cam, ndc, (i % w) as u32, (i / w) as u32))
+            .collect::<Result<_>>()?;
+        Ok(RayBlock {
             image,
             level: level.level,
             focal: cam.focal,
-            origin: cam.origin().to_array(),
-            directions,
+            origins: rays.iter().flat_map(|r| r.origin).collect(),
+            directions: rays.iter().flat_map(|r| r.direction).collect(),
+            viewdirs: if ndc.is_some() { rays.iter().flat_map(|r| r.viewdir).collect() } else { Vec::new() },
+            footprint: rays.iter().flat_map(|r| r.footprint).collect(),
+            radius: rays.iter().map(|r| r.radius).collect(),
             pixel_x: (0..h).flat_map(|_| 0..w as u16).collect(),
             pixel_y: (0..h as u16).flat_map(|y| std::iter::repeat(y).take(w)).collect(),
             rgb: level.rgb.iter().flatten().copied().collect(),
-        }
+        })
     }
 }
 
@@ -344,7 +447,8 @@ pub fn prep_split(split: &BlenderSplit, opts: &PrepOptions) -> Result<SplitSumma
 fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &mut Vec<String>) -> Result<SplitSummary> {
     let per_image = rays_per_image(split.width, split.height, opts.levels);
     let n = per_image * split.len();
-    let infos = array_infos(n);
+    let infos = array_infos(n, split.ndc.is_some());
+    let bounds = split.bounds.unwrap_or((opts.near, opts.far));
     let mut tables = Tables::create(dir, &infos)?;
     let mut entries = Vec::with_capacity(split.len() * opts.levels as usize);
     let mut rays_per_level = vec![0usize; opts.levels as usize];
@@ -370,7 +474,7 @@ fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &m
             for blocks in rx {
                 for (lv, block, png) in &blocks {
                     lv.write_png(png)?;
-                    tables.write(block, opts)?;
+                    tables.write(block, bounds)?;
                 }
             }
             Ok(tables)
@@ -404,7 +508,8 @@ fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &m
                     });
                     offset += count;
                     rays_per_level[lv.level as usize] += count;
-                    let block = RayBlock::new(i as u32, &cam, &lv);
+                    let block = RayBlock::new(i as u32, &cam, &lv, split.ndc.as_ref())
+                        .with_context(|| format!("{} (image {}, level {})", split.transforms_path.display(), frame.name, lv.level))?;
                     blocks.push((lv, block, dir.join(file)));
                 }
                 if tx.send(blocks).is_err() {
@@ -430,8 +535,10 @@ fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &m
         scene: opts.scene.clone(),
         mode: opts.mode.name().to_string(),
         background: opts.background,
-        near: opts.near,
-        far: opts.far,
+        near: bounds.0,
+        far: bounds.1,
+        ray_shape: if split.ndc.is_some() { RayShape::Cylinder } else { RayShape::Cone },
+        ndc: split.ndc,
         num_rays: n,
         levels: pyramid::level_infos(opts.levels),
         images: entries,
@@ -441,6 +548,13 @@ fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &m
             "camera_angle_x": split.camera_angle_x,
             "full_resolution": [split.width, split.height],
             "focal_full_resolution": split.focal,
+            "principal_point_full_resolution": [split.cx, split.cy],
+            "format": opts.format,
+            "llff": (opts.format == DatasetFormat::Llff).then(|| serde_json::json!({
+                "factor": opts.llff.factor, "shrunk_at_load_by": split.shrink, "source_size": split.source_size,
+                "hold": opts.llff.hold, "bd_factor": opts.llff.bd_factor, "ndc": opts.llff.ndc,
+                "val_is_test": true,
+            })),
             "ray_order": "image-major, then level, then row-major pixels",
             "ground_truth": ground_truth_note(opts.mode),
             "program": concat!("msnerf prep ", env!("CARGO_PKG_VERSION")),

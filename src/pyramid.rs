@@ -240,6 +240,49 @@ fn build_exact(img: &RgbaImage, levels: u32, background: Background) -> Vec<Leve
     out
 }
 
+/// Area average over k×k blocks (what a camera with k× bigger pixels sees), of
+/// premultiplied linear light, returned as straight sRGB in [0, 1] (not quantised).
+/// Used where a capture has no pre-shrunk `images_k/` folder. Sizes not divisible by
+/// k drop the last partial block, as integer division of the size does.
+pub fn shrink(img: &RgbaImage, k: u32) -> RgbaImage {
+    let (k, w, h) = (k as usize, img.width as usize, img.height as usize);
+    let (w2, h2) = (w / k, h / k);
+    let lin = |v: f32| srgb_to_linear_f64(v.clamp(0.0, 1.0) as f64);
+    let mut pixels = vec![[0f32; 4]; w2 * h2];
+    pixels.par_chunks_mut(w2.max(1)).take(h2).enumerate().for_each(|(y, row)| {
+        for (x, out) in row.iter_mut().enumerate() {
+            let mut acc = [0f64; 4];
+            for dy in 0..k {
+                for dx in 0..k {
+                    let p = img.pixels[(k * y + dy) * w + k * x + dx];
+                    let a = p[3] as f64;
+                    for c in 0..3 {
+                        acc[c] += lin(p[c]) * a;
+                    }
+                    acc[3] += a;
+                }
+            }
+            let a = acc[3] / (k * k) as f64;
+            for c in 0..3 {
+                let straight = if acc[3] > 0.0 { acc[c] / acc[3] } else { 0.0 };
+                out[c] = linear_to_srgb_f64(straight) as f32;
+            }
+            out[3] = a as f32;
+        }
+    });
+    RgbaImage { width: w2 as u32, height: h2 as u32, pixels, bit_depth: img.bit_depth, had_alpha: img.had_alpha }
+}
+
+/// The top-left `width`×`height` of an image (unchanged when it is that size already).
+pub fn crop(img: RgbaImage, width: u32, height: u32) -> RgbaImage {
+    if (img.width, img.height) == (width, height) {
+        return img;
+    }
+    let w = img.width as usize;
+    let pixels = (0..height as usize).flat_map(|y| img.pixels[y * w..y * w + width as usize].iter().copied()).collect();
+    RgbaImage { width, height, pixels, ..img }
+}
+
 /// 2×2 box mean of a row-major w×h image (w, h even), in f64.
 fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
     let (w2, h2) = (w / 2, h / 2);

@@ -16,15 +16,31 @@ use crate::model::{Field, DIR_FEATURES};
 use crate::sampling::{self, Variates};
 use crate::volume::{self, Spacing};
 
-/// A batch of rays, gathered from a ray table (struct of arrays).
+/// A batch of rays, gathered from a ray table (struct of arrays). See
+/// [`crate::manifest::RayTable`] for what each column means.
 #[derive(Clone, Debug, Default)]
 pub struct RayBatch {
     pub origins: Vec<[f32; 3]>,
     pub directions: Vec<[f32; 3]>,
-    pub focal: Vec<f32>,
+    /// Unit view directions for the direction encoding; empty = normalised `directions`
+    /// (NDC scenes carry the world directions here, their `directions` being NDC).
+    pub viewdirs: Vec<[f32; 3]>,
+    /// Pixel footprint s(t) = s0 + s1·t as (s0, s1) ([`crate::camera::footprint_at`]).
+    pub footprint: Vec<[f32; 2]>,
     pub radius: Vec<f32>,
     pub near: Vec<f32>,
     pub far: Vec<f32>,
+    /// Cone (perspective rays) or cylinder (NDC rays), for Mip-NeRF's frustums.
+    pub shape: encoding::RayShape,
+}
+
+/// `v[i]` for every index; empty stays empty (an absent optional column).
+fn pick<T: Copy>(v: &[T], indices: impl Iterator<Item = usize>) -> Vec<T> {
+    if v.is_empty() {
+        Vec::new()
+    } else {
+        indices.map(|i| v[i]).collect()
+    }
 }
 
 impl RayBatch {
@@ -36,35 +52,41 @@ impl RayBatch {
     }
     /// Gathers rows `indices` of a ray table.
     pub fn gather(table: &crate::manifest::RayTable, indices: &[usize]) -> Self {
+        let ix = || indices.iter().copied();
         Self {
-            origins: indices.iter().map(|&i| table.origins[i]).collect(),
-            directions: indices.iter().map(|&i| table.directions[i]).collect(),
-            focal: indices.iter().map(|&i| table.focal[i]).collect(),
-            radius: indices.iter().map(|&i| table.radius[i]).collect(),
-            near: indices.iter().map(|&i| table.near[i]).collect(),
-            far: indices.iter().map(|&i| table.far[i]).collect(),
+            origins: pick(&table.origins, ix()),
+            directions: pick(&table.directions, ix()),
+            viewdirs: pick(&table.viewdirs, ix()),
+            footprint: pick(&table.footprint, ix()),
+            radius: pick(&table.radius, ix()),
+            near: pick(&table.near, ix()),
+            far: pick(&table.far, ix()),
+            shape: table.shape,
         }
     }
     /// Rays `range` of this batch.
     pub fn rows(&self, range: std::ops::Range<usize>) -> Self {
+        let ix = || range.clone();
         Self {
-            origins: self.origins[range.clone()].to_vec(),
-            directions: self.directions[range.clone()].to_vec(),
-            focal: self.focal[range.clone()].to_vec(),
-            radius: self.radius[range.clone()].to_vec(),
-            near: self.near[range.clone()].to_vec(),
-            far: self.far[range].to_vec(),
+            origins: pick(&self.origins, ix()),
+            directions: pick(&self.directions, ix()),
+            viewdirs: pick(&self.viewdirs, ix()),
+            footprint: pick(&self.footprint, ix()),
+            radius: pick(&self.radius, ix()),
+            near: pick(&self.near, ix()),
+            far: pick(&self.far, ix()),
+            shape: self.shape,
         }
     }
     /// Rows `range` of a ray table.
     pub fn slice(table: &crate::manifest::RayTable, range: std::ops::Range<usize>) -> Self {
-        Self {
-            origins: table.origins[range.clone()].to_vec(),
-            directions: table.directions[range.clone()].to_vec(),
-            focal: table.focal[range.clone()].to_vec(),
-            radius: table.radius[range.clone()].to_vec(),
-            near: table.near[range.clone()].to_vec(),
-            far: table.far[range].to_vec(),
+        Self::gather(table, &range.collect::<Vec<_>>())
+    }
+    /// The unit view direction of ray r.
+    pub fn viewdir(&self, r: usize) -> [f32; 3] {
+        match self.viewdirs.get(r) {
+            Some(v) => *v,
+            None => encoding::safe_normalize(self.directions[r]),
         }
     }
 }
@@ -216,7 +238,7 @@ pub fn features(batch: &RayBatch, samples: &Samples, method: &MethodConfig) -> (
             let dir = batch.directions[r];
             let t = samples.ray(r);
             let mut dir_enc = [0f32; DIR_FEATURES];
-            encoding::positional_encoding(encoding::safe_normalize(dir), method.direction_bands, &mut dir_enc);
+            encoding::positional_encoding(batch.viewdir(r), method.direction_bands, &mut dir_enc);
             for k in 0..evals {
                 let row = &mut xr[k * in_f..(k + 1) * in_f];
                 let depth = match method.position_encoding {
@@ -226,13 +248,15 @@ pub fn features(batch: &RayBatch, samples: &Samples, method: &MethodConfig) -> (
                         t[k]
                     }
                     PositionEncoding::Ipe => {
-                        let (mean, var) = encoding::conical_frustum_gaussian(o, dir, t[k], t[k + 1], batch.radius[r]);
+                        let (mean, var) = encoding::frustum_gaussian(batch.shape, o, dir, t[k], t[k + 1], batch.radius[r]);
                         encoding::integrated_positional_encoding(mean, var, method.position_bands, &mut row[..pos_w]);
                         0.5 * (t[k] + t[k + 1])
                     }
                 };
-                // The footprint s = z/f: t is camera depth because directions have z = −1.
-                let s = crate::camera::footprint(depth, batch.focal[r]) * method.scale_multiplier;
+                // The footprint at the sample: s = t/f for perspective rays (t is camera depth,
+                // directions have z = −1), the NDC pixel size for NDC rays.
+                let [s0, s1] = batch.footprint[r];
+                let s = crate::camera::footprint_at(s0, s1, depth) * method.scale_multiplier;
                 match method.scale_input {
                     ScaleInput::None => {}
                     ScaleInput::Raw => row[pos_w] = s,
@@ -471,8 +495,8 @@ pub fn render_chunked(
 pub struct PassSamples {
     /// Sample depth t (points), or interval midpoints (Mip-NeRF).
     pub t: Vec<f32>,
-    /// Footprint s = t / f at each sample (what scale_raw / scale_pe are fed, before
-    /// `scale_multiplier`).
+    /// Footprint at each sample, s = t / f for perspective rays (what scale_raw /
+    /// scale_pe are fed, before `scale_multiplier`).
     pub footprint: Vec<f32>,
     /// Mip-NeRF: frustum Gaussian means (n×3) and diagonal variances (n×3); empty otherwise.
     pub mean: Vec<[f32; 3]>,
@@ -501,14 +525,14 @@ pub fn inspect_ray(
             let tk = match samples.spacing {
                 Spacing::Points => t[k],
                 Spacing::Intervals => {
-                    let (m, v) = encoding::conical_frustum_gaussian(ray.origins[0], ray.directions[0], t[k], t[k + 1], ray.radius[0]);
+                    let (m, v) = encoding::frustum_gaussian(ray.shape, ray.origins[0], ray.directions[0], t[k], t[k + 1], ray.radius[0]);
                     out.mean.push(m);
                     out.var.push(v);
                     0.5 * (t[k] + t[k + 1])
                 }
             };
             out.t.push(tk);
-            out.footprint.push(crate::camera::footprint(tk, ray.focal[0]));
+            out.footprint.push(crate::camera::footprint_at(ray.footprint[0][0], ray.footprint[0][1], tk));
             out.density.push(activations::density(raw_sigma[k], method).0);
             out.weight.push(pass.weights[k]);
         }

@@ -107,6 +107,7 @@ fn npy_headers_are_plain_numpy_v1() {
         ("origins", "<f4", format!("({n}, 3)"), 12),
         ("directions", "<f4", format!("({n}, 3)"), 12),
         ("rgb", "<f4", format!("({n}, 3)"), 12),
+        ("footprint", "<f4", format!("({n}, 2)"), 8),
         ("focal", "<f4", format!("({n},)"), 4),
         ("radius", "<f4", format!("({n},)"), 4),
         ("near", "<f4", format!("({n},)"), 4),

@@ -95,6 +95,8 @@ fn write_split(dir: &Path) {
         write_npy(&dir.join(format!("{name}.npy")), &v3(0.5)).unwrap();
         add(name, vec![n, 3], "float32");
     }
+    write_npy(&dir.join("footprint.npy"), &ndarray::Array2::<f32>::from_elem((n, 2), 0.01)).unwrap();
+    add("footprint", vec![n, 2], "float32");
     for name in ["focal", "radius", "near", "far", "lossmult"] {
         write_npy(&dir.join(format!("{name}.npy")), &v1(1.0)).unwrap();
         add(name, vec![n], "float32");
@@ -112,6 +114,8 @@ fn write_split(dir: &Path) {
         background: msnerf::config::Background::White,
         near: 2.0,
         far: 6.0,
+        ray_shape: Default::default(),
+        ndc: None,
         num_rays: n,
         levels: (0..SIZES.len() as u32).map(|l| LevelInfo { level: l, factor: 1 << l, lossmult: (4u32.pow(l)) as f32 }).collect(),
         images,

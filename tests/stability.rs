@@ -210,10 +210,11 @@ fn batch(dirs: &[[f32; 3]], near: f32, far: f32) -> RayBatch {
     RayBatch {
         origins: dirs.iter().enumerate().map(|(i, _)| [0.1 * i as f32, -0.2, 3.0]).collect(),
         directions: dirs.to_vec(),
-        focal: vec![focal; dirs.len()],
+        footprint: vec![[0.0, 1.0 / focal]; dirs.len()],
         radius: vec![cone_radius(focal); dirs.len()],
         near: vec![near; dirs.len()],
         far: vec![far; dirs.len()],
+        ..Default::default()
     }
 }
 

@@ -47,20 +47,37 @@ impl Frame {
 }
 
 /// A validated split: the shared intrinsics and the frames, images not yet decoded.
+/// Blender datasets ([`BlenderSplit::open`]) and LLFF captures ([`super::llff`]) both
+/// open into this; `prep` works from it alone.
 #[derive(Clone, Debug)]
 pub struct BlenderSplit {
-    /// Dataset directory (holds `transforms_{split}.json`).
+    /// Dataset directory (holds `transforms_{split}.json`, or `poses_bounds.npy`).
     pub dir: PathBuf,
     /// Split name (`train`, `val`, `test`).
     pub split: String,
+    /// The file the poses come from (`transforms_{split}.json` or `poses_bounds.npy`),
+    /// named in messages.
     pub transforms_path: PathBuf,
     /// Horizontal field of view in radians.
     pub camera_angle_x: f32,
-    /// Size shared by every image of the split, in pixels.
+    /// Size shared by every image of the split, in pixels (after `shrink` and cropping).
     pub width: u32,
     pub height: u32,
     /// Full-resolution focal length in pixels, `0.5·W / tan(0.5·camera_angle_x)`.
     pub focal: f32,
+    /// Principal point in pixels (W/2, H/2 of the uncropped image).
+    pub cx: f32,
+    pub cy: f32,
+    /// Decoded images are area-averaged over `shrink`×`shrink` blocks (1: used as they
+    /// are), then cropped to `width`×`height` from the top-left corner.
+    pub shrink: u32,
+    /// Size of the decoded images, before `shrink` and cropping.
+    pub source_size: (u32, u32),
+    /// Rays go through this NDC projection (forward-facing scenes); `None`: world rays.
+    pub ndc: Option<crate::camera::NdcProjection>,
+    /// Ray bounds the dataset prescribes (LLFF: (0, 1) in NDC, or from the depth bounds),
+    /// overriding the scene config's; `None`: the scene config's near and far.
+    pub bounds: Option<(f32, f32)>,
     pub frames: Vec<Frame>,
 }
 
@@ -147,6 +164,12 @@ impl BlenderSplit {
             width,
             height,
             focal: focal_from_fov_x(camera_angle_x, width),
+            cx: 0.5 * width as f32,
+            cy: 0.5 * height as f32,
+            shrink: 1,
+            source_size: (width, height),
+            ndc: None,
+            bounds: None,
             frames,
         })
     }
@@ -159,29 +182,31 @@ impl BlenderSplit {
         self.frames.is_empty()
     }
 
-    /// The full-resolution camera of frame `i` (principal point at the image centre).
+    /// The full-resolution camera of frame `i`.
     pub fn camera(&self, i: usize) -> Camera {
-        Camera::new(self.frames[i].c2w, self.width, self.height, self.focal)
+        Camera { cx: self.cx, cy: self.cy, ..Camera::new(self.frames[i].c2w, self.width, self.height, self.focal) }
     }
 
-    /// Decodes frame `i` as straight RGBA in [0, 1] (sRGB-encoded colour). Gray, RGB
-    /// without alpha and 16-bit PNGs are normalised by [`read_png`] (alpha 1 when absent).
+    /// Decodes frame `i` as straight RGBA in [0, 1] (sRGB-encoded colour), shrunk and
+    /// cropped to the split's size. Gray, RGB without alpha and 16-bit PNGs (and JPEGs)
+    /// are normalised by [`read_png`] (alpha 1 when absent).
     pub fn load_image(&self, i: usize) -> Result<RgbaImage> {
         let f = &self.frames[i];
         let img = read_png(&f.image_path)
             .with_context(|| format!("frames[{}] of {}", f.index, self.transforms_path.display()))?;
-        if (img.width, img.height) != (self.width, self.height) {
+        if (img.width, img.height) != self.source_size {
             bail!(
                 "{}: decoded as {}×{}, expected {}×{} like the rest of the split (frames[{}] of {})",
-                f.image_path.display(), img.width, img.height, self.width, self.height, f.index, self.transforms_path.display()
+                f.image_path.display(), img.width, img.height, self.source_size.0, self.source_size.1, f.index, self.transforms_path.display()
             );
         }
-        Ok(img)
+        let img = if self.shrink > 1 { crate::pyramid::shrink(&img, self.shrink) } else { img };
+        Ok(crate::pyramid::crop(img, self.width, self.height))
     }
 }
 
 /// Checks that a size fits the pyramid (divisible by 2^(levels−1)) and the uint16 pixel tables.
-fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> Result<()> {
+pub(crate) fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> Result<()> {
     if !(1..=crate::pyramid::MAX_LEVELS).contains(&levels) {
         bail!("--levels {levels}: expected 1 to {}", crate::pyramid::MAX_LEVELS);
     }
@@ -258,7 +283,7 @@ fn parse_matrix(v: &Value) -> std::result::Result<[[f64; 4]; 4], String> {
 }
 
 /// Rotation block orthonormal with determinant +1 (within [`ROTATION_TOLERANCE`]) and last row (0, 0, 0, 1).
-fn check_rigid(m: &[[f64; 4]; 4]) -> std::result::Result<(), String> {
+pub(crate) fn check_rigid(m: &[[f64; 4]; 4]) -> std::result::Result<(), String> {
     if (0..4).any(|c| (m[3][c] - if c == 3 { 1.0 } else { 0.0 }).abs() > LAST_ROW_TOLERANCE) {
         return Err(format!("last row is {:?}, expected [0, 0, 0, 1]", m[3]));
     }

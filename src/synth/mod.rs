@@ -23,7 +23,7 @@ mod spec;
 pub use geometry::{Hit, Primitive, Shape};
 pub use render::{view_key, Rgba8Image, Split};
 pub use spec::{
-    Albedo, CameraRig, Effect, Effects, Light, Material, SynthOptions, SynthScene, DEFAULT_SPP, MAX_ELEVATION_DEG,
+    Albedo, CameraRig, Effect, Effects, ForwardRig, Light, Material, SynthOptions, SynthScene, DEFAULT_SPP, MAX_ELEVATION_DEG,
     MAX_SIZE, MAX_SPP,
 };
 
@@ -88,6 +88,9 @@ struct SynthInfo<'a> {
     camera_angle_x: f32,
     focal: f32,
     radius: f32,
+    /// LLFF layout only: the factor of the pre-shrunk `images_<factor>/` folder.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    factor: Option<u32>,
 }
 
 /// The frame of a camera as written to the transforms file.
@@ -113,6 +116,9 @@ pub fn transforms_path(out: &Path, split: Split) -> PathBuf {
 /// the new ones are written after all images, so an interrupted run never leaves a
 /// complete-looking dataset that mixes old and new images.
 pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Sync)) -> Result<SynthSummary> {
+    if scene.forward.is_some() {
+        return render_llff(scene, out, progress);
+    }
     let start = Instant::now();
     std::fs::create_dir_all(out).with_context(|| format!("cannot create output directory {}", out.display()))?;
     for split in Split::ALL {
@@ -153,6 +159,7 @@ pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + 
             camera_angle_x: scene.camera.camera_angle_x,
             focal: scene.focal(),
             radius: scene.camera.radius,
+            factor: None,
         },
     )?;
     let mut transforms = Vec::new();
@@ -164,6 +171,108 @@ pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + 
     Ok(SynthSummary {
         out_dir: out.to_path_buf(),
         transforms,
+        image_dirs,
+        info,
+        width: scene.width,
+        height: scene.height,
+        spp: scene.spp,
+        seed: scene.seed,
+        elapsed: start.elapsed(),
+    })
+}
+
+/// The 3×5 + 2 row LLFF stores for a camera with bounds (near, far) (REFERENCE.md §9).
+pub fn llff_pose(camera: &Camera, bounds: (f32, f32)) -> crate::dataset::llff::LlffPose {
+    crate::dataset::llff::LlffPose::from_opengl(
+        camera.c2w.as_dmat4(),
+        camera.height as f64,
+        camera.width as f64,
+        camera.focal as f64,
+        [bounds.0 as f64, bounds.1 as f64],
+    )
+}
+
+/// Renders the forward-facing rig into the LLFF layout: `images/NNN.png` (8-bit RGB at
+/// width×height, capture order = file-name order), `images_<factor>/NNN.png` (the same
+/// images area-averaged by the scene's `factor` in linear light, as the pre-shrunk folders
+/// LLFF's tools write), `poses_bounds.npy` (N×17 float64: the camera-to-world in LLFF's
+/// [down, right, back] axes with (H, W, focal) of `images/`, then the nearest and farthest
+/// surface depth seen through the pixel centres) and `synth_info.json`. Every view must be
+/// covered by geometry (a capture has no transparent background). `poses_bounds.npy` is
+/// removed first and written last, so an interrupted run leaves no complete-looking capture.
+pub fn render_llff(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Sync)) -> Result<SynthSummary> {
+    use anyhow::bail;
+    let start = Instant::now();
+    let cameras = scene.forward_cameras().context("render_llff needs a forward-facing rig")?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create output directory {}", out.display()))?;
+    let pb = crate::dataset::llff::poses_bounds_path(out);
+    if pb.exists() {
+        std::fs::remove_file(&pb).with_context(|| format!("cannot remove old {}", pb.display()))?;
+    }
+    let factor = scene.forward.map_or(1, |f| f.factor);
+    let full_dir = out.join("images");
+    let small_dir = out.join(format!("images_{factor}"));
+    std::fs::create_dir_all(&full_dir).with_context(|| format!("cannot create {}", full_dir.display()))?;
+    if factor > 1 {
+        std::fs::create_dir_all(&small_dir).with_context(|| format!("cannot create {}", small_dir.display()))?;
+    }
+    let mut rows = Vec::with_capacity(cameras.len() * 17);
+    for (k, cam) in cameras.iter().enumerate() {
+        let img = scene.render_view(cam, view_key(scene.seed, Split::Train, k as u32), &|| progress(1));
+        let uncovered = img.data.chunks_exact(4).filter(|p| p[3] < 255).count();
+        if uncovered > 0 {
+            bail!(
+                "{}: view {k}: {uncovered} pixels see no geometry: a forward-facing capture must fill the frame (extend the backdrop, or narrow synth.forward_facing)",
+                scene.source
+            );
+        }
+        let rgb: Vec<u8> = img.data.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+        let name = format!("{k:03}.png");
+        crate::image_io::write_png_rgb8(&full_dir.join(&name), img.width, img.height, &rgb)?;
+        if factor > 1 {
+            let decoded = crate::image_io::RgbaImage {
+                width: img.width,
+                height: img.height,
+                pixels: img.data.chunks_exact(4).map(|p| [p[0], p[1], p[2], p[3]].map(|v| v as f32 / 255.0)).collect(),
+                bit_depth: 8,
+                had_alpha: false,
+            };
+            let small = crate::pyramid::shrink(&decoded, factor);
+            let bytes: Vec<u8> = small.pixels.iter().flat_map(|p| [p[0], p[1], p[2]].map(crate::image_io::to_u8_round)).collect();
+            crate::image_io::write_png_rgb8(&small_dir.join(&name), small.width, small.height, &bytes)?;
+        }
+        let bounds = scene.depth_bounds(cam, 1).context("a view sees no geometry")?;
+        rows.extend(llff_pose(cam, bounds).to_row());
+    }
+    let info = out.join("synth_info.json");
+    write_json(
+        &info,
+        &SynthInfo {
+            scene: &scene.name,
+            source: &scene.source,
+            width: scene.width,
+            height: scene.height,
+            n_train: scene.n_train,
+            n_val: 0,
+            n_test: 0,
+            seed: scene.seed,
+            spp: scene.spp,
+            effects: scene.effects.list(),
+            camera_angle_x: scene.camera.camera_angle_x,
+            focal: scene.focal(),
+            radius: scene.camera.radius,
+            factor: Some(factor),
+        },
+    )?;
+    let table = ndarray::Array2::from_shape_vec((cameras.len(), 17), rows).expect("17 values a view");
+    crate::io::write_npy(&pb, &table)?;
+    let mut image_dirs = vec![(full_dir, cameras.len() as u32)];
+    if factor > 1 {
+        image_dirs.push((small_dir, cameras.len() as u32));
+    }
+    Ok(SynthSummary {
+        out_dir: out.to_path_buf(),
+        transforms: vec![pb],
         image_dirs,
         info,
         width: scene.width,

@@ -118,6 +118,62 @@ impl SynthScene {
             .collect()
     }
 
+    /// The cameras of the forward-facing rig, in capture order (row by row from the top
+    /// left of the grid): centres on the jittered grid across the viewing direction, each
+    /// looking at the target moved by a random tilt; `None` for an orbit scene.
+    pub fn forward_cameras(&self) -> Option<Vec<Camera>> {
+        let rig = self.forward?;
+        let focal = self.focal();
+        let view = (rig.target - rig.centre).normalize();
+        let right = view.cross(Vec3::Z).normalize();
+        let up = right.cross(view);
+        let dist = (rig.target - rig.centre).length();
+        let [gx, gy] = rig.grid;
+        let tilt = rig.tilt_deg.to_radians().tan() * dist;
+        Some(
+            (0..gx * gy)
+                .map(|k| {
+                    let (i, j) = (k % gx, k / gx);
+                    let mut rng = Pcg64::seed_from_u64(derive(&[self.seed, PURPOSE_POSE, 4, k as u64]));
+                    let mut jit = |cells: u32, extent: f32| {
+                        let cell = extent / cells as f32;
+                        rng.gen_range(-rig.jitter..=rig.jitter) * cell
+                    };
+                    let (jx, jy) = (jit(gx, rig.spread[0]), jit(gy, rig.spread[1]));
+                    let fx = (i as f32 + 0.5) / gx as f32 - 0.5;
+                    let fy = 0.5 - (j as f32 + 0.5) / gy as f32;
+                    let eye = rig.centre + right * (fx * rig.spread[0] + jx) + up * (fy * rig.spread[1] + jy);
+                    let look = rig.target + right * rng.gen_range(-tilt..=tilt) + up * rng.gen_range(-tilt..=tilt);
+                    Camera::new(look_at(eye, look, Vec3::Z), self.width, self.height, focal)
+                })
+                .collect(),
+        )
+    }
+
+    /// Camera depths of the nearest surfaces through the pixel centres of a view, every
+    /// `stride`-th pixel in each direction: (min, max), or `None` if nothing is hit. These
+    /// stand for the bounds COLMAP's points give an LLFF capture.
+    pub fn depth_bounds(&self, camera: &Camera, stride: u32) -> Option<(f32, f32)> {
+        let stride = stride.max(1);
+        let rows: Vec<u32> = (0..camera.height).step_by(stride as usize).collect();
+        let per_row: Vec<Option<(f32, f32)>> = rows
+            .par_iter()
+            .map(|&j| {
+                let mut b: Option<(f32, f32)> = None;
+                for i in (0..camera.width).step_by(stride as usize) {
+                    let (o, d) = camera.pixel_ray(i, j);
+                    if let Some(hit) = self.trace(o, d) {
+                        // d has camera-space depth 1: the hit's t is its depth.
+                        let z = hit.t;
+                        b = Some(b.map_or((z, z), |(lo, hi)| (lo.min(z), hi.max(z))));
+                    }
+                }
+                b
+            })
+            .collect();
+        per_row.into_iter().flatten().reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
+    }
+
     /// The nearest surface along a ray, or `None` for background.
     pub fn trace(&self, o: Vec3, d: Vec3) -> Option<Hit> {
         if misses_sphere(o, d, self.bound.0, self.bound.1) {

@@ -34,14 +34,22 @@ pub const MAX_ELEVATION_DEG: f32 = 89.0;
 struct RawSynth {
     width: u32,
     height: u32,
-    n_train: u32,
-    n_val: u32,
-    n_test: u32,
+    /// Required by the orbit rig ([synth.camera]); the forward-facing rig has no splits.
+    #[serde(default)]
+    n_train: Option<u32>,
+    #[serde(default)]
+    n_val: Option<u32>,
+    #[serde(default)]
+    n_test: Option<u32>,
     seed: u64,
     #[serde(default)]
     spp: Option<u32>,
     effects: Vec<Effect>,
-    camera: RawCamera,
+    /// Exactly one of `camera` (orbit, Blender layout) and `forward_facing` (LLFF layout).
+    #[serde(default)]
+    camera: Option<RawCamera>,
+    #[serde(default)]
+    forward_facing: Option<RawForward>,
     #[serde(default)]
     light: Option<RawLight>,
     materials: BTreeMap<String, RawMaterial>,
@@ -56,6 +64,20 @@ struct RawCamera {
     camera_angle_x: f32,
     elevation_deg: [f32; 2],
     test_elevation_deg: f32,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawForward {
+    camera_angle_x: f32,
+    centre: [f32; 3],
+    target: [f32; 3],
+    spread: [f32; 2],
+    grid: [u32; 2],
+    #[serde(default)]
+    jitter: Option<f32>,
+    #[serde(default)]
+    tilt_deg: Option<f32>,
 }
 
 #[derive(Deserialize)]
@@ -284,6 +306,25 @@ pub struct CameraRig {
     pub test_elevation_deg: f32,
 }
 
+/// A handheld forward-facing capture (the LLFF layout): cameras on a jittered grid in the
+/// plane through `centre` across the viewing direction, each looking at `target` with a
+/// small random tilt, world +z up.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForwardRig {
+    pub centre: Vec3,
+    pub target: Vec3,
+    /// Width and height of the sweep of camera centres, world units.
+    pub spread: [f32; 2],
+    /// Views across and up: grid[0]·grid[1] views, ordered row by row from the top left.
+    pub grid: [u32; 2],
+    /// Each centre moves by up to ±jitter of a grid cell, uniformly (0..0.5).
+    pub jitter: f32,
+    /// Each look-at point moves by up to tan(tilt)·distance across the view (degrees).
+    pub tilt_deg: f32,
+    /// The scene's LLFF `factor`: `images_<factor>/` is written beside `images/`.
+    pub factor: u32,
+}
+
 /// A validated procedural scene with its render settings (command-line overrides
 /// applied). Built by [`SynthScene::load`] or [`SynthScene::from_scene`], which check
 /// every field; the renderer relies on those checks.
@@ -302,7 +343,11 @@ pub struct SynthScene {
     /// Samples a pixel, a perfect square (a stratified √spp × √spp grid).
     pub spp: u32,
     pub effects: Effects,
+    /// The orbit rig; for forward-facing scenes only `camera_angle_x` is used (and
+    /// `radius` is the distance from the capture centre to the target).
     pub camera: CameraRig,
+    /// The forward-facing rig (LLFF layout), when the scene has one.
+    pub forward: Option<ForwardRig>,
     pub light: Light,
     pub materials: Vec<Material>,
     pub primitives: Vec<Primitive>,
@@ -418,12 +463,35 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
             bail!("{l}: must be a positive multiple of 8 (for the 1/2, 1/4, 1/8 pyramid), at most {MAX_SIZE}");
         }
     }
-    let (n_train, tl) = pick(raw.n_train, opts.n_train, "n_train", "--n-train");
-    if n_train == 0 {
-        bail!("{tl}: at least one training view is needed");
-    }
-    let (n_val, _) = pick(raw.n_val, opts.n_val, "n_val", "--n-val");
-    let (n_test, _) = pick(raw.n_test, opts.n_test, "n_test", "--n-test");
+    let (n_train, n_val, n_test) = match (&raw.camera, &raw.forward_facing) {
+        (Some(_), None) => {
+            let need = |v: Option<u32>, k: &str| v.ok_or_else(|| anyhow!("{}: missing (views of that split of the orbit rig)", n.field(k)));
+            let (n_train, tl) = pick(need(raw.n_train, "n_train")?, opts.n_train, "n_train", "--n-train");
+            if n_train == 0 {
+                bail!("{tl}: at least one training view is needed");
+            }
+            let (n_val, _) = pick(need(raw.n_val, "n_val")?, opts.n_val, "n_val", "--n-val");
+            let (n_test, _) = pick(need(raw.n_test, "n_test")?, opts.n_test, "n_test", "--n-test");
+            (n_train, n_val, n_test)
+        }
+        (None, Some(f)) => {
+            for (v, o, k, flag) in [(raw.n_train, opts.n_train, "n_train", "--n-train"), (raw.n_val, opts.n_val, "n_val", "--n-val"), (raw.n_test, opts.n_test, "n_test", "--n-test")] {
+                if v.is_some() {
+                    bail!("{}: not used by the forward-facing rig (the LLFF split holds out every 8th view); set synth.forward_facing.grid", n.field(k));
+                }
+                if o.is_some() {
+                    bail!("{flag}: not used by the forward-facing rig of {source} (the LLFF split holds out every 8th view)");
+                }
+            }
+            let views = f.grid[0].saturating_mul(f.grid[1]);
+            if views < 2 || views > 10_000 {
+                bail!("{} = {:?}: expected at least 2 views (and at most 10000)", n.field("forward_facing.grid"), f.grid);
+            }
+            (views, 0, 0)
+        }
+        (Some(_), Some(_)) => bail!("{}: give one camera rig, [synth.camera] (orbit, Blender layout) or [synth.forward_facing] (LLFF layout), not both", n.field("camera")),
+        (None, None) => bail!("{}: missing: give [synth.camera] (orbit, Blender layout) or [synth.forward_facing] (LLFF layout)", n.field("camera")),
+    };
     let seed = opts.seed.unwrap_or(raw.seed);
     let (spp, sl) = match (opts.spp, raw.spp) {
         (Some(x), _) => (x, format!("--spp {x}")),
@@ -578,8 +646,40 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
         primitives.push(Primitive { shape, material });
     }
 
+    let bound = bounding_sphere(&primitives);
+    if let Some(f) = &raw.forward_facing {
+        let forward = forward_rig(f, &n, scene)?;
+        for (v, l) in [(width, &wl), (height, &hl)] {
+            if v % (8 * forward.factor) != 0 {
+                bail!("{l}: must be a multiple of 8 × factor = {} (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)", 8 * forward.factor, forward.factor);
+            }
+        }
+        let fov = f.camera_angle_x;
+        return Ok(SynthScene {
+            name: scene.name.clone(),
+            source: source.to_string(),
+            width,
+            height,
+            n_train,
+            n_val,
+            n_test,
+            seed,
+            spp,
+            effects,
+            camera: CameraRig { radius: (forward.target - forward.centre).length(), camera_angle_x: fov, elevation_deg: [0.0, 0.0], test_elevation_deg: 0.0 },
+            forward: Some(forward),
+            light,
+            materials,
+            primitives,
+            bound,
+        });
+    }
+
     // Camera rig, and the scene's extent against its depth range.
-    let c = &raw.camera;
+    let c = raw.camera.as_ref().expect("one rig, checked above");
+    if scene.format() != crate::config::DatasetFormat::Blender {
+        bail!("{}: the orbit rig writes the Blender layout, but the scene says format = \"llff\" (use [synth.forward_facing])", n.field("camera"));
+    }
     if !(c.radius.is_finite() && c.radius > 0.0) {
         bail!("{} = {}: must be positive", n.field("camera.radius"), c.radius);
     }
@@ -594,7 +694,6 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
     if !(0.0..=MAX_ELEVATION_DEG).contains(&te) {
         bail!("{} = {te}: expected 0 <= elevation <= {MAX_ELEVATION_DEG} degrees", n.field("camera.test_elevation_deg"));
     }
-    let bound = bounding_sphere(&primitives);
     // A camera at distance r from the origin looking at it sees a point p at depth
     // r − p·ê, |p·ê| <= |p|, so every depth lies in [r − R, r + R], R = max |p|.
     let extent = bound.0.length() + bound.1;
@@ -617,11 +716,46 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
         spp,
         effects,
         camera: CameraRig { radius: c.radius, camera_angle_x: c.camera_angle_x, elevation_deg: [lo, hi], test_elevation_deg: te },
+        forward: None,
         light,
         materials,
         primitives,
         bound,
     })
+}
+
+/// Checks `[synth.forward_facing]`: the field of view, a sweep smaller than the distance
+/// to the target (a handheld capture moves little relative to the scene), jitter and tilt.
+fn forward_rig(f: &RawForward, n: &Namer, scene: &SceneConfig) -> Result<ForwardRig> {
+    if !(f.camera_angle_x > 0.0 && f.camera_angle_x < 3.0) {
+        bail!("{} = {}: horizontal field of view in radians, expected in (0, 3)", n.field("forward_facing.camera_angle_x"), f.camera_angle_x);
+    }
+    if !(finite3(f.centre) && finite3(f.target)) {
+        bail!("{}: centre and target must be finite points", n.field("forward_facing"));
+    }
+    let (centre, target) = (Vec3::from(f.centre), Vec3::from(f.target));
+    let dist = (target - centre).length();
+    let view = (target - centre) / dist;
+    if !(dist > 1e-3) || view.z.abs() > 0.9 {
+        bail!("{}: the cameras must look from centre towards a distinct target, not straight up or down (world +z is up)", n.field("forward_facing"));
+    }
+    let [sx, sy] = f.spread;
+    if !(sx >= 0.0 && sy >= 0.0 && sx.max(sy) < dist) {
+        bail!("{} = {:?}: expected non-negative extents smaller than the distance to the target ({dist:.3}): a forward-facing capture moves little", n.field("forward_facing.spread"), f.spread);
+    }
+    let jitter = f.jitter.unwrap_or(0.25);
+    if !(0.0..=0.5).contains(&jitter) {
+        bail!("{} = {jitter}: expected a fraction of a grid cell in [0, 0.5]", n.field("forward_facing.jitter"));
+    }
+    let tilt_deg = f.tilt_deg.unwrap_or(1.0);
+    if !(0.0..=10.0).contains(&tilt_deg) {
+        bail!("{} = {tilt_deg}: expected 0 to 10 degrees", n.field("forward_facing.tilt_deg"));
+    }
+    if !scene.forward_facing || scene.format() != crate::config::DatasetFormat::Llff {
+        bail!("{}: a forward-facing rig needs format = \"llff\" and forward_facing = true (NDC rays) in the scene config", n.field("forward_facing"));
+    }
+    let factor = scene.factor.unwrap_or(4);
+    Ok(ForwardRig { centre, target, spread: f.spread, grid: f.grid, jitter, tilt_deg, factor })
 }
 
 /// A sphere enclosing every primitive: centred on the union of their boxes.
