@@ -79,3 +79,41 @@ fn all_stages_run_and_training_learns() {
         }
     }
 }
+
+/// The forward-facing path through every stage: synth writes an LLFF capture, prep maps
+/// it to NDC, and each method (scale_pe on points, mipnerf on NDC cylinders) trains,
+/// renders and scores it. Training must learn there too.
+#[test]
+fn forward_facing_scene_runs_every_stage_in_ndc() {
+    let dir = temp_dir("pipeline-llff");
+    let (data, prep) = (dir.join("data"), dir.join("prep"));
+    run(env!("CARGO_BIN_EXE_synth"), &["--scene", "alcove", "--out", s(&data), "--width", "128", "--height", "96", "--spp", "1"]);
+    assert!(data.join("poses_bounds.npy").is_file() && data.join("images_4").is_dir());
+    run(env!("CARGO_BIN_EXE_prep"), &["--data", s(&data), "--out", s(&prep), "--scene", "alcove", "--no-progress"]);
+    for method in ["scale_pe", "mipnerf"] {
+        let run_dir = dir.join(method);
+        run(env!("CARGO_BIN_EXE_train"), &[
+            "--prep", s(&prep), "--out", s(&run_dir), "--method", method, "--preset", "tiny", "--no-progress",
+        ]);
+        let rows = val_rows(&run_dir.join("train_log.csv"));
+        let mean = |v: &Vec<f64>| v.iter().sum::<f64>() / v.len() as f64;
+        let (first, last) = (mean(&rows[0].1), mean(&rows.last().unwrap().1));
+        assert!(last >= first + 3.0, "{method}: validation PSNR rose only from {first:.2} to {last:.2} dB");
+        let render_dir = run_dir.join("render");
+        run(env!("CARGO_BIN_EXE_render"), &[
+            "--checkpoint", s(&run_dir.join("checkpoint.npz")), "--split", s(&prep.join("test")), "--out", s(&render_dir), "--no-progress",
+        ]);
+        // Test views are every 8th capture: 000, 008, 016.
+        for name in ["000", "008", "016"] {
+            assert!(render_dir.join(format!("{name}_d3.exr")).is_file(), "{method}: {name} level 3 EXR");
+        }
+        run(env!("CARGO_BIN_EXE_score"), &[
+            "--prep", s(&prep.join("test")), "--render", s(&render_dir), "--out", s(&run_dir), "--method", method,
+        ]);
+        let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run_dir.join("scores.json")).unwrap()).unwrap();
+        for level in 0..4 {
+            let p = scores["levels"][level]["psnr"].as_f64().unwrap();
+            assert!(p.is_finite() && p > 12.0, "{method}: level {level} test PSNR {p}");
+        }
+    }
+}
