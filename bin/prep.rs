@@ -1,19 +1,23 @@
-//! `prep`: a Blender-format dataset → multiscale ray tables (`msnerf::prep`).
+//! `prep`: a Blender dataset or an LLFF capture → multiscale ray tables (`msnerf::prep`).
 
 use clap::Parser;
 use msnerf::pyramid::Mode;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Turns a Blender-format dataset (transforms_{split}.json + RGBA PNGs) into a 4-level
-/// pyramid (full, 1/2, 1/4, 1/8) and per-ray tables: for each split, <out>/<split>/ gets
-/// the level images, one .npy per ray attribute (origins, directions, focal, radius,
-/// near, far, level, image, pixel_x, pixel_y, rgb, lossmult) and manifest.json, which
-/// documents every array and is written last.
+/// Turns a Blender-format dataset (transforms_{split}.json + RGBA PNGs) or an LLFF
+/// capture (poses_bounds.npy + images/, images_<factor>/; the scene config says which)
+/// into a 4-level pyramid (full, 1/2, 1/4, 1/8) and per-ray tables: for each split,
+/// <out>/<split>/ gets the level images, one .npy per ray attribute (origins, directions,
+/// footprint, focal, radius, near, far, level, image, pixel_x, pixel_y, rgb, lossmult;
+/// viewdirs for NDC scenes) and manifest.json, which documents every array and is
+/// written last. LLFF captures are rescaled, recentred and split every 8th image
+/// (train, val = test, test); forward-facing scenes get NDC rays.
 #[derive(Parser, Debug)]
 #[command(name = "prep", version)]
 struct Args {
-    /// Dataset directory holding transforms_{split}.json and the images
+    /// Dataset directory holding transforms_{split}.json and the images, or an LLFF
+    /// capture's poses_bounds.npy and images/
     /// [default: the scene config's `data`, e.g. data/nerf_synthetic/lego for lego].
     #[arg(long, value_name = "DIR")]
     data: Option<PathBuf>,

@@ -1,4 +1,4 @@
-//! The prep stage: a Blender-format dataset → per-split multiscale ray tables.
+//! The prep stage: a Blender dataset or an LLFF capture → per-split multiscale ray tables.
 //!
 //! For each split, `<out>/<split>/` receives:
 //! - `images/d{j}/<name>.png`: level j of every image, as [`ImageEntry::image_file`] names
@@ -35,7 +35,7 @@ use crate::pyramid::{self, Level, Mode, ModeComparison};
 /// ([`PrepOptions::new`]).
 #[derive(Clone, Debug, Serialize)]
 pub struct PrepOptions {
-    /// Blender-format dataset directory (holds `transforms_{split}.json`).
+    /// Dataset directory (`transforms_{split}.json`, or an LLFF `poses_bounds.npy`).
     pub data: PathBuf,
     /// Output root: split `s` is written to `<out>/<s>/`.
     pub out: PathBuf,
