@@ -642,6 +642,52 @@ fn config_errors_name_the_file_and_field() {
     }
 }
 
+/// The forward-facing rig's config errors: one rig only, LLFF layout and NDC declared,
+/// no orbit splits, a sweep smaller than the distance, sizes fit for images_<factor>/,
+/// and a frame that the geometry fills.
+#[test]
+fn forward_facing_config_errors_name_the_file_and_field() {
+    let tmp = temp_dir("ff-errors");
+    let path = tmp.0.join("scene.toml");
+    let header = "name = \"ff\"\nkind = \"synthetic\"\nformat = \"llff\"\nforward_facing = true\nfactor = 2\nbackground = \"none\"\nnear = 0.5\nfar = 30.0\n";
+    let rig = "\n[synth.forward_facing]\ncamera_angle_x = 1.0\ncentre = [0.0, -3.0, 0.0]\ntarget = [0.0, 1.0, 0.0]\nspread = [0.4, 0.3]\ngrid = [3, 2]\n";
+    let wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &cuboid([-20.0, 4.0, -20.0], [20.0, 4.5, 20.0], "m");
+    let body = format!("width = 32\nheight = 16\nseed = 1\nspp = 1\n{wall}{rig}");
+    let load_text = |header: &str, body: &str| {
+        std::fs::write(&path, format!("{header}\n[synth]\n{body}")).unwrap();
+        SynthScene::load(path.to_str().unwrap(), &SynthOptions::default())
+    };
+    let good = load_text(header, &body).unwrap();
+    assert_eq!(good.n_views(), 6);
+    assert_eq!(good.forward_cameras().unwrap().len(), 6);
+    let cases: Vec<(String, String, &[&str])> = vec![
+        (header.into(), body.replace("seed = 1", "seed = 1\nn_train = 4"), &["n_train", "forward-facing"]),
+        (header.into(), body.clone() + "\n[synth.camera]\nradius = 4.0\ncamera_angle_x = 0.7\nelevation_deg = [10.0, 80.0]\ntest_elevation_deg = 35.0\n", &["synth.camera", "not both"]),
+        (header.into(), body.replace(rig, ""), &["synth.camera", "missing"]),
+        (header.replace("forward_facing = true\n", ""), body.clone(), &["forward_facing", "NDC"]),
+        (header.into(), body.replace("spread = [0.4, 0.3]", "spread = [5.0, 0.3]"), &["forward_facing.spread"]),
+        (header.into(), body.replace("height = 16", "height = 24"), &["synth.height", "8 × factor"]),
+        (header.into(), body.replace("grid = [3, 2]", "grid = [1, 1]"), &["forward_facing.grid"]),
+        (header.into(), body.replace("target = [0.0, 1.0, 0.0]", "target = [0.0, -3.0, 5.0]"), &["forward_facing", "straight up"]),
+    ];
+    for (h, b, needles) in cases {
+        let err = match load_text(&h, &b) {
+            Ok(_) => panic!("accepted a bad config (expected an error mentioning {needles:?})"),
+            Err(e) => format!("{e:#}"),
+        };
+        assert!(err.contains(&path.display().to_string()), "error does not name the file: {err}");
+        for n in needles {
+            assert!(err.contains(n), "error does not mention {n:?}: {err}");
+        }
+    }
+    // A capture must be filled by geometry: a wall too small leaves pixels uncovered.
+    let small_wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &cuboid([-0.5, 4.0, -0.5], [0.5, 4.5, 0.5], "m");
+    let small = load_text(header, &body.replace(&wall, &small_wall)).unwrap();
+    let err = format!("{:#}", msnerf::synth::render_dataset(&small, &tmp.0.join("out"), &|_| {}).unwrap_err());
+    assert!(err.contains("see no geometry") && err.contains("view 0"), "{err}");
+    assert!(!tmp.0.join("out").join("poses_bounds.npy").exists(), "no capture left behind");
+}
+
 // ---------------------------------------------------------------- the default scene
 
 /// The shipped `checkers` scene keeps its design: view-independent shading; every texture

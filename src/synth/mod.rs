@@ -93,6 +93,27 @@ struct SynthInfo<'a> {
     factor: Option<u32>,
 }
 
+impl<'a> SynthInfo<'a> {
+    fn of(scene: &'a SynthScene, factor: Option<u32>) -> Self {
+        SynthInfo {
+            scene: &scene.name,
+            source: &scene.source,
+            width: scene.width,
+            height: scene.height,
+            n_train: scene.n_train,
+            n_val: scene.n_val,
+            n_test: scene.n_test,
+            seed: scene.seed,
+            spp: scene.spp,
+            effects: scene.effects.list(),
+            camera_angle_x: scene.camera.camera_angle_x,
+            focal: scene.focal(),
+            radius: scene.camera.radius,
+            factor,
+        }
+    }
+}
+
 /// The frame of a camera as written to the transforms file.
 pub fn frame(split: Split, index: usize, camera: &Camera) -> Frame {
     let m = camera.c2w;
@@ -143,25 +164,7 @@ pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + 
         all.push((split, Transforms { camera_angle_x: scene.camera.camera_angle_x, frames }));
     }
     let info = out.join("synth_info.json");
-    write_json(
-        &info,
-        &SynthInfo {
-            scene: &scene.name,
-            source: &scene.source,
-            width: scene.width,
-            height: scene.height,
-            n_train: scene.n_train,
-            n_val: scene.n_val,
-            n_test: scene.n_test,
-            seed: scene.seed,
-            spp: scene.spp,
-            effects: scene.effects.list(),
-            camera_angle_x: scene.camera.camera_angle_x,
-            focal: scene.focal(),
-            radius: scene.camera.radius,
-            factor: None,
-        },
-    )?;
+    write_json(&info, &SynthInfo::of(scene, None))?;
     let mut transforms = Vec::new();
     for (split, t) in &all {
         let p = transforms_path(out, *split);
@@ -245,25 +248,7 @@ pub fn render_llff(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Syn
         rows.extend(llff_pose(cam, bounds).to_row());
     }
     let info = out.join("synth_info.json");
-    write_json(
-        &info,
-        &SynthInfo {
-            scene: &scene.name,
-            source: &scene.source,
-            width: scene.width,
-            height: scene.height,
-            n_train: scene.n_train,
-            n_val: 0,
-            n_test: 0,
-            seed: scene.seed,
-            spp: scene.spp,
-            effects: scene.effects.list(),
-            camera_angle_x: scene.camera.camera_angle_x,
-            focal: scene.focal(),
-            radius: scene.camera.radius,
-            factor: Some(factor),
-        },
-    )?;
+    write_json(&info, &SynthInfo::of(scene, Some(factor)))?;
     let table = ndarray::Array2::from_shape_vec((cameras.len(), 17), rows).expect("17 values a view");
     crate::io::write_npy(&pb, &table)?;
     let mut image_dirs = vec![(full_dir, cameras.len() as u32)];

@@ -647,36 +647,42 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
     }
 
     let bound = bounding_sphere(&primitives);
-    if let Some(f) = &raw.forward_facing {
-        let forward = forward_rig(f, &n, scene)?;
-        for (v, l) in [(width, &wl), (height, &hl)] {
-            if v % (8 * forward.factor) != 0 {
-                bail!("{l}: must be a multiple of 8 × factor = {} (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)", 8 * forward.factor, forward.factor);
+    let (camera, forward) = match &raw.forward_facing {
+        Some(f) => {
+            let forward = forward_rig(f, &n, scene)?;
+            for (v, l) in [(width, &wl), (height, &hl)] {
+                if v % (8 * forward.factor) != 0 {
+                    bail!("{l}: must be a multiple of 8 × factor = {} (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)", 8 * forward.factor, forward.factor);
+                }
             }
+            let radius = (forward.target - forward.centre).length();
+            (CameraRig { radius, camera_angle_x: f.camera_angle_x, elevation_deg: [0.0, 0.0], test_elevation_deg: 0.0 }, Some(forward))
         }
-        let fov = f.camera_angle_x;
-        return Ok(SynthScene {
-            name: scene.name.clone(),
-            source: source.to_string(),
-            width,
-            height,
-            n_train,
-            n_val,
-            n_test,
-            seed,
-            spp,
-            effects,
-            camera: CameraRig { radius: (forward.target - forward.centre).length(), camera_angle_x: fov, elevation_deg: [0.0, 0.0], test_elevation_deg: 0.0 },
-            forward: Some(forward),
-            light,
-            materials,
-            primitives,
-            bound,
-        });
-    }
+        None => (orbit_rig(raw.camera.as_ref().expect("one rig, checked above"), &n, scene, bound)?, None),
+    };
 
-    // Camera rig, and the scene's extent against its depth range.
-    let c = raw.camera.as_ref().expect("one rig, checked above");
+    Ok(SynthScene {
+        name: scene.name.clone(),
+        source: source.to_string(),
+        width,
+        height,
+        n_train,
+        n_val,
+        n_test,
+        seed,
+        spp,
+        effects,
+        camera,
+        forward,
+        light,
+        materials,
+        primitives,
+        bound,
+    })
+}
+
+/// Checks `[synth.camera]` (the orbit rig) against the scene's depth range.
+fn orbit_rig(c: &RawCamera, n: &Namer, scene: &SceneConfig, bound: (Vec3, f32)) -> Result<CameraRig> {
     if scene.format() != crate::config::DatasetFormat::Blender {
         bail!("{}: the orbit rig writes the Blender layout, but the scene says format = \"llff\" (use [synth.forward_facing])", n.field("camera"));
     }
@@ -703,25 +709,7 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
             n.field("camera.radius"), c.radius, c.radius - extent, c.radius + extent, scene.near, scene.far
         );
     }
-
-    Ok(SynthScene {
-        name: scene.name.clone(),
-        source: source.to_string(),
-        width,
-        height,
-        n_train,
-        n_val,
-        n_test,
-        seed,
-        spp,
-        effects,
-        camera: CameraRig { radius: c.radius, camera_angle_x: c.camera_angle_x, elevation_deg: [lo, hi], test_elevation_deg: te },
-        forward: None,
-        light,
-        materials,
-        primitives,
-        bound,
-    })
+    Ok(CameraRig { radius: c.radius, camera_angle_x: c.camera_angle_x, elevation_deg: [lo, hi], test_elevation_deg: te })
 }
 
 /// Checks `[synth.forward_facing]`: the field of view, a sweep smaller than the distance
