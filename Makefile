@@ -51,7 +51,7 @@ endif
 BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare $(BIN)/bench $(BIN)/tradeoff
 SOURCES := Cargo.toml $(wildcard Cargo.lock src/*.rs src/*/*.rs bin/*.rs pipelines/*/*.toml)
 
-.PHONY: all build synth prep train render score compare bench tradeoff test clean distclean check-config
+.PHONY: all build synth prep train render score compare bench tradeoff figures test clean distclean check-config
 .DELETE_ON_ERROR:
 
 all: score
@@ -116,6 +116,13 @@ compare: check-config
 tradeoff: check-config
 	@for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m preset=$(preset) mode=$(mode) || exit 1; done
 	$(BIN)/tradeoff --scene-dir $(WORK) --run $(preset)$(MODE_SUFFIX) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
+
+# ---- figures: the README's trade-off plots of the embedded scene, from `make tradeoff`
+FIGURES := tradeoff_training_d3.png tradeoff_training_mean.png tradeoff_render.png
+figures:
+	@for f in $(FIGURES); do test -f work/checkers/tradeoff/cpu/$$f || { echo "error: work/checkers/tradeoff/cpu/$$f missing: run 'make tradeoff scene=checkers preset=cpu' first" >&2; exit 1; }; done
+	mkdir -p pipelines/results/checkers
+	cp $(addprefix work/checkers/tradeoff/cpu/,$(FIGURES)) pipelines/results/checkers/
 
 # ---- bench: training-step and render throughput (reports, asserts nothing)
 bench: $(BIN)/.built
