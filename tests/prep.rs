@@ -78,7 +78,18 @@ fn tiny_split_satisfies_the_manifest_contract() {
         assert_eq!(m.scene, "checkers");
         assert_eq!(m.background, Background::White);
         assert_eq!((m.near, m.far), (2.0, 6.0));
-        assert_eq!(m.arrays.len(), 12);
+        // Blender scenes: world rays, cones, no viewdirs table; 13 tables.
+        assert_eq!(m.arrays.len(), 13);
+        assert!(!m.arrays.contains_key("viewdirs") && m.ndc.is_none());
+        assert_eq!(m.ray_shape, msnerf::encoding::RayShape::Cone);
+        // The footprint is s = t/f: (s0, s1) = (0, 1/f) at the ray's level.
+        for e in &m.images {
+            let f = focal0(16) / (1 << e.level) as f64;
+            for [s0, s1] in &t.footprint[e.ray_offset..e.ray_offset + e.ray_count] {
+                assert_eq!(*s0, 0.0);
+                assert!((*s1 as f64 - 1.0 / f).abs() < 1e-6 / f, "level {}: s1 = {s1}, 1/f = {}", e.level, 1.0 / f);
+            }
+        }
         assert_eq!(m.levels.iter().map(|l| (l.level, l.factor, l.lossmult)).collect::<Vec<_>>(), vec![(0, 1, 1.0), (1, 2, 4.0), (2, 4, 16.0), (3, 8, 64.0)]);
         // Image-major, then level: 2 images × 4 levels, sizes 16, 8, 4, 2.
         let blocks: Vec<(usize, u32, u32, usize)> = m.images.iter().map(|e| (e.image, e.level, e.width, e.ray_count)).collect();
