@@ -34,7 +34,10 @@ struct Args {
 fn main() {
     let a = Args::parse();
     let run = || -> anyhow::Result<()> {
-        let sgemm = msnerf::bench::sgemm_ceiling(65536, 256, 5);
+        let sgemm = msnerf::bench::sgemm_ceiling(65536, 256, 9);
+        let threads = rayon::current_num_threads();
+        let sgemm_sharded = msnerf::bench::sgemm_sharded_ceiling(65536, 256, 9, threads);
+        eprintln!("bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} GFLOP/s as {threads} one-thread shards");
         let mut rows = Vec::new();
         for arch in &a.archs {
             let preset = msnerf::config::load_preset(arch)?;
@@ -46,7 +49,7 @@ fn main() {
                 }
             }
         }
-        let report = msnerf::bench::BenchReport { threads: rayon::current_num_threads(), sgemm_gflops: sgemm, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };
+        let report = msnerf::bench::BenchReport { threads, sgemm_gflops: sgemm, sgemm_sharded_gflops: sgemm_sharded, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };
         println!("{}", msnerf::bench::markdown(&report));
         msnerf::io::write_json(&a.out, &report)?;
         println!("wrote {}", a.out.display());

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use crate::config::{MethodConfig, PresetConfig};
 use crate::manifest::RayTable;
-use crate::renderer::{self, RayBatch};
+use crate::renderer;
 use crate::train::{StepTimes, Trainer};
 
 /// Rays through a unit-ish scene from cameras on a sphere of radius 4, random targets:
@@ -68,8 +68,14 @@ pub struct BenchRow {
     /// time, and over the whole step.
     pub mlp_gflops: f64,
     pub step_gflops: f64,
+    /// The render stage's path (`render_chunked`: chunks of the preset's `chunk_rays`,
+    /// each split into one shard per thread), forward only.
     pub render_rays_per_s: f64,
     pub render_gflops: f64,
+    /// Minor page faults per timed training step (fresh, untouched memory), and the
+    /// resident set after the configuration ran.
+    pub faults_per_step: f64,
+    pub rss_mib: f64,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -77,35 +83,71 @@ pub struct BenchReport {
     pub threads: usize,
     /// (65,536 × 256)·(256 × 256) through dfdx's matmul (the gemm crate), same threads.
     pub sgemm_gflops: f64,
+    /// The same rows split into one single-threaded shard per thread, all at once (what
+    /// data-parallel training runs): the summed GFLOP/s.
+    pub sgemm_sharded_gflops: f64,
     pub rows: Vec<BenchRow>,
     pub peak_rss_mib: f64,
 }
 
-/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through dfdx.
+/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through dfdx
+/// (after two warm-up products), with rayon's current thread count.
 pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
     use dfdx::prelude::*;
     let dev = crate::model::device();
     let a: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(n, k));
     let b: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(k, k));
-    let mut times: Vec<f64> = (0..reps + 1)
+    let mut times: Vec<f64> = (0..reps + 2)
         .map(|_| {
             let t = Instant::now();
             let c = a.clone().matmul(b.clone());
             drop(c);
             t.elapsed().as_secs_f64()
         })
-        .skip(1)
+        .skip(2)
         .collect();
     times.sort_by(|x, y| x.total_cmp(y));
-    2.0 * (n * k * k) as f64 / times[times.len() / 2] / 1e9
+    let gflops = 2.0 * (n * k * k) as f64 / times[times.len() / 2] / 1e9;
+    crate::model::release_cached_buffers();
+    gflops
 }
 
-pub fn peak_rss_mib() -> f64 {
+/// The ceiling of `shards` data-parallel shards: each runs (n/shards × k)·(k × k) on its
+/// own single-threaded pool, all at once, as training does; the summed GFLOP/s.
+pub fn sgemm_sharded_ceiling(n: usize, k: usize, reps: usize, shards: usize) -> f64 {
+    let Ok(pools) = renderer::single_thread_pools(shards) else { return f64::NAN };
+    let per = n.div_ceil(shards.max(1));
+    std::thread::scope(|scope| {
+        let hs: Vec<_> = pools.iter().map(|pool| scope.spawn(move || pool.install(|| sgemm_ceiling(per, k, reps)))).collect();
+        hs.into_iter().map(|h| h.join().expect("sgemm shard")).sum()
+    })
+}
+
+/// Minor page faults of this process so far (field 10 of /proc/self/stat).
+pub fn minor_faults() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| s.rsplit_once(')').map(|(_, rest)| rest.to_string()))
+        .and_then(|rest| rest.split_whitespace().nth(7).and_then(|v| v.parse::<f64>().ok()))
+        .unwrap_or(f64::NAN)
+}
+
+fn status_mib(field: &str) -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).map(|l| l.to_string()))
+        .and_then(|s| s.lines().find(|l| l.starts_with(field)).map(|l| l.to_string()))
         .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// Peak resident set of this process, MiB.
+pub fn peak_rss_mib() -> f64 {
+    status_mib("VmHWM:")
+}
+
+/// Current resident set of this process, MiB.
+pub fn rss_mib() -> f64 {
+    status_mib("VmRSS:")
 }
 
 /// Benchmarks one method on one architecture: `steps` timed training steps of about
@@ -119,9 +161,11 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
     trainer.set_shards(shards)?;
     trainer.step(&table, 0, 1e-4);
     let mut acc = StepTimes::default();
+    let faults0 = minor_faults();
     for it in 1..=steps {
         acc += trainer.step(&table, it, 1e-4).times;
     }
+    let faults_per_step = (minor_faults() - faults0) / steps as f64;
     let k = steps as f64;
     let step = StepTimes {
         sampling: acc.sampling / k,
@@ -135,14 +179,17 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
     let macs = trainer.nets.coarse.macs_per_sample();
     let samples_per_step = p.train.batch_rays * evals;
     let flops = 6.0 * macs as f64 * samples_per_step as f64;
-    // Rendering: the same number of rays a step trains on, forward only, deterministic.
-    let idx: Vec<usize> = (0..(4 * p.train.batch_rays).min(table.len())).collect();
-    let batch = RayBatch::gather(&table, &idx);
+    // Rendering through the render stage's path (chunks of `chunk_rays`, each split into
+    // one shard per thread), forward only, deterministic: four times the rays of a step,
+    // at least one full chunk. A first pass warms the shards' buffers.
+    let rays = (4 * p.train.batch_rays).max(p.render.chunk_rays).min(table.len());
     let sampling = p.sampling_for(&method.name);
-    renderer::render_batch(&trainer.nets, method, &sampling, Some(1.0), &batch);
+    let render = || renderer::render_chunked(&trainer.nets, method, &sampling, Some(1.0), &table, 0..rays, p.render.chunk_rays, |_| {});
+    render();
     let t = Instant::now();
-    renderer::render_batch(&trainer.nets, method, &sampling, Some(1.0), &batch);
+    render();
     let render_s = t.elapsed().as_secs_f64();
+    let rss = rss_mib();
     // Each configuration has its own tensor shapes: drop the cached buffers of this one.
     crate::renderer::release_cached_buffers();
     Ok(BenchRow {
@@ -158,25 +205,36 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
         train_samples_per_s: samples_per_step as f64 / step.total,
         mlp_gflops: flops / (step.mlp_forward + step.mlp_backward) / 1e9,
         step_gflops: flops / step.total / 1e9,
-        render_rays_per_s: batch.len() as f64 / render_s,
-        render_gflops: 2.0 * macs as f64 * (batch.len() * evals) as f64 / render_s / 1e9,
+        render_rays_per_s: rays as f64 / render_s,
+        render_gflops: 2.0 * macs as f64 * (rays * evals) as f64 / render_s / 1e9,
+        faults_per_step,
+        rss_mib: rss,
     })
+}
+
+impl BenchReport {
+    /// The matrix-product ceiling the percentages are taken against: the faster of one
+    /// product on every thread and one single-threaded product per shard.
+    pub fn ceiling(&self) -> f64 {
+        self.sgemm_gflops.max(self.sgemm_sharded_gflops)
+    }
 }
 
 /// The report as a Markdown table.
 pub fn markdown(r: &BenchReport) -> String {
     let mut s = format!(
-        "threads {}, sgemm ceiling (65536×256·256×256 through dfdx/gemm) {:.1} GFLOP/s, peak RSS {:.0} MiB\n\n",
-        r.threads, r.sgemm_gflops, r.peak_rss_mib
+        "threads {}, sgemm ceiling (65536×256·256×256 through dfdx/gemm) {:.1} GFLOP/s; as {} one-thread shards {:.1} GFLOP/s (percentages: of the faster); peak RSS {:.0} MiB\n\n",
+        r.threads, r.sgemm_gflops, r.threads, r.sgemm_sharded_gflops, r.peak_rss_mib
     );
-    s.push_str("| arch | method | shards | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s |\n");
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| arch | method | shards | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s | render GFLOP/s | render % ceiling | faults/step | RSS MiB |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for x in &r.rows {
         let t = &x.step;
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.1} | {:.1} | {:.0}% | {:.0} |\n",
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.1} | {:.1} | {:.0}% | {:.0} | {:.1} | {:.0}% | {:.0} | {:.0} |\n",
             x.arch, x.method, x.shards, x.samples_per_step, t.total, t.sampling, t.encoding, t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
-            x.train_rays_per_s, x.train_samples_per_s, x.mlp_gflops, x.step_gflops, 100.0 * x.step_gflops / r.sgemm_gflops, x.render_rays_per_s
+            x.train_rays_per_s, x.train_samples_per_s, x.mlp_gflops, x.step_gflops, 100.0 * x.step_gflops / r.ceiling(), x.render_rays_per_s,
+            x.render_gflops, 100.0 * x.render_gflops / r.ceiling(), x.faults_per_step, x.rss_mib
         ));
     }
     s
