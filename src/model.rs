@@ -57,6 +57,26 @@ pub fn release_cached_buffers() {
     device().empty_cache();
 }
 
+/// A tensor of this thread's device holding `data` (rows of `C` values), in a buffer
+/// taken from dfdx's tensor cache.
+///
+/// Not `tensor_from_vec`: that adopts our Vec, and when the tensor is freed its buffer is
+/// added to the cache, which only hands buffers back to dfdx's own allocations of the same
+/// size. Inputs (and the host-computed upstream gradients) would then add one buffer to the
+/// cache per call that nothing reuses: 0.75 GB per paper render chunk, and every step
+/// allocating fresh (page-faulting) memory for them.
+fn cached_tensor<const C: usize>(dev: &Cpu, data: &[f32]) -> Tensor<(usize, Const<C>), f32, Cpu> {
+    let mut t = dev.zeros_like(&(data.len() / C, Const::<C>));
+    t.copy_from(data);
+    t
+}
+
+/// Rows per forward pass when rendering: larger batches gain nothing in the matrix
+/// products, but each activation is then rows × width × 4 bytes (an 8192-ray chunk of the
+/// paper preset split in two would make 0.8 GB activations, streamed through memory by
+/// every elementwise pass instead of staying in cache).
+pub const FORWARD_BLOCK: usize = 8192;
+
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.
 pub trait Param {
     fn len(&self) -> usize;
@@ -243,10 +263,18 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
 
     fn forward(&self, x: Vec<f32>, d: Vec<f32>, n: usize) -> (Vec<f32>, Vec<f32>) {
         let dev = device();
-        let x = dev.tensor_from_vec(x, (n, Const::<IN>));
-        let d = dev.tensor_from_vec(d, (n, Const::<DIR_FEATURES>));
-        let (s, c) = self.run(x, d);
-        (s.as_vec(), c.as_vec())
+        let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
+        let mut start = 0;
+        while start < n {
+            let end = (start + FORWARD_BLOCK).min(n);
+            let xb = cached_tensor::<IN>(&dev, &x[start * IN..end * IN]);
+            let db = cached_tensor::<DIR_FEATURES>(&dev, &d[start * DIR_FEATURES..end * DIR_FEATURES]);
+            let (s, c) = self.run(xb, db);
+            s.copy_into(&mut sigma[start..end]);
+            c.copy_into(&mut rgb[3 * start..3 * end]);
+            start = end;
+        }
+        (sigma, rgb)
     }
 
     fn forward_backward(
@@ -259,16 +287,19 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
     ) -> (f64, f64) {
         let t0 = std::time::Instant::now();
         let dev = device();
-        let x = dev.tensor_from_vec(x, (n, Const::<IN>)).leaky_traced();
-        let d = dev.tensor_from_vec(d, (n, Const::<DIR_FEATURES>)).leaky_traced();
+        debug_assert_eq!((x.len(), d.len()), (n * IN, n * DIR_FEATURES));
+        let x = cached_tensor::<IN>(&dev, &x).leaky_traced();
+        let d = cached_tensor::<DIR_FEATURES>(&dev, &d).leaky_traced();
         let (s, c) = self.run(x, d);
-        let (sv, cv) = (s.as_vec(), c.as_vec());
+        let (mut sv, mut cv) = (vec![0f32; n], vec![0f32; 3 * n]);
+        s.copy_into(&mut sv);
+        c.copy_into(&mut cv);
         let forward = t0.elapsed().as_secs_f64();
         let (gs, gc) = upstream(&sv, &cv);
         let t1 = std::time::Instant::now();
         // Injects the host-computed upstream gradient: d/dθ Σ raw·g = Σ g·d raw/dθ.
-        let gs = dev.tensor_from_vec(gs, (n, Const::<1>));
-        let gc = dev.tensor_from_vec(gc, (n, Const::<3>));
+        let gs = cached_tensor::<1>(&dev, &gs);
+        let gc = cached_tensor::<3>(&dev, &gc);
         let surrogate = (s * gs).sum::<Rank0, _>() + (c * gc).sum::<Rank0, _>();
         let mut grads = surrogate.backward();
         let params = self.params_mut();
