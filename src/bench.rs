@@ -180,9 +180,10 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
     let samples_per_step = p.train.batch_rays * evals;
     let flops = 6.0 * macs as f64 * samples_per_step as f64;
     // Rendering through the render stage's path (chunks of `chunk_rays`, each split into
-    // one shard per thread), forward only, deterministic: four times the rays of a step,
-    // at least one full chunk. A first pass warms the shards' buffers.
-    let rays = (4 * p.train.batch_rays).max(p.render.chunk_rays).min(table.len());
+    // one shard per thread), forward only, deterministic: four times the rays of a step
+    // (one chunk, or a part of one: a paper chunk of 8192 rays is 2.5 TFLOP). A first pass
+    // warms the shards' buffers.
+    let rays = (4 * p.train.batch_rays).min(table.len());
     let sampling = p.sampling_for(&method.name);
     let render = || renderer::render_chunked(&trainer.nets, method, &sampling, Some(1.0), &table, 0..rays, p.render.chunk_rays, |_| {});
     render();
