@@ -190,8 +190,16 @@ impl NdcProjection {
 /// quantity as Blender's s = z/f — the size of one pixel measured in the coordinates the
 /// network is fed — only those coordinates are NDC here. For the reference camera the
 /// NDC rays of one image are parallel and s = (2/W + 2/H)/2 at every t (one pixel is 2/W
-/// of NDC x and 2/H of NDC y); for cameras moved off it, nearly so. `None` if a ray does not head into the scene.
+/// of NDC x and 2/H of NDC y); for cameras moved off it, nearly so. `None` if a ray does
+/// not head into the scene.
 pub fn ndc_footprint(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Option<(f32, f32)> {
+    ndc_pixel_ray(cam, ndc, u, v).map(|(_, _, footprint)| footprint)
+}
+
+/// The NDC ray (origin, direction) through pixel coordinates (u, v) of `cam`, with its
+/// footprint (s0, s1) as [`ndc_footprint`] defines it: the centre ray is converted once
+/// and serves both.
+pub fn ndc_pixel_ray(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Option<([f64; 3], [f64; 3], (f32, f32))> {
     let ray = |u: f32, v: f32| {
         let (o, d) = cam.ray_at(u, v);
         ndc.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array())
@@ -204,5 +212,5 @@ pub fn ndc_footprint(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Optio
     };
     let at = |t: f64| 0.5 * (dist(ox, o, t, dx, d) + dist(oy, o, t, dy, d));
     let (s_near, s_far) = (at(0.0), at(1.0));
-    Some((s_near as f32, (s_far - s_near) as f32))
+    Some((o, d, (s_near as f32, (s_far - s_near) as f32)))
 }

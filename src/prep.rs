@@ -22,11 +22,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::camera::{cone_radius, ndc_footprint, Camera, NdcProjection};
+use crate::camera::{cone_radius, ndc_pixel_ray, Camera, NdcProjection};
 use crate::encoding::RayShape;
 use crate::config::{Background, DatasetFormat, SceneConfig};
 use crate::dataset::llff::LlffOptions;
-use crate::dataset::BlenderSplit;
+use crate::dataset::DatasetSplit;
 use crate::io::NpyStreamWriter;
 use crate::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
 use crate::pyramid::{self, Level, Mode, ModeComparison};
@@ -192,7 +192,7 @@ fn ground_truth_note(mode: Mode) -> &'static str {
 }
 
 /// Checks the options and opens (validates) every split; nothing is written.
-pub fn open_splits(opts: &PrepOptions) -> Result<Vec<BlenderSplit>> {
+pub fn open_splits(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
     if opts.splits.is_empty() {
         bail!("--splits is empty: name at least one split (train, val, test)");
     }
@@ -211,7 +211,7 @@ pub fn open_splits(opts: &PrepOptions) -> Result<Vec<BlenderSplit>> {
         bail!("{}: dataset directory not found (--data, or `data` in the scene config)", opts.data.display());
     }
     match opts.format {
-        DatasetFormat::Blender => opts.splits.iter().map(|s| BlenderSplit::open(&opts.data, s, opts.levels)).collect(),
+        DatasetFormat::Blender => opts.splits.iter().map(|s| DatasetSplit::open_blender(&opts.data, s, opts.levels)).collect(),
         DatasetFormat::Llff => {
             let all = crate::dataset::llff::open(&opts.data, &LlffOptions { levels: opts.levels, ..opts.llff })?;
             opts.splits
@@ -371,8 +371,7 @@ fn pixel_ray(cam: &Camera, ndc: Option<&NdcProjection>, x: u32, y: u32) -> Resul
     };
     let (u, v) = (x as f32 + 0.5, y as f32 + 0.5);
     let fail = || anyhow::anyhow!("pixel ({x}, {y}): its ray does not head into the scene (world d_z >= 0 after recentring): cannot map it to NDC; is the capture really forward-facing?");
-    let (on, dn) = p.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array()).ok_or_else(fail)?;
-    let (s0, s1) = ndc_footprint(cam, p, u, v).ok_or_else(fail)?;
+    let (on, dn, (s0, s1)) = ndc_pixel_ray(cam, p, u, v).ok_or_else(fail)?;
     Ok(PixelRay {
         origin: on.map(|c| c as f32),
         direction: dn.map(|c| c as f32),
@@ -414,7 +413,7 @@ fn image_file(name: &str, level: u32) -> String {
 
 /// Prepares one (already validated) split into `<out>/<split>/`. On error, the files this
 /// call wrote are removed, so no partial split is left behind.
-pub fn prep_split(split: &BlenderSplit, opts: &PrepOptions) -> Result<SplitSummary> {
+pub fn prep_split(split: &DatasetSplit, opts: &PrepOptions) -> Result<SplitSummary> {
     let start = Instant::now();
     let dir = opts.out.join(&split.split);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
@@ -444,7 +443,7 @@ pub fn prep_split(split: &BlenderSplit, opts: &PrepOptions) -> Result<SplitSumma
     }
 }
 
-fn write_split(split: &BlenderSplit, opts: &PrepOptions, dir: &Path, written: &mut Vec<String>) -> Result<SplitSummary> {
+fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &mut Vec<String>) -> Result<SplitSummary> {
     let per_image = rays_per_image(split.width, split.height, opts.levels);
     let n = per_image * split.len();
     let infos = array_infos(n, split.ndc.is_some());

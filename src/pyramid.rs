@@ -30,7 +30,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use crate::config::Background;
-use crate::dataset::BlenderSplit;
+use crate::dataset::DatasetSplit;
 use crate::image_io::{write_png_rgb8, write_png_rgba8, RgbaImage};
 use crate::manifest::LevelInfo;
 
@@ -456,7 +456,7 @@ pub fn accumulate_comparison(exact: &[Level], mipnerf: &[Level], acc: &mut Vec<L
 
 /// Builds both pyramids of every image of `split` (one image at a time) and measures how
 /// far the mipnerf-mode ground truth is from the exact one, per level and region.
-pub fn compare_modes(split: &BlenderSplit, levels: u32, background: Background) -> Result<ModeComparison> {
+pub fn compare_modes(split: &DatasetSplit, levels: u32, background: Background) -> Result<ModeComparison> {
     let mut acc = Vec::new();
     let (mut transparent, mut source, mut trgb) = (0u64, 0u64, [0f64; 3]);
     for i in 0..split.len() {

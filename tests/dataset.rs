@@ -5,7 +5,7 @@
 
 use msnerf::config::load_scene;
 use msnerf::dataset::fixture::{write_split, FixtureSpec};
-use msnerf::dataset::BlenderSplit;
+use msnerf::dataset::DatasetSplit;
 use msnerf::manifest::{RayTable, SplitManifest};
 use msnerf::prep::{run, PrepOptions};
 use serde_json::{json, Value};
@@ -32,7 +32,7 @@ fn set_transforms(data: &Path, v: &Value) {
 }
 
 fn open_err(data: &Path) -> String {
-    format!("{:#}", BlenderSplit::open(data, "train", 4).unwrap_err())
+    format!("{:#}", DatasetSplit::open_blender(data, "train", 4).unwrap_err())
 }
 
 fn prep_opts(data: &Path, out: &Path) -> PrepOptions {
@@ -276,7 +276,7 @@ fn size_not_divisible_by_8() {
     let e = binary_fails(&data);
     assert!(e.contains("not divisible by 8"), "{e}");
     // With 3 levels (divisible by 4) it is fine.
-    assert!(BlenderSplit::open(&data, "train", 3).is_ok());
+    assert!(DatasetSplit::open_blender(&data, "train", 3).is_ok());
 }
 
 #[test]
@@ -330,7 +330,7 @@ fn non_rigid_transform_matrix() {
     let m = &mut v["frames"][0]["transform_matrix"];
     m[0][0] = json!(m[0][0].as_f64().unwrap() + 1e-4);
     set_transforms(&data, &v);
-    assert!(BlenderSplit::open(&data, "train", 4).is_ok());
+    assert!(DatasetSplit::open_blender(&data, "train", 4).is_ok());
 }
 
 #[test]
@@ -346,7 +346,7 @@ fn duplicate_image_names_are_refused() {
 #[test]
 fn a_good_split_opens_with_its_intrinsics() {
     let (_tmp, data) = good_split("good");
-    let s = BlenderSplit::open(&data, "train", 4).unwrap();
+    let s = DatasetSplit::open_blender(&data, "train", 4).unwrap();
     assert_eq!((s.len(), s.width, s.height), (3, 16, 16));
     let want = 8.0 / (0.5 * FixtureSpec::default().camera_angle_x as f64).tan();
     assert!((s.focal as f64 - want).abs() < 1e-4);

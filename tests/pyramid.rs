@@ -353,7 +353,7 @@ fn mode_comparison_report() {
         let tmp = temp_dir(&format!("report-{tag}"));
     let data = tmp.join("data");
         write_split(&data, "train", &FixtureSpec { width: 400, height: 400, images: 20, transparent_rgb: rgb, ..Default::default() }).unwrap();
-        let split = msnerf::dataset::BlenderSplit::open(&data, "train", 4).unwrap();
+        let split = msnerf::dataset::DatasetSplit::open_blender(&data, "train", 4).unwrap();
         let c = pyramid::compare_modes(&split, 4, Background::White).unwrap();
         println!("transparent pixels hold {tag}:\n{c}");
         let _ = std::fs::remove_dir_all(data.parent().unwrap());

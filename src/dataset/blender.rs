@@ -5,10 +5,10 @@
 //! appended) and `transform_matrix` (4×4 camera-to-world, row-major, OpenGL axes: +x right,
 //! +y up, the camera looks down −z). Other keys (`rotation`, …) are ignored.
 //!
-//! [`BlenderSplit::open`] validates everything that can be checked without decoding pixels
+//! [`DatasetSplit::open_blender`] validates everything that can be checked without decoding pixels
 //! (the JSON, every pose, that every image exists, its size from the PNG header), so a bad
 //! dataset is refused before anything is written. Pixels are decoded one image at a time by
-//! [`BlenderSplit::load_image`], so a split of 100 images at 800×800 is never in memory
+//! [`DatasetSplit::load_image`], so a split of 100 images at 800×800 is never in memory
 //! at once. Every error is one message naming the file and the field or frame.
 
 use anyhow::{bail, Context, Result};
@@ -47,10 +47,10 @@ impl Frame {
 }
 
 /// A validated split: the shared intrinsics and the frames, images not yet decoded.
-/// Blender datasets ([`BlenderSplit::open`]) and LLFF captures ([`super::llff`]) both
+/// Blender datasets ([`DatasetSplit::open_blender`]) and LLFF captures ([`super::llff`]) both
 /// open into this; `prep` works from it alone.
 #[derive(Clone, Debug)]
-pub struct BlenderSplit {
+pub struct DatasetSplit {
     /// Dataset directory (holds `transforms_{split}.json`, or `poses_bounds.npy`).
     pub dir: PathBuf,
     /// Split name (`train`, `val`, `test`).
@@ -86,14 +86,14 @@ pub fn transforms_path(dir: &Path, split: &str) -> PathBuf {
     dir.join(format!("transforms_{split}.json"))
 }
 
-impl BlenderSplit {
+impl DatasetSplit {
     /// Reads and validates `transforms_{split}.json` and the image headers.
     ///
     /// `levels` is the number of pyramid levels the split is meant for: width and height
     /// must be divisible by 2^(levels−1), so that every level has whole pixels, each the
     /// exact average of a 2^j×2^j block, aligned with full resolution. Images that are not
     /// are refused rather than cropped (cropping would silently move the principal point).
-    pub fn open(dir: &Path, split: &str, levels: u32) -> Result<Self> {
+    pub fn open_blender(dir: &Path, split: &str, levels: u32) -> Result<Self> {
         let path = transforms_path(dir, split);
         let p = path.display();
         if !path.is_file() {

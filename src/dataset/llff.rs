@@ -29,7 +29,7 @@ use anyhow::{bail, Context, Result};
 use glam::{DMat4, DVec3, Mat4};
 use std::path::{Path, PathBuf};
 
-use super::blender::{check_rigid, BlenderSplit, Frame};
+use super::blender::{check_rigid, DatasetSplit, Frame};
 use crate::camera::NdcProjection;
 use crate::manifest::{read_npy_header, read_rows};
 
@@ -201,7 +201,7 @@ fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// Opens a capture as its `train`, `val` (= test) and `test` splits, validated: the poses,
 /// the image count against them, every image's size (headers only). Nothing is decoded.
-pub fn open(dir: &Path, opts: &LlffOptions) -> Result<Vec<BlenderSplit>> {
+pub fn open(dir: &Path, opts: &LlffOptions) -> Result<Vec<DatasetSplit>> {
     if !dir.is_dir() {
         bail!("{}: dataset directory not found (an LLFF capture: poses_bounds.npy and images/)", dir.display());
     }
@@ -280,7 +280,7 @@ pub fn open(dir: &Path, opts: &LlffOptions) -> Result<Vec<BlenderSplit>> {
         })
         .collect();
     let fov_x = 2.0 * (0.5 * w_used as f64 / focal).atan();
-    let split = |name: &str, keep: &dyn Fn(usize) -> bool| BlenderSplit {
+    let split = |name: &str, keep: &dyn Fn(usize) -> bool| DatasetSplit {
         dir: dir.to_path_buf(),
         split: name.to_string(),
         transforms_path: pb.clone(),
@@ -302,6 +302,6 @@ pub fn open(dir: &Path, opts: &LlffOptions) -> Result<Vec<BlenderSplit>> {
     if train.frames.is_empty() {
         bail!("{}: {} images leave none for training with every {hold}th held out", pb.display(), frames.len());
     }
-    let val = BlenderSplit { split: "val".into(), ..test.clone() };
+    let val = DatasetSplit { split: "val".into(), ..test.clone() };
     Ok(vec![train, val, test])
 }

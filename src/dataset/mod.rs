@@ -11,4 +11,4 @@ pub mod blender;
 pub mod fixture;
 pub mod llff;
 
-pub use blender::{BlenderSplit, Frame};
+pub use blender::{DatasetSplit, Frame};
