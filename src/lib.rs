@@ -24,6 +24,7 @@ pub mod score;
 // The radiance field: encodings, sampling, compositing, network, optimiser.
 pub mod activations;
 pub mod encoding;
+pub mod dense;
 pub mod model;
 pub mod sampling;
 pub mod volume;

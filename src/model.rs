@@ -16,6 +16,7 @@
 
 use anyhow::{bail, Result};
 use dfdx::nn::modules::{Linear, UnbiasedLinear};
+use crate::dense::{dense, dense2, Act, Activation::{Identity, Relu}};
 use dfdx::prelude::*;
 use rand::{Rng, SeedableRng};
 
@@ -188,31 +189,26 @@ impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
         Self { first, trunk, skip_input, skip, sigma, feature, view_feature, view_dir, rgb }
     }
 
-    /// The forward pass for any tape type (none for rendering, owned for training).
-    #[allow(clippy::type_complexity)]
-    fn run<T>(
-        &self,
-        x: Tensor<(usize, Const<IN>), f32, Cpu, T>,
-        d: Tensor<(usize, Const<DIR_FEATURES>), f32, Cpu, T>,
-    ) -> (Tensor<(usize, Const<1>), f32, Cpu, T>, Tensor<(usize, Const<3>), f32, Cpu, T>)
+    /// The forward pass for any tape type (none for rendering, owned for training), every
+    /// layer one fused dense operation on dfdx's tape ([`crate::dense`]).
+    fn run<T>(&self, x: Act<IN, T>, d: &Act<DIR_FEATURES>) -> (Act<1, T>, Act<3, T>)
     where
         T: Tape<f32, Cpu> + Merge<T> + 'static,
     {
-        let mut h = self.first.forward(x.with_empty_tape()).relu();
-        let mut x_for_skip = Some(x);
+        let x_for_skip = x.branch();
+        // No gradient for the network's inputs.
+        let mut h = dense(x, &self.first.weight, &self.first.bias, Relu, false);
         for (k, layer) in self.trunk.iter().enumerate() {
-            let index = k + 1;
-            h = if index == self.skip {
-                let xs = x_for_skip.take().expect("one skip layer");
-                (layer.forward(h) + self.skip_input.forward(xs)).relu()
+            h = if k + 1 == self.skip {
+                dense2(h, &layer.weight, &x_for_skip, &self.skip_input.weight, &layer.bias, Relu)
             } else {
-                layer.forward(h).relu()
+                dense(h, &layer.weight, &layer.bias, Relu, true)
             };
         }
-        let sigma = self.sigma.forward(h.with_empty_tape());
-        let feat = self.feature.forward(h);
-        let v = (self.view_feature.forward(feat) + self.view_dir.forward(d)).relu();
-        let rgb = self.rgb.forward(v);
+        let sigma = dense(h.branch(), &self.sigma.weight, &self.sigma.bias, Identity, true);
+        let feat = dense(h, &self.feature.weight, &self.feature.bias, Identity, true);
+        let v = dense2(feat, &self.view_feature.weight, d, &self.view_dir.weight, &self.view_feature.bias, Relu);
+        let rgb = dense(v, &self.rgb.weight, &self.rgb.bias, Identity, true);
         (sigma, rgb)
     }
 }
@@ -267,11 +263,11 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         let mut start = 0;
         while start < n {
             let end = (start + FORWARD_BLOCK).min(n);
-            let xb = cached_tensor::<IN>(&dev, &x[start * IN..end * IN]);
-            let db = cached_tensor::<DIR_FEATURES>(&dev, &d[start * DIR_FEATURES..end * DIR_FEATURES]);
-            let (s, c) = self.run(xb, db);
-            s.copy_into(&mut sigma[start..end]);
-            c.copy_into(&mut rgb[3 * start..3 * end]);
+            let xb = Act::<IN>::from_host(&dev, &x[start * IN..end * IN]);
+            let db = Act::<DIR_FEATURES>::from_host(&dev, &d[start * DIR_FEATURES..end * DIR_FEATURES]);
+            let (s, c) = self.run(xb, &db);
+            sigma[start..end].copy_from_slice(s.values());
+            rgb[3 * start..3 * end].copy_from_slice(c.values());
             start = end;
         }
         (sigma, rgb)
@@ -288,12 +284,11 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         let t0 = std::time::Instant::now();
         let dev = device();
         debug_assert_eq!((x.len(), d.len()), (n * IN, n * DIR_FEATURES));
-        let x = cached_tensor::<IN>(&dev, &x).leaky_traced();
-        let d = cached_tensor::<DIR_FEATURES>(&dev, &d).leaky_traced();
-        let (s, c) = self.run(x, d);
-        let (mut sv, mut cv) = (vec![0f32; n], vec![0f32; 3 * n]);
-        s.copy_into(&mut sv);
-        c.copy_into(&mut cv);
+        let x = Act::<IN>::from_host(&dev, &x).traced();
+        let d = Act::<DIR_FEATURES>::from_host(&dev, &d);
+        let (s, c) = self.run(x, &d);
+        let (sv, cv) = (s.values().to_vec(), c.values().to_vec());
+        let (s, c) = (s.into_tensor(), c.into_tensor());
         let forward = t0.elapsed().as_secs_f64();
         let (gs, gc) = upstream(&sv, &cv);
         let t1 = std::time::Instant::now();
