@@ -18,6 +18,8 @@
 
 use dfdx::prelude::*;
 use dfdx::tensor::Storage;
+use std::cell::Cell;
+use std::rc::Rc;
 
 /// The nonlinearity applied after the bias.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -39,6 +41,10 @@ type Weight<const O: usize, const I: usize> = Tensor<Rank2<O, I>, f32, Cpu>;
 pub struct Act<const C: usize, T = NoneTape> {
     tensor: Rows<C, T>,
     values: *const f32,
+    /// Whether anything has written this activation's gradient yet (shared by every
+    /// copy): the first dense layer to write it overwrites the freshly zeroed buffer
+    /// instead of adding to it, which saves reading it back from memory.
+    grad_written: Rc<Cell<bool>>,
 }
 
 impl<const C: usize> Act<C> {
@@ -55,13 +61,13 @@ impl<const C: usize> Act<C> {
         let values = buffer.as_ptr();
         let rows = buffer.len() / C;
         let tensor = dev.tensor_from_vec(buffer, (rows, Const::<C>));
-        Self { tensor, values }
+        Self { tensor, values, grad_written: Rc::default() }
     }
 
     /// The same activations recording backward operations on a fresh tape (leaky: the
     /// gradients of every tensor are kept, as `leaky_traced`).
     pub fn traced(self) -> Act<C, OwnedTape<f32, Cpu>> {
-        Act { tensor: self.tensor.leaky_traced(), values: self.values }
+        Act { tensor: self.tensor.leaky_traced(), values: self.values, grad_written: self.grad_written }
     }
 }
 
@@ -79,6 +85,8 @@ impl<const C: usize, T> Act<C, T> {
 
     /// The dfdx tensor (with its tape), for dfdx operations.
     pub fn into_tensor(self) -> Rows<C, T> {
+        // A dfdx operation adds into the gradient: later writers must add too.
+        self.grad_written.set(true);
         self.tensor
     }
 
@@ -91,12 +99,12 @@ impl<const C: usize, T> Act<C, T> {
     /// A copy without a tape, sharing the buffer (and the id, so its gradient is the same
     /// entry of [`Gradients`]).
     fn detached(&self) -> Act<C> {
-        Act { tensor: self.tensor.retaped::<NoneTape>(), values: self.values }
+        Act { tensor: self.tensor.retaped::<NoneTape>(), values: self.values, grad_written: self.grad_written.clone() }
     }
 
     fn split_tape(self) -> (Act<C>, T) {
         let (tensor, tape) = self.tensor.split_tape();
-        (Act { tensor, values: self.values }, tape)
+        (Act { tensor, values: self.values, grad_written: self.grad_written }, tape)
     }
 }
 
@@ -104,7 +112,7 @@ impl<const C: usize, T: Default> Act<C, T> {
     /// The same activations with an empty tape, for a second consumer (as dfdx's
     /// `with_empty_tape`): its backward operations travel on the other branch's tape.
     pub fn branch(&self) -> Self {
-        Act { tensor: self.tensor.with_empty_tape(), values: self.values }
+        Act { tensor: self.tensor.with_empty_tape(), values: self.values, grad_written: self.grad_written.clone() }
     }
 }
 
@@ -187,6 +195,7 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
                 None => Vec::new(),
             };
             let mut gx = if input_grad { take_grad(grads, &x.tensor)? } else { Vec::new() };
+            let add_to_gx = x.grad_written.replace(true);
             for r in (0..n).step_by(BLOCK_ROWS) {
                 let m = BLOCK_ROWS.min(n - r);
                 let g_blk = &mut g[r * O..(r + m) * O];
@@ -200,7 +209,7 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
                     }
                     if input_grad {
                         // dx_blk (m×I) += g_blk (m×O) · W (O×I)
-                        matmul(m, I, O, gx[r * I..].as_mut_ptr(), [I, 1], true, g_blk.as_ptr(), [O, 1], wv.as_ptr(), [I, 1]);
+                        matmul(m, I, O, gx[r * I..].as_mut_ptr(), [I, 1], add_to_gx, g_blk.as_ptr(), [O, 1], wv.as_ptr(), [I, 1]);
                     }
                 }
             }
@@ -216,7 +225,7 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
             Ok(())
         });
     }
-    Act { tensor: y.tensor.put_tape(tape), values: y.values }
+    Act { tensor: y.tensor.put_tape(tape), values: y.values, grad_written: y.grad_written }
 }
 
 /// `t`'s gradient buffer, moved out of `grads` (allocated, zeroed, if it had none).
