@@ -6,8 +6,8 @@
 use glam::Vec3;
 use msnerf::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera};
 use msnerf::encoding::{
-    conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding, pe_width,
-    positional_encoding,
+    conical_frustum_gaussian, flush_subnormal, footprint_encoding, frustum_moments, integrated_positional_encoding,
+    pe_width, positional_encoding,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -182,6 +182,38 @@ fn ipe_matches_closed_form_f64_at_all_degrees() {
             assert!((a as f64 - b).abs() <= 5e-7, "IPE feature {k}: {a} vs f64 {b} (mean {mean:?}, var {var:?})");
         }
     }
+}
+
+#[test]
+fn ipe_features_are_never_subnormal_and_the_flush_moves_them_below_1e_38() {
+    // Guard `flush_subnormal`. The damping of degree l is exp(−4^l v/2); it is subnormal
+    // in f32 for 4^l v/2 in (87.3, 103.3). Variances are chosen on that band for every
+    // degree (and across it), so that without the guard many features would be subnormal.
+    assert_eq!(flush_subnormal(f32::MIN_POSITIVE), f32::MIN_POSITIVE);
+    assert_eq!(flush_subnormal(-f32::MIN_POSITIVE), -f32::MIN_POSITIVE);
+    assert_eq!(flush_subnormal(f32::MIN_POSITIVE / 2.0), 0.0);
+    assert_eq!(flush_subnormal(-1e-45), 0.0);
+    assert_eq!(flush_subnormal(0.75), 0.75);
+    let mut rng = Pcg64::seed_from_u64(12);
+    let mut out = vec![0f32; 96];
+    let mut would_be_subnormal = 0;
+    for l in 0..16 {
+        for _ in 0..50 {
+            let mean = [0, 1, 2].map(|_| rng.gen_range(-3.0f32..3.0));
+            let var = [0, 1, 2].map(|_| rng.gen_range(170.0f32..210.0) / 4f32.powi(l));
+            integrated_positional_encoding(mean, var, 16, &mut out);
+            for (k, (&a, b)) in out.iter().zip(ipe_ref(mean, var, 16)).enumerate() {
+                assert!(a == 0.0 || a.abs() >= f32::MIN_POSITIVE, "IPE feature {k} is subnormal: {a:e}");
+                // Within the closed form's tolerance where normal; below 1.2e-38 where flushed.
+                assert!((a as f64 - b).abs() <= 5e-7, "IPE feature {k}: {a} vs f64 {b}");
+                if a == 0.0 {
+                    assert!(b.abs() < f32::MIN_POSITIVE as f64 * 1.0001, "feature {k} flushed from {b:e}");
+                    would_be_subnormal += usize::from(b != 0.0 && (b as f32) != 0.0);
+                }
+            }
+        }
+    }
+    assert!(would_be_subnormal > 100, "the variances did not reach the subnormal band ({would_be_subnormal})");
 }
 
 #[test]
