@@ -160,11 +160,10 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
     let dev = x.tensor.device().clone();
     // Weights are read by copying (dfdx's only public read); they are small next to the
     // activations (one 256×256 layer is 1/128 of a 32k-row activation).
-    let wv = w.as_vec();
-    let bv = b.as_vec();
+    let (wv, bv) = (host_copy(w), host_copy(b));
     let second = second.map(|(x2, w2)| {
         assert_eq!(x2.rows(), n, "dense2: both inputs need the same number of rows");
-        (x2, w2.clone(), w2.as_vec())
+        (x2, w2.clone(), host_copy(w2))
     });
     let mut y = take_buffer(&dev, n * O);
     for r in (0..n).step_by(BLOCK_ROWS) {
@@ -237,6 +236,13 @@ fn take_grad<S: Shape>(grads: &mut Gradients<f32, Cpu>, t: &Tensor<S, f32, Cpu>)
 fn put_grad<S: Shape>(grads: &mut Gradients<f32, Cpu>, t: &Tensor<S, f32, Cpu>, buffer: Vec<f32>) -> Result<(), CpuError> {
     **grads.get_or_alloc_mut(t)? = buffer;
     Ok(())
+}
+
+/// A parameter's elements (a plain copy: `as_vec` walks them one strided index at a time).
+fn host_copy<S: Shape>(t: &Tensor<S, f32, Cpu>) -> Vec<f32> {
+    let mut v = vec![0.0; t.shape().num_elements()];
+    t.copy_into(&mut v);
+    v
 }
 
 /// A buffer of `len` floats drawn from the device's tensor cache.

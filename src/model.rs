@@ -83,8 +83,8 @@ pub trait Param {
     fn len(&self) -> usize;
     fn read(&self) -> Vec<f32>;
     fn write(&mut self, values: &[f32]);
-    /// This parameter's gradient in `grads` (zeros if it received none).
-    fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Vec<f32>;
+    /// Adds this parameter's gradient in `grads` (none: zeros) to `acc`, in place.
+    fn add_grad_into(&self, grads: &mut Gradients<f32, Cpu>, acc: &mut [f32]);
 }
 
 impl<S: Shape> Param for Tensor<S, f32, Cpu> {
@@ -97,9 +97,11 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
     fn write(&mut self, values: &[f32]) {
         self.copy_from(values);
     }
-    fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Vec<f32> {
-        grads.try_alloc_for(self).expect("cpu allocation");
-        grads.get(self).as_vec()
+    fn add_grad_into(&self, grads: &mut Gradients<f32, Cpu>, acc: &mut [f32]) {
+        // Parameters are dense row-major tensors: the gradient buffer is in element order.
+        let g = grads.get_or_alloc_mut(self).expect("cpu allocation");
+        assert_eq!(g.len(), acc.len(), "gradient buffer of another size");
+        acc.iter_mut().zip(g.iter()).for_each(|(a, v)| *a += v);
     }
 }
 
@@ -299,10 +301,7 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         let mut grads = surrogate.backward();
         let params = self.params_mut();
         for ((_, p), acc) in params.into_iter().zip(grad_acc.iter_mut()) {
-            let g = p.grad(&mut grads);
-            for (a, v) in acc.iter_mut().zip(g) {
-                *a += v;
-            }
+            p.add_grad_into(&mut grads, acc);
         }
         (forward, t1.elapsed().as_secs_f64())
     }
