@@ -37,7 +37,8 @@ fn main() {
         let sgemm = msnerf::bench::sgemm_ceiling(65536, 256, 9);
         let threads = rayon::current_num_threads();
         let sgemm_sharded = msnerf::bench::sgemm_sharded_ceiling(65536, 256, 9, threads);
-        eprintln!("bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} GFLOP/s as {threads} one-thread shards");
+        let dfdx_sharded = msnerf::bench::dfdx_matmul_sharded_gflops(65536, 256, 9, threads);
+        eprintln!("bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} GFLOP/s as {threads} one-thread shards; dfdx's matmul {dfdx_sharded:.1} GFLOP/s as shards");
         let mut rows = Vec::new();
         for arch in &a.archs {
             let preset = msnerf::config::load_preset(arch)?;
@@ -49,7 +50,7 @@ fn main() {
                 }
             }
         }
-        let report = msnerf::bench::BenchReport { threads, sgemm_gflops: sgemm, sgemm_sharded_gflops: sgemm_sharded, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };
+        let report = msnerf::bench::BenchReport { threads, sgemm_gflops: sgemm, sgemm_sharded_gflops: sgemm_sharded, dfdx_matmul_sharded_gflops: dfdx_sharded, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };
         println!("{}", msnerf::bench::markdown(&report));
         msnerf::io::write_json(&a.out, &report)?;
         println!("wrote {}", a.out.display());

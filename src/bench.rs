@@ -82,44 +82,70 @@ pub struct BenchRow {
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchReport {
     pub threads: usize,
-    /// (65,536 × 256)·(256 × 256) through dfdx's matmul (the gemm crate), same threads.
+    /// (65,536 × 256)·(256 × 256) through the layers' kernel (gemm 0.19), same threads.
     pub sgemm_gflops: f64,
     /// The same rows split into one single-threaded shard per thread, all at once (what
     /// data-parallel training runs): the summed GFLOP/s.
     pub sgemm_sharded_gflops: f64,
+    /// The sharded product through dfdx's own matmul (gemm 0.15), for comparison.
+    pub dfdx_matmul_sharded_gflops: f64,
     pub rows: Vec<BenchRow>,
     pub peak_rss_mib: f64,
 }
 
-/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through dfdx
-/// (after two warm-up products), with rayon's current thread count.
+/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through the
+/// kernel the network's layers run on ([`crate::dense::product`], gemm 0.19), after two
+/// warm-up products, with rayon's current thread count.
 pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
+    let a: Vec<f32> = (0..n * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let b: Vec<f32> = (0..k * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let mut c = vec![0f32; n * k];
+    median_gflops(n, k, reps, || crate::dense::product(&a, &b, &mut c, n, k, k))
+}
+
+/// The same product through dfdx's own `matmul` (gemm 0.15, AVX2 at most on stable
+/// Rust): what the network's products ran at before `dense`, for comparison.
+pub fn dfdx_matmul_gflops(n: usize, k: usize, reps: usize) -> f64 {
     use dfdx::prelude::*;
     let dev = crate::model::device();
     let a: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(n, k));
     let b: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(k, k));
+    let gflops = median_gflops(n, k, reps, || drop(a.clone().matmul(b.clone())));
+    crate::model::release_cached_buffers();
+    gflops
+}
+
+fn median_gflops(n: usize, k: usize, reps: usize, mut product: impl FnMut()) -> f64 {
     let mut times: Vec<f64> = (0..reps + 2)
         .map(|_| {
             let t = Instant::now();
-            let c = a.clone().matmul(b.clone());
-            drop(c);
+            product();
             t.elapsed().as_secs_f64()
         })
         .skip(2)
         .collect();
     times.sort_by(|x, y| x.total_cmp(y));
-    let gflops = 2.0 * (n * k * k) as f64 / times[times.len() / 2] / 1e9;
-    crate::model::release_cached_buffers();
-    gflops
+    2.0 * (n * k * k) as f64 / times[times.len() / 2] / 1e9
 }
 
 /// The ceiling of `shards` data-parallel shards: each runs (n/shards × k)·(k × k) on its
 /// own single-threaded pool, all at once, as training does; the summed GFLOP/s.
 pub fn sgemm_sharded_ceiling(n: usize, k: usize, reps: usize, shards: usize) -> f64 {
+    sharded(n, shards, |per| sgemm_ceiling(per, k, reps))
+}
+
+/// [`dfdx_matmul_gflops`] as shards, like [`sgemm_sharded_ceiling`].
+pub fn dfdx_matmul_sharded_gflops(n: usize, k: usize, reps: usize, shards: usize) -> f64 {
+    sharded(n, shards, |per| dfdx_matmul_gflops(per, k, reps))
+}
+
+fn sharded(n: usize, shards: usize, gflops: impl Fn(usize) -> f64 + Sync) -> f64 {
     let Ok(pools) = renderer::single_thread_pools(shards) else { return f64::NAN };
     let per = n.div_ceil(shards.max(1));
+    let gflops = &gflops;
     std::thread::scope(|scope| {
-        let hs: Vec<_> = pools.iter().map(|pool| scope.spawn(move || pool.install(|| sgemm_ceiling(per, k, reps)))).collect();
+        let hs: Vec<_> = pools.iter().map(|pool| scope.spawn(move || pool.install(|| gflops(per)))).collect();
         hs.into_iter().map(|h| h.join().expect("sgemm shard")).sum()
     })
 }
@@ -225,8 +251,8 @@ impl BenchReport {
 /// The report as a Markdown table.
 pub fn markdown(r: &BenchReport) -> String {
     let mut s = format!(
-        "threads {}, sgemm ceiling (65536×256·256×256 through dfdx/gemm) {:.1} GFLOP/s; as {} one-thread shards {:.1} GFLOP/s (percentages: of the faster); peak RSS {:.0} MiB\n\n",
-        r.threads, r.sgemm_gflops, r.threads, r.sgemm_sharded_gflops, r.peak_rss_mib
+        "threads {}, sgemm ceiling (65536×256·256×256 through the layers' kernel, gemm 0.19) {:.1} GFLOP/s; as {} one-thread shards {:.1} GFLOP/s (percentages: of the faster); dfdx's matmul (gemm 0.15) as shards {:.1} GFLOP/s; peak RSS {:.0} MiB\n\n",
+        r.threads, r.sgemm_gflops, r.threads, r.sgemm_sharded_gflops, r.dfdx_matmul_sharded_gflops, r.peak_rss_mib
     );
     s.push_str("| arch | method | shards | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s | render GFLOP/s | render % ceiling | faults/step | RSS MiB |\n");
     s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");

@@ -4,10 +4,11 @@
 //! activations besides the matrix product (the product's zero-filled output, the bias
 //! broadcast-add through a generic strided index, a copy for the ReLU, and in backward
 //! the ReLU derivative recomputed from the input plus a strided bias reduction), and they
-//! cost a quarter of the paper step (README, "Speed"). Here the product writes its output
-//! directly (no zero-fill), bias and ReLU are one pass over it, and the backward masks the
-//! upstream gradient in place by the output's sign, reduces the bias gradient in the same
-//! pass, and calls the matrix products for the weight and input gradients directly. The
+//! cost a quarter of the paper step (README, "Speed"). Here, block by block of
+//! [`BLOCK_ROWS`] rows (sized to stay in L2), the product writes its output directly and
+//! bias and ReLU follow in one pass; the backward masks the upstream gradient in place by
+//! the output's sign, reduces the bias gradient in the same pass, and runs the products
+//! for the weight and input gradients on the block while it is still in cache. The
 //! products are the `gemm` crate's, the kernels dfdx itself calls, with the same
 //! parallelism choice; gradients land in dfdx's [`Gradients`] under the tensors' ids, so
 //! the result is an ordinary dfdx tensor that any dfdx op can consume.
@@ -285,6 +286,14 @@ fn column_sums_into(g: &[f32], cols: usize, acc: &mut [f32]) {
     for row in g.chunks_exact(cols) {
         acc.iter_mut().zip(row).for_each(|(a, &v)| *a += v);
     }
+}
+
+/// `c (m×n) = a (m×k) · b (k×n)`, all row-major: the products of this module on plain
+/// slices (the benchmark's ceiling is measured with it).
+pub fn product(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "product: slices shorter than {m}×{k}·{k}×{n}");
+    // SAFETY: the lengths are checked above; `c` is a unique borrow.
+    unsafe { matmul(m, n, k, c.as_mut_ptr(), [n, 1], false, a.as_ptr(), [k, 1], b.as_ptr(), [n, 1]) }
 }
 
 /// `dst (m×n) [+]= lhs (m×k) · rhs (k×n)` with [row, column] strides, through the `gemm`

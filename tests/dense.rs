@@ -221,3 +221,15 @@ fn forward_without_a_tape_equals_the_traced_forward_bit_for_bit() {
     let traced = dense2(Act::<I>::from_host(&dev, &xv).traced(), &w, &x2, &w2, &b, Activation::Relu);
     assert_eq!(plain.values(), traced.values());
 }
+
+#[test]
+fn product_matches_f64_on_odd_shapes() {
+    // The benchmark's ceiling kernel: c = a·b, row-major, shapes that fill no SIMD tile.
+    let mut rng = Pcg64::seed_from_u64(9);
+    let (m, k, n) = (37, 19, 23);
+    let (a, b) = (random(m * k, &mut rng), random(k * n, &mut rng));
+    let mut c = vec![f32::NAN; m * n];
+    msnerf::dense::product(&a, &b, &mut c, m, k, n);
+    let want: Vec<f64> = (0..m * n).map(|e| (0..k).map(|j| a[(e / n) * k + j] as f64 * b[j * n + e % n] as f64).sum()).collect();
+    assert_close("c", &c, &want, 1e-6);
+}
