@@ -58,24 +58,10 @@ pub fn release_cached_buffers() {
     device().empty_cache();
 }
 
-/// A tensor of this thread's device holding `data` (rows of `C` values), in a buffer
-/// taken from dfdx's tensor cache.
-///
-/// Not `tensor_from_vec`: that adopts our Vec, and when the tensor is freed its buffer is
-/// added to the cache, which only hands buffers back to dfdx's own allocations of the same
-/// size. Inputs (and the host-computed upstream gradients) would then add one buffer to the
-/// cache per call that nothing reuses: 0.75 GB per paper render chunk, and every step
-/// allocating fresh (page-faulting) memory for them.
-fn cached_tensor<const C: usize>(dev: &Cpu, data: &[f32]) -> Tensor<(usize, Const<C>), f32, Cpu> {
-    let mut t = dev.zeros_like(&(data.len() / C, Const::<C>));
-    t.copy_from(data);
-    t
-}
-
 /// Rows per forward pass when rendering: larger batches gain nothing in the matrix
-/// products, but each activation is then rows × width × 4 bytes (an 8192-ray chunk of the
-/// paper preset split in two would make 0.8 GB activations, streamed through memory by
-/// every elementwise pass instead of staying in cache).
+/// products (the dense layers work in cache-sized row blocks anyway), but each activation
+/// is rows × width × 4 bytes (an 8192-ray chunk of the paper preset split in two would
+/// make 0.8 GB activations).
 pub const FORWARD_BLOCK: usize = 8192;
 
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.
@@ -295,8 +281,8 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         let (gs, gc) = upstream(&sv, &cv);
         let t1 = std::time::Instant::now();
         // Injects the host-computed upstream gradient: d/dθ Σ raw·g = Σ g·d raw/dθ.
-        let gs = cached_tensor::<1>(&dev, &gs);
-        let gc = cached_tensor::<3>(&dev, &gc);
+        let gs = Act::<1>::from_host(&dev, &gs).into_tensor();
+        let gc = Act::<3>::from_host(&dev, &gc).into_tensor();
         let surrogate = (s * gs).sum::<Rank0, _>() + (c * gc).sum::<Rank0, _>();
         let mut grads = surrogate.backward();
         let params = self.params_mut();
