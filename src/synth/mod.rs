@@ -72,6 +72,23 @@ pub struct SynthSummary {
     pub elapsed: Duration,
 }
 
+impl SynthSummary {
+    /// What `scene` wrote under `out`, timed from `start`.
+    fn of(scene: &SynthScene, out: &Path, transforms: Vec<PathBuf>, image_dirs: Vec<(PathBuf, u32)>, info: PathBuf, start: Instant) -> Self {
+        Self {
+            out_dir: out.to_path_buf(),
+            transforms,
+            image_dirs,
+            info,
+            width: scene.width,
+            height: scene.height,
+            spp: scene.spp,
+            seed: scene.seed,
+            elapsed: start.elapsed(),
+        }
+    }
+}
+
 /// `synth_info.json`: the settings a dataset was rendered with.
 #[derive(Serialize)]
 struct SynthInfo<'a> {
@@ -171,17 +188,7 @@ pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + 
         write_json(&p, t)?;
         transforms.push(p);
     }
-    Ok(SynthSummary {
-        out_dir: out.to_path_buf(),
-        transforms,
-        image_dirs,
-        info,
-        width: scene.width,
-        height: scene.height,
-        spp: scene.spp,
-        seed: scene.seed,
-        elapsed: start.elapsed(),
-    })
+    Ok(SynthSummary::of(scene, out, transforms, image_dirs, info, start))
 }
 
 /// The 3×5 + 2 row LLFF stores for a camera with bounds (near, far) (REFERENCE.md §9).
@@ -255,15 +262,5 @@ pub fn render_llff(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Syn
     if factor > 1 {
         image_dirs.push((small_dir, cameras.len() as u32));
     }
-    Ok(SynthSummary {
-        out_dir: out.to_path_buf(),
-        transforms: vec![pb],
-        image_dirs,
-        info,
-        width: scene.width,
-        height: scene.height,
-        spp: scene.spp,
-        seed: scene.seed,
-        elapsed: start.elapsed(),
-    })
+    Ok(SynthSummary::of(scene, out, vec![pb], image_dirs, info, start))
 }
