@@ -213,7 +213,7 @@ pub fn open_splits(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
     match opts.format {
         DatasetFormat::Blender => opts.splits.iter().map(|s| DatasetSplit::open_blender(&opts.data, s, opts.levels)).collect(),
         DatasetFormat::Llff => {
-            let all = crate::dataset::llff::open(&opts.data, &LlffOptions { levels: opts.levels, ..opts.llff })?;
+            let all = crate::dataset::llff::open(&opts.data, &opts.llff, opts.levels)?;
             opts.splits
                 .iter()
                 .map(|s| {

@@ -15,6 +15,7 @@ use msnerf::config::{load_scene, DatasetFormat};
 use msnerf::dataset::llff::{self, read_poses_bounds, LlffOptions};
 use msnerf::manifest::{RayTable, SplitManifest};
 use msnerf::prep::{run, PrepOptions};
+use msnerf::pyramid::DEFAULT_LEVELS;
 use msnerf::synth::{render_dataset, SynthOptions, SynthScene};
 use ndarray::{Array1, Array2};
 use std::path::{Path, PathBuf};
@@ -209,7 +210,7 @@ fn synth_writes_the_llff_rows_of_its_cameras() {
 fn loader_poses_are_the_reference_processing_of_the_table() {
     let (_tmp, data, _scene) = alcove_capture("poses");
     let exp = expected_poses(&data.join("poses_bounds.npy"));
-    let splits = llff::open(&data, &LlffOptions::default()).unwrap();
+    let splits = llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap();
     let mut seen = vec![false; N_VIEWS];
     for split in &splits {
         for f in &split.frames {
@@ -264,7 +265,7 @@ fn reference_processing_gives_rigid_recentred_poses_with_near_bound_four_thirds(
 #[test]
 fn loader_intrinsics_are_the_factor_4_images_and_ndc_of_the_reference_camera() {
     let (_tmp, data, _scene) = alcove_capture("intrinsics");
-    let s = &llff::open(&data, &LlffOptions::default()).unwrap()[0];
+    let s = &llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap()[0];
     let f = focal_full() / FACTOR as f64;
     assert_eq!((s.width, s.height, s.shrink), (W_FULL / FACTOR, H_FULL / FACTOR, 1));
     assert!((s.focal as f64 - f).abs() < 1e-4, "focal {} vs {f}", s.focal);
@@ -282,7 +283,7 @@ fn loader_intrinsics_are_the_factor_4_images_and_ndc_of_the_reference_camera() {
 #[test]
 fn every_eighth_view_is_test_and_val_is_test() {
     let (_tmp, data, _scene) = alcove_capture("split");
-    let splits = llff::open(&data, &LlffOptions::default()).unwrap();
+    let splits = llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap();
     let names: Vec<&str> = splits.iter().map(|s| s.split.as_str()).collect();
     assert_eq!(names, ["train", "val", "test"]);
     let idx = |k: usize| splits[k].frames.iter().map(|f| f.index).collect::<Vec<_>>();
@@ -295,7 +296,7 @@ fn every_eighth_view_is_test_and_val_is_test() {
     assert_eq!(idx(0), train);
     assert_eq!(frame_names(0), train.iter().map(|i| format!("{i:03}")).collect::<Vec<_>>());
     // Another hold-out.
-    let s5 = llff::open(&data, &LlffOptions { hold: 5, ..Default::default() }).unwrap();
+    let s5 = llff::open(&data, &LlffOptions { hold: 5, ..Default::default() }, DEFAULT_LEVELS).unwrap();
     assert_eq!(s5[2].frames.iter().map(|f| f.index).collect::<Vec<_>>(), [0, 5, 10, 15, 20]);
     assert_eq!(s5[0].len(), N_VIEWS - 5);
 }
@@ -306,7 +307,7 @@ fn images_are_matched_to_poses_in_file_name_order() {
     let tmp = temp_dir("order");
     let names = ["d", "c", "b", "a"];
     handmade_capture(&tmp, 4, 64, 48, &names);
-    let s = llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }).unwrap();
+    let s = llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }, DEFAULT_LEVELS).unwrap();
     assert_eq!(s[0].frames.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["b", "c", "d"]);
     assert_eq!(s[2].frames.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["a"]);
     // Pose k (translation x = 0.1·k, before recentring) goes with the k-th name.
@@ -323,7 +324,7 @@ fn a_surface_point_projects_to_its_pixel_and_lies_on_its_ndc_ray() {
     let (tmp, data, scene) = alcove_capture("point");
     let cams = scene.forward_cameras().unwrap();
     let exp = expected_poses(&data.join("poses_bounds.npy"));
-    let train = &llff::open(&data, &LlffOptions::default()).unwrap()[0];
+    let train = &llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap()[0];
     let out = tmp.join("prepped");
     run(&prep_options(&data, &out)).unwrap();
     let dir = out.join("train");
@@ -440,7 +441,7 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
     // Without images_4/ prep shrinks images/ itself (linear-light area average, as synth
     // did): the same targets within one 8-bit step.
     std::fs::remove_dir_all(data.join("images_4")).unwrap();
-    let shrunk = llff::open(&data, &LlffOptions::default()).unwrap();
+    let shrunk = llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap();
     assert_eq!((shrunk[0].shrink, shrunk[0].width, shrunk[0].height), (4, 32, 24));
     run(&prep_options(&data, &tmp.join("out2"))).unwrap();
     let dir2 = tmp.join("out2").join("train");
@@ -483,7 +484,7 @@ fn handmade_capture(dir: &Path, n: usize, w: u32, h: u32, names: &[&str]) {
 const NAMES: [&str; 4] = ["000", "001", "002", "003"];
 
 fn open_err(dir: &Path, factor: u32) -> String {
-    let e = llff::open(dir, &LlffOptions { factor, ..Default::default() }).expect_err("a bad capture must be refused");
+    let e = llff::open(dir, &LlffOptions { factor, ..Default::default() }, DEFAULT_LEVELS).expect_err("a bad capture must be refused");
     format!("{e:#}")
 }
 
@@ -498,7 +499,7 @@ fn rewrite_table(dir: &Path, edit: impl FnOnce(&mut Array2<f64>)) {
 fn a_handmade_capture_opens() {
     let tmp = temp_dir("good");
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
-    let s = llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }).unwrap();
+    let s = llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }, DEFAULT_LEVELS).unwrap();
     assert_eq!((s[0].width, s[0].height, s[0].focal, s[0].len(), s[2].len()), (64, 48, 51.2, 3, 1));
 }
 
@@ -606,7 +607,7 @@ fn non_rigid_rotation() {
 fn sizes_are_cropped_at_right_and_bottom_keeping_the_principal_point() {
     let tmp = temp_dir("crop");
     handmade_capture(&tmp, 4, 100, 60, &NAMES);
-    let s = &llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }).unwrap()[0];
+    let s = &llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }, DEFAULT_LEVELS).unwrap()[0];
     assert_eq!((s.width, s.height), (96, 56), "cropped to multiples of 8 for 4 levels");
     assert_eq!((s.cx, s.cy), (50.0, 30.0), "principal point of the uncropped image");
     assert_eq!(s.focal, 80.0);
@@ -660,7 +661,7 @@ fn empty_or_integer_poses_bounds() {
 fn a_hold_out_leaving_no_training_views_is_refused() {
     let tmp = temp_dir("hold");
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
-    let e = format!("{:#}", llff::open(&tmp, &LlffOptions { factor: 1, hold: 1, ..Default::default() }).expect_err("refused"));
+    let e = format!("{:#}", llff::open(&tmp, &LlffOptions { factor: 1, hold: 1, ..Default::default() }, DEFAULT_LEVELS).expect_err("refused"));
     assert!(e.contains("poses_bounds.npy") && e.contains("none for training"), "{e}");
 }
 
@@ -669,7 +670,7 @@ fn without_ndc_rays_span_0_9_near_to_far() {
     // nerf-pytorch's no_ndc bounds: [0.9·min near, max far] of the rescaled bounds.
     let (_tmp, data, _scene) = alcove_capture("nondc");
     let exp = expected_poses(&data.join("poses_bounds.npy"));
-    let s = &llff::open(&data, &LlffOptions { ndc: false, ..Default::default() }).unwrap()[0];
+    let s = &llff::open(&data, &LlffOptions { ndc: false, ..Default::default() }, DEFAULT_LEVELS).unwrap()[0];
     assert!(s.ndc.is_none());
     let near = 0.9 * exp.bounds.iter().map(|b| b[0]).fold(f64::INFINITY, f64::min);
     let far = exp.bounds.iter().map(|b| b[1]).fold(0.0, f64::max);

@@ -44,13 +44,11 @@ pub struct LlffOptions {
     pub bd_factor: f64,
     /// Rays in NDC (forward-facing scenes).
     pub ndc: bool,
-    /// Pyramid levels the splits are meant for (sizes are cropped to multiples of 2^(levels−1)).
-    pub levels: u32,
 }
 
 impl Default for LlffOptions {
     fn default() -> Self {
-        Self { factor: 4, hold: 8, bd_factor: 0.75, ndc: true, levels: crate::pyramid::DEFAULT_LEVELS }
+        Self { factor: 4, hold: 8, bd_factor: 0.75, ndc: true }
     }
 }
 
@@ -201,7 +199,9 @@ fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// Opens a capture as its `train`, `val` (= test) and `test` splits, validated: the poses,
 /// the image count against them, every image's size (headers only). Nothing is decoded.
-pub fn open(dir: &Path, opts: &LlffOptions) -> Result<Vec<DatasetSplit>> {
+/// `levels` is the number of pyramid levels the splits are meant for: sizes are cropped to
+/// multiples of 2^(levels−1) (as [`DatasetSplit::open_blender`] requires them to be).
+pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSplit>> {
     if !dir.is_dir() {
         bail!("{}: dataset directory not found (an LLFF capture: poses_bounds.npy and images/)", dir.display());
     }
@@ -255,9 +255,9 @@ pub fn open(dir: &Path, opts: &LlffOptions) -> Result<Vec<DatasetSplit>> {
         );
     }
     // Crop to whole pixels at every pyramid level.
-    let k = crate::pyramid::factor(opts.levels.max(1) - 1);
+    let k = crate::pyramid::factor(levels.max(1) - 1);
     let (width, height) = (w_used - w_used % k, h_used - h_used % k);
-    super::blender::check_size(&files[0], width.max(1), height.max(1), opts.levels)?;
+    super::blender::check_size(&files[0], width.max(1), height.max(1), levels)?;
 
     let processed = process_poses(&poses, opts.bd_factor);
     let ndc = opts.ndc.then(|| NdcProjection::new(w_used as f64, h_used as f64, focal, 1.0));
