@@ -15,7 +15,11 @@ struct Args {
     #[arg(long, value_delimiter = ',', default_value = "cpu,paper")]
     archs: Vec<String>,
     /// Methods.
-    #[arg(long, value_delimiter = ',', default_value = "nerf,scale_raw,scale_pe,mipnerf")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "nerf,scale_raw,scale_pe,mipnerf"
+    )]
     methods: Vec<String>,
     /// MLP evaluations per training step (the batch is sized to match).
     #[arg(long, default_value_t = 65536)]
@@ -46,11 +50,20 @@ fn main() {
                 let method = msnerf::config::load_method(m)?;
                 for &k in &a.shards {
                     eprintln!("bench: {arch} / {m} / {k} shard(s) …");
-                    rows.push(msnerf::bench::bench_one(&method, &preset, a.samples, a.steps, k)?);
+                    rows.push(msnerf::bench::bench_one(
+                        &method, &preset, a.samples, a.steps, k,
+                    )?);
                 }
             }
         }
-        let report = msnerf::bench::BenchReport { threads, sgemm_gflops: sgemm, sgemm_sharded_gflops: sgemm_sharded, dfdx_matmul_sharded_gflops: dfdx_sharded, rows, peak_rss_mib: msnerf::bench::peak_rss_mib() };
+        let report = msnerf::bench::BenchReport {
+            threads,
+            sgemm_gflops: sgemm,
+            sgemm_sharded_gflops: sgemm_sharded,
+            dfdx_matmul_sharded_gflops: dfdx_sharded,
+            rows,
+            peak_rss_mib: msnerf::bench::peak_rss_mib(),
+        };
         println!("{}", msnerf::bench::markdown(&report));
         msnerf::io::write_json(&a.out, &report)?;
         println!("wrote {}", a.out.display());

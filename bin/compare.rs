@@ -16,7 +16,11 @@ struct Args {
     #[arg(long)]
     scene_dir: PathBuf,
     /// Methods to compare, in table order.
-    #[arg(long, value_delimiter = ',', default_value = "nerf,scale_raw,scale_pe,mipnerf")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "nerf,scale_raw,scale_pe,mipnerf"
+    )]
     methods: Vec<String>,
     /// The split that was rendered and scored.
     #[arg(long, default_value = "test")]
@@ -45,8 +49,18 @@ fn main() {
             .collect::<anyhow::Result<Vec<_>>>()?;
         let fig_dir = a.scene_dir.join("compare").join(&a.run);
         let prep = a.prep.clone().unwrap_or_else(|| a.scene_dir.join("prep"));
-        let figures = msnerf::report::write_figures(&prep.join(&a.split), &runs, &a.levels, &fig_dir, a.display)?;
-        let scene = a.scene_dir.file_name().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+        let figures = msnerf::report::write_figures(
+            &prep.join(&a.split),
+            &runs,
+            &a.levels,
+            &fig_dir,
+            a.display,
+        )?;
+        let scene = a
+            .scene_dir
+            .file_name()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
         let md = msnerf::report::markdown(&scene, &a.run, &runs, &figures, &a.scene_dir);
         let out = a.scene_dir.join("compare.md");
         msnerf::io::write_bytes_atomic(&out, md.as_bytes())?;

@@ -38,7 +38,12 @@ struct Args {
     mode: Mode,
 
     /// Comma-separated splits to prepare; each needs transforms_{split}.json.
-    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "train,val,test")]
+    #[arg(
+        long,
+        value_name = "LIST",
+        value_delimiter = ',',
+        default_value = "train,val,test"
+    )]
     splits: Vec<String>,
 
     /// Number of pyramid levels (level j is 1/2^j of full resolution; image sizes must be
@@ -83,7 +88,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     println!(
         "prep: {} → {} (scene {}, mode {}, {} levels, splits {})",
-        data.display(), out.display(), scene.name, opts.mode, opts.levels, opts.splits.join(",")
+        data.display(),
+        out.display(),
+        scene.name,
+        opts.mode,
+        opts.levels,
+        opts.splits.join(",")
     );
     let summary = msnerf::prep::run(&opts)?;
     println!("{summary}");

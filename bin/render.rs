@@ -52,7 +52,13 @@ fn main() {
         Ok(s) => {
             println!(
                 "render: {} / {}: {} rays in {:.1} s ({:.0} rays/s), {} files in {}",
-                s.method, s.preset, s.rays, s.seconds, s.rays_per_second, s.files.len(), opts.out_dir.display()
+                s.method,
+                s.preset,
+                s.rays,
+                s.seconds,
+                s.rays_per_second,
+                s.files.len(),
+                opts.out_dir.display()
             );
         }
         Err(e) => {

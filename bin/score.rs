@@ -60,11 +60,20 @@ fn run(args: Args) -> Result<()> {
             Bg::Black => 0.0,
         };
         let s = score::score_pair(pred, gt, bg)?;
-        println!("{} vs {} ({}×{})", pred.display(), gt.display(), s.width, s.height);
+        println!(
+            "{} vs {} ({}×{})",
+            pred.display(),
+            gt.display(),
+            s.width,
+            s.height
+        );
         println!("PSNR {:.6} dB", s.psnr);
         match s.ssim {
             Some(v) => println!("SSIM {v:.6}"),
-            None => println!("SSIM n/a (images smaller than {} px)", msnerf::metrics::SSIM_WINDOW),
+            None => println!(
+                "SSIM n/a (images smaller than {} px)",
+                msnerf::metrics::SSIM_WINDOW
+            ),
         }
         return Ok(());
     }
@@ -74,7 +83,10 @@ fn run(args: Args) -> Result<()> {
     };
     let scores = score::score_split(prep, render, args.method.as_deref())?;
     let (json, md) = score::write_scores(out, &scores)?;
-    print!("{}", score::markdown_table(&[(scores.display_name(), &scores)]));
+    print!(
+        "{}",
+        score::markdown_table(&[(scores.display_name(), &scores)])
+    );
     println!();
     let n_src = {
         let mut ids: Vec<usize> = scores.images.iter().map(|s| s.image).collect();
@@ -84,10 +96,17 @@ fn run(args: Args) -> Result<()> {
     };
     println!(
         "scored {} renders ({} images × {} levels) of scene {}, split {}",
-        scores.images.len(), n_src, scores.levels.len(), scores.scene, scores.split
+        scores.images.len(),
+        n_src,
+        scores.levels.len(),
+        scores.scene,
+        scores.split
     );
     if scores.levels.iter().any(|l| l.ssim.is_none()) {
-        println!("SSIM undefined (—) for levels with images smaller than {} px", msnerf::metrics::SSIM_WINDOW);
+        println!(
+            "SSIM undefined (—) for levels with images smaller than {} px",
+            msnerf::metrics::SSIM_WINDOW
+        );
     }
     println!("wrote {}", json.display());
     println!("wrote {}", md.display());

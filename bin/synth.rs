@@ -78,9 +78,11 @@ fn run() -> Result<()> {
     }
     let bar = ProgressBar::new(scene.total_rows());
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{wide_bar}] {percent:>3}% rows {pos}/{len}, ETA {eta}")
-            .expect("static progress template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{wide_bar}] {percent:>3}% rows {pos}/{len}, ETA {eta}",
+        )
+        .expect("static progress template")
+        .progress_chars("=> "),
     );
     let result = render_dataset(&scene, &args.out, &|n| bar.inc(n));
     bar.finish_and_clear();

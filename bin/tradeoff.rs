@@ -18,7 +18,11 @@ struct Args {
     #[arg(long, default_value = "cpu")]
     run: String,
     /// Methods.
-    #[arg(long, value_delimiter = ',', default_value = "nerf,scale_raw,scale_pe,mipnerf")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "nerf,scale_raw,scale_pe,mipnerf"
+    )]
     methods: Vec<String>,
     /// The prepared split to re-render (default: <scene-dir>/prep/test).
     #[arg(long)]
@@ -33,8 +37,14 @@ struct Args {
 
 fn main() {
     let a = Args::parse();
-    let split = a.split.clone().unwrap_or_else(|| a.scene_dir.join("prep").join("test"));
-    let out = a.out.clone().unwrap_or_else(|| a.scene_dir.join("tradeoff").join(&a.run));
+    let split = a
+        .split
+        .clone()
+        .unwrap_or_else(|| a.scene_dir.join("prep").join("test"));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| a.scene_dir.join("tradeoff").join(&a.run));
     match msnerf::tradeoff::run(&a.scene_dir, &a.run, &a.methods, &split, &a.samples, &out) {
         Ok(o) => {
             println!("{}", o.markdown);

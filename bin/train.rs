@@ -75,7 +75,12 @@ fn main() {
             s.num_params,
             if s.interrupted { ", interrupted" } else { "" }
         );
-        println!("  train PSNR {:.2} dB; validation PSNR per scale [{}] dB; skipped steps {}", s.final_train_psnr, val.join(", "), s.skipped_steps);
+        println!(
+            "  train PSNR {:.2} dB; validation PSNR per scale [{}] dB; skipped steps {}",
+            s.final_train_psnr,
+            val.join(", "),
+            s.skipped_steps
+        );
         println!("  wrote {}", s.checkpoint.display());
         println!("  wrote {}", s.log.display());
         if s.interrupted {

@@ -101,7 +101,9 @@ pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
     let a: Vec<f32> = (0..n * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
     let b: Vec<f32> = (0..k * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
     let mut c = vec![0f32; n * k];
-    median_gflops(n, k, reps, || crate::dense::product(&a, &b, &mut c, n, k, k))
+    median_gflops(n, k, reps, || {
+        crate::dense::product(&a, &b, &mut c, n, k, k)
+    })
 }
 
 /// The same product through dfdx's own `matmul` (gemm 0.15, AVX2 at most on stable
@@ -141,11 +143,16 @@ pub fn dfdx_matmul_sharded_gflops(n: usize, k: usize, reps: usize, shards: usize
 }
 
 fn sharded(n: usize, shards: usize, gflops: impl Fn(usize) -> f64 + Sync) -> f64 {
-    let Ok(pools) = renderer::single_thread_pools(shards) else { return f64::NAN };
+    let Ok(pools) = renderer::single_thread_pools(shards) else {
+        return f64::NAN;
+    };
     let per = n.div_ceil(shards.max(1));
     let gflops = &gflops;
     std::thread::scope(|scope| {
-        let hs: Vec<_> = pools.iter().map(|pool| scope.spawn(move || pool.install(|| gflops(per)))).collect();
+        let hs: Vec<_> = pools
+            .iter()
+            .map(|pool| scope.spawn(move || pool.install(|| gflops(per))))
+            .collect();
         hs.into_iter().map(|h| h.join().expect("sgemm shard")).sum()
     })
 }
@@ -155,15 +162,27 @@ pub fn minor_faults() -> f64 {
     std::fs::read_to_string("/proc/self/stat")
         .ok()
         .and_then(|s| s.rsplit_once(')').map(|(_, rest)| rest.to_string()))
-        .and_then(|rest| rest.split_whitespace().nth(7).and_then(|v| v.parse::<f64>().ok()))
+        .and_then(|rest| {
+            rest.split_whitespace()
+                .nth(7)
+                .and_then(|v| v.parse::<f64>().ok())
+        })
         .unwrap_or(f64::NAN)
 }
 
 fn status_mib(field: &str) -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with(field)).map(|l| l.to_string()))
-        .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(field))
+                .map(|l| l.to_string())
+        })
+        .and_then(|l| {
+            l.split_whitespace()
+                .nth(1)
+                .and_then(|v| v.parse::<f64>().ok())
+        })
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
@@ -179,7 +198,13 @@ pub fn rss_mib() -> f64 {
 
 /// Benchmarks one method on one architecture: `steps` timed training steps of about
 /// `samples` MLP evaluations each (after one warm-up step), then rendering.
-pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, steps: usize, shards: usize) -> Result<BenchRow> {
+pub fn bench_one(
+    method: &MethodConfig,
+    preset: &PresetConfig,
+    samples: usize,
+    steps: usize,
+    shards: usize,
+) -> Result<BenchRow> {
     let evals = evals_per_ray(method, preset);
     let mut p = preset.clone();
     p.train.batch_rays = (samples / evals).max(1);
@@ -212,7 +237,18 @@ pub fn bench_one(method: &MethodConfig, preset: &PresetConfig, samples: usize, s
     // warms the shards' buffers.
     let rays = (4 * p.train.batch_rays).min(table.len());
     let sampling = p.sampling_for(&method.name);
-    let render = || renderer::render_chunked(&trainer.nets, method, &sampling, Some(1.0), &table, 0..rays, p.render.chunk_rays, |_| {});
+    let render = || {
+        renderer::render_chunked(
+            &trainer.nets,
+            method,
+            &sampling,
+            Some(1.0),
+            &table,
+            0..rays,
+            p.render.chunk_rays,
+            |_| {},
+        )
+    };
     render();
     let t = Instant::now();
     render();

@@ -45,7 +45,14 @@ pub fn look_at(eye: Vec3, target: Vec3, up: Vec3) -> Mat4 {
 impl Camera {
     /// A camera with the principal point at the image centre.
     pub fn new(c2w: Mat4, width: u32, height: u32, focal: f32) -> Self {
-        Self { c2w, width, height, focal, cx: 0.5 * width as f32, cy: 0.5 * height as f32 }
+        Self {
+            c2w,
+            width,
+            height,
+            focal,
+            cx: 0.5 * width as f32,
+            cy: 0.5 * height as f32,
+        }
     }
 
     /// The camera of pyramid level `level`: width, height, focal and principal point
@@ -73,7 +80,11 @@ impl Camera {
 
     /// Camera-space direction through continuous pixel coordinates (u, v), z = −1.
     pub fn camera_dir(&self, u: f32, v: f32) -> Vec3 {
-        Vec3::new((u - self.cx) / self.focal, -(v - self.cy) / self.focal, -1.0)
+        Vec3::new(
+            (u - self.cx) / self.focal,
+            -(v - self.cy) / self.focal,
+            -1.0,
+        )
     }
 
     /// World-space ray through the centre of pixel (i, j): origin and the unnormalised
@@ -155,12 +166,20 @@ pub struct NdcProjection {
 impl NdcProjection {
     /// The projection of a camera of `width`×`height` pixels and focal `focal` (pixels).
     pub fn new(width: f64, height: f64, focal: f64, near: f64) -> Self {
-        Self { scale_x: 2.0 * focal / width, scale_y: 2.0 * focal / height, near }
+        Self {
+            scale_x: 2.0 * focal / width,
+            scale_y: 2.0 * focal / height,
+            near,
+        }
     }
 
     /// The NDC image of a world point p with p_z < 0 (in front of the reference camera).
     pub fn point(&self, p: [f64; 3]) -> [f64; 3] {
-        [-self.scale_x * p[0] / p[2], -self.scale_y * p[1] / p[2], 1.0 + 2.0 * self.near / p[2]]
+        [
+            -self.scale_x * p[0] / p[2],
+            -self.scale_y * p[1] / p[2],
+            1.0 + 2.0 * self.near / p[2],
+        ]
     }
 
     /// The NDC ray (origin, direction) of the world ray o + t·d: the origin is moved
@@ -172,8 +191,16 @@ impl NdcProjection {
             return None;
         }
         let t_near = -(self.near + o[2]) / d[2];
-        let o = [o[0] + t_near * d[0], o[1] + t_near * d[1], o[2] + t_near * d[2]];
-        let origin = [-self.scale_x * o[0] / o[2], -self.scale_y * o[1] / o[2], 1.0 + 2.0 * self.near / o[2]];
+        let o = [
+            o[0] + t_near * d[0],
+            o[1] + t_near * d[1],
+            o[2] + t_near * d[2],
+        ];
+        let origin = [
+            -self.scale_x * o[0] / o[2],
+            -self.scale_y * o[1] / o[2],
+            1.0 + 2.0 * self.near / o[2],
+        ];
         let direction = [
             -self.scale_x * (d[0] / d[2] - o[0] / o[2]),
             -self.scale_y * (d[1] / d[2] - o[1] / o[2]),
@@ -199,7 +226,12 @@ pub fn ndc_footprint(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Optio
 /// The NDC ray (origin, direction) through pixel coordinates (u, v) of `cam`, with its
 /// footprint (s0, s1) as [`ndc_footprint`] defines it: the centre ray is converted once
 /// and serves both.
-pub fn ndc_pixel_ray(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Option<([f64; 3], [f64; 3], (f32, f32))> {
+pub fn ndc_pixel_ray(
+    cam: &Camera,
+    ndc: &NdcProjection,
+    u: f32,
+    v: f32,
+) -> Option<([f64; 3], [f64; 3], (f32, f32))> {
     let ray = |u: f32, v: f32| {
         let (o, d) = cam.ray_at(u, v);
         ndc.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array())
@@ -208,7 +240,11 @@ pub fn ndc_pixel_ray(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Optio
     let (ox, dx) = ray(u + 1.0, v)?;
     let (oy, dy) = ray(u, v + 1.0)?;
     let dist = |a: [f64; 3], b: [f64; 3], t: f64, da: [f64; 3], db: [f64; 3]| -> f64 {
-        (0..3).map(|k| (a[k] + t * da[k]) - (b[k] + t * db[k])).map(|x| x * x).sum::<f64>().sqrt()
+        (0..3)
+            .map(|k| (a[k] + t * da[k]) - (b[k] + t * db[k]))
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt()
     };
     let at = |t: f64| 0.5 * (dist(ox, o, t, dx, d) + dist(oy, o, t, dy, d));
     let (s_near, s_far) = (at(0.0), at(1.0));

@@ -49,7 +49,12 @@ fn mlps(nets: &mut Networks) -> Vec<&mut Box<dyn crate::model::Field>> {
 pub fn param_layout(nets: &mut Networks) -> Vec<Vec<(String, usize)>> {
     mlps(nets)
         .into_iter()
-        .map(|m| m.params_mut().into_iter().map(|(n, p)| (n, p.len())).collect())
+        .map(|m| {
+            m.params_mut()
+                .into_iter()
+                .map(|(n, p)| (n, p.len()))
+                .collect()
+        })
         .collect()
 }
 
@@ -75,36 +80,62 @@ pub fn save(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: &[Ada
         for (k, m) in mlps(nets).into_iter().enumerate() {
             for (i, (name, p)) in m.params_mut().into_iter().enumerate() {
                 npz.add_array(format!("mlp{k}.{name}.npy"), &Array1::from(p.read()))?;
-                npz.add_array(format!("adam.mlp{k}.m.{name}.npy"), &Array1::from(opts[k].m[i].clone()))?;
-                npz.add_array(format!("adam.mlp{k}.v.{name}.npy"), &Array1::from(opts[k].v[i].clone()))?;
+                npz.add_array(
+                    format!("adam.mlp{k}.m.{name}.npy"),
+                    &Array1::from(opts[k].m[i].clone()),
+                )?;
+                npz.add_array(
+                    format!("adam.mlp{k}.v.{name}.npy"),
+                    &Array1::from(opts[k].v[i].clone()),
+                )?;
             }
         }
-        npz.finish().with_context(|| format!("cannot write {}", tmp.display()))?;
+        npz.finish()
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         Ok(())
     })
 }
 
 fn open(path: &Path) -> Result<NpzReader<File>> {
-    let f = File::open(path).with_context(|| format!("cannot open checkpoint {}", path.display()))?;
-    NpzReader::new(f).with_context(|| format!("{}: not a readable checkpoint (truncated or corrupt .npz)", path.display()))
+    let f =
+        File::open(path).with_context(|| format!("cannot open checkpoint {}", path.display()))?;
+    NpzReader::new(f).with_context(|| {
+        format!(
+            "{}: not a readable checkpoint (truncated or corrupt .npz)",
+            path.display()
+        )
+    })
 }
 
 /// Reads only the metadata of a checkpoint.
 pub fn read_meta(path: &Path) -> Result<CheckpointMeta> {
     let mut npz = open(path)?;
-    let bytes: Array1<u8> = npz
-        .by_name("meta.npy")
-        .with_context(|| format!("{}: no readable 'meta' entry (truncated or not a msnerf checkpoint)", path.display()))?;
+    let bytes: Array1<u8> = npz.by_name("meta.npy").with_context(|| {
+        format!(
+            "{}: no readable 'meta' entry (truncated or not a msnerf checkpoint)",
+            path.display()
+        )
+    })?;
     let meta: CheckpointMeta = serde_json::from_slice(bytes.as_slice().unwrap_or(&[]))
         .with_context(|| format!("{}: malformed checkpoint metadata", path.display()))?;
     if meta.format_version != CHECKPOINT_VERSION {
-        bail!("{}: checkpoint format {}, expected {}", path.display(), meta.format_version, CHECKPOINT_VERSION);
+        bail!(
+            "{}: checkpoint format {}, expected {}",
+            path.display(),
+            meta.format_version,
+            CHECKPOINT_VERSION
+        );
     }
     Ok(meta)
 }
 
 /// Checks that a checkpoint belongs to this method and preset, naming both when not.
-pub fn check_compatible(path: &Path, meta: &CheckpointMeta, method: &MethodConfig, preset: &PresetConfig) -> Result<()> {
+pub fn check_compatible(
+    path: &Path,
+    meta: &CheckpointMeta,
+    method: &MethodConfig,
+    preset: &PresetConfig,
+) -> Result<()> {
     if meta.method.name != method.name || meta.preset.name != preset.name {
         bail!(
             "{}: checkpoint of method '{}' with preset '{}' cannot be loaded as method '{}' with preset '{}'",
@@ -122,10 +153,20 @@ pub fn check_compatible(path: &Path, meta: &CheckpointMeta, method: &MethodConfi
 
 /// Loads weights (and, if `opts` is given, Adam moments) into networks built for the
 /// same method and preset.
-pub fn load_into(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: Option<&mut [Adam]>) -> Result<()> {
+pub fn load_into(
+    path: &Path,
+    meta: &CheckpointMeta,
+    nets: &mut Networks,
+    opts: Option<&mut [Adam]>,
+) -> Result<()> {
     let layout = param_layout(nets);
     if layout != meta.params {
-        bail!("{}: parameter layout differs from the network built for method '{}' / preset '{}'", path.display(), meta.method.name, meta.preset.name);
+        bail!(
+            "{}: parameter layout differs from the network built for method '{}' / preset '{}'",
+            path.display(),
+            meta.method.name,
+            meta.preset.name
+        );
     }
     let mut npz = open(path)?;
     let mut read = |name: String, len: usize| -> Result<Vec<f32>> {
@@ -133,7 +174,11 @@ pub fn load_into(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: 
             .by_name(&format!("{name}.npy"))
             .with_context(|| format!("{}: entry '{name}' missing or truncated", path.display()))?;
         if a.len() != len {
-            bail!("{}: entry '{name}' has {} values, expected {len}", path.display(), a.len());
+            bail!(
+                "{}: entry '{name}' has {} values, expected {len}",
+                path.display(),
+                a.len()
+            );
         }
         Ok(a.into_raw_vec())
     };

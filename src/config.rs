@@ -11,22 +11,70 @@ use std::path::{Path, PathBuf};
 
 /// Config files compiled into the binaries: (kind, name, text).
 const EMBEDDED: &[(&str, &str, &str)] = &[
-    ("presets", "tiny", include_str!("../pipelines/presets/tiny.toml")),
-    ("presets", "cpu", include_str!("../pipelines/presets/cpu.toml")),
-    ("presets", "paper", include_str!("../pipelines/presets/paper.toml")),
-    ("methods", "nerf", include_str!("../pipelines/methods/nerf.toml")),
-    ("methods", "scale_raw", include_str!("../pipelines/methods/scale_raw.toml")),
-    ("methods", "scale_pe", include_str!("../pipelines/methods/scale_pe.toml")),
-    ("methods", "mipnerf", include_str!("../pipelines/methods/mipnerf.toml")),
-    ("scenes", "checkers", include_str!("../pipelines/scenes/checkers.toml")),
-    ("scenes", "lego", include_str!("../pipelines/scenes/lego.toml")),
-    ("scenes", "alcove", include_str!("../pipelines/scenes/alcove.toml")),
-    ("scenes", "fern", include_str!("../pipelines/scenes/fern.toml")),
+    (
+        "presets",
+        "tiny",
+        include_str!("../pipelines/presets/tiny.toml"),
+    ),
+    (
+        "presets",
+        "cpu",
+        include_str!("../pipelines/presets/cpu.toml"),
+    ),
+    (
+        "presets",
+        "paper",
+        include_str!("../pipelines/presets/paper.toml"),
+    ),
+    (
+        "methods",
+        "nerf",
+        include_str!("../pipelines/methods/nerf.toml"),
+    ),
+    (
+        "methods",
+        "scale_raw",
+        include_str!("../pipelines/methods/scale_raw.toml"),
+    ),
+    (
+        "methods",
+        "scale_pe",
+        include_str!("../pipelines/methods/scale_pe.toml"),
+    ),
+    (
+        "methods",
+        "mipnerf",
+        include_str!("../pipelines/methods/mipnerf.toml"),
+    ),
+    (
+        "scenes",
+        "checkers",
+        include_str!("../pipelines/scenes/checkers.toml"),
+    ),
+    (
+        "scenes",
+        "lego",
+        include_str!("../pipelines/scenes/lego.toml"),
+    ),
+    (
+        "scenes",
+        "alcove",
+        include_str!("../pipelines/scenes/alcove.toml"),
+    ),
+    (
+        "scenes",
+        "fern",
+        include_str!("../pipelines/scenes/fern.toml"),
+    ),
 ];
 
 /// Names of the embedded configs of one kind (`presets`, `methods`, `scenes`).
 pub fn embedded_names(kind: &str) -> Vec<&'static str> {
-    EMBEDDED.iter().filter(|(k, _, _)| *k == kind).map(|(_, n, _)| *n).collect()
+    EMBEDDED
+        .iter()
+        .filter(|(k, _, _)| *k == kind)
+        .map(|(_, n, _)| *n)
+        .collect()
 }
 
 /// Names available for a kind: the embedded ones plus any `./pipelines/<kind>/*.toml`.
@@ -56,14 +104,22 @@ pub fn load_text(kind: &str, name_or_path: &str) -> Result<(String, String)> {
             .with_context(|| format!("cannot read config file {}", as_path.display()))?;
         return Ok((as_path.display().to_string(), text));
     }
-    let local: PathBuf = Path::new("pipelines").join(kind).join(format!("{name_or_path}.toml"));
+    let local: PathBuf = Path::new("pipelines")
+        .join(kind)
+        .join(format!("{name_or_path}.toml"));
     if local.is_file() {
         let text = std::fs::read_to_string(&local)
             .with_context(|| format!("cannot read config file {}", local.display()))?;
         return Ok((local.display().to_string(), text));
     }
-    if let Some((_, _, text)) = EMBEDDED.iter().find(|(k, n, _)| *k == kind && *n == name_or_path) {
-        return Ok((format!("embedded pipelines/{kind}/{name_or_path}.toml"), text.to_string()));
+    if let Some((_, _, text)) = EMBEDDED
+        .iter()
+        .find(|(k, n, _)| *k == kind && *n == name_or_path)
+    {
+        return Ok((
+            format!("embedded pipelines/{kind}/{name_or_path}.toml"),
+            text.to_string(),
+        ));
     }
     let singular = kind.trim_end_matches('s');
     bail!(
@@ -166,7 +222,11 @@ impl SceneConfig {
 pub fn load_scene(name_or_path: &str) -> Result<SceneConfig> {
     let (source, scene): (String, SceneConfig) = parse("scenes", name_or_path)?;
     if !(scene.near >= 0.0 && scene.far > scene.near && scene.far.is_finite()) {
-        bail!("{source}: near = {} and far = {}: expected 0 <= near < far < inf", scene.near, scene.far);
+        bail!(
+            "{source}: near = {} and far = {}: expected 0 <= near < far < inf",
+            scene.near,
+            scene.far
+        );
     }
     if scene.kind == SceneKind::Synthetic && scene.synth.is_none() {
         bail!("{source}: a synthetic scene needs a [synth] table");
@@ -367,9 +427,16 @@ pub fn load_preset(name_or_path: &str) -> Result<PresetConfig> {
     if t.iterations == 0 || t.batch_rays == 0 || !(t.lr_init > 0.0 && t.lr_final > 0.0) {
         bail!("{source}: train.iterations, train.batch_rays, train.lr_init and train.lr_final must be positive");
     }
-    for (name, s) in std::iter::once(("", &p.sampling)).chain(p.methods.iter().filter_map(|(k, o)| o.sampling.as_ref().map(|s| (k.as_str(), s)))) {
+    for (name, s) in std::iter::once(("", &p.sampling)).chain(
+        p.methods
+            .iter()
+            .filter_map(|(k, o)| o.sampling.as_ref().map(|s| (k.as_str(), s))),
+    ) {
         if s.n_coarse < 2 {
-            bail!("{source}: sampling.n_coarse = {} {name}: expected at least 2", s.n_coarse);
+            bail!(
+                "{source}: sampling.n_coarse = {} {name}: expected at least 2",
+                s.n_coarse
+            );
         }
     }
     Ok(p)

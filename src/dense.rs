@@ -52,7 +52,12 @@ impl<const C: usize> Act<C> {
     /// Activations holding `values` (n rows of C), copied into a buffer from the device's
     /// tensor cache.
     pub fn from_host(dev: &Cpu, values: &[f32]) -> Self {
-        assert_eq!(values.len() % C, 0, "{} values are not rows of {C}", values.len());
+        assert_eq!(
+            values.len() % C,
+            0,
+            "{} values are not rows of {C}",
+            values.len()
+        );
         let mut buffer = take_buffer(dev, values.len());
         buffer.copy_from_slice(values);
         Self::adopt(dev, buffer)
@@ -62,13 +67,21 @@ impl<const C: usize> Act<C> {
         let values = buffer.as_ptr();
         let rows = buffer.len() / C;
         let tensor = dev.tensor_from_vec(buffer, (rows, Const::<C>));
-        Self { tensor, values, grad_written: Rc::default() }
+        Self {
+            tensor,
+            values,
+            grad_written: Rc::default(),
+        }
     }
 
     /// The same activations recording backward operations on a fresh tape (leaky: the
     /// gradients of every tensor are kept, as `leaky_traced`).
     pub fn traced(self) -> Act<C, OwnedTape<f32, Cpu>> {
-        Act { tensor: self.tensor.leaky_traced(), values: self.values, grad_written: self.grad_written }
+        Act {
+            tensor: self.tensor.leaky_traced(),
+            values: self.values,
+            grad_written: self.grad_written,
+        }
     }
 }
 
@@ -100,12 +113,23 @@ impl<const C: usize, T> Act<C, T> {
     /// A copy without a tape, sharing the buffer (and the id, so its gradient is the same
     /// entry of [`Gradients`]).
     fn detached(&self) -> Act<C> {
-        Act { tensor: self.tensor.retaped::<NoneTape>(), values: self.values, grad_written: self.grad_written.clone() }
+        Act {
+            tensor: self.tensor.retaped::<NoneTape>(),
+            values: self.values,
+            grad_written: self.grad_written.clone(),
+        }
     }
 
     fn split_tape(self) -> (Act<C>, T) {
         let (tensor, tape) = self.tensor.split_tape();
-        (Act { tensor, values: self.values, grad_written: self.grad_written }, tape)
+        (
+            Act {
+                tensor,
+                values: self.values,
+                grad_written: self.grad_written,
+            },
+            tape,
+        )
     }
 }
 
@@ -113,7 +137,11 @@ impl<const C: usize, T: Default> Act<C, T> {
     /// The same activations with an empty tape, for a second consumer (as dfdx's
     /// `with_empty_tape`): its backward operations travel on the other branch's tape.
     pub fn branch(&self) -> Self {
-        Act { tensor: self.tensor.with_empty_tape(), values: self.values, grad_written: self.grad_written.clone() }
+        Act {
+            tensor: self.tensor.with_empty_tape(),
+            values: self.values,
+            grad_written: self.grad_written.clone(),
+        }
     }
 }
 
@@ -163,7 +191,11 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
     // activations (one 256×256 layer is 1/128 of a 32k-row activation).
     let (wv, bv) = (host_copy(w), host_copy(b));
     let second = second.map(|(x2, w2)| {
-        assert_eq!(x2.rows(), n, "dense2: both inputs need the same number of rows");
+        assert_eq!(
+            x2.rows(),
+            n,
+            "dense2: both inputs need the same number of rows"
+        );
         (x2, w2.clone(), host_copy(w2))
     });
     let mut y = take_buffer(&dev, n * O);
@@ -174,9 +206,31 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
         // the given rows × columns (slices of the blocks), and no destination aliases an
         // operand.
         unsafe {
-            matmul(m, O, I, y_blk.as_mut_ptr(), [O, 1], false, x.values()[r * I..].as_ptr(), [I, 1], wv.as_ptr(), [1, I]);
+            matmul(
+                m,
+                O,
+                I,
+                y_blk.as_mut_ptr(),
+                [O, 1],
+                false,
+                x.values()[r * I..].as_ptr(),
+                [I, 1],
+                wv.as_ptr(),
+                [1, I],
+            );
             if let Some((x2, _, w2v)) = &second {
-                matmul(m, O, I2, y_blk.as_mut_ptr(), [O, 1], true, x2.values()[r * I2..].as_ptr(), [I2, 1], w2v.as_ptr(), [1, I2]);
+                matmul(
+                    m,
+                    O,
+                    I2,
+                    y_blk.as_mut_ptr(),
+                    [O, 1],
+                    true,
+                    x2.values()[r * I2..].as_ptr(),
+                    [I2, 1],
+                    w2v.as_ptr(),
+                    [1, I2],
+                );
             }
         }
         bias_activation(y_blk, &bv, act);
@@ -194,7 +248,11 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
                 Some((_, w2, _)) => take_grad(grads, w2)?,
                 None => Vec::new(),
             };
-            let mut gx = if input_grad { take_grad(grads, &x.tensor)? } else { Vec::new() };
+            let mut gx = if input_grad {
+                take_grad(grads, &x.tensor)?
+            } else {
+                Vec::new()
+            };
             let add_to_gx = x.grad_written.replace(true);
             for r in (0..n).step_by(BLOCK_ROWS) {
                 let m = BLOCK_ROWS.min(n - r);
@@ -203,13 +261,46 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
                 column_sums_into(g_blk, O, &mut gb);
                 unsafe {
                     // dW (O×I) += g_blkᵀ (O×m) · x_blk (m×I)
-                    matmul(O, I, m, gw.as_mut_ptr(), [I, 1], true, g_blk.as_ptr(), [1, O], x.values()[r * I..].as_ptr(), [I, 1]);
+                    matmul(
+                        O,
+                        I,
+                        m,
+                        gw.as_mut_ptr(),
+                        [I, 1],
+                        true,
+                        g_blk.as_ptr(),
+                        [1, O],
+                        x.values()[r * I..].as_ptr(),
+                        [I, 1],
+                    );
                     if let Some((x2, _, _)) = &second {
-                        matmul(O, I2, m, gw2.as_mut_ptr(), [I2, 1], true, g_blk.as_ptr(), [1, O], x2.values()[r * I2..].as_ptr(), [I2, 1]);
+                        matmul(
+                            O,
+                            I2,
+                            m,
+                            gw2.as_mut_ptr(),
+                            [I2, 1],
+                            true,
+                            g_blk.as_ptr(),
+                            [1, O],
+                            x2.values()[r * I2..].as_ptr(),
+                            [I2, 1],
+                        );
                     }
                     if input_grad {
                         // dx_blk (m×I) += g_blk (m×O) · W (O×I)
-                        matmul(m, I, O, gx[r * I..].as_mut_ptr(), [I, 1], add_to_gx, g_blk.as_ptr(), [O, 1], wv.as_ptr(), [I, 1]);
+                        matmul(
+                            m,
+                            I,
+                            O,
+                            gx[r * I..].as_mut_ptr(),
+                            [I, 1],
+                            add_to_gx,
+                            g_blk.as_ptr(),
+                            [O, 1],
+                            wv.as_ptr(),
+                            [I, 1],
+                        );
                     }
                 }
             }
@@ -225,16 +316,27 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
             Ok(())
         });
     }
-    Act { tensor: y.tensor.put_tape(tape), values: y.values, grad_written: y.grad_written }
+    Act {
+        tensor: y.tensor.put_tape(tape),
+        values: y.values,
+        grad_written: y.grad_written,
+    }
 }
 
 /// `t`'s gradient buffer, moved out of `grads` (allocated, zeroed, if it had none).
-fn take_grad<S: Shape>(grads: &mut Gradients<f32, Cpu>, t: &Tensor<S, f32, Cpu>) -> Result<Vec<f32>, CpuError> {
+fn take_grad<S: Shape>(
+    grads: &mut Gradients<f32, Cpu>,
+    t: &Tensor<S, f32, Cpu>,
+) -> Result<Vec<f32>, CpuError> {
     Ok(std::mem::take(&mut **grads.get_or_alloc_mut(t)?))
 }
 
 /// Puts a buffer taken by [`take_grad`] back.
-fn put_grad<S: Shape>(grads: &mut Gradients<f32, Cpu>, t: &Tensor<S, f32, Cpu>, buffer: Vec<f32>) -> Result<(), CpuError> {
+fn put_grad<S: Shape>(
+    grads: &mut Gradients<f32, Cpu>,
+    t: &Tensor<S, f32, Cpu>,
+    buffer: Vec<f32>,
+) -> Result<(), CpuError> {
     **grads.get_or_alloc_mut(t)? = buffer;
     Ok(())
 }
@@ -267,7 +369,10 @@ fn bias_activation(y: &mut [f32], b: &[f32], act: Activation) {
     for row in y.chunks_exact_mut(b.len()) {
         match act {
             Activation::Identity => row.iter_mut().zip(b).for_each(|(v, &bo)| *v += bo),
-            Activation::Relu => row.iter_mut().zip(b).for_each(|(v, &bo)| *v = (*v + bo).max(0.0)),
+            Activation::Relu => row
+                .iter_mut()
+                .zip(b)
+                .for_each(|(v, &bo)| *v = (*v + bo).max(0.0)),
         }
     }
 }
@@ -277,7 +382,9 @@ fn bias_activation(y: &mut [f32], b: &[f32], act: Activation) {
 fn activation_backward(g: &mut [f32], y: &[f32], act: Activation) {
     if act == Activation::Relu {
         // A select, not a conditional store: the loop then vectorises.
-        g.iter_mut().zip(y).for_each(|(gv, &yv)| *gv = if yv > 0.0 { *gv } else { 0.0 });
+        g.iter_mut()
+            .zip(y)
+            .for_each(|(gv, &yv)| *gv = if yv > 0.0 { *gv } else { 0.0 });
     }
 }
 
@@ -291,9 +398,25 @@ fn column_sums_into(g: &[f32], cols: usize, acc: &mut [f32]) {
 /// `c (m×n) = a (m×k) · b (k×n)`, all row-major: the products of this module on plain
 /// slices (the benchmark's ceiling is measured with it).
 pub fn product(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n, "product: slices shorter than {m}×{k}·{k}×{n}");
+    assert!(
+        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
+        "product: slices shorter than {m}×{k}·{k}×{n}"
+    );
     // SAFETY: the lengths are checked above; `c` is a unique borrow.
-    unsafe { matmul(m, n, k, c.as_mut_ptr(), [n, 1], false, a.as_ptr(), [k, 1], b.as_ptr(), [n, 1]) }
+    unsafe {
+        matmul(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            [n, 1],
+            false,
+            a.as_ptr(),
+            [k, 1],
+            b.as_ptr(),
+            [n, 1],
+        )
+    }
 }
 
 /// `dst (m×n) [+]= lhs (m×k) · rhs (k×n)` with [row, column] strides, through the `gemm`
@@ -312,7 +435,11 @@ unsafe fn matmul(
     rhs_strides: [usize; 2],
 ) {
     let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
     gemm::gemm(
         m,
         n,

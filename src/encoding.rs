@@ -108,7 +108,12 @@ pub fn flush_subnormal(x: f32) -> f32 {
 /// `var` (Mip-NeRF Eq. 14): E[sin(2^l x)] = sin(2^l μ)·exp(−4^l σ²/2), likewise cos.
 /// `out` has length 6·degrees. A zero variance gives plain PE (without identity); a huge,
 /// infinite or NaN variance gives 0 (the feature is averaged away), never NaN.
-pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: usize, out: &mut [f32]) {
+pub fn integrated_positional_encoding(
+    mean: [f32; 3],
+    var: [f32; 3],
+    degrees: usize,
+    out: &mut [f32],
+) {
     debug_assert_eq!(out.len(), 6 * degrees);
     let half = 3 * degrees;
     for l in 0..degrees {
@@ -120,7 +125,11 @@ pub fn integrated_positional_encoding(mean: [f32; 3], var: [f32; 3], degrees: us
             // tested before the clamp: f32::max returns the non-NaN operand, so a NaN
             // variance would otherwise become 0 and pass the feature through undamped.
             let v = freq2 * var[c];
-            let damp = if v.is_nan() { 0.0 } else { (-0.5 * v.max(0.0)).exp() };
+            let damp = if v.is_nan() {
+                0.0
+            } else {
+                (-0.5 * v.max(0.0)).exp()
+            };
             let (sn, co) = safe_sin_cos(y);
             out[3 * l + c] = flush_subnormal(sn * damp);
             out[half + 3 * l + c] = flush_subnormal(co * damp);
@@ -159,7 +168,14 @@ pub enum RayShape {
 }
 
 /// Mean and diagonal variance of the segment [t0, t1] of a ray of shape `shape`.
-pub fn frustum_gaussian(shape: RayShape, origin: [f32; 3], d: [f32; 3], t0: f32, t1: f32, radius: f32) -> ([f32; 3], [f32; 3]) {
+pub fn frustum_gaussian(
+    shape: RayShape,
+    origin: [f32; 3],
+    d: [f32; 3],
+    t0: f32,
+    t1: f32,
+    radius: f32,
+) -> ([f32; 3], [f32; 3]) {
     match shape {
         RayShape::Cone => conical_frustum_gaussian(origin, d, t0, t1, radius),
         RayShape::Cylinder => lift_gaussian(origin, d, cylinder_moments(t0, t1, radius)),
@@ -175,7 +191,11 @@ pub fn cylinder_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
 
 /// Lifts (t mean, t variance, radial variance) along direction d to a world-space
 /// Gaussian with diagonal covariance: mean o + t̄·d, variance σ_t²·d_i² + σ_r²(1 − d_i²/‖d‖²).
-fn lift_gaussian(origin: [f32; 3], d: [f32; 3], (t_mean, t_var, r_var): (f32, f32, f32)) -> ([f32; 3], [f32; 3]) {
+fn lift_gaussian(
+    origin: [f32; 3],
+    d: [f32; 3],
+    (t_mean, t_var, r_var): (f32, f32, f32),
+) -> ([f32; 3], [f32; 3]) {
     let d2 = [d[0] * d[0], d[1] * d[1], d[2] * d[2]];
     let dn2 = (d2[0] + d2[1] + d2[2]).max(f32::MIN_POSITIVE);
     let mut mean = [0f32; 3];
@@ -199,7 +219,11 @@ pub fn frustum_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
     let mu = 0.5 * (t0 + t1);
     let hw = 0.5 * (t1 - t0);
     let scale = mu.abs().max(hw.abs());
-    let (m, h) = if scale > 0.0 && scale.is_finite() { (mu / scale, hw / scale) } else { (mu, hw) };
+    let (m, h) = if scale > 0.0 && scale.is_finite() {
+        (mu / scale, hw / scale)
+    } else {
+        (mu, hw)
+    };
     let denom = (3.0 * m * m + h * h).max(f32::MIN_POSITIVE);
     let q = h * h / denom;
     let p = (12.0 * m * m - h * h) / denom;

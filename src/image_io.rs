@@ -66,7 +66,11 @@ pub fn read_png(path: &Path) -> Result<RgbaImage> {
         La16 => (16, true),
         Rgb16 => (16, false),
         Rgba16 => (16, true),
-        other => bail!("{}: unsupported pixel format {:?} (expected 8- or 16-bit gray, RGB or RGBA)", path.display(), other),
+        other => bail!(
+            "{}: unsupported pixel format {:?} (expected 8- or 16-bit gray, RGB or RGBA)",
+            path.display(),
+            other
+        ),
     };
     let (width, height) = (img.width(), img.height());
     let pixels: Vec<[f32; 4]> = if bit_depth == 16 {
@@ -80,7 +84,13 @@ pub fn read_png(path: &Path) -> Result<RgbaImage> {
             .map(|p| [p[0], p[1], p[2], p[3]].map(|v| v as f32 / 255.0))
             .collect()
     };
-    Ok(RgbaImage { width, height, pixels, bit_depth, had_alpha })
+    Ok(RgbaImage {
+        width,
+        height,
+        pixels,
+        bit_depth,
+        had_alpha,
+    })
 }
 
 /// Writes 8-bit RGBA values atomically as PNG.
@@ -93,9 +103,16 @@ pub fn write_png_rgb8(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Resul
     write_png_raw(path, width, height, rgb, image::ExtendedColorType::Rgb8)
 }
 
-fn write_png_raw(path: &Path, width: u32, height: u32, data: &[u8], color: image::ExtendedColorType) -> Result<()> {
+fn write_png_raw(
+    path: &Path,
+    width: u32,
+    height: u32,
+    data: &[u8],
+    color: image::ExtendedColorType,
+) -> Result<()> {
     write_atomic(path, |tmp| {
-        let f = std::fs::File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let f = std::fs::File::create(tmp)
+            .with_context(|| format!("cannot create {}", tmp.display()))?;
         let enc = image::codecs::png::PngEncoder::new(std::io::BufWriter::new(f));
         use image::ImageEncoder;
         enc.write_image(data, width, height, color)
@@ -117,18 +134,34 @@ pub struct ExrChannel<'a> {
 
 /// Writes float channels (row-major, width×height each) as a 32-bit float, losslessly
 /// compressed EXR, atomically.
-pub fn write_exr(path: &Path, width: usize, height: usize, channels: Vec<ExrChannel>) -> Result<()> {
+pub fn write_exr(
+    path: &Path,
+    width: usize,
+    height: usize,
+    channels: Vec<ExrChannel>,
+) -> Result<()> {
     use exr::prelude::*;
     for c in &channels {
         if c.values.len() != width * height {
-            bail!("{}: channel {} has {} values, expected {}", path.display(), c.name, c.values.len(), width * height);
+            bail!(
+                "{}: channel {} has {} values, expected {}",
+                path.display(),
+                c.name,
+                c.values.len(),
+                width * height
+            );
         }
     }
     let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = channels
         .into_iter()
         .map(|c| AnyChannel::new(c.name, FlatSamples::F32(c.values)))
         .collect();
-    let layer = Layer::new((width, height), LayerAttributes::default(), Encoding::SMALL_LOSSLESS, AnyChannels::sort(list));
+    let layer = Layer::new(
+        (width, height),
+        LayerAttributes::default(),
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(list),
+    );
     let image = Image::from_layer(layer);
     write_atomic(path, |tmp| {
         image

@@ -13,7 +13,10 @@ use std::path::{Path, PathBuf};
 
 /// Temporary sibling of `path` used while it is being written.
 pub fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
     name.push(".tmp");
     path.with_file_name(name)
 }
@@ -38,9 +41,8 @@ where
     ensure_parent(path)?;
     let tmp = tmp_path(path);
     match write(&tmp) {
-        Ok(()) => fs::rename(&tmp, path).with_context(|| {
-            format!("cannot rename {} to {}", tmp.display(), path.display())
-        }),
+        Ok(()) => fs::rename(&tmp, path)
+            .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display())),
         Err(e) => {
             let _ = fs::remove_file(&tmp);
             Err(e)
@@ -51,8 +53,10 @@ where
 /// Writes bytes atomically.
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |tmp| {
-        let mut f = File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-        f.write_all(bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+        let mut f =
+            File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        f.write_all(bytes)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         f.sync_all().ok();
         Ok(())
     })
@@ -66,7 +70,8 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
 
 /// Reads and parses a JSON file; errors name the file and the serde message (which names the field).
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{}: malformed JSON", path.display()))
 }
 
@@ -77,8 +82,12 @@ where
     D: Dimension,
 {
     write_atomic(path, |tmp| {
-        let f = BufWriter::new(File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?);
-        array.write_npy(f).with_context(|| format!("cannot write {}", tmp.display()))
+        let f = BufWriter::new(
+            File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?,
+        );
+        array
+            .write_npy(f)
+            .with_context(|| format!("cannot write {}", tmp.display()))
     })
 }
 
@@ -100,7 +109,10 @@ where
     })?;
     let shape = array.shape();
     if shape.len() != expected.len()
-        || shape.iter().zip(expected).any(|(s, e)| e.map_or(false, |e| e != *s))
+        || shape
+            .iter()
+            .zip(expected)
+            .any(|(s, e)| e.map_or(false, |e| e != *s))
     {
         bail!(
             "{}: shape {:?}, expected {}",
@@ -150,10 +162,15 @@ pub fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
         1 => format!("({},)", shape[0]),
         _ => format!(
             "({})",
-            shape.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
+            shape
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         ),
     };
-    let mut dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_str}, }}");
+    let mut dict =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_str}, }}");
     let unpadded = 10 + dict.len() + 1;
     let pad = (64 - unpadded % 64) % 64;
     dict.push_str(&" ".repeat(pad));
@@ -218,7 +235,8 @@ impl<T: NpyElement> NpyStreamWriter<T> {
             );
         }
         let mut out = self.out.take().expect("finish called twice");
-        out.flush().with_context(|| format!("cannot write {}", self.tmp.display()))?;
+        out.flush()
+            .with_context(|| format!("cannot write {}", self.tmp.display()))?;
         drop(out);
         fs::rename(&self.tmp, &self.path)
             .with_context(|| format!("cannot rename {}", self.tmp.display()))

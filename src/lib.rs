@@ -23,17 +23,17 @@ pub mod score;
 
 // The radiance field: encodings, sampling, compositing, network, optimiser.
 pub mod activations;
-pub mod encoding;
-pub mod dense;
-pub mod model;
-pub mod sampling;
-pub mod volume;
+pub mod bench;
 pub mod checkpoint;
+pub mod dense;
+pub mod encoding;
+pub mod model;
 pub mod optim;
 pub mod progress;
-pub mod renderer;
-pub mod train;
 pub mod render;
+pub mod renderer;
 pub mod report;
-pub mod bench;
+pub mod sampling;
 pub mod tradeoff;
+pub mod train;
+pub mod volume;

@@ -92,7 +92,10 @@ impl SplitManifest {
     pub fn load(split_dir: &Path) -> Result<Self> {
         let path = Self::path(split_dir);
         if !path.is_file() {
-            bail!("{}: no manifest (run `prep` for this split first)", path.display());
+            bail!(
+                "{}: no manifest (run `prep` for this split first)",
+                path.display()
+            );
         }
         let m: SplitManifest = crate::io::read_json(&path)?;
         if m.format_version != MANIFEST_VERSION {
@@ -103,13 +106,24 @@ impl SplitManifest {
             if e.ray_offset != offset || e.ray_count != (e.width * e.height) as usize {
                 bail!(
                     "{}: image block {} level {} has offset {} and count {}, expected {} and {}",
-                    path.display(), e.name, e.level, e.ray_offset, e.ray_count, offset, e.width * e.height
+                    path.display(),
+                    e.name,
+                    e.level,
+                    e.ray_offset,
+                    e.ray_count,
+                    offset,
+                    e.width * e.height
                 );
             }
             offset += e.ray_count;
         }
         if offset != m.num_rays {
-            bail!("{}: image blocks cover {} rays but num_rays = {}", path.display(), offset, m.num_rays);
+            bail!(
+                "{}: image blocks cover {} rays but num_rays = {}",
+                path.display(),
+                offset,
+                m.num_rays
+            );
         }
         for (name, info) in &m.arrays {
             let file = split_dir.join(&info.file);
@@ -117,21 +131,36 @@ impl SplitManifest {
             if dtype != info.dtype || shape != info.shape {
                 bail!(
                     "{}: array '{}' ({}) is {} {:?} on disk but the manifest says {} {:?}",
-                    path.display(), name, file.display(), dtype, shape, info.dtype, info.shape
+                    path.display(),
+                    name,
+                    file.display(),
+                    dtype,
+                    shape,
+                    info.dtype,
+                    info.shape
                 );
             }
             if shape.first() != Some(&m.num_rays) {
-                bail!("{}: array '{}' has {} rows, expected num_rays = {}", path.display(), name, shape.first().copied().unwrap_or(0), m.num_rays);
+                bail!(
+                    "{}: array '{}' has {} rows, expected num_rays = {}",
+                    path.display(),
+                    name,
+                    shape.first().copied().unwrap_or(0),
+                    m.num_rays
+                );
             }
         }
         Ok(m)
     }
 
     pub fn array_path(&self, split_dir: &Path, name: &str) -> Result<PathBuf> {
-        let info = self
-            .arrays
-            .get(name)
-            .with_context(|| format!("{}: no array '{}' in the manifest", Self::path(split_dir).display(), name))?;
+        let info = self.arrays.get(name).with_context(|| {
+            format!(
+                "{}: no array '{}' in the manifest",
+                Self::path(split_dir).display(),
+                name
+            )
+        })?;
         Ok(split_dir.join(&info.file))
     }
 
@@ -154,9 +183,11 @@ pub struct NpyHeader {
 /// Errors name the file.
 pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
     use std::io::Read;
-    let mut f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let mut pre = [0u8; 10];
-    f.read_exact(&mut pre).with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    f.read_exact(&mut pre)
+        .with_context(|| format!("{}: truncated .npy header", path.display()))?;
     if &pre[..6] != b"\x93NUMPY" {
         bail!("{}: not a .npy file (bad magic)", path.display());
     }
@@ -165,12 +196,16 @@ pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
         2 | 3 => {
             let mut more = [0u8; 2];
             f.read_exact(&mut more)?;
-            (u32::from_le_bytes([pre[8], pre[9], more[0], more[1]]) as usize, 2)
+            (
+                u32::from_le_bytes([pre[8], pre[9], more[0], more[1]]) as usize,
+                2,
+            )
         }
         v => bail!("{}: unsupported .npy version {v}", path.display()),
     };
     let mut header = vec![0u8; hlen];
-    f.read_exact(&mut header).with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    f.read_exact(&mut header)
+        .with_context(|| format!("{}: truncated .npy header", path.display()))?;
     let header = String::from_utf8_lossy(&header).to_string();
     let descr = header
         .split("'descr':")
@@ -214,32 +249,67 @@ pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
     let data_len = f.metadata()?.len() as usize - (10 + skip + hlen);
     let want = shape.iter().product::<usize>() * elem;
     if data_len < want {
-        bail!("{}: truncated: {} data bytes, expected {} for shape {:?}", path.display(), data_len, want, shape);
+        bail!(
+            "{}: truncated: {} data bytes, expected {} for shape {:?}",
+            path.display(),
+            data_len,
+            want,
+            shape
+        );
     }
-    Ok(NpyHeader { dtype, shape, data_offset: (10 + skip + hlen) as u64 })
+    Ok(NpyHeader {
+        dtype,
+        shape,
+        data_offset: (10 + skip + hlen) as u64,
+    })
 }
 
 /// Reads rows `offset..offset + count` of a C-order `.npy` array of `T` with `row_len`
 /// elements per row, without loading the rest of the file (a full test split is
 /// gigabytes; one image is one block).
-pub fn read_rows<T: NpyPod>(path: &Path, row_len: usize, offset: usize, count: usize) -> Result<Vec<T>> {
+pub fn read_rows<T: NpyPod>(
+    path: &Path,
+    row_len: usize,
+    offset: usize,
+    count: usize,
+) -> Result<Vec<T>> {
     use std::io::{Read, Seek, SeekFrom};
     let h = read_npy_header(path)?;
     if h.dtype != T::DTYPE {
-        bail!("{}: dtype {}, expected {}", path.display(), h.dtype, T::DTYPE);
+        bail!(
+            "{}: dtype {}, expected {}",
+            path.display(),
+            h.dtype,
+            T::DTYPE
+        );
     }
     let rows = h.shape.first().copied().unwrap_or(0);
     let per_row: usize = h.shape.iter().skip(1).product();
     if per_row != row_len || offset + count > rows {
-        bail!("{}: shape {:?} cannot give rows {}..{} of {} values", path.display(), h.shape, offset, offset + count, row_len);
+        bail!(
+            "{}: shape {:?} cannot give rows {}..{} of {} values",
+            path.display(),
+            h.shape,
+            offset,
+            offset + count,
+            row_len
+        );
     }
     let size = std::mem::size_of::<T>();
-    let mut f = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    f.seek(SeekFrom::Start(h.data_offset + (offset * row_len * size) as u64))
-        .with_context(|| format!("cannot seek in {}", path.display()))?;
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    f.seek(SeekFrom::Start(
+        h.data_offset + (offset * row_len * size) as u64,
+    ))
+    .with_context(|| format!("cannot seek in {}", path.display()))?;
     let mut bytes = vec![0u8; count * row_len * size];
-    f.read_exact(&mut bytes)
-        .with_context(|| format!("{}: truncated (rows {offset}..{})", path.display(), offset + count))?;
+    f.read_exact(&mut bytes).with_context(|| {
+        format!(
+            "{}: truncated (rows {offset}..{})",
+            path.display(),
+            offset + count
+        )
+    })?;
     Ok(bytes.chunks_exact(size).map(T::from_le).collect())
 }
 
@@ -300,14 +370,23 @@ impl RayTable {
     }
 
     /// Loads rows `range` of the tables (e.g. one image block for rendering).
-    pub fn load_range(split_dir: &Path, m: &SplitManifest, range: std::ops::Range<usize>) -> Result<Self> {
+    pub fn load_range(
+        split_dir: &Path,
+        m: &SplitManifest,
+        range: std::ops::Range<usize>,
+    ) -> Result<Self> {
         let (off, n) = (range.start, range.len());
         let f1 = |name: &str| read_rows::<f32>(&m.array_path(split_dir, name)?, 1, off, n);
-        let f3 = |name: &str| read_rows::<f32>(&m.array_path(split_dir, name)?, 3, off, n).map(rows3);
+        let f3 =
+            |name: &str| read_rows::<f32>(&m.array_path(split_dir, name)?, 3, off, n).map(rows3);
         let t = RayTable {
             origins: f3("origins")?,
             directions: f3("directions")?,
-            viewdirs: if m.arrays.contains_key("viewdirs") { f3("viewdirs")? } else { Vec::new() },
+            viewdirs: if m.arrays.contains_key("viewdirs") {
+                f3("viewdirs")?
+            } else {
+                Vec::new()
+            },
             focal: f1("focal")?,
             footprint: read_rows::<f32>(&m.array_path(split_dir, "footprint")?, 2, off, n)?
                 .chunks_exact(2)
@@ -322,15 +401,36 @@ impl RayTable {
             shape: m.ray_shape,
         };
         for (name, bad) in [
-            ("origins", t.origins.iter().flatten().any(|x| !x.is_finite())),
-            ("directions", t.directions.iter().flatten().any(|x| !x.is_finite())),
-            ("viewdirs", t.viewdirs.iter().flatten().any(|x| !x.is_finite())),
-            ("focal", t.focal.iter().any(|x| !(x.is_finite() && *x > 0.0))),
+            (
+                "origins",
+                t.origins.iter().flatten().any(|x| !x.is_finite()),
+            ),
+            (
+                "directions",
+                t.directions.iter().flatten().any(|x| !x.is_finite()),
+            ),
+            (
+                "viewdirs",
+                t.viewdirs.iter().flatten().any(|x| !x.is_finite()),
+            ),
+            (
+                "focal",
+                t.focal.iter().any(|x| !(x.is_finite() && *x > 0.0)),
+            ),
             // s(t) = s0 + s1·t must be a size (>= 0) over the ray's whole [near, far].
-            ("footprint", t.footprint.iter().zip(&t.far).any(|(&[s0, s1], &far)| {
-                !(s0.is_finite() && s1.is_finite() && s0 >= 0.0 && s0 + s1 * far >= 0.0)
-            })),
-            ("near", t.near.iter().zip(&t.far).any(|(a, b)| !(a.is_finite() && b.is_finite() && a <= b))),
+            (
+                "footprint",
+                t.footprint.iter().zip(&t.far).any(|(&[s0, s1], &far)| {
+                    !(s0.is_finite() && s1.is_finite() && s0 >= 0.0 && s0 + s1 * far >= 0.0)
+                }),
+            ),
+            (
+                "near",
+                t.near
+                    .iter()
+                    .zip(&t.far)
+                    .any(|(a, b)| !(a.is_finite() && b.is_finite() && a <= b)),
+            ),
         ] {
             if bad {
                 bail!("{}: array '{}' holds invalid values (non-finite, non-positive focal, negative footprint, or near > far)", split_dir.display(), name);

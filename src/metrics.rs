@@ -112,7 +112,11 @@ pub fn ssim_from_moments(m: [f64; 5]) -> f64 {
 pub fn ssim(a: &[[f32; 3]], b: &[[f32; 3]], width: usize, height: usize) -> Result<f64> {
     check_pair(a, b)?;
     if a.len() != width * height {
-        bail!("images hold {} pixels, expected {width}×{height} = {}", a.len(), width * height);
+        bail!(
+            "images hold {} pixels, expected {width}×{height} = {}",
+            a.len(),
+            width * height
+        );
     }
     if width < SSIM_WINDOW || height < SSIM_WINDOW {
         bail!("SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} px, got {width}×{height}");

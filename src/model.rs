@@ -14,9 +14,12 @@
 //! dfdx layer widths are types, so one `Mlp<IN, W, H>` is compiled per supported
 //! (input width, hidden width) pair and used through the object-safe [`Field`] trait.
 
+use crate::dense::{
+    dense, dense2, Act,
+    Activation::{Identity, Relu},
+};
 use anyhow::{bail, Result};
 use dfdx::nn::modules::{Linear, UnbiasedLinear};
-use crate::dense::{dense, dense2, Act, Activation::{Identity, Relu}};
 use dfdx::prelude::*;
 use rand::{Rng, SeedableRng};
 
@@ -139,22 +142,37 @@ pub struct Mlp<const IN: usize, const W: usize, const H: usize> {
 }
 
 fn uniform_fill<S: Shape>(t: &mut Tensor<S, f32, Cpu>, bound: f32, rng: &mut rand_pcg::Pcg64) {
-    let v: Vec<f32> = (0..t.shape().num_elements()).map(|_| rng.gen_range(-bound..bound)).collect();
+    let v: Vec<f32> = (0..t.shape().num_elements())
+        .map(|_| rng.gen_range(-bound..bound))
+        .collect();
     t.copy_from(&v);
 }
 
-fn linear<const I: usize, const O: usize>(dev: &Cpu, fan_in: usize, rng: &mut rand_pcg::Pcg64) -> Linear<I, O, f32, Cpu> {
+fn linear<const I: usize, const O: usize>(
+    dev: &Cpu,
+    fan_in: usize,
+    rng: &mut rand_pcg::Pcg64,
+) -> Linear<I, O, f32, Cpu> {
     // PyTorch's default Linear init (as nerf-pytorch): U(±1/√fan_in) for weight and bias.
     let bound = 1.0 / (fan_in as f32).sqrt();
-    let mut l = Linear { weight: dev.zeros(), bias: dev.zeros() };
+    let mut l = Linear {
+        weight: dev.zeros(),
+        bias: dev.zeros(),
+    };
     uniform_fill(&mut l.weight, bound, rng);
     uniform_fill(&mut l.bias, bound, rng);
     l
 }
 
-fn unbiased<const I: usize, const O: usize>(dev: &Cpu, fan_in: usize, rng: &mut rand_pcg::Pcg64) -> UnbiasedLinear<I, O, f32, Cpu> {
+fn unbiased<const I: usize, const O: usize>(
+    dev: &Cpu,
+    fan_in: usize,
+    rng: &mut rand_pcg::Pcg64,
+) -> UnbiasedLinear<I, O, f32, Cpu> {
     let bound = 1.0 / (fan_in as f32).sqrt();
-    let mut l = UnbiasedLinear { weight: dev.zeros() };
+    let mut l = UnbiasedLinear {
+        weight: dev.zeros(),
+    };
     uniform_fill(&mut l.weight, bound, rng);
     l
 }
@@ -174,7 +192,17 @@ impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
         let view_feature = linear::<W, H>(&dev, W + DIR_FEATURES, &mut rng);
         let view_dir = unbiased::<DIR_FEATURES, H>(&dev, W + DIR_FEATURES, &mut rng);
         let rgb = linear::<H, 3>(&dev, H, &mut rng);
-        Self { first, trunk, skip_input, skip, sigma, feature, view_feature, view_dir, rgb }
+        Self {
+            first,
+            trunk,
+            skip_input,
+            skip,
+            sigma,
+            feature,
+            view_feature,
+            view_dir,
+            rgb,
+        }
     }
 
     /// The forward pass for any tape type (none for rendering, owned for training), every
@@ -188,14 +216,34 @@ impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
         let mut h = dense(x, &self.first.weight, &self.first.bias, Relu, false);
         for (k, layer) in self.trunk.iter().enumerate() {
             h = if k + 1 == self.skip {
-                dense2(h, &layer.weight, &x_for_skip, &self.skip_input.weight, &layer.bias, Relu)
+                dense2(
+                    h,
+                    &layer.weight,
+                    &x_for_skip,
+                    &self.skip_input.weight,
+                    &layer.bias,
+                    Relu,
+                )
             } else {
                 dense(h, &layer.weight, &layer.bias, Relu, true)
             };
         }
-        let sigma = dense(h.branch(), &self.sigma.weight, &self.sigma.bias, Identity, true);
+        let sigma = dense(
+            h.branch(),
+            &self.sigma.weight,
+            &self.sigma.bias,
+            Identity,
+            true,
+        );
         let feat = dense(h, &self.feature.weight, &self.feature.bias, Identity, true);
-        let v = dense2(feat, &self.view_feature.weight, d, &self.view_dir.weight, &self.view_feature.bias, Relu);
+        let v = dense2(
+            feat,
+            &self.view_feature.weight,
+            d,
+            &self.view_dir.weight,
+            &self.view_feature.bias,
+            Relu,
+        );
         let rgb = dense(v, &self.rgb.weight, &self.rgb.bias, Identity, true);
         (sigma, rgb)
     }
@@ -203,7 +251,10 @@ impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
 
 macro_rules! visit_linear {
     ($out:ident, $name:expr, $l:expr) => {
-        $out.push((format!("{}.weight", $name), &mut $l.weight as &mut dyn Param));
+        $out.push((
+            format!("{}.weight", $name),
+            &mut $l.weight as &mut dyn Param,
+        ));
         $out.push((format!("{}.bias", $name), &mut $l.bias as &mut dyn Param));
     };
 }
@@ -223,7 +274,14 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
     }
     fn num_params(&self) -> usize {
         let lin = |i: usize, o: usize| i * o + o;
-        lin(IN, W) + self.trunk.len() * lin(W, W) + IN * W + lin(W, 1) + lin(W, W) + lin(W, H) + DIR_FEATURES * H + lin(H, 3)
+        lin(IN, W)
+            + self.trunk.len() * lin(W, W)
+            + IN * W
+            + lin(W, 1)
+            + lin(W, W)
+            + lin(W, H)
+            + DIR_FEATURES * H
+            + lin(H, 3)
     }
 
     fn macs_per_sample(&self) -> usize {
@@ -236,11 +294,17 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         for (k, l) in self.trunk.iter_mut().enumerate() {
             visit_linear!(out, format!("layer{}", k + 1), l);
         }
-        out.push(("skip_input.weight".into(), &mut self.skip_input.weight as &mut dyn Param));
+        out.push((
+            "skip_input.weight".into(),
+            &mut self.skip_input.weight as &mut dyn Param,
+        ));
         visit_linear!(out, "sigma", self.sigma);
         visit_linear!(out, "feature", self.feature);
         visit_linear!(out, "view", self.view_feature);
-        out.push(("view_dir.weight".into(), &mut self.view_dir.weight as &mut dyn Param));
+        out.push((
+            "view_dir.weight".into(),
+            &mut self.view_dir.weight as &mut dyn Param,
+        ));
         visit_linear!(out, "rgb", self.rgb);
         out
     }
@@ -252,7 +316,8 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         while start < n {
             let end = (start + FORWARD_BLOCK).min(n);
             let xb = Act::<IN>::from_host(&dev, &x[start * IN..end * IN]);
-            let db = Act::<DIR_FEATURES>::from_host(&dev, &d[start * DIR_FEATURES..end * DIR_FEATURES]);
+            let db =
+                Act::<DIR_FEATURES>::from_host(&dev, &d[start * DIR_FEATURES..end * DIR_FEATURES]);
             let (s, c) = self.run(xb, &db);
             sigma[start..end].copy_from_slice(s.values());
             rgb[3 * start..3 * end].copy_from_slice(c.values());
@@ -310,7 +375,13 @@ macro_rules! dispatch {
 
 /// Builds an MLP for `in_features` position features and hidden width `width`
 /// (view width `width / 2`).
-pub fn build_field(in_features: usize, width: usize, depth: usize, skip: usize, seed: u64) -> Result<Box<dyn Field>> {
+pub fn build_field(
+    in_features: usize,
+    width: usize,
+    depth: usize,
+    skip: usize,
+    seed: u64,
+) -> Result<Box<dyn Field>> {
     dispatch!(in_features, width, depth, skip, seed;
         (63, 32, 16), (63, 64, 32), (63, 128, 64), (63, 256, 128),
         (64, 32, 16), (64, 64, 32), (64, 128, 64), (64, 256, 128),

@@ -23,10 +23,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::camera::{cone_radius, ndc_pixel_ray, Camera, NdcProjection};
-use crate::encoding::RayShape;
 use crate::config::{Background, DatasetFormat, SceneConfig};
 use crate::dataset::llff::LlffOptions;
 use crate::dataset::DatasetSplit;
+use crate::encoding::RayShape;
 use crate::io::NpyStreamWriter;
 use crate::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
 use crate::pyramid::{self, Level, Mode, ModeComparison};
@@ -73,7 +73,11 @@ impl PrepOptions {
             near: scene.near,
             far: scene.far,
             format: scene.format(),
-            llff: LlffOptions { factor: scene.factor.unwrap_or(4), ndc: scene.forward_facing, ..LlffOptions::default() },
+            llff: LlffOptions {
+                factor: scene.factor.unwrap_or(4),
+                ndc: scene.forward_facing,
+                ..LlffOptions::default()
+            },
             progress: false,
         }
     }
@@ -107,10 +111,12 @@ pub struct PrepSummary {
 
 /// Number of rays of one image over `levels` levels: Σ_j (W/2^j)(H/2^j).
 pub fn rays_per_image(width: u32, height: u32, levels: u32) -> usize {
-    (0..levels).map(|j| {
-        let (w, h) = pyramid::level_size(width, height, j);
-        w as usize * h as usize
-    }).sum()
+    (0..levels)
+        .map(|j| {
+            let (w, h) = pyramid::level_size(width, height, j);
+            w as usize * h as usize
+        })
+        .sum()
 }
 
 /// Peak resident set size of this process in bytes, from `VmHWM` in `/proc/self/status`.
@@ -127,7 +133,16 @@ pub fn peak_rss_bytes() -> Option<u64> {
 pub fn array_infos(n: usize, ndc: bool) -> BTreeMap<String, ArrayInfo> {
     let a = |name: &str, cols: usize, dtype: &str, units: &str, meaning: &str| {
         let shape = if cols == 1 { vec![n] } else { vec![n, cols] };
-        (name.to_string(), ArrayInfo { file: format!("{name}.npy"), shape, dtype: dtype.into(), units: units.into(), meaning: meaning.into() })
+        (
+            name.to_string(),
+            ArrayInfo {
+                file: format!("{name}.npy"),
+                shape,
+                dtype: dtype.into(),
+                units: units.into(),
+                meaning: meaning.into(),
+            },
+        )
     };
     let mut infos: BTreeMap<String, ArrayInfo> = if ndc {
         [
@@ -197,7 +212,11 @@ pub fn open_splits(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
         bail!("--splits is empty: name at least one split (train, val, test)");
     }
     for (i, s) in opts.splits.iter().enumerate() {
-        if s.is_empty() || !s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+        if s.is_empty()
+            || !s
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
             bail!("--splits: '{s}' is not a split name (letters, digits, '_' or '-')");
         }
         if opts.splits[..i].contains(s) {
@@ -205,13 +224,24 @@ pub fn open_splits(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
         }
     }
     if !(opts.near >= 0.0 && opts.far > opts.near && opts.far.is_finite()) {
-        bail!("near = {} and far = {}: expected 0 <= near < far < inf", opts.near, opts.far);
+        bail!(
+            "near = {} and far = {}: expected 0 <= near < far < inf",
+            opts.near,
+            opts.far
+        );
     }
     if !opts.data.is_dir() {
-        bail!("{}: dataset directory not found (--data, or `data` in the scene config)", opts.data.display());
+        bail!(
+            "{}: dataset directory not found (--data, or `data` in the scene config)",
+            opts.data.display()
+        );
     }
     match opts.format {
-        DatasetFormat::Blender => opts.splits.iter().map(|s| DatasetSplit::open_blender(&opts.data, s, opts.levels)).collect(),
+        DatasetFormat::Blender => opts
+            .splits
+            .iter()
+            .map(|s| DatasetSplit::open_blender(&opts.data, s, opts.levels))
+            .collect(),
         DatasetFormat::Llff => {
             let all = crate::dataset::llff::open(&opts.data, &opts.llff, opts.levels)?;
             opts.splits
@@ -234,12 +264,19 @@ pub fn run(opts: &PrepOptions) -> Result<PrepSummary> {
     for split in &splits {
         out.push(prep_split(split, opts)?);
     }
-    Ok(PrepSummary { splits: out, seconds: start.elapsed().as_secs_f64(), peak_rss_bytes: peak_rss_bytes() })
+    Ok(PrepSummary {
+        splits: out,
+        seconds: start.elapsed().as_secs_f64(),
+        peak_rss_bytes: peak_rss_bytes(),
+    })
 }
 
 /// Measures exact vs mipnerf ground truth on every split in `opts.splits`; writes nothing.
 pub fn compare(opts: &PrepOptions) -> Result<Vec<ModeComparison>> {
-    open_splits(opts)?.iter().map(|s| pyramid::compare_modes(s, opts.levels, opts.background)).collect()
+    open_splits(opts)?
+        .iter()
+        .map(|s| pyramid::compare_modes(s, opts.levels, opts.background))
+        .collect()
 }
 
 /// The streamed tables of one split (see [`array_infos`]).
@@ -262,14 +299,22 @@ struct Tables {
 
 impl Tables {
     fn create(dir: &Path, infos: &BTreeMap<String, ArrayInfo>) -> Result<Self> {
-        fn w<T: crate::io::NpyElement>(dir: &Path, infos: &BTreeMap<String, ArrayInfo>, name: &str) -> Result<NpyStreamWriter<T>> {
+        fn w<T: crate::io::NpyElement>(
+            dir: &Path,
+            infos: &BTreeMap<String, ArrayInfo>,
+            name: &str,
+        ) -> Result<NpyStreamWriter<T>> {
             let info = &infos[name];
             NpyStreamWriter::create(&dir.join(&info.file), &info.shape)
         }
         Ok(Self {
             origins: w(dir, infos, "origins")?,
             directions: w(dir, infos, "directions")?,
-            viewdirs: if infos.contains_key("viewdirs") { Some(w(dir, infos, "viewdirs")?) } else { None },
+            viewdirs: if infos.contains_key("viewdirs") {
+                Some(w(dir, infos, "viewdirs")?)
+            } else {
+                None
+            },
             footprint: w(dir, infos, "footprint")?,
             focal: w(dir, infos, "focal")?,
             radius: w(dir, infos, "radius")?,
@@ -370,7 +415,9 @@ fn pixel_ray(cam: &Camera, ndc: Option<&NdcProjection>, x: u32, y: u32) -> Resul
         });
     };
     let (u, v) = (x as f32 + 0.5, y as f32 + 0.5);
-    let fail = || anyhow::anyhow!("pixel ({x}, {y}): its ray does not head into the scene (world d_z >= 0 after recentring): cannot map it to NDC; is the capture really forward-facing?");
+    let fail = || {
+        anyhow::anyhow!("pixel ({x}, {y}): its ray does not head into the scene (world d_z >= 0 after recentring): cannot map it to NDC; is the capture really forward-facing?")
+    };
     let (on, dn, (s0, s1)) = ndc_pixel_ray(cam, p, u, v).ok_or_else(fail)?;
     Ok(PixelRay {
         origin: on.map(|c| c as f32),
@@ -394,11 +441,17 @@ impl RayBlock {
             focal: cam.focal,
             origins: rays.iter().flat_map(|r| r.origin).collect(),
             directions: rays.iter().flat_map(|r| r.direction).collect(),
-            viewdirs: if ndc.is_some() { rays.iter().flat_map(|r| r.viewdir).collect() } else { Vec::new() },
+            viewdirs: if ndc.is_some() {
+                rays.iter().flat_map(|r| r.viewdir).collect()
+            } else {
+                Vec::new()
+            },
             footprint: rays.iter().flat_map(|r| r.footprint).collect(),
             radius: rays.iter().map(|r| r.radius).collect(),
             pixel_x: (0..h).flat_map(|_| 0..w as u16).collect(),
-            pixel_y: (0..h as u16).flat_map(|y| std::iter::repeat(y).take(w)).collect(),
+            pixel_y: (0..h as u16)
+                .flat_map(|y| std::iter::repeat(y).take(w))
+                .collect(),
             rgb: level.rgb.iter().flatten().copied().collect(),
         })
     }
@@ -416,11 +469,13 @@ fn image_file(name: &str, level: u32) -> String {
 pub fn prep_split(split: &DatasetSplit, opts: &PrepOptions) -> Result<SplitSummary> {
     let start = Instant::now();
     let dir = opts.out.join(&split.split);
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create output directory {}", dir.display()))?;
     // The old manifest would describe tables about to be replaced: remove it first.
     let manifest_path = SplitManifest::path(&dir);
     if manifest_path.exists() {
-        std::fs::remove_file(&manifest_path).with_context(|| format!("cannot remove old {}", manifest_path.display()))?;
+        std::fs::remove_file(&manifest_path)
+            .with_context(|| format!("cannot remove old {}", manifest_path.display()))?;
     }
     let mut written: Vec<String> = Vec::new();
     match write_split(split, opts, &dir, &mut written) {
@@ -443,7 +498,12 @@ pub fn prep_split(split: &DatasetSplit, opts: &PrepOptions) -> Result<SplitSumma
     }
 }
 
-fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &mut Vec<String>) -> Result<SplitSummary> {
+fn write_split(
+    split: &DatasetSplit,
+    opts: &PrepOptions,
+    dir: &Path,
+    written: &mut Vec<String>,
+) -> Result<SplitSummary> {
     let per_image = rays_per_image(split.width, split.height, opts.levels);
     let n = per_image * split.len();
     let infos = array_infos(n, split.ndc.is_some());
@@ -508,7 +568,14 @@ fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &m
                     offset += count;
                     rays_per_level[lv.level as usize] += count;
                     let block = RayBlock::new(i as u32, &cam, &lv, split.ndc.as_ref())
-                        .with_context(|| format!("{} (image {}, level {})", split.transforms_path.display(), frame.name, lv.level))?;
+                        .with_context(|| {
+                            format!(
+                                "{} (image {}, level {})",
+                                split.transforms_path.display(),
+                                frame.name,
+                                lv.level
+                            )
+                        })?;
                     blocks.push((lv, block, dir.join(file)));
                 }
                 if tx.send(blocks).is_err() {
@@ -519,7 +586,9 @@ fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &m
             Ok(())
         })();
         drop(tx);
-        let written_tables = writer.join().map_err(|_| anyhow::anyhow!("the table writer thread panicked"))?;
+        let written_tables = writer
+            .join()
+            .map_err(|_| anyhow::anyhow!("the table writer thread panicked"))?;
         produced?;
         written_tables
     })?;
@@ -530,13 +599,20 @@ fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &m
     let manifest = SplitManifest {
         format_version: MANIFEST_VERSION,
         split: split.split.clone(),
-        source: std::fs::canonicalize(&split.dir).unwrap_or_else(|_| split.dir.clone()).display().to_string(),
+        source: std::fs::canonicalize(&split.dir)
+            .unwrap_or_else(|_| split.dir.clone())
+            .display()
+            .to_string(),
         scene: opts.scene.clone(),
         mode: opts.mode.name().to_string(),
         background: opts.background,
         near: bounds.0,
         far: bounds.1,
-        ray_shape: if split.ndc.is_some() { RayShape::Cylinder } else { RayShape::Cone },
+        ray_shape: if split.ndc.is_some() {
+            RayShape::Cylinder
+        } else {
+            RayShape::Cone
+        },
         ndc: split.ndc,
         num_rays: n,
         levels: pyramid::level_infos(opts.levels),
@@ -564,7 +640,11 @@ fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &m
     // The contract downstream relies on: the manifest loads and matches the tables on disk.
     SplitManifest::load(dir)?;
 
-    let table_bytes = infos.values().filter_map(|a| std::fs::metadata(dir.join(&a.file)).ok()).map(|m| m.len()).sum();
+    let table_bytes = infos
+        .values()
+        .filter_map(|a| std::fs::metadata(dir.join(&a.file)).ok())
+        .map(|m| m.len())
+        .sum();
     Ok(SplitSummary {
         split: split.split.clone(),
         dir: dir.to_path_buf(),
@@ -580,17 +660,45 @@ fn write_split(split: &DatasetSplit, opts: &PrepOptions, dir: &Path, written: &m
 impl std::fmt::Display for PrepSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         for s in &self.splits {
-            let tables: Vec<&str> = s.files.iter().filter(|f| f.ends_with(".npy")).map(|f| f.trim_end_matches(".npy")).collect();
+            let tables: Vec<&str> = s
+                .files
+                .iter()
+                .filter(|f| f.ends_with(".npy"))
+                .map(|f| f.trim_end_matches(".npy"))
+                .collect();
             let pngs = s.files.iter().filter(|f| f.ends_with(".png")).count();
             writeln!(f, "{}: {} images → {}", s.split, s.images, s.dir.display())?;
             writeln!(f, "  manifest.json")?;
-            writeln!(f, "  {} tables (.npy, {:.1} MiB): {}", tables.len(), s.table_bytes as f64 / (1u64 << 20) as f64, tables.join(", "))?;
+            writeln!(
+                f,
+                "  {} tables (.npy, {:.1} MiB): {}",
+                tables.len(),
+                s.table_bytes as f64 / (1u64 << 20) as f64,
+                tables.join(", ")
+            )?;
             writeln!(f, "  {pngs} level images under images/")?;
-            let per: Vec<String> = s.rays_per_level.iter().enumerate().map(|(j, r)| format!("d{j} {r}")).collect();
-            writeln!(f, "  {} rays ({}) in {:.1} s", s.num_rays, per.join(", "), s.seconds)?;
+            let per: Vec<String> = s
+                .rays_per_level
+                .iter()
+                .enumerate()
+                .map(|(j, r)| format!("d{j} {r}"))
+                .collect();
+            writeln!(
+                f,
+                "  {} rays ({}) in {:.1} s",
+                s.num_rays,
+                per.join(", "),
+                s.seconds
+            )?;
         }
         let total: usize = self.splits.iter().map(|s| s.num_rays).sum();
-        let rss = self.peak_rss_bytes.map_or("unknown".to_string(), |b| format!("{:.0} MiB", b as f64 / (1u64 << 20) as f64));
-        write!(f, "total: {total} rays in {:.1} s wall, peak RSS {rss}", self.seconds)
+        let rss = self.peak_rss_bytes.map_or("unknown".to_string(), |b| {
+            format!("{:.0} MiB", b as f64 / (1u64 << 20) as f64)
+        });
+        write!(
+            f,
+            "total: {total} rays in {:.1} s wall, peak RSS {rss}",
+            self.seconds
+        )
     }
 }

@@ -10,8 +10,10 @@ pub fn bar(enabled: bool, len: u64, label: &str) -> ProgressBar {
         return pb;
     }
     pb.set_style(
-        ProgressStyle::with_template("{prefix:>7} [{elapsed_precise}] {wide_bar} {pos}/{len} (ETA {eta}) {msg}")
-            .expect("valid template"),
+        ProgressStyle::with_template(
+            "{prefix:>7} [{elapsed_precise}] {wide_bar} {pos}/{len} (ETA {eta}) {msg}",
+        )
+        .expect("valid template"),
     );
     pb.set_prefix(label.to_string());
     pb

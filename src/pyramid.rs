@@ -88,7 +88,13 @@ pub fn level_size(width: u32, height: u32, level: u32) -> (u32, u32) {
 
 /// The manifest's description of `levels` levels.
 pub fn level_infos(levels: u32) -> Vec<LevelInfo> {
-    (0..levels).map(|j| LevelInfo { level: j, factor: factor(j), lossmult: lossmult(j) }).collect()
+    (0..levels)
+        .map(|j| LevelInfo {
+            level: j,
+            factor: factor(j),
+            lossmult: lossmult(j),
+        })
+        .collect()
 }
 
 /// One level of one image.
@@ -120,13 +126,25 @@ impl Level {
 }
 
 /// Builds `levels` levels of `img` in the given mode. The size must be divisible by 2^(levels−1).
-pub fn build(img: &RgbaImage, levels: u32, mode: Mode, background: Background) -> Result<Vec<Level>> {
+pub fn build(
+    img: &RgbaImage,
+    levels: u32,
+    mode: Mode,
+    background: Background,
+) -> Result<Vec<Level>> {
     if !(1..=MAX_LEVELS).contains(&levels) {
         bail!("{levels} pyramid levels: expected 1 to {MAX_LEVELS}");
     }
     let k = factor(levels - 1);
-    if img.width % k != 0 || img.height % k != 0 || img.pixels.len() != (img.width * img.height) as usize {
-        bail!("a {}×{} image cannot make {levels} pyramid levels: its size must be divisible by {k}", img.width, img.height);
+    if img.width % k != 0
+        || img.height % k != 0
+        || img.pixels.len() != (img.width * img.height) as usize
+    {
+        bail!(
+            "a {}×{} image cannot make {levels} pyramid levels: its size must be divisible by {k}",
+            img.width,
+            img.height
+        );
     }
     Ok(match mode {
         Mode::Exact => build_exact(img, levels, background),
@@ -158,7 +176,11 @@ pub fn linear_to_srgb_f64(l: f64) -> f64 {
 fn decode_lut(bit_depth: u8) -> &'static [f64] {
     static LUT8: OnceLock<Vec<f64>> = OnceLock::new();
     static LUT16: OnceLock<Vec<f64>> = OnceLock::new();
-    let make = |max: usize| (0..=max).map(|k| srgb_to_linear_f64(k as f64 / max as f64)).collect::<Vec<_>>();
+    let make = |max: usize| {
+        (0..=max)
+            .map(|k| srgb_to_linear_f64(k as f64 / max as f64))
+            .collect::<Vec<_>>()
+    };
     if bit_depth == 16 {
         LUT16.get_or_init(|| make(65535))
     } else {
@@ -171,7 +193,11 @@ fn decode_lut(bit_depth: u8) -> &'static [f64] {
 /// (the linear values of codes k + 0.5) at or below l, found by binary search.
 pub fn encode_u8(l: f64) -> u8 {
     static THRESHOLDS: OnceLock<Vec<f64>> = OnceLock::new();
-    let t = THRESHOLDS.get_or_init(|| (0..255).map(|k| srgb_to_linear_f64((k as f64 + 0.5) / 255.0)).collect());
+    let t = THRESHOLDS.get_or_init(|| {
+        (0..255)
+            .map(|k| srgb_to_linear_f64((k as f64 + 0.5) / 255.0))
+            .collect()
+    });
     t.partition_point(|&x| x <= l) as u8
 }
 
@@ -199,10 +225,12 @@ fn build_exact(img: &RgbaImage, levels: u32, background: Background) -> Vec<Leve
         .collect();
     // With no background, where a whole block is transparent, the straight mean is the
     // only colour there is.
-    let mut straight: Option<Vec<[f64; 4]>> = background
-        .colour()
-        .is_none()
-        .then(|| img.pixels.par_iter().map(|p| [lin(p[0]), lin(p[1]), lin(p[2]), 0.0]).collect());
+    let mut straight: Option<Vec<[f64; 4]>> = background.colour().is_none().then(|| {
+        img.pixels
+            .par_iter()
+            .map(|p| [lin(p[0]), lin(p[1]), lin(p[2]), 0.0])
+            .collect()
+    });
     let bg = background.colour().map(|c| srgb_to_linear_f64(c as f64));
     let (mut w, mut h) = (img.width as usize, img.height as usize);
     let mut out = Vec::with_capacity(levels as usize);
@@ -231,7 +259,10 @@ fn build_exact(img: &RgbaImage, levels: u32, background: Background) -> Vec<Leve
             level: j,
             width: w as u32,
             height: h as u32,
-            rgb: px.iter().map(|(q, _)| q.map(|v| v as f32 / 255.0)).collect(),
+            rgb: px
+                .iter()
+                .map(|(q, _)| q.map(|v| v as f32 / 255.0))
+                .collect(),
             alpha: px.iter().map(|(_, a)| *a).collect(),
             bytes: px.iter().flat_map(|(q, _)| *q).collect(),
             channels: 3,
@@ -249,28 +280,38 @@ pub fn shrink(img: &RgbaImage, k: u32) -> RgbaImage {
     let (w2, h2) = (w / k, h / k);
     let lin = |v: f32| srgb_to_linear_f64(v.clamp(0.0, 1.0) as f64);
     let mut pixels = vec![[0f32; 4]; w2 * h2];
-    pixels.par_chunks_mut(w2.max(1)).take(h2).enumerate().for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate() {
-            let mut acc = [0f64; 4];
-            for dy in 0..k {
-                for dx in 0..k {
-                    let p = img.pixels[(k * y + dy) * w + k * x + dx];
-                    let a = p[3] as f64;
-                    for c in 0..3 {
-                        acc[c] += lin(p[c]) * a;
+    pixels
+        .par_chunks_mut(w2.max(1))
+        .take(h2)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate() {
+                let mut acc = [0f64; 4];
+                for dy in 0..k {
+                    for dx in 0..k {
+                        let p = img.pixels[(k * y + dy) * w + k * x + dx];
+                        let a = p[3] as f64;
+                        for c in 0..3 {
+                            acc[c] += lin(p[c]) * a;
+                        }
+                        acc[3] += a;
                     }
-                    acc[3] += a;
                 }
+                let a = acc[3] / (k * k) as f64;
+                for c in 0..3 {
+                    let straight = if acc[3] > 0.0 { acc[c] / acc[3] } else { 0.0 };
+                    out[c] = linear_to_srgb_f64(straight) as f32;
+                }
+                out[3] = a as f32;
             }
-            let a = acc[3] / (k * k) as f64;
-            for c in 0..3 {
-                let straight = if acc[3] > 0.0 { acc[c] / acc[3] } else { 0.0 };
-                out[c] = linear_to_srgb_f64(straight) as f32;
-            }
-            out[3] = a as f32;
-        }
-    });
-    RgbaImage { width: w2 as u32, height: h2 as u32, pixels, bit_depth: img.bit_depth, had_alpha: img.had_alpha }
+        });
+    RgbaImage {
+        width: w2 as u32,
+        height: h2 as u32,
+        pixels,
+        bit_depth: img.bit_depth,
+        had_alpha: img.had_alpha,
+    }
 }
 
 /// The top-left `width`×`height` of an image (unchanged when it is that size already).
@@ -279,22 +320,36 @@ pub fn crop(img: RgbaImage, width: u32, height: u32) -> RgbaImage {
         return img;
     }
     let w = img.width as usize;
-    let pixels = (0..height as usize).flat_map(|y| img.pixels[y * w..y * w + width as usize].iter().copied()).collect();
-    RgbaImage { width, height, pixels, ..img }
+    let pixels = (0..height as usize)
+        .flat_map(|y| img.pixels[y * w..y * w + width as usize].iter().copied())
+        .collect();
+    RgbaImage {
+        width,
+        height,
+        pixels,
+        ..img
+    }
 }
 
 /// 2×2 box mean of a row-major w×h image (w, h even), in f64.
 fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
     let (w2, h2) = (w / 2, h / 2);
     let mut dst = vec![[0.0; 4]; w2 * h2];
-    dst.par_chunks_mut(w2.max(1)).take(h2).enumerate().for_each(|(y, row)| {
-        let (r0, r1) = (&src[2 * y * w..(2 * y + 1) * w], &src[(2 * y + 1) * w..(2 * y + 2) * w]);
-        for (x, d) in row.iter_mut().enumerate() {
-            for c in 0..4 {
-                d[c] = 0.25 * (r0[2 * x][c] + r0[2 * x + 1][c] + r1[2 * x][c] + r1[2 * x + 1][c]);
+    dst.par_chunks_mut(w2.max(1))
+        .take(h2)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let (r0, r1) = (
+                &src[2 * y * w..(2 * y + 1) * w],
+                &src[(2 * y + 1) * w..(2 * y + 2) * w],
+            );
+            for (x, d) in row.iter_mut().enumerate() {
+                for c in 0..4 {
+                    d[c] =
+                        0.25 * (r0[2 * x][c] + r0[2 * x + 1][c] + r1[2 * x][c] + r1[2 * x + 1][c]);
+                }
             }
-        }
-    });
+        });
     dst
 }
 
@@ -305,14 +360,21 @@ fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
 pub fn down2_mipnerf(src: &[[f32; 4]], w: usize, h: usize) -> Vec<[f32; 4]> {
     let (w2, h2) = (w / 2, h / 2);
     let mut dst = vec![[0.0f32; 4]; w2 * h2];
-    dst.par_chunks_mut(w2.max(1)).take(h2).enumerate().for_each(|(y, row)| {
-        let (r0, r1) = (&src[2 * y * w..(2 * y + 1) * w], &src[(2 * y + 1) * w..(2 * y + 2) * w]);
-        for (x, d) in row.iter_mut().enumerate() {
-            for c in 0..4 {
-                d[c] = (((r0[2 * x][c] + r0[2 * x + 1][c]) + r1[2 * x][c]) + r1[2 * x + 1][c]) * 0.25;
+    dst.par_chunks_mut(w2.max(1))
+        .take(h2)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let (r0, r1) = (
+                &src[2 * y * w..(2 * y + 1) * w],
+                &src[(2 * y + 1) * w..(2 * y + 2) * w],
+            );
+            for (x, d) in row.iter_mut().enumerate() {
+                for c in 0..4 {
+                    d[c] = (((r0[2 * x][c] + r0[2 * x + 1][c]) + r1[2 * x][c]) + r1[2 * x + 1][c])
+                        * 0.25;
+                }
             }
-        }
-    });
+        });
     dst
 }
 
@@ -456,7 +518,11 @@ pub fn accumulate_comparison(exact: &[Level], mipnerf: &[Level], acc: &mut Vec<L
 
 /// Builds both pyramids of every image of `split` (one image at a time) and measures how
 /// far the mipnerf-mode ground truth is from the exact one, per level and region.
-pub fn compare_modes(split: &DatasetSplit, levels: u32, background: Background) -> Result<ModeComparison> {
+pub fn compare_modes(
+    split: &DatasetSplit,
+    levels: u32,
+    background: Background,
+) -> Result<ModeComparison> {
     let mut acc = Vec::new();
     let (mut transparent, mut source, mut trgb) = (0u64, 0u64, [0f64; 3]);
     for i in 0..split.len() {
@@ -480,7 +546,13 @@ pub fn compare_modes(split: &DatasetSplit, levels: u32, background: Background) 
         background,
         transparent_pixels: transparent,
         source_pixels: source,
-        transparent_rgb_mean: trgb.map(|v| if transparent > 0 { v / transparent as f64 } else { 0.0 }),
+        transparent_rgb_mean: trgb.map(|v| {
+            if transparent > 0 {
+                v / transparent as f64
+            } else {
+                0.0
+            }
+        }),
         levels: acc,
     })
 }
@@ -499,17 +571,43 @@ impl std::fmt::Display for ModeComparison {
             100.0 * self.transparent_pixels as f64 / self.source_pixels.max(1) as f64,
             t[0], t[1], t[2]
         )?;
-        writeln!(f, "regions by the exact level's coverage; PSNR in dB (peak 1), mean d in 8-bit codes")?;
-        writeln!(f, "{:<17}| {:<15}| {:<22}| {:<22}| {:<22}", "", "all pixels", "opaque (a = 1)", "silhouette (0<a<1)", "transparent (a = 0)")?;
-        writeln!(f, "{:>5} {:<11}| {:>6} {:>7} | {:>5} {:>7} {:>7} | {:>5} {:>7} {:>7} | {:>5} {:>7} {:>7}",
-            "level", "size", "PSNR", "max|d|", "px%", "PSNR", "mean d", "px%", "PSNR", "mean d", "px%", "PSNR", "mean d")?;
+        writeln!(
+            f,
+            "regions by the exact level's coverage; PSNR in dB (peak 1), mean d in 8-bit codes"
+        )?;
+        writeln!(
+            f,
+            "{:<17}| {:<15}| {:<22}| {:<22}| {:<22}",
+            "", "all pixels", "opaque (a = 1)", "silhouette (0<a<1)", "transparent (a = 0)"
+        )?;
+        writeln!(
+            f,
+            "{:>5} {:<11}| {:>6} {:>7} | {:>5} {:>7} {:>7} | {:>5} {:>7} {:>7} | {:>5} {:>7} {:>7}",
+            "level",
+            "size",
+            "PSNR",
+            "max|d|",
+            "px%",
+            "PSNR",
+            "mean d",
+            "px%",
+            "PSNR",
+            "mean d",
+            "px%",
+            "PSNR",
+            "mean d"
+        )?;
         for l in &self.levels {
             let col = |r: &RegionStats| {
                 let share = 100.0 * r.pixels as f64 / l.all.pixels.max(1) as f64;
                 if r.pixels == 0 {
                     format!("{share:>5.1} {:>7} {:>7}", "-", "-")
                 } else {
-                    format!("{share:>5.1} {:>7.2} {:>+7.2}", r.psnr(), r.mean_diff_codes())
+                    format!(
+                        "{share:>5.1} {:>7.2} {:>+7.2}",
+                        r.psnr(),
+                        r.mean_diff_codes()
+                    )
                 }
             };
             writeln!(

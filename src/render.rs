@@ -50,8 +50,17 @@ impl std::str::FromStr for PixelRef {
         if f.len() != 4 {
             return Err(bad());
         }
-        let n: Vec<u64> = f.iter().map(|v| v.parse::<u64>()).collect::<std::result::Result<_, _>>().map_err(|_| bad())?;
-        Ok(PixelRef { image: n[0] as usize, level: n[1] as u32, x: n[2] as u32, y: n[3] as u32 })
+        let n: Vec<u64> = f
+            .iter()
+            .map(|v| v.parse::<u64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| bad())?;
+        Ok(PixelRef {
+            image: n[0] as usize,
+            level: n[1] as u32,
+            x: n[2] as u32,
+            y: n[3] as u32,
+        })
     }
 }
 
@@ -73,18 +82,46 @@ pub fn dump_pixel(
         .images
         .iter()
         .find(|e| e.image == px.image && e.level == px.level)
-        .with_context(|| format!("pixel {}:{}:{}:{}: the split has no image {} at level {}", px.image, px.level, px.x, px.y, px.image, px.level))?;
+        .with_context(|| {
+            format!(
+                "pixel {}:{}:{}:{}: the split has no image {} at level {}",
+                px.image, px.level, px.x, px.y, px.image, px.level
+            )
+        })?;
     if px.x >= e.width || px.y >= e.height {
-        anyhow::bail!("pixel {}:{}:{}:{}: outside the {}×{} image {} at level {}", px.image, px.level, px.x, px.y, e.width, e.height, e.name, e.level);
+        anyhow::bail!(
+            "pixel {}:{}:{}:{}: outside the {}×{} image {} at level {}",
+            px.image,
+            px.level,
+            px.x,
+            px.y,
+            e.width,
+            e.height,
+            e.name,
+            e.level
+        );
     }
     let row = e.ray_offset + (px.y * e.width + px.x) as usize;
     let table = RayTable::load_range(split_dir, manifest, row..row + 1)?;
     let ray = renderer::RayBatch::slice(&table, 0..1);
     let sampling = meta.preset.sampling_for(&meta.method.name);
-    let (coarse, fine) = renderer::inspect_ray(nets, &meta.method, &sampling, manifest.background.colour(), &ray);
-    let dir = out_dir.join("samples").join(format!("{}_d{}_x{}_y{}", e.name, e.level, px.x, px.y));
+    let (coarse, fine) = renderer::inspect_ray(
+        nets,
+        &meta.method,
+        &sampling,
+        manifest.background.colour(),
+        &ray,
+    );
+    let dir = out_dir
+        .join("samples")
+        .join(format!("{}_d{}_x{}_y{}", e.name, e.level, px.x, px.y));
     for (pass, s) in [("coarse", &coarse), ("fine", &fine)] {
-        let one = |name: &str, v: &[f32]| crate::io::write_npy(&dir.join(format!("{pass}_{name}.npy")), &ndarray::Array1::from(v.to_vec()));
+        let one = |name: &str, v: &[f32]| {
+            crate::io::write_npy(
+                &dir.join(format!("{pass}_{name}.npy")),
+                &ndarray::Array1::from(v.to_vec()),
+            )
+        };
         one("t", &s.t)?;
         one("footprint", &s.footprint)?;
         one("density", &s.density)?;
@@ -124,7 +161,8 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let sampling = meta.preset.sampling_for(&meta.method.name);
     let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
     let background = manifest.background.colour();
-    std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
 
     let entries: Vec<_> = manifest
         .images
@@ -137,7 +175,11 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let mut files = Vec::new();
     for e in entries {
         // One image block at a time: memory stays bounded whatever the split size.
-        let table = RayTable::load_range(&opts.split_dir, &manifest, e.ray_offset..e.ray_offset + e.ray_count)?;
+        let table = RayTable::load_range(
+            &opts.split_dir,
+            &manifest,
+            e.ray_offset..e.ray_offset + e.ray_count,
+        )?;
         let out = renderer::render_chunked(
             &nets,
             &meta.method,
@@ -149,8 +191,17 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             |n| pb.inc(n as u64),
         );
         let (w, h) = (e.width as usize, e.height as usize);
-        let encoded: Vec<[f32; 3]> = out.rgb.iter().map(|p| p.map(|v| v.clamp(0.0, 1.0))).collect();
-        let channel = |c: usize| encoded.iter().map(|p| image_io::srgb_to_linear(p[c])).collect::<Vec<f32>>();
+        let encoded: Vec<[f32; 3]> = out
+            .rgb
+            .iter()
+            .map(|p| p.map(|v| v.clamp(0.0, 1.0)))
+            .collect();
+        let channel = |c: usize| {
+            encoded
+                .iter()
+                .map(|p| image_io::srgb_to_linear(p[c]))
+                .collect::<Vec<f32>>()
+        };
         let stem = format!("{}_d{}", e.name, e.level);
         let exr = opts.out_dir.join(format!("{stem}.exr"));
         image_io::write_exr(
@@ -158,11 +209,26 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             w,
             h,
             vec![
-                ExrChannel { name: "R", values: channel(0) },
-                ExrChannel { name: "G", values: channel(1) },
-                ExrChannel { name: "B", values: channel(2) },
-                ExrChannel { name: "A", values: out.acc.clone() },
-                ExrChannel { name: "Z", values: out.depth.clone() },
+                ExrChannel {
+                    name: "R",
+                    values: channel(0),
+                },
+                ExrChannel {
+                    name: "G",
+                    values: channel(1),
+                },
+                ExrChannel {
+                    name: "B",
+                    values: channel(2),
+                },
+                ExrChannel {
+                    name: "A",
+                    values: out.acc.clone(),
+                },
+                ExrChannel {
+                    name: "Z",
+                    values: out.depth.clone(),
+                },
             ],
         )?;
         let png = opts.out_dir.join(format!("{stem}.png"));
@@ -175,7 +241,14 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     for px in &opts.dump {
-        files.push(dump_pixel(&nets, &meta, &opts.split_dir, &manifest, *px, &opts.out_dir)?);
+        files.push(dump_pixel(
+            &nets,
+            &meta,
+            &opts.split_dir,
+            &manifest,
+            *px,
+            &opts.out_dir,
+        )?);
     }
     let summary = RenderSummary {
         method: meta.method.name.clone(),

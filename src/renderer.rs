@@ -101,7 +101,10 @@ pub struct Networks {
 impl Networks {
     /// A copy for another thread: the weight buffers are shared (read-only during a pass).
     pub fn clone_networks(&self) -> Networks {
-        Networks { coarse: self.coarse.clone_box(), fine: self.fine.as_ref().map(|f| f.clone_box()) }
+        Networks {
+            coarse: self.coarse.clone_box(),
+            fine: self.fine.as_ref().map(|f| f.clone_box()),
+        }
     }
     pub fn fine(&self) -> &dyn Field {
         self.fine.as_deref().unwrap_or(self.coarse.as_ref())
@@ -134,7 +137,11 @@ impl Samples {
 
 /// A reproducible random stream per (seed, ray): results do not depend on thread count.
 pub fn ray_rng(seed: u64, ray: usize) -> Pcg64 {
-    Pcg64::seed_from_u64(seed ^ (ray as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17))
+    Pcg64::seed_from_u64(
+        seed ^ (ray as u64)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .rotate_left(17),
+    )
 }
 
 fn variates(rng: &mut Option<Pcg64>) -> Variates<'_, Pcg64> {
@@ -145,11 +152,20 @@ fn variates(rng: &mut Option<Pcg64>) -> Variates<'_, Pcg64> {
 }
 
 fn spacing_of(method: &MethodConfig) -> Spacing {
-    if method.uses_intervals() { Spacing::Intervals } else { Spacing::Points }
+    if method.uses_intervals() {
+        Spacing::Intervals
+    } else {
+        Spacing::Points
+    }
 }
 
 /// Coarse samples: stratified (jittered when `seed` is given, else evenly spaced).
-pub fn coarse_samples(batch: &RayBatch, method: &MethodConfig, sampling: &SamplingConfig, seed: Option<u64>) -> Samples {
+pub fn coarse_samples(
+    batch: &RayBatch,
+    method: &MethodConfig,
+    sampling: &SamplingConfig,
+    seed: Option<u64>,
+) -> Samples {
     let spacing = spacing_of(method);
     let per_ray = match spacing {
         Spacing::Points => sampling.n_coarse,
@@ -159,11 +175,17 @@ pub fn coarse_samples(batch: &RayBatch, method: &MethodConfig, sampling: &Sampli
     t.par_chunks_mut(per_ray).enumerate().for_each(|(r, out)| {
         let (near, far) = (batch.near[r], batch.far[r]);
         match seed {
-            Some(s) => sampling::stratified_points(near, far, per_ray, Some(&mut ray_rng(s, r)), out),
+            Some(s) => {
+                sampling::stratified_points(near, far, per_ray, Some(&mut ray_rng(s, r)), out)
+            }
             None => sampling::stratified_points::<Pcg64>(near, far, per_ray, None, out),
         }
     });
-    Samples { per_ray, t, spacing }
+    Samples {
+        per_ray,
+        t,
+        spacing,
+    }
 }
 
 /// Fine samples by inverse-CDF resampling of the coarse weights (`weights`: coarse
@@ -197,9 +219,21 @@ pub fn fine_samples(
                 let interior = &w[1..n_c - 1];
                 let mut new = vec![0f32; sampling.n_fine];
                 if n_c >= 3 {
-                    sampling::sample_pdf(&edges, interior, method.resample_padding, variates(&mut rng), &mut new);
+                    sampling::sample_pdf(
+                        &edges,
+                        interior,
+                        method.resample_padding,
+                        variates(&mut rng),
+                        &mut new,
+                    );
                 } else {
-                    sampling::stratified_points::<Pcg64>(tc[0], tc[n_c - 1], sampling.n_fine, None, &mut new);
+                    sampling::stratified_points::<Pcg64>(
+                        tc[0],
+                        tc[n_c - 1],
+                        sampling.n_fine,
+                        None,
+                        &mut new,
+                    );
                 }
                 if method.merge_coarse_samples {
                     sampling::merge_sorted(tc, &new, out);
@@ -214,16 +248,30 @@ pub fn fine_samples(
                 } else {
                     blurred.copy_from_slice(w);
                 }
-                sampling::sample_pdf(tc, &blurred, method.resample_padding, variates(&mut rng), out);
+                sampling::sample_pdf(
+                    tc,
+                    &blurred,
+                    method.resample_padding,
+                    variates(&mut rng),
+                    out,
+                );
             }
         }
     });
-    Samples { per_ray, t, spacing }
+    Samples {
+        per_ray,
+        t,
+        spacing,
+    }
 }
 
 /// Network inputs for every evaluation of a pass: position features (rows of
 /// `method.position_features()`) and view-direction features (rows of 27).
-pub fn features(batch: &RayBatch, samples: &Samples, method: &MethodConfig) -> (Vec<f32>, Vec<f32>, usize) {
+pub fn features(
+    batch: &RayBatch,
+    samples: &Samples,
+    method: &MethodConfig,
+) -> (Vec<f32>, Vec<f32>, usize) {
     let in_f = method.position_features();
     let evals = samples.evals_per_ray();
     let n = batch.len() * evals;
@@ -243,13 +291,29 @@ pub fn features(batch: &RayBatch, samples: &Samples, method: &MethodConfig) -> (
                 let row = &mut xr[k * in_f..(k + 1) * in_f];
                 let depth = match method.position_encoding {
                     PositionEncoding::Pe => {
-                        let p = [o[0] + t[k] * dir[0], o[1] + t[k] * dir[1], o[2] + t[k] * dir[2]];
+                        let p = [
+                            o[0] + t[k] * dir[0],
+                            o[1] + t[k] * dir[1],
+                            o[2] + t[k] * dir[2],
+                        ];
                         encoding::positional_encoding(p, method.position_bands, &mut row[..pos_w]);
                         t[k]
                     }
                     PositionEncoding::Ipe => {
-                        let (mean, var) = encoding::frustum_gaussian(batch.shape, o, dir, t[k], t[k + 1], batch.radius[r]);
-                        encoding::integrated_positional_encoding(mean, var, method.position_bands, &mut row[..pos_w]);
+                        let (mean, var) = encoding::frustum_gaussian(
+                            batch.shape,
+                            o,
+                            dir,
+                            t[k],
+                            t[k + 1],
+                            batch.radius[r],
+                        );
+                        encoding::integrated_positional_encoding(
+                            mean,
+                            var,
+                            method.position_bands,
+                            &mut row[..pos_w],
+                        );
                         0.5 * (t[k] + t[k + 1])
                     }
                 };
@@ -260,7 +324,9 @@ pub fn features(batch: &RayBatch, samples: &Samples, method: &MethodConfig) -> (
                 match method.scale_input {
                     ScaleInput::None => {}
                     ScaleInput::Raw => row[pos_w] = s,
-                    ScaleInput::Pe => encoding::footprint_encoding(s, method.scale_bands, &mut row[pos_w..]),
+                    ScaleInput::Pe => {
+                        encoding::footprint_encoding(s, method.scale_bands, &mut row[pos_w..])
+                    }
                 }
                 dr[k * DIR_FEATURES..(k + 1) * DIR_FEATURES].copy_from_slice(&dir_enc);
             }
@@ -348,7 +414,13 @@ pub fn composite_pass(
         }
         let mut delta = vec![0f32; evals];
         let mut mid = vec![0f32; evals];
-        volume::deltas_and_mids(samples.ray(r), samples.spacing, dir_norm, &mut delta, &mut mid);
+        volume::deltas_and_mids(
+            samples.ray(r),
+            samples.spacing,
+            dir_norm,
+            &mut delta,
+            &mut mid,
+        );
         let comp = volume::composite(&sigma, &col, &delta, &mid, background, w_o);
         *rgb_o = comp.rgb;
         *depth_o = comp.depth;
@@ -399,7 +471,12 @@ pub fn composite_pass(
     }
     // Serial sum: the same order whatever the thread count.
     let loss = ray_loss.iter().sum();
-    PassGrad { out, loss, grad_sigma, grad_rgb }
+    PassGrad {
+        out,
+        loss,
+        grad_sigma,
+        grad_rgb,
+    }
 }
 
 /// Renders rays without gradients (deterministic samples): the coarse and fine passes.
@@ -423,8 +500,12 @@ pub fn render_batch(
 }
 
 /// `n` single-threaded pools, one per data-parallel shard (training and rendering).
-pub fn single_thread_pools(n: usize) -> Result<Vec<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
-    (0..n.max(1)).map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build()).collect()
+pub fn single_thread_pools(
+    n: usize,
+) -> Result<Vec<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
+    (0..n.max(1))
+        .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+        .collect()
 }
 
 /// One single-threaded pool per core, for data-parallel rendering (see
@@ -465,7 +546,16 @@ pub fn render_chunked(
         let n = end - start;
         let shards = pools.len().clamp(1, n);
         let parts: Vec<PassOutput> = if shards == 1 {
-            vec![render_batch(nets, method, sampling, background, &RayBatch::slice(table, start..end)).1]
+            vec![
+                render_batch(
+                    nets,
+                    method,
+                    sampling,
+                    background,
+                    &RayBatch::slice(table, start..end),
+                )
+                .1,
+            ]
         } else {
             std::thread::scope(|scope| {
                 let handles: Vec<_> = (0..shards)
@@ -473,10 +563,24 @@ pub fn render_chunked(
                         let (a, b) = (start + k * n / shards, start + (k + 1) * n / shards);
                         let nets = nets.clone_networks();
                         let pool = &pools[k];
-                        scope.spawn(move || pool.install(move || render_batch(&nets, method, sampling, background, &RayBatch::slice(table, a..b)).1))
+                        scope.spawn(move || {
+                            pool.install(move || {
+                                render_batch(
+                                    &nets,
+                                    method,
+                                    sampling,
+                                    background,
+                                    &RayBatch::slice(table, a..b),
+                                )
+                                .1
+                            })
+                        })
                     })
                     .collect();
-                handles.into_iter().map(|h| h.join().expect("render shard")).collect()
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("render shard"))
+                    .collect()
             })
         };
         for fine in parts {
@@ -525,18 +629,33 @@ pub fn inspect_ray(
             let tk = match samples.spacing {
                 Spacing::Points => t[k],
                 Spacing::Intervals => {
-                    let (m, v) = encoding::frustum_gaussian(ray.shape, ray.origins[0], ray.directions[0], t[k], t[k + 1], ray.radius[0]);
+                    let (m, v) = encoding::frustum_gaussian(
+                        ray.shape,
+                        ray.origins[0],
+                        ray.directions[0],
+                        t[k],
+                        t[k + 1],
+                        ray.radius[0],
+                    );
                     out.mean.push(m);
                     out.var.push(v);
                     0.5 * (t[k] + t[k + 1])
                 }
             };
             out.t.push(tk);
-            out.footprint.push(crate::camera::footprint_at(ray.footprint[0][0], ray.footprint[0][1], tk));
-            out.density.push(activations::density(raw_sigma[k], method).0);
+            out.footprint.push(crate::camera::footprint_at(
+                ray.footprint[0][0],
+                ray.footprint[0][1],
+                tk,
+            ));
+            out.density
+                .push(activations::density(raw_sigma[k], method).0);
             out.weight.push(pass.weights[k]);
         }
         out
     };
-    (describe(&cs, &cpass, nets.coarse.as_ref()), describe(&fs, &fpass, nets.fine()))
+    (
+        describe(&cs, &cpass, nets.coarse.as_ref()),
+        describe(&fs, &fpass, nets.fine()),
+    )
 }

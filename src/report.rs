@@ -30,8 +30,9 @@ fn json_field(path: &Path, field: &str) -> Option<f64> {
 pub fn load_run(dir: &Path, method: &str, split: &str) -> Result<MethodRun> {
     let dir = dir.to_path_buf();
     let scores_path = dir.join("scores.json");
-    let scores = score::load_scores(&scores_path)
-        .with_context(|| format!("method '{method}': no scores (run `make score method={method}` first)"))?;
+    let scores = score::load_scores(&scores_path).with_context(|| {
+        format!("method '{method}': no scores (run `make score method={method}` first)")
+    })?;
     let render_dir = dir.join("render").join(split);
     Ok(MethodRun {
         method: method.to_string(),
@@ -57,7 +58,8 @@ fn upscale(px: &[[u8; 3]], w: usize, h: usize, k: usize) -> Vec<[u8; 3]> {
 /// The square window of side `side` with the most detail (largest luminance variance) in
 /// the ground truth: where methods differ most visibly.
 fn detail_window(px: &[[u8; 3]], w: usize, h: usize, side: usize) -> (usize, usize) {
-    let lum = |p: [u8; 3]| (p[0] as f64 * 0.2126 + p[1] as f64 * 0.7152 + p[2] as f64 * 0.0722) / 255.0;
+    let lum =
+        |p: [u8; 3]| (p[0] as f64 * 0.2126 + p[1] as f64 * 0.7152 + p[2] as f64 * 0.0722) / 255.0;
     let mut best = (0, 0, -1.0);
     let step = (side / 4).max(1);
     for y0 in (0..=h.saturating_sub(side)).step_by(step) {
@@ -83,21 +85,39 @@ fn detail_window(px: &[[u8; 3]], w: usize, h: usize, side: usize) -> (usize, usi
 /// Writes one comparison figure per (test image, level): a top row with ground truth and
 /// each method's render, upscaled to `display` pixels, and a bottom row with the same
 /// zoomed crop of each. Columns: ground truth, then `runs` in order, 4 px gaps.
-pub fn write_figures(prep_split: &Path, runs: &[MethodRun], levels: &[u32], out_dir: &Path, display: usize) -> Result<Vec<PathBuf>> {
+pub fn write_figures(
+    prep_split: &Path,
+    runs: &[MethodRun],
+    levels: &[u32],
+    out_dir: &Path,
+    display: usize,
+) -> Result<Vec<PathBuf>> {
     let m = SplitManifest::load(prep_split)?;
     let rgb_path = m.array_path(prep_split, "rgb")?;
     let mut written = Vec::new();
     for e in m.images.iter().filter(|e| levels.contains(&e.level)) {
         let (w, h) = (e.width as usize, e.height as usize);
-        let gt: Vec<[u8; 3]> = crate::manifest::read_rows::<f32>(&rgb_path, 3, e.ray_offset, e.ray_count)?
-            .chunks_exact(3)
-            .map(|c| [image_io::to_u8_round(c[0]), image_io::to_u8_round(c[1]), image_io::to_u8_round(c[2])])
-            .collect();
+        let gt: Vec<[u8; 3]> =
+            crate::manifest::read_rows::<f32>(&rgb_path, 3, e.ray_offset, e.ray_count)?
+                .chunks_exact(3)
+                .map(|c| {
+                    [
+                        image_io::to_u8_round(c[0]),
+                        image_io::to_u8_round(c[1]),
+                        image_io::to_u8_round(c[2]),
+                    ]
+                })
+                .collect();
         let mut columns = vec![gt];
         for r in runs {
             let path = r.render_dir.join(format!("{}_d{}.png", e.name, e.level));
             let img = image_io::read_png(&path)?;
-            columns.push(img.pixels.iter().map(|p| [0, 1, 2].map(|c| image_io::to_u8_round(p[c]))).collect());
+            columns.push(
+                img.pixels
+                    .iter()
+                    .map(|p| [0, 1, 2].map(|c| image_io::to_u8_round(p[c])))
+                    .collect(),
+            );
         }
         let k = (display / w.max(1)).max(1);
         let side = (w / 4).max(4).min(w);
@@ -114,9 +134,13 @@ pub fn write_figures(prep_split: &Path, runs: &[MethodRun], levels: &[u32], out_
             let x0 = c * (tw.max(zw) + gap);
             let big = upscale(px, w, h, k);
             for y in 0..th {
-                fig[y * fig_w + x0..y * fig_w + x0 + tw].copy_from_slice(&big[y * tw..(y + 1) * tw]);
+                fig[y * fig_w + x0..y * fig_w + x0 + tw]
+                    .copy_from_slice(&big[y * tw..(y + 1) * tw]);
             }
-            let crop: Vec<[u8; 3]> = (0..side).flat_map(|y| (0..side).map(move |x| (x, y))).map(|(x, y)| px[(cy + y) * w + cx + x]).collect();
+            let crop: Vec<[u8; 3]> = (0..side)
+                .flat_map(|y| (0..side).map(move |x| (x, y)))
+                .map(|(x, y)| px[(cy + y) * w + cx + x])
+                .collect();
             let zoom = upscale(&crop, side, side, zk);
             for y in 0..zh {
                 let row = (th + gap + y) * fig_w + x0;
@@ -136,7 +160,13 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
 }
 
 /// The Markdown report: the per-scale table, the cost table and the figure list.
-pub fn markdown(scene: &str, preset: &str, runs: &[MethodRun], figures: &[PathBuf], figure_base: &Path) -> String {
+pub fn markdown(
+    scene: &str,
+    preset: &str,
+    runs: &[MethodRun],
+    figures: &[PathBuf],
+    figure_base: &Path,
+) -> String {
     let rows: Vec<(String, &Scores)> = runs.iter().map(|r| (r.method.clone(), &r.scores)).collect();
     let mut s = format!("# Method comparison: scene `{scene}`, preset `{preset}`\n\n");
     s.push_str("All methods trained on the same multiscale rays with the same seed and iteration budget.\n");

@@ -10,7 +10,13 @@ use rand::Rng;
 /// NeRF's stratified points: `n` points of linspace(near, far, n); with `jitter`, each is
 /// moved uniformly inside [lower, upper], the midpoints to its neighbours (the first and
 /// last keep the endpoints). Writes into `out` (length n).
-pub fn stratified_points<R: Rng>(near: f32, far: f32, n: usize, jitter: Option<&mut R>, out: &mut [f32]) {
+pub fn stratified_points<R: Rng>(
+    near: f32,
+    far: f32,
+    n: usize,
+    jitter: Option<&mut R>,
+    out: &mut [f32],
+) {
     debug_assert_eq!(out.len(), n);
     linspace(near, far, out);
     if let Some(rng) = jitter {
@@ -20,7 +26,13 @@ pub fn stratified_points<R: Rng>(near: f32, far: f32, n: usize, jitter: Option<&
 
 /// Mip-NeRF's stratified fenceposts: n + 1 points of linspace(near, far, n+1), each
 /// jittered within its midpoint bounds when `jitter` is given (out has length n + 1).
-pub fn stratified_fenceposts<R: Rng>(near: f32, far: f32, n_intervals: usize, jitter: Option<&mut R>, out: &mut [f32]) {
+pub fn stratified_fenceposts<R: Rng>(
+    near: f32,
+    far: f32,
+    n_intervals: usize,
+    jitter: Option<&mut R>,
+    out: &mut [f32],
+) {
     debug_assert_eq!(out.len(), n_intervals + 1);
     stratified_points(near, far, n_intervals + 1, jitter, out)
 }
@@ -49,8 +61,16 @@ fn jitter_in_midpoints<R: Rng>(t: &mut [f32], near: f32, far: f32, rng: &mut R) 
     // Bounds from the unjittered positions (copied first: each bound needs both neighbours).
     let base: Vec<f32> = t.to_vec();
     for i in 0..n {
-        let lo = if i == 0 { base[0] } else { 0.5 * (base[i - 1] + base[i]) };
-        let hi = if i == n - 1 { base[n - 1] } else { 0.5 * (base[i] + base[i + 1]) };
+        let lo = if i == 0 {
+            base[0]
+        } else {
+            0.5 * (base[i - 1] + base[i])
+        };
+        let hi = if i == n - 1 {
+            base[n - 1]
+        } else {
+            0.5 * (base[i] + base[i + 1])
+        };
         let u: f32 = rng.gen();
         t[i] = (lo + (hi - lo) * u).clamp(near, far);
     }
@@ -72,7 +92,13 @@ pub enum Variates<'a, R: Rng> {
 /// (so all-zero weights give a uniform density, as Mip-NeRF does); u < 1 always, so the
 /// search never runs off the last bin; zero-width bins cannot divide by zero. The output
 /// is sorted and lies in [edges[0], edges[m]].
-pub fn sample_pdf<R: Rng>(edges: &[f32], weights: &[f32], padding: f32, variates: Variates<R>, out: &mut [f32]) {
+pub fn sample_pdf<R: Rng>(
+    edges: &[f32],
+    weights: &[f32],
+    padding: f32,
+    variates: Variates<R>,
+    out: &mut [f32],
+) {
     let m = weights.len();
     debug_assert_eq!(edges.len(), m + 1);
     let n = out.len();
@@ -127,7 +153,11 @@ pub fn sample_pdf<R: Rng>(edges: &[f32], weights: &[f32], padding: f32, variates
             bin += 1;
         }
         let (c0, c1) = (cdf[bin], cdf[bin + 1]);
-        let frac = if c1 > c0 { ((u - c0) / (c1 - c0)).clamp(0.0, 1.0) } else { 0.0 };
+        let frac = if c1 > c0 {
+            ((u - c0) / (c1 - c0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         let (e0, e1) = (edges[bin] as f64, edges[bin + 1] as f64);
         out[k] = (e0 + frac * (e1 - e0)) as f32;
     }
@@ -147,7 +177,11 @@ pub fn blur_weights(w: &[f32], out: &mut [f32]) {
     let at = |i: isize| -> f32 {
         let i = i.clamp(0, n as isize - 1) as usize;
         let v = w[i];
-        if v.is_finite() { v.max(0.0) } else { 0.0 }
+        if v.is_finite() {
+            v.max(0.0)
+        } else {
+            0.0
+        }
     };
     for i in 0..n as isize {
         let left = at(i - 1).max(at(i));

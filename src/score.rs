@@ -110,9 +110,15 @@ pub fn render_path(render_dir: &Path, entry: &ImageEntry) -> PathBuf {
 /// Linear float channels → sRGB-encoded RGB clamped to [0, 1]. A NaN is an error naming `path`.
 fn linear_channels_to_srgb(path: &Path, rgb: &[Vec<f32>]) -> Result<Vec<[f32; 3]>> {
     let n = rgb[0].len();
-    let nan = rgb.iter().map(|c| c.iter().filter(|v| v.is_nan()).count()).sum::<usize>();
+    let nan = rgb
+        .iter()
+        .map(|c| c.iter().filter(|v| v.is_nan()).count())
+        .sum::<usize>();
     if nan > 0 {
-        bail!("{}: {nan} NaN values in R, G, B (a broken render; re-run `render`)", path.display());
+        bail!(
+            "{}: {nan} NaN values in R, G, B (a broken render; re-run `render`)",
+            path.display()
+        );
     }
     Ok((0..n)
         .map(|i| [0, 1, 2].map(|c| linear_to_srgb(rgb[c][i]).clamp(0.0, 1.0)))
@@ -133,7 +139,10 @@ pub fn read_image_srgb(path: &Path, background: f32) -> Result<(usize, usize, Ve
     if !path.is_file() {
         bail!("{}: no such file", path.display());
     }
-    if path.extension().map_or(false, |e| e.eq_ignore_ascii_case("exr")) {
+    if path
+        .extension()
+        .map_or(false, |e| e.eq_ignore_ascii_case("exr"))
+    {
         return read_exr_srgb(path);
     }
     let img = read_png(path)?;
@@ -153,7 +162,9 @@ struct GroundTruth {
 
 impl GroundTruth {
     fn open(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
-        Ok(Self { path: m.array_path(split_dir, "rgb")? })
+        Ok(Self {
+            path: m.array_path(split_dir, "rgb")?,
+        })
     }
 
     /// Rows `offset..offset + count` of the (N, 3) float32 table.
@@ -161,7 +172,11 @@ impl GroundTruth {
         let v = crate::manifest::read_rows::<f32>(&self.path, 3, offset, count)?;
         let px: Vec<[f32; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         if px.iter().flatten().any(|v| !v.is_finite()) {
-            bail!("{}: non-finite ground-truth colours in rows {offset}..{}", self.path.display(), offset + count);
+            bail!(
+                "{}: non-finite ground-truth colours in rows {offset}..{}",
+                self.path.display(),
+                offset + count
+            );
         }
         Ok(px)
     }
@@ -170,7 +185,12 @@ impl GroundTruth {
 // ------------------------------------------------------------------ scoring
 
 /// PSNR and SSIM of one pair; SSIM is `None` below the 11-px window.
-fn psnr_ssim(pred: &[[f32; 3]], gt: &[[f32; 3]], width: usize, height: usize) -> Result<(f64, Option<f64>)> {
+fn psnr_ssim(
+    pred: &[[f32; 3]],
+    gt: &[[f32; 3]],
+    width: usize,
+    height: usize,
+) -> Result<(f64, Option<f64>)> {
     let psnr = metrics::psnr(pred, gt)?;
     let ssim = if width < metrics::SSIM_WINDOW || height < metrics::SSIM_WINDOW {
         None
@@ -197,18 +217,25 @@ fn score_entry(gt: &GroundTruth, render_dir: &Path, e: &ImageEntry) -> Result<Im
     if (w, h) != (e.width as usize, e.height as usize) {
         bail!(
             "{}: render is {w}×{h} but image {} level {} of the split is {}×{}",
-            path.display(), e.name, e.level, e.width, e.height
+            path.display(),
+            e.name,
+            e.level,
+            e.width,
+            e.height
         );
     }
     let truth = gt.block(e.ray_offset, e.ray_count)?;
-    let (psnr, ssim) = psnr_ssim(&pred, &truth, w, h).with_context(|| format!("scoring {}", path.display()))?;
+    let (psnr, ssim) =
+        psnr_ssim(&pred, &truth, w, h).with_context(|| format!("scoring {}", path.display()))?;
     Ok(ImageScore {
         image: e.image,
         name: e.name.clone(),
         level: e.level,
         width: e.width,
         height: e.height,
-        render_file: path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        render_file: path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
         psnr,
         ssim,
     })
@@ -220,22 +247,42 @@ fn score_entry(gt: &GroundTruth, render_dir: &Path, e: &ImageEntry) -> Result<Im
 pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) -> Result<Scores> {
     let m = SplitManifest::load(split_dir)?;
     if m.images.is_empty() {
-        bail!("{}: the split has no images", SplitManifest::path(split_dir).display());
+        bail!(
+            "{}: the split has no images",
+            SplitManifest::path(split_dir).display()
+        );
     }
     if !render_dir.is_dir() {
-        bail!("{}: no render directory (run `render` for split '{}' first)", render_dir.display(), m.split);
+        bail!(
+            "{}: no render directory (run `render` for split '{}' first)",
+            render_dir.display(),
+            m.split
+        );
     }
     // All missing renders up front, in manifest order, so the message is deterministic.
-    let missing: Vec<PathBuf> = m.images.iter().map(|e| render_path(render_dir, e)).filter(|p| !p.is_file()).collect();
+    let missing: Vec<PathBuf> = m
+        .images
+        .iter()
+        .map(|e| render_path(render_dir, e))
+        .filter(|p| !p.is_file())
+        .collect();
     if let Some(first) = missing.first() {
         let more = match missing.len() {
             1 => String::new(),
             n => format!(" (and {} more of {})", n - 1, m.images.len()),
         };
-        bail!("{}: render not found{more}; run `render` for split '{}' first", first.display(), m.split);
+        bail!(
+            "{}: render not found{more}; run `render` for split '{}' first",
+            first.display(),
+            m.split
+        );
     }
     let gt = GroundTruth::open(split_dir, &m)?;
-    let results: Vec<Result<ImageScore>> = m.images.par_iter().map(|e| score_entry(&gt, render_dir, e)).collect();
+    let results: Vec<Result<ImageScore>> = m
+        .images
+        .par_iter()
+        .map(|e| score_entry(&gt, render_dir, e))
+        .collect();
     let images = results.into_iter().collect::<Result<Vec<_>>>()?;
 
     let mut level_ids: Vec<u32> = images.iter().map(|s| s.level).collect();
@@ -245,7 +292,11 @@ pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) ->
         .iter()
         .map(|&level| {
             let of_level = || images.iter().filter(move |s| s.level == level);
-            let factor = m.levels.iter().find(|l| l.level == level).map_or(1u32 << level.min(31), |l| l.factor);
+            let factor = m
+                .levels
+                .iter()
+                .find(|l| l.level == level)
+                .map_or(1u32 << level.min(31), |l| l.factor);
             LevelScore {
                 level,
                 factor,
@@ -294,7 +345,12 @@ pub fn write_scores(out_dir: &Path, scores: &Scores) -> Result<(PathBuf, PathBuf
 pub fn load_scores(path: &Path) -> Result<Scores> {
     let s: Scores = crate::io::read_json(path)?;
     if s.format_version != SCORES_VERSION {
-        bail!("{}: format_version {}, expected {}", path.display(), s.format_version, SCORES_VERSION);
+        bail!(
+            "{}: format_version {}, expected {}",
+            path.display(),
+            s.format_version,
+            SCORES_VERSION
+        );
     }
     Ok(s)
 }
@@ -317,13 +373,30 @@ fn fmt_ssim(v: Option<f64>) -> String {
 /// each row's Avg is its own mean over its levels. PSNR has 3 decimals, SSIM 4.
 pub fn markdown_table(rows: &[(String, &Scores)]) -> String {
     // Level → factor, over all rows, by increasing level.
-    let mut cols: Vec<(u32, u32)> = rows.iter().flat_map(|(_, s)| s.levels.iter().map(|l| (l.level, l.factor))).collect();
+    let mut cols: Vec<(u32, u32)> = rows
+        .iter()
+        .flat_map(|(_, s)| s.levels.iter().map(|l| (l.level, l.factor)))
+        .collect();
     cols.sort_unstable();
     cols.dedup_by_key(|c| c.0);
     let labels: Vec<String> = cols.iter().map(|&(_, f)| level_label(f)).collect();
     let block = |metric: &str| -> Vec<String> {
-        let mut v: Vec<String> = labels.iter().enumerate().map(|(i, l)| if i == 0 { format!("{metric} {l}") } else { l.clone() }).collect();
-        v.push(if labels.is_empty() { format!("{metric} Avg") } else { "Avg".to_string() });
+        let mut v: Vec<String> = labels
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                if i == 0 {
+                    format!("{metric} {l}")
+                } else {
+                    l.clone()
+                }
+            })
+            .collect();
+        v.push(if labels.is_empty() {
+            format!("{metric} Avg")
+        } else {
+            "Avg".to_string()
+        });
         v
     };
     let mut header = vec!["Method".to_string()];
@@ -334,9 +407,15 @@ pub fn markdown_table(rows: &[(String, &Scores)]) -> String {
     for (name, s) in rows {
         let level = |l: u32| s.levels.iter().find(|x| x.level == l);
         let mut cells = vec![name.replace('|', "\\|")];
-        cells.extend(cols.iter().map(|&(l, _)| fmt_psnr(level(l).map(|x| x.psnr))));
+        cells.extend(
+            cols.iter()
+                .map(|&(l, _)| fmt_psnr(level(l).map(|x| x.psnr))),
+        );
         cells.push(fmt_psnr(Some(s.avg.psnr)));
-        cells.extend(cols.iter().map(|&(l, _)| fmt_ssim(level(l).and_then(|x| x.ssim))));
+        cells.extend(
+            cols.iter()
+                .map(|&(l, _)| fmt_ssim(level(l).and_then(|x| x.ssim))),
+        );
         cells.push(fmt_ssim(s.avg.ssim));
         out.push_str(&format!("| {} |\n", cells.join(" | ")));
     }
@@ -361,10 +440,20 @@ pub fn score_pair(pred: &Path, gt: &Path, background: f32) -> Result<PairScore> 
     let (pw, ph, p) = read_image_srgb(pred, background)?;
     let (gw, gh, g) = read_image_srgb(gt, background)?;
     if (pw, ph) != (gw, gh) {
-        bail!("{} is {pw}×{ph} but {} is {gw}×{gh}: sizes must match", pred.display(), gt.display());
+        bail!(
+            "{} is {pw}×{ph} but {} is {gw}×{gh}: sizes must match",
+            pred.display(),
+            gt.display()
+        );
     }
-    let (psnr, ssim) = psnr_ssim(&p, &g, pw, ph).with_context(|| format!("scoring {} against {}", pred.display(), gt.display()))?;
-    Ok(PairScore { width: pw, height: ph, psnr, ssim })
+    let (psnr, ssim) = psnr_ssim(&p, &g, pw, ph)
+        .with_context(|| format!("scoring {} against {}", pred.display(), gt.display()))?;
+    Ok(PairScore {
+        width: pw,
+        height: ph,
+        psnr,
+        ssim,
+    })
 }
 
 /// serde for metric values that may be ±∞ or NaN: finite values are JSON numbers, the others
@@ -397,7 +486,9 @@ mod metric_value {
                 "inf" => Ok(f64::INFINITY),
                 "-inf" => Ok(f64::NEG_INFINITY),
                 "nan" => Ok(f64::NAN),
-                other => Err(serde::de::Error::custom(format!("expected a number, \"inf\", \"-inf\" or \"nan\", got \"{other}\""))),
+                other => Err(serde::de::Error::custom(format!(
+                    "expected a number, \"inf\", \"-inf\" or \"nan\", got \"{other}\""
+                ))),
             },
         }
     }

@@ -38,19 +38,34 @@ pub fn mean(v: &[f64]) -> f64 {
 
 /// Reads the validation rows of a `train_log.csv`.
 pub fn read_training_curve(log: &Path, method: &str) -> Result<Vec<TrainPoint>> {
-    let text = std::fs::read_to_string(log).with_context(|| format!("cannot read {} (train method '{method}' first)", log.display()))?;
+    let text = std::fs::read_to_string(log).with_context(|| {
+        format!(
+            "cannot read {} (train method '{method}' first)",
+            log.display()
+        )
+    })?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let cols: Vec<usize> = (0..header.len()).filter(|&i| header[i].starts_with("val_psnr_d")).collect();
+    let cols: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i].starts_with("val_psnr_d"))
+        .collect();
     let mut out = Vec::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
         if f.len() < header.len() - 1 {
             continue;
         }
-        let psnr: Vec<f64> = cols.iter().filter_map(|&c| f.get(c).and_then(|v| v.parse().ok())).collect();
+        let psnr: Vec<f64> = cols
+            .iter()
+            .filter_map(|&c| f.get(c).and_then(|v| v.parse().ok()))
+            .collect();
         if psnr.len() == cols.len() && !psnr.is_empty() {
-            out.push(TrainPoint { method: method.into(), iteration: f[0].parse().unwrap_or(0), seconds: f[4].parse().unwrap_or(0.0), psnr });
+            out.push(TrainPoint {
+                method: method.into(),
+                iteration: f[0].parse().unwrap_or(0),
+                seconds: f[4].parse().unwrap_or(0.0),
+                psnr,
+            });
         }
     }
     Ok(out)
@@ -58,7 +73,12 @@ pub fn read_training_curve(log: &Path, method: &str) -> Result<Vec<TrainPoint>> 
 
 /// Renders every image block of a split with `n_coarse` + `n_fine` samples and returns
 /// the per-level mean PSNR and the wall time.
-pub fn render_point(checkpoint: &Path, split_dir: &Path, n_coarse: usize, n_fine: usize) -> Result<RenderPoint> {
+pub fn render_point(
+    checkpoint: &Path,
+    split_dir: &Path,
+    n_coarse: usize,
+    n_fine: usize,
+) -> Result<RenderPoint> {
     let (nets, meta) = crate::render::load_networks(checkpoint)?;
     let m = SplitManifest::load(split_dir)?;
     let mut sampling = meta.preset.sampling_for(&meta.method.name);
@@ -71,16 +91,39 @@ pub fn render_point(checkpoint: &Path, split_dir: &Path, n_coarse: usize, n_fine
     for e in &m.images {
         let table = RayTable::load_range(split_dir, &m, e.ray_offset..e.ray_offset + e.ray_count)?;
         let t = Instant::now();
-        let out = renderer::render_chunked(&nets, &meta.method, &sampling, bg, &table, 0..e.ray_count, meta.preset.render.chunk_rays, |_| {});
+        let out = renderer::render_chunked(
+            &nets,
+            &meta.method,
+            &sampling,
+            bg,
+            &table,
+            0..e.ray_count,
+            meta.preset.render.chunk_rays,
+            |_| {},
+        );
         seconds += t.elapsed().as_secs_f64();
         crate::renderer::release_cached_buffers();
-        let pred: Vec<[f32; 3]> = out.rgb.iter().map(|p| p.map(|v| v.clamp(0.0, 1.0))).collect();
+        let pred: Vec<[f32; 3]> = out
+            .rgb
+            .iter()
+            .map(|p| p.map(|v| v.clamp(0.0, 1.0)))
+            .collect();
         let psnr = crate::metrics::psnr(&pred, &table.rgb)?;
         sum[e.level as usize] += psnr.min(100.0);
         cnt[e.level as usize] += 1;
     }
-    let psnr = sum.iter().zip(&cnt).map(|(s, &c)| s / c.max(1) as f64).collect();
-    Ok(RenderPoint { method: meta.method.name.clone(), n_coarse, n_fine, seconds, psnr })
+    let psnr = sum
+        .iter()
+        .zip(&cnt)
+        .map(|(s, &c)| s / c.max(1) as f64)
+        .collect();
+    Ok(RenderPoint {
+        method: meta.method.name.clone(),
+        n_coarse,
+        n_fine,
+        seconds,
+        psnr,
+    })
 }
 
 /// Indices of the points on the Pareto front of (cost ↓, quality ↑).
@@ -88,20 +131,34 @@ pub fn pareto_front(points: &[(f64, f64)]) -> Vec<usize> {
     (0..points.len())
         .filter(|&i| {
             !points.iter().enumerate().any(|(j, q)| {
-                j != i && q.0 <= points[i].0 && q.1 >= points[i].1 && (q.0 < points[i].0 || q.1 > points[i].1)
+                j != i
+                    && q.0 <= points[i].0
+                    && q.1 >= points[i].1
+                    && (q.0 < points[i].0 || q.1 > points[i].1)
             })
         })
         .collect()
 }
 
-const COLOURS: [RGBColor; 6] = [RGBColor(31, 119, 180), RGBColor(255, 127, 14), RGBColor(44, 160, 44), RGBColor(214, 39, 40), RGBColor(148, 103, 189), RGBColor(140, 86, 75)];
+const COLOURS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
 
 /// Registers a system sans-serif font for the plot labels (plotters' pure-Rust text
 /// path needs the font bytes). Without one, plots are drawn without text.
 fn register_font() -> bool {
     static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *DONE.get_or_init(|| {
-        for p in ["/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "/usr/share/fonts/TTF/DejaVuSans.ttf", "/usr/share/fonts/dejavu/DejaVuSans.ttf"] {
+        for p in [
+            "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+            "/usr/share/fonts/TTF/DejaVuSans.ttf",
+            "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+        ] {
             if let Ok(bytes) = std::fs::read(p) {
                 let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
                 if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
@@ -114,14 +171,29 @@ fn register_font() -> bool {
 }
 
 /// A line plot: one series per (label, points), x and y labels.
-pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[(String, Vec<(f64, f64)>)], log_x: bool) -> Result<()> {
+pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+    log_x: bool,
+) -> Result<()> {
     let text = register_font();
-    let all: Vec<(f64, f64)> = series.iter().flat_map(|s| s.1.iter().copied()).filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
+    let all: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.1.iter().copied())
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .collect();
     if all.is_empty() {
         return Ok(());
     }
-    let (mut x0, mut x1) = all.iter().fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
-    let (mut y0, mut y1) = all.iter().fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    let (mut x0, mut x1) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    let (mut y0, mut y1) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
     if log_x {
         x0 = x0.max(1e-3).log10();
         x1 = x1.max(1e-3).log10();
@@ -137,28 +209,54 @@ pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series:
         let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e:?}"))?;
         let mut builder = ChartBuilder::on(&root);
-        builder.margin(16).x_label_area_size(if text { 44 } else { 8 }).y_label_area_size(if text { 56 } else { 8 });
+        builder
+            .margin(16)
+            .x_label_area_size(if text { 44 } else { 8 })
+            .y_label_area_size(if text { 56 } else { 8 });
         if text {
             builder.caption(title, ("sans-serif", 22));
         }
-        let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let xfmt = move |v: &f64| if log_x { format!("{:.3}", 10f64.powf(*v)) } else { format!("{v:.0}") };
+        let mut chart = builder
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let xfmt = move |v: &f64| {
+            if log_x {
+                format!("{:.3}", 10f64.powf(*v))
+            } else {
+                format!("{v:.0}")
+            }
+        };
         let mut mesh = chart.configure_mesh();
-        mesh.x_label_formatter(&xfmt).y_label_formatter(&|v| format!("{v:.1}"));
+        mesh.x_label_formatter(&xfmt)
+            .y_label_formatter(&|v| format!("{v:.1}"));
         if text {
-            mesh.x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 14));
+            mesh.x_desc(x_label)
+                .y_desc(y_label)
+                .label_style(("sans-serif", 14));
         } else {
-            mesh.disable_x_mesh().disable_y_mesh().x_labels(0).y_labels(0);
+            mesh.disable_x_mesh()
+                .disable_y_mesh()
+                .x_labels(0)
+                .y_labels(0);
         }
         mesh.draw().map_err(|e| anyhow::anyhow!("{e:?}"))?;
         for (k, (label, pts)) in series.iter().enumerate() {
             let c = COLOURS[k % COLOURS.len()];
-            let pts: Vec<(f64, f64)> = pts.iter().map(|p| (if log_x { p.0.max(1e-3).log10() } else { p.0 }, p.1)).collect();
-            let s = chart.draw_series(LineSeries::new(pts.clone(), c.stroke_width(2))).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let pts: Vec<(f64, f64)> = pts
+                .iter()
+                .map(|p| (if log_x { p.0.max(1e-3).log10() } else { p.0 }, p.1))
+                .collect();
+            let s = chart
+                .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             if text {
-                s.label(label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3)));
+                s.label(label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3))
+                });
             }
-            chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled()))).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            chart
+                .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled())))
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         }
         if text {
             chart
@@ -170,7 +268,8 @@ pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series:
                 .draw()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
         }
-        root.present().map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+        root.present()
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
     }
     std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {}", tmp.display()))
 }
@@ -183,7 +282,14 @@ pub struct TradeoffOutputs {
 
 /// Runs the whole trade-off study for `methods` whose runs live in
 /// `<scene_dir>/<method>/<run>/`, re-rendering `split_dir` at each of `samples`.
-pub fn run(scene_dir: &Path, run: &str, methods: &[String], split_dir: &Path, samples: &[usize], out_dir: &Path) -> Result<TradeoffOutputs> {
+pub fn run(
+    scene_dir: &Path,
+    run: &str,
+    methods: &[String],
+    split_dir: &Path,
+    samples: &[usize],
+    out_dir: &Path,
+) -> Result<TradeoffOutputs> {
     let levels_label = |j: usize| crate::score::level_label(1 << j);
     let mut curves = Vec::new();
     let mut renders = Vec::new();
@@ -197,13 +303,20 @@ pub fn run(scene_dir: &Path, run: &str, methods: &[String], split_dir: &Path, sa
     }
     let mut files = Vec::new();
     // CSV.
-    let levels = curves.iter().flatten().map(|p| p.psnr.len()).max().unwrap_or(0);
+    let levels = curves
+        .iter()
+        .flatten()
+        .map(|p| p.psnr.len())
+        .max()
+        .unwrap_or(0);
     let mut csv = String::from("method,iteration,train_seconds");
     (0..levels).for_each(|j| csv.push_str(&format!(",val_psnr_d{j}")));
     csv.push_str(",val_psnr_mean\n");
     for p in curves.iter().flatten() {
         csv.push_str(&format!("{},{},{:.3}", p.method, p.iteration, p.seconds));
-        p.psnr.iter().for_each(|v| csv.push_str(&format!(",{v:.4}")));
+        p.psnr
+            .iter()
+            .for_each(|v| csv.push_str(&format!(",{v:.4}")));
         csv.push_str(&format!(",{:.4}\n", mean(&p.psnr)));
     }
     let f = out_dir.join("tradeoff_training.csv");
@@ -213,8 +326,13 @@ pub fn run(scene_dir: &Path, run: &str, methods: &[String], split_dir: &Path, sa
     (0..levels).for_each(|j| csv.push_str(&format!(",psnr_d{j}")));
     csv.push_str(",psnr_mean\n");
     for r in &renders {
-        csv.push_str(&format!("{},{},{},{:.3}", r.method, r.n_coarse, r.n_fine, r.seconds));
-        r.psnr.iter().for_each(|v| csv.push_str(&format!(",{v:.4}")));
+        csv.push_str(&format!(
+            "{},{},{},{:.3}",
+            r.method, r.n_coarse, r.n_fine, r.seconds
+        ));
+        r.psnr
+            .iter()
+            .for_each(|v| csv.push_str(&format!(",{v:.4}")));
         csv.push_str(&format!(",{:.4}\n", mean(&r.psnr)));
     }
     let f = out_dir.join("tradeoff_render.csv");
@@ -227,21 +345,60 @@ pub fn run(scene_dir: &Path, run: &str, methods: &[String], split_dir: &Path, sa
             .iter()
             .filter(|c| !c.is_empty())
             .map(|c| {
-                let pts = c.iter().map(|p| (p.seconds, if j == levels { mean(&p.psnr) } else { p.psnr[j] })).collect();
+                let pts = c
+                    .iter()
+                    .map(|p| {
+                        (
+                            p.seconds,
+                            if j == levels {
+                                mean(&p.psnr)
+                            } else {
+                                p.psnr[j]
+                            },
+                        )
+                    })
+                    .collect();
                 (c[0].method.clone(), pts)
             })
             .collect();
-        let (name, what) = if j == levels { ("mean".to_string(), "mean over scales".to_string()) } else { (format!("d{j}"), levels_label(j)) };
+        let (name, what) = if j == levels {
+            ("mean".to_string(), "mean over scales".to_string())
+        } else {
+            (format!("d{j}"), levels_label(j))
+        };
         let f = out_dir.join(format!("tradeoff_training_{name}.png"));
-        line_plot(&f, &format!("Validation PSNR ({what}) vs training time"), "training wall-clock seconds", "PSNR (dB)", &series, false)?;
+        line_plot(
+            &f,
+            &format!("Validation PSNR ({what}) vs training time"),
+            "training wall-clock seconds",
+            "PSNR (dB)",
+            &series,
+            false,
+        )?;
         files.push(f);
     }
     let series: Vec<(String, Vec<(f64, f64)>)> = methods
         .iter()
-        .map(|m| (m.clone(), renders.iter().filter(|r| &r.method == m).map(|r| (r.seconds, mean(&r.psnr))).collect()))
+        .map(|m| {
+            (
+                m.clone(),
+                renders
+                    .iter()
+                    .filter(|r| &r.method == m)
+                    .map(|r| (r.seconds, mean(&r.psnr)))
+                    .collect(),
+            )
+        })
         .collect();
     let f = out_dir.join("tradeoff_render.png");
-    line_plot(&f, "Render PSNR (mean over scales) vs render time", "render seconds (split, log scale)", "PSNR (dB)", &series, true)?;
+    line_plot(
+        &f,
+        "Render PSNR (mean over scales) vs render time",
+        "render seconds (split, log scale)",
+        "PSNR (dB)",
+        &series,
+        true,
+    )?;
     files.push(f);
 
     // Markdown with the Pareto fronts.
@@ -251,28 +408,71 @@ pub fn run(scene_dir: &Path, run: &str, methods: &[String], split_dir: &Path, sa
     (0..=levels).for_each(|_| md.push_str("---:|"));
     md.push_str("---|\n");
     let finals: Vec<&TrainPoint> = curves.iter().filter_map(|c| c.last()).collect();
-    let front = pareto_front(&finals.iter().map(|p| (p.seconds, mean(&p.psnr))).collect::<Vec<_>>());
+    let front = pareto_front(
+        &finals
+            .iter()
+            .map(|p| (p.seconds, mean(&p.psnr)))
+            .collect::<Vec<_>>(),
+    );
     for (i, p) in finals.iter().enumerate() {
         md.push_str(&format!("| {} | {:.1} | ", p.method, p.seconds));
-        p.psnr.iter().for_each(|v| md.push_str(&format!("{v:.2} | ")));
-        md.push_str(&format!("{:.2} | {} |\n", mean(&p.psnr), if front.contains(&i) { "front" } else { "" }));
+        p.psnr
+            .iter()
+            .for_each(|v| md.push_str(&format!("{v:.2} | ")));
+        md.push_str(&format!(
+            "{:.2} | {} |\n",
+            mean(&p.psnr),
+            if front.contains(&i) { "front" } else { "" }
+        ));
     }
     md.push_str("\n## Rendering: PSNR vs samples per ray and render seconds\n\n| method | samples (coarse + fine) | render s | ");
     (0..levels).for_each(|j| md.push_str(&format!("{} | ", levels_label(j))));
     md.push_str("mean | Pareto |\n|---|---|---:|");
     (0..=levels).for_each(|_| md.push_str("---:|"));
     md.push_str("---|\n");
-    let front = pareto_front(&renders.iter().map(|r| (r.seconds, mean(&r.psnr))).collect::<Vec<_>>());
+    let front = pareto_front(
+        &renders
+            .iter()
+            .map(|r| (r.seconds, mean(&r.psnr)))
+            .collect::<Vec<_>>(),
+    );
     for (i, r) in renders.iter().enumerate() {
-        md.push_str(&format!("| {} | {} + {} | {:.2} | ", r.method, r.n_coarse, r.n_fine, r.seconds));
-        r.psnr.iter().for_each(|v| md.push_str(&format!("{v:.2} | ")));
-        md.push_str(&format!("{:.2} | {} |\n", mean(&r.psnr), if front.contains(&i) { "front" } else { "" }));
+        md.push_str(&format!(
+            "| {} | {} + {} | {:.2} | ",
+            r.method, r.n_coarse, r.n_fine, r.seconds
+        ));
+        r.psnr
+            .iter()
+            .for_each(|v| md.push_str(&format!("{v:.2} | ")));
+        md.push_str(&format!(
+            "{:.2} | {} |\n",
+            mean(&r.psnr),
+            if front.contains(&i) { "front" } else { "" }
+        ));
     }
-    let names: Vec<String> = front.iter().map(|&i| format!("{} at {}+{} ({:.2} s, {:.2} dB)", renders[i].method, renders[i].n_coarse, renders[i].n_fine, renders[i].seconds, mean(&renders[i].psnr))).collect();
-    md.push_str(&format!("\nRender Pareto front (no other point is both faster and better): {}.\n", names.join("; ")));
+    let names: Vec<String> = front
+        .iter()
+        .map(|&i| {
+            format!(
+                "{} at {}+{} ({:.2} s, {:.2} dB)",
+                renders[i].method,
+                renders[i].n_coarse,
+                renders[i].n_fine,
+                renders[i].seconds,
+                mean(&renders[i].psnr)
+            )
+        })
+        .collect();
+    md.push_str(&format!(
+        "\nRender Pareto front (no other point is both faster and better): {}.\n",
+        names.join("; ")
+    ));
     md.push_str("\n![training](tradeoff_training_mean.png)\n\n![render](tradeoff_render.png)\n");
     let f = out_dir.join("tradeoff.md");
     crate::io::write_bytes_atomic(&f, md.as_bytes())?;
     files.push(f);
-    Ok(TradeoffOutputs { files, markdown: md })
+    Ok(TradeoffOutputs {
+        files,
+        markdown: md,
+    })
 }

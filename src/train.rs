@@ -26,11 +26,31 @@ pub fn build_networks(method: &MethodConfig, preset: &PresetConfig) -> Result<Ne
     let m = &preset.model;
     let in_f = method.position_features();
     if method.direction_features() != crate::model::DIR_FEATURES {
-        bail!("method '{}': direction_bands = {}, expected 4 (27 direction features)", method.name, method.direction_bands);
+        bail!(
+            "method '{}': direction_bands = {}, expected 4 (27 direction features)",
+            method.name,
+            method.direction_bands
+        );
     }
     let seed = preset.train.seed;
-    let coarse = build_field(in_f, m.width, m.depth, m.skip, seed.wrapping_mul(2).wrapping_add(1))?;
-    let fine = if method.shared_mlp { None } else { Some(build_field(in_f, m.width, m.depth, m.skip, seed.wrapping_mul(2).wrapping_add(2))?) };
+    let coarse = build_field(
+        in_f,
+        m.width,
+        m.depth,
+        m.skip,
+        seed.wrapping_mul(2).wrapping_add(1),
+    )?;
+    let fine = if method.shared_mlp {
+        None
+    } else {
+        Some(build_field(
+            in_f,
+            m.width,
+            m.depth,
+            m.skip,
+            seed.wrapping_mul(2).wrapping_add(2),
+        )?)
+    };
     Ok(Networks { coarse, fine })
 }
 
@@ -101,7 +121,10 @@ fn log_header(levels: usize) -> String {
 fn write_log(path: &Path, levels: usize, rows: &[LogRow]) -> Result<()> {
     let mut s = log_header(levels);
     for r in rows {
-        s.push_str(&format!("{},{:.6e},{:.4},{:.6e},{:.3}", r.iteration, r.loss, r.train_psnr, r.lr, r.elapsed));
+        s.push_str(&format!(
+            "{},{:.6e},{:.4},{:.6e},{:.3}",
+            r.iteration, r.loss, r.train_psnr, r.lr, r.elapsed
+        ));
         for j in 0..levels {
             match &r.val_psnr {
                 Some(v) => s.push_str(&format!(",{:.4}", v[j])),
@@ -115,18 +138,25 @@ fn write_log(path: &Path, levels: usize, rows: &[LogRow]) -> Result<()> {
 
 /// Reads back a log written by [`write_log`], keeping rows up to `max_iteration` (resume).
 fn read_log(path: &Path, levels: usize, max_iteration: usize) -> Vec<LogRow> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Vec::new() };
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
     let mut rows = Vec::new();
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         if f.len() < 6 + levels {
             continue;
         }
-        let Ok(iteration) = f[0].parse::<usize>() else { continue };
+        let Ok(iteration) = f[0].parse::<usize>() else {
+            continue;
+        };
         if iteration > max_iteration {
             continue;
         }
-        let val: Vec<f64> = f[5..5 + levels].iter().filter_map(|v| v.parse().ok()).collect();
+        let val: Vec<f64> = f[5..5 + levels]
+            .iter()
+            .filter_map(|v| v.parse().ok())
+            .collect();
         rows.push(LogRow {
             iteration,
             loss: f[1].parse().unwrap_or(f64::NAN),
@@ -142,7 +172,11 @@ fn read_log(path: &Path, levels: usize, max_iteration: usize) -> Vec<LogRow> {
 
 /// −10·log10(mse); +inf for a perfect match.
 pub fn mse_to_psnr(mse: f64) -> f64 {
-    if mse <= 0.0 { f64::INFINITY } else { -10.0 * mse.log10() }
+    if mse <= 0.0 {
+        f64::INFINITY
+    } else {
+        -10.0 * mse.log10()
+    }
 }
 
 /// A fixed validation subset: `per_level` rays of each level, chosen with a fixed seed.
@@ -158,7 +192,9 @@ impl ValidationSet {
         let mut rng = Pcg64::seed_from_u64(seed ^ 0x5A11_DA7E);
         let mut idx = Vec::new();
         for j in 0..levels {
-            let of_level: Vec<usize> = (0..table.len()).filter(|&i| table.level[i] as usize == j).collect();
+            let of_level: Vec<usize> = (0..table.len())
+                .filter(|&i| table.level[i] as usize == j)
+                .collect();
             if of_level.is_empty() {
                 continue;
             }
@@ -175,7 +211,14 @@ impl ValidationSet {
     }
 
     /// PSNR per level of the fine pass.
-    pub fn evaluate(&self, nets: &Networks, method: &MethodConfig, sampling: &SamplingConfig, bg: Option<f32>, chunk: usize) -> Vec<f64> {
+    pub fn evaluate(
+        &self,
+        nets: &Networks,
+        method: &MethodConfig,
+        sampling: &SamplingConfig,
+        bg: Option<f32>,
+        chunk: usize,
+    ) -> Vec<f64> {
         let mut sse = vec![0f64; self.levels];
         let mut cnt = vec![0usize; self.levels];
         let n = self.batch.len();
@@ -194,7 +237,16 @@ impl ValidationSet {
             }
             start = end;
         }
-        sse.iter().zip(&cnt).map(|(s, &c)| if c == 0 { f64::NAN } else { mse_to_psnr(s / c as f64) }).collect()
+        sse.iter()
+            .zip(&cnt)
+            .map(|(s, &c)| {
+                if c == 0 {
+                    f64::NAN
+                } else {
+                    mse_to_psnr(s / c as f64)
+                }
+            })
+            .collect()
     }
 }
 
@@ -244,18 +296,33 @@ pub struct Trainer {
 
 /// The seed of iteration k's random stream.
 pub fn iteration_seed(seed: u64, iteration: usize) -> u64 {
-    let mut z = seed ^ (iteration as u64).wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let mut z = seed
+        ^ (iteration as u64)
+            .wrapping_add(1)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
 }
 
 impl Trainer {
-    pub fn new(method: MethodConfig, preset: PresetConfig, background: Option<f32>) -> Result<Self> {
+    pub fn new(
+        method: MethodConfig,
+        preset: PresetConfig,
+        background: Option<f32>,
+    ) -> Result<Self> {
         let mut nets = build_networks(&method, &preset)?;
         let opts = optimisers(&mut nets);
         let sampling = preset.sampling_for(&method.name);
-        let mut trainer = Self { method, preset, sampling, nets, opts, background, pools: Vec::new() };
+        let mut trainer = Self {
+            method,
+            preset,
+            sampling,
+            nets,
+            opts,
+            background,
+            pools: Vec::new(),
+        };
         trainer.set_shards(rayon::current_num_threads())?;
         Ok(trainer)
     }
@@ -263,7 +330,8 @@ impl Trainer {
     /// Uses `n` data-parallel shards per step (default: rayon's thread count; 1 = the
     /// whole batch through one pass, whose matrix products still use every thread).
     pub fn set_shards(&mut self, n: usize) -> Result<()> {
-        self.pools = renderer::single_thread_pools(n).context("cannot start the training threads")?;
+        self.pools =
+            renderer::single_thread_pools(n).context("cannot start the training threads")?;
         Ok(())
     }
 
@@ -274,7 +342,16 @@ impl Trainer {
         let mut rng = Pcg64::seed_from_u64(seed);
         let b = self.preset.train.batch_rays;
         let idx: Vec<usize> = (0..b).map(|_| rng.gen_range(0..table.len())).collect();
-        let lossmult_sum: f32 = idx.iter().map(|&i| if self.method.use_lossmult { table.lossmult[i] } else { 1.0 }).sum();
+        let lossmult_sum: f32 = idx
+            .iter()
+            .map(|&i| {
+                if self.method.use_lossmult {
+                    table.lossmult[i]
+                } else {
+                    1.0
+                }
+            })
+            .sum();
         // Data parallel over the cores: each shard of rays runs the whole pass (encoding,
         // MLP, compositing) on one thread, so the single-threaded parts of dfdx (bias,
         // activation and reduction kernels) no longer leave the other core idle.
@@ -283,9 +360,19 @@ impl Trainer {
         let per = b.div_ceil(shards);
         let (method, sampling, bg) = (&self.method, &self.sampling, self.background);
         let results: Vec<ShardResult> = if shards == 1 {
-            vec![shard_pass(&mut self.nets, method, sampling, bg, table, &idx, lossmult_sum, seed)]
+            vec![shard_pass(
+                &mut self.nets,
+                method,
+                sampling,
+                bg,
+                table,
+                &idx,
+                lossmult_sum,
+                seed,
+            )]
         } else {
-            let mut clones: Vec<Networks> = (0..shards).map(|_| self.nets.clone_networks()).collect();
+            let mut clones: Vec<Networks> =
+                (0..shards).map(|_| self.nets.clone_networks()).collect();
             std::thread::scope(|scope| {
                 let handles: Vec<_> = clones
                     .iter_mut()
@@ -294,10 +381,26 @@ impl Trainer {
                     .enumerate()
                     .map(|(k, ((nets, ids), pool))| {
                         let shard_seed = iteration_seed(seed, k);
-                        scope.spawn(move || pool.install(|| shard_pass(nets, method, sampling, bg, table, ids, lossmult_sum, shard_seed)))
+                        scope.spawn(move || {
+                            pool.install(|| {
+                                shard_pass(
+                                    nets,
+                                    method,
+                                    sampling,
+                                    bg,
+                                    table,
+                                    ids,
+                                    lossmult_sum,
+                                    shard_seed,
+                                )
+                            })
+                        })
                     })
                     .collect();
-                handles.into_iter().map(|h| h.join().expect("shard thread")).collect()
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("shard thread"))
+                    .collect()
             })
         };
         let mut times = StepTimes::default();
@@ -330,7 +433,12 @@ impl Trainer {
         }
         times.optimizer = t_opt.elapsed().as_secs_f64();
         times.total = t_step.elapsed().as_secs_f64();
-        StepStats { loss, train_psnr, applied: finite, times }
+        StepStats {
+            loss,
+            train_psnr,
+            applied: finite,
+            times,
+        }
     }
 }
 
@@ -367,48 +475,92 @@ fn shard_pass(
     let mut t = Instant::now();
     let batch = RayBatch::gather(table, idx);
     let target: Vec<[f32; 3]> = idx.iter().map(|&i| table.rgb[i]).collect();
-    let lossmult: Vec<f32> = idx.iter().map(|&i| if method.use_lossmult { table.lossmult[i] } else { 1.0 }).collect();
+    let lossmult: Vec<f32> = idx
+        .iter()
+        .map(|&i| {
+            if method.use_lossmult {
+                table.lossmult[i]
+            } else {
+                1.0
+            }
+        })
+        .collect();
     let layout = checkpoint::param_layout(nets);
-    let mut grads: Vec<Vec<Vec<f32>>> = layout.iter().map(|l| l.iter().map(|(_, n)| vec![0f32; *n]).collect()).collect();
+    let mut grads: Vec<Vec<Vec<f32>>> = layout
+        .iter()
+        .map(|l| l.iter().map(|(_, n)| vec![0f32; *n]).collect())
+        .collect();
 
     // Coarse pass.
     let coarse = renderer::coarse_samples(&batch, method, sampling, Some(seed ^ 0xC0A5));
     times.sampling += lap(&mut t);
     let (x, d, n) = renderer::features(&batch, &coarse, method);
     times.encoding += lap(&mut t);
-    let sup_c = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: method.coarse_loss_weight };
+    let sup_c = Supervision {
+        target: &target,
+        lossmult: &lossmult,
+        lossmult_sum,
+        weight: method.coarse_loss_weight,
+    };
     let mut coarse_out = None;
     let mut comp_s = 0.0;
-    let (f_s, b_s) = nets.coarse.forward_backward(x, d, n, &mut |s, c| {
-        let tc = Instant::now();
-        let pg = renderer::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
-        let g = (pg.grad_sigma, pg.grad_rgb);
-        coarse_out = Some((pg.out, pg.loss));
-        comp_s += tc.elapsed().as_secs_f64();
-        g
-    }, &mut grads[0]);
+    let (f_s, b_s) = nets.coarse.forward_backward(
+        x,
+        d,
+        n,
+        &mut |s, c| {
+            let tc = Instant::now();
+            let pg = renderer::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
+            let g = (pg.grad_sigma, pg.grad_rgb);
+            coarse_out = Some((pg.out, pg.loss));
+            comp_s += tc.elapsed().as_secs_f64();
+            g
+        },
+        &mut grads[0],
+    );
     times.mlp_forward += f_s;
     times.mlp_backward += b_s;
     let (cpass, closs) = coarse_out.expect("upstream called");
     lap(&mut t);
 
     // Fine pass on resampled depths (no gradient through the resampling).
-    let fine = renderer::fine_samples(&batch, &coarse, &cpass.weights, method, sampling, Some(seed ^ 0xF1E));
+    let fine = renderer::fine_samples(
+        &batch,
+        &coarse,
+        &cpass.weights,
+        method,
+        sampling,
+        Some(seed ^ 0xF1E),
+    );
     times.sampling += lap(&mut t);
     let (x, d, n) = renderer::features(&batch, &fine, method);
     times.encoding += lap(&mut t);
-    let sup_f = Supervision { target: &target, lossmult: &lossmult, lossmult_sum, weight: 1.0 };
+    let sup_f = Supervision {
+        target: &target,
+        lossmult: &lossmult,
+        lossmult_sum,
+        weight: 1.0,
+    };
     let mut fine_out = None;
     let fine_index = if nets.fine.is_some() { 1 } else { 0 };
-    let fine_net = match nets.fine.as_mut() { Some(f) => f, None => &mut nets.coarse };
-    let (f_s, b_s) = fine_net.forward_backward(x, d, n, &mut |s, c| {
-        let tc = Instant::now();
-        let pg = renderer::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
-        let g = (pg.grad_sigma, pg.grad_rgb);
-        fine_out = Some((pg.out, pg.loss));
-        comp_s += tc.elapsed().as_secs_f64();
-        g
-    }, &mut grads[fine_index]);
+    let fine_net = match nets.fine.as_mut() {
+        Some(f) => f,
+        None => &mut nets.coarse,
+    };
+    let (f_s, b_s) = fine_net.forward_backward(
+        x,
+        d,
+        n,
+        &mut |s, c| {
+            let tc = Instant::now();
+            let pg = renderer::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
+            let g = (pg.grad_sigma, pg.grad_rgb);
+            fine_out = Some((pg.out, pg.loss));
+            comp_s += tc.elapsed().as_secs_f64();
+            g
+        },
+        &mut grads[fine_index],
+    );
     times.mlp_forward += f_s;
     times.mlp_backward += b_s;
     times.compositing = comp_s;
@@ -420,7 +572,12 @@ fn shard_pass(
         }
     }
     times.total = t_all.elapsed().as_secs_f64();
-    ShardResult { grads, loss: method.coarse_loss_weight as f64 * closs + floss, sse, times }
+    ShardResult {
+        grads,
+        loss: method.coarse_loss_weight as f64 * closs + floss,
+        sse,
+        times,
+    }
 }
 
 /// Paths of a run's outputs inside its directory.
@@ -458,10 +615,16 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     let val_table = RayTable::load(&val_dir, &val_manifest)?;
     let levels = manifest.num_levels();
     let background = manifest.background.colour();
-    let val_set = ValidationSet::new(&val_table, levels, preset.train.val_rays_per_scale, preset.train.seed);
+    let val_set = ValidationSet::new(
+        &val_table,
+        levels,
+        preset.train.val_rays_per_scale,
+        preset.train.seed,
+    );
     drop(val_table);
 
-    std::fs::create_dir_all(&opts.out_dir).with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
     let ckpt = checkpoint_path(&opts.out_dir);
     let log = log_path(&opts.out_dir);
 
@@ -482,7 +645,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
 
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("cannot install signal handler")?;
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("cannot install signal handler")?;
     }
 
     let pb = crate::progress::bar(opts.progress, (total - start.min(total)) as u64, "train");
@@ -505,12 +669,31 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
 
     if start == 0 && rows.is_empty() {
         // Iteration 0: the untrained network, so curves start where training starts.
-        let v = val_set.evaluate(&trainer.nets, &trainer.method, &trainer.sampling, background, preset.render.chunk_rays);
-        rows.push(LogRow { iteration: 0, loss: f64::NAN, train_psnr: f64::NAN, lr: learning_rate(0, total, preset.train.lr_init, preset.train.lr_final) * opts.lr_scale, elapsed: 0.0, val_psnr: Some(v), note: "untrained".into() });
+        let v = val_set.evaluate(
+            &trainer.nets,
+            &trainer.method,
+            &trainer.sampling,
+            background,
+            preset.render.chunk_rays,
+        );
+        rows.push(LogRow {
+            iteration: 0,
+            loss: f64::NAN,
+            train_psnr: f64::NAN,
+            lr: learning_rate(0, total, preset.train.lr_init, preset.train.lr_final)
+                * opts.lr_scale,
+            elapsed: 0.0,
+            val_psnr: Some(v),
+            note: "untrained".into(),
+        });
         write_log(&log, levels, &rows)?;
     }
     let mut consecutive_bad = 0usize;
-    let mut last_val = rows.iter().rev().find_map(|r| r.val_psnr.clone()).unwrap_or_default();
+    let mut last_val = rows
+        .iter()
+        .rev()
+        .find_map(|r| r.val_psnr.clone())
+        .unwrap_or_default();
     let mut last_psnr = f64::NAN;
     let mut interrupted = false;
     let mut it = start;
@@ -519,7 +702,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             interrupted = true;
             break;
         }
-        let lr = learning_rate(it, total, preset.train.lr_init, preset.train.lr_final) * opts.lr_scale;
+        let lr =
+            learning_rate(it, total, preset.train.lr_init, preset.train.lr_final) * opts.lr_scale;
         let st = trainer.step(&table, it, lr);
         it += 1;
         last_psnr = st.train_psnr;
@@ -527,10 +711,21 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         if !st.applied {
             skipped += 1;
             consecutive_bad += 1;
-            note = format!("skipped step: non-finite loss or gradient (loss = {})", st.loss);
+            note = format!(
+                "skipped step: non-finite loss or gradient (loss = {})",
+                st.loss
+            );
             crate::progress::say(&pb, format!("iteration {it}: {note}"));
             if consecutive_bad >= 20 {
-                rows.push(LogRow { iteration: it, loss: st.loss, train_psnr: st.train_psnr, lr, elapsed: elapsed(&t0), val_psnr: None, note: "stopped: 20 consecutive non-finite steps".into() });
+                rows.push(LogRow {
+                    iteration: it,
+                    loss: st.loss,
+                    train_psnr: st.train_psnr,
+                    lr,
+                    elapsed: elapsed(&t0),
+                    val_psnr: None,
+                    note: "stopped: 20 consecutive non-finite steps".into(),
+                });
                 write_log(&log, levels, &rows)?;
                 bail!(
                     "training diverged: 20 consecutive non-finite steps up to iteration {it}; the last good checkpoint is {} (lower the learning rate)",
@@ -544,18 +739,42 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         let do_log = do_val || it % preset.train.log_every == 0 || !note.is_empty();
         if do_log {
             let val = if do_val {
-                let v = val_set.evaluate(&trainer.nets, &trainer.method, &trainer.sampling, background, preset.render.chunk_rays);
+                let v = val_set.evaluate(
+                    &trainer.nets,
+                    &trainer.method,
+                    &trainer.sampling,
+                    background,
+                    preset.render.chunk_rays,
+                );
                 last_val = v.clone();
                 Some(v)
             } else {
                 None
             };
-            rows.push(LogRow { iteration: it, loss: st.loss, train_psnr: st.train_psnr, lr, elapsed: elapsed(&t0), val_psnr: val.clone(), note });
+            rows.push(LogRow {
+                iteration: it,
+                loss: st.loss,
+                train_psnr: st.train_psnr,
+                lr,
+                elapsed: elapsed(&t0),
+                val_psnr: val.clone(),
+                note,
+            });
             write_log(&log, levels, &rows)?;
-            pb.set_message(format!("loss {:.2e}  psnr {:.2} dB", st.loss, st.train_psnr));
+            pb.set_message(format!(
+                "loss {:.2e}  psnr {:.2} dB",
+                st.loss, st.train_psnr
+            ));
             if let Some(v) = val {
                 let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
-                crate::progress::say(&pb, format!("iteration {it} ({:.0} s): val PSNR per scale [{}] dB", elapsed(&t0), vs.join(", ")));
+                crate::progress::say(
+                    &pb,
+                    format!(
+                        "iteration {it} ({:.0} s): val PSNR per scale [{}] dB",
+                        elapsed(&t0),
+                        vs.join(", ")
+                    ),
+                );
             }
         }
         if it % preset.train.checkpoint_every == 0 || it == total {
@@ -565,7 +784,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     }
     if interrupted {
         save(&mut trainer, it, elapsed(&t0), skipped)?;
-        crate::progress::say(&pb, format!("interrupted at iteration {it}: checkpoint written; continue with --resume"));
+        crate::progress::say(
+            &pb,
+            format!("interrupted at iteration {it}: checkpoint written; continue with --resume"),
+        );
     }
     pb.finish_and_clear();
     let summary = TrainSummary {

@@ -22,13 +22,23 @@ pub enum Spacing {
 
 /// Interval lengths in world units (δ·‖d‖) and the representative depth of each sample
 /// (the point itself, or the interval midpoint). `t` must be sorted.
-pub fn deltas_and_mids<F: Float>(t: &[F], spacing: Spacing, dir_norm: F, delta: &mut [F], mid: &mut [F]) {
+pub fn deltas_and_mids<F: Float>(
+    t: &[F],
+    spacing: Spacing,
+    dir_norm: F,
+    delta: &mut [F],
+    mid: &mut [F],
+) {
     let n = delta.len();
     match spacing {
         Spacing::Points => {
             debug_assert_eq!(t.len(), n);
             for i in 0..n {
-                let d = if i + 1 < n { t[i + 1] - t[i] } else { F::from(LAST_DELTA).unwrap() };
+                let d = if i + 1 < n {
+                    t[i + 1] - t[i]
+                } else {
+                    F::from(LAST_DELTA).unwrap()
+                };
                 delta[i] = d.max(F::zero()) * dir_norm;
                 mid[i] = t[i];
             }
@@ -51,7 +61,11 @@ pub fn safe_optical_depth<F: Float>(sigma: F, delta: F) -> F {
         return F::zero();
     }
     let x = sigma * delta;
-    if x.is_nan() { F::zero() } else { x }
+    if x.is_nan() {
+        F::zero()
+    } else {
+        x
+    }
 }
 
 /// The result of compositing one ray.
@@ -84,7 +98,11 @@ pub fn composite<F: Float>(
         let x = safe_optical_depth(sigma[i], delta[i]);
         let t_i = (-cum).exp();
         let w = t_i * (-(-x).exp_m1());
-        let w = if w.is_finite() { w.max(F::zero()) } else { F::zero() };
+        let w = if w.is_finite() {
+            w.max(F::zero())
+        } else {
+            F::zero()
+        };
         weights[i] = w;
         for c in 0..3 {
             let v = rgb[i][c];
@@ -103,9 +121,21 @@ pub fn composite<F: Float>(
             *c = *c + bg * t_end;
         }
     }
-    let (lo, hi) = if n > 0 { (mid[0], mid[n - 1]) } else { (F::zero(), F::zero()) };
-    let depth = if acc > F::from(1e-10).unwrap() { (depth_sum / acc).max(lo).min(hi) } else { hi };
-    Composite { rgb: out_rgb, acc, depth }
+    let (lo, hi) = if n > 0 {
+        (mid[0], mid[n - 1])
+    } else {
+        (F::zero(), F::zero())
+    };
+    let depth = if acc > F::from(1e-10).unwrap() {
+        (depth_sum / acc).max(lo).min(hi)
+    } else {
+        hi
+    };
+    Composite {
+        rgb: out_rgb,
+        acc,
+        depth,
+    }
 }
 
 /// Backward pass of [`composite`]: given dL/dC (`grad_rgb`), writes dL/dσ_i and dL/dc_i.
@@ -139,19 +169,39 @@ pub fn composite_backward<F: Float>(
         suffix = [bg * t_end; 3];
     }
     for j in (0..n).rev() {
-        let t_j = if j == 0 { F::one() } else { (-cum_incl[j - 1]).exp() };
+        let t_j = if j == 0 {
+            F::one()
+        } else {
+            (-cum_incl[j - 1]).exp()
+        };
         let t_next = (-cum_incl[j]).exp();
         let w = t_j * (-(-xs[j]).exp_m1());
-        let w = if w.is_finite() { w.max(F::zero()) } else { F::zero() };
+        let w = if w.is_finite() {
+            w.max(F::zero())
+        } else {
+            F::zero()
+        };
         let mut g_x = F::zero();
         for c in 0..3 {
-            let col = if rgb[j][c].is_finite() { rgb[j][c] } else { F::zero() };
-            grad_colour[j][c] = if rgb[j][c].is_finite() { grad_rgb[c] * w } else { F::zero() };
+            let col = if rgb[j][c].is_finite() {
+                rgb[j][c]
+            } else {
+                F::zero()
+            };
+            grad_colour[j][c] = if rgb[j][c].is_finite() {
+                grad_rgb[c] * w
+            } else {
+                F::zero()
+            };
             g_x = g_x + grad_rgb[c] * (t_next * col - suffix[c]);
             suffix[c] = suffix[c] + w * col;
         }
         let guarded = xs[j] == F::zero() && !(sigma[j] > F::zero() && delta[j] > F::zero());
-        let g = if guarded || !delta[j].is_finite() { F::zero() } else { g_x * delta[j] };
+        let g = if guarded || !delta[j].is_finite() {
+            F::zero()
+        } else {
+            g_x * delta[j]
+        };
         grad_sigma[j] = if g.is_finite() { g } else { F::zero() };
     }
 }

@@ -19,20 +19,38 @@ use common::{temp_dir, TempDir};
 fn good_split(tag: &str) -> (TempDir, PathBuf) {
     let tmp = temp_dir(tag);
     let data = tmp.join("data");
-    write_split(&data, "train", &FixtureSpec { width: 16, height: 16, images: 3, ..Default::default() }).unwrap();
+    write_split(
+        &data,
+        "train",
+        &FixtureSpec {
+            width: 16,
+            height: 16,
+            images: 3,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     (tmp, data)
 }
 
 fn transforms(data: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(data.join("transforms_train.json")).unwrap()).unwrap()
+    serde_json::from_str(&std::fs::read_to_string(data.join("transforms_train.json")).unwrap())
+        .unwrap()
 }
 
 fn set_transforms(data: &Path, v: &Value) {
-    std::fs::write(data.join("transforms_train.json"), serde_json::to_string_pretty(v).unwrap()).unwrap();
+    std::fs::write(
+        data.join("transforms_train.json"),
+        serde_json::to_string_pretty(v).unwrap(),
+    )
+    .unwrap();
 }
 
 fn open_err(data: &Path) -> String {
-    format!("{:#}", DatasetSplit::open_blender(data, "train", 4).unwrap_err())
+    format!(
+        "{:#}",
+        DatasetSplit::open_blender(data, "train", 4).unwrap_err()
+    )
 }
 
 fn prep_opts(data: &Path, out: &Path) -> PrepOptions {
@@ -46,14 +64,20 @@ fn binary_fails(data: &Path) -> String {
     let out = data.parent().unwrap().join("out");
     let r = Command::new(env!("CARGO_BIN_EXE_prep"))
         .args(["--scene", "checkers", "--splits", "train", "--no-progress"])
-        .arg("--data").arg(data)
-        .arg("--out").arg(&out)
+        .arg("--data")
+        .arg(data)
+        .arg("--out")
+        .arg(&out)
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&r.stderr).to_string();
     assert_eq!(r.status.code(), Some(1), "stderr: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
-    assert_eq!(stderr.trim_end().lines().count(), 1, "one message: {stderr}");
+    assert_eq!(
+        stderr.trim_end().lines().count(),
+        1,
+        "one message: {stderr}"
+    );
     assert!(stderr.starts_with("prep: error: "), "{stderr}");
     // No partial output: no manifest, no temporary file, no level image.
     let mut stack = vec![out.clone()];
@@ -77,9 +101,15 @@ fn binary_fails(data: &Path) -> String {
 fn project(c2w: &[[f64; 4]; 4], f: f64, w: f64, h: f64, p: [f64; 3]) -> (f64, f64, f64) {
     let d: Vec<f64> = (0..3).map(|r| p[r] - c2w[r][3]).collect();
     // Camera coordinates = Rᵀ (p − t).
-    let pc: Vec<f64> = (0..3).map(|c| (0..3).map(|r| c2w[r][c] * d[r]).sum()).collect();
+    let pc: Vec<f64> = (0..3)
+        .map(|c| (0..3).map(|r| c2w[r][c] * d[r]).sum())
+        .collect();
     let depth = -pc[2];
-    (w / 2.0 + f * pc[0] / depth, h / 2.0 - f * pc[1] / depth, depth)
+    (
+        w / 2.0 + f * pc[0] / depth,
+        h / 2.0 - f * pc[1] / depth,
+        depth,
+    )
 }
 
 fn dist_to_ray(p: [f64; 3], o: [f32; 3], d: [f32; 3]) -> f64 {
@@ -87,14 +117,27 @@ fn dist_to_ray(p: [f64; 3], o: [f32; 3], d: [f32; 3]) -> f64 {
     let d: Vec<f64> = d.iter().map(|x| *x as f64).collect();
     let dd: f64 = d.iter().map(|x| x * x).sum();
     let t: f64 = (0..3).map(|k| v[k] * d[k]).sum::<f64>() / dd;
-    (0..3).map(|k| (v[k] - t * d[k]).powi(2)).sum::<f64>().sqrt()
+    (0..3)
+        .map(|k| (v[k] - t * d[k]).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 #[test]
 fn a_known_point_lies_on_the_ray_of_the_pixel_it_projects_to() {
     let tmp = temp_dir("project");
     let data = tmp.join("data");
-    write_split(&data, "train", &FixtureSpec { width: 64, height: 64, images: 3, ..Default::default() }).unwrap();
+    write_split(
+        &data,
+        "train",
+        &FixtureSpec {
+            width: 64,
+            height: 64,
+            images: 3,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let out = data.parent().unwrap().join("out");
     run(&prep_opts(&data, &out)).unwrap();
     let dir = out.join("train");
@@ -103,36 +146,58 @@ fn a_known_point_lies_on_the_ray_of_the_pixel_it_projects_to() {
     let js = transforms(&data);
     let fov = js["camera_angle_x"].as_f64().unwrap();
     let f0 = 32.0 / (0.5 * fov).tan();
-    let points = [[0.0, 0.0, 0.0], [0.3, -0.2, 0.1], [-0.4, 0.25, -0.3], [0.1, 0.5, 0.2]];
+    let points = [
+        [0.0, 0.0, 0.0],
+        [0.3, -0.2, 0.1],
+        [-0.4, 0.25, -0.3],
+        [0.1, 0.5, 0.2],
+    ];
     let mut checked = 0;
     for e in &m.images {
         let mut c2w = [[0f64; 4]; 4];
         for r in 0..4 {
             for c in 0..4 {
-                c2w[r][c] = js["frames"][e.image]["transform_matrix"][r][c].as_f64().unwrap();
+                c2w[r][c] = js["frames"][e.image]["transform_matrix"][r][c]
+                    .as_f64()
+                    .unwrap();
             }
         }
         let k = (1u32 << e.level) as f64;
         let (fj, wj) = (f0 / k, e.width as f64);
         for p in points {
             let (u, v, z) = project(&c2w, fj, wj, wj, p);
-            assert!(z > 0.0 && u >= 0.0 && v >= 0.0 && u < wj && v < wj, "fixture cameras see the origin region");
+            assert!(
+                z > 0.0 && u >= 0.0 && v >= 0.0 && u < wj && v < wj,
+                "fixture cameras see the origin region"
+            );
             let (px, py) = (u.floor() as usize, v.floor() as usize);
             let i = e.ray_offset + py * e.width as usize + px;
             let dist = dist_to_ray(p, t.origins[i], t.directions[i]);
             // The ray goes through the pixel centre: at most half a pixel diagonal away.
             let bound = z * std::f64::consts::FRAC_1_SQRT_2 / fj * 1.001;
-            assert!(dist <= bound, "level {} point {p:?}: {dist} > {bound}", e.level);
+            assert!(
+                dist <= bound,
+                "level {} point {p:?}: {dist} > {bound}",
+                e.level
+            );
             // A point built on that pixel centre's ray is on it (distance < 1e-4 relative).
-            let cam = [(px as f64 + 0.5 - wj / 2.0) / fj * z, -(py as f64 + 0.5 - wj / 2.0) / fj * z, -z];
-            let q: Vec<f64> = (0..3).map(|r| c2w[r][3] + (0..3).map(|c| c2w[r][c] * cam[c]).sum::<f64>()).collect();
+            let cam = [
+                (px as f64 + 0.5 - wj / 2.0) / fj * z,
+                -(py as f64 + 0.5 - wj / 2.0) / fj * z,
+                -z,
+            ];
+            let q: Vec<f64> = (0..3)
+                .map(|r| c2w[r][3] + (0..3).map(|c| c2w[r][c] * cam[c]).sum::<f64>())
+                .collect();
             let q = [q[0], q[1], q[2]];
             let (qu, qv, _) = project(&c2w, fj, wj, wj, q);
             assert_eq!((qu.floor() as usize, qv.floor() as usize), (px, py));
             assert!(dist_to_ray(q, t.origins[i], t.directions[i]) < 1e-4 * z);
             // ... and t along the unnormalised direction is the camera depth.
             let d = t.directions[i];
-            let along: f64 = (0..3).map(|k| (q[k] - t.origins[i][k] as f64) * d[k] as f64).sum::<f64>()
+            let along: f64 = (0..3)
+                .map(|k| (q[k] - t.origins[i][k] as f64) * d[k] as f64)
+                .sum::<f64>()
                 / d.iter().map(|x| (*x as f64).powi(2)).sum::<f64>();
             assert!((along - z).abs() < 1e-4 * z);
             checked += 1;
@@ -148,19 +213,29 @@ fn gray_rgb_and_16_bit_pngs_are_read_and_give_the_right_targets() {
     let (_tmp, data) = good_split("formats");
     let train = data.join("train");
     // r_0: 8-bit gray (alpha 1); r_1: RGB without alpha; r_2: 16-bit RGBA, opaque.
-    image::GrayImage::from_fn(16, 16, |x, y| image::Luma([(x * 16 + y) as u8])).save(train.join("r_0.png")).unwrap();
-    image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([x as u8 * 10, y as u8 * 10, 77])).save(train.join("r_1.png")).unwrap();
-    let v16 = |x: u32, y: u32| ((x * 4096 + y * 37) % 65536) as u16;
-    image::ImageBuffer::<image::Rgba<u16>, Vec<u16>>::from_fn(16, 16, |x, y| image::Rgba([v16(x, y), 1000, 65535, 65535]))
-        .save(train.join("r_2.png"))
+    image::GrayImage::from_fn(16, 16, |x, y| image::Luma([(x * 16 + y) as u8]))
+        .save(train.join("r_0.png"))
         .unwrap();
+    image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([x as u8 * 10, y as u8 * 10, 77]))
+        .save(train.join("r_1.png"))
+        .unwrap();
+    let v16 = |x: u32, y: u32| ((x * 4096 + y * 37) % 65536) as u16;
+    image::ImageBuffer::<image::Rgba<u16>, Vec<u16>>::from_fn(16, 16, |x, y| {
+        image::Rgba([v16(x, y), 1000, 65535, 65535])
+    })
+    .save(train.join("r_2.png"))
+    .unwrap();
     let out = data.parent().unwrap().join("out");
     run(&prep_opts(&data, &out)).unwrap();
     let dir = out.join("train");
     let m = SplitManifest::load(&dir).unwrap();
     let t = RayTable::load(&dir, &m).unwrap();
     let at = |image: usize, x: usize, y: usize| {
-        let e = m.images.iter().find(|e| e.image == image && e.level == 0).unwrap();
+        let e = m
+            .images
+            .iter()
+            .find(|e| e.image == image && e.level == 0)
+            .unwrap();
         t.rgb[e.ray_offset + y * 16 + x]
     };
     let g = (3 * 16 + 5) as f32 / 255.0;
@@ -168,7 +243,10 @@ fn gray_rgb_and_16_bit_pngs_are_read_and_give_the_right_targets() {
     assert_eq!(at(1, 3, 5), [30.0 / 255.0, 50.0 / 255.0, 77.0 / 255.0]);
     // Opaque 16-bit: the sRGB value rounded to 8 bits.
     let r = (v16(3, 5) as f64 / 65535.0 * 255.0).round() as f32 / 255.0;
-    assert_eq!(at(2, 3, 5), [r, (1000.0f64 / 65535.0 * 255.0).round() as f32 / 255.0, 1.0]);
+    assert_eq!(
+        at(2, 3, 5),
+        [r, (1000.0f64 / 65535.0 * 255.0).round() as f32 / 255.0, 1.0]
+    );
 }
 
 // ---------------------------------------------------------------- bad inputs
@@ -178,7 +256,10 @@ fn missing_transforms_file() {
     let (_tmp, data) = good_split("no-transforms");
     std::fs::remove_file(data.join("transforms_train.json")).unwrap();
     let e = open_err(&data);
-    assert!(e.contains("transforms_train.json") && e.contains("no such file"), "{e}");
+    assert!(
+        e.contains("transforms_train.json") && e.contains("no such file"),
+        "{e}"
+    );
     let e = binary_fails(&data);
     assert!(e.contains("transforms_train.json"), "{e}");
 }
@@ -186,9 +267,16 @@ fn missing_transforms_file() {
 #[test]
 fn malformed_json() {
     let (_tmp, data) = good_split("malformed");
-    std::fs::write(data.join("transforms_train.json"), "{\"camera_angle_x\": 0.69, \"frames\": [").unwrap();
+    std::fs::write(
+        data.join("transforms_train.json"),
+        "{\"camera_angle_x\": 0.69, \"frames\": [",
+    )
+    .unwrap();
     let e = open_err(&data);
-    assert!(e.contains("transforms_train.json") && e.contains("malformed JSON"), "{e}");
+    assert!(
+        e.contains("transforms_train.json") && e.contains("malformed JSON"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -203,12 +291,21 @@ fn missing_fields() {
         ("frames[1]: field file_path", |v| {
             v["frames"][1].as_object_mut().unwrap().remove("file_path");
         }),
-        ("frames[2] (file_path './train/r_2'): field transform_matrix", |v| {
-            v["frames"][2].as_object_mut().unwrap().remove("transform_matrix");
-        }),
-        ("frames[0] (file_path './train/r_0'): field transform_matrix", |v| {
-            v["frames"][0]["transform_matrix"] = json!([[1, 0, 0], [0, 1, 0]]);
-        }),
+        (
+            "frames[2] (file_path './train/r_2'): field transform_matrix",
+            |v| {
+                v["frames"][2]
+                    .as_object_mut()
+                    .unwrap()
+                    .remove("transform_matrix");
+            },
+        ),
+        (
+            "frames[0] (file_path './train/r_0'): field transform_matrix",
+            |v| {
+                v["frames"][0]["transform_matrix"] = json!([[1, 0, 0], [0, 1, 0]]);
+            },
+        ),
     ];
     for (want, edit) in cases {
         let (_tmp, data) = good_split("fields");
@@ -216,19 +313,31 @@ fn missing_fields() {
         edit(&mut v);
         set_transforms(&data, &v);
         let e = open_err(&data);
-        assert!(e.contains("transforms_train.json") && e.contains(want), "want '{want}' in: {e}");
+        assert!(
+            e.contains("transforms_train.json") && e.contains(want),
+            "want '{want}' in: {e}"
+        );
     }
 }
 
 #[test]
 fn camera_angle_x_out_of_range() {
-    for bad in [json!(0.0), json!(-0.5), json!(3.2), json!(std::f64::consts::PI), json!("wide")] {
+    for bad in [
+        json!(0.0),
+        json!(-0.5),
+        json!(3.2),
+        json!(std::f64::consts::PI),
+        json!("wide"),
+    ] {
         let (_tmp, data) = good_split("fov");
         let mut v = transforms(&data);
         v["camera_angle_x"] = bad.clone();
         set_transforms(&data, &v);
         let e = open_err(&data);
-        assert!(e.contains("transforms_train.json") && e.contains("camera_angle_x"), "{bad}: {e}");
+        assert!(
+            e.contains("transforms_train.json") && e.contains("camera_angle_x"),
+            "{bad}: {e}"
+        );
     }
 }
 
@@ -237,7 +346,10 @@ fn missing_image() {
     let (_tmp, data) = good_split("no-image");
     std::fs::remove_file(data.join("train/r_1.png")).unwrap();
     let e = open_err(&data);
-    assert!(e.contains("r_1.png") && e.contains("frames[1]") && e.contains("not found"), "{e}");
+    assert!(
+        e.contains("r_1.png") && e.contains("frames[1]") && e.contains("not found"),
+        "{e}"
+    );
     let e = binary_fails(&data);
     assert!(e.contains("r_1.png"), "{e}");
 }
@@ -251,7 +363,10 @@ fn truncated_png_is_caught_and_leaves_no_partial_output() {
     let bytes = std::fs::read(&p).unwrap();
     std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
     let e = binary_fails(&data);
-    assert!(e.contains("r_2.png") && e.contains("truncated or corrupt"), "{e}");
+    assert!(
+        e.contains("r_2.png") && e.contains("truncated or corrupt"),
+        "{e}"
+    );
     // A corrupt header is refused up front.
     std::fs::write(&p, b"\x89PNG\r\n\x1a\nnot really").unwrap();
     let e = open_err(&data);
@@ -261,18 +376,36 @@ fn truncated_png_is_caught_and_leaves_no_partial_output() {
 #[test]
 fn images_of_different_sizes() {
     let (_tmp, data) = good_split("sizes");
-    image::RgbaImage::new(32, 32).save(data.join("train/r_1.png")).unwrap();
+    image::RgbaImage::new(32, 32)
+        .save(data.join("train/r_1.png"))
+        .unwrap();
     let e = open_err(&data);
-    assert!(e.contains("r_1.png") && e.contains("same size") && e.contains("frames[1]"), "{e}");
+    assert!(
+        e.contains("r_1.png") && e.contains("same size") && e.contains("frames[1]"),
+        "{e}"
+    );
 }
 
 #[test]
 fn size_not_divisible_by_8() {
     let tmp = temp_dir("divisible");
     let data = tmp.join("data");
-    write_split(&data, "train", &FixtureSpec { width: 20, height: 16, images: 2, ..Default::default() }).unwrap();
+    write_split(
+        &data,
+        "train",
+        &FixtureSpec {
+            width: 20,
+            height: 16,
+            images: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let e = open_err(&data);
-    assert!(e.contains("r_0.png") && e.contains("not divisible by 8") && e.contains("4 pyramid levels"), "{e}");
+    assert!(
+        e.contains("r_0.png") && e.contains("not divisible by 8") && e.contains("4 pyramid levels"),
+        "{e}"
+    );
     let e = binary_fails(&data);
     assert!(e.contains("not divisible by 8"), "{e}");
     // With 3 levels (divisible by 4) it is fine.
@@ -291,10 +424,19 @@ fn nonfinite_transform_matrix() {
         assert!(text.contains(token));
         std::fs::write(data.join("transforms_train.json"), text).unwrap();
         let e = open_err(&data);
-        assert!(e.contains("transforms_train.json") && e.contains("frames[1]") && e.contains("transform_matrix[0][3]") && e.contains("finite"), "{e}");
+        assert!(
+            e.contains("transforms_train.json")
+                && e.contains("frames[1]")
+                && e.contains("transform_matrix[0][3]")
+                && e.contains("finite"),
+            "{e}"
+        );
         if token == "NaN" {
             let e = binary_fails(&data);
-            assert!(e.contains("frames[1]") && e.contains("transform_matrix"), "{e}");
+            assert!(
+                e.contains("frames[1]") && e.contains("transform_matrix"),
+                "{e}"
+            );
         }
     }
 }
@@ -322,7 +464,13 @@ fn non_rigid_transform_matrix() {
         edit(&mut v["frames"][2]["transform_matrix"]);
         set_transforms(&data, &v);
         let e = open_err(&data);
-        assert!(e.contains("transforms_train.json") && e.contains("frames[2]") && e.contains("transform_matrix") && e.contains(want), "want '{want}': {e}");
+        assert!(
+            e.contains("transforms_train.json")
+                && e.contains("frames[2]")
+                && e.contains("transform_matrix")
+                && e.contains(want),
+            "want '{want}': {e}"
+        );
     }
     // A matrix off by less than the tolerance is accepted.
     let (_tmp, data) = good_split("rigid-ok");
@@ -340,7 +488,10 @@ fn duplicate_image_names_are_refused() {
     v["frames"][2]["file_path"] = json!("./train/r_0");
     set_transforms(&data, &v);
     let e = open_err(&data);
-    assert!(e.contains("frames[0]") && e.contains("frames[2]") && e.contains("r_0"), "{e}");
+    assert!(
+        e.contains("frames[0]") && e.contains("frames[2]") && e.contains("r_0"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -32,7 +32,9 @@ fn matmul_t(x: &[f32], w: &[f32], n: usize, i: usize, o: usize) -> Vec<f64> {
     let mut z = vec![0.0; n * o];
     for r in 0..n {
         for c in 0..o {
-            z[r * o + c] = (0..i).map(|k| x[r * i + k] as f64 * w[c * i + k] as f64).sum();
+            z[r * o + c] = (0..i)
+                .map(|k| x[r * i + k] as f64 * w[c * i + k] as f64)
+                .sum();
         }
     }
     z
@@ -42,12 +44,19 @@ fn assert_close(name: &str, got: &[f32], want: &[f64], rel: f64) {
     assert_eq!(got.len(), want.len(), "{name}: length");
     let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-30);
     for (k, (&g, &w)) in got.iter().zip(want).enumerate() {
-        assert!((g as f64 - w).abs() <= rel * scale, "{name}[{k}]: {g} vs reference {w} (scale {scale})");
+        assert!(
+            (g as f64 - w).abs() <= rel * scale,
+            "{name}[{k}]: {g} vs reference {w} (scale {scale})"
+        );
     }
 }
 
 /// The loss Σ u ⊙ y as a dfdx scalar, so that backward() runs the tape.
-fn surrogate<const C: usize>(y: Act<C, OwnedTape<f32, Cpu>>, u: &[f32], dev: &Cpu) -> Tensor<Rank0, f32, Cpu, OwnedTape<f32, Cpu>> {
+fn surrogate<const C: usize>(
+    y: Act<C, OwnedTape<f32, Cpu>>,
+    u: &[f32],
+    dev: &Cpu,
+) -> Tensor<Rank0, f32, Cpu, OwnedTape<f32, Cpu>> {
     let n = y.rows();
     let mut ut = dev.zeros_like(&(n, Const::<C>));
     ut.copy_from(u);
@@ -65,20 +74,34 @@ fn forward_and_gradients_match_the_closed_forms_in_f64() {
     // Two full row blocks and a partial third.
     let n = 2 * BLOCK_ROWS + 37;
     let (xv, x2v) = (random(n * I, &mut rng), random(n * I2, &mut rng));
-    let (wv, w2v, bv) = (random(O * I, &mut rng), random(O * I2, &mut rng), random(O, &mut rng));
+    let (wv, w2v, bv) = (
+        random(O * I, &mut rng),
+        random(O * I2, &mut rng),
+        random(O, &mut rng),
+    );
     let u = random(n * O, &mut rng);
     for act in [Activation::Relu, Activation::Identity] {
         for with_second in [false, true] {
-            let (w, w2, b) = (weight::<O, I>(&dev, &wv), weight::<O, I2>(&dev, &w2v), bias::<O>(&dev, &bv));
+            let (w, w2, b) = (
+                weight::<O, I>(&dev, &wv),
+                weight::<O, I2>(&dev, &w2v),
+                bias::<O>(&dev, &bv),
+            );
             let x = Act::<I>::from_host(&dev, &xv).traced();
             let x_id = x.untaped();
             let x2 = Act::<I2>::from_host(&dev, &x2v);
-            let y = if with_second { dense2(x, &w, &x2, &w2, &b, act) } else { dense(x, &w, &b, act, true) };
+            let y = if with_second {
+                dense2(x, &w, &x2, &w2, &b, act)
+            } else {
+                dense(x, &w, &b, act, true)
+            };
 
             // Reference forward and backward in f64.
             let mut z = matmul_t(&xv, &wv, n, I, O);
             if with_second {
-                z.iter_mut().zip(matmul_t(&x2v, &w2v, n, I2, O)).for_each(|(a, b)| *a += b);
+                z.iter_mut()
+                    .zip(matmul_t(&x2v, &w2v, n, I2, O))
+                    .for_each(|(a, b)| *a += b);
             }
             for r in 0..n {
                 for c in 0..O {
@@ -86,8 +109,15 @@ fn forward_and_gradients_match_the_closed_forms_in_f64() {
                 }
             }
             let relu = act == Activation::Relu;
-            let y_ref: Vec<f64> = z.iter().map(|&v| if relu { v.max(0.0) } else { v }).collect();
-            let g: Vec<f64> = z.iter().zip(&u).map(|(&v, &uu)| if relu && v <= 0.0 { 0.0 } else { uu as f64 }).collect();
+            let y_ref: Vec<f64> = z
+                .iter()
+                .map(|&v| if relu { v.max(0.0) } else { v })
+                .collect();
+            let g: Vec<f64> = z
+                .iter()
+                .zip(&u)
+                .map(|(&v, &uu)| if relu && v <= 0.0 { 0.0 } else { uu as f64 })
+                .collect();
             let mut dw = vec![0.0f64; O * I];
             let mut dw2 = vec![0.0f64; O * I2];
             let mut db = vec![0.0f64; O];
@@ -111,9 +141,19 @@ fn forward_and_gradients_match_the_closed_forms_in_f64() {
             let grads = surrogate(y, &u, &dev).backward();
             assert_close(&format!("dW ({tag})"), &grads.get(&w).as_vec(), &dw, 1e-5);
             assert_close(&format!("db ({tag})"), &grads.get(&b).as_vec(), &db, 1e-5);
-            assert_close(&format!("dx ({tag})"), &grads.get(&x_id).as_vec(), &dx, 1e-5);
+            assert_close(
+                &format!("dx ({tag})"),
+                &grads.get(&x_id).as_vec(),
+                &dx,
+                1e-5,
+            );
             if with_second {
-                assert_close(&format!("dW2 ({tag})"), &grads.get(&w2).as_vec(), &dw2, 1e-5);
+                assert_close(
+                    &format!("dW2 ({tag})"),
+                    &grads.get(&w2).as_vec(),
+                    &dw2,
+                    1e-5,
+                );
             }
         }
     }
@@ -145,7 +185,10 @@ fn relu_derivative_is_zero_at_exactly_zero_and_network_inputs_get_no_gradient() 
     grads = surrogate(y, &random(n * O, &mut rng), &dev).backward();
     assert!(grads.get(&w).as_vec().iter().any(|&v| v != 0.0));
     grads.try_alloc_for(&x_id).unwrap();
-    assert!(grads.get(&x_id).as_vec().iter().all(|&v| v == 0.0), "a network input received a gradient");
+    assert!(
+        grads.get(&x_id).as_vec().iter().all(|&v| v == 0.0),
+        "a network input received a gradient"
+    );
 }
 
 #[test]
@@ -176,16 +219,28 @@ fn two_readers_of_one_activation_add_their_gradients_and_match_dfdx_autodiff() {
     let grads = loss.backward();
 
     // dfdx's own modules on the same values.
-    let l1 = Linear::<I, H, f32, Cpu> { weight: weight(&dev, &w1v), bias: bias(&dev, &b1v) };
-    let la = Linear::<H, 2, f32, Cpu> { weight: weight(&dev, &wav), bias: bias(&dev, &bav) };
-    let lc = Linear::<H, O, f32, Cpu> { weight: weight(&dev, &wcv), bias: bias(&dev, &bcv) };
+    let l1 = Linear::<I, H, f32, Cpu> {
+        weight: weight(&dev, &w1v),
+        bias: bias(&dev, &b1v),
+    };
+    let la = Linear::<H, 2, f32, Cpu> {
+        weight: weight(&dev, &wav),
+        bias: bias(&dev, &bav),
+    };
+    let lc = Linear::<H, O, f32, Cpu> {
+        weight: weight(&dev, &wcv),
+        bias: bias(&dev, &bcv),
+    };
     let mut xt = dev.zeros_like(&(n, Const::<I>));
     xt.copy_from(&xv);
     let x_ref_id = xt.clone();
     let hr = l1.forward(xt.leaky_traced()).relu();
     let ar = la.forward(hr.with_empty_tape());
     let cr = lc.forward(hr).relu();
-    let (mut uat, mut uct) = (dev.zeros_like(&(n, Const::<2>)), dev.zeros_like(&(n, Const::<O>)));
+    let (mut uat, mut uct) = (
+        dev.zeros_like(&(n, Const::<2>)),
+        dev.zeros_like(&(n, Const::<O>)),
+    );
     uat.copy_from(&ua);
     uct.copy_from(&uc);
     let (ar_vals, cr_vals) = (ar.as_vec(), cr.as_vec());
@@ -195,13 +250,41 @@ fn two_readers_of_one_activation_add_their_gradients_and_match_dfdx_autodiff() {
     assert_close("a", &a_vals, &as64(ar_vals), 1e-6);
     assert_close("c", &c_vals, &as64(cr_vals), 1e-6);
     for (name, ours, theirs) in [
-        ("W1", grads.get(&w1).as_vec(), ref_grads.get(&l1.weight).as_vec()),
-        ("b1", grads.get(&b1).as_vec(), ref_grads.get(&l1.bias).as_vec()),
-        ("Wa", grads.get(&wa).as_vec(), ref_grads.get(&la.weight).as_vec()),
-        ("ba", grads.get(&ba).as_vec(), ref_grads.get(&la.bias).as_vec()),
-        ("Wc", grads.get(&wc).as_vec(), ref_grads.get(&lc.weight).as_vec()),
-        ("bc", grads.get(&bc).as_vec(), ref_grads.get(&lc.bias).as_vec()),
-        ("x", grads.get(&x_id).as_vec(), ref_grads.get(&x_ref_id).as_vec()),
+        (
+            "W1",
+            grads.get(&w1).as_vec(),
+            ref_grads.get(&l1.weight).as_vec(),
+        ),
+        (
+            "b1",
+            grads.get(&b1).as_vec(),
+            ref_grads.get(&l1.bias).as_vec(),
+        ),
+        (
+            "Wa",
+            grads.get(&wa).as_vec(),
+            ref_grads.get(&la.weight).as_vec(),
+        ),
+        (
+            "ba",
+            grads.get(&ba).as_vec(),
+            ref_grads.get(&la.bias).as_vec(),
+        ),
+        (
+            "Wc",
+            grads.get(&wc).as_vec(),
+            ref_grads.get(&lc.weight).as_vec(),
+        ),
+        (
+            "bc",
+            grads.get(&bc).as_vec(),
+            ref_grads.get(&lc.bias).as_vec(),
+        ),
+        (
+            "x",
+            grads.get(&x_id).as_vec(),
+            ref_grads.get(&x_ref_id).as_vec(),
+        ),
     ] {
         let (ours, theirs): (Vec<f32>, Vec<f32>) = (ours, theirs);
         assert_close(name, &ours, &as64(theirs), 1e-5);
@@ -215,10 +298,28 @@ fn forward_without_a_tape_equals_the_traced_forward_bit_for_bit() {
     let mut rng = Pcg64::seed_from_u64(8);
     let n = BLOCK_ROWS + 100;
     let (xv, x2v) = (random(n * I, &mut rng), random(n * I2, &mut rng));
-    let (w, w2, b) = (weight::<O, I>(&dev, &random(O * I, &mut rng)), weight::<O, I2>(&dev, &random(O * I2, &mut rng)), bias::<O>(&dev, &random(O, &mut rng)));
+    let (w, w2, b) = (
+        weight::<O, I>(&dev, &random(O * I, &mut rng)),
+        weight::<O, I2>(&dev, &random(O * I2, &mut rng)),
+        bias::<O>(&dev, &random(O, &mut rng)),
+    );
     let x2 = Act::<I2>::from_host(&dev, &x2v);
-    let plain = dense2(Act::<I>::from_host(&dev, &xv), &w, &x2, &w2, &b, Activation::Relu);
-    let traced = dense2(Act::<I>::from_host(&dev, &xv).traced(), &w, &x2, &w2, &b, Activation::Relu);
+    let plain = dense2(
+        Act::<I>::from_host(&dev, &xv),
+        &w,
+        &x2,
+        &w2,
+        &b,
+        Activation::Relu,
+    );
+    let traced = dense2(
+        Act::<I>::from_host(&dev, &xv).traced(),
+        &w,
+        &x2,
+        &w2,
+        &b,
+        Activation::Relu,
+    );
     assert_eq!(plain.values(), traced.values());
 }
 
@@ -230,6 +331,12 @@ fn product_matches_f64_on_odd_shapes() {
     let (a, b) = (random(m * k, &mut rng), random(k * n, &mut rng));
     let mut c = vec![f32::NAN; m * n];
     msnerf::dense::product(&a, &b, &mut c, m, k, n);
-    let want: Vec<f64> = (0..m * n).map(|e| (0..k).map(|j| a[(e / n) * k + j] as f64 * b[j * n + e % n] as f64).sum()).collect();
+    let want: Vec<f64> = (0..m * n)
+        .map(|e| {
+            (0..k)
+                .map(|j| a[(e / n) * k + j] as f64 * b[j * n + e % n] as f64)
+                .sum()
+        })
+        .collect();
     assert_close("c", &c, &want, 1e-6);
 }

@@ -6,8 +6,8 @@
 use glam::Vec3;
 use msnerf::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera};
 use msnerf::encoding::{
-    conical_frustum_gaussian, flush_subnormal, footprint_encoding, frustum_moments, integrated_positional_encoding,
-    pe_width, positional_encoding,
+    conical_frustum_gaussian, flush_subnormal, footprint_encoding, frustum_moments,
+    integrated_positional_encoding, pe_width, positional_encoding,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -52,7 +52,12 @@ fn frustum_quadrature(t0: f64, t1: f64) -> (f64, f64, f64) {
     let weights = [5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0];
     let (mu, h) = (0.5 * (t0 + t1), 0.5 * (t1 - t0));
     let integrate = |f: &dyn Fn(f64) -> f64| -> f64 {
-        nodes.iter().zip(weights).map(|(&u, w)| w * f(mu + h * u)).sum::<f64>() * h
+        nodes
+            .iter()
+            .zip(weights)
+            .map(|(&u, w)| w * f(mu + h * u))
+            .sum::<f64>()
+            * h
     };
     let z = integrate(&|t| t * t);
     let mean = integrate(&|t| t * t * t) / z;
@@ -82,8 +87,18 @@ fn naive_moments_f32(t0: f32, t1: f32, r: f32) -> (f32, f32, f32) {
 fn perp_basis(d: [f64; 3]) -> ([f64; 3], [f64; 3]) {
     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
     let u = [d[0] / n, d[1] / n, d[2] / n];
-    let a = if u[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
-    let cross = |p: [f64; 3], q: [f64; 3]| [p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]];
+    let a = if u[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let cross = |p: [f64; 3], q: [f64; 3]| {
+        [
+            p[1] * q[2] - p[2] * q[1],
+            p[2] * q[0] - p[0] * q[2],
+            p[0] * q[1] - p[1] * q[0],
+        ]
+    };
     let e1 = cross(u, a);
     let n1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]).sqrt();
     let e1 = [e1[0] / n1, e1[1] / n1, e1[2] / n1];
@@ -109,7 +124,15 @@ impl Frustum {
     fn new(o: [f32; 3], d: [f32; 3], t0: f32, t1: f32, r: f32) -> Self {
         let d64 = d.map(|v| v as f64);
         let (e1, e2) = perp_basis(d64);
-        Self { o: o.map(|v| v as f64), d: d64, t0: t0 as f64, t1: t1 as f64, r: r as f64, e1, e2 }
+        Self {
+            o: o.map(|v| v as f64),
+            d: d64,
+            t0: t0 as f64,
+            t1: t1 as f64,
+            r: r as f64,
+            e1,
+            e2,
+        }
     }
     fn sample(&self, rng: &mut Pcg64) -> [f64; 3] {
         let (u1, u2, u3): (f64, f64, f64) = (rng.gen(), rng.gen(), rng.gen());
@@ -151,7 +174,9 @@ fn footprint_encoding_matches_f64_formula() {
     // The study's footprint PE [sin(2^l π s), cos(2^l π s)], l < 4: 8 dims.
     let mut out = [0f32; 8];
     // Blender's s range at the four scales (REFERENCE §3) plus larger values.
-    for &s in &[0.0f32, 0.0018, 0.0054, 0.0108, 0.0216, 0.0432, 0.1, 0.37, 1.0, 1.7] {
+    for &s in &[
+        0.0f32, 0.0018, 0.0054, 0.0108, 0.0216, 0.0432, 0.1, 0.37, 1.0, 1.7,
+    ] {
         footprint_encoding(s, 4, &mut out);
         for l in 0..4 {
             let y = 2f64.powi(l) * std::f64::consts::PI * s as f64;
@@ -159,8 +184,16 @@ fn footprint_encoding_matches_f64_formula() {
             // product rounding (6e-8): |err| ≤ 1e-7 + 2e-7·|y|.
             let tol = 1e-7 + 2e-7 * y.abs();
             let (a_s, a_c) = (out[2 * l as usize] as f64, out[2 * l as usize + 1] as f64);
-            assert!((a_s - y.sin()).abs() <= tol, "sin(2^{l} π {s}): {a_s} vs {}", y.sin());
-            assert!((a_c - y.cos()).abs() <= tol, "cos(2^{l} π {s}): {a_c} vs {}", y.cos());
+            assert!(
+                (a_s - y.sin()).abs() <= tol,
+                "sin(2^{l} π {s}): {a_s} vs {}",
+                y.sin()
+            );
+            assert!(
+                (a_c - y.cos()).abs() <= tol,
+                "cos(2^{l} π {s}): {a_c} vs {}",
+                y.cos()
+            );
         }
     }
 }
@@ -179,7 +212,10 @@ fn ipe_matches_closed_form_f64_at_all_degrees() {
         for (k, (&a, b)) in out.iter().zip(ipe_ref(mean, var, 16)).enumerate() {
             // sin/cos of the exact f32 argument (6e-8) times an f32 exp (≤ 1.2e-7 relative)
             // and one product rounding: 5e-7 absolute.
-            assert!((a as f64 - b).abs() <= 5e-7, "IPE feature {k}: {a} vs f64 {b} (mean {mean:?}, var {var:?})");
+            assert!(
+                (a as f64 - b).abs() <= 5e-7,
+                "IPE feature {k}: {a} vs f64 {b} (mean {mean:?}, var {var:?})"
+            );
         }
     }
 }
@@ -203,17 +239,29 @@ fn ipe_features_are_never_subnormal_and_the_flush_moves_them_below_1e_38() {
             let var = [0, 1, 2].map(|_| rng.gen_range(170.0f32..210.0) / 4f32.powi(l));
             integrated_positional_encoding(mean, var, 16, &mut out);
             for (k, (&a, b)) in out.iter().zip(ipe_ref(mean, var, 16)).enumerate() {
-                assert!(a == 0.0 || a.abs() >= f32::MIN_POSITIVE, "IPE feature {k} is subnormal: {a:e}");
+                assert!(
+                    a == 0.0 || a.abs() >= f32::MIN_POSITIVE,
+                    "IPE feature {k} is subnormal: {a:e}"
+                );
                 // Within the closed form's tolerance where normal; below 1.2e-38 where flushed.
-                assert!((a as f64 - b).abs() <= 5e-7, "IPE feature {k}: {a} vs f64 {b}");
+                assert!(
+                    (a as f64 - b).abs() <= 5e-7,
+                    "IPE feature {k}: {a} vs f64 {b}"
+                );
                 if a == 0.0 {
-                    assert!(b.abs() < f32::MIN_POSITIVE as f64 * 1.0001, "feature {k} flushed from {b:e}");
+                    assert!(
+                        b.abs() < f32::MIN_POSITIVE as f64 * 1.0001,
+                        "feature {k} flushed from {b:e}"
+                    );
                     would_be_subnormal += usize::from(b != 0.0 && (b as f32) != 0.0);
                 }
             }
         }
     }
-    assert!(would_be_subnormal > 100, "the variances did not reach the subnormal band ({would_be_subnormal})");
+    assert!(
+        would_be_subnormal > 100,
+        "the variances did not reach the subnormal band ({would_be_subnormal})"
+    );
 }
 
 #[test]
@@ -229,7 +277,11 @@ fn ipe_with_zero_variance_is_exactly_pe_of_the_mean() {
         for l in 0..16 {
             for c in 0..3 {
                 assert_eq!(ipe[3 * l + c], pe[3 + 6 * l + c], "sin, l={l} c={c}");
-                assert_eq!(ipe[48 + 3 * l + c], pe[3 + 6 * l + 3 + c], "cos, l={l} c={c}");
+                assert_eq!(
+                    ipe[48 + 3 * l + c],
+                    pe[3 + 6 * l + 3 + c],
+                    "cos, l={l} c={c}"
+                );
             }
         }
     }
@@ -252,20 +304,33 @@ fn ipe_tends_to_pe_as_the_frustum_shrinks() {
         for l in 0..16 {
             for c in 0..3 {
                 let v = 4f64.powi(l as i32) * var[c] as f64;
-                for (a, b) in [(ipe[3 * l + c], pe[3 + 6 * l + c]), (ipe[48 + 3 * l + c], pe[3 + 6 * l + 3 + c])] {
+                for (a, b) in [
+                    (ipe[3 * l + c], pe[3 + 6 * l + c]),
+                    (ipe[48 + 3 * l + c], pe[3 + 6 * l + 3 + c]),
+                ] {
                     let diff = (a as f64 - b as f64).abs();
                     // The bound, with 3e-7 of f32 slack.
-                    assert!(diff <= 0.5 * v + 3e-7, "k={k} l={l} c={c}: |IPE − PE| = {diff} > v/2 = {}", 0.5 * v);
+                    assert!(
+                        diff <= 0.5 * v + 3e-7,
+                        "k={k} l={l} c={c}: |IPE − PE| = {diff} > v/2 = {}",
+                        0.5 * v
+                    );
                     if l <= 9 {
                         gap = gap.max(diff);
                     }
                 }
             }
         }
-        assert!(gap < prev_gap.max(1e-6), "gap must shrink: {gap} after {prev_gap}");
+        assert!(
+            gap < prev_gap.max(1e-6),
+            "gap must shrink: {gap} after {prev_gap}"
+        );
         prev_gap = gap;
     }
-    assert!(prev_gap < 1e-3, "k = 1e-4: IPE ≈ PE at degrees ≤ 9, gap {prev_gap}");
+    assert!(
+        prev_gap < 1e-3,
+        "k = 1e-4: IPE ≈ PE at degrees ≤ 9, gap {prev_gap}"
+    );
 
     // Degenerate frustum (t0 = t1, radius 0): zero variance, IPE is PE of o + t·d exactly.
     let (mean, var) = conical_frustum_gaussian(o, d, 2.5, 2.5, 0.0);
@@ -285,16 +350,25 @@ fn ipe_of_perpendicular_coordinates_tends_to_pe_as_the_radius_shrinks() {
     for &r in &[1e-1f32, 1e-2, 1e-3, 1e-4, 1e-5, 0.0] {
         let (mean, var) = conical_frustum_gaussian(o, d, 2.0, 2.5, r);
         assert_eq!(var[0], var[1]);
-        assert!(var[2] > 0.02, "the along-ray variance (≈ h²/3 = 0.0208) does not depend on r");
+        assert!(
+            var[2] > 0.02,
+            "the along-ray variance (≈ h²/3 = 0.0208) does not depend on r"
+        );
         integrated_positional_encoding(mean, var, 16, &mut ipe);
         positional_encoding(mean, 16, &mut pe);
         let mut gap = 0f64; // degrees ≤ 5, coordinates x and y
         for l in 0..16 {
             for c in 0..2 {
                 let v = 4f64.powi(l as i32) * var[c] as f64;
-                for (a, b) in [(ipe[3 * l + c], pe[3 + 6 * l + c]), (ipe[48 + 3 * l + c], pe[3 + 6 * l + 3 + c])] {
+                for (a, b) in [
+                    (ipe[3 * l + c], pe[3 + 6 * l + c]),
+                    (ipe[48 + 3 * l + c], pe[3 + 6 * l + 3 + c]),
+                ] {
                     let diff = (a as f64 - b as f64).abs();
-                    assert!(diff <= 0.5 * v + 3e-7, "r={r} l={l} c={c}: |IPE − PE| = {diff} > v/2");
+                    assert!(
+                        diff <= 0.5 * v + 3e-7,
+                        "r={r} l={l} c={c}: |IPE − PE| = {diff} > v/2"
+                    );
                     if l <= 5 {
                         gap = gap.max(diff);
                     }
@@ -305,7 +379,10 @@ fn ipe_of_perpendicular_coordinates_tends_to_pe_as_the_radius_shrinks() {
         prev = gap;
         if r == 0.0 {
             assert_eq!(var[0], 0.0);
-            assert_eq!(gap, 0.0, "radius 0: the perpendicular features are exactly PE");
+            assert_eq!(
+                gap, 0.0,
+                "radius 0: the perpendicular features are exactly PE"
+            );
         }
     }
 }
@@ -346,18 +423,29 @@ fn ipe_matches_monte_carlo_over_the_frustum_at_low_frequencies() {
     let (mut max_err, mut max_damping) = (0f64, 0f64);
     for l in 0..degrees {
         for c in 0..3 {
-            for (i, p) in [(3 * l + c, 3 + 6 * l + c), (3 * degrees + 3 * l + c, 3 + 6 * l + 3 + c)] {
+            for (i, p) in [
+                (3 * l + c, 3 + 6 * l + c),
+                (3 * degrees + 3 * l + c, 3 + 6 * l + 3 + c),
+            ] {
                 let err = (ipe[i] as f64 - mc[i]).abs();
                 max_err = max_err.max(err);
                 max_damping = max_damping.max((pe[p] as f64 - mc[i]).abs());
                 let k_sigma = 2f64.powi(l as i32) * (var[c] as f64).sqrt();
                 let tol = 3e-3 + 0.06 * k_sigma.powi(4);
-                assert!(err <= tol, "degree {l}, coord {c}: IPE {} vs frustum MC {} (kσ = {k_sigma}, tol {tol})", ipe[i], mc[i]);
+                assert!(
+                    err <= tol,
+                    "degree {l}, coord {c}: IPE {} vs frustum MC {} (kσ = {k_sigma}, tol {tol})",
+                    ipe[i],
+                    mc[i]
+                );
             }
         }
     }
     // Not vacuous: the frustum average is far from plain PE of the mean here.
-    assert!(max_damping > 0.1, "PE of the mean is {max_damping} from MC; the case does not exercise IPE");
+    assert!(
+        max_damping > 0.1,
+        "PE of the mean is {max_damping} from MC; the case does not exercise IPE"
+    );
     assert!(max_err < max_damping / 5.0);
 }
 
@@ -365,12 +453,12 @@ fn ipe_matches_monte_carlo_over_the_frustum_at_low_frequencies() {
 
 /// Frustums from narrow to wide, near the origin and far from it.
 const FRUSTA: &[(f32, f32)] = &[
-    (2.0, 2.03125),  // one of Blender's 128 intervals on [2, 6]
-    (2.0, 6.0),      // the whole ray
-    (0.0, 1.0),      // a cone from its apex
-    (0.5, 40.0),     // very wide
-    (1e-3, 2e-3),    // tiny t
-    (100.0, 100.5),  // narrow and far: the naive form's failure region
+    (2.0, 2.03125), // one of Blender's 128 intervals on [2, 6]
+    (2.0, 6.0),     // the whole ray
+    (0.0, 1.0),     // a cone from its apex
+    (0.5, 40.0),    // very wide
+    (1e-3, 2e-3),   // tiny t
+    (100.0, 100.5), // narrow and far: the naive form's failure region
     (5.9, 6.0),
 ];
 
@@ -386,9 +474,15 @@ fn frustum_moments_match_exact_quadrature() {
         // Relative tolerances for the f32 stable form: mean 1e-6; variances 2e-5 (the stable
         // t_var subtracts two terms that differ by up to 2× at t0 = 0).
         let rel = |a: f32, b: f64| (a as f64 - b).abs() / b.abs();
-        assert!(rel(t_mean, m) <= 1e-6, "[{t0}, {t1}]: t_mean {t_mean} vs {m}");
+        assert!(
+            rel(t_mean, m) <= 1e-6,
+            "[{t0}, {t1}]: t_mean {t_mean} vs {m}"
+        );
         assert!(rel(t_var, v) <= 2e-5, "[{t0}, {t1}]: t_var {t_var} vs {v}");
-        assert!(rel(r_var, rv) <= 2e-5, "[{t0}, {t1}]: r_var {r_var} vs {rv}");
+        assert!(
+            rel(r_var, rv) <= 2e-5,
+            "[{t0}, {t1}]: r_var {r_var} vs {rv}"
+        );
     }
 }
 
@@ -399,8 +493,8 @@ fn conical_frustum_gaussian_matches_monte_carlo() {
     // the sample's own second/fourth moments) plus f32 slack.
     let cases: &[([f32; 3], [f32; 3], f32, f32, f32)] = &[
         ([0.1, -0.3, 0.2], [0.6, -0.5, -0.9], 2.0, 2.6, 0.05),
-        ([1.0, 2.0, -1.0], [0.0, 0.0, -1.0], 0.5, 3.0, 0.2),       // axis-aligned d (zero components)
-        ([0.0, 0.0, 4.0], [2.0, -1.0, -3.0], 1.0, 1.2, 5.2e-4),     // Blender-sized radius, ‖d‖ = 3.7
+        ([1.0, 2.0, -1.0], [0.0, 0.0, -1.0], 0.5, 3.0, 0.2), // axis-aligned d (zero components)
+        ([0.0, 0.0, 4.0], [2.0, -1.0, -3.0], 1.0, 1.2, 5.2e-4), // Blender-sized radius, ‖d‖ = 3.7
     ];
     let n = 400_000;
     for (case, &(o, d, t0, t1, r)) in cases.iter().enumerate() {
@@ -416,8 +510,16 @@ fn conical_frustum_gaussian_matches_monte_carlo() {
             let se_var = ((m4 - m2 * m2).max(0.0) / n as f64).sqrt();
             let tol_mean = 5.0 * se_mean + 1e-6 * (1.0 + m.abs());
             let tol_var = 5.0 * se_var + 1e-5 * m2 + 1e-12;
-            assert!((mean[c] as f64 - m).abs() <= tol_mean, "case {case} axis {c}: mean {} vs MC {m} ± {se_mean}", mean[c]);
-            assert!((var[c] as f64 - m2).abs() <= tol_var, "case {case} axis {c}: var {} vs MC {m2} ± {se_var}", var[c]);
+            assert!(
+                (mean[c] as f64 - m).abs() <= tol_mean,
+                "case {case} axis {c}: mean {} vs MC {m} ± {se_mean}",
+                mean[c]
+            );
+            assert!(
+                (var[c] as f64 - m2).abs() <= tol_var,
+                "case {case} axis {c}: var {} vs MC {m2} ± {se_var}",
+                var[c]
+            );
         }
     }
 }
@@ -434,7 +536,10 @@ fn stable_and_naive_frustum_forms_agree_where_naive_is_well_conditioned() {
         let (a, b, c) = frustum_moments(t0, t1, r);
         let (na, nb, nc) = naive_moments_f64(t0 as f64, t1 as f64, r as f64);
         let rel = |x: f32, y: f64| (x as f64 - y).abs() / y.abs();
-        assert!(rel(a, na) <= 1e-6 && rel(b, nb) <= 2e-5 && rel(c, nc) <= 2e-5, "[{t0}, {t1}] r={r}: ({a}, {b}, {c}) vs naive ({na}, {nb}, {nc})");
+        assert!(
+            rel(a, na) <= 1e-6 && rel(b, nb) <= 2e-5 && rel(c, nc) <= 2e-5,
+            "[{t0}, {t1}] r={r}: ({a}, {b}, {c}) vs naive ({na}, {nb}, {nc})"
+        );
     }
     // Where it is not: a narrow frustum far away. The naive f32 variance is garbage (it
     // subtracts E[t]² ≈ 1e4 from E[t²] to get 0.02), the stable f32 form stays within 2e-5.
@@ -443,7 +548,10 @@ fn stable_and_naive_frustum_forms_agree_where_naive_is_well_conditioned() {
     let (_, v_stable, _) = frustum_moments(t0, t1, 0.0);
     let (_, v_naive32, _) = naive_moments_f32(t0, t1, 0.0);
     assert!(((v_stable as f64 - v_exact) / v_exact).abs() <= 2e-5);
-    assert!(((v_naive32 as f64 - v_exact) / v_exact).abs() > 0.05, "naive f32 variance {v_naive32} vs {v_exact}: expected it to fail");
+    assert!(
+        ((v_naive32 as f64 - v_exact) / v_exact).abs() > 0.05,
+        "naive f32 variance {v_naive32} vs {v_exact}: expected it to fail"
+    );
 }
 
 #[test]
@@ -460,8 +568,14 @@ fn frustum_gaussian_scales_with_the_direction() {
         for c in 0..3 {
             let dc = d[c] as f64;
             let expect = t_var as f64 * dc * dc + r_var as f64 * (1.0 - dc * dc / n2);
-            assert!((var[c] as f64 - expect).abs() <= 1e-5 * expect, "k={k} axis {c}: var {} vs {expect}", var[c]);
-            assert!((mean[c] as f64 - t_mean as f64 * dc).abs() <= 1e-6 * (t_mean as f64 * dc).abs());
+            assert!(
+                (var[c] as f64 - expect).abs() <= 1e-5 * expect,
+                "k={k} axis {c}: var {} vs {expect}",
+                var[c]
+            );
+            assert!(
+                (mean[c] as f64 - t_mean as f64 * dc).abs() <= 1e-6 * (t_mean as f64 * dc).abs()
+            );
         }
     }
 }
@@ -470,7 +584,12 @@ fn frustum_gaussian_scales_with_the_direction() {
 
 fn test_camera() -> Camera {
     let f = focal_from_fov_x(0.691_111_2, 800);
-    Camera::new(look_at(Vec3::new(2.5, -3.0, 1.7), Vec3::new(0.0, 0.0, 0.2), Vec3::Z), 800, 800, f)
+    Camera::new(
+        look_at(Vec3::new(2.5, -3.0, 1.7), Vec3::new(0.0, 0.0, 0.2), Vec3::Z),
+        800,
+        800,
+        f,
+    )
 }
 
 /// Where the ray (o, d) meets the plane at camera depth z, in f64.
@@ -480,7 +599,11 @@ fn at_depth(cam: &Camera, o: Vec3, d: Vec3, z: f64) -> [f64; 3] {
     let d = [d.x as f64, d.y as f64, d.z as f64];
     let depth_per_t = fwd[0] * d[0] + fwd[1] * d[1] + fwd[2] * d[2];
     let t = z / depth_per_t;
-    [o.x as f64 + t * d[0], o.y as f64 + t * d[1], o.z as f64 + t * d[2]]
+    [
+        o.x as f64 + t * d[0],
+        o.y as f64 + t * d[1],
+        o.z as f64 + t * d[2],
+    ]
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -497,7 +620,13 @@ fn footprint_equals_the_spacing_of_neighbouring_pixels_at_that_depth() {
         // differ by 1/f, so their difference is good to ~2e-7·f relative: 5e-4 at 800 px
         // (f = 1111), 8x less per level down. Tolerance 2.5e-7·f + 1e-6.
         let tol = 2.5e-7 * cam.focal as f64 + 1e-6;
-        for &(i, j) in &[(0, 0), (w / 2, w / 2), (w - 2, 3), (7, w - 2), (w / 3, 2 * w / 3)] {
+        for &(i, j) in &[
+            (0, 0),
+            (w / 2, w / 2),
+            (w - 2, 3),
+            (7, w - 2),
+            (w / 3, 2 * w / 3),
+        ] {
             let (o, d) = cam.pixel_ray(i, j);
             let (_, dx) = cam.pixel_ray(i + 1, j);
             let (_, dy) = cam.pixel_ray(i, j + 1);
@@ -519,7 +648,11 @@ fn footprint_of_a_fixed_point_doubles_exactly_per_pyramid_level() {
     let cam0 = test_camera();
     let mut rng = Pcg64::seed_from_u64(6);
     for _ in 0..50 {
-        let p = Vec3::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-0.5..1.0));
+        let p = Vec3::new(
+            rng.gen_range(-1.0..1.0),
+            rng.gen_range(-1.0..1.0),
+            rng.gen_range(-0.5..1.0),
+        );
         let (u0, v0, z0) = cam0.project(p).expect("point in front of the camera");
         let mut prev: Option<(f32, f32, f32)> = None;
         for level in 0..4u32 {
@@ -553,15 +686,25 @@ fn cone_radius_is_one_over_sqrt3_f() {
         let cam = cam0.downscaled(level);
         let f = cam.focal as f64;
         let r = cone_radius(cam.focal) as f64;
-        assert!((r - 1.0 / (3f64.sqrt() * f)).abs() <= 1e-6 * r, "f = {f}: radius {r}");
+        assert!(
+            (r - 1.0 / (3f64.sqrt() * f)).abs() <= 1e-6 * r,
+            "f = {f}: radius {r}"
+        );
         // Mip-NeRF's definition: distance between neighbouring (unnormalised) pixel
         // directions times 2/√12, the same for every pixel (f32 rays: tolerance as above).
-        for &(i, j) in &[(0u32, 0u32), (cam.width / 2, cam.height / 3), (cam.width - 2, cam.height - 2)] {
+        for &(i, j) in &[
+            (0u32, 0u32),
+            (cam.width / 2, cam.height / 3),
+            (cam.width - 2, cam.height - 2),
+        ] {
             let (_, d) = cam.pixel_ray(i, j);
             let (_, dn) = cam.pixel_ray(i + 1, j);
             let dx = ((d - dn).length()) as f64;
             let r_def = dx * 2.0 / 12f64.sqrt();
-            assert!(((r_def - r) / r).abs() <= 2.5e-7 * f + 1e-6, "level {level} pixel ({i},{j}): {r_def} vs {r}");
+            assert!(
+                ((r_def - r) / r).abs() <= 2.5e-7 * f + 1e-6,
+                "level {level} pixel ({i},{j}): {r_def} vs {r}"
+            );
         }
         // s = z/f = √3 × (cone radius at depth z).
         for &z in &[2.0f32, 6.0] {

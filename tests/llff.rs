@@ -40,7 +40,11 @@ fn dot(a: V3, b: V3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 fn cross(a: V3, b: V3) -> V3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 fn norm(a: V3) -> f64 {
     dot(a, a).sqrt()
@@ -64,7 +68,10 @@ impl Pose {
     }
     /// inv(self) · other (both rigid).
     fn relative(&self, other: &Pose) -> Pose {
-        Pose { axes: other.axes.map(|a| self.axes.map(|b| dot(b, a))), centre: self.to_local(other.centre) }
+        Pose {
+            axes: other.axes.map(|a| self.axes.map(|b| dot(b, a))),
+            centre: self.to_local(other.centre),
+        }
     }
 }
 
@@ -83,12 +90,18 @@ struct Expected {
 /// y = normalize(z × x).
 fn average_pose(poses: &[Pose]) -> Pose {
     let n = poses.len() as f64;
-    let centre = scale(poses.iter().fold([0.0; 3], |s, p| add(s, p.centre)), 1.0 / n);
+    let centre = scale(
+        poses.iter().fold([0.0; 3], |s, p| add(s, p.centre)),
+        1.0 / n,
+    );
     let z = normalize(poses.iter().fold([0.0; 3], |s, p| add(s, p.axes[2])));
     let up = poses.iter().fold([0.0; 3], |s, p| add(s, p.axes[1]));
     let x = normalize(cross(up, z));
     let y = normalize(cross(z, x));
-    Pose { axes: [x, y, z], centre }
+    Pose {
+        axes: [x, y, z],
+        centre,
+    }
 }
 
 /// Reads `poses_bounds.npy` with ndarray_npy and applies §9: reorder [c1, −c0, c2],
@@ -97,21 +110,37 @@ fn expected_poses(pb: &Path) -> Expected {
     let table: Array2<f64> = ndarray_npy::read_npy(pb).unwrap();
     assert_eq!(table.ncols(), 17);
     let col = |row: usize, c: usize| [table[[row, c]], table[[row, 5 + c]], table[[row, 10 + c]]];
-    let min_near = (0..table.nrows()).map(|i| table[[i, 15]]).fold(f64::INFINITY, f64::min);
+    let min_near = (0..table.nrows())
+        .map(|i| table[[i, 15]])
+        .fold(f64::INFINITY, f64::min);
     let sc = 1.0 / (0.75 * min_near);
     let rescaled: Vec<Pose> = (0..table.nrows())
-        .map(|i| Pose { axes: [col(i, 1), scale(col(i, 0), -1.0), col(i, 2)], centre: scale(col(i, 3), sc) })
+        .map(|i| Pose {
+            axes: [col(i, 1), scale(col(i, 0), -1.0), col(i, 2)],
+            centre: scale(col(i, 3), sc),
+        })
         .collect();
     let average = average_pose(&rescaled);
     let c2w = rescaled.iter().map(|p| average.relative(p)).collect();
-    let bounds = (0..table.nrows()).map(|i| [table[[i, 15]] * sc, table[[i, 16]] * sc]).collect();
-    Expected { rescaled, c2w, average, sc, bounds }
+    let bounds = (0..table.nrows())
+        .map(|i| [table[[i, 15]] * sc, table[[i, 16]] * sc])
+        .collect();
+    Expected {
+        rescaled,
+        c2w,
+        average,
+        sc,
+        bounds,
+    }
 }
 
 /// A camera-to-world (glam) as a Pose.
 fn pose_of(m: &glam::DMat4) -> Pose {
     let c = |k: usize| m.col(k).truncate().to_array();
-    Pose { axes: [c(0), c(1), c(2)], centre: c(3) }
+    Pose {
+        axes: [c(0), c(1), c(2)],
+        centre: c(3),
+    }
 }
 
 fn max_pose_diff(a: &Pose, b: &Pose) -> f64 {
@@ -138,7 +167,12 @@ fn focal_full() -> f64 {
 }
 
 fn small_alcove() -> SynthScene {
-    let o = SynthOptions { width: Some(W_FULL), height: Some(H_FULL), spp: Some(1), ..Default::default() };
+    let o = SynthOptions {
+        width: Some(W_FULL),
+        height: Some(H_FULL),
+        spp: Some(1),
+        ..Default::default()
+    };
     SynthScene::load("alcove", &o).unwrap()
 }
 
@@ -158,7 +192,10 @@ fn prep_options(data: &Path, out: &Path) -> PrepOptions {
 /// The pixels of a PNG on disk, read with the `image` crate, as [0, 1].
 fn png_rgb(path: &Path) -> (u32, u32, Vec<[f64; 3]>) {
     let img = image::open(path).unwrap().to_rgb8();
-    let px = img.pixels().map(|p| p.0.map(|v| v as f64 / 255.0)).collect();
+    let px = img
+        .pixels()
+        .map(|p| p.0.map(|v| v as f64 / 255.0))
+        .collect();
     (img.width(), img.height(), px)
 }
 
@@ -177,20 +214,39 @@ fn synth_writes_the_llff_rows_of_its_cameras() {
     for (i, cam) in cams.iter().enumerate() {
         let row = table.row(i);
         let m = cam.c2w.as_dmat4();
-        let (x, y, z, t) = (m.x_axis.truncate(), m.y_axis.truncate(), m.z_axis.truncate(), m.w_axis.truncate());
+        let (x, y, z, t) = (
+            m.x_axis.truncate(),
+            m.y_axis.truncate(),
+            m.z_axis.truncate(),
+            m.w_axis.truncate(),
+        );
         // LLFF stores [down, right, back] = [−y, x, z], then t, then (H, W, focal).
         for r in 0..3 {
-            let want = [-y[r], x[r], z[r], t[r], [H_FULL as f64, W_FULL as f64, focal_full()][r]];
+            let want = [
+                -y[r],
+                x[r],
+                z[r],
+                t[r],
+                [H_FULL as f64, W_FULL as f64, focal_full()][r],
+            ];
             for c in 0..5 {
                 let tol = if c == 4 { 1e-4 } else { 1e-6 };
-                assert!((row[5 * r + c] - want[c]).abs() <= tol, "view {i}: entry [{r}][{c}] = {}, want {}", row[5 * r + c], want[c]);
+                assert!(
+                    (row[5 * r + c] - want[c]).abs() <= tol,
+                    "view {i}: entry [{r}][{c}] = {}, want {}",
+                    row[5 * r + c],
+                    want[c]
+                );
             }
         }
         // read_poses_bounds returns the table as stored.
         assert_eq!(read[i].to_row().to_vec(), row.to_vec(), "view {i}");
         // Bounds: the nearest and farthest surface depth through the pixel centres, measured
         // here as the camera-space depth of each hit point.
-        let pose = Pose { axes: [x, y, z].map(|v| v.to_array()), centre: t.to_array() };
+        let pose = Pose {
+            axes: [x, y, z].map(|v| v.to_array()),
+            centre: t.to_array(),
+        };
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
         for j in 0..H_FULL {
             for k in 0..W_FULL {
@@ -202,7 +258,10 @@ fn synth_writes_the_llff_rows_of_its_cameras() {
             }
         }
         let (near, far) = (row[15], row[16]);
-        assert!((near - lo).abs() < 1e-4 * lo && (far - hi).abs() < 1e-4 * hi, "view {i}: bounds ({near}, {far}), measured ({lo}, {hi})");
+        assert!(
+            (near - lo).abs() < 1e-4 * lo && (far - hi).abs() < 1e-4 * hi,
+            "view {i}: bounds ({near}, {far}), measured ({lo}, {hi})"
+        );
     }
 }
 
@@ -215,22 +274,43 @@ fn loader_poses_are_the_reference_processing_of_the_table() {
     for split in &splits {
         for f in &split.frames {
             let d = max_pose_diff(&pose_of(&f.c2w.as_dmat4()), &exp.c2w[f.index]);
-            assert!(d < 1e-5, "{} frame {} ({}): c2w differs from the reference processing by {d:e}", split.split, f.index, f.name);
+            assert!(
+                d < 1e-5,
+                "{} frame {} ({}): c2w differs from the reference processing by {d:e}",
+                split.split,
+                f.index,
+                f.name
+            );
             seen[f.index] = true;
         }
     }
     assert!(seen.iter().all(|&s| s), "every view is in some split");
 
     // process_poses, in f64, against the same reference.
-    let p = llff::process_poses(&read_poses_bounds(&data.join("poses_bounds.npy")).unwrap(), 0.75);
-    assert!((p.scale - exp.sc).abs() < 1e-12 * exp.sc, "scale {} vs {}", p.scale, exp.sc);
+    let p = llff::process_poses(
+        &read_poses_bounds(&data.join("poses_bounds.npy")).unwrap(),
+        0.75,
+    );
+    assert!(
+        (p.scale - exp.sc).abs() < 1e-12 * exp.sc,
+        "scale {} vs {}",
+        p.scale,
+        exp.sc
+    );
     for i in 0..N_VIEWS {
         let d = max_pose_diff(&pose_of(&p.c2w[i]), &exp.c2w[i]);
         assert!(d < 1e-6, "process_poses view {i}: {d:e}");
-        assert!((p.bounds[i][0] - exp.bounds[i][0]).abs() < 1e-12 && (p.bounds[i][1] - exp.bounds[i][1]).abs() < 1e-12);
+        assert!(
+            (p.bounds[i][0] - exp.bounds[i][0]).abs() < 1e-12
+                && (p.bounds[i][1] - exp.bounds[i][1]).abs() < 1e-12
+        );
     }
     let avg = pose_of(&p.average);
-    assert!(max_pose_diff(&avg, &exp.average) < 1e-6, "average pose {avg:?} vs {:?}", exp.average);
+    assert!(
+        max_pose_diff(&avg, &exp.average) < 1e-6,
+        "average pose {avg:?} vs {:?}",
+        exp.average
+    );
 }
 
 #[test]
@@ -242,20 +322,44 @@ fn reference_processing_gives_rigid_recentred_poses_with_near_bound_four_thirds(
         for a in 0..3 {
             for b in 0..3 {
                 let want = if a == b { 1.0 } else { 0.0 };
-                assert!((dot(p.axes[a], p.axes[b]) - want).abs() < 1e-6, "view {i}: axes {a}·{b}");
+                assert!(
+                    (dot(p.axes[a], p.axes[b]) - want).abs() < 1e-6,
+                    "view {i}: axes {a}·{b}"
+                );
             }
         }
-        assert!((dot(cross(p.axes[0], p.axes[1]), p.axes[2]) - 1.0).abs() < 1e-6, "view {i}: det");
+        assert!(
+            (dot(cross(p.axes[0], p.axes[1]), p.axes[2]) - 1.0).abs() < 1e-6,
+            "view {i}: det"
+        );
         // Forward-facing: every camera still looks roughly down −z.
         assert!(p.axes[2][2] > 0.95, "view {i}: z axis {:?}", p.axes[2]);
     }
     let avg = average_pose(&exp.c2w);
-    assert!(norm(avg.centre) < 1e-9, "recentred mean centre {:?}", avg.centre);
-    for (k, e) in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]].into_iter().enumerate() {
-        assert!(norm(sub(avg.axes[k], e)) < 1e-9, "recentred average axis {k} = {:?}", avg.axes[k]);
+    assert!(
+        norm(avg.centre) < 1e-9,
+        "recentred mean centre {:?}",
+        avg.centre
+    );
+    for (k, e) in [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+        .into_iter()
+        .enumerate()
+    {
+        assert!(
+            norm(sub(avg.axes[k], e)) < 1e-9,
+            "recentred average axis {k} = {:?}",
+            avg.axes[k]
+        );
     }
-    let nearest = exp.bounds.iter().map(|b| b[0]).fold(f64::INFINITY, f64::min);
-    assert!((nearest - 1.0 / 0.75).abs() < 1e-12, "nearest rescaled bound {nearest}");
+    let nearest = exp
+        .bounds
+        .iter()
+        .map(|b| b[0])
+        .fold(f64::INFINITY, f64::min);
+    assert!(
+        (nearest - 1.0 / 0.75).abs() < 1e-12,
+        "nearest rescaled bound {nearest}"
+    );
     // Rescaling is a similarity: distances between camera centres scale by sc.
     let d_raw = norm(sub(exp.rescaled[0].centre, exp.rescaled[23].centre)) / exp.sc;
     let d_new = norm(sub(exp.c2w[0].centre, exp.c2w[23].centre));
@@ -267,15 +371,30 @@ fn loader_intrinsics_are_the_factor_4_images_and_ndc_of_the_reference_camera() {
     let (_tmp, data, _scene) = alcove_capture("intrinsics");
     let s = &llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap()[0];
     let f = focal_full() / FACTOR as f64;
-    assert_eq!((s.width, s.height, s.shrink), (W_FULL / FACTOR, H_FULL / FACTOR, 1));
-    assert!((s.focal as f64 - f).abs() < 1e-4, "focal {} vs {f}", s.focal);
+    assert_eq!(
+        (s.width, s.height, s.shrink),
+        (W_FULL / FACTOR, H_FULL / FACTOR, 1)
+    );
+    assert!(
+        (s.focal as f64 - f).abs() < 1e-4,
+        "focal {} vs {f}",
+        s.focal
+    );
     assert_eq!((s.cx, s.cy), (16.0, 12.0));
     assert_eq!(s.bounds, Some((0.0, 1.0)));
-    assert!(s.frames.iter().all(|fr| fr.image_path.parent().unwrap().ends_with("images_4")));
+    assert!(s
+        .frames
+        .iter()
+        .all(|fr| fr.image_path.parent().unwrap().ends_with("images_4")));
     let ndc = s.ndc.expect("forward-facing: NDC");
     // 2f/W = 1/tan(fov_x/2) = √3 for a 60° horizontal field of view; 2f/H = √3·W/H.
     let sx = 1.0 / (std::f64::consts::PI / 6.0).tan();
-    assert!((ndc.scale_x - sx).abs() < 1e-5 && (ndc.scale_y - sx * 4.0 / 3.0).abs() < 1e-5 && ndc.near == 1.0, "{ndc:?}");
+    assert!(
+        (ndc.scale_x - sx).abs() < 1e-5
+            && (ndc.scale_y - sx * 4.0 / 3.0).abs() < 1e-5
+            && ndc.near == 1.0,
+        "{ndc:?}"
+    );
 }
 
 // ------------------------------------------------------------------ split
@@ -287,17 +406,37 @@ fn every_eighth_view_is_test_and_val_is_test() {
     let names: Vec<&str> = splits.iter().map(|s| s.split.as_str()).collect();
     assert_eq!(names, ["train", "val", "test"]);
     let idx = |k: usize| splits[k].frames.iter().map(|f| f.index).collect::<Vec<_>>();
-    let frame_names = |k: usize| splits[k].frames.iter().map(|f| f.name.clone()).collect::<Vec<_>>();
+    let frame_names = |k: usize| {
+        splits[k]
+            .frames
+            .iter()
+            .map(|f| f.name.clone())
+            .collect::<Vec<_>>()
+    };
     assert_eq!(idx(2), [0, 8, 16]);
     assert_eq!(frame_names(2), ["000", "008", "016"]);
     assert_eq!(idx(1), idx(2));
     assert_eq!(frame_names(1), frame_names(2));
     let train: Vec<usize> = (0..N_VIEWS).filter(|i| i % 8 != 0).collect();
     assert_eq!(idx(0), train);
-    assert_eq!(frame_names(0), train.iter().map(|i| format!("{i:03}")).collect::<Vec<_>>());
+    assert_eq!(
+        frame_names(0),
+        train.iter().map(|i| format!("{i:03}")).collect::<Vec<_>>()
+    );
     // Another hold-out.
-    let s5 = llff::open(&data, &LlffOptions { hold: 5, ..Default::default() }, DEFAULT_LEVELS).unwrap();
-    assert_eq!(s5[2].frames.iter().map(|f| f.index).collect::<Vec<_>>(), [0, 5, 10, 15, 20]);
+    let s5 = llff::open(
+        &data,
+        &LlffOptions {
+            hold: 5,
+            ..Default::default()
+        },
+        DEFAULT_LEVELS,
+    )
+    .unwrap();
+    assert_eq!(
+        s5[2].frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+        [0, 5, 10, 15, 20]
+    );
     assert_eq!(s5[0].len(), N_VIEWS - 5);
 }
 
@@ -307,9 +446,29 @@ fn images_are_matched_to_poses_in_file_name_order() {
     let tmp = temp_dir("order");
     let names = ["d", "c", "b", "a"];
     handmade_capture(&tmp, 4, 64, 48, &names);
-    let s = llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }, DEFAULT_LEVELS).unwrap();
-    assert_eq!(s[0].frames.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["b", "c", "d"]);
-    assert_eq!(s[2].frames.iter().map(|f| f.name.as_str()).collect::<Vec<_>>(), ["a"]);
+    let s = llff::open(
+        &tmp,
+        &LlffOptions {
+            factor: 1,
+            ..Default::default()
+        },
+        DEFAULT_LEVELS,
+    )
+    .unwrap();
+    assert_eq!(
+        s[0].frames
+            .iter()
+            .map(|f| f.name.as_str())
+            .collect::<Vec<_>>(),
+        ["b", "c", "d"]
+    );
+    assert_eq!(
+        s[2].frames
+            .iter()
+            .map(|f| f.name.as_str())
+            .collect::<Vec<_>>(),
+        ["a"]
+    );
     // Pose k (translation x = 0.1·k, before recentring) goes with the k-th name.
     let xs: Vec<f64> = s[0].frames.iter().map(|f| f.c2w.w_axis.x as f64).collect();
     for w in xs.windows(2) {
@@ -339,18 +498,37 @@ fn a_surface_point_projects_to_its_pixel_and_lies_on_its_ndc_ray() {
         let want = &exp.c2w[train.frames[e.image].index];
         for r in 0..3 {
             for c in 0..4 {
-                let w = if c < 3 { want.axes[c][r] } else { want.centre[r] };
-                assert!((e.c2w[r][c] as f64 - w).abs() < 1e-5, "{} c2w[{r}][{c}] = {} vs {w}", e.name, e.c2w[r][c]);
+                let w = if c < 3 {
+                    want.axes[c][r]
+                } else {
+                    want.centre[r]
+                };
+                assert!(
+                    (e.c2w[r][c] as f64 - w).abs() < 1e-5,
+                    "{} c2w[{r}][{c}] = {} vs {w}",
+                    e.name,
+                    e.c2w[r][c]
+                );
             }
         }
-        assert!((e.focal as f64 - f / 2f64.powi(e.level as i32)).abs() < 1e-4, "{} level {}: focal {}", e.name, e.level, e.focal);
+        assert!(
+            (e.focal as f64 - f / 2f64.powi(e.level as i32)).abs() < 1e-4,
+            "{} level {}: focal {}",
+            e.name,
+            e.level,
+            e.focal
+        );
     }
 
     let mut checked = 0;
     for view in [1usize, 9, 23] {
         let k = train.frames.iter().position(|fr| fr.index == view).unwrap();
         let cam = train.camera(k);
-        let entry = m.images.iter().find(|e| e.image == k && e.level == 0).unwrap();
+        let entry = m
+            .images
+            .iter()
+            .find(|e| e.image == k && e.level == 0)
+            .unwrap();
         assert_eq!((entry.width, entry.height), (32, 24));
         for (x, y) in [(11u32, 7u32), (3, 20), (28, 2), (16, 12)] {
             // The synth camera's ray through the same point of the image (4× the pixel
@@ -359,13 +537,20 @@ fn a_surface_point_projects_to_its_pixel_and_lies_on_its_ndc_ray() {
             let (o, d) = cams[view].ray_at(FACTOR as f32 * u, FACTOR as f32 * v);
             let hit = scene.trace(o, d).expect("the capture fills the frame");
             // P in the loader's world: scale by sc, then into the average pose's frame.
-            let p = exp.average.to_local(scale(hit.point.as_dvec3().to_array(), exp.sc));
-            let (pu, pv, depth) = cam.project(Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32)).expect("in front");
+            let p = exp
+                .average
+                .to_local(scale(hit.point.as_dvec3().to_array(), exp.sc));
+            let (pu, pv, depth) = cam
+                .project(Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32))
+                .expect("in front");
             assert!(
                 (pu - u).abs() < 1e-3 && (pv - v).abs() < 1e-3,
                 "view {view} pixel ({x}, {y}): P = {p:?} projects to ({pu}, {pv}), want ({u}, {v})"
             );
-            assert!(depth > 1.0, "the point lies beyond the near plane (depth {depth})");
+            assert!(
+                depth > 1.0,
+                "the point lies beyond the near plane (depth {depth})"
+            );
 
             // Its ray in the tables: NDC, passing through the NDC image of P.
             let i = entry.ray_offset + (y * entry.width + x) as usize;
@@ -398,7 +583,10 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
     let m = SplitManifest::load(&dir).unwrap();
     let t = RayTable::load(&dir, &m).unwrap();
     let ndc = m.ndc.expect("manifest records the NDC projection");
-    assert!((ndc.scale_x - 3f64.sqrt()).abs() < 1e-5 && ndc.near == 1.0, "{ndc:?}");
+    assert!(
+        (ndc.scale_x - 3f64.sqrt()).abs() < 1e-5 && ndc.near == 1.0,
+        "{ndc:?}"
+    );
     assert_eq!(m.ray_shape, msnerf::encoding::RayShape::Cylinder);
     assert_eq!((m.near, m.far), (0.0, 1.0));
     assert_eq!(m.images.len(), 21 * 4);
@@ -410,19 +598,39 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
         // radius = s0 · 2/√12 (the cylinder of a pixel of width s0).
         for i in rays.clone() {
             let s0 = t.footprint[i][0] as f64;
-            assert!((t.radius[i] as f64 - s0 * 2.0 / 12f64.sqrt()).abs() < 1e-6 * s0, "ray {i}");
+            assert!(
+                (t.radius[i] as f64 - s0 * 2.0 / 12f64.sqrt()).abs() < 1e-6 * s0,
+                "ray {i}"
+            );
         }
-        let mean_s0 = rays.clone().map(|i| t.footprint[i][0] as f64).sum::<f64>() / e.ray_count as f64;
+        let mean_s0 =
+            rays.clone().map(|i| t.footprint[i][0] as f64).sum::<f64>() / e.ray_count as f64;
         // One pixel of a level of size w×h is 2/w of NDC x and 2/h of NDC y; the cameras are
         // near the reference one, so s0 is within a few percent of the mean of the two.
         let want = 0.5 * (2.0 / e.width as f64 + 2.0 / e.height as f64);
-        assert!((mean_s0 / want - 1.0).abs() < 0.05, "image {} level {}: mean s0 {mean_s0}, ~{want}", e.image, e.level);
+        assert!(
+            (mean_s0 / want - 1.0).abs() < 0.05,
+            "image {} level {}: mean s0 {mean_s0}, ~{want}",
+            e.image,
+            e.level
+        );
         if e.level > 0 {
-            let prev = m.images.iter().find(|p| p.image == e.image && p.level == e.level - 1).unwrap();
-            let prev_s0 = (prev.ray_offset..prev.ray_offset + prev.ray_count).map(|i| t.footprint[i][0] as f64).sum::<f64>()
+            let prev = m
+                .images
+                .iter()
+                .find(|p| p.image == e.image && p.level == e.level - 1)
+                .unwrap();
+            let prev_s0 = (prev.ray_offset..prev.ray_offset + prev.ray_count)
+                .map(|i| t.footprint[i][0] as f64)
+                .sum::<f64>()
                 / prev.ray_count as f64;
             let r = mean_s0 / prev_s0;
-            assert!((r - 2.0).abs() < 0.02, "image {} level {}: s0 ratio {r}", e.image, e.level);
+            assert!(
+                (r - 2.0).abs() < 0.02,
+                "image {} level {}: s0 ratio {r}",
+                e.image,
+                e.level
+            );
         }
     }
 
@@ -433,7 +641,11 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
         for (k, want) in px.iter().enumerate() {
             let got = t.rgb[e.ray_offset + k];
             for c in 0..3 {
-                assert!((got[c] as f64 - want[c]).abs() < 1e-6, "{} pixel {k}: {got:?} vs {want:?}", e.name);
+                assert!(
+                    (got[c] as f64 - want[c]).abs() < 1e-6,
+                    "{} pixel {k}: {got:?} vs {want:?}",
+                    e.name
+                );
             }
         }
     }
@@ -442,7 +654,10 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
     // did): the same targets within one 8-bit step.
     std::fs::remove_dir_all(data.join("images_4")).unwrap();
     let shrunk = llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap();
-    assert_eq!((shrunk[0].shrink, shrunk[0].width, shrunk[0].height), (4, 32, 24));
+    assert_eq!(
+        (shrunk[0].shrink, shrunk[0].width, shrunk[0].height),
+        (4, 32, 24)
+    );
     run(&prep_options(&data, &tmp.join("out2"))).unwrap();
     let dir2 = tmp.join("out2").join("train");
     let m2 = SplitManifest::load(&dir2).unwrap();
@@ -457,7 +672,10 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
             assert_eq!(t.origins[i], t2.origins[i], "same rays either way");
         }
     }
-    assert!(worst <= 1.0 / 255.0 + 1e-6, "level-0 rgb differs by {worst} (> 1/255)");
+    assert!(
+        worst <= 1.0 / 255.0 + 1e-6,
+        "level-0 rgb differs by {worst} (> 1/255)"
+    );
 }
 
 // ------------------------------------------------------------------ hand-made captures
@@ -469,22 +687,38 @@ fn handmade_capture(dir: &Path, n: usize, w: u32, h: u32, names: &[&str]) {
     let img_dir = dir.join("images");
     std::fs::create_dir_all(&img_dir).unwrap();
     for (k, name) in names.iter().enumerate().take(n) {
-        let img = RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 255 / w) as u8, (y * 255 / h) as u8, (k * 40) as u8]));
+        let img = RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 255 / w) as u8, (y * 255 / h) as u8, (k * 40) as u8])
+        });
         img.save(img_dir.join(format!("{name}.png"))).unwrap();
     }
     let mut rows = Vec::new();
     for k in 0..n {
         // OpenGL identity rotation in LLFF's [down, right, back] columns: [−y, x, z].
         let (tx, hh, ww, f) = (0.1 * k as f64, h as f64, w as f64, 0.8 * w as f64);
-        rows.extend([0.0, 1.0, 0.0, tx, hh, -1.0, 0.0, 0.0, 0.0, ww, 0.0, 0.0, 1.0, 0.0, f, 2.0, 10.0]);
+        rows.extend([
+            0.0, 1.0, 0.0, tx, hh, -1.0, 0.0, 0.0, 0.0, ww, 0.0, 0.0, 1.0, 0.0, f, 2.0, 10.0,
+        ]);
     }
-    ndarray_npy::write_npy(dir.join("poses_bounds.npy"), &Array2::from_shape_vec((n, 17), rows).unwrap()).unwrap();
+    ndarray_npy::write_npy(
+        dir.join("poses_bounds.npy"),
+        &Array2::from_shape_vec((n, 17), rows).unwrap(),
+    )
+    .unwrap();
 }
 
 const NAMES: [&str; 4] = ["000", "001", "002", "003"];
 
 fn open_err(dir: &Path, factor: u32) -> String {
-    let e = llff::open(dir, &LlffOptions { factor, ..Default::default() }, DEFAULT_LEVELS).expect_err("a bad capture must be refused");
+    let e = llff::open(
+        dir,
+        &LlffOptions {
+            factor,
+            ..Default::default()
+        },
+        DEFAULT_LEVELS,
+    )
+    .expect_err("a bad capture must be refused");
     format!("{e:#}")
 }
 
@@ -499,8 +733,19 @@ fn rewrite_table(dir: &Path, edit: impl FnOnce(&mut Array2<f64>)) {
 fn a_handmade_capture_opens() {
     let tmp = temp_dir("good");
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
-    let s = llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }, DEFAULT_LEVELS).unwrap();
-    assert_eq!((s[0].width, s[0].height, s[0].focal, s[0].len(), s[2].len()), (64, 48, 51.2, 3, 1));
+    let s = llff::open(
+        &tmp,
+        &LlffOptions {
+            factor: 1,
+            ..Default::default()
+        },
+        DEFAULT_LEVELS,
+    )
+    .unwrap();
+    assert_eq!(
+        (s[0].width, s[0].height, s[0].focal, s[0].len(), s[2].len()),
+        (64, 48, 51.2, 3, 1)
+    );
 }
 
 #[test]
@@ -509,7 +754,10 @@ fn poses_bounds_with_16_columns() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     ndarray_npy::write_npy(tmp.join("poses_bounds.npy"), &Array2::<f64>::zeros((4, 16))).unwrap();
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("[4, 16]") && e.contains("[N, 17]"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("[4, 16]") && e.contains("[N, 17]"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -518,7 +766,10 @@ fn poses_bounds_one_dimensional() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     ndarray_npy::write_npy(tmp.join("poses_bounds.npy"), &Array1::<f64>::zeros(68)).unwrap();
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("[68]") && e.contains("[N, 17]"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("[68]") && e.contains("[N, 17]"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -527,7 +778,13 @@ fn image_count_not_matching_poses() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     std::fs::remove_file(tmp.join("images").join("002.png")).unwrap();
     let e = open_err(&tmp, 1);
-    assert!(e.contains("images") && e.contains("3 images") && e.contains("4 poses") && e.contains("poses_bounds.npy"), "{e}");
+    assert!(
+        e.contains("images")
+            && e.contains("3 images")
+            && e.contains("4 poses")
+            && e.contains("poses_bounds.npy"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -536,7 +793,10 @@ fn missing_image_folders() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     std::fs::remove_dir_all(tmp.join("images")).unwrap();
     let e = open_err(&tmp, 4);
-    assert!(e.contains("images_4/") && e.contains("images/") && e.contains("found"), "{e}");
+    assert!(
+        e.contains("images_4/") && e.contains("images/") && e.contains("found"),
+        "{e}"
+    );
     let e = open_err(&tmp, 1);
     assert!(e.contains("images/") && e.contains("not found"), "{e}");
 }
@@ -547,13 +807,19 @@ fn missing_poses_bounds() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     std::fs::remove_file(tmp.join("poses_bounds.npy")).unwrap();
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("no such file"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("no such file"),
+        "{e}"
+    );
     // prep reports the same, before writing anything.
     let out = tmp.join("out");
     let mut o = prep_options(&tmp, &out);
     o.llff.factor = 1;
     let e = format!("{:#}", run(&o).expect_err("refused"));
-    assert!(e.contains("poses_bounds.npy") && e.contains("no such file"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("no such file"),
+        "{e}"
+    );
     assert!(!out.exists(), "nothing written");
 }
 
@@ -563,7 +829,10 @@ fn nan_in_the_poses() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     rewrite_table(&tmp, |t| t[[1, 3]] = f64::NAN);
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("row 1, column 3") && e.contains("finite"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("row 1, column 3") && e.contains("finite"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -576,7 +845,13 @@ fn bounds_near_not_below_far() {
             t[[2, 16]] = far;
         });
         let e = open_err(&tmp, 1);
-        assert!(e.contains("poses_bounds.npy") && e.contains("row 2") && e.contains("bounds") && e.contains("near < far"), "({near}, {far}): {e}");
+        assert!(
+            e.contains("poses_bounds.npy")
+                && e.contains("row 2")
+                && e.contains("bounds")
+                && e.contains("near < far"),
+            "({near}, {far}): {e}"
+        );
     }
 }
 
@@ -591,7 +866,13 @@ fn non_rigid_rotation() {
         }
     });
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("row 0") && e.contains("rigid") && e.contains("orthonormal"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy")
+            && e.contains("row 0")
+            && e.contains("rigid")
+            && e.contains("orthonormal"),
+        "{e}"
+    );
     // A reflection: one column negated.
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     rewrite_table(&tmp, |t| {
@@ -600,16 +881,35 @@ fn non_rigid_rotation() {
         }
     });
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("row 3") && e.contains("determinant"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("row 3") && e.contains("determinant"),
+        "{e}"
+    );
 }
 
 #[test]
 fn sizes_are_cropped_at_right_and_bottom_keeping_the_principal_point() {
     let tmp = temp_dir("crop");
     handmade_capture(&tmp, 4, 100, 60, &NAMES);
-    let s = &llff::open(&tmp, &LlffOptions { factor: 1, ..Default::default() }, DEFAULT_LEVELS).unwrap()[0];
-    assert_eq!((s.width, s.height), (96, 56), "cropped to multiples of 8 for 4 levels");
-    assert_eq!((s.cx, s.cy), (50.0, 30.0), "principal point of the uncropped image");
+    let s = &llff::open(
+        &tmp,
+        &LlffOptions {
+            factor: 1,
+            ..Default::default()
+        },
+        DEFAULT_LEVELS,
+    )
+    .unwrap()[0];
+    assert_eq!(
+        (s.width, s.height),
+        (96, 56),
+        "cropped to multiples of 8 for 4 levels"
+    );
+    assert_eq!(
+        (s.cx, s.cy),
+        (50.0, 30.0),
+        "principal point of the uncropped image"
+    );
     assert_eq!(s.focal, 80.0);
     let img = s.load_image(0).unwrap();
     assert_eq!((img.width, img.height), (96, 56));
@@ -619,14 +919,20 @@ fn sizes_are_cropped_at_right_and_bottom_keeping_the_principal_point() {
         let got = img.pixels[(y * 96 + x) as usize];
         let want = px[(y * w + x) as usize];
         for c in 0..3 {
-            assert!((got[c] as f64 - want[c]).abs() < 1e-6, "pixel ({x}, {y}): {got:?} vs {want:?}");
+            assert!(
+                (got[c] as f64 - want[c]).abs() < 1e-6,
+                "pixel ({x}, {y}): {got:?} vs {want:?}"
+            );
         }
     }
     // The camera still maps the image centre of the original frame to its optical axis.
     let cam = s.camera(0);
     let (_, d) = cam.ray_at(50.0, 30.0);
     let axis = cam.c2w.z_axis.truncate();
-    assert!((d.normalize() + axis).length() < 1e-6, "ray through (cx, cy) {d:?} is the optical axis {axis:?}");
+    assert!(
+        (d.normalize() + axis).length() < 1e-6,
+        "ray through (cx, cy) {d:?} is the optical axis {axis:?}"
+    );
 }
 
 #[test]
@@ -651,18 +957,39 @@ fn empty_or_integer_poses_bounds() {
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
     ndarray_npy::write_npy(tmp.join("poses_bounds.npy"), &Array2::<f64>::zeros((0, 17))).unwrap();
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("no poses"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("no poses"),
+        "{e}"
+    );
     ndarray_npy::write_npy(tmp.join("poses_bounds.npy"), &Array2::<i64>::zeros((4, 17))).unwrap();
     let e = open_err(&tmp, 1);
-    assert!(e.contains("poses_bounds.npy") && e.contains("dtype") && e.contains("float64"), "{e}");
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("dtype") && e.contains("float64"),
+        "{e}"
+    );
 }
 
 #[test]
 fn a_hold_out_leaving_no_training_views_is_refused() {
     let tmp = temp_dir("hold");
     handmade_capture(&tmp, 4, 64, 48, &NAMES);
-    let e = format!("{:#}", llff::open(&tmp, &LlffOptions { factor: 1, hold: 1, ..Default::default() }, DEFAULT_LEVELS).expect_err("refused"));
-    assert!(e.contains("poses_bounds.npy") && e.contains("none for training"), "{e}");
+    let e = format!(
+        "{:#}",
+        llff::open(
+            &tmp,
+            &LlffOptions {
+                factor: 1,
+                hold: 1,
+                ..Default::default()
+            },
+            DEFAULT_LEVELS
+        )
+        .expect_err("refused")
+    );
+    assert!(
+        e.contains("poses_bounds.npy") && e.contains("none for training"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -670,12 +997,28 @@ fn without_ndc_rays_span_0_9_near_to_far() {
     // nerf-pytorch's no_ndc bounds: [0.9·min near, max far] of the rescaled bounds.
     let (_tmp, data, _scene) = alcove_capture("nondc");
     let exp = expected_poses(&data.join("poses_bounds.npy"));
-    let s = &llff::open(&data, &LlffOptions { ndc: false, ..Default::default() }, DEFAULT_LEVELS).unwrap()[0];
+    let s = &llff::open(
+        &data,
+        &LlffOptions {
+            ndc: false,
+            ..Default::default()
+        },
+        DEFAULT_LEVELS,
+    )
+    .unwrap()[0];
     assert!(s.ndc.is_none());
-    let near = 0.9 * exp.bounds.iter().map(|b| b[0]).fold(f64::INFINITY, f64::min);
+    let near = 0.9
+        * exp
+            .bounds
+            .iter()
+            .map(|b| b[0])
+            .fold(f64::INFINITY, f64::min);
     let far = exp.bounds.iter().map(|b| b[1]).fold(0.0, f64::max);
     let (n, f) = s.bounds.unwrap();
-    assert!((n as f64 - near).abs() < 1e-5 && (near - 1.2).abs() < 1e-12, "near {n} vs {near}");
+    assert!(
+        (n as f64 - near).abs() < 1e-5 && (near - 1.2).abs() < 1e-12,
+        "near {n} vs {near}"
+    );
     assert!((f as f64 - far).abs() < 1e-5 * far, "far {f} vs {far}");
 }
 
@@ -694,6 +1037,15 @@ fn prep_refuses_a_camera_facing_away_from_the_scene() {
     let mut o = prep_options(&tmp, &out);
     o.llff.factor = 1;
     let e = format!("{:#}", run(&o).expect_err("refused"));
-    assert!(e.contains("poses_bounds.npy") && e.contains("003") && e.contains("NDC") && e.contains("head into the scene"), "{e}");
-    assert!(!out.join("train").join("manifest.json").exists(), "no manifest for a failed split");
+    assert!(
+        e.contains("poses_bounds.npy")
+            && e.contains("003")
+            && e.contains("NDC")
+            && e.contains("head into the scene"),
+        "{e}"
+    );
+    assert!(
+        !out.join("train").join("manifest.json").exists(),
+        "no manifest for a failed split"
+    );
 }

@@ -13,7 +13,10 @@ struct Lcg(u64);
 
 impl Lcg {
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         self.0
     }
 }
@@ -30,7 +33,9 @@ fn from_fn(w: usize, h: usize, mut f: impl FnMut(usize, usize, usize) -> f32) ->
 
 fn noise24(w: usize, h: usize, seed: u64) -> Image {
     let mut r = Lcg(seed);
-    from_fn(w, h, |_, _, _| (r.next() >> 40) as f32 / (1u32 << 24) as f32)
+    from_fn(w, h, |_, _, _| {
+        (r.next() >> 40) as f32 / (1u32 << 24) as f32
+    })
 }
 
 fn noise8(w: usize, h: usize, seed: u64) -> Image {
@@ -43,7 +48,13 @@ fn gradient(w: usize, h: usize) -> Image {
 }
 
 fn checker(w: usize, h: usize, s: usize) -> Image {
-    from_fn(w, h, |x, y, c| if (x / s + y / s + c) % 2 == 0 { 0.25 } else { 0.75 })
+    from_fn(w, h, |x, y, c| {
+        if (x / s + y / s + c) % 2 == 0 {
+            0.25
+        } else {
+            0.75
+        }
+    })
 }
 
 /// Separable [1, 2, 1] / 4 blur with clamped edges, rows then columns, in f64.
@@ -76,7 +87,10 @@ fn map(img: &Image, f: impl Fn(f32) -> f32) -> Image {
 }
 
 fn zip(a: &Image, b: &Image, f: impl Fn(f32, f32) -> f32) -> Image {
-    a.iter().zip(b).map(|(p, q)| [0, 1, 2].map(|c| f(p[c], q[c]))).collect()
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| [0, 1, 2].map(|c| f(p[c], q[c])))
+        .collect()
 }
 
 /// The pairs of the Python script, by name: (width, height, a, b).
@@ -121,14 +135,62 @@ fn pair(name: &str) -> (usize, usize, Image, Image) {
 /// float32 images cast to float64.
 /// (name, skimage SSIM, skimage PSNR, sum of a, sum of b); the sums are exact.
 const SKIMAGE: &[(&str, f64, f64, f64, f64)] = &[
-    ("noise_vs_noise_32x32", 0.027118750235480674, 7.810259358066642, 1553.650963962078, 1543.6404188275337),
-    ("gradient_vs_noisy_64x48", 0.41754133300517643, 22.849043638976386, 1701.0, 2274.158203125),
-    ("checker_vs_blurred_100x100", 0.7876038593075559, 19.050350897911997, 14996.0, 14996.0),
-    ("noise_vs_blurred_100x100", 0.41157546901561476, 12.775762777755858, 14993.7734375, 14993.7734375),
-    ("gradient_vs_checker_23x37", 0.006915996042607106, 6.842941724685469, 314.138671875, 1275.75),
-    ("noise_min_11x15", -0.10242098060151829, 7.663652110360443, 247.69971507787704, 253.43241250514984),
-    ("dark_offset_80x64", 0.9242213400544399, 36.12359947967774, 478.749267578125, 718.749267578125),
-    ("anticorrelated_40x40", -0.9663865346947943, 4.80254251829885, 2341.2890625, 2458.7109375),
+    (
+        "noise_vs_noise_32x32",
+        0.027118750235480674,
+        7.810259358066642,
+        1553.650963962078,
+        1543.6404188275337,
+    ),
+    (
+        "gradient_vs_noisy_64x48",
+        0.41754133300517643,
+        22.849043638976386,
+        1701.0,
+        2274.158203125,
+    ),
+    (
+        "checker_vs_blurred_100x100",
+        0.7876038593075559,
+        19.050350897911997,
+        14996.0,
+        14996.0,
+    ),
+    (
+        "noise_vs_blurred_100x100",
+        0.41157546901561476,
+        12.775762777755858,
+        14993.7734375,
+        14993.7734375,
+    ),
+    (
+        "gradient_vs_checker_23x37",
+        0.006915996042607106,
+        6.842941724685469,
+        314.138671875,
+        1275.75,
+    ),
+    (
+        "noise_min_11x15",
+        -0.10242098060151829,
+        7.663652110360443,
+        247.69971507787704,
+        253.43241250514984,
+    ),
+    (
+        "dark_offset_80x64",
+        0.9242213400544399,
+        36.12359947967774,
+        478.749267578125,
+        718.749267578125,
+    ),
+    (
+        "anticorrelated_40x40",
+        -0.9663865346947943,
+        4.80254251829885,
+        2341.2890625,
+        2458.7109375,
+    ),
 ];
 
 fn sum(img: &Image) -> f64 {
@@ -140,7 +202,9 @@ fn sum(img: &Image) -> f64 {
 /// SSIM straight from the definition: for every valid position, the 121-tap 2-D Gaussian
 /// weights (outer product of the 1-D one, computed here) applied directly to the pixels.
 fn ssim_brute_force(a: &Image, b: &Image, w: usize, h: usize) -> f64 {
-    let g: Vec<f64> = (-5..=5).map(|i: i32| (-(i * i) as f64 / (2.0 * 1.5 * 1.5)).exp()).collect();
+    let g: Vec<f64> = (-5..=5)
+        .map(|i: i32| (-(i * i) as f64 / (2.0 * 1.5 * 1.5)).exp())
+        .collect();
     let gs: f64 = g.iter().sum();
     let (wv, hv) = (w - 10, h - 10);
     let mut total = 0.0;
@@ -166,7 +230,8 @@ fn ssim_brute_force(a: &Image, b: &Image, w: usize, h: usize) -> f64 {
                 let s01 = (m01 - m0 * m1).max(-lim).min(lim);
                 let c1 = 0.01f64.powi(2);
                 let c2 = 0.03f64.powi(2);
-                total += (2.0 * m0 * m1 + c1) * (2.0 * s01 + c2) / ((m0 * m0 + m1 * m1 + c1) * (s00 + s11 + c2));
+                total += (2.0 * m0 * m1 + c1) * (2.0 * s01 + c2)
+                    / ((m0 * m0 + m1 * m1 + c1) * (s00 + s11 + c2));
             }
         }
     }
@@ -182,12 +247,26 @@ fn ssim_and_psnr_match_skimage() {
     for &(name, ref_ssim, ref_psnr, sum_a, sum_b) in SKIMAGE {
         let (w, h, a, b) = pair(name);
         // The images must be the script's, pixel for pixel.
-        assert_eq!((sum(&a), sum(&b)), (sum_a, sum_b), "{name}: regenerated images differ from the script's");
+        assert_eq!(
+            (sum(&a), sum(&b)),
+            (sum_a, sum_b),
+            "{name}: regenerated images differ from the script's"
+        );
         let s = ssim(&a, &b, w, h).unwrap();
         let p = psnr(&a, &b).unwrap();
-        println!("{name}: ssim {s:.12} (skimage {ref_ssim:.12}, Δ {:.1e}), psnr {p:.10} (Δ {:.1e})", s - ref_ssim, p - ref_psnr);
-        assert!((s - ref_ssim).abs() < 1e-4, "{name}: SSIM {s} vs skimage {ref_ssim}");
-        assert!((p - ref_psnr).abs() < 1e-9, "{name}: PSNR {p} vs skimage {ref_psnr}");
+        println!(
+            "{name}: ssim {s:.12} (skimage {ref_ssim:.12}, Δ {:.1e}), psnr {p:.10} (Δ {:.1e})",
+            s - ref_ssim,
+            p - ref_psnr
+        );
+        assert!(
+            (s - ref_ssim).abs() < 1e-4,
+            "{name}: SSIM {s} vs skimage {ref_ssim}"
+        );
+        assert!(
+            (p - ref_psnr).abs() < 1e-9,
+            "{name}: PSNR {p} vs skimage {ref_psnr}"
+        );
         worst_ssim = worst_ssim.max((s - ref_ssim).abs());
         worst_psnr = worst_psnr.max((p - ref_psnr).abs());
     }
@@ -202,7 +281,10 @@ fn ssim_separable_matches_brute_force_2d_window() {
         let (w, h, a, b) = pair(name);
         let fast = ssim(&a, &b, w, h).unwrap();
         let slow = ssim_brute_force(&a, &b, w, h);
-        assert!((fast - slow).abs() < 1e-12, "{name}: separable {fast} vs 2-D {slow}");
+        assert!(
+            (fast - slow).abs() < 1e-12,
+            "{name}: separable {fast} vs 2-D {slow}"
+        );
     }
 }
 
@@ -214,7 +296,10 @@ fn psnr_of_constant_offset_is_closed_form() {
         let b = map(&a, |v| v + delta as f32);
         let want = -20.0 * f64::abs(delta).log10();
         let got = psnr(&a, &b).unwrap();
-        assert!((got - want).abs() < 1e-9, "δ = {delta}: PSNR {got}, closed form {want}");
+        assert!(
+            (got - want).abs() < 1e-9,
+            "δ = {delta}: PSNR {got}, closed form {want}"
+        );
         assert_eq!(psnr(&b, &a).unwrap(), got, "PSNR is symmetric");
     }
 }
@@ -235,12 +320,22 @@ fn identical_images_give_infinite_psnr_and_unit_ssim() {
 fn ssim_of_constant_images_is_closed_form() {
     let (w, h) = (24, 17);
     let constant = |v: f32| vec![[v; 3]; w * h];
-    for (c0, c1) in [(0.3f32, 0.3f32), (0.3, 0.7), (0.0, 1.0), (0.05, 0.9), (1.0, 1.0), (0.0, 0.0)] {
+    for (c0, c1) in [
+        (0.3f32, 0.3f32),
+        (0.3, 0.7),
+        (0.0, 1.0),
+        (0.05, 0.9),
+        (1.0, 1.0),
+        (0.0, 0.0),
+    ] {
         let got = ssim(&constant(c0), &constant(c1), w, h).unwrap();
         let (c0, c1) = (c0 as f64, c1 as f64);
         // σ = 0: the structure term is C2 / C2 = 1 and only the luminance term remains.
         let want = (2.0 * c0 * c1 + SSIM_C1) / (c0 * c0 + c1 * c1 + SSIM_C1);
-        assert!((got - want).abs() < 1e-12, "({c0}, {c1}): SSIM {got}, closed form {want}");
+        assert!(
+            (got - want).abs() < 1e-12,
+            "({c0}, {c1}): SSIM {got}, closed form {want}"
+        );
         if c0 == c1 {
             assert!((got - 1.0).abs() < 1e-12);
         }
@@ -256,7 +351,10 @@ fn ssim_of_constant_images_is_closed_form() {
         .sum::<f64>()
         / 3.0;
     let got = ssim(&a, &b, w, h).unwrap();
-    assert!((got - want).abs() < 1e-12, "per-channel constants: {got} vs {want}");
+    assert!(
+        (got - want).abs() < 1e-12,
+        "per-channel constants: {got} vs {want}"
+    );
 }
 
 #[test]
@@ -264,14 +362,27 @@ fn ssim_is_symmetric_and_at_most_one() {
     let cases = [
         (30, 20, noise24(30, 20, 21), noise24(30, 20, 22)),
         (64, 48, gradient(64, 48), checker(64, 48, 3)),
-        (40, 40, noise8(40, 40, 8), map(&noise8(40, 40, 8), |v| 1.0 - v)),
-        (50, 30, noise8(50, 30, 9), blur121(&noise8(50, 30, 9), 50, 30)),
+        (
+            40,
+            40,
+            noise8(40, 40, 8),
+            map(&noise8(40, 40, 8), |v| 1.0 - v),
+        ),
+        (
+            50,
+            30,
+            noise8(50, 30, 9),
+            blur121(&noise8(50, 30, 9), 50, 30),
+        ),
     ];
     for (i, (w, h, a, b)) in cases.iter().enumerate() {
         let ab = ssim(a, b, *w, *h).unwrap();
         let ba = ssim(b, a, *w, *h).unwrap();
         assert!((ab - ba).abs() < 1e-12, "case {i}: {ab} vs {ba}");
-        assert!(ab <= 1.0 && ab >= -1.0, "case {i}: SSIM {ab} outside [-1, 1]");
+        assert!(
+            ab <= 1.0 && ab >= -1.0,
+            "case {i}: SSIM {ab} outside [-1, 1]"
+        );
     }
 }
 
@@ -284,7 +395,10 @@ fn ssim_rejects_bad_sizes_without_panicking() {
     let a = vec![[0.5f32; 3]; 12 * 12];
     let b = vec![[0.5f32; 3]; 12 * 13];
     assert!(ssim(&a, &b, 12, 12).is_err(), "different pixel counts");
-    assert!(ssim(&a, &a, 12, 13).is_err(), "pixel count ≠ width × height");
+    assert!(
+        ssim(&a, &a, 12, 13).is_err(),
+        "pixel count ≠ width × height"
+    );
     assert!(psnr(&a, &b).is_err());
     assert!(psnr(&[], &[]).is_err());
     // The smallest accepted size: one map value per channel.
@@ -309,4 +423,3 @@ fn ssim_kernel_is_normalised_and_symmetric() {
     }
     assert!((k[5] / k[4] - (0.5f64 / 2.25).exp()).abs() < 1e-15);
 }
-

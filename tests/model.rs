@@ -29,22 +29,46 @@ fn param_lens(net: &mut dyn Field) -> Vec<usize> {
 
 #[test]
 fn position_features_per_method_and_network_input_widths() {
-    let expect = [("nerf", 63usize), ("scale_raw", 64), ("scale_pe", 71), ("mipnerf", 96)];
+    let expect = [
+        ("nerf", 63usize),
+        ("scale_raw", 64),
+        ("scale_pe", 71),
+        ("mipnerf", 96),
+    ];
     assert_eq!(METHOD_NAMES.len(), expect.len());
     for (name, width) in expect {
         let m = load_method(name).unwrap();
         assert_eq!(m.position_features(), width, "{name}: position features");
-        assert_eq!(m.direction_features(), DIR_FEATURES, "{name}: view features");
+        assert_eq!(
+            m.direction_features(),
+            DIR_FEATURES,
+            "{name}: view features"
+        );
         assert!(SUPPORTED_IN.contains(&width));
         // Every preset's architecture builds for every method, with that input width.
         for preset in ["tiny", "cpu", "paper"] {
             let p = load_preset(preset).unwrap();
-            let mut net = build_field(width, p.model.width, p.model.depth, p.model.skip, 0).unwrap();
+            let mut net =
+                build_field(width, p.model.width, p.model.depth, p.model.skip, 0).unwrap();
             assert_eq!(net.in_features(), width, "{name}/{preset}: in_features");
             assert_eq!((net.width(), net.depth()), (p.model.width, p.model.depth));
-            let counted = nerf_reference_count(width, p.model.width, p.model.depth, p.model.skip, p.model.view_width);
-            assert_eq!(net.num_params(), counted, "{name}/{preset}: num_params vs NeRF's layer list");
-            assert_eq!(param_lens(net.as_mut()).iter().sum::<usize>(), counted, "{name}/{preset}: Σ params_mut lengths");
+            let counted = nerf_reference_count(
+                width,
+                p.model.width,
+                p.model.depth,
+                p.model.skip,
+                p.model.view_width,
+            );
+            assert_eq!(
+                net.num_params(),
+                counted,
+                "{name}/{preset}: num_params vs NeRF's layer list"
+            );
+            assert_eq!(
+                param_lens(net.as_mut()).iter().sum::<usize>(),
+                counted,
+                "{name}/{preset}: Σ params_mut lengths"
+            );
         }
     }
     // An unsupported width is an error, not a panic.
@@ -70,7 +94,10 @@ fn paper_architecture_has_nerfs_parameter_count() {
     // Names are unique and ordered as documented.
     let names: Vec<String> = net.params_mut().into_iter().map(|(n, _)| n).collect();
     assert_eq!(names[0], "layer0.weight");
-    assert!(names.contains(&"skip_input.weight".to_string()) && names.contains(&"view_dir.weight".to_string()));
+    assert!(
+        names.contains(&"skip_input.weight".to_string())
+            && names.contains(&"view_dir.weight".to_string())
+    );
     let mut sorted = names.clone();
     sorted.sort();
     sorted.dedup();
@@ -79,11 +106,17 @@ fn paper_architecture_has_nerfs_parameter_count() {
 
 #[test]
 fn initialisation_is_seeded_and_within_pytorch_bounds() {
-    let read_all = |net: &mut dyn Field| -> Vec<Vec<f32>> { net.params_mut().iter().map(|(_, p)| p.read()).collect() };
+    let read_all = |net: &mut dyn Field| -> Vec<Vec<f32>> {
+        net.params_mut().iter().map(|(_, p)| p.read()).collect()
+    };
     let mut a = build_field(63, 32, 4, 2, 42).unwrap();
     let mut b = build_field(63, 32, 4, 2, 42).unwrap();
     let mut c = build_field(63, 32, 4, 2, 43).unwrap();
-    let (pa, pb, pc) = (read_all(a.as_mut()), read_all(b.as_mut()), read_all(c.as_mut()));
+    let (pa, pb, pc) = (
+        read_all(a.as_mut()),
+        read_all(b.as_mut()),
+        read_all(c.as_mut()),
+    );
     assert_eq!(pa, pb, "same seed, same weights");
     assert_ne!(pa, pc, "different seed, different weights");
     // PyTorch's default Linear init: U(±1/√fan_in); the skip layer's fan-in is W + IN.
@@ -95,8 +128,14 @@ fn initialisation_is_seeded_and_within_pytorch_bounds() {
             _ => continue,
         };
         let bound = 1.0 / (fan_in as f32).sqrt();
-        assert!(values.iter().all(|v| v.abs() <= bound), "{name} exceeds ±1/√{fan_in}");
-        assert!(values.iter().any(|v| v.abs() > 0.5 * bound), "{name} looks unscaled");
+        assert!(
+            values.iter().all(|v| v.abs() <= bound),
+            "{name} exceeds ±1/√{fan_in}"
+        );
+        assert!(
+            values.iter().any(|v| v.abs() > 0.5 * bound),
+            "{name} looks unscaled"
+        );
     }
 }
 
@@ -113,23 +152,44 @@ struct Case {
 impl Case {
     fn new(inp: usize, n: usize, seed: u64) -> Self {
         let mut rng = Pcg64::seed_from_u64(seed);
-        let mut r = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.gen_range(-1.0f32..1.0)).collect() };
-        Case { x: r(n * inp), d: r(n * DIR_FEATURES), n, gs: r(n), gc: r(3 * n) }
+        let mut r =
+            |k: usize| -> Vec<f32> { (0..k).map(|_| rng.gen_range(-1.0f32..1.0)).collect() };
+        Case {
+            x: r(n * inp),
+            d: r(n * DIR_FEATURES),
+            n,
+            gs: r(n),
+            gc: r(3 * n),
+        }
     }
     /// The linear upstream loss L = Σ g_σ·σ_raw + Σ g_c·c_raw, in f64.
     fn loss(&self, net: &dyn Field) -> f64 {
         let (s, c) = net.forward(self.x.clone(), self.d.clone(), self.n);
-        let a: f64 = s.iter().zip(&self.gs).map(|(&v, &g)| v as f64 * g as f64).sum();
-        let b: f64 = c.iter().zip(&self.gc).map(|(&v, &g)| v as f64 * g as f64).sum();
+        let a: f64 = s
+            .iter()
+            .zip(&self.gs)
+            .map(|(&v, &g)| v as f64 * g as f64)
+            .sum();
+        let b: f64 = c
+            .iter()
+            .zip(&self.gc)
+            .map(|(&v, &g)| v as f64 * g as f64)
+            .sum();
         a + b
     }
     fn analytic(&self, net: &mut dyn Field, acc: &mut [Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
         let mut seen = (Vec::new(), Vec::new());
         let (gs, gc) = (self.gs.clone(), self.gc.clone());
-        net.forward_backward(self.x.clone(), self.d.clone(), self.n, &mut |s: &[f32], c: &[f32]| {
-            seen = (s.to_vec(), c.to_vec());
-            (gs.clone(), gc.clone())
-        }, acc);
+        net.forward_backward(
+            self.x.clone(),
+            self.d.clone(),
+            self.n,
+            &mut |s: &[f32], c: &[f32]| {
+                seen = (s.to_vec(), c.to_vec());
+                (gs.clone(), gc.clone())
+            },
+            acc,
+        );
         seen
     }
 }
@@ -163,7 +223,10 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
         // The upstream sees the forward's raw outputs.
         let (s0, c0) = net.forward(case.x.clone(), case.d.clone(), case.n);
         for (a, b) in s_seen.iter().chain(&c_seen).zip(s0.iter().chain(&c0)) {
-            assert!((a - b).abs() <= 1e-6 * (1.0 + b.abs()), "upstream saw {a}, forward gives {b}");
+            assert!(
+                (a - b).abs() <= 1e-6 * (1.0 + b.abs()),
+                "upstream saw {a}, forward gives {b}"
+            );
         }
         let l0 = case.loss(net.as_ref());
         let names: Vec<String> = net.params_mut().into_iter().map(|(n, _)| n).collect();
@@ -171,7 +234,11 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
         let (mut checks, mut kinked) = (0usize, 0usize);
         for k in 0..lens.len() {
             // Every parameter tensor receives gradient (the skip input and the view input too).
-            assert!(acc[k].iter().any(|g| g.abs() > 1e-6), "{}: no gradient reached it", names[k]);
+            assert!(
+                acc[k].iter().any(|g| g.abs() > 1e-6),
+                "{}: no gradient reached it",
+                names[k]
+            );
             for _ in 0..6 {
                 let i = rng.gen_range(0..lens[k]);
                 let orig = net.params_mut()[k].1.read()[i];
@@ -185,21 +252,31 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
                     let lm = case.loss(net.as_ref());
                     set_param(net.as_mut(), k, i, orig);
                     // The actual f32 steps, not the nominal ones.
-                    let (hp, hm) = ((orig + eps) as f64 - orig as f64, orig as f64 - (orig - eps) as f64);
+                    let (hp, hm) = (
+                        (orig + eps) as f64 - orig as f64,
+                        orig as f64 - (orig - eps) as f64,
+                    );
                     let (fwd, bwd) = ((lp - l0) / hp, (l0 - lm) / hm);
                     let noise = 1e-6 / eps as f64;
                     if (fwd - bwd).abs() > 2.0 * noise + 1e-3 * fwd.abs() {
                         continue; // a ReLU kink within ±ε
                     }
                     let fd = (lp - lm) / (hp + hm);
-                    assert!((an - fd).abs() <= 1e-2 * an.abs() + noise, "IN={inp} {}[{i}]: analytic {an} vs FD {fd} (ε = {eps})", names[k]);
+                    assert!(
+                        (an - fd).abs() <= 1e-2 * an.abs() + noise,
+                        "IN={inp} {}[{i}]: analytic {an} vs FD {fd} (ε = {eps})",
+                        names[k]
+                    );
                     verified = true;
                     break;
                 }
                 kinked += usize::from(!verified);
             }
         }
-        assert!(kinked * 20 <= checks, "{kinked} of {checks} entries sit on a kink");
+        assert!(
+            kinked * 20 <= checks,
+            "{kinked} of {checks} entries sit on a kink"
+        );
         // The parameters were restored exactly.
         let (s1, c1) = net.forward(case.x.clone(), case.d.clone(), case.n);
         assert_eq!((s1, c1), (s0, c0));
@@ -217,10 +294,17 @@ fn forward_backward_adds_to_the_gradient_buffers() {
     case.analytic(net.as_mut(), &mut twice);
     case.analytic(net.as_mut(), &mut twice);
     for (a, b) in once.iter().flatten().zip(twice.iter().flatten()) {
-        assert!((b - (1.0 + 2.0 * a)).abs() <= 1e-5 * (1.0 + a.abs()), "accumulated {b}, expected 1 + 2·{a}");
+        assert!(
+            (b - (1.0 + 2.0 * a)).abs() <= 1e-5 * (1.0 + a.abs()),
+            "accumulated {b}, expected 1 + 2·{a}"
+        );
     }
     // A zero upstream gives zero gradient.
-    let zero = Case { gs: vec![0.0; 4], gc: vec![0.0; 12], ..Case::new(71, 4, 9) };
+    let zero = Case {
+        gs: vec![0.0; 4],
+        gc: vec![0.0; 12],
+        ..Case::new(71, 4, 9)
+    };
     let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
     zero.analytic(net.as_mut(), &mut acc);
     assert!(acc.iter().flatten().all(|&g| g == 0.0));

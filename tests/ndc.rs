@@ -47,7 +47,11 @@ fn ndc_ray_ref(sx: f64, sy: f64, n: f64, o: V3, d: V3) -> (V3, V3) {
     let tn = -(n + o[2]) / d[2];
     let o = add_scaled(o, tn, d);
     let on = [-sx * o[0] / o[2], -sy * o[1] / o[2], 1.0 + 2.0 * n / o[2]];
-    let dn = [-sx * (d[0] / d[2] - o[0] / o[2]), -sy * (d[1] / d[2] - o[1] / o[2]), -2.0 * n / o[2]];
+    let dn = [
+        -sx * (d[0] / d[2] - o[0] / o[2]),
+        -sy * (d[1] / d[2] - o[1] / o[2]),
+        -2.0 * n / o[2],
+    ];
     (on, dn)
 }
 
@@ -98,7 +102,10 @@ fn moved_camera() -> Camera {
 #[test]
 fn projection_scales_are_two_focal_over_size() {
     let p = NdcProjection::new(64.0, 48.0, 55.4, 1.0);
-    assert!(close(p.scale_x, 2.0 * 55.4 / 64.0, 1e-15) && close(p.scale_y, 2.0 * 55.4 / 48.0, 1e-15), "{p:?}");
+    assert!(
+        close(p.scale_x, 2.0 * 55.4 / 64.0, 1e-15) && close(p.scale_y, 2.0 * 55.4 / 48.0, 1e-15),
+        "{p:?}"
+    );
     assert_eq!(p.near, 1.0);
 }
 
@@ -110,7 +117,10 @@ fn near_plane_maps_to_ndc_z_minus_one() {
         for _ in 0..200 {
             let q = [rng.gen_range(-5.0..5.0), rng.gen_range(-5.0..5.0), -near];
             let z = p.point(q)[2];
-            assert!(close(z, -1.0, 1e-14), "near {near}: point {q:?} → NDC z {z}");
+            assert!(
+                close(z, -1.0, 1e-14),
+                "near {near}: point {q:?} → NDC z {z}"
+            );
         }
     }
 }
@@ -120,14 +130,25 @@ fn points_at_infinity_map_to_ndc_z_plus_one_and_the_projected_direction() {
     let p = NdcProjection::new(W as f64, H as f64, F as f64, 1.0);
     let mut rng = Pcg64::seed_from_u64(2);
     for _ in 0..200 {
-        let o = [rng.gen_range(-0.5..0.5), rng.gen_range(-0.5..0.5), rng.gen_range(-0.5..0.5)];
-        let d = [rng.gen_range(-0.6..0.6), rng.gen_range(-0.6..0.6), -rng.gen_range(0.5..2.0)];
+        let o = [
+            rng.gen_range(-0.5..0.5),
+            rng.gen_range(-0.5..0.5),
+            rng.gen_range(-0.5..0.5),
+        ];
+        let d = [
+            rng.gen_range(-0.6..0.6),
+            rng.gen_range(-0.6..0.6),
+            -rng.gen_range(0.5..2.0),
+        ];
         let far = add_scaled(o, 1e12, d);
         let q = p.point(far);
         // As t → ∞ the point's image tends to (−sx·d_x/d_z, −sy·d_y/d_z, 1).
         let limit = [-p.scale_x * d[0] / d[2], -p.scale_y * d[1] / d[2], 1.0];
         for k in 0..3 {
-            assert!(close(q[k], limit[k], 1e-9), "o {o:?} d {d:?}: NDC {q:?}, limit {limit:?}");
+            assert!(
+                close(q[k], limit[k], 1e-9),
+                "o {o:?} d {d:?}: NDC {q:?}, limit {limit:?}"
+            );
         }
     }
 }
@@ -142,16 +163,40 @@ fn ndc_x_y_are_the_pixel_position_of_the_reference_camera() {
     let mut rng = Pcg64::seed_from_u64(3);
     for _ in 0..200 {
         // Built from the pixel in f64: exact.
-        let (u, v, depth) = (rng.gen_range(0.0..w), rng.gen_range(0.0..h), rng.gen_range(1.0..50.0));
-        let q = [(u - w / 2.0) / f * depth, -(v - h / 2.0) / f * depth, -depth];
+        let (u, v, depth) = (
+            rng.gen_range(0.0..w),
+            rng.gen_range(0.0..h),
+            rng.gen_range(1.0..50.0),
+        );
+        let q = [
+            (u - w / 2.0) / f * depth,
+            -(v - h / 2.0) / f * depth,
+            -depth,
+        ];
         let n = p.point(q);
-        assert!(close(n[0], 2.0 / w * (u - w / 2.0), 1e-12) && close(n[1], -2.0 / h * (v - h / 2.0), 1e-12), "pixel ({u}, {v}): NDC {n:?}");
-        assert!(close(n[2], 1.0 - 2.0 / depth, 1e-12), "depth {depth}: NDC z {}", n[2]);
+        assert!(
+            close(n[0], 2.0 / w * (u - w / 2.0), 1e-12)
+                && close(n[1], -2.0 / h * (v - h / 2.0), 1e-12),
+            "pixel ({u}, {v}): NDC {n:?}"
+        );
+        assert!(
+            close(n[2], 1.0 - 2.0 / depth, 1e-12),
+            "depth {depth}: NDC z {}",
+            n[2]
+        );
         // Cross-check of the conventions against the crate's own camera projection (f32).
-        let (pu, pv, pz) = cam.project(Vec3::new(q[0] as f32, q[1] as f32, q[2] as f32)).expect("in front");
+        let (pu, pv, pz) = cam
+            .project(Vec3::new(q[0] as f32, q[1] as f32, q[2] as f32))
+            .expect("in front");
         let (pu, pv) = (pu as f64, pv as f64);
-        assert!(close(pu, u, 1e-3) && close(pv, v, 1e-3) && close(pz as f64, depth, 1e-4 * depth), "project: ({pu}, {pv}, {pz})");
-        assert!(close(n[0], 2.0 / w * (pu - w / 2.0), 1e-4) && close(n[1], -2.0 / h * (pv - h / 2.0), 1e-4));
+        assert!(
+            close(pu, u, 1e-3) && close(pv, v, 1e-3) && close(pz as f64, depth, 1e-4 * depth),
+            "project: ({pu}, {pv}, {pz})"
+        );
+        assert!(
+            close(n[0], 2.0 / w * (pu - w / 2.0), 1e-4)
+                && close(n[1], -2.0 / h * (pv - h / 2.0), 1e-4)
+        );
     }
 }
 
@@ -160,10 +205,20 @@ fn point_matches_the_reference_formula() {
     let p = NdcProjection::new(40.0, 24.0, 33.0, 1.0);
     let mut rng = Pcg64::seed_from_u64(4);
     for _ in 0..100 {
-        let q = [rng.gen_range(-3.0..3.0), rng.gen_range(-3.0..3.0), -rng.gen_range(0.2..30.0)];
-        let (a, b) = (p.point(q), ndc_point_ref(2.0 * 33.0 / 40.0, 2.0 * 33.0 / 24.0, 1.0, q));
+        let q = [
+            rng.gen_range(-3.0..3.0),
+            rng.gen_range(-3.0..3.0),
+            -rng.gen_range(0.2..30.0),
+        ];
+        let (a, b) = (
+            p.point(q),
+            ndc_point_ref(2.0 * 33.0 / 40.0, 2.0 * 33.0 / 24.0, 1.0, q),
+        );
         for k in 0..3 {
-            assert!(close(a[k], b[k], 1e-12 * (1.0 + b[k].abs())), "{q:?}: {a:?} vs {b:?}");
+            assert!(
+                close(a[k], b[k], 1e-12 * (1.0 + b[k].abs())),
+                "{q:?}: {a:?} vs {b:?}"
+            );
         }
     }
 }
@@ -175,9 +230,17 @@ fn random_rays(seed: u64, n: usize) -> Vec<(V3, V3)> {
     let mut rng = Pcg64::seed_from_u64(seed);
     (0..n)
         .map(|_| {
-            let o = [rng.gen_range(-0.4..0.4), rng.gen_range(-0.4..0.4), rng.gen_range(-0.4..0.4)];
+            let o = [
+                rng.gen_range(-0.4..0.4),
+                rng.gen_range(-0.4..0.4),
+                rng.gen_range(-0.4..0.4),
+            ];
             let s = rng.gen_range(0.3..3.0);
-            let d = [s * rng.gen_range(-0.7..0.7), s * rng.gen_range(-0.7..0.7), -s];
+            let d = [
+                s * rng.gen_range(-0.7..0.7),
+                s * rng.gen_range(-0.7..0.7),
+                -s,
+            ];
             (o, d)
         })
         .collect()
@@ -192,7 +255,10 @@ fn ndc_ray_starts_on_ndc_near_plane_and_ends_at_infinity() {
         let end = add_scaled(on, 1.0, dn);
         let inf = [-p.scale_x * d[0] / d[2], -p.scale_y * d[1] / d[2], 1.0];
         for k in 0..3 {
-            assert!(close(end[k], inf[k], 1e-12), "o {o:?} d {d:?}: t = 1 at {end:?}, infinity at {inf:?}");
+            assert!(
+                close(end[k], inf[k], 1e-12),
+                "o {o:?} d {d:?}: t = 1 at {end:?}, infinity at {inf:?}"
+            );
         }
         // The origin is the NDC image of the ray's near-plane crossing.
         let tn = -(1.0 + o[2]) / d[2];
@@ -211,19 +277,30 @@ fn ndc_ray_passes_through_the_ndc_images_of_the_world_ray_points() {
         let (on, dn) = p.ray(o, d).expect("d_z < 0");
         let tn = -(1.0 + o[2]) / d[2];
         let onear = add_scaled(o, tn, d);
-        let mut ts: Vec<f64> = (0..8).map(|_| tn + rng.gen_range(0.0f64..4.0).exp2() - 1.0).collect();
+        let mut ts: Vec<f64> = (0..8)
+            .map(|_| tn + rng.gen_range(0.0f64..4.0).exp2() - 1.0)
+            .collect();
         ts.sort_by(f64::total_cmp);
         let mut last = -1.0;
         for t in ts {
             let q = add_scaled(o, t, d);
             let img = ndc_point_ref(p.scale_x, p.scale_y, 1.0, q);
             let (dist, s) = line_distance(img, on, dn);
-            assert!(dist < 1e-9, "o {o:?} d {d:?} t {t}: NDC point {img:?} is {dist:e} off the NDC ray");
-            assert!((0.0..=1.0).contains(&s) && s >= last, "t {t}: NDC parameter {s} (previous {last})");
+            assert!(
+                dist < 1e-9,
+                "o {o:?} d {d:?} t {t}: NDC point {img:?} is {dist:e} off the NDC ray"
+            );
+            assert!(
+                (0.0..=1.0).contains(&s) && s >= last,
+                "t {t}: NDC parameter {s} (previous {last})"
+            );
             last = s;
             // Closed form: s = 1 − o'_z / q_z (o' the near-plane crossing), i.e. linear in disparity.
             let want = 1.0 - onear[2] / q[2];
-            assert!(close(s, want, 1e-12), "t {t}: NDC parameter {s}, closed form {want}");
+            assert!(
+                close(s, want, 1e-12),
+                "t {t}: NDC parameter {s}, closed form {want}"
+            );
         }
     }
 }
@@ -249,12 +326,23 @@ fn reference_camera_footprint_is_one_pixel_of_ndc_and_constant_along_the_ray() {
     for (i, j) in [(0, 0), (31, 23), (63, 47), (5, 40), (60, 2)] {
         let (u, v) = (i as f32 + 0.5, j as f32 + 0.5);
         let (s0, s1) = ndc_footprint(&cam, &p, u, v).expect("forward rays");
-        assert!(close(s0 as f64, want, 1e-5 * want), "pixel ({i}, {j}): s0 {s0}, want {want}");
-        assert!((s1 as f64).abs() < 1e-5 * want, "pixel ({i}, {j}): s1 {s1}, want 0");
+        assert!(
+            close(s0 as f64, want, 1e-5 * want),
+            "pixel ({i}, {j}): s0 {s0}, want {want}"
+        );
+        assert!(
+            (s1 as f64).abs() < 1e-5 * want,
+            "pixel ({i}, {j}): s1 {s1}, want 0"
+        );
         // The NDC ray direction of this camera has no x/y component: the rays really are parallel.
         let (o, d) = cam.ray_at(u, v);
-        let (_, dn) = p.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array()).unwrap();
-        assert!(dn[0].abs() < 1e-6 && dn[1].abs() < 1e-6 && close(dn[2], 2.0, 1e-12), "NDC direction {dn:?}");
+        let (_, dn) = p
+            .ray(o.as_dvec3().to_array(), d.as_dvec3().to_array())
+            .unwrap();
+        assert!(
+            dn[0].abs() < 1e-6 && dn[1].abs() < 1e-6 && close(dn[2], 2.0, 1e-12),
+            "NDC direction {dn:?}"
+        );
     }
 }
 
@@ -266,10 +354,21 @@ fn reference_camera_footprint_doubles_per_pyramid_level() {
         let c = cam.downscaled(j);
         let (w, h) = (c.width as f64, c.height as f64);
         let want = 0.5 * (2.0 / w + 2.0 / h);
-        assert!(close(want, 2f64.powi(j as i32) * 0.5 * (2.0 / W as f64 + 2.0 / H as f64), 1e-15));
-        for (i, k) in [(0, 0), (c.width / 2, c.height / 3), (c.width - 1, c.height - 1)] {
+        assert!(close(
+            want,
+            2f64.powi(j as i32) * 0.5 * (2.0 / W as f64 + 2.0 / H as f64),
+            1e-15
+        ));
+        for (i, k) in [
+            (0, 0),
+            (c.width / 2, c.height / 3),
+            (c.width - 1, c.height - 1),
+        ] {
             let (s0, s1) = ndc_footprint(&c, &p, i as f32 + 0.5, k as f32 + 0.5).unwrap();
-            assert!(close(s0 as f64, want, 1e-5 * want) && (s1 as f64).abs() < 1e-5 * want, "level {j} pixel ({i}, {k}): ({s0}, {s1}), want ({want}, 0)");
+            assert!(
+                close(s0 as f64, want, 1e-5 * want) && (s1 as f64).abs() < 1e-5 * want,
+                "level {j} pixel ({i}, {k}): ({s0}, {s1}), want ({want}, 0)"
+            );
         }
     }
 }
@@ -292,18 +391,38 @@ fn moved_camera_footprint_matches_neighbour_ray_distances() {
         let d0 = neighbour_distance(&cam, sx, sy, u, v, 0.0);
         let d1 = neighbour_distance(&cam, sx, sy, u, v, 1.0);
         let dm = neighbour_distance(&cam, sx, sy, u, v, 0.5);
-        assert!(close(s0, d0, 1e-4 * d0), "pixel ({i}, {j}): s0 {s0} vs distance at t=0 {d0}");
-        assert!(close(s0 + s1, d1, 1e-4 * d1), "pixel ({i}, {j}): s0 + s1 {} vs distance at t=1 {d1}", s0 + s1);
+        assert!(
+            close(s0, d0, 1e-4 * d0),
+            "pixel ({i}, {j}): s0 {s0} vs distance at t=0 {d0}"
+        );
+        assert!(
+            close(s0 + s1, d1, 1e-4 * d1),
+            "pixel ({i}, {j}): s0 + s1 {} vs distance at t=1 {d1}",
+            s0 + s1
+        );
         let mid = s0 + 0.5 * s1;
-        assert!(mid >= dm - 1e-4 * dm, "pixel ({i}, {j}): chord {mid} below the convex distance {dm}");
+        assert!(
+            mid >= dm - 1e-4 * dm,
+            "pixel ({i}, {j}): chord {mid} below the convex distance {dm}"
+        );
         worst_mid = worst_mid.max((mid - dm).abs() / dm);
         // footprint_at evaluates the same line.
-        assert!(close(footprint_at(s0 as f32, s1 as f32, 0.5) as f64, mid, 1e-6 * mid));
+        assert!(close(
+            footprint_at(s0 as f32, s1 as f32, 0.5) as f64,
+            mid,
+            1e-6 * mid
+        ));
         any_slope |= (d1 - d0).abs() > 1e-3 * d0;
     }
-    assert!(worst_mid < 1e-4, "s(0.5) is {worst_mid:e} (relative) from the measured distance");
+    assert!(
+        worst_mid < 1e-4,
+        "s(0.5) is {worst_mid:e} (relative) from the measured distance"
+    );
     // The moved camera's rays are not parallel in NDC: the test exercises a non-zero s1.
-    assert!(any_slope, "the moved camera's footprint should change along the ray");
+    assert!(
+        any_slope,
+        "the moved camera's footprint should change along the ray"
+    );
 }
 
 #[test]
@@ -314,18 +433,32 @@ fn moved_camera_footprint_doubles_per_level_within_one_percent() {
         let (a, b) = (cam.downscaled(j), cam.downscaled(j + 1));
         // Pixel (x, y) of level j + 1 is centred at the corner shared by pixels (2x, 2y) ..
         // (2x + 1, 2y + 1) of level j: compare at the same point of the image.
-        for (x, y) in [(0u32, 0u32), (b.width / 2, b.height / 2), (b.width - 1, b.height - 1)] {
+        for (x, y) in [
+            (0u32, 0u32),
+            (b.width / 2, b.height / 2),
+            (b.width - 1, b.height - 1),
+        ] {
             let (sb, _) = ndc_footprint(&b, &p, x as f32 + 0.5, y as f32 + 0.5).unwrap();
-            let (sa, _) = ndc_footprint(&a, &p, 2.0 * x as f32 + 1.0, 2.0 * y as f32 + 1.0).unwrap();
+            let (sa, _) =
+                ndc_footprint(&a, &p, 2.0 * x as f32 + 1.0, 2.0 * y as f32 + 1.0).unwrap();
             let r = sb as f64 / sa as f64;
-            assert!((r - 2.0).abs() < 0.02, "level {j}→{}: pixel ({x}, {y}) s0 ratio {r}", j + 1);
+            assert!(
+                (r - 2.0).abs() < 0.02,
+                "level {j}→{}: pixel ({x}, {y}) s0 ratio {r}",
+                j + 1
+            );
         }
     }
 }
 
 #[test]
 fn ndc_footprint_is_none_for_a_camera_looking_away() {
-    let cam = Camera::new(look_at(Vec3::ZERO, Vec3::new(0.0, 0.0, 5.0), Vec3::Y), W, H, F);
+    let cam = Camera::new(
+        look_at(Vec3::ZERO, Vec3::new(0.0, 0.0, 5.0), Vec3::Y),
+        W,
+        H,
+        F,
+    );
     assert!(ndc_footprint(&cam, &ndc_of(&cam), 10.5, 10.5).is_none());
 }
 
@@ -333,23 +466,46 @@ fn ndc_footprint_is_none_for_a_camera_looking_away() {
 
 #[test]
 fn cylinder_moments_are_the_uniform_segment_closed_forms() {
-    for (t0, t1, r) in [(0.0f32, 1.0f32, 0.01f32), (0.2, 0.25, 0.003), (0.9, 0.9001, 0.5), (2.0, 6.0, 1.0), (0.0, 0.0, 0.0)] {
+    for (t0, t1, r) in [
+        (0.0f32, 1.0f32, 0.01f32),
+        (0.2, 0.25, 0.003),
+        (0.9, 0.9001, 0.5),
+        (2.0, 6.0, 1.0),
+        (0.0, 0.0, 0.0),
+    ] {
         let (m, vt, vr) = cylinder_moments(t0, t1, r);
         let (a, b, rr) = (t0 as f64, t1 as f64, r as f64);
         let (wm, wvt, wvr) = (0.5 * (a + b), (b - a).powi(2) / 12.0, rr * rr / 4.0);
-        assert!(close(m as f64, wm, 1e-6 * (1.0 + wm)), "[{t0}, {t1}]: mean {m} vs {wm}");
-        assert!(close(vt as f64, wvt, 1e-5 * wvt + 1e-30), "[{t0}, {t1}]: t variance {vt} vs {wvt}");
-        assert!(close(vr as f64, wvr, 1e-5 * wvr + 1e-30), "r {r}: radial variance {vr} vs {wvr}");
+        assert!(
+            close(m as f64, wm, 1e-6 * (1.0 + wm)),
+            "[{t0}, {t1}]: mean {m} vs {wm}"
+        );
+        assert!(
+            close(vt as f64, wvt, 1e-5 * wvt + 1e-30),
+            "[{t0}, {t1}]: t variance {vt} vs {wvt}"
+        );
+        assert!(
+            close(vr as f64, wvr, 1e-5 * wvr + 1e-30),
+            "r {r}: radial variance {vr} vs {wvr}"
+        );
     }
 }
 
 /// Orthonormal vectors perpendicular to the unit vector n.
 fn perpendicular_basis(n: V3) -> (V3, V3) {
-    let a = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let a = if n[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
     let e1 = add_scaled(a, -dot(a, n), n);
     let l = norm(e1);
     let e1 = [e1[0] / l, e1[1] / l, e1[2] / l];
-    let e2 = [n[1] * e1[2] - n[2] * e1[1], n[2] * e1[0] - n[0] * e1[2], n[0] * e1[1] - n[1] * e1[0]];
+    let e2 = [
+        n[1] * e1[2] - n[2] * e1[1],
+        n[2] * e1[0] - n[0] * e1[2],
+        n[0] * e1[1] - n[1] * e1[0],
+    ];
     (e1, e2)
 }
 
@@ -374,11 +530,20 @@ fn cylinder_moments_match_monte_carlo_over_the_segment() {
         let var = st2 / nf - mean * mean;
         let (m, vt, vr) = cylinder_moments(t0 as f32, t1 as f32, r as f32);
         // Monte-Carlo standard errors are ~0.3% at this n: 2% is > 6 of them.
-        assert!(close(m as f64, mean, 0.01 * (t1 - t0)), "mean {m} vs MC {mean}");
-        assert!(close(vt as f64, var, 0.02 * var), "t variance {vt} vs MC {var}");
+        assert!(
+            close(m as f64, mean, 0.01 * (t1 - t0)),
+            "mean {m} vs MC {mean}"
+        );
+        assert!(
+            close(vt as f64, var, 0.02 * var),
+            "t variance {vt} vs MC {var}"
+        );
         for (axis, s) in [("x", sx2), ("y", sy2)] {
             let mc = s / nf;
-            assert!(close(vr as f64, mc, 0.02 * mc), "radial variance {vr} vs MC {mc} along {axis}");
+            assert!(
+                close(vr as f64, mc, 0.02 * mc),
+                "radial variance {vr} vs MC {mc} along {axis}"
+            );
         }
     }
 }
@@ -400,7 +565,11 @@ fn cylinder_gaussian_matches_monte_carlo_in_world_space() {
         let t = rng.gen_range(t0..t1);
         let rho = r * rng.gen::<f64>().sqrt();
         let phi = rng.gen_range(0.0..std::f64::consts::TAU);
-        let q = add_scaled(add_scaled(add_scaled(o, t, d), rho * phi.cos(), e1), rho * phi.sin(), e2);
+        let q = add_scaled(
+            add_scaled(add_scaled(o, t, d), rho * phi.cos(), e1),
+            rho * phi.sin(),
+            e2,
+        );
         for k in 0..3 {
             s1[k] += q[k];
             s2[k] += q[k] * q[k];
@@ -413,7 +582,15 @@ fn cylinder_gaussian_matches_monte_carlo_in_world_space() {
         let m = s1[k] / n as f64;
         let v = s2[k] / n as f64 - m * m;
         // 5 Monte-Carlo standard errors of the mean.
-        assert!(close(mean[k] as f64, m, 5.0 * (v / n as f64).sqrt() + 1e-6), "mean[{k}] {} vs MC {m}", mean[k]);
-        assert!(close(var[k] as f64, v, 0.03 * v), "var[{k}] {} vs MC {v}", var[k]);
+        assert!(
+            close(mean[k] as f64, m, 5.0 * (v / n as f64).sqrt() + 1e-6),
+            "mean[{k}] {} vs MC {m}",
+            mean[k]
+        );
+        assert!(
+            close(var[k] as f64, v, 0.03 * v),
+            "var[{k}] {} vs MC {v}",
+            var[k]
+        );
     }
 }

@@ -12,7 +12,9 @@ use common::{ok as run, s, temp_dir};
 fn val_rows(log: &Path) -> Vec<(usize, Vec<f64>)> {
     let text = std::fs::read_to_string(log).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let cols: Vec<usize> = (0..header.len()).filter(|&i| header[i].starts_with("val_psnr_d")).collect();
+    let cols: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i].starts_with("val_psnr_d"))
+        .collect();
     text.lines()
         .skip(1)
         .filter_map(|l| {
@@ -27,18 +29,60 @@ fn val_rows(log: &Path) -> Vec<(usize, Vec<f64>)> {
 fn all_stages_run_and_training_learns() {
     let dir = temp_dir("pipeline");
     let (data, prep, run_dir) = (dir.join("data"), dir.join("prep"), dir.join("nerf"));
-    run(env!("CARGO_BIN_EXE_synth"), &[
-        "--scene", "checkers", "--out", s(&data), "--width", "32", "--height", "32",
-        "--n-train", "16", "--n-val", "2", "--n-test", "2", "--spp", "4",
-    ]);
+    run(
+        env!("CARGO_BIN_EXE_synth"),
+        &[
+            "--scene",
+            "checkers",
+            "--out",
+            s(&data),
+            "--width",
+            "32",
+            "--height",
+            "32",
+            "--n-train",
+            "16",
+            "--n-val",
+            "2",
+            "--n-test",
+            "2",
+            "--spp",
+            "4",
+        ],
+    );
     assert!(data.join("transforms_train.json").is_file());
-    run(env!("CARGO_BIN_EXE_prep"), &["--data", s(&data), "--out", s(&prep), "--scene", "checkers", "--no-progress"]);
+    run(
+        env!("CARGO_BIN_EXE_prep"),
+        &[
+            "--data",
+            s(&data),
+            "--out",
+            s(&prep),
+            "--scene",
+            "checkers",
+            "--no-progress",
+        ],
+    );
     for split in ["train", "val", "test"] {
-        assert!(prep.join(split).join("manifest.json").is_file(), "{split} manifest");
+        assert!(
+            prep.join(split).join("manifest.json").is_file(),
+            "{split} manifest"
+        );
     }
-    run(env!("CARGO_BIN_EXE_train"), &[
-        "--prep", s(&prep), "--out", s(&run_dir), "--method", "nerf", "--preset", "tiny", "--no-progress",
-    ]);
+    run(
+        env!("CARGO_BIN_EXE_train"),
+        &[
+            "--prep",
+            s(&prep),
+            "--out",
+            s(&run_dir),
+            "--method",
+            "nerf",
+            "--preset",
+            "tiny",
+            "--no-progress",
+        ],
+    );
     let rows = val_rows(&run_dir.join("train_log.csv"));
     assert!(rows.len() >= 3, "validation rows: {rows:?}");
     let mean = |v: &Vec<f64>| v.iter().sum::<f64>() / v.len() as f64;
@@ -50,29 +94,65 @@ fn all_stages_run_and_training_learns() {
         mean(&first.1),
         mean(&last.1)
     );
-    assert!(run_dir.join("checkpoint.npz").is_file() && run_dir.join("train_summary.json").is_file());
+    assert!(
+        run_dir.join("checkpoint.npz").is_file() && run_dir.join("train_summary.json").is_file()
+    );
 
     let render_dir = run_dir.join("render");
-    run(env!("CARGO_BIN_EXE_render"), &[
-        "--checkpoint", s(&run_dir.join("checkpoint.npz")), "--split", s(&prep.join("test")), "--out", s(&render_dir), "--no-progress",
-    ]);
+    run(
+        env!("CARGO_BIN_EXE_render"),
+        &[
+            "--checkpoint",
+            s(&run_dir.join("checkpoint.npz")),
+            "--split",
+            s(&prep.join("test")),
+            "--out",
+            s(&render_dir),
+            "--no-progress",
+        ],
+    );
     for level in 0..4 {
-        assert!(render_dir.join(format!("r_0_d{level}.exr")).is_file(), "level {level} EXR");
-        assert!(render_dir.join(format!("r_1_d{level}.png")).is_file(), "level {level} PNG");
+        assert!(
+            render_dir.join(format!("r_0_d{level}.exr")).is_file(),
+            "level {level} EXR"
+        );
+        assert!(
+            render_dir.join(format!("r_1_d{level}.png")).is_file(),
+            "level {level} PNG"
+        );
     }
-    let out = run(env!("CARGO_BIN_EXE_score"), &[
-        "--prep", s(&prep.join("test")), "--render", s(&render_dir), "--out", s(&run_dir), "--method", "nerf",
-    ]);
+    let out = run(
+        env!("CARGO_BIN_EXE_score"),
+        &[
+            "--prep",
+            s(&prep.join("test")),
+            "--render",
+            s(&render_dir),
+            "--out",
+            s(&run_dir),
+            "--method",
+            "nerf",
+        ],
+    );
     assert!(out.contains("| nerf |"), "score prints the table:\n{out}");
-    let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run_dir.join("scores.json")).unwrap()).unwrap();
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("scores.json")).unwrap())
+            .unwrap();
     let psnr0 = scores["levels"][0]["psnr"].as_f64().unwrap();
-    assert!(psnr0.is_finite() && psnr0 > 12.0, "full-resolution test PSNR {psnr0}");
+    assert!(
+        psnr0.is_finite() && psnr0 > 12.0,
+        "full-resolution test PSNR {psnr0}"
+    );
     // No temporary files left behind by any stage.
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         for e in std::fs::read_dir(&d).unwrap().flatten() {
             let p = e.path();
-            assert!(!p.to_string_lossy().ends_with(".tmp"), "left behind: {}", p.display());
+            assert!(
+                !p.to_string_lossy().ends_with(".tmp"),
+                "left behind: {}",
+                p.display()
+            );
             if p.is_dir() {
                 stack.push(p);
             }
@@ -87,33 +167,99 @@ fn all_stages_run_and_training_learns() {
 fn forward_facing_scene_runs_every_stage_in_ndc() {
     let dir = temp_dir("pipeline-llff");
     let (data, prep) = (dir.join("data"), dir.join("prep"));
-    run(env!("CARGO_BIN_EXE_synth"), &["--scene", "alcove", "--out", s(&data), "--width", "128", "--height", "96", "--spp", "1"]);
+    run(
+        env!("CARGO_BIN_EXE_synth"),
+        &[
+            "--scene",
+            "alcove",
+            "--out",
+            s(&data),
+            "--width",
+            "128",
+            "--height",
+            "96",
+            "--spp",
+            "1",
+        ],
+    );
     assert!(data.join("poses_bounds.npy").is_file() && data.join("images_4").is_dir());
-    run(env!("CARGO_BIN_EXE_prep"), &["--data", s(&data), "--out", s(&prep), "--scene", "alcove", "--no-progress"]);
+    run(
+        env!("CARGO_BIN_EXE_prep"),
+        &[
+            "--data",
+            s(&data),
+            "--out",
+            s(&prep),
+            "--scene",
+            "alcove",
+            "--no-progress",
+        ],
+    );
     for method in ["scale_pe", "mipnerf"] {
         let run_dir = dir.join(method);
-        run(env!("CARGO_BIN_EXE_train"), &[
-            "--prep", s(&prep), "--out", s(&run_dir), "--method", method, "--preset", "tiny", "--no-progress",
-        ]);
+        run(
+            env!("CARGO_BIN_EXE_train"),
+            &[
+                "--prep",
+                s(&prep),
+                "--out",
+                s(&run_dir),
+                "--method",
+                method,
+                "--preset",
+                "tiny",
+                "--no-progress",
+            ],
+        );
         let rows = val_rows(&run_dir.join("train_log.csv"));
         let mean = |v: &Vec<f64>| v.iter().sum::<f64>() / v.len() as f64;
         let (first, last) = (mean(&rows[0].1), mean(&rows.last().unwrap().1));
-        assert!(last >= first + 3.0, "{method}: validation PSNR rose only from {first:.2} to {last:.2} dB");
+        assert!(
+            last >= first + 3.0,
+            "{method}: validation PSNR rose only from {first:.2} to {last:.2} dB"
+        );
         let render_dir = run_dir.join("render");
-        run(env!("CARGO_BIN_EXE_render"), &[
-            "--checkpoint", s(&run_dir.join("checkpoint.npz")), "--split", s(&prep.join("test")), "--out", s(&render_dir), "--no-progress",
-        ]);
+        run(
+            env!("CARGO_BIN_EXE_render"),
+            &[
+                "--checkpoint",
+                s(&run_dir.join("checkpoint.npz")),
+                "--split",
+                s(&prep.join("test")),
+                "--out",
+                s(&render_dir),
+                "--no-progress",
+            ],
+        );
         // Test views are every 8th capture: 000, 008, 016.
         for name in ["000", "008", "016"] {
-            assert!(render_dir.join(format!("{name}_d3.exr")).is_file(), "{method}: {name} level 3 EXR");
+            assert!(
+                render_dir.join(format!("{name}_d3.exr")).is_file(),
+                "{method}: {name} level 3 EXR"
+            );
         }
-        run(env!("CARGO_BIN_EXE_score"), &[
-            "--prep", s(&prep.join("test")), "--render", s(&render_dir), "--out", s(&run_dir), "--method", method,
-        ]);
-        let scores: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run_dir.join("scores.json")).unwrap()).unwrap();
+        run(
+            env!("CARGO_BIN_EXE_score"),
+            &[
+                "--prep",
+                s(&prep.join("test")),
+                "--render",
+                s(&render_dir),
+                "--out",
+                s(&run_dir),
+                "--method",
+                method,
+            ],
+        );
+        let scores: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run_dir.join("scores.json")).unwrap())
+                .unwrap();
         for level in 0..4 {
             let p = scores["levels"][level]["psnr"].as_f64().unwrap();
-            assert!(p.is_finite() && p > 12.0, "{method}: level {level} test PSNR {p}");
+            assert!(
+                p.is_finite() && p > 12.0,
+                "{method}: level {level} test PSNR {p}"
+            );
         }
     }
 }

@@ -17,7 +17,13 @@ fn tiny_dataset(tag: &str, size: u32, images: usize, splits: &[&str]) -> (TempDi
     let tmp = temp_dir(tag);
     let data = tmp.join("data");
     for (k, s) in splits.iter().enumerate() {
-        let spec = FixtureSpec { width: size, height: size, images, seed: k as u64, ..Default::default() };
+        let spec = FixtureSpec {
+            width: size,
+            height: size,
+            images,
+            seed: k as u64,
+            ..Default::default()
+        };
         write_split(&data, s, &spec).unwrap();
     }
     (tmp, data)
@@ -87,16 +93,48 @@ fn tiny_split_satisfies_the_manifest_contract() {
             let f = focal0(16) / (1 << e.level) as f64;
             for [s0, s1] in &t.footprint[e.ray_offset..e.ray_offset + e.ray_count] {
                 assert_eq!(*s0, 0.0);
-                assert!((*s1 as f64 - 1.0 / f).abs() < 1e-6 / f, "level {}: s1 = {s1}, 1/f = {}", e.level, 1.0 / f);
+                assert!(
+                    (*s1 as f64 - 1.0 / f).abs() < 1e-6 / f,
+                    "level {}: s1 = {s1}, 1/f = {}",
+                    e.level,
+                    1.0 / f
+                );
             }
         }
-        assert_eq!(m.levels.iter().map(|l| (l.level, l.factor, l.lossmult)).collect::<Vec<_>>(), vec![(0, 1, 1.0), (1, 2, 4.0), (2, 4, 16.0), (3, 8, 64.0)]);
+        assert_eq!(
+            m.levels
+                .iter()
+                .map(|l| (l.level, l.factor, l.lossmult))
+                .collect::<Vec<_>>(),
+            vec![(0, 1, 1.0), (1, 2, 4.0), (2, 4, 16.0), (3, 8, 64.0)]
+        );
         // Image-major, then level: 2 images × 4 levels, sizes 16, 8, 4, 2.
-        let blocks: Vec<(usize, u32, u32, usize)> = m.images.iter().map(|e| (e.image, e.level, e.width, e.ray_count)).collect();
-        assert_eq!(blocks, vec![(0, 0, 16, 256), (0, 1, 8, 64), (0, 2, 4, 16), (0, 3, 2, 4), (1, 0, 16, 256), (1, 1, 8, 64), (1, 2, 4, 16), (1, 3, 2, 4)]);
+        let blocks: Vec<(usize, u32, u32, usize)> = m
+            .images
+            .iter()
+            .map(|e| (e.image, e.level, e.width, e.ray_count))
+            .collect();
+        assert_eq!(
+            blocks,
+            vec![
+                (0, 0, 16, 256),
+                (0, 1, 8, 64),
+                (0, 2, 4, 16),
+                (0, 3, 2, 4),
+                (1, 0, 16, 256),
+                (1, 1, 8, 64),
+                (1, 2, 4, 16),
+                (1, 3, 2, 4)
+            ]
+        );
         for e in &m.images {
             let img = image::open(dir.join(&e.image_file)).unwrap();
-            assert_eq!((img.width(), img.height()), (e.width, e.height), "{}", e.image_file);
+            assert_eq!(
+                (img.width(), img.height()),
+                (e.width, e.height),
+                "{}",
+                e.image_file
+            );
             assert!(e.image_file.starts_with(&format!("images/d{}/", e.level)));
             assert!((e.focal as f64 - focal0(16) / (1 << e.level) as f64).abs() < 1e-4);
         }
@@ -104,7 +142,9 @@ fn tiny_split_satisfies_the_manifest_contract() {
         assert_eq!(m.config["options"]["mode"], "exact");
         assert_eq!(m.config["options"]["levels"], 4);
         // No temporary file left anywhere.
-        assert!(files_under(&dir).iter().all(|f| !f.to_string_lossy().ends_with(".tmp")));
+        assert!(files_under(&dir)
+            .iter()
+            .all(|f| !f.to_string_lossy().ends_with(".tmp")));
     }
 }
 
@@ -131,13 +171,25 @@ fn npy_headers_are_plain_numpy_v1() {
     ];
     for (name, descr, shape, bytes_per_row) in expect {
         let raw = std::fs::read(out.join("train").join(format!("{name}.npy"))).unwrap();
-        assert_eq!(&raw[..8], b"\x93NUMPY\x01\x00", "{name}: magic + version 1.0");
+        assert_eq!(
+            &raw[..8],
+            b"\x93NUMPY\x01\x00",
+            "{name}: magic + version 1.0"
+        );
         let hlen = u16::from_le_bytes([raw[8], raw[9]]) as usize;
         assert_eq!((10 + hlen) % 64, 0, "{name}: header padded to 64 bytes");
         let header = std::str::from_utf8(&raw[10..10 + hlen]).unwrap();
         assert!(header.ends_with('\n'));
-        assert_eq!(header.trim_end(), format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}"), "{name}");
-        assert_eq!(raw.len(), 10 + hlen + n * bytes_per_row, "{name}: data size");
+        assert_eq!(
+            header.trim_end(),
+            format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}"),
+            "{name}"
+        );
+        assert_eq!(
+            raw.len(),
+            10 + hlen + n * bytes_per_row,
+            "{name}: data size"
+        );
     }
 }
 
@@ -159,22 +211,43 @@ fn tables_hold_what_the_manifest_says() {
         for k in 0..e.ray_count {
             let i = e.ray_offset + k;
             let (x, y) = (k % e.width as usize, k / e.width as usize);
-            assert_eq!((image[i] as usize, t.level[i] as u32, px[i] as usize, py[i] as usize), (e.image, e.level, x, y));
+            assert_eq!(
+                (
+                    image[i] as usize,
+                    t.level[i] as u32,
+                    px[i] as usize,
+                    py[i] as usize
+                ),
+                (e.image, e.level, x, y)
+            );
             let f = f0 / (1u32 << e.level) as f64;
             assert!((t.focal[i] as f64 - f).abs() < 1e-4 * f);
             // radius = 1/(√3 f), Mip-NeRF's base radius.
             let want = 1.0 / (3f64.sqrt() * f);
-            assert!((t.radius[i] as f64 - want).abs() < 1e-6 * want, "radius {} vs {want}", t.radius[i]);
+            assert!(
+                (t.radius[i] as f64 - want).abs() < 1e-6 * want,
+                "radius {} vs {want}",
+                t.radius[i]
+            );
             assert_eq!(t.lossmult[i], 4f32.powi(e.level as i32));
             assert_eq!((t.near[i], t.far[i]), (2.0, 6.0));
             // Origin = c2w translation; camera-space direction = Rᵀ d = ((x+.5−W/2)/f, −(y+.5−H/2)/f, −1).
             assert_eq!(t.origins[i], [r[0][3], r[1][3], r[2][3]]);
             let d = t.directions[i].map(|v| v as f64);
-            let cam: Vec<f64> = (0..3).map(|c| (0..3).map(|row| r[row][c] as f64 * d[row]).sum()).collect();
+            let cam: Vec<f64> = (0..3)
+                .map(|c| (0..3).map(|row| r[row][c] as f64 * d[row]).sum())
+                .collect();
             let half = e.width as f64 / 2.0;
-            let want = [(x as f64 + 0.5 - half) / f, -(y as f64 + 0.5 - half) / f, -1.0];
+            let want = [
+                (x as f64 + 0.5 - half) / f,
+                -(y as f64 + 0.5 - half) / f,
+                -1.0,
+            ];
             for c in 0..3 {
-                assert!((cam[c] - want[c]).abs() < 1e-5, "camera dir {cam:?} vs {want:?}");
+                assert!(
+                    (cam[c] - want[c]).abs() < 1e-5,
+                    "camera dir {cam:?} vs {want:?}"
+                );
             }
             // The target is the saved level image / 255.
             let p = png.get_pixel(x as u32, y as u32);
@@ -193,7 +266,10 @@ fn mipnerf_mode_targets_are_the_composited_rgba_levels() {
     assert_eq!(m.mode, "mipnerf");
     let t = RayTable::load(&dir, &m).unwrap();
     for e in &m.images {
-        assert_eq!(e.image_file, format!("images/d{}/r_{}.png", e.level, e.image));
+        assert_eq!(
+            e.image_file,
+            format!("images/d{}/r_{}.png", e.level, e.image)
+        );
         let png = image::open(dir.join(&e.image_file)).unwrap();
         assert_eq!(png.color(), image::ColorType::Rgba8);
         let png = png.into_rgba8();
@@ -214,8 +290,16 @@ fn output_is_deterministic() {
     run(&options(&data, &root.join("b"), Mode::Exact, &["train"])).unwrap();
     let fa = files_under(&root.join("a"));
     assert_eq!(fa, files_under(&root.join("b")));
-    for f in fa.iter().filter(|f| f.to_string_lossy() != "train/manifest.json") {
-        assert_eq!(std::fs::read(root.join("a").join(f)).unwrap(), std::fs::read(root.join("b").join(f)).unwrap(), "{}", f.display());
+    for f in fa
+        .iter()
+        .filter(|f| f.to_string_lossy() != "train/manifest.json")
+    {
+        assert_eq!(
+            std::fs::read(root.join("a").join(f)).unwrap(),
+            std::fs::read(root.join("b").join(f)).unwrap(),
+            "{}",
+            f.display()
+        );
     }
 }
 
@@ -224,21 +308,52 @@ fn binary_prepares_and_summarises() {
     let (_tmp, data) = tiny_dataset("binary", 16, 2, &["train", "test"]);
     let out = data.parent().unwrap().join("out");
     let r = Command::new(env!("CARGO_BIN_EXE_prep"))
-        .args(["--scene", "checkers", "--splits", "train,test", "--mode", "exact"])
-        .arg("--data").arg(&data)
-        .arg("--out").arg(&out)
+        .args([
+            "--scene",
+            "checkers",
+            "--splits",
+            "train,test",
+            "--mode",
+            "exact",
+        ])
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&r.stdout);
-    assert!(r.status.success(), "stdout {stdout}\nstderr {}", String::from_utf8_lossy(&r.stderr));
-    for want in ["train: 2 images", "test: 2 images", "680 rays (d0 512, d1 128, d2 32, d3 8)", "peak RSS", "manifest.json", "origins"] {
+    assert!(
+        r.status.success(),
+        "stdout {stdout}\nstderr {}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    for want in [
+        "train: 2 images",
+        "test: 2 images",
+        "680 rays (d0 512, d1 128, d2 32, d3 8)",
+        "peak RSS",
+        "manifest.json",
+        "origins",
+    ] {
         assert!(stdout.contains(want), "missing '{want}' in:\n{stdout}");
     }
     SplitManifest::load(&out.join("test")).unwrap();
     // --help documents every flag.
-    let h = Command::new(env!("CARGO_BIN_EXE_prep")).arg("--help").output().unwrap();
+    let h = Command::new(env!("CARGO_BIN_EXE_prep"))
+        .arg("--help")
+        .output()
+        .unwrap();
     let help = String::from_utf8_lossy(&h.stdout);
-    for flag in ["--data", "--out", "--scene", "--mode", "--splits", "--levels", "--compare-modes"] {
+    for flag in [
+        "--data",
+        "--out",
+        "--scene",
+        "--mode",
+        "--splits",
+        "--levels",
+        "--compare-modes",
+    ] {
         assert!(help.contains(flag), "--help lacks {flag}:\n{help}");
     }
 }
@@ -247,15 +362,32 @@ fn binary_prepares_and_summarises() {
 fn binary_compare_modes_prints_the_table_and_writes_nothing() {
     let (_tmp, data) = tiny_dataset("compare", 32, 2, &["train"]);
     let r = Command::new(env!("CARGO_BIN_EXE_prep"))
-        .args(["--scene", "checkers", "--splits", "train", "--compare-modes"])
-        .arg("--data").arg(&data)
+        .args([
+            "--scene",
+            "checkers",
+            "--splits",
+            "train",
+            "--compare-modes",
+        ])
+        .arg("--data")
+        .arg(&data)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    assert!(stdout.contains("exact vs mipnerf") && stdout.contains("silhouette"), "{stdout}");
+    assert!(
+        stdout.contains("exact vs mipnerf") && stdout.contains("silhouette"),
+        "{stdout}"
+    );
     // One row per level.
-    assert_eq!(stdout.lines().filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit())).count(), 4, "{stdout}");
+    assert_eq!(
+        stdout
+            .lines()
+            .filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit()))
+            .count(),
+        4,
+        "{stdout}"
+    );
     assert!(!data.parent().unwrap().join("out").exists());
 }
 
@@ -265,23 +397,43 @@ fn binary_compare_modes_prints_the_table_and_writes_nothing() {
 #[test]
 #[ignore]
 fn lego_scale_benchmark() {
-    let root = PathBuf::from(std::env::var("MSNERF_BENCH_DIR").unwrap_or_else(|_| "/tmp/msnerf-lego-bench".into()));
+    let root = PathBuf::from(
+        std::env::var("MSNERF_BENCH_DIR").unwrap_or_else(|_| "/tmp/msnerf-lego-bench".into()),
+    );
     let data = root.join("data");
     if !data.join("transforms_train.json").is_file() {
         let t = std::time::Instant::now();
-        write_split(&data, "train", &FixtureSpec { width: 800, height: 800, images: 100, ..Default::default() }).unwrap();
-        println!("generated 100 × 800×800 RGBA in {:.1} s", t.elapsed().as_secs_f64());
+        write_split(
+            &data,
+            "train",
+            &FixtureSpec {
+                width: 800,
+                height: 800,
+                images: 100,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        println!(
+            "generated 100 × 800×800 RGBA in {:.1} s",
+            t.elapsed().as_secs_f64()
+        );
     }
     let out = root.join("out");
     let t = std::time::Instant::now();
     let r = Command::new(env!("CARGO_BIN_EXE_prep"))
         .args(["--scene", "lego", "--splits", "train", "--no-progress"])
-        .arg("--data").arg(&data)
-        .arg("--out").arg(&out)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&out)
         .output()
         .unwrap();
     println!("{}", String::from_utf8_lossy(&r.stdout));
-    println!("prep wall time {:.1} s (measured outside)", t.elapsed().as_secs_f64());
+    println!(
+        "prep wall time {:.1} s (measured outside)",
+        t.elapsed().as_secs_f64()
+    );
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let m = SplitManifest::load(&out.join("train")).unwrap();
     assert_eq!(m.num_rays, 100 * (640_000 + 160_000 + 40_000 + 10_000));

@@ -14,7 +14,13 @@ use common::temp_dir;
 
 /// An 8-bit image from codes, as `read_png` would return it.
 fn image_from_codes(w: u32, h: u32, codes: &[[u8; 4]]) -> RgbaImage {
-    RgbaImage { width: w, height: h, pixels: codes.iter().map(|p| p.map(|v| v as f32 / 255.0)).collect(), bit_depth: 8, had_alpha: true }
+    RgbaImage {
+        width: w,
+        height: h,
+        pixels: codes.iter().map(|p| p.map(|v| v as f32 / 255.0)).collect(),
+        bit_depth: 8,
+        had_alpha: true,
+    }
 }
 
 /// Random codes: a third of the pixels transparent, a third opaque, a third partial.
@@ -33,11 +39,19 @@ fn random_codes(w: u32, h: u32, seed: u64) -> Vec<[u8; 4]> {
 }
 
 fn s2l(c: f64) -> f64 {
-    if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 fn l2s(l: f64) -> f64 {
-    if l <= 0.0031308 { 12.92 * l } else { 1.055 * l.powf(1.0 / 2.4) - 0.055 }
+    if l <= 0.0031308 {
+        12.92 * l
+    } else {
+        1.055 * l.powf(1.0 / 2.4) - 0.055
+    }
 }
 
 /// Exact mode by brute force: f64 means over each 2^j×2^j block of the full image.
@@ -77,12 +91,19 @@ fn exact_mode_equals_brute_force_block_means() {
     for (seed, (w, h)) in [(16u32, 16u32), (24, 8), (8, 40)].into_iter().enumerate() {
         let codes = random_codes(w, h, seed as u64);
         let img = image_from_codes(w, h, &codes);
-        for (bg, bgl) in [(Background::White, Some(1.0)), (Background::Black, Some(0.0)), (Background::None, None)] {
+        for (bg, bgl) in [
+            (Background::White, Some(1.0)),
+            (Background::Black, Some(0.0)),
+            (Background::None, None),
+        ] {
             let levels = build(&img, 4, Mode::Exact, bg).unwrap();
             assert_eq!(levels.len(), 4);
             for lv in &levels {
                 let want = brute_exact(w as usize, &codes, h as usize, lv.level, bgl);
-                assert_eq!((lv.width, lv.height, lv.channels), (w >> lv.level, h >> lv.level, 3));
+                assert_eq!(
+                    (lv.width, lv.height, lv.channels),
+                    (w >> lv.level, h >> lv.level, 3)
+                );
                 let got: Vec<[u8; 3]> = lv.bytes.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
                 assert_eq!(got, want, "{w}×{h} {bg:?} level {}", lv.level);
                 let rgb: Vec<[f32; 3]> = want.iter().map(|q| q.map(|v| v as f32 / 255.0)).collect();
@@ -94,7 +115,9 @@ fn exact_mode_equals_brute_force_block_means() {
 
 #[test]
 fn exact_mode_level0_of_opaque_images_round_trips_every_code() {
-    let codes: Vec<[u8; 4]> = (0..256).map(|k| [k as u8, 255 - k as u8, (k * 7 % 256) as u8, 255]).collect();
+    let codes: Vec<[u8; 4]> = (0..256)
+        .map(|k| [k as u8, 255 - k as u8, (k * 7 % 256) as u8, 255])
+        .collect();
     let img = image_from_codes(16, 16, &codes);
     for bg in [Background::White, Background::Black, Background::None] {
         let l0 = &build(&img, 1, Mode::Exact, bg).unwrap()[0];
@@ -106,7 +129,13 @@ fn exact_mode_level0_of_opaque_images_round_trips_every_code() {
 /// The REFERENCE §2 recipe, written out: f32 RGBA/255, each level the 2×2 mean of the
 /// previous float level (numpy's order: ((a00 + a01) + a10) + a11, / 4), saved as uint8 by
 /// truncation; the loader composites the quantised level: rgb·a + bg·(1 − a).
-fn recipe_mipnerf(w: usize, h: usize, codes: &[[u8; 4]], levels: u32, bg: Option<f32>) -> Vec<(Vec<u8>, Vec<[f32; 3]>)> {
+fn recipe_mipnerf(
+    w: usize,
+    h: usize,
+    codes: &[[u8; 4]],
+    levels: u32,
+    bg: Option<f32>,
+) -> Vec<(Vec<u8>, Vec<[f32; 3]>)> {
     let mut img: Vec<[f32; 4]> = codes.iter().map(|p| p.map(|v| v as f32 / 255.0)).collect();
     let (mut w, mut h) = (w, h);
     let mut out = Vec::new();
@@ -127,7 +156,10 @@ fn recipe_mipnerf(w: usize, h: usize, codes: &[[u8; 4]], levels: u32, bg: Option
             w /= 2;
             h /= 2;
         }
-        let q: Vec<u8> = img.iter().flat_map(|p| p.map(|v| (v * 255.0).floor() as u8)).collect();
+        let q: Vec<u8> = img
+            .iter()
+            .flat_map(|p| p.map(|v| (v * 255.0).floor() as u8))
+            .collect();
         let rgb = q
             .chunks(4)
             .map(|p| {
@@ -148,7 +180,11 @@ fn mipnerf_mode_equals_the_reference_recipe() {
     for (seed, (w, h)) in [(16u32, 16u32), (32, 8), (8, 24)].into_iter().enumerate() {
         let codes = random_codes(w, h, 100 + seed as u64);
         let img = image_from_codes(w, h, &codes);
-        for (bg, b) in [(Background::White, Some(1.0)), (Background::Black, Some(0.0)), (Background::None, None)] {
+        for (bg, b) in [
+            (Background::White, Some(1.0)),
+            (Background::Black, Some(0.0)),
+            (Background::None, None),
+        ] {
             let got = build(&img, 4, Mode::Mipnerf, bg).unwrap();
             let want = recipe_mipnerf(w as usize, h as usize, &codes, 4, b);
             for (lv, (q, rgb)) in got.iter().zip(&want) {
@@ -220,12 +256,31 @@ fn mipnerf_mode_matches_numpy_output() {
     );
     // Composited over white, first 4 pixels of level 3 (f32, printed by numpy as f64).
     let d3_composite: [f32; 12] = [
-        0.736101508140564, 0.7400999665260315, 0.7540946006774902, 0.7673971652984619, 0.7711187601089478, 0.7525105476379395,
-        0.736101508140564, 0.7320414781570435, 0.736101508140564, 0.7597693204879761, 0.7480506896972656, 0.7441445589065552,
+        0.736101508140564,
+        0.7400999665260315,
+        0.7540946006774902,
+        0.7673971652984619,
+        0.7711187601089478,
+        0.7525105476379395,
+        0.736101508140564,
+        0.7320414781570435,
+        0.736101508140564,
+        0.7597693204879761,
+        0.7480506896972656,
+        0.7441445589065552,
     ];
-    let levels = build(&image_from_codes(32, 32, &codes), 4, Mode::Mipnerf, Background::White).unwrap();
+    let levels = build(
+        &image_from_codes(32, 32, &codes),
+        4,
+        Mode::Mipnerf,
+        Background::White,
+    )
+    .unwrap();
     let hex = |b: &[u8]| b.iter().map(|v| format!("{v:02x}")).collect::<String>();
-    assert_eq!(levels[0].bytes, codes.iter().flatten().copied().collect::<Vec<_>>());
+    assert_eq!(
+        levels[0].bytes,
+        codes.iter().flatten().copied().collect::<Vec<_>>()
+    );
     for (j, want) in [(1, d1), (2, d2), (3, d3)] {
         assert_eq!(hex(&levels[j].bytes), want, "level {j}");
     }
@@ -235,9 +290,20 @@ fn mipnerf_mode_matches_numpy_output() {
 
 #[test]
 fn mipnerf_level0_round_trips_all_256_codes() {
-    let codes: Vec<[u8; 4]> = (0..256).map(|k| [k as u8, (255 - k) as u8, (k * 37 % 256) as u8, k as u8]).collect();
-    let l0 = &build(&image_from_codes(16, 16, &codes), 1, Mode::Mipnerf, Background::White).unwrap()[0];
-    assert_eq!(l0.bytes, codes.iter().flatten().copied().collect::<Vec<_>>());
+    let codes: Vec<[u8; 4]> = (0..256)
+        .map(|k| [k as u8, (255 - k) as u8, (k * 37 % 256) as u8, k as u8])
+        .collect();
+    let l0 = &build(
+        &image_from_codes(16, 16, &codes),
+        1,
+        Mode::Mipnerf,
+        Background::White,
+    )
+    .unwrap()[0];
+    assert_eq!(
+        l0.bytes,
+        codes.iter().flatten().copied().collect::<Vec<_>>()
+    );
     // Truncation, not rounding: 0.5 and 254.9/255 floor down.
     assert_eq!(pyramid::quantise_floor(0.5), 127);
     assert_eq!(pyramid::quantise_floor(254.9 / 255.0), 254);
@@ -246,7 +312,9 @@ fn mipnerf_level0_round_trips_all_256_codes() {
 #[test]
 fn sizes_that_do_not_divide_are_refused() {
     let img = image_from_codes(12, 16, &random_codes(12, 16, 0));
-    let e = build(&img, 4, Mode::Exact, Background::White).unwrap_err().to_string();
+    let e = build(&img, 4, Mode::Exact, Background::White)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("divisible by 8"), "{e}");
     assert!(build(&img, 3, Mode::Exact, Background::White).is_ok());
 }
@@ -256,7 +324,15 @@ fn silhouettes_darken_under_straight_alpha_averaging_when_transparent_pixels_hol
     // A white opaque half-plane, the edge inside 2×2 blocks (columns 0..=4 opaque).
     let (w, h) = (16u32, 8u32);
     let make = |transparent: [u8; 3]| -> Vec<[u8; 4]> {
-        (0..w * h).map(|i| if i % w <= 4 { [255, 255, 255, 255] } else { [transparent[0], transparent[1], transparent[2], 0] }).collect()
+        (0..w * h)
+            .map(|i| {
+                if i % w <= 4 {
+                    [255, 255, 255, 255]
+                } else {
+                    [transparent[0], transparent[1], transparent[2], 0]
+                }
+            })
+            .collect()
     };
     let compare = |codes: &[[u8; 4]]| {
         let img = image_from_codes(w, h, codes);
@@ -273,20 +349,32 @@ fn silhouettes_darken_under_straight_alpha_averaging_when_transparent_pixels_hol
     // floor(127.5)/255 · floor(127.5)/255 + (1 − 127/255) ≈ 0.750: 64 codes darker.
     let silhouette = black[1].silhouette;
     assert_eq!(silhouette.pixels, 4);
-    assert!((silhouette.mean_diff_codes() + 63.8).abs() < 0.5, "{}", silhouette.mean_diff_codes());
+    assert!(
+        (silhouette.mean_diff_codes() + 63.8).abs() < 0.5,
+        "{}",
+        silhouette.mean_diff_codes()
+    );
     assert_eq!(black[1].opaque.max_abs, 0.0);
     assert!(black[3].silhouette.mean_diff_codes() < -30.0);
     // The same edge with transparent pixels holding white: no darkening, only flooring (≤ 1 code).
     let (_, white) = compare(&make([255, 255, 255]));
     for l in &white {
-        assert!(l.all.max_abs <= 1.0 / 255.0 + 1e-6, "level {} {}", l.level, l.all.max_abs);
+        assert!(
+            l.all.max_abs <= 1.0 / 255.0 + 1e-6,
+            "level {} {}",
+            l.level,
+            l.all.max_abs
+        );
     }
 }
 
 #[test]
 fn intrinsics_and_loss_multipliers_per_level() {
     for j in 0..4 {
-        assert_eq!(pyramid::level_focal(1111.111, j), 1111.111 / (1 << j) as f32);
+        assert_eq!(
+            pyramid::level_focal(1111.111, j),
+            1111.111 / (1 << j) as f32
+        );
         assert_eq!(pyramid::lossmult(j), [1.0, 4.0, 16.0, 64.0][j as usize]);
         assert_eq!(pyramid::level_size(800, 600, j), (800 >> j, 600 >> j));
     }
@@ -296,7 +384,12 @@ fn intrinsics_and_loss_multipliers_per_level() {
 fn baked_levels_are_aligned_and_equally_weighted() {
     let tmp = temp_dir("aligned");
     let data = tmp.join("data");
-    let spec = FixtureSpec { width: 32, height: 16, images: 2, ..Default::default() };
+    let spec = FixtureSpec {
+        width: 32,
+        height: 16,
+        images: 2,
+        ..Default::default()
+    };
     write_split(&data, "train", &spec).unwrap();
     let out = data.parent().unwrap().join("out");
     let scene = load_scene("checkers").unwrap();
@@ -313,13 +406,26 @@ fn baked_levels_are_aligned_and_equally_weighted() {
         assert!((e.focal as f64 - f0 / k).abs() < 1e-4);
         let r = e.c2w;
         for idx in 0..e.ray_count {
-            let (i, row) = ((idx % e.width as usize) as f64, (idx / e.width as usize) as f64);
+            let (i, row) = (
+                (idx % e.width as usize) as f64,
+                (idx / e.width as usize) as f64,
+            );
             // The full-resolution ray through continuous coordinates (2^j(i+0.5), 2^j(k+0.5)).
-            let cam = [(k * (i + 0.5) - 16.0) / f0, -(k * (row + 0.5) - 8.0) / f0, -1.0];
-            let world: Vec<f64> = (0..3).map(|a| (0..3).map(|b| r[a][b] as f64 * cam[b]).sum()).collect();
+            let cam = [
+                (k * (i + 0.5) - 16.0) / f0,
+                -(k * (row + 0.5) - 8.0) / f0,
+                -1.0,
+            ];
+            let world: Vec<f64> = (0..3)
+                .map(|a| (0..3).map(|b| r[a][b] as f64 * cam[b]).sum())
+                .collect();
             let d = t.directions[e.ray_offset + idx];
             for a in 0..3 {
-                assert!((d[a] as f64 - world[a]).abs() < 1e-5, "level {} pixel ({i}, {row})", e.level);
+                assert!(
+                    (d[a] as f64 - world[a]).abs() < 1e-5,
+                    "level {} pixel ({i}, {row})",
+                    e.level
+                );
             }
             weight[e.level as usize] += t.lossmult[e.ray_offset + idx] as f64;
         }
@@ -337,9 +443,20 @@ fn encode_u8_is_rounded_srgb_encoding() {
     }
     for i in 0..=1_000_000u32 {
         let l = i as f64 / 1e6 + 1.234e-8;
-        assert_eq!(pyramid::encode_u8(l), (l2s(l) * 255.0).round() as u8, "l = {l}");
+        assert_eq!(
+            pyramid::encode_u8(l),
+            (l2s(l) * 255.0).round() as u8,
+            "l = {l}"
+        );
     }
-    assert_eq!((pyramid::encode_u8(-0.5), pyramid::encode_u8(2.0), pyramid::encode_u8(f64::NAN)), (0, 255, 0));
+    assert_eq!(
+        (
+            pyramid::encode_u8(-0.5),
+            pyramid::encode_u8(2.0),
+            pyramid::encode_u8(f64::NAN)
+        ),
+        (0, 255, 0)
+    );
 }
 
 /// The measurement behind the report: exact vs mipnerf on generated 400×400 data whose
@@ -351,8 +468,19 @@ fn encode_u8_is_rounded_srgb_encoding() {
 fn mode_comparison_report() {
     for (tag, rgb) in [("black", [0u8; 3]), ("white", [255u8; 3])] {
         let tmp = temp_dir(&format!("report-{tag}"));
-    let data = tmp.join("data");
-        write_split(&data, "train", &FixtureSpec { width: 400, height: 400, images: 20, transparent_rgb: rgb, ..Default::default() }).unwrap();
+        let data = tmp.join("data");
+        write_split(
+            &data,
+            "train",
+            &FixtureSpec {
+                width: 400,
+                height: 400,
+                images: 20,
+                transparent_rgb: rgb,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let split = msnerf::dataset::DatasetSplit::open_blender(&data, "train", 4).unwrap();
         let c = pyramid::compare_modes(&split, 4, Background::White).unwrap();
         println!("transparent pixels hold {tag}:\n{c}");
@@ -364,7 +492,13 @@ fn mode_comparison_report() {
 fn exact_mode_accepts_values_off_the_8_bit_grid() {
     // An image made in memory (not read from a PNG): values are used as they are.
     let v = [0.3337f32, 0.0021, 0.9, 1.0];
-    let img = RgbaImage { width: 2, height: 2, pixels: vec![v; 4], bit_depth: 8, had_alpha: true };
+    let img = RgbaImage {
+        width: 2,
+        height: 2,
+        pixels: vec![v; 4],
+        bit_depth: 8,
+        had_alpha: true,
+    };
     let l = build(&img, 2, Mode::Exact, Background::Black).unwrap();
     let want = [0, 1, 2].map(|c| (v[c] as f64 * 255.0).round() as u8);
     assert_eq!(&l[0].bytes[..3], &want);

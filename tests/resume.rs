@@ -17,8 +17,39 @@ use common::{ok, s, temp_dir};
 /// A tiny prepared dataset (16 views of 32×32).
 fn prepared(dir: &Path) -> PathBuf {
     let (data, prep) = (dir.join("data"), dir.join("prep"));
-    ok(env!("CARGO_BIN_EXE_synth"), &["--scene", "checkers", "--out", s(&data), "--width", "32", "--height", "32", "--n-train", "16", "--n-val", "2", "--n-test", "1", "--spp", "4"]);
-    ok(env!("CARGO_BIN_EXE_prep"), &["--data", s(&data), "--out", s(&prep), "--scene", "checkers", "--no-progress"]);
+    ok(
+        env!("CARGO_BIN_EXE_synth"),
+        &[
+            "--scene",
+            "checkers",
+            "--out",
+            s(&data),
+            "--width",
+            "32",
+            "--height",
+            "32",
+            "--n-train",
+            "16",
+            "--n-val",
+            "2",
+            "--n-test",
+            "1",
+            "--spp",
+            "4",
+        ],
+    );
+    ok(
+        env!("CARGO_BIN_EXE_prep"),
+        &[
+            "--data",
+            s(&data),
+            "--out",
+            s(&prep),
+            "--scene",
+            "checkers",
+            "--no-progress",
+        ],
+    );
     prep
 }
 
@@ -39,7 +70,19 @@ fn arrays(ckpt: &Path) -> Vec<(String, Vec<u32>)> {
 }
 
 fn train_args<'a>(prep: &'a Path, out: &'a Path) -> Vec<&'a str> {
-    vec!["--prep", s(prep), "--out", s(out), "--method", "nerf", "--preset", "tiny", "--checkpoint-every", "20", "--no-progress"]
+    vec![
+        "--prep",
+        s(prep),
+        "--out",
+        s(out),
+        "--method",
+        "nerf",
+        "--preset",
+        "tiny",
+        "--checkpoint-every",
+        "20",
+        "--no-progress",
+    ]
 }
 
 #[test]
@@ -52,9 +95,15 @@ fn killed_and_resumed_run_is_bitwise_identical() {
     let run_time = t0.elapsed();
 
     // Kill at a random moment inside the run (not a fixed one: every moment must be safe).
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().subsec_nanos() as u64;
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos() as u64;
     let frac = 0.15 + 0.7 * (nanos % 1000) as f64 / 1000.0;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_train")).args(train_args(&prep, &killed)).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(train_args(&prep, &killed))
+        .spawn()
+        .unwrap();
     std::thread::sleep(Duration::from_secs_f64(run_time.as_secs_f64() * frac));
     child.kill().unwrap(); // SIGKILL: no handler runs
     child.wait().unwrap();
@@ -64,7 +113,10 @@ fn killed_and_resumed_run_is_bitwise_identical() {
     let mut resume = train_args(&prep, &killed);
     resume.push("--resume");
     ok(env!("CARGO_BIN_EXE_train"), &resume);
-    let (a, b) = (arrays(&full.join("checkpoint.npz")), arrays(&killed.join("checkpoint.npz")));
+    let (a, b) = (
+        arrays(&full.join("checkpoint.npz")),
+        arrays(&killed.join("checkpoint.npz")),
+    );
     assert_eq!(a.len(), b.len());
     for ((na, va), (nb, vb)) in a.iter().zip(&b) {
         assert_eq!(na, nb);
@@ -78,8 +130,18 @@ fn unstable_run_never_writes_nan() {
     let prep = prepared(&dir);
     let out_dir = dir.join("run");
     let mut args = train_args(&prep, &out_dir);
-    args.extend(["--lr-scale", "1000", "--density-bias-offset", "50", "--iterations", "120"]);
-    let out = Command::new(env!("CARGO_BIN_EXE_train")).args(&args).output().unwrap();
+    args.extend([
+        "--lr-scale",
+        "1000",
+        "--density-bias-offset",
+        "50",
+        "--iterations",
+        "120",
+    ]);
+    let out = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(&args)
+        .output()
+        .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     let log = std::fs::read_to_string(out_dir.join("train_log.csv")).unwrap_or_default();
     assert!(!stderr.contains("panicked"), "{stderr}");
@@ -88,14 +150,24 @@ fn unstable_run_never_writes_nan() {
         let summary = std::fs::read_to_string(out_dir.join("train_summary.json")).unwrap();
         let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
         let skipped = v["skipped_steps"].as_u64().unwrap();
-        assert_eq!(skipped as usize, log.matches("skipped step").count(), "every skipped step is logged");
+        assert_eq!(
+            skipped as usize,
+            log.matches("skipped step").count(),
+            "every skipped step is logged"
+        );
     } else {
-        assert!(stderr.contains("diverged") && log.contains("stopped"), "a clear stop: {stderr}");
+        assert!(
+            stderr.contains("diverged") && log.contains("stopped"),
+            "a clear stop: {stderr}"
+        );
     }
     let ckpt = out_dir.join("checkpoint.npz");
     if ckpt.exists() {
         for (name, bits) in arrays(&ckpt) {
-            assert!(bits.iter().all(|b| f32::from_bits(*b).is_finite()), "{name} holds a non-finite value");
+            assert!(
+                bits.iter().all(|b| f32::from_bits(*b).is_finite()),
+                "{name} holds a non-finite value"
+            );
         }
     }
 }
@@ -106,14 +178,20 @@ fn sigterm_writes_a_checkpoint_and_resume_finishes_identically() {
     let prep = prepared(&dir);
     let (full, stopped) = (dir.join("full"), dir.join("stopped"));
     ok(env!("CARGO_BIN_EXE_train"), &train_args(&prep, &full));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_train")).args(train_args(&prep, &stopped)).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(train_args(&prep, &stopped))
+        .spawn()
+        .unwrap();
     // Wait until training is under way (the log exists), then ask it to stop.
     let t0 = Instant::now();
     while !stopped.join("train_log.csv").exists() && t0.elapsed() < Duration::from_secs(60) {
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_millis(300));
-    let status = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap();
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
     let code = child.wait().unwrap().code();
     if code == Some(130) {
@@ -126,5 +204,8 @@ fn sigterm_writes_a_checkpoint_and_resume_finishes_identically() {
     let mut resume = train_args(&prep, &stopped);
     resume.push("--resume");
     ok(env!("CARGO_BIN_EXE_train"), &resume);
-    assert_eq!(arrays(&full.join("checkpoint.npz")), arrays(&stopped.join("checkpoint.npz")));
+    assert_eq!(
+        arrays(&full.join("checkpoint.npz")),
+        arrays(&stopped.join("checkpoint.npz"))
+    );
 }

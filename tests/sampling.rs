@@ -3,7 +3,9 @@
 //! histogram test and Kolmogorov–Smirnov distances), the Mip-NeRF weight blur against a
 //! brute-force reference, and merging of sorted lists. Fixed seeds throughout.
 
-use msnerf::sampling::{blur_weights, merge_sorted, sample_pdf, stratified_fenceposts, stratified_points, Variates};
+use msnerf::sampling::{
+    blur_weights, merge_sorted, sample_pdf, stratified_fenceposts, stratified_points, Variates,
+};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -75,7 +77,10 @@ fn stratified_points_without_jitter_are_linspace() {
     assert_eq!((t[0], t[63]), (2.0, 6.0), "endpoints are exact");
     for (i, &v) in t.iter().enumerate() {
         let expect = 2.0 + 4.0 * i as f64 / 63.0;
-        assert!((v as f64 - expect).abs() <= 1e-6, "t[{i}] = {v}, linspace {expect}");
+        assert!(
+            (v as f64 - expect).abs() <= 1e-6,
+            "t[{i}] = {v}, linspace {expect}"
+        );
     }
     assert!(is_sorted(&t));
     // Mip-NeRF: 128 intervals are 129 fenceposts.
@@ -96,7 +101,9 @@ fn jittered_points_stay_inside_their_midpoint_bounds_and_are_uniform_there() {
     // uniform: KS against U[0, 1] over all 128k positions must stay below the α = 0.001
     // critical value 1.95/√N = 5.4e-3.
     let (near, far, n) = (2.0f32, 6.0f32, 64usize);
-    let base: Vec<f64> = (0..n).map(|i| near as f64 + (far - near) as f64 * i as f64 / (n - 1) as f64).collect();
+    let base: Vec<f64> = (0..n)
+        .map(|i| near as f64 + (far - near) as f64 * i as f64 / (n - 1) as f64)
+        .collect();
     let mut rng = Pcg64::seed_from_u64(11);
     let mut positions = Vec::new();
     let mut t = vec![0f32; n];
@@ -104,16 +111,30 @@ fn jittered_points_stay_inside_their_midpoint_bounds_and_are_uniform_there() {
         stratified_points(near, far, n, Some(&mut rng), &mut t);
         assert!(is_sorted(&t));
         for i in 0..n {
-            let lo = if i == 0 { base[0] } else { 0.5 * (base[i - 1] + base[i]) };
-            let hi = if i == n - 1 { base[n - 1] } else { 0.5 * (base[i] + base[i + 1]) };
+            let lo = if i == 0 {
+                base[0]
+            } else {
+                0.5 * (base[i - 1] + base[i])
+            };
+            let hi = if i == n - 1 {
+                base[n - 1]
+            } else {
+                0.5 * (base[i] + base[i + 1])
+            };
             let v = t[i] as f64;
-            assert!(v >= lo - 1e-6 && v <= hi + 1e-6, "t[{i}] = {v} outside [{lo}, {hi}]");
+            assert!(
+                v >= lo - 1e-6 && v <= hi + 1e-6,
+                "t[{i}] = {v} outside [{lo}, {hi}]"
+            );
             assert!(t[i] >= near && t[i] <= far);
             positions.push(((v - lo) / (hi - lo)).clamp(0.0, 1.0) as f32);
         }
     }
     let d = ks_distance(&positions, |x| x.clamp(0.0, 1.0));
-    assert!(d < 1.95 / (positions.len() as f64).sqrt(), "jitter is not uniform within its bounds: KS {d}");
+    assert!(
+        d < 1.95 / (positions.len() as f64).sqrt(),
+        "jitter is not uniform within its bounds: KS {d}"
+    );
 
     // Fenceposts: the same rule on n + 1 points.
     let mut f = vec![0f32; 129];
@@ -122,7 +143,10 @@ fn jittered_points_stay_inside_their_midpoint_bounds_and_are_uniform_there() {
         assert!(is_sorted(&f) && f[0] >= near && f[128] <= far);
         for i in 1..128 {
             let c = near as f64 + 4.0 * i as f64 / 128.0;
-            assert!((f[i] as f64 - c).abs() <= 0.5 * 4.0 / 128.0 + 1e-6, "fencepost {i} moved beyond its midpoints");
+            assert!(
+                (f[i] as f64 - c).abs() <= 0.5 * 4.0 / 128.0 + 1e-6,
+                "fencepost {i} moved beyond its midpoints"
+            );
         }
     }
 }
@@ -140,7 +164,10 @@ fn deterministic_variates_give_the_cdf_quantiles() {
     for (k, &s) in out.iter().enumerate() {
         let u = one_minus * k as f64 / (n - 1) as f64;
         let q = quantile_ref(&EDGES, &WEIGHTS, u);
-        assert!((s as f64 - q).abs() <= 1e-6, "sample {k}: {s} vs quantile F⁻¹({u}) = {q}");
+        assert!(
+            (s as f64 - q).abs() <= 1e-6,
+            "sample {k}: {s} vs quantile F⁻¹({u}) = {q}"
+        );
     }
     assert_eq!(out[0], 0.0);
     assert!(out[n - 1] < 1.0 && out[n - 1] > 0.9999);
@@ -161,7 +188,13 @@ fn iid_samples_reproduce_the_target_histogram() {
     let mut samples = Vec::with_capacity(n);
     let mut one = [0f32; 1];
     for _ in 0..n {
-        sample_pdf(&EDGES, &WEIGHTS, 0.0, Variates::Stratified(&mut rng), &mut one);
+        sample_pdf(
+            &EDGES,
+            &WEIGHTS,
+            0.0,
+            Variates::Stratified(&mut rng),
+            &mut one,
+        );
         samples.push(one[0]);
     }
     let total: f32 = WEIGHTS.iter().sum();
@@ -190,7 +223,13 @@ fn stratified_variates_fill_the_cdf_to_within_one_stratum() {
     let mut rng = Pcg64::seed_from_u64(13);
     for &n in &[10usize, 128, 1000] {
         let mut out = vec![0f32; n];
-        sample_pdf(&EDGES, &WEIGHTS, 0.0, Variates::Stratified(&mut rng), &mut out);
+        sample_pdf(
+            &EDGES,
+            &WEIGHTS,
+            0.0,
+            Variates::Stratified(&mut rng),
+            &mut out,
+        );
         assert!(is_sorted(&out));
         let d = ks_distance(&out, |x| cdf_ref(&EDGES, &WEIGHTS, x));
         assert!(d <= 1.0 / n as f64 + 1e-6, "n = {n}: KS {d} > 1/n");
@@ -212,7 +251,12 @@ fn one_hot_bin_receives_every_sample() {
                 sample_pdf(&edges, &w, 0.0, Variates::Stratified(&mut rng), &mut out);
             }
             for &s in &out {
-                assert!(s >= edges[hot] && s <= edges[hot + 1], "hot bin {hot} [{}, {}]: sample {s}", edges[hot], edges[hot + 1]);
+                assert!(
+                    s >= edges[hot] && s <= edges[hot + 1],
+                    "hot bin {hot} [{}, {}]: sample {s}",
+                    edges[hot],
+                    edges[hot + 1]
+                );
             }
             assert!(is_sorted(&out));
         }
@@ -222,8 +266,14 @@ fn one_hot_bin_receives_every_sample() {
     w[3] = 1.0;
     let mut out = vec![0f32; 10_000];
     sample_pdf(&edges, &w, 1e-5, Variates::Stratified(&mut rng), &mut out);
-    let outside = out.iter().filter(|&&s| s < edges[3] || s > edges[4]).count();
-    assert!(outside <= 2, "{outside} samples left the hot bin (expected ≈ 10^4·5e-5 = 0.5)");
+    let outside = out
+        .iter()
+        .filter(|&&s| s < edges[3] || s > edges[4])
+        .count();
+    assert!(
+        outside <= 2,
+        "{outside} samples left the hot bin (expected ≈ 10^4·5e-5 = 0.5)"
+    );
 }
 
 #[test]
@@ -233,9 +283,15 @@ fn zero_weight_bins_receive_no_samples() {
     let mut rng = Pcg64::seed_from_u64(15);
     let mut out = vec![0f32; 1000];
     sample_pdf(&edges, &w, 0.0, Variates::Stratified(&mut rng), &mut out);
-    assert!(out.iter().all(|&s| !(s > 1.0 && s < 2.0)), "a sample fell inside the empty bin");
+    assert!(
+        out.iter().all(|&s| !(s > 1.0 && s < 2.0)),
+        "a sample fell inside the empty bin"
+    );
     let left = out.iter().filter(|&&s| s <= 1.0).count();
-    assert!((left as i64 - 500).abs() <= 1, "stratified: exactly half on each side, got {left}");
+    assert!(
+        (left as i64 - 500).abs() <= 1,
+        "stratified: exactly half on each side, got {left}"
+    );
 }
 
 #[test]
@@ -248,14 +304,23 @@ fn all_zero_weights_give_a_uniform_density() {
     sample_pdf::<Pcg64>(&edges, &[0.0; 16], 0.0, Det::Deterministic, &mut out);
     for (k, &s) in out.iter().enumerate() {
         let expect = 2.0 + 4.0 * (1.0 - f32::EPSILON as f64) * k as f64 / (n - 1) as f64;
-        assert!((s as f64 - expect).abs() <= 1e-5, "sample {k}: {s} vs {expect}");
+        assert!(
+            (s as f64 - expect).abs() <= 1e-5,
+            "sample {k}: {s} vs {expect}"
+        );
     }
     // And the iid histogram is flat: 16 bins of 20k/16 each, χ² (15 d.o.f.) < 37.7 (p = 0.001).
     let mut rng = Pcg64::seed_from_u64(16);
     let mut counts = [0usize; 16];
     let mut one = [0f32; 1];
     for _ in 0..20_000 {
-        sample_pdf(&edges, &[0.0; 16], 0.0, Variates::Stratified(&mut rng), &mut one);
+        sample_pdf(
+            &edges,
+            &[0.0; 16],
+            0.0,
+            Variates::Stratified(&mut rng),
+            &mut one,
+        );
         counts[(((one[0] - 2.0) / 0.25) as usize).min(15)] += 1;
     }
     let e = 20_000.0 / 16.0;
@@ -267,9 +332,18 @@ fn all_zero_weights_give_a_uniform_density() {
 fn padding_is_added_to_every_weight() {
     // weights [1, 0] with padding 1 is the density [2, 1] / 3: F(1) = 2/3 on edges [0, 1, 2].
     let mut out = vec![0f32; 301];
-    sample_pdf::<Pcg64>(&[0.0, 1.0, 2.0], &[1.0, 0.0], 1.0, Det::Deterministic, &mut out);
+    sample_pdf::<Pcg64>(
+        &[0.0, 1.0, 2.0],
+        &[1.0, 0.0],
+        1.0,
+        Det::Deterministic,
+        &mut out,
+    );
     let below = out.iter().filter(|&&s| s < 1.0).count();
-    assert!((below as i64 - 201).abs() <= 1, "{below} of 301 below the middle edge, expected 2/3");
+    assert!(
+        (below as i64 - 201).abs() <= 1,
+        "{below} of 301 below the middle edge, expected 2/3"
+    );
 }
 
 // ------------------------------------------------------------------ blur and merge
@@ -280,7 +354,10 @@ fn blur_ref(w: &[f32]) -> Vec<f32> {
     pad.extend(w.iter().map(|&v| v as f64));
     pad.push(w[w.len() - 1] as f64);
     let maxes: Vec<f64> = pad.windows(2).map(|p| p[0].max(p[1])).collect();
-    maxes.windows(2).map(|p| (0.5 * (p[0] + p[1])) as f32).collect()
+    maxes
+        .windows(2)
+        .map(|p| (0.5 * (p[0] + p[1])) as f32)
+        .collect()
 }
 
 #[test]
@@ -288,7 +365,15 @@ fn blur_weights_matches_brute_force() {
     let mut rng = Pcg64::seed_from_u64(17);
     for &n in &[1usize, 2, 3, 5, 17, 128] {
         for _ in 0..20 {
-            let w: Vec<f32> = (0..n).map(|_| if rng.gen_bool(0.2) { 0.0 } else { rng.gen_range(0.0f32..1.0) }).collect();
+            let w: Vec<f32> = (0..n)
+                .map(|_| {
+                    if rng.gen_bool(0.2) {
+                        0.0
+                    } else {
+                        rng.gen_range(0.0f32..1.0)
+                    }
+                })
+                .collect();
             let mut out = vec![0f32; n];
             blur_weights(&w, &mut out);
             // (a + b)/2 rounds the same way in f32 and f64 → f32, so the match is exact.

@@ -73,7 +73,12 @@ fn write_split(dir: &Path) {
                 width: w,
                 height: h,
                 focal: 40.0 / (1 << j) as f32,
-                c2w: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 4.0], [0.0, 0.0, 0.0, 1.0]],
+                c2w: [
+                    [1.0, 0.0, 0.0, 0.0],
+                    [0.0, 1.0, 0.0, 0.0],
+                    [0.0, 0.0, 1.0, 4.0],
+                    [0.0, 0.0, 0.0, 1.0],
+                ],
                 ray_offset: offset,
                 ray_count: count,
                 image_file: format!("images/{name}_d{j}.png"),
@@ -86,7 +91,13 @@ fn write_split(dir: &Path) {
     let mut add = |name: &str, shape: Vec<usize>, dtype: &str| {
         arrays.insert(
             name.to_string(),
-            ArrayInfo { file: format!("{name}.npy"), shape, dtype: dtype.to_string(), units: String::new(), meaning: String::new() },
+            ArrayInfo {
+                file: format!("{name}.npy"),
+                shape,
+                dtype: dtype.to_string(),
+                units: String::new(),
+                meaning: String::new(),
+            },
         );
     };
     let v3 = |v: f32| ndarray::Array2::<f32>::from_elem((n, 3), v);
@@ -95,7 +106,11 @@ fn write_split(dir: &Path) {
         write_npy(&dir.join(format!("{name}.npy")), &v3(0.5)).unwrap();
         add(name, vec![n, 3], "float32");
     }
-    write_npy(&dir.join("footprint.npy"), &ndarray::Array2::<f32>::from_elem((n, 2), 0.01)).unwrap();
+    write_npy(
+        &dir.join("footprint.npy"),
+        &ndarray::Array2::<f32>::from_elem((n, 2), 0.01),
+    )
+    .unwrap();
     add("footprint", vec![n, 2], "float32");
     for name in ["focal", "radius", "near", "far", "lossmult"] {
         write_npy(&dir.join(format!("{name}.npy")), &v1(1.0)).unwrap();
@@ -103,7 +118,11 @@ fn write_split(dir: &Path) {
     }
     write_npy(&dir.join("level.npy"), &ndarray::Array1::from_vec(level)).unwrap();
     add("level", vec![n], "uint8");
-    write_npy(&dir.join("rgb.npy"), &ndarray::Array2::from_shape_vec((n, 3), rgb).unwrap()).unwrap();
+    write_npy(
+        &dir.join("rgb.npy"),
+        &ndarray::Array2::from_shape_vec((n, 3), rgb).unwrap(),
+    )
+    .unwrap();
     add("rgb", vec![n, 3], "float32");
     let m = SplitManifest {
         format_version: MANIFEST_VERSION,
@@ -117,7 +136,13 @@ fn write_split(dir: &Path) {
         ray_shape: Default::default(),
         ndc: None,
         num_rays: n,
-        levels: (0..SIZES.len() as u32).map(|l| LevelInfo { level: l, factor: 1 << l, lossmult: (4u32.pow(l)) as f32 }).collect(),
+        levels: (0..SIZES.len() as u32)
+            .map(|l| LevelInfo {
+                level: l,
+                factor: 1 << l,
+                lossmult: (4u32.pow(l)) as f32,
+            })
+            .collect(),
         images,
         arrays,
         config: serde_json::json!({}),
@@ -131,15 +156,33 @@ fn write_split(dir: &Path) {
 /// Writes an EXR (linear, with A and Z) of the given sRGB pixels.
 fn write_linear_exr(path: &Path, w: u32, h: u32, srgb: impl Fn(u32, u32, usize) -> f32) {
     let chan = |c: usize| -> Vec<f32> {
-        (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| srgb_to_linear(srgb(x, y, c))).collect()
+        (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .map(|(x, y)| srgb_to_linear(srgb(x, y, c)))
+            .collect()
     };
     let n = (w * h) as usize;
     let channels = vec![
-        ExrChannel { name: "R", values: chan(0) },
-        ExrChannel { name: "G", values: chan(1) },
-        ExrChannel { name: "B", values: chan(2) },
-        ExrChannel { name: "A", values: vec![1.0; n] },
-        ExrChannel { name: "Z", values: vec![3.0; n] },
+        ExrChannel {
+            name: "R",
+            values: chan(0),
+        },
+        ExrChannel {
+            name: "G",
+            values: chan(1),
+        },
+        ExrChannel {
+            name: "B",
+            values: chan(2),
+        },
+        ExrChannel {
+            name: "A",
+            values: vec![1.0; n],
+        },
+        ExrChannel {
+            name: "Z",
+            values: vec![3.0; n],
+        },
     ];
     write_exr(path, w as usize, h as usize, channels).unwrap();
 }
@@ -150,7 +193,9 @@ fn write_renders(dir: &Path) {
     for (i, name) in NAMES.iter().enumerate() {
         for (j, &(w, h)) in SIZES.iter().enumerate() {
             let d = delta(i, j);
-            write_linear_exr(&dir.join(format!("{name}_d{j}.exr")), w, h, |x, y, c| gt_pixel(i, x, y, c) + d);
+            write_linear_exr(&dir.join(format!("{name}_d{j}.exr")), w, h, |x, y, c| {
+                gt_pixel(i, x, y, c) + d
+            });
         }
     }
 }
@@ -158,7 +203,11 @@ fn write_renders(dir: &Path) {
 /// A fake split and its renders in a scratch directory: (guard, split, render, out).
 fn fixture(name: &str) -> (Scratch, PathBuf, PathBuf, PathBuf) {
     let root = scratch(name);
-    let (split, render, out) = (root.join("prep/test"), root.join("render"), root.join("scores"));
+    let (split, render, out) = (
+        root.join("prep/test"),
+        root.join("render"),
+        root.join("scores"),
+    );
     write_split(&split);
     write_renders(&render);
     (root, split, render, out)
@@ -174,16 +223,34 @@ fn split_scores_match_closed_form() {
     assert_eq!(s.images.len(), NAMES.len() * SIZES.len());
     for im in &s.images {
         let want = closed_form_psnr(im.image, im.level as usize);
-        assert!((im.psnr - want).abs() < PSNR_TOL, "{} level {}: PSNR {} vs {want}", im.name, im.level, im.psnr);
+        assert!(
+            (im.psnr - want).abs() < PSNR_TOL,
+            "{} level {}: PSNR {} vs {want}",
+            im.name,
+            im.level,
+            im.psnr
+        );
         match im.ssim {
-            Some(v) => assert!(v > 0.9 && v <= 1.0, "{} level {}: SSIM {v}", im.name, im.level),
+            Some(v) => assert!(
+                v > 0.9 && v <= 1.0,
+                "{} level {}: SSIM {v}",
+                im.name,
+                im.level
+            ),
             None => assert!(im.width < 11 || im.height < 11),
         }
     }
     assert_eq!(s.levels.len(), SIZES.len());
     for (j, l) in s.levels.iter().enumerate() {
-        let want = (0..NAMES.len()).map(|i| closed_form_psnr(i, j)).sum::<f64>() / NAMES.len() as f64;
-        assert!((l.psnr - want).abs() < PSNR_TOL, "level {j}: mean PSNR {} vs {want}", l.psnr);
+        let want = (0..NAMES.len())
+            .map(|i| closed_form_psnr(i, j))
+            .sum::<f64>()
+            / NAMES.len() as f64;
+        assert!(
+            (l.psnr - want).abs() < PSNR_TOL,
+            "level {j}: mean PSNR {} vs {want}",
+            l.psnr
+        );
         assert_eq!(l.num_images, NAMES.len());
         assert_eq!(l.factor, 1 << j);
     }
@@ -191,8 +258,14 @@ fn split_scores_match_closed_form() {
     assert_eq!(s.levels[2].label, "1/4");
     assert!(s.levels[2].ssim.is_none(), "8×6 is below the SSIM window");
     let want_avg = s.levels.iter().map(|l| l.psnr).sum::<f64>() / s.levels.len() as f64;
-    assert!((s.avg.psnr - want_avg).abs() < 1e-12, "Avg is the mean of the level means");
-    assert!(s.avg.ssim.is_none(), "Avg SSIM is undefined when a level's is");
+    assert!(
+        (s.avg.psnr - want_avg).abs() < 1e-12,
+        "Avg is the mean of the level means"
+    );
+    assert!(
+        s.avg.ssim.is_none(),
+        "Avg SSIM is undefined when a level's is"
+    );
     assert_eq!(s.method.as_deref(), Some("fake-method"));
     assert_eq!((s.scene.as_str(), s.split.as_str()), ("fake", "test"));
     assert_eq!(s.images[0].render_file, "r_0_d0.exr");
@@ -202,15 +275,32 @@ fn split_scores_match_closed_form() {
 fn binary_writes_scores_json_and_md() {
     let (_root, split, render, out) = fixture("binary");
     let o = Command::new(env!("CARGO_BIN_EXE_score"))
-        .args(["--prep".as_ref(), split.as_os_str(), "--render".as_ref(), render.as_os_str(), "--out".as_ref(), out.as_os_str()])
+        .args([
+            "--prep".as_ref(),
+            split.as_os_str(),
+            "--render".as_ref(),
+            render.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ])
         .args(["--method", "nerf"])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "stdout {stdout}\nstderr {}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains("| Method | PSNR Full | 1/2 | 1/4 | Avg | SSIM Full | 1/2 | 1/4 | Avg |"), "{stdout}");
+    assert!(
+        o.status.success(),
+        "stdout {stdout}\nstderr {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("| Method | PSNR Full | 1/2 | 1/4 | Avg | SSIM Full | 1/2 | 1/4 | Avg |"),
+        "{stdout}"
+    );
     assert!(stdout.contains("| nerf |"), "{stdout}");
-    assert!(stdout.contains("scores.json") && stdout.contains("scores.md"), "{stdout}");
+    assert!(
+        stdout.contains("scores.json") && stdout.contains("scores.md"),
+        "{stdout}"
+    );
 
     let s = score::load_scores(&out.join("scores.json")).unwrap();
     // The file holds what the library computes for the same arguments (to the last ulp or
@@ -221,32 +311,67 @@ fn binary_writes_scores_json_and_md() {
         (Some(a), Some(b)) => close(a, b),
         (a, b) => a == b,
     };
-    assert_eq!((&s.method, &s.scene, &s.split, &s.prep, &s.render), (&lib.method, &lib.scene, &lib.split, &lib.prep, &lib.render));
+    assert_eq!(
+        (&s.method, &s.scene, &s.split, &s.prep, &s.render),
+        (&lib.method, &lib.scene, &lib.split, &lib.prep, &lib.render)
+    );
     assert_eq!(s.images.len(), lib.images.len());
     for (a, b) in s.images.iter().zip(&lib.images) {
-        assert_eq!((&a.name, a.image, a.level, a.width, a.height, &a.render_file), (&b.name, b.image, b.level, b.width, b.height, &b.render_file));
-        assert!(close(a.psnr, b.psnr) && close_opt(a.ssim, b.ssim), "{a:?} vs {b:?}");
+        assert_eq!(
+            (&a.name, a.image, a.level, a.width, a.height, &a.render_file),
+            (&b.name, b.image, b.level, b.width, b.height, &b.render_file)
+        );
+        assert!(
+            close(a.psnr, b.psnr) && close_opt(a.ssim, b.ssim),
+            "{a:?} vs {b:?}"
+        );
     }
     for (a, b) in s.levels.iter().zip(&lib.levels) {
-        assert_eq!((a.level, a.factor, &a.label, a.num_images), (b.level, b.factor, &b.label, b.num_images));
-        assert!(close(a.psnr, b.psnr) && close_opt(a.ssim, b.ssim), "{a:?} vs {b:?}");
+        assert_eq!(
+            (a.level, a.factor, &a.label, a.num_images),
+            (b.level, b.factor, &b.label, b.num_images)
+        );
+        assert!(
+            close(a.psnr, b.psnr) && close_opt(a.ssim, b.ssim),
+            "{a:?} vs {b:?}"
+        );
     }
     assert!(close(s.avg.psnr, lib.avg.psnr) && close_opt(s.avg.ssim, lib.avg.ssim));
     let md = std::fs::read_to_string(out.join("scores.md")).unwrap();
-    assert!(md.contains(&score::markdown_table(&[("nerf".to_string(), &s)])), "{md}");
+    assert!(
+        md.contains(&score::markdown_table(&[("nerf".to_string(), &s)])),
+        "{md}"
+    );
     // The JSON carries the documented keys.
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("scores.json")).unwrap()).unwrap();
-    for key in ["format_version", "method", "scene", "split", "prep", "render", "levels", "avg", "images"] {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("scores.json")).unwrap()).unwrap();
+    for key in [
+        "format_version",
+        "method",
+        "scene",
+        "split",
+        "prep",
+        "render",
+        "levels",
+        "avg",
+        "images",
+    ] {
         assert!(v.get(key).is_some(), "scores.json lacks {key}");
     }
     assert!(v["levels"][2]["ssim"].is_null());
     // No temporary files left behind.
-    let left: Vec<_> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name()).collect();
+    let left: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
     assert_eq!(left.len(), 2, "{left:?}");
 }
 
 fn run_score(args: &[&std::ffi::OsStr]) -> (bool, i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_score")).args(args).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_score"))
+        .args(args)
+        .output()
+        .unwrap();
     (
         o.status.success(),
         o.status.code().unwrap_or(-1),
@@ -260,7 +385,14 @@ fn missing_render_fails_naming_the_file() {
     let (_root, split, render, out) = fixture("missing");
     let gone = render.join("r_1_d1.exr");
     std::fs::remove_file(&gone).unwrap();
-    let (ok, code, _, err) = run_score(&["--prep".as_ref(), split.as_os_str(), "--render".as_ref(), render.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    let (ok, code, _, err) = run_score(&[
+        "--prep".as_ref(),
+        split.as_os_str(),
+        "--render".as_ref(),
+        render.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
     assert!(!ok && code == 1, "exit {code}: {err}");
     assert!(err.starts_with("error: "), "{err}");
     assert!(err.contains(&gone.display().to_string()), "{err}");
@@ -274,17 +406,29 @@ fn wrong_size_render_fails_naming_the_file() {
     let (_root, split, render, _) = fixture("wrong-size");
     let bad = render.join("r_0_d1.exr");
     write_linear_exr(&bad, 15, 12, |_, _, _| 0.5);
-    let e = format!("{:#}", score::score_split(&split, &render, None).unwrap_err());
-    assert!(e.contains(&bad.display().to_string()) && e.contains("15×12") && e.contains("16×12"), "{e}");
+    let e = format!(
+        "{:#}",
+        score::score_split(&split, &render, None).unwrap_err()
+    );
+    assert!(
+        e.contains(&bad.display().to_string()) && e.contains("15×12") && e.contains("16×12"),
+        "{e}"
+    );
 }
 
 #[test]
 fn missing_split_and_render_dir_say_which_stage_to_run() {
     let root = scratch("no-split");
-    let e = format!("{:#}", score::score_split(&root.join("nope"), &root, None).unwrap_err());
+    let e = format!(
+        "{:#}",
+        score::score_split(&root.join("nope"), &root, None).unwrap_err()
+    );
     assert!(e.contains("manifest.json") && e.contains("prep"), "{e}");
     let (_root2, split, _, _) = fixture("no-render-dir");
-    let e = format!("{:#}", score::score_split(&split, &root.join("no-render"), None).unwrap_err());
+    let e = format!(
+        "{:#}",
+        score::score_split(&split, &root.join("no-render"), None).unwrap_err()
+    );
     assert!(e.contains("no-render") && e.contains("run `render`"), "{e}");
 }
 
@@ -297,8 +441,16 @@ fn pair_mode_prints_the_right_psnr() {
     let mut composite = Vec::new();
     for y in 0..h {
         for x in 0..w {
-            let a: u8 = match (x + y) % 5 { 0 => 0, 1 => 128, _ => 255 };
-            let rgb = [(x * 9 + 30) as u8, (y * 11 + 20) as u8, ((x + y) * 4 + 40) as u8];
+            let a: u8 = match (x + y) % 5 {
+                0 => 0,
+                1 => 128,
+                _ => 255,
+            };
+            let rgb = [
+                (x * 9 + 30) as u8,
+                (y * 11 + 20) as u8,
+                ((x + y) * 4 + 40) as u8,
+            ];
             rgba.extend_from_slice(&[rgb[0], rgb[1], rgb[2], a]);
             let af = a as f32 / 255.0;
             composite.push(rgb.map(|v| v as f32 / 255.0 * af + (1.0 - af)));
@@ -309,8 +461,15 @@ fn pair_mode_prints_the_right_psnr() {
     // Prediction: the composite − δ (stays in [0, 1]), stored linear.
     let d = 1.0 / 64.0;
     let pred = root.join("pred.exr");
-    write_linear_exr(&pred, w, h, |x, y, c| composite[(y * w + x) as usize][c] - d);
-    let (ok, _, out, err) = run_score(&["--pred".as_ref(), pred.as_os_str(), "--gt".as_ref(), gt.as_os_str()]);
+    write_linear_exr(&pred, w, h, |x, y, c| {
+        composite[(y * w + x) as usize][c] - d
+    });
+    let (ok, _, out, err) = run_score(&[
+        "--pred".as_ref(),
+        pred.as_os_str(),
+        "--gt".as_ref(),
+        gt.as_os_str(),
+    ]);
     assert!(ok, "{err}");
     let psnr: f64 = out
         .lines()
@@ -319,11 +478,21 @@ fn pair_mode_prints_the_right_psnr() {
         .and_then(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("no PSNR line in {out}"));
     let want = -20.0 * (d as f64).log10();
-    assert!((psnr - want).abs() < PSNR_TOL, "PSNR {psnr} vs closed form {want}\n{out}");
+    assert!(
+        (psnr - want).abs() < PSNR_TOL,
+        "PSNR {psnr} vs closed form {want}\n{out}"
+    );
     assert!(out.lines().any(|l| l.starts_with("SSIM 0.9")), "{out}");
 
     // Over black the transparent pixels differ: a much lower PSNR.
-    let (ok, _, out_black, _) = run_score(&["--pred".as_ref(), pred.as_os_str(), "--gt".as_ref(), gt.as_os_str(), "--bg".as_ref(), "black".as_ref()]);
+    let (ok, _, out_black, _) = run_score(&[
+        "--pred".as_ref(),
+        pred.as_os_str(),
+        "--gt".as_ref(),
+        gt.as_os_str(),
+        "--bg".as_ref(),
+        "black".as_ref(),
+    ]);
     assert!(ok && out_black != out, "{out_black}");
 
     // Library result agrees with the printed one.
@@ -333,11 +502,30 @@ fn pair_mode_prints_the_right_psnr() {
     // Size mismatch: a clear error naming both files, exit 1.
     let small = root.join("small.exr");
     write_linear_exr(&small, 10, 8, |_, _, _| 0.5);
-    let (ok, code, _, err) = run_score(&["--pred".as_ref(), small.as_os_str(), "--gt".as_ref(), gt.as_os_str()]);
-    assert!(!ok && code == 1 && err.contains("small.exr") && err.contains("gt.png") && err.contains("sizes must match"), "{err}");
+    let (ok, code, _, err) = run_score(&[
+        "--pred".as_ref(),
+        small.as_os_str(),
+        "--gt".as_ref(),
+        gt.as_os_str(),
+    ]);
+    assert!(
+        !ok && code == 1
+            && err.contains("small.exr")
+            && err.contains("gt.png")
+            && err.contains("sizes must match"),
+        "{err}"
+    );
     // A missing file: named.
-    let (ok, code, _, err) = run_score(&["--pred".as_ref(), root.join("nope.exr").as_os_str(), "--gt".as_ref(), gt.as_os_str()]);
-    assert!(!ok && code == 1 && err.contains("nope.exr") && !err.contains("panicked"), "{err}");
+    let (ok, code, _, err) = run_score(&[
+        "--pred".as_ref(),
+        root.join("nope.exr").as_os_str(),
+        "--gt".as_ref(),
+        gt.as_os_str(),
+    ]);
+    assert!(
+        !ok && code == 1 && err.contains("nope.exr") && !err.contains("panicked"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -349,20 +537,50 @@ fn scores_json_round_trips_infinite_psnr() {
         split: "test".into(),
         prep: "p".into(),
         render: "r".into(),
-        levels: vec![LevelScore { level: 0, factor: 1, label: "Full".into(), num_images: 1, psnr: f64::INFINITY, ssim: Some(1.0) }],
-        avg: MetricPair { psnr: f64::INFINITY, ssim: Some(1.0) },
-        images: vec![ImageScore { image: 0, name: "r_0".into(), level: 0, width: 11, height: 11, render_file: "r_0_d0.exr".into(), psnr: f64::INFINITY, ssim: Some(1.0) }],
+        levels: vec![LevelScore {
+            level: 0,
+            factor: 1,
+            label: "Full".into(),
+            num_images: 1,
+            psnr: f64::INFINITY,
+            ssim: Some(1.0),
+        }],
+        avg: MetricPair {
+            psnr: f64::INFINITY,
+            ssim: Some(1.0),
+        },
+        images: vec![ImageScore {
+            image: 0,
+            name: "r_0".into(),
+            level: 0,
+            width: 11,
+            height: 11,
+            render_file: "r_0_d0.exr".into(),
+            psnr: f64::INFINITY,
+            ssim: Some(1.0),
+        }],
     };
     let dir = scratch("inf");
     let (json, md) = score::write_scores(&dir, &s).unwrap();
-    assert!(std::fs::read_to_string(&json).unwrap().contains("\"psnr\": \"inf\""));
+    assert!(std::fs::read_to_string(&json)
+        .unwrap()
+        .contains("\"psnr\": \"inf\""));
     assert_eq!(score::load_scores(&json).unwrap(), s);
-    assert!(std::fs::read_to_string(md).unwrap().contains("| r | inf | inf | 1.0000 | 1.0000 |"));
+    assert!(std::fs::read_to_string(md)
+        .unwrap()
+        .contains("| r | inf | inf | 1.0000 | 1.0000 |"));
 }
 
 #[test]
 fn markdown_table_has_the_study_layout() {
-    let level = |l: u32, psnr: f64, ssim: f64| LevelScore { level: l, factor: 1 << l, label: score::level_label(1 << l), num_images: 1, psnr, ssim: Some(ssim) };
+    let level = |l: u32, psnr: f64, ssim: f64| LevelScore {
+        level: l,
+        factor: 1 << l,
+        label: score::level_label(1 << l),
+        num_images: 1,
+        psnr,
+        ssim: Some(ssim),
+    };
     let mk = |levels: Vec<LevelScore>| {
         let n = levels.len() as f64;
         Scores {
@@ -372,18 +590,32 @@ fn markdown_table_has_the_study_layout() {
             split: "test".into(),
             prep: "p".into(),
             render: "r".into(),
-            avg: MetricPair { psnr: levels.iter().map(|l| l.psnr).sum::<f64>() / n, ssim: Some(levels.iter().map(|l| l.ssim.unwrap()).sum::<f64>() / n) },
+            avg: MetricPair {
+                psnr: levels.iter().map(|l| l.psnr).sum::<f64>() / n,
+                ssim: Some(levels.iter().map(|l| l.ssim.unwrap()).sum::<f64>() / n),
+            },
             levels,
             images: vec![],
         }
     };
-    let a = mk((0..4).map(|l| level(l, 30.0 + l as f64, 0.9 + l as f64 / 100.0)).collect());
+    let a = mk((0..4)
+        .map(|l| level(l, 30.0 + l as f64, 0.9 + l as f64 / 100.0))
+        .collect());
     let b = mk(vec![level(0, 31.1964, 0.94981)]);
     let t = score::markdown_table(&[("NeRF".to_string(), &a), ("mip|nerf".to_string(), &b)]);
     let lines: Vec<&str> = t.lines().collect();
-    assert_eq!(lines[0], "| Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | 1/2 | 1/4 | 1/8 | Avg |");
-    assert_eq!(lines[1], "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    assert_eq!(
+        lines[0],
+        "| Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | 1/2 | 1/4 | 1/8 | Avg |"
+    );
+    assert_eq!(
+        lines[1],
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
     assert_eq!(lines[2], "| NeRF | 30.000 | 31.000 | 32.000 | 33.000 | 31.500 | 0.9000 | 0.9100 | 0.9200 | 0.9300 | 0.9150 |");
-    assert_eq!(lines[3], "| mip\\|nerf | 31.196 | — | — | — | 31.196 | 0.9498 | — | — | — | 0.9498 |");
+    assert_eq!(
+        lines[3],
+        "| mip\\|nerf | 31.196 | — | — | — | 31.196 | 0.9498 | — | — | — | 0.9498 |"
+    );
     assert_eq!(lines.len(), 4);
 }

@@ -12,11 +12,13 @@ use msnerf::activations::{colour, density, sigmoid, softplus};
 use msnerf::camera::{cone_radius, footprint};
 use msnerf::config::{load_method, MethodConfig, SamplingConfig};
 use msnerf::encoding::{
-    conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding, positional_encoding,
-    safe_cos, safe_sin,
+    conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding,
+    positional_encoding, safe_cos, safe_sin,
 };
 use msnerf::model::build_field;
-use msnerf::renderer::{coarse_samples, composite_pass, features, fine_samples, RayBatch, Samples, Supervision};
+use msnerf::renderer::{
+    coarse_samples, composite_pass, features, fine_samples, RayBatch, Samples, Supervision,
+};
 use msnerf::sampling::{sample_pdf, Variates};
 use msnerf::volume::{composite, composite_backward, deltas_and_mids, Spacing};
 use proptest::prelude::*;
@@ -25,7 +27,12 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 fn config(cases: u32, seed: u64) -> ProptestConfig {
-    ProptestConfig { cases, failure_persistence: None, rng_seed: RngSeed::Fixed(seed), ..ProptestConfig::default() }
+    ProptestConfig {
+        cases,
+        failure_persistence: None,
+        rng_seed: RngSeed::Fixed(seed),
+        ..ProptestConfig::default()
+    }
 }
 
 fn is_sorted(v: &[f32]) -> bool {
@@ -38,7 +45,13 @@ const EXTREME_DENSITIES: [f32; 6] = [0.0, 1e-30, 1e6, 1e30, f32::INFINITY, f32::
 
 /// Checks every invariant of one composited ray (f32) and of its backward pass; returns
 /// the weights. Colours and background in [0, 1] (or NaN colours, which count as 0).
-fn check_composite(sigma: &[f32], rgb: &[[f32; 3]], delta: &[f32], mid: &[f32], bg: Option<f32>) -> Result<Vec<f32>, String> {
+fn check_composite(
+    sigma: &[f32],
+    rgb: &[[f32; 3]],
+    delta: &[f32],
+    mid: &[f32],
+    bg: Option<f32>,
+) -> Result<Vec<f32>, String> {
     let n = sigma.len();
     let mut w = vec![0f32; n];
     let out = composite(sigma, rgb, delta, mid, bg, &mut w);
@@ -61,7 +74,10 @@ fn check_composite(sigma: &[f32], rgb: &[[f32; 3]], delta: &[f32], mid: &[f32], 
         }
         trans = next;
     }
-    if !(out.acc.is_finite() && (0.0..=1.0).contains(&out.acc) && (out.acc - sum.min(1.0)).abs() <= 1e-6) {
+    if !(out.acc.is_finite()
+        && (0.0..=1.0).contains(&out.acc)
+        && (out.acc - sum.min(1.0)).abs() <= 1e-6)
+    {
         return Err(format!("acc = {} with Σw = {sum}", out.acc));
     }
     for c in 0..3 {
@@ -70,14 +86,26 @@ fn check_composite(sigma: &[f32], rgb: &[[f32; 3]], delta: &[f32], mid: &[f32], 
         }
     }
     if n > 0 && !(out.depth.is_finite() && out.depth >= mid[0] && out.depth <= mid[n - 1]) {
-        return Err(format!("depth {} outside [{}, {}]", out.depth, mid[0], mid[n - 1]));
+        return Err(format!(
+            "depth {} outside [{}, {}]",
+            out.depth,
+            mid[0],
+            mid[n - 1]
+        ));
     }
     // The same ray in f64 (inputs converted exactly): weights agree to 1e-5 (f32 rounding of
     // the products σδ and of the cumulative optical depth).
     let to64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
     let rgb64: Vec<[f64; 3]> = rgb.iter().map(|c| c.map(|x| x as f64)).collect();
     let mut w64 = vec![0f64; n];
-    composite(&to64(sigma), &rgb64, &to64(delta), &to64(mid), bg.map(|b| b as f64), &mut w64);
+    composite(
+        &to64(sigma),
+        &rgb64,
+        &to64(delta),
+        &to64(mid),
+        bg.map(|b| b as f64),
+        &mut w64,
+    );
     for i in 0..n {
         if (w[i] as f64 - w64[i]).abs() > 1e-5 {
             return Err(format!("w[{i}] = {} but {} in f64", w[i], w64[i]));
@@ -142,14 +170,21 @@ proptest! {
 fn named_extreme_densities_composite_to_the_expected_pixels() {
     let n = 64;
     for points in [false, true] {
-        let spacing = if points { Spacing::Points } else { Spacing::Intervals };
-        let t: Vec<f32> = (0..n + usize::from(!points)).map(|i| 2.0 + 4.0 * i as f32 / n as f32).collect();
+        let spacing = if points {
+            Spacing::Points
+        } else {
+            Spacing::Intervals
+        };
+        let t: Vec<f32> = (0..n + usize::from(!points))
+            .map(|i| 2.0 + 4.0 * i as f32 / n as f32)
+            .collect();
         let (mut delta, mut mid) = (vec![0f32; n], vec![0f32; n]);
         deltas_and_mids(&t, spacing, 1.0, &mut delta, &mut mid);
         let rgb: Vec<[f32; 3]> = (0..n).map(|i| [0.2, 0.4, i as f32 / n as f32]).collect();
         for &s in &EXTREME_DENSITIES {
             let sigma = vec![s; n];
-            let w = check_composite(&sigma, &rgb, &delta, &mid, Some(1.0)).unwrap_or_else(|e| panic!("σ = {s}, points {points}: {e}"));
+            let w = check_composite(&sigma, &rgb, &delta, &mid, Some(1.0))
+                .unwrap_or_else(|e| panic!("σ = {s}, points {points}: {e}"));
             let acc: f32 = w.iter().sum();
             if s.is_nan() || s == 0.0 || (s == 1e-30 && !points) {
                 // Empty space (NaN counts as empty): nothing is hit.
@@ -202,13 +237,20 @@ fn zero_length_and_coincident_samples() {
 const METHODS: [&str; 4] = ["nerf", "scale_raw", "scale_pe", "mipnerf"];
 
 fn sampling() -> SamplingConfig {
-    SamplingConfig { n_coarse: 16, n_fine: 16 }
+    SamplingConfig {
+        n_coarse: 16,
+        n_fine: 16,
+    }
 }
 
 fn batch(dirs: &[[f32; 3]], near: f32, far: f32) -> RayBatch {
     let focal = 138.9f32; // 100 px at Blender's field of view
     RayBatch {
-        origins: dirs.iter().enumerate().map(|(i, _)| [0.1 * i as f32, -0.2, 3.0]).collect(),
+        origins: dirs
+            .iter()
+            .enumerate()
+            .map(|(i, _)| [0.1 * i as f32, -0.2, 3.0])
+            .collect(),
         directions: dirs.to_vec(),
         footprint: vec![[0.0, 1.0 / focal]; dirs.len()],
         radius: vec![cone_radius(focal); dirs.len()],
@@ -221,9 +263,15 @@ fn batch(dirs: &[[f32; 3]], near: f32, far: f32) -> RayBatch {
 fn check_samples(b: &RayBatch, s: &Samples, what: &str) {
     for r in 0..b.len() {
         let t = s.ray(r);
-        assert!(t.iter().all(|v| v.is_finite()), "{what}: non-finite t on ray {r}: {t:?}");
+        assert!(
+            t.iter().all(|v| v.is_finite()),
+            "{what}: non-finite t on ray {r}: {t:?}"
+        );
         assert!(is_sorted(t), "{what}: unsorted t on ray {r}: {t:?}");
-        assert!(t[0] >= b.near[r] && t[t.len() - 1] <= b.far[r], "{what}: t outside [near, far] on ray {r}: {t:?}");
+        assert!(
+            t[0] >= b.near[r] && t[t.len() - 1] <= b.far[r],
+            "{what}: t outside [near, far] on ray {r}: {t:?}"
+        );
     }
 }
 
@@ -234,7 +282,12 @@ fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
     let net = build_field(method.position_features(), 32, 4, 2, 3).unwrap();
     let target = vec![[0.5f32, 0.25, 1.0]; b.len()];
     let lossmult = vec![1.0f32; b.len()];
-    let sup = Supervision { target: &target, lossmult: &lossmult, lossmult_sum: b.len() as f32, weight: 1.0 };
+    let sup = Supervision {
+        target: &target,
+        lossmult: &lossmult,
+        lossmult_sum: b.len() as f32,
+        weight: 1.0,
+    };
     let name = &method.name;
     let coarse = coarse_samples(b, method, &sc, seed);
     check_samples(b, &coarse, &format!("{name} coarse"));
@@ -242,20 +295,46 @@ fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
     for pass in ["coarse", "fine"] {
         let (x, d, n) = features(b, &samples, method);
         assert_eq!(n, b.len() * samples.evals_per_ray());
-        assert!(x.iter().all(|v| v.is_finite()), "{name} {pass}: non-finite position features");
-        assert!(d.iter().all(|v| v.is_finite()), "{name} {pass}: non-finite direction features");
+        assert!(
+            x.iter().all(|v| v.is_finite()),
+            "{name} {pass}: non-finite position features"
+        );
+        assert!(
+            d.iter().all(|v| v.is_finite()),
+            "{name} {pass}: non-finite direction features"
+        );
         let (s, c) = net.forward(x, d, n);
-        assert!(s.iter().chain(&c).all(|v| v.is_finite()), "{name} {pass}: non-finite network output");
+        assert!(
+            s.iter().chain(&c).all(|v| v.is_finite()),
+            "{name} {pass}: non-finite network output"
+        );
         for bg in [None, Some(1.0)] {
             let pg = composite_pass(b, &samples, &s, &c, method, bg, Some(&sup));
             let o = &pg.out;
-            assert!(o.rgb.iter().flatten().chain(&o.depth).chain(&o.acc).chain(&o.weights).all(|v| v.is_finite()), "{name} {pass}: non-finite pixel");
+            assert!(
+                o.rgb
+                    .iter()
+                    .flatten()
+                    .chain(&o.depth)
+                    .chain(&o.acc)
+                    .chain(&o.weights)
+                    .all(|v| v.is_finite()),
+                "{name} {pass}: non-finite pixel"
+            );
             assert!(o.acc.iter().all(|a| (0.0..=1.0).contains(a)));
             assert!(pg.loss.is_finite(), "{name} {pass}: loss {}", pg.loss);
-            assert!(pg.grad_sigma.iter().chain(&pg.grad_rgb).all(|g| g.is_finite()), "{name} {pass}: non-finite gradient");
+            assert!(
+                pg.grad_sigma
+                    .iter()
+                    .chain(&pg.grad_rgb)
+                    .all(|g| g.is_finite()),
+                "{name} {pass}: non-finite gradient"
+            );
         }
         if pass == "coarse" {
-            let w = composite_pass(b, &samples, &s, &c, method, Some(1.0), None).out.weights;
+            let w = composite_pass(b, &samples, &s, &c, method, Some(1.0), None)
+                .out
+                .weights;
             samples = fine_samples(b, &coarse, &w, method, &sc, seed);
             check_samples(b, &samples, &format!("{name} fine"));
         }
@@ -266,13 +345,13 @@ fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
 fn renderer_is_finite_for_degenerate_directions() {
     let s3 = 1.0 / 3f32.sqrt();
     let dirs = [
-        [0.0f32, 0.0, -1.0],          // components exactly 0
+        [0.0f32, 0.0, -1.0], // components exactly 0
         [1.0, 0.0, 0.0],
-        [0.0, 1e-6, 0.0],             // length 1e-6
+        [0.0, 1e-6, 0.0], // length 1e-6
         [1e-6 * s3, -1e-6 * s3, -1e-6 * s3],
-        [0.0, 0.0, -1e6],             // length 1e6
+        [0.0, 0.0, -1e6], // length 1e6
         [5e5, -5e5, 7.0710678e5],
-        [0.0, 0.0, 0.0],              // no direction at all
+        [0.0, 0.0, 0.0], // no direction at all
     ];
     let b = batch(&dirs, 2.0, 6.0);
     for name in METHODS {
@@ -288,7 +367,10 @@ fn renderer_is_finite_when_near_equals_far() {
     for name in METHODS {
         let m = load_method(name).unwrap();
         let coarse = coarse_samples(&b, &m, &sampling(), Some(1));
-        assert!(coarse.t.iter().all(|&t| t == 4.0), "{name}: every sample at near = far");
+        assert!(
+            coarse.t.iter().all(|&t| t == 4.0),
+            "{name}: every sample at near = far"
+        );
         run_renderer(&m, &b, None);
         run_renderer(&m, &b, Some(2));
     }
@@ -297,7 +379,11 @@ fn renderer_is_finite_when_near_equals_far() {
 // ------------------------------------------------------------------ hierarchical sampling
 
 fn weight_patterns(m: usize) -> Vec<(&'static str, Vec<f32>)> {
-    let one = |k: usize, v: f32, rest: f32| (0..m).map(|i| if i == k { v } else { rest }).collect::<Vec<f32>>();
+    let one = |k: usize, v: f32, rest: f32| {
+        (0..m)
+            .map(|i| if i == k { v } else { rest })
+            .collect::<Vec<f32>>()
+    };
     vec![
         ("all zero", vec![0.0; m]),
         ("single first", one(0, 0.7, 0.0)),
@@ -305,9 +391,19 @@ fn weight_patterns(m: usize) -> Vec<(&'static str, Vec<f32>)> {
         ("single last", one(m - 1, 1.0, 0.0)),
         ("one bin, rest 1e-30", one(m / 3, 1.0, 1e-30)),
         ("all NaN", vec![f32::NAN; m]),
-        ("NaN mixed", (0..m).map(|i| if i % 3 == 0 { f32::NAN } else { 0.2 }).collect()),
+        (
+            "NaN mixed",
+            (0..m)
+                .map(|i| if i % 3 == 0 { f32::NAN } else { 0.2 })
+                .collect(),
+        ),
         ("infinite", one(2, f32::INFINITY, 0.5)),
-        ("negative", (0..m).map(|i| if i % 2 == 0 { -1.0 } else { 0.1 }).collect()),
+        (
+            "negative",
+            (0..m)
+                .map(|i| if i % 2 == 0 { -1.0 } else { 0.1 })
+                .collect(),
+        ),
         ("f32::MAX", vec![f32::MAX; m]),
         ("tiny", vec![1e-38; m]),
     ]
@@ -317,8 +413,14 @@ fn weight_patterns(m: usize) -> Vec<(&'static str, Vec<f32>)> {
 fn sample_pdf_with_degenerate_weights_is_sorted_finite_and_in_range() {
     let m = 15;
     let edge_sets: Vec<(&str, Vec<f32>)> = vec![
-        ("linspace", (0..=m).map(|i| 2.0 + 4.0 * i as f32 / m as f32).collect()),
-        ("zero-width bins", (0..=m).map(|i| 2.0 + 0.5 * (i / 2) as f32).collect()),
+        (
+            "linspace",
+            (0..=m).map(|i| 2.0 + 4.0 * i as f32 / m as f32).collect(),
+        ),
+        (
+            "zero-width bins",
+            (0..=m).map(|i| 2.0 + 0.5 * (i / 2) as f32).collect(),
+        ),
         ("all equal", vec![4.0; m + 1]),
     ];
     let mut rng = Pcg64::seed_from_u64(31);
@@ -335,7 +437,10 @@ fn sample_pdf_with_degenerate_weights_is_sorted_finite_and_in_range() {
                     let what = format!("{ename} / {wname} / padding {padding} / det {det}");
                     assert!(out.iter().all(|v| v.is_finite()), "{what}: {out:?}");
                     assert!(is_sorted(&out), "{what}: unsorted {out:?}");
-                    assert!(out[0] >= edges[0] && out[32] <= edges[m], "{what}: outside the edges {out:?}");
+                    assert!(
+                        out[0] >= edges[0] && out[32] <= edges[m],
+                        "{what}: outside the edges {out:?}"
+                    );
                 }
             }
         }
@@ -343,7 +448,13 @@ fn sample_pdf_with_degenerate_weights_is_sorted_finite_and_in_range() {
     // One-bin mass with padding 0 keeps every sample in that bin, even with 1e-30 elsewhere.
     let edges: Vec<f32> = (0..=m).map(|i| i as f32).collect();
     let mut out = vec![0f32; 64];
-    sample_pdf(&edges, &weight_patterns(m)[4].1, 0.0, Variates::Stratified(&mut rng), &mut out);
+    sample_pdf(
+        &edges,
+        &weight_patterns(m)[4].1,
+        0.0,
+        Variates::Stratified(&mut rng),
+        &mut out,
+    );
     assert!(out.iter().all(|&s| (5.0..=6.0).contains(&s)), "{out:?}");
 }
 
@@ -425,15 +536,23 @@ fn pe_at_huge_arguments_matches_f64_of_the_same_input() {
     let mut out = vec![0f32; 3 + 6 * 16];
     let (mut worst, mut mip_worst) = (0f64, 0f64);
     for chunk in xs.chunks(3) {
-        let p = [chunk[0], *chunk.get(1).unwrap_or(&0.5), *chunk.get(2).unwrap_or(&-2.0)];
+        let p = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0.5),
+            *chunk.get(2).unwrap_or(&-2.0),
+        ];
         positional_encoding(p, 16, &mut out);
         assert_eq!(&out[..3], &p[..]);
         for l in 0..16 {
             for c in 0..3 {
                 let y = 2f64.powi(l) * p[c] as f64;
-                let (es, ec) = ((out[3 + 6 * l as usize + c] as f64 - y.sin()).abs(), (out[6 + 6 * l as usize + c] as f64 - y.cos()).abs());
+                let (es, ec) = (
+                    (out[3 + 6 * l as usize + c] as f64 - y.sin()).abs(),
+                    (out[6 + 6 * l as usize + c] as f64 - y.cos()).abs(),
+                );
                 worst = worst.max(es).max(ec);
-                mip_worst = mip_worst.max((mipnerf_style_safe_sin((2f32.powi(l)) * p[c]) - y.sin()).abs());
+                mip_worst =
+                    mip_worst.max((mipnerf_style_safe_sin((2f32.powi(l)) * p[c]) - y.sin()).abs());
             }
         }
     }
@@ -442,9 +561,24 @@ fn pe_at_huge_arguments_matches_f64_of_the_same_input() {
     // (~1e6 periods × 1e-5 rounding of the modulus): documented, not ours.
     assert!(mip_worst > 0.5, "mipnerf-style safe_sin error {mip_worst}");
     // safe_sin/safe_cos for any finite f32, up to f32::MAX: f64 of the same input, ≤ 6e-8.
-    for &x in &[1e10f32, -1e10, 1e20, 1e30, f32::MAX, -f32::MAX, 16777217.0, 2f32.powi(100)] {
-        assert!((safe_sin(x) as f64 - (x as f64).sin()).abs() <= 6e-8, "sin({x})");
-        assert!((safe_cos(x) as f64 - (x as f64).cos()).abs() <= 6e-8, "cos({x})");
+    for &x in &[
+        1e10f32,
+        -1e10,
+        1e20,
+        1e30,
+        f32::MAX,
+        -f32::MAX,
+        16777217.0,
+        2f32.powi(100),
+    ] {
+        assert!(
+            (safe_sin(x) as f64 - (x as f64).sin()).abs() <= 6e-8,
+            "sin({x})"
+        );
+        assert!(
+            (safe_cos(x) as f64 - (x as f64).cos()).abs() <= 6e-8,
+            "cos({x})"
+        );
     }
     for x in [f32::INFINITY, f32::NEG_INFINITY, f32::NAN] {
         assert_eq!((safe_sin(x), safe_cos(x)), (0.0, 0.0));
@@ -521,14 +655,23 @@ fn ipe_with_zero_huge_infinite_and_nan_variance() {
     // Blender-sized frustum at 800 px, an interval of 4/128 at t ≈ 6 on a ray of length 1.4:
     // degree 15 is damped to exactly 0 (e^{−hundreds}), so its meaningless f32 argument never
     // reaches the network; the low degrees are untouched.
-    let (m, v) = conical_frustum_gaussian([0.5, -3.0, 2.0], [0.8, 1.0, -0.4], 5.9, 5.93125, cone_radius(1111.1));
+    let (m, v) = conical_frustum_gaussian(
+        [0.5, -3.0, 2.0],
+        [0.8, 1.0, -0.4],
+        5.9,
+        5.93125,
+        cone_radius(1111.1),
+    );
     integrated_positional_encoding(m, v, 16, &mut ipe);
     let mut pe_m = vec![0f32; 99];
     positional_encoding(m, 16, &mut pe_m);
     for c in 0..3 {
         assert_eq!(ipe[3 * 15 + c], 0.0);
         assert_eq!(ipe[48 + 3 * 15 + c], 0.0);
-        assert!((ipe[c] - pe_m[3 + c]).abs() < 1e-4, "degree 0 is essentially PE");
+        assert!(
+            (ipe[c] - pe_m[3 + c]).abs() < 1e-4,
+            "degree 0 is essentially PE"
+        );
     }
 }
 
@@ -539,7 +682,14 @@ fn frustum_quadrature(t0: f64, t1: f64) -> (f64, f64, f64) {
     let nodes = [-(0.6f64).sqrt(), 0.0, (0.6f64).sqrt()];
     let weights = [5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0];
     let (mu, h) = (0.5 * (t0 + t1), 0.5 * (t1 - t0));
-    let integrate = |f: &dyn Fn(f64) -> f64| -> f64 { nodes.iter().zip(weights).map(|(&u, w)| w * f(mu + h * u)).sum::<f64>() * h };
+    let integrate = |f: &dyn Fn(f64) -> f64| -> f64 {
+        nodes
+            .iter()
+            .zip(weights)
+            .map(|(&u, w)| w * f(mu + h * u))
+            .sum::<f64>()
+            * h
+    };
     let z = integrate(&|t| t * t);
     let mean = integrate(&|t| t * t * t) / z;
     let var = integrate(&|t| t * t * (t - mean) * (t - mean)) / z;
@@ -564,12 +714,18 @@ fn frustum_moments_across_scale_sweeps() {
                 let r = (re as f32).exp();
                 let (tm, tv, rv) = frustum_moments(t0, t1, r);
                 let what = format!("[{a}, {b}]·e^{te}, radius e^{re}: ({tm}, {tv}, {rv})");
-                assert!(tm.is_finite() && tv.is_finite() && rv.is_finite() && tv >= 0.0 && rv >= 0.0, "{what}");
+                assert!(
+                    tm.is_finite() && tv.is_finite() && rv.is_finite() && tv >= 0.0 && rv >= 0.0,
+                    "{what}"
+                );
                 assert!(tm >= t0 && tm <= t1, "{what}: mean outside [t0, t1]");
                 let exact = [(tm, m), (tv, v), (rv, (r as f64).powi(2) * et2 / 4.0)];
                 for (i, (got, want)) in exact.into_iter().enumerate() {
                     if want >= 1e-30 && want <= 1e30 {
-                        assert!(((got as f64 - want) / want).abs() <= 2e-5, "{what}: moment {i} = {got}, exact {want}");
+                        assert!(
+                            ((got as f64 - want) / want).abs() <= 2e-5,
+                            "{what}: moment {i} = {got}, exact {want}"
+                        );
                     }
                 }
             }
@@ -582,15 +738,35 @@ fn footprint_limits() {
     // f → ∞ and z → 0 give s → 0; nothing gives NaN.
     for f in [f32::INFINITY, f32::MAX, 1e30] {
         let s = footprint(4.0, f);
-        assert!(s.is_finite() && s >= 0.0 && s <= 4.0 / 1e30, "f = {f}: s = {s}");
+        assert!(
+            s.is_finite() && s >= 0.0 && s <= 4.0 / 1e30,
+            "f = {f}: s = {s}"
+        );
     }
     assert_eq!(footprint(4.0, f32::INFINITY), 0.0);
-    for z in [0.0f32, -0.0, 1e-45, 1e-30, -1.0, f32::NAN, f32::NEG_INFINITY] {
+    for z in [
+        0.0f32,
+        -0.0,
+        1e-45,
+        1e-30,
+        -1.0,
+        f32::NAN,
+        f32::NEG_INFINITY,
+    ] {
         let s = footprint(z, 1111.1);
-        assert!(s.is_finite() && (0.0..=1e-30).contains(&s), "z = {z}: s = {s}");
+        assert!(
+            s.is_finite() && (0.0..=1e-30).contains(&s),
+            "z = {z}: s = {s}"
+        );
     }
     // f → 0 (or NaN) and z → ∞ saturate at f32::MAX rather than inf/NaN.
-    for (z, f) in [(4.0f32, 0.0f32), (4.0, 1e-45), (f32::INFINITY, 1.0), (4.0, f32::NAN), (f32::MAX, 0.5)] {
+    for (z, f) in [
+        (4.0f32, 0.0f32),
+        (4.0, 1e-45),
+        (f32::INFINITY, 1.0),
+        (4.0, f32::NAN),
+        (f32::MAX, 0.5),
+    ] {
         let s = footprint(z, f);
         assert!(s.is_finite() && s >= 0.0, "z = {z}, f = {f}: s = {s}");
     }
@@ -600,10 +776,16 @@ fn footprint_limits() {
     let mut enc = [0f32; 8];
     for s in [0.0f32, 1e-30, f32::MAX, footprint(4.0, 0.0)] {
         footprint_encoding(s, 4, &mut enc);
-        assert!(enc.iter().all(|v| v.is_finite() && v.abs() <= 1.0), "s = {s}: {enc:?}");
+        assert!(
+            enc.iter().all(|v| v.is_finite() && v.abs() <= 1.0),
+            "s = {s}: {enc:?}"
+        );
     }
     for f in [f32::INFINITY, 0.0, 1e-45] {
-        assert!(cone_radius(f).is_finite() && cone_radius(f) >= 0.0, "cone_radius({f})");
+        assert!(
+            cone_radius(f).is_finite() && cone_radius(f) >= 0.0,
+            "cone_radius({f})"
+        );
     }
 }
 
@@ -612,11 +794,22 @@ fn footprint_limits() {
 #[test]
 fn activations_at_extremes_and_against_f64() {
     assert_eq!(sigmoid(100.0), 1.0);
-    assert!((0.0..1e-43).contains(&sigmoid(-100.0)), "sigmoid(−100) = {}", sigmoid(-100.0));
-    assert_eq!((sigmoid(f32::INFINITY), sigmoid(f32::NEG_INFINITY)), (1.0, 0.0));
+    assert!(
+        (0.0..1e-43).contains(&sigmoid(-100.0)),
+        "sigmoid(−100) = {}",
+        sigmoid(-100.0)
+    );
+    assert_eq!(
+        (sigmoid(f32::INFINITY), sigmoid(f32::NEG_INFINITY)),
+        (1.0, 0.0)
+    );
     assert_eq!(sigmoid(f32::NAN), 0.5);
     assert_eq!(softplus(100.0), 100.0);
-    assert!(softplus(-100.0) > 0.0 && softplus(-100.0) < 1e-43, "softplus(−100) = {}", softplus(-100.0));
+    assert!(
+        softplus(-100.0) > 0.0 && softplus(-100.0) < 1e-43,
+        "softplus(−100) = {}",
+        softplus(-100.0)
+    );
     assert_eq!(softplus(f32::NAN), 0.0);
     assert_eq!(softplus(f32::NEG_INFINITY), 0.0);
     assert_eq!(softplus(1e30), 1e30);
@@ -627,18 +820,42 @@ fn activations_at_extremes_and_against_f64() {
         let s = 1.0 / (1.0 + (-xd).exp());
         let sp = xd.max(0.0) + (-xd.abs()).exp().ln_1p();
         assert!(((sigmoid(x) as f64 - s) / s).abs() <= 1e-6, "sigmoid({x})");
-        assert!(((softplus(x) as f64 - sp) / sp).abs() <= 1e-6, "softplus({x})");
+        assert!(
+            ((softplus(x) as f64 - sp) / sp).abs() <= 1e-6,
+            "softplus({x})"
+        );
     }
     // Density and colour activations with their derivatives: finite for ±100, ±∞ and NaN.
     let nerf = load_method("nerf").unwrap();
     let mip = load_method("mipnerf").unwrap();
-    for raw in [100.0f32, -100.0, 0.0, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1e30, -1e30] {
+    for raw in [
+        100.0f32,
+        -100.0,
+        0.0,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::NAN,
+        1e30,
+        -1e30,
+    ] {
         for m in [&nerf, &mip] {
             let (sigma, ds) = density(raw, m);
-            assert!(sigma >= 0.0 && !sigma.is_nan() && ds.is_finite() && ds >= 0.0, "{}: density({raw}) = ({sigma}, {ds})", m.name);
+            assert!(
+                sigma >= 0.0 && !sigma.is_nan() && ds.is_finite() && ds >= 0.0,
+                "{}: density({raw}) = ({sigma}, {ds})",
+                m.name
+            );
             let (c, dc) = colour(raw, m.rgb_padding);
             let p = m.rgb_padding;
-            assert!(c.is_finite() && c >= -p - 1e-7 && c <= 1.0 + p + 1e-7 && dc.is_finite() && dc >= 0.0, "{}: colour({raw}) = ({c}, {dc})", m.name);
+            assert!(
+                c.is_finite()
+                    && c >= -p - 1e-7
+                    && c <= 1.0 + p + 1e-7
+                    && dc.is_finite()
+                    && dc >= 0.0,
+                "{}: colour({raw}) = ({c}, {dc})",
+                m.name
+            );
         }
     }
     // Mip-NeRF: softplus(raw − 1), and at raw = 100 the density is 99 with derivative 1.
@@ -650,7 +867,14 @@ fn activations_at_extremes_and_against_f64() {
 // ------------------------------------------------------------------ loss gradients vs finite differences
 
 /// Squared-error loss of one ray in f64: Σ_c (C_c − C*_c)².
-fn sq_loss(sigma: &[f64], rgb: &[[f64; 3]], delta: &[f64], mid: &[f64], bg: Option<f64>, target: [f64; 3]) -> f64 {
+fn sq_loss(
+    sigma: &[f64],
+    rgb: &[[f64; 3]],
+    delta: &[f64],
+    mid: &[f64],
+    bg: Option<f64>,
+    target: [f64; 3],
+) -> f64 {
     let mut w = vec![0.0; sigma.len()];
     let c = composite(sigma, rgb, delta, mid, bg, &mut w);
     (0..3).map(|k| (c.rgb[k] - target[k]).powi(2)).sum()
@@ -669,9 +893,17 @@ fn rendering_loss_gradients_match_finite_differences_in_f64() {
         let mut t: Vec<f64> = (0..=n).map(|_| rng.gen_range(2.0..6.0)).collect();
         t.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let (mut delta, mut mid) = (vec![0.0; n], vec![0.0; n]);
-        deltas_and_mids(&t, Spacing::Intervals, rng.gen_range(0.5..2.0), &mut delta, &mut mid);
+        deltas_and_mids(
+            &t,
+            Spacing::Intervals,
+            rng.gen_range(0.5..2.0),
+            &mut delta,
+            &mut mid,
+        );
         let top = [0.0, 1.0, 2.0, 3.0][case % 4];
-        let mut sigma: Vec<f64> = (0..n).map(|_| 10f64.powf(rng.gen_range(-3.0..top))).collect();
+        let mut sigma: Vec<f64> = (0..n)
+            .map(|_| 10f64.powf(rng.gen_range(-3.0..top)))
+            .collect();
         if case % 7 == 0 {
             sigma[rng.gen_range(0..n)] = if case % 2 == 0 { 1e6 } else { f64::INFINITY };
         }
@@ -693,21 +925,36 @@ fn rendering_loss_gradients_match_finite_differences_in_f64() {
                     sq_loss(&s, &rgb, &delta, &mid, bg, target)
                 };
                 let fd = (-at(2.0) + 8.0 * at(1.0) - 8.0 * at(-1.0) + at(-2.0)) / (12.0 * h);
-                assert!((gs[j] - fd).abs() <= 1e-4 * fd.abs() + 1e-8 * (1.0 + delta[j]), "case {case} dL/dσ[{j}] = {} vs FD {fd}", gs[j]);
+                assert!(
+                    (gs[j] - fd).abs() <= 1e-4 * fd.abs() + 1e-8 * (1.0 + delta[j]),
+                    "case {case} dL/dσ[{j}] = {} vs FD {fd}",
+                    gs[j]
+                );
                 if fd.abs() > 1e-5 {
                     worst = worst.max((gs[j] - fd).abs() / fd.abs());
                 }
             } else {
                 // Saturated beyond the reach of differences: an opaque sample's own density
                 // gradient is exactly 0 in the limit.
-                assert!(gs[j].abs() <= 1e-12, "case {case}: σ = {} has gradient {}", sigma[j], gs[j]);
+                assert!(
+                    gs[j].abs() <= 1e-12,
+                    "case {case}: σ = {} has gradient {}",
+                    sigma[j],
+                    gs[j]
+                );
             }
             for k in 0..3 {
                 let (mut cp, mut cm) = (rgb.clone(), rgb.clone());
                 cp[j][k] += 1e-6;
                 cm[j][k] -= 1e-6;
-                let fd = (sq_loss(&sigma, &cp, &delta, &mid, bg, target) - sq_loss(&sigma, &cm, &delta, &mid, bg, target)) / 2e-6;
-                assert!((gc[j][k] - fd).abs() <= 1e-4 * fd.abs() + 1e-8, "case {case} dL/dc[{j}][{k}] = {} vs FD {fd}", gc[j][k]);
+                let fd = (sq_loss(&sigma, &cp, &delta, &mid, bg, target)
+                    - sq_loss(&sigma, &cm, &delta, &mid, bg, target))
+                    / 2e-6;
+                assert!(
+                    (gc[j][k] - fd).abs() <= 1e-4 * fd.abs() + 1e-8,
+                    "case {case} dL/dc[{j}][{k}] = {} vs FD {fd}",
+                    gc[j][k]
+                );
             }
         }
     }
@@ -718,8 +965,21 @@ fn rendering_loss_gradients_match_finite_differences_in_f64() {
 /// `renderer::composite_pass`: activations (relu/softplus with bias, padded sigmoid),
 /// compositing, Σ_r m_r ‖C_r − C*_r‖² / (3 Σ m), times the level weight.
 #[allow(clippy::too_many_arguments)]
-fn pass_loss_f64(m: &MethodConfig, t: &[Vec<f32>], dir_norm: &[f64], raw_s: &[f64], raw_c: &[f64], bg: Option<f64>, target: &[[f32; 3]], weight: f64) -> f64 {
-    let spacing = if m.uses_intervals() { Spacing::Intervals } else { Spacing::Points };
+fn pass_loss_f64(
+    m: &MethodConfig,
+    t: &[Vec<f32>],
+    dir_norm: &[f64],
+    raw_s: &[f64],
+    raw_c: &[f64],
+    bg: Option<f64>,
+    target: &[[f32; 3]],
+    weight: f64,
+) -> f64 {
+    let spacing = if m.uses_intervals() {
+        Spacing::Intervals
+    } else {
+        Spacing::Points
+    };
     let evals = raw_s.len() / t.len();
     let mut total = 0.0;
     for r in 0..t.len() {
@@ -731,17 +991,24 @@ fn pass_loss_f64(m: &MethodConfig, t: &[Vec<f32>], dir_norm: &[f64], raw_s: &[f6
                 let x = raw_s[r * evals + k] + m.density_bias as f64;
                 match m.density_activation {
                     msnerf::config::DensityActivation::Relu => x.max(0.0),
-                    msnerf::config::DensityActivation::Softplus => x.max(0.0) + (-x.abs()).exp().ln_1p(),
+                    msnerf::config::DensityActivation::Softplus => {
+                        x.max(0.0) + (-x.abs()).exp().ln_1p()
+                    }
                 }
             })
             .collect();
         let p = m.rgb_padding as f64;
         let rgb: Vec<[f64; 3]> = (0..evals)
-            .map(|k| [0, 1, 2].map(|c| (1.0 + 2.0 * p) / (1.0 + (-raw_c[3 * (r * evals + k) + c]).exp()) - p))
+            .map(|k| {
+                [0, 1, 2]
+                    .map(|c| (1.0 + 2.0 * p) / (1.0 + (-raw_c[3 * (r * evals + k) + c]).exp()) - p)
+            })
             .collect();
         let mut w = vec![0.0; evals];
         let out = composite(&sigma, &rgb, &delta, &mid, bg, &mut w);
-        total += (0..3).map(|c| (out.rgb[c] - target[r][c] as f64).powi(2)).sum::<f64>();
+        total += (0..3)
+            .map(|c| (out.rgb[c] - target[r][c] as f64).powi(2))
+            .sum::<f64>();
     }
     weight * total / (3.0 * t.len() as f64)
 }
@@ -756,37 +1023,71 @@ fn composite_pass_gradients_match_finite_differences_of_an_f64_reference() {
     let mut rng = Pcg64::seed_from_u64(52);
     for name in ["nerf", "mipnerf"] {
         let m = load_method(name).unwrap();
-        let b = batch(&[[0.0, 0.0, -1.0], [0.6, -0.3, -1.0], [-0.2, 0.9, -1.1]], 2.0, 6.0);
+        let b = batch(
+            &[[0.0, 0.0, -1.0], [0.6, -0.3, -1.0], [-0.2, 0.9, -1.1]],
+            2.0,
+            6.0,
+        );
         let coarse = coarse_samples(&b, &m, &sampling(), Some(3));
         let evals = coarse.evals_per_ray();
         let t: Vec<Vec<f32>> = (0..b.len()).map(|r| coarse.ray(r).to_vec()).collect();
-        let dir_norm: Vec<f64> = b.directions.iter().map(|d| (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f64).collect();
+        let dir_norm: Vec<f64> = b
+            .directions
+            .iter()
+            .map(|d| (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f64)
+            .collect();
         for scale in [1.0f32, 10.0, 60.0] {
             let n = b.len() * evals;
             // Raw densities away from relu's kink at 0 (|raw| ≥ 0.05).
             let raw_s: Vec<f32> = (0..n)
                 .map(|_| {
                     let v: f32 = rng.gen_range(0.05..1.0) * scale;
-                    if rng.gen_bool(0.3) { -v } else { v }
+                    if rng.gen_bool(0.3) {
+                        -v
+                    } else {
+                        v
+                    }
                 })
                 .collect();
             let raw_c: Vec<f32> = (0..3 * n).map(|_| rng.gen_range(-4.0..4.0)).collect();
-            let target: Vec<[f32; 3]> = (0..b.len()).map(|_| [rng.gen(), rng.gen(), rng.gen()]).collect();
+            let target: Vec<[f32; 3]> = (0..b.len())
+                .map(|_| [rng.gen(), rng.gen(), rng.gen()])
+                .collect();
             let lossmult = vec![1.0f32; b.len()];
             let weight = 0.7f32;
-            let sup = Supervision { target: &target, lossmult: &lossmult, lossmult_sum: b.len() as f32, weight };
+            let sup = Supervision {
+                target: &target,
+                lossmult: &lossmult,
+                lossmult_sum: b.len() as f32,
+                weight,
+            };
             let bg = Some(1.0f32);
             let pg = composite_pass(&b, &coarse, &raw_s, &raw_c, &m, bg, Some(&sup));
-            let (rs, rc): (Vec<f64>, Vec<f64>) = (raw_s.iter().map(|&v| v as f64).collect(), raw_c.iter().map(|&v| v as f64).collect());
+            let (rs, rc): (Vec<f64>, Vec<f64>) = (
+                raw_s.iter().map(|&v| v as f64).collect(),
+                raw_c.iter().map(|&v| v as f64).collect(),
+            );
             let l64 = pass_loss_f64(&m, &t, &dir_norm, &rs, &rc, Some(1.0), &target, 1.0);
-            assert!((pg.loss - l64).abs() <= 1e-5 * l64 + 1e-9, "{name} scale {scale}: loss {} vs f64 {l64}", pg.loss);
-            let gmax = pg.grad_sigma.iter().chain(&pg.grad_rgb).fold(0f32, |a, &g| a.max(g.abs())) as f64;
+            assert!(
+                (pg.loss - l64).abs() <= 1e-5 * l64 + 1e-9,
+                "{name} scale {scale}: loss {} vs f64 {l64}",
+                pg.loss
+            );
+            let gmax = pg
+                .grad_sigma
+                .iter()
+                .chain(&pg.grad_rgb)
+                .fold(0f32, |a, &g| a.max(g.abs())) as f64;
             let fd = |is_sigma: bool, i: usize| -> f64 {
                 let x0 = if is_sigma { rs[i] } else { rc[i] };
                 let h = 1e-4 * x0.abs().max(1.0);
                 let at = |k: f64| {
                     let (mut s, mut c) = (rs.clone(), rc.clone());
-                    if is_sigma { s[i] += k * h } else { c[i] += k * h }
+                    if is_sigma {
+                        s[i] += k * h
+                    } else {
+                        c[i] += k * h
+                    }
                     pass_loss_f64(&m, &t, &dir_norm, &s, &c, Some(1.0), &target, weight as f64)
                 };
                 (-at(2.0) + 8.0 * at(1.0) - 8.0 * at(-1.0) + at(-2.0)) / (12.0 * h)
@@ -794,12 +1095,18 @@ fn composite_pass_gradients_match_finite_differences_of_an_f64_reference() {
             for i in 0..n {
                 let f = fd(true, i);
                 let a = pg.grad_sigma[i] as f64;
-                assert!((a - f).abs() <= 2e-4 * f.abs() + 1e-6 * gmax, "{name} scale {scale}: dL/draw_σ[{i}] = {a} vs FD {f}");
+                assert!(
+                    (a - f).abs() <= 2e-4 * f.abs() + 1e-6 * gmax,
+                    "{name} scale {scale}: dL/draw_σ[{i}] = {a} vs FD {f}"
+                );
             }
             for i in 0..3 * n {
                 let f = fd(false, i);
                 let a = pg.grad_rgb[i] as f64;
-                assert!((a - f).abs() <= 2e-4 * f.abs() + 1e-6 * gmax, "{name} scale {scale}: dL/draw_c[{i}] = {a} vs FD {f}");
+                assert!(
+                    (a - f).abs() <= 2e-4 * f.abs() + 1e-6 * gmax,
+                    "{name} scale {scale}: dL/draw_c[{i}] = {a} vs FD {f}"
+                );
             }
         }
     }
@@ -828,7 +1135,12 @@ fn safe_normalize_gives_unit_view_directions_at_any_length() {
     // The view-direction PE is fed d/‖d‖. For every length from 1e-30 to 1e30 (squares
     // under- and overflowing f32), the result must be the unit vector (‖·‖ = 1 ± 1e-6,
     // direction within 1e-6 of the f64 one); zero and non-finite directions give 0, not NaN.
-    let base = [[0.3f32, -0.8, -1.1], [0.0, 0.0, -1.0], [1.0, 1e-3, 0.0], [-2.0, 3.0, 5.0]];
+    let base = [
+        [0.3f32, -0.8, -1.1],
+        [0.0, 0.0, -1.0],
+        [1.0, 1e-3, 0.0],
+        [-2.0, 3.0, 5.0],
+    ];
     for b in base {
         let bn = (b.iter().map(|&v| (v as f64).powi(2)).sum::<f64>()).sqrt();
         for e in (-30..=30).step_by(3) {
@@ -836,13 +1148,24 @@ fn safe_normalize_gives_unit_view_directions_at_any_length() {
             let d = b.map(|v| v * k);
             let u = msnerf::encoding::safe_normalize(d);
             let n = (u.iter().map(|&v| (v as f64).powi(2)).sum::<f64>()).sqrt();
-            assert!((n - 1.0).abs() <= 1e-6, "|d| = {k:e}·{bn}: ‖u‖ = {n} ({u:?})");
+            assert!(
+                (n - 1.0).abs() <= 1e-6,
+                "|d| = {k:e}·{bn}: ‖u‖ = {n} ({u:?})"
+            );
             for c in 0..3 {
-                assert!((u[c] as f64 - b[c] as f64 / bn).abs() <= 1e-6, "|d| = {k:e}: u = {u:?}");
+                assert!(
+                    (u[c] as f64 - b[c] as f64 / bn).abs() <= 1e-6,
+                    "|d| = {k:e}: u = {u:?}"
+                );
             }
         }
     }
-    for d in [[0.0f32; 3], [f32::NAN, 0.0, 1.0], [f32::INFINITY, 0.0, 0.0], [1e-45, 0.0, 0.0]] {
+    for d in [
+        [0.0f32; 3],
+        [f32::NAN, 0.0, 1.0],
+        [f32::INFINITY, 0.0, 0.0],
+        [1e-45, 0.0, 0.0],
+    ] {
         let u = msnerf::encoding::safe_normalize(d);
         assert!(u.iter().all(|v| v.is_finite()), "{d:?} → {u:?}");
     }

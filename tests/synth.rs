@@ -5,7 +5,9 @@
 use glam::{DVec3, Mat4, Vec3};
 use msnerf::camera::{focal_from_fov_x, look_at, Camera};
 use msnerf::image_io::{read_png, srgb_to_linear};
-use msnerf::synth::{render_dataset, view_key, Rgba8Image, Split, SynthOptions, SynthScene, Transforms};
+use msnerf::synth::{
+    render_dataset, view_key, Rgba8Image, Split, SynthOptions, SynthScene, Transforms,
+};
 use std::path::Path;
 
 // ---------------------------------------------------------------- helpers
@@ -54,9 +56,13 @@ test_elevation_deg = 35.0
 
 /// A light table and one uniform material per (name, sRGB colour).
 fn unlit_materials(mats: &[(&str, [f32; 3])]) -> String {
-    let mut s = String::from("effects = [\"ambient\"]\n\n[synth.light]\nambient = [1.0, 1.0, 1.0]\n");
+    let mut s =
+        String::from("effects = [\"ambient\"]\n\n[synth.light]\nambient = [1.0, 1.0, 1.0]\n");
     for (name, c) in mats {
-        s += &format!("\n[synth.materials.{name}]\ncolour = [{}, {}, {}]\n", c[0], c[1], c[2]);
+        s += &format!(
+            "\n[synth.materials.{name}]\ncolour = [{}, {}, {}]\n",
+            c[0], c[1], c[2]
+        );
     }
     s
 }
@@ -101,7 +107,9 @@ fn hit_sphere(o: DVec3, d: DVec3, c: DVec3, r: f64) -> Option<f64> {
     if disc < 0.0 {
         return None;
     }
-    [(-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a].into_iter().find(|t| *t > 0.0)
+    [(-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a]
+        .into_iter()
+        .find(|t| *t > 0.0)
 }
 
 /// Analytic ray-box (slab) intersection in f64: the entry t > 0.
@@ -129,7 +137,8 @@ fn cameras_from_json(out: &Path, split: &str) -> (serde_json::Value, Vec<Camera>
         .unwrap()
         .iter()
         .map(|f| {
-            let rows: Vec<Vec<f32>> = serde_json::from_value(f["transform_matrix"].clone()).unwrap();
+            let rows: Vec<Vec<f32>> =
+                serde_json::from_value(f["transform_matrix"].clone()).unwrap();
             assert_eq!(rows.len(), 4);
             let mut m = [[0.0f32; 4]; 4];
             for (r, row) in rows.iter().enumerate() {
@@ -138,8 +147,14 @@ fn cameras_from_json(out: &Path, split: &str) -> (serde_json::Value, Vec<Camera>
             }
             // The JSON lists rows; glam's array constructor takes columns.
             let c2w = Mat4::from_cols_array_2d(&m).transpose();
-            let png = read_png(&out.join(format!("{}.png", f["file_path"].as_str().unwrap()))).unwrap();
-            Camera::new(c2w, png.width, png.height, focal_from_fov_x(angle, png.width))
+            let png =
+                read_png(&out.join(format!("{}.png", f["file_path"].as_str().unwrap()))).unwrap();
+            Camera::new(
+                c2w,
+                png.width,
+                png.height,
+                focal_from_fov_x(angle, png.width),
+            )
         })
         .collect();
     (json, cams)
@@ -149,8 +164,16 @@ fn png8(out: &Path, file_path: &str) -> Rgba8Image {
     let img = read_png(&out.join(format!("{file_path}.png"))).unwrap();
     assert_eq!(img.bit_depth, 8, "{file_path}: 8-bit PNG");
     assert!(img.had_alpha, "{file_path}: RGBA PNG");
-    let data = img.pixels.iter().flat_map(|p| p.map(|v| (v * 255.0).round() as u8)).collect();
-    Rgba8Image { width: img.width, height: img.height, data }
+    let data = img
+        .pixels
+        .iter()
+        .flat_map(|p| p.map(|v| (v * 255.0).round() as u8))
+        .collect();
+    Rgba8Image {
+        width: img.width,
+        height: img.height,
+        data,
+    }
 }
 
 fn no_progress() -> impl Fn() + Sync {
@@ -216,10 +239,15 @@ fn known_points_project_to_pixels_that_see_them() {
                 pairs += 1;
                 let (u, v, depth) = cam.project(p.as_vec3()).expect("in front of the camera");
                 let (i, j) = (u.floor() as u32, v.floor() as u32);
-                assert!(i < cam.width && j < cam.height, "{split}: point {k} projects off the image");
+                assert!(
+                    i < cam.width && j < cam.height,
+                    "{split}: point {k} projects off the image"
+                );
                 let (o, d) = cam.pixel_ray(i, j);
                 let (o, d) = (dv(o), dv(d));
-                let Some((t, which)) = first_hit(o, d) else { panic!("{split}: pixel ray of point {k} misses") };
+                let Some((t, which)) = first_hit(o, d) else {
+                    panic!("{split}: pixel ray of point {k} misses")
+                };
                 if which != k {
                     continue; // occluded from this view
                 }
@@ -227,9 +255,16 @@ fn known_points_project_to_pixels_that_see_them() {
                 // that lateral offset times tan(incidence), plus the sphere's curvature.
                 let lateral = depth as f64 * 0.71 / cam.focal as f64;
                 let cos = normals[k].dot(-d.normalize()).abs();
-                let curvature = if k < 2 { lateral * lateral / [rr, br][k] } else { 0.0 };
+                let curvature = if k < 2 {
+                    lateral * lateral / [rr, br][k]
+                } else {
+                    0.0
+                };
                 let tol = lateral * (1.0 - cos * cos).sqrt() / cos + curvature + 1e-3;
-                assert!((t - depth as f64).abs() <= tol, "{split}: point {k}: ray depth {t} vs projected {depth} (tol {tol})");
+                assert!(
+                    (t - depth as f64).abs() <= tol,
+                    "{split}: point {k}: ray depth {t} vs projected {depth} (tol {tol})"
+                );
                 depth_checks += 1;
                 let corners = [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)];
                 let whole = corners.iter().all(|(a, b)| {
@@ -237,15 +272,25 @@ fn known_points_project_to_pixels_that_see_them() {
                     first_hit(dv(o), dv(d)).map(|h| h.1) == Some(k)
                 });
                 if whole {
-                    assert_eq!(img.pixel(i, j), rgba(colours[k]), "{split}: pixel ({i}, {j}) of point {k}");
+                    assert_eq!(
+                        img.pixel(i, j),
+                        rgba(colours[k]),
+                        "{split}: pixel ({i}, {j}) of point {k}"
+                    );
                     colour_checks += 1;
                 }
             }
         }
     }
     // The test must not pass vacuously: most points are visible and checked.
-    assert!(depth_checks * 10 >= pairs * 7, "only {depth_checks}/{pairs} points visible");
-    assert!(colour_checks * 10 >= pairs * 6, "only {colour_checks}/{pairs} pixels checked");
+    assert!(
+        depth_checks * 10 >= pairs * 7,
+        "only {depth_checks}/{pairs} points visible"
+    );
+    assert!(
+        colour_checks * 10 >= pairs * 6,
+        "only {colour_checks}/{pairs} pixels checked"
+    );
 }
 
 /// The transforms files hold exactly the documented keys, and read back into the cameras
@@ -255,7 +300,10 @@ fn known_points_project_to_pixels_that_see_them() {
 #[test]
 fn transforms_round_trip_into_the_same_cameras() {
     let tmp = temp_dir("json");
-    let body = synth_body(48, &(unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &sphere([0.0, 0.0, 0.0], 0.6, "m")));
+    let body = synth_body(
+        48,
+        &(unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &sphere([0.0, 0.0, 0.0], 0.6, "m")),
+    );
     let scene = load(&tmp.0, &body, &SynthOptions::default()).unwrap();
     let out = tmp.0.join("data");
     let summary = render_dataset(&scene, &out, &|_| {}).unwrap();
@@ -274,35 +322,63 @@ fn transforms_round_trip_into_the_same_cameras() {
         assert_eq!(typed.frames.len(), expected.len());
         for (k, (cam, want)) in cams.iter().zip(&expected).enumerate() {
             let f = &json["frames"][k];
-            assert_eq!(f.as_object().unwrap().len(), 3, "frame keys: file_path, rotation, transform_matrix");
+            assert_eq!(
+                f.as_object().unwrap().len(),
+                3,
+                "frame keys: file_path, rotation, transform_matrix"
+            );
             assert_eq!(f["file_path"], format!("./{name}/r_{k}"));
             assert_eq!(f["rotation"].as_f64(), Some(0.0));
             assert!(cam.c2w.abs_diff_eq(want.c2w, 1e-6), "{name} {k}: pose");
-            assert!((cam.focal - want.focal).abs() < 1e-4 * want.focal, "{name} {k}: focal");
+            assert!(
+                (cam.focal - want.focal).abs() < 1e-4 * want.focal,
+                "{name} {k}: focal"
+            );
             assert!((cam.focal as f64 - 24.0 / (0.5 * angle).tan()).abs() < 1e-3);
             let r = cam.rotation().as_dmat3();
-            assert!((r.transpose() * r).abs_diff_eq(glam::DMat3::IDENTITY, 1e-5), "rotation orthonormal");
+            assert!(
+                (r.transpose() * r).abs_diff_eq(glam::DMat3::IDENTITY, 1e-5),
+                "rotation orthonormal"
+            );
             assert!((r.determinant() - 1.0).abs() < 1e-5, "proper rotation");
             let eye = dv(cam.origin());
             assert!((eye.length() - 4.0).abs() < 1e-4, "on the view sphere");
             let elevation = (eye.z / eye.length()).asin().to_degrees();
             match split {
                 Split::Test => assert!((elevation - 35.0).abs() < 1e-3),
-                _ => assert!((10.0 - 1e-3..=80.0 + 1e-3).contains(&elevation), "elevation {elevation}"),
+                _ => assert!(
+                    (10.0 - 1e-3..=80.0 + 1e-3).contains(&elevation),
+                    "elevation {elevation}"
+                ),
             }
             let (u, v, z) = cam.project(Vec3::ZERO).unwrap();
-            assert!((u - 24.0).abs() < 1e-3 && (v - 24.0).abs() < 1e-3 && (z - 4.0).abs() < 1e-4, "looks at the origin");
-            assert!(cam.c2w.y_axis.z > 0.0, "upright: camera +y has a world +z component");
+            assert!(
+                (u - 24.0).abs() < 1e-3 && (v - 24.0).abs() < 1e-3 && (z - 4.0).abs() < 1e-4,
+                "looks at the origin"
+            );
+            assert!(
+                cam.c2w.y_axis.z > 0.0,
+                "upright: camera +y has a world +z component"
+            );
             let img = png8(&out, f["file_path"].as_str().unwrap());
             assert_eq!((img.width, img.height), (48, 48));
-            assert!(img.data.chunks(4).all(|p| p[3] > 0 || p == [0, 0, 0, 0]), "transparent pixels are 0");
-            assert!(img.data.chunks(4).any(|p| p[3] == 0), "background is transparent");
+            assert!(
+                img.data.chunks(4).all(|p| p[3] > 0 || p == [0, 0, 0, 0]),
+                "transparent pixels are 0"
+            );
+            assert!(
+                img.data.chunks(4).any(|p| p[3] == 0),
+                "background is transparent"
+            );
             eyes.entry(name).or_insert_with(Vec::new).push(eye);
         }
     }
     for t in &eyes["test"] {
         for e in eyes["train"].iter().chain(&eyes["val"]) {
-            assert!((*t - *e).length() > 0.05, "test view coincides with a train/val view");
+            assert!(
+                (*t - *e).length() > 0.05,
+                "test view coincides with a train/val view"
+            );
         }
     }
 }
@@ -319,41 +395,71 @@ fn sphere_coverage_is_the_analytic_disc_area() {
     let tmp = temp_dir("disc");
     let colour = [0.6, 0.3, 0.9];
     let (radius, dist, w) = (0.5f64, 4.0f64, 96u32);
-    let body = synth_body(w, &(unlit_materials(&[("m", colour)]) + &sphere([0.0, 0.0, 0.0], radius, "m")));
+    let body = synth_body(
+        w,
+        &(unlit_materials(&[("m", colour)]) + &sphere([0.0, 0.0, 0.0], radius, "m")),
+    );
     let scene = load(&tmp.0, &body, &SynthOptions::default()).unwrap();
     let focal = focal_from_fov_x(FOV_X, w);
-    let cam = Camera::new(look_at(Vec3::new(0.0, -dist as f32, 0.0), Vec3::ZERO, Vec3::Z), w, w, focal);
+    let cam = Camera::new(
+        look_at(Vec3::new(0.0, -dist as f32, 0.0), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal,
+    );
     let a = scene.render_view(&cam, 1, &no_progress());
     let b = scene.render_view(&cam, 2, &no_progress());
 
     let rho = focal as f64 * (radius / dist).asin().tan();
     let area: f64 = a.data.chunks(4).map(|p| p[3] as f64 / 255.0).sum();
     let exact = std::f64::consts::PI * rho * rho;
-    assert!((area - exact).abs() < 0.005 * exact, "coverage {area} px² vs analytic {exact} px²");
+    assert!(
+        (area - exact).abs() < 0.005 * exact,
+        "coverage {area} px² vs analytic {exact} px²"
+    );
 
     let (c, eps) = (w as f64 / 2.0, 1e-3);
     let (mut inside, mut outside, mut changed) = (0, 0, 0);
     for j in 0..w {
         for i in 0..w {
-            let (x0, y0, x1, y1) = (i as f64 - c, j as f64 - c, i as f64 + 1.0 - c, j as f64 + 1.0 - c);
+            let (x0, y0, x1, y1) = (
+                i as f64 - c,
+                j as f64 - c,
+                i as f64 + 1.0 - c,
+                j as f64 + 1.0 - c,
+            );
             // Farthest and nearest points of the pixel square from the disc's centre.
             let far = x0.abs().max(x1.abs()).hypot(y0.abs().max(y1.abs()));
             let near = 0.0f64.clamp(x0, x1).hypot(0.0f64.clamp(y0, y1));
             if far < rho - eps {
                 inside += 1;
-                assert_eq!(a.pixel(i, j), rgba(colour), "pixel ({i}, {j}) inside the disc");
+                assert_eq!(
+                    a.pixel(i, j),
+                    rgba(colour),
+                    "pixel ({i}, {j}) inside the disc"
+                );
                 assert_eq!(b.pixel(i, j), rgba(colour));
             } else if near > rho + eps {
                 outside += 1;
-                assert_eq!(a.pixel(i, j), [0, 0, 0, 0], "pixel ({i}, {j}) outside the disc");
+                assert_eq!(
+                    a.pixel(i, j),
+                    [0, 0, 0, 0],
+                    "pixel ({i}, {j}) outside the disc"
+                );
                 assert_eq!(b.pixel(i, j), [0, 0, 0, 0]);
             } else if a.pixel(i, j) != b.pixel(i, j) {
                 changed += 1;
             }
         }
     }
-    assert!(inside > 500 && outside > 5000, "inside {inside}, outside {outside}");
-    assert!(changed > 10, "another jitter key changes edge pixels ({changed} changed)");
+    assert!(
+        inside > 500 && outside > 5000,
+        "inside {inside}, outside {outside}"
+    );
+    assert!(
+        changed > 10,
+        "another jitter key changes edge pixels ({changed} changed)"
+    );
 }
 
 /// A straight edge crossing a pixel column at u = 17.3: the pixels of column 17 hold the
@@ -370,10 +476,18 @@ fn edge_pixels_hold_the_covered_fraction() {
     // The front face y = -1 is at depth 3 from the camera at y = -4; its left edge at x_e
     // projects to u = 20 + f x_e / 3. The box's left side faces away from the camera.
     let x_e = (17.3 - 20.0) * 3.0 / focal;
-    let body = synth_body(w, &(unlit_materials(&[("m", colour)]) + &cuboid([x_e, -1.0, -2.0], [3.0, 1.0, 2.0], "m")))
-        .replace("radius = 4.0", "radius = 12.0");
+    let body = synth_body(
+        w,
+        &(unlit_materials(&[("m", colour)]) + &cuboid([x_e, -1.0, -2.0], [3.0, 1.0, 2.0], "m")),
+    )
+    .replace("radius = 4.0", "radius = 12.0");
     let scene = load(&tmp.0, &body, &SynthOptions::default()).unwrap();
-    let cam = Camera::new(look_at(Vec3::new(0.0, -4.0, 0.0), Vec3::ZERO, Vec3::Z), w, w, focal as f32);
+    let cam = Camera::new(
+        look_at(Vec3::new(0.0, -4.0, 0.0), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal as f32,
+    );
     let img = scene.render_view(&cam, 5, &no_progress());
     let mut sum = 0.0;
     for j in 0..w {
@@ -383,8 +497,15 @@ fn edge_pixels_hold_the_covered_fraction() {
                 0..=16 => assert_eq!(p, [0, 0, 0, 0], "({i}, {j}) left of the edge"),
                 17 => {
                     let a = p[3] as f64 / 255.0;
-                    assert!((0.5 - 1e-3..=0.75 + 1e-3).contains(&a), "({i}, {j}): alpha {a}");
-                    assert_eq!(&p[..3], &rgba(colour)[..3], "straight-alpha colour at the edge");
+                    assert!(
+                        (0.5 - 1e-3..=0.75 + 1e-3).contains(&a),
+                        "({i}, {j}): alpha {a}"
+                    );
+                    assert_eq!(
+                        &p[..3],
+                        &rgba(colour)[..3],
+                        "straight-alpha colour at the edge"
+                    );
                     sum += a;
                 }
                 _ => assert_eq!(p, rgba(colour), "({i}, {j}) right of the edge"),
@@ -392,7 +513,10 @@ fn edge_pixels_hold_the_covered_fraction() {
         }
     }
     let mean = sum / w as f64;
-    assert!((mean - 0.7).abs() < 0.04, "mean edge alpha {mean}, covered fraction 0.7");
+    assert!(
+        (mean - 0.7).abs() < 0.04,
+        "mean edge alpha {mean}, covered fraction 0.7"
+    );
 }
 
 /// A checker much finer than a pixel averages to the mean of its two colours in linear
@@ -406,11 +530,18 @@ fn supersampling_averages_linear_light() {
                 [synth.materials.fine]\nchecker = { colours = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], period = 0.0021 }\n"
         .to_string()
         + &cuboid([-3.0, -1.0, -3.0], [3.0, 1.0, 3.0], "fine");
-    let body = synth_body(w, &rest).replace("radius = 4.0", "radius = 12.0").replace("spp = 16", "spp = 64");
+    let body = synth_body(w, &rest)
+        .replace("radius = 4.0", "radius = 12.0")
+        .replace("spp = 16", "spp = 64");
     let scene = load(&tmp.0, &body, &SynthOptions::default()).unwrap();
     let focal = focal_from_fov_x(FOV_X, w);
     // A pixel at depth 3 spans 3/f ≈ 0.068 world units: about 30 cells across.
-    let cam = Camera::new(look_at(Vec3::new(0.0, -4.0, 0.0), Vec3::ZERO, Vec3::Z), w, w, focal);
+    let cam = Camera::new(
+        look_at(Vec3::new(0.0, -4.0, 0.0), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal,
+    );
     let img = scene.render_view(&cam, 9, &no_progress());
     let mut mean = 0.0;
     for p in img.data.chunks(4) {
@@ -418,7 +549,10 @@ fn supersampling_averages_linear_light() {
         mean += srgb_to_linear(p[0] as f32 / 255.0) as f64;
     }
     mean /= (w * w) as f64;
-    assert!((mean - 0.5).abs() < 0.03, "mean linear value {mean}, expected 0.5");
+    assert!(
+        (mean - 0.5).abs() < 0.03,
+        "mean linear value {mean}, expected 0.5"
+    );
 }
 
 // ---------------------------------------------------------------- determinism
@@ -435,8 +569,12 @@ fn same_seed_gives_identical_bytes_with_any_thread_count() {
     let scene = load(&tmp.0, &body, &SynthOptions::default()).unwrap();
     let render = |dir: &str, threads: usize, scene: &SynthScene| {
         let out = tmp.0.join(dir);
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| render_dataset(scene, &out, &|_| {})).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| render_dataset(scene, &out, &|_| {}))
+            .unwrap();
         out
     };
     let a = render("a", 1, &scene);
@@ -456,25 +594,54 @@ fn same_seed_gives_identical_bytes_with_any_thread_count() {
     };
     let names = files(&a);
     assert_eq!(names, files(&b));
-    assert_eq!(names.len(), 4 + 6 + 2 + 3, "3 transforms, synth_info and 11 images");
+    assert_eq!(
+        names.len(),
+        4 + 6 + 2 + 3,
+        "3 transforms, synth_info and 11 images"
+    );
     for n in &names {
-        assert_eq!(std::fs::read(a.join(n)).unwrap(), std::fs::read(b.join(n)).unwrap(), "{}", n.display());
+        assert_eq!(
+            std::fs::read(a.join(n)).unwrap(),
+            std::fs::read(b.join(n)).unwrap(),
+            "{}",
+            n.display()
+        );
     }
 
-    let other = load(&tmp.0, &body, &SynthOptions { seed: Some(8), ..Default::default() }).unwrap();
+    let other = load(
+        &tmp.0,
+        &body,
+        &SynthOptions {
+            seed: Some(8),
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let c = render("c", 2, &other);
     let read = |d: &Path, s: &str| std::fs::read(d.join(format!("transforms_{s}.json"))).unwrap();
-    assert_ne!(read(&a, "train"), read(&c, "train"), "the seed draws the train poses");
+    assert_ne!(
+        read(&a, "train"),
+        read(&c, "train"),
+        "the seed draws the train poses"
+    );
     assert_ne!(read(&a, "val"), read(&c, "val"));
-    assert_eq!(read(&a, "test"), read(&c, "test"), "the test orbit does not depend on the seed");
+    assert_eq!(
+        read(&a, "test"),
+        read(&c, "test"),
+        "the test orbit does not depend on the seed"
+    );
     // Same test poses, other jitter: only pixels where jitter matters may change. A pixel
     // wholly inside one material or wholly background is "pure" in both renders; a
     // pixel straddling an edge cannot be pure-and-different in both, since an edge
     // crosses at most 7 of the 4×4 strata.
-    let pure = |p: &[u8]| p == [0, 0, 0, 0] || p == rgba([0.5, 0.6, 0.7]) || p == rgba([0.9, 0.1, 0.4]);
+    let pure =
+        |p: &[u8]| p == [0, 0, 0, 0] || p == rgba([0.5, 0.6, 0.7]) || p == rgba([0.9, 0.1, 0.4]);
     let (mut differ, mut total) = (0, 0);
     for k in 0..3 {
-        let (x, y) = (png8(&a, &format!("./test/r_{k}")), png8(&c, &format!("./test/r_{k}")));
+        let (x, y) = (
+            png8(&a, &format!("./test/r_{k}")),
+            png8(&c, &format!("./test/r_{k}")),
+        );
         for (p, q) in x.data.chunks(4).zip(y.data.chunks(4)) {
             total += 1;
             if p != q {
@@ -483,7 +650,10 @@ fn same_seed_gives_identical_bytes_with_any_thread_count() {
             }
         }
     }
-    assert!(differ > 0 && differ * 5 < total, "{differ} of {total} test pixels changed with the seed");
+    assert!(
+        differ > 0 && differ * 5 < total,
+        "{differ} of {total} test pixels changed with the seed"
+    );
     let d = view_key(7, Split::Train, 0);
     assert_ne!(d, view_key(8, Split::Train, 0));
     assert_ne!(d, view_key(7, Split::Val, 0));
@@ -512,23 +682,54 @@ fn only_declared_effects_are_simulated() {
     let w = 96u32;
     let base = [0.8f32, 0.5, 0.3];
     let focal = focal_from_fov_x(FOV_X, w);
-    let cam = Camera::new(look_at(Vec3::new(0.0, -4.0, 0.0), Vec3::ZERO, Vec3::Z), w, w, focal);
+    let cam = Camera::new(
+        look_at(Vec3::new(0.0, -4.0, 0.0), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal,
+    );
     let prim = sphere([0.0, 0.0, 0.0], 0.8, "m");
 
     // Ambient only, intensity 1: the base colour, exactly, on every opaque pixel.
-    let flat = load(&tmp.0, &synth_body(w, &(unlit_materials(&[("m", base)]) + &prim)), &SynthOptions::default()).unwrap();
+    let flat = load(
+        &tmp.0,
+        &synth_body(w, &(unlit_materials(&[("m", base)]) + &prim)),
+        &SynthOptions::default(),
+    )
+    .unwrap();
     let img = flat.render_view(&cam, 3, &no_progress());
     let opaque: Vec<&[u8]> = img.data.chunks(4).filter(|p| p[3] == 255).collect();
     assert!(opaque.len() > 1000);
-    assert!(opaque.iter().all(|p| *p == rgba(base)), "ambient-only pixels are the base colour");
+    assert!(
+        opaque.iter().all(|p| *p == rgba(base)),
+        "ambient-only pixels are the base colour"
+    );
 
     // Lambert + ambient. One camera sits on the light's side and sees the point whose
     // normal is the light direction at its image centre; one on the far side sees the
     // point turned fully away.
     let l = DVec3::new(-1.0, -1.0, 0.5).normalize();
-    let cam_lit = Camera::new(look_at((4.0 * l).as_vec3(), Vec3::ZERO, Vec3::Z), w, w, focal);
-    let cam_dark = Camera::new(look_at((-4.0 * l).as_vec3(), Vec3::ZERO, Vec3::Z), w, w, focal);
-    let diffuse = load(&tmp.0, &synth_body(w, &(lit("[\"lambert\", \"ambient\"]", l.to_array(), "") + &prim)), &SynthOptions::default()).unwrap();
+    let cam_lit = Camera::new(
+        look_at((4.0 * l).as_vec3(), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal,
+    );
+    let cam_dark = Camera::new(
+        look_at((-4.0 * l).as_vec3(), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal,
+    );
+    let diffuse = load(
+        &tmp.0,
+        &synth_body(
+            w,
+            &(lit("[\"lambert\", \"ambient\"]", l.to_array(), "") + &prim),
+        ),
+        &SynthOptions::default(),
+    )
+    .unwrap();
     let img = diffuse.render_view(&cam_lit, 3, &no_progress());
     let dark = diffuse.render_view(&cam_dark, 3, &no_progress());
     let albedo = base.map(|c| srgb_to_linear(c) as f64);
@@ -540,26 +741,53 @@ fn only_declared_effects_are_simulated() {
     let close = |p: [u8; 4], e: [f64; 3], what: &str| {
         assert_eq!(p[3], 255, "{what}: opaque");
         for c in 0..3 {
-            assert!((p[c] as f64 - e[c]).abs() <= 1.5, "{what}: channel {c} = {} vs {:.2}", p[c], e[c]);
+            assert!(
+                (p[c] as f64 - e[c]).abs() <= 1.5,
+                "{what}: channel {c} = {} vs {:.2}",
+                p[c],
+                e[c]
+            );
         }
     };
     close(at(&img, &cam_lit, l), expect(0.3 + 0.7), "facing the light");
-    close(at(&dark, &cam_dark, -l), expect(0.3), "turned away from the light");
+    close(
+        at(&dark, &cam_dark, -l),
+        expect(0.3),
+        "turned away from the light",
+    );
     let max = |img: &Rgba8Image| {
-        img.data.chunks(4).filter(|p| p[3] == 255).fold([0u8; 3], |m, p| [m[0].max(p[0]), m[1].max(p[1]), m[2].max(p[2])])
+        img.data
+            .chunks(4)
+            .filter(|p| p[3] == 255)
+            .fold([0u8; 3], |m, p| {
+                [m[0].max(p[0]), m[1].max(p[1]), m[2].max(p[2])]
+            })
     };
     let m = max(&img);
-    assert!((0..3).all(|c| m[c] <= rgba(base)[c]), "no highlight without \"specular\": max {m:?}");
+    assert!(
+        (0..3).all(|c| m[c] <= rgba(base)[c]),
+        "no highlight without \"specular\": max {m:?}"
+    );
 
     // Declaring "specular" adds a highlight (the blue channel rises above the base's).
     let shiny = load(
         &tmp.0,
-        &synth_body(w, &(lit("[\"lambert\", \"ambient\", \"specular\"]", l.to_array(), "specular = 0.6\nshininess = 20.0") + &prim)),
+        &synth_body(
+            w,
+            &(lit(
+                "[\"lambert\", \"ambient\", \"specular\"]",
+                l.to_array(),
+                "specular = 0.6\nshininess = 20.0",
+            ) + &prim),
+        ),
         &SynthOptions::default(),
     )
     .unwrap();
     let m = max(&shiny.render_view(&cam_lit, 3, &no_progress()));
-    assert!(m[2] > rgba(base)[2] + 40, "specular highlight expected: max {m:?}");
+    assert!(
+        m[2] > rgba(base)[2] + 40,
+        "specular highlight expected: max {m:?}"
+    );
 }
 
 /// With "shadows" the floor under a sphere lit from above gets only the ambient term;
@@ -569,17 +797,28 @@ fn only_declared_effects_are_simulated() {
 fn shadows_only_when_declared() {
     let tmp = temp_dir("shadows");
     let w = 64u32;
-    let prims = sphere([0.0, 0.0, 0.3], 0.3, "m") + &cuboid([-1.0, -1.0, -0.3], [1.0, 1.0, -0.1], "m");
+    let prims =
+        sphere([0.0, 0.0, 0.3], 0.3, "m") + &cuboid([-1.0, -1.0, -0.3], [1.0, 1.0, -0.1], "m");
     let focal = focal_from_fov_x(FOV_X, w);
     // The light comes from above and −y, so the shadow falls towards +y; the camera looks
     // down from the +y side, where it sees the shadowed floor past the sphere.
     let lt = DVec3::new(0.0, -0.6, 1.0).normalize();
-    let cam = Camera::new(look_at(Vec3::new(0.0, 2.5, 3.0), Vec3::ZERO, Vec3::Z), w, w, focal);
+    let cam = Camera::new(
+        look_at(Vec3::new(0.0, 2.5, 3.0), Vec3::ZERO, Vec3::Z),
+        w,
+        w,
+        focal,
+    );
     // The shadow of the sphere centre on the floor z = -0.1.
     let c = DVec3::new(0.0, 0.0, 0.3);
     let floor = c - lt * ((c.z + 0.1) / lt.z);
     let render = |effects: &str| {
-        let s = load(&tmp.0, &synth_body(w, &(lit(effects, lt.to_array(), "") + &prims)), &SynthOptions::default()).unwrap();
+        let s = load(
+            &tmp.0,
+            &synth_body(w, &(lit(effects, lt.to_array(), "") + &prims)),
+            &SynthOptions::default(),
+        )
+        .unwrap();
         let img = s.render_view(&cam, 4, &no_progress());
         let (u, v, _) = cam.project(floor.as_vec3()).unwrap();
         img.pixel(u.floor() as u32, v.floor() as u32)
@@ -587,12 +826,20 @@ fn shadows_only_when_declared() {
     let albedo = [0.8f32, 0.5, 0.3].map(|c| srgb_to_linear(c) as f64);
     let expect = |k: f64| albedo.map(|a| encode(a * k) * 255.0);
     let cos = lt.z; // floor normal +z
-    for (effects, k) in [("[\"lambert\", \"ambient\"]", 0.3 + 0.7 * cos), ("[\"lambert\", \"ambient\", \"shadows\"]", 0.3)] {
+    for (effects, k) in [
+        ("[\"lambert\", \"ambient\"]", 0.3 + 0.7 * cos),
+        ("[\"lambert\", \"ambient\", \"shadows\"]", 0.3),
+    ] {
         let p = render(effects);
         let e = expect(k);
         assert_eq!(p[3], 255);
         for ch in 0..3 {
-            assert!((p[ch] as f64 - e[ch]).abs() <= 1.5, "{effects}: channel {ch} = {} vs {:.2}", p[ch], e[ch]);
+            assert!(
+                (p[ch] as f64 - e[ch]).abs() <= 1.5,
+                "{effects}: channel {ch} = {} vs {:.2}",
+                p[ch],
+                e[ch]
+            );
         }
     }
 }
@@ -651,7 +898,8 @@ fn forward_facing_config_errors_name_the_file_and_field() {
     let path = tmp.0.join("scene.toml");
     let header = "name = \"ff\"\nkind = \"synthetic\"\nformat = \"llff\"\nforward_facing = true\nfactor = 2\nbackground = \"none\"\nnear = 0.5\nfar = 30.0\n";
     let rig = "\n[synth.forward_facing]\ncamera_angle_x = 1.0\ncentre = [0.0, -3.0, 0.0]\ntarget = [0.0, 1.0, 0.0]\nspread = [0.4, 0.3]\ngrid = [3, 2]\n";
-    let wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &cuboid([-20.0, 4.0, -20.0], [20.0, 4.5, 20.0], "m");
+    let wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])])
+        + &cuboid([-20.0, 4.0, -20.0], [20.0, 4.5, 20.0], "m");
     let body = format!("width = 32\nheight = 16\nseed = 1\nspp = 1\n{wall}{rig}");
     let load_text = |header: &str, body: &str| {
         std::fs::write(&path, format!("{header}\n[synth]\n{body}")).unwrap();
@@ -675,17 +923,30 @@ fn forward_facing_config_errors_name_the_file_and_field() {
             Ok(_) => panic!("accepted a bad config (expected an error mentioning {needles:?})"),
             Err(e) => format!("{e:#}"),
         };
-        assert!(err.contains(&path.display().to_string()), "error does not name the file: {err}");
+        assert!(
+            err.contains(&path.display().to_string()),
+            "error does not name the file: {err}"
+        );
         for n in needles {
             assert!(err.contains(n), "error does not mention {n:?}: {err}");
         }
     }
     // A capture must be filled by geometry: a wall too small leaves pixels uncovered.
-    let small_wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])]) + &cuboid([-0.5, 4.0, -0.5], [0.5, 4.5, 0.5], "m");
+    let small_wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])])
+        + &cuboid([-0.5, 4.0, -0.5], [0.5, 4.5, 0.5], "m");
     let small = load_text(header, &body.replace(&wall, &small_wall)).unwrap();
-    let err = format!("{:#}", msnerf::synth::render_dataset(&small, &tmp.0.join("out"), &|_| {}).unwrap_err());
-    assert!(err.contains("see no geometry") && err.contains("view 0"), "{err}");
-    assert!(!tmp.0.join("out").join("poses_bounds.npy").exists(), "no capture left behind");
+    let err = format!(
+        "{:#}",
+        msnerf::synth::render_dataset(&small, &tmp.0.join("out"), &|_| {}).unwrap_err()
+    );
+    assert!(
+        err.contains("see no geometry") && err.contains("view 0"),
+        "{err}"
+    );
+    assert!(
+        !tmp.0.join("out").join("poses_bounds.npy").exists(),
+        "no capture left behind"
+    );
 }
 
 // ---------------------------------------------------------------- the default scene
@@ -698,7 +959,10 @@ fn forward_facing_config_errors_name_the_file_and_field() {
 /// that fills a good part of every test frame without leaving it.
 #[test]
 fn checkers_scene_keeps_its_design() {
-    let opts = SynthOptions { spp: Some(4), ..Default::default() };
+    let opts = SynthOptions {
+        spp: Some(4),
+        ..Default::default()
+    };
     let scene = SynthScene::load("checkers", &opts).unwrap();
     assert!(!scene.effects.specular, "checkers is view-independent");
     assert_eq!(scene.width % 8, 0);
@@ -708,19 +972,30 @@ fn checkers_scene_keeps_its_design() {
     for m in &scene.materials {
         if let Some(cell) = m.albedo.cell() {
             let period_px = 2.0 * cell / px;
-            assert!(period_px > 2.0 && period_px < 16.0, "{}: period {period_px} px", m.name);
+            assert!(
+                period_px > 2.0 && period_px < 16.0,
+                "{}: period {period_px} px",
+                m.name
+            );
             textured += 1;
             coarse += (period_px >= 8.0) as usize;
         }
     }
-    assert!(textured >= 2 && coarse >= 1, "{textured} textures, {coarse} coarse");
+    assert!(
+        textured >= 2 && coarse >= 1,
+        "{textured} textures, {coarse} coarse"
+    );
     let rods = scene
         .primitives
         .iter()
         .filter(|p| matches!(p.shape, msnerf::synth::Shape::Cylinder { radius, .. } if radius < px))
         .count();
     assert!(rods >= 3, "{rods} rods of sub-pixel radius");
-    for cam in scene.cameras(Split::Test).iter().chain(&scene.cameras(Split::Train)[..4]) {
+    for cam in scene
+        .cameras(Split::Test)
+        .iter()
+        .chain(&scene.cameras(Split::Train)[..4])
+    {
         let img = scene.render_view(cam, 0, &no_progress());
         let (w, h) = (img.width, img.height);
         let cover = img.data.chunks(4).filter(|p| p[3] > 0).count() as f64 / (w * h) as f64;
@@ -735,7 +1010,12 @@ fn checkers_scene_keeps_its_design() {
 /// scene (including the sub-pixel rods) equal the brute-force render byte for byte.
 #[test]
 fn culling_changes_nothing() {
-    let opts = SynthOptions { spp: Some(4), width: Some(64), height: Some(64), ..Default::default() };
+    let opts = SynthOptions {
+        spp: Some(4),
+        width: Some(64),
+        height: Some(64),
+        ..Default::default()
+    };
     let scene = SynthScene::load("checkers", &opts).unwrap();
     let cams = scene.cameras(Split::Train);
     for (k, cam) in cams.iter().take(8).enumerate() {

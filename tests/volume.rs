@@ -3,19 +3,29 @@
 //! slab, NeRF's δ_last = 1e10), and the analytic backward pass against central finite
 //! differences of the forward pass on random and saturated rays. Fixed seeds throughout.
 
-use msnerf::volume::{composite, composite_backward, deltas_and_mids, Composite, Spacing, LAST_DELTA};
+use msnerf::volume::{
+    composite, composite_backward, deltas_and_mids, Composite, Spacing, LAST_DELTA,
+};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
 /// Composites in f64 and returns the result and the weights.
-fn comp(sigma: &[f64], rgb: &[[f64; 3]], delta: &[f64], mid: &[f64], bg: Option<f64>) -> (Composite<f64>, Vec<f64>) {
+fn comp(
+    sigma: &[f64],
+    rgb: &[[f64; 3]],
+    delta: &[f64],
+    mid: &[f64],
+    bg: Option<f64>,
+) -> (Composite<f64>, Vec<f64>) {
     let mut w = vec![0.0; sigma.len()];
     let c = composite(sigma, rgb, delta, mid, bg, &mut w);
     (c, w)
 }
 
 fn linspace(a: f64, b: f64, n: usize) -> Vec<f64> {
-    (0..n).map(|i| a + (b - a) * i as f64 / (n - 1) as f64).collect()
+    (0..n)
+        .map(|i| a + (b - a) * i as f64 / (n - 1) as f64)
+        .collect()
 }
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -41,11 +51,20 @@ fn constant_density_slab_matches_the_closed_form() {
                 let trans = (-sigma * len).exp();
                 for bg in [None, Some(1.0), Some(0.3)] {
                     let (out, w) = comp(&s, &rgb, &delta, &mid, bg);
-                    assert!(rel(out.acc, 1.0 - trans) <= 1e-12, "σ={sigma} L={len} n={n}: acc {} vs {}", out.acc, 1.0 - trans);
+                    assert!(
+                        rel(out.acc, 1.0 - trans) <= 1e-12,
+                        "σ={sigma} L={len} n={n}: acc {} vs {}",
+                        out.acc,
+                        1.0 - trans
+                    );
                     assert!(rel(w.iter().sum::<f64>(), 1.0 - trans) <= 1e-12);
                     for k in 0..3 {
                         let expect = c[k] * (1.0 - trans) + bg.unwrap_or(0.0) * trans;
-                        assert!(rel(out.rgb[k], expect) <= 1e-12, "σ={sigma} L={len} n={n} bg={bg:?}: rgb {} vs {expect}", out.rgb[k]);
+                        assert!(
+                            rel(out.rgb[k], expect) <= 1e-12,
+                            "σ={sigma} L={len} n={n} bg={bg:?}: rgb {} vs {expect}",
+                            out.rgb[k]
+                        );
                     }
                 }
             }
@@ -89,14 +108,24 @@ fn nerf_last_delta_makes_any_density_on_the_last_sample_opaque() {
             s[n - 1] = last;
             let (out, w) = comp(&s, &rgb, &delta, &mid, Some(1.0));
             // 1 − e^{−1e10·σ·‖d‖} = 1 to f64 precision once σ‖d‖ ≥ 1e-8 (here ≥ 1e-7).
-            assert!(rel(w[n - 1], t_last) <= 1e-12, "last weight {} vs T {t_last}", w[n - 1]);
+            assert!(
+                rel(w[n - 1], t_last) <= 1e-12,
+                "last weight {} vs T {t_last}",
+                w[n - 1]
+            );
             assert!((out.acc - 1.0).abs() <= 1e-12);
             let no_bg = comp(&s, &rgb, &delta, &mid, None).0;
-            assert!((out.rgb[0] - no_bg.rgb[0]).abs() <= 1e-12, "background must not show through");
+            assert!(
+                (out.rgb[0] - no_bg.rgb[0]).abs() <= 1e-12,
+                "background must not show through"
+            );
         }
         s[n - 1] = 0.0;
         let (out, _) = comp(&s, &rgb, &delta, &mid, Some(1.0));
-        assert!(rel(out.acc, 1.0 - t_last) <= 1e-12, "σ_last = 0: the background shows");
+        assert!(
+            rel(out.acc, 1.0 - t_last) <= 1e-12,
+            "σ_last = 0: the background shows"
+        );
     }
 }
 
@@ -106,17 +135,26 @@ fn single_opaque_sample_takes_all_the_weight() {
     let t = linspace(2.0, 6.0, n + 1);
     let (mut delta, mut mid) = (vec![0.0; n], vec![0.0; n]);
     deltas_and_mids(&t, Spacing::Intervals, 1.0, &mut delta, &mut mid);
-    let rgb: Vec<[f64; 3]> = (0..n).map(|i| [0.1 * i as f64, 1.0 - 0.1 * i as f64, 0.5]).collect();
+    let rgb: Vec<[f64; 3]> = (0..n)
+        .map(|i| [0.1 * i as f64, 1.0 - 0.1 * i as f64, 0.5])
+        .collect();
     for &opaque in &[1e4f64, 1e30, f64::INFINITY] {
         for k in [0usize, 4, 9] {
             let mut s = vec![0.0; n];
             s[k] = opaque;
             let (out, w) = comp(&s, &rgb, &delta, &mid, Some(1.0));
             for (i, &wi) in w.iter().enumerate() {
-                assert_eq!(wi, if i == k { 1.0 } else { 0.0 }, "σ={opaque}, opaque sample {k}: w[{i}] = {wi}");
+                assert_eq!(
+                    wi,
+                    if i == k { 1.0 } else { 0.0 },
+                    "σ={opaque}, opaque sample {k}: w[{i}] = {wi}"
+                );
             }
             assert_eq!(out.acc, 1.0);
-            assert_eq!(out.rgb, rgb[k], "the pixel is the opaque sample's colour, no background");
+            assert_eq!(
+                out.rgb, rgb[k],
+                "the pixel is the opaque sample's colour, no background"
+            );
             assert_eq!(out.depth, mid[k]);
             // With density in front, the opaque sample keeps exactly what reaches it.
             if k > 0 {
@@ -141,11 +179,18 @@ fn expected_depth_of_a_slab() {
     let (mut delta, mut mid) = (vec![0.0; n], vec![0.0; n]);
     deltas_and_mids(&t, Spacing::Intervals, 1.0, &mut delta, &mut mid);
     for &sigma in &[0.5f64, 2.0, 10.0] {
-        let s: Vec<f64> = mid.iter().map(|&m| if m >= a { sigma } else { 0.0 }).collect();
+        let s: Vec<f64> = mid
+            .iter()
+            .map(|&m| if m >= a { sigma } else { 0.0 })
+            .collect();
         let (out, _) = comp(&s, &vec![[0.5; 3]; n], &delta, &mid, None);
         let e = (-sigma * len).exp();
         let expect = a + 1.0 / sigma - len * e / (1.0 - e);
-        assert!((out.depth - expect).abs() <= 2e-6, "σ={sigma}: depth {} vs {expect}", out.depth);
+        assert!(
+            (out.depth - expect).abs() <= 2e-6,
+            "σ={sigma}: depth {} vs {expect}",
+            out.depth
+        );
     }
     // Nothing hit: depth is the far end (finite), not NeRF's 0/0.
     let (out, _) = comp(&vec![0.0; n], &vec![[0.5; 3]; n], &delta, &mid, None);
@@ -160,7 +205,9 @@ fn weights_equal_transmittance_drops() {
     let mut rng = Pcg64::seed_from_u64(21);
     for _ in 0..200 {
         let n = rng.gen_range(1..40);
-        let s: Vec<f64> = (0..n).map(|_| 10f64.powf(rng.gen_range(-3.0..2.0))).collect();
+        let s: Vec<f64> = (0..n)
+            .map(|_| 10f64.powf(rng.gen_range(-3.0..2.0)))
+            .collect();
         let delta: Vec<f64> = (0..n).map(|_| rng.gen_range(0.0..0.2)).collect();
         let mid: Vec<f64> = (0..n).map(|i| i as f64).collect();
         let (out, w) = comp(&s, &vec![[1.0; 3]; n], &delta, &mid, None);
@@ -168,30 +215,56 @@ fn weights_equal_transmittance_drops() {
         for i in 0..n {
             let next = trans * (-s[i] * delta[i]).exp();
             if trans > 1e-200 {
-                assert!((w[i] - (trans - next)).abs() <= 1e-12 * trans, "w[{i}] = {} vs {}", w[i], trans - next);
+                assert!(
+                    (w[i] - (trans - next)).abs() <= 1e-12 * trans,
+                    "w[{i}] = {} vs {}",
+                    w[i],
+                    trans - next
+                );
             }
             trans = next;
         }
         assert!((out.acc - (1.0 - trans)).abs() <= 1e-12);
-        assert!((out.rgb[0] - out.acc).abs() <= 1e-12, "white samples: colour = acc");
+        assert!(
+            (out.rgb[0] - out.acc).abs() <= 1e-12,
+            "white samples: colour = acc"
+        );
     }
 }
 
 // ------------------------------------------------------------------ backward vs finite differences
 
 /// L = g · C(σ, c), the linearisation of any loss at the pixel.
-fn loss(sigma: &[f64], rgb: &[[f64; 3]], delta: &[f64], mid: &[f64], bg: Option<f64>, g: [f64; 3]) -> f64 {
+fn loss(
+    sigma: &[f64],
+    rgb: &[[f64; 3]],
+    delta: &[f64],
+    mid: &[f64],
+    bg: Option<f64>,
+    g: [f64; 3],
+) -> f64 {
     let (c, _) = comp(sigma, rgb, delta, mid, bg);
     g[0] * c.rgb[0] + g[1] * c.rgb[1] + g[2] * c.rgb[2]
 }
 
 /// A random ray; `saturated` pushes the total optical depth to 20..200.
-fn random_ray(rng: &mut Pcg64, saturated: bool) -> (Vec<f64>, Vec<[f64; 3]>, Vec<f64>, Vec<f64>, Spacing) {
+fn random_ray(
+    rng: &mut Pcg64,
+    saturated: bool,
+) -> (Vec<f64>, Vec<[f64; 3]>, Vec<f64>, Vec<f64>, Spacing) {
     let n = rng.gen_range(1..25);
-    let spacing = if rng.gen_bool(0.5) { Spacing::Intervals } else { Spacing::Points };
+    let spacing = if rng.gen_bool(0.5) {
+        Spacing::Intervals
+    } else {
+        Spacing::Points
+    };
     let mut t: Vec<f64> = (0..n + 1).map(|_| rng.gen_range(2.0..6.0)).collect();
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    let t = if spacing == Spacing::Points { t[..n].to_vec() } else { t };
+    let t = if spacing == Spacing::Points {
+        t[..n].to_vec()
+    } else {
+        t
+    };
     let dir_norm = rng.gen_range(0.5..2.0);
     let (mut delta, mut mid) = (vec![0.0; n], vec![0.0; n]);
     deltas_and_mids(&t, spacing, dir_norm, &mut delta, &mut mid);
@@ -221,7 +294,11 @@ fn composite_backward_matches_central_differences() {
             2 => Some(0.0),
             _ => Some(rng.gen()),
         };
-        let g = [rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)];
+        let g = [
+            rng.gen_range(-1.0..1.0),
+            rng.gen_range(-1.0..1.0),
+            rng.gen_range(-1.0..1.0),
+        ];
         let (mut gs, mut gc) = (vec![0.0; n], vec![[0.0; 3]; n]);
         composite_backward(&sigma, &rgb, &delta, bg, g, &mut gs, &mut gc);
         for j in 0..n {
@@ -234,7 +311,11 @@ fn composite_backward_matches_central_differences() {
             let fd = (-at(2.0) + 8.0 * at(1.0) - 8.0 * at(-1.0) + at(-2.0)) / (12.0 * h);
             // Absolute floor scaled to the gradient's natural size δ·|g|.
             let floor = 1e-8 * (1.0 + delta[j]);
-            assert!((gs[j] - fd).abs() <= 1e-4 * fd.abs() + floor, "case {case} (saturated {saturated}) dL/dσ[{j}]: {} vs FD {fd}", gs[j]);
+            assert!(
+                (gs[j] - fd).abs() <= 1e-4 * fd.abs() + floor,
+                "case {case} (saturated {saturated}) dL/dσ[{j}]: {} vs FD {fd}",
+                gs[j]
+            );
             if fd.abs() > 1e-5 {
                 checked_rel += 1;
                 worst_rel = worst_rel.max((gs[j] - fd).abs() / fd.abs());
@@ -243,12 +324,21 @@ fn composite_backward_matches_central_differences() {
                 let (mut cp, mut cm) = (rgb.clone(), rgb.clone());
                 cp[j][c] += 1e-6;
                 cm[j][c] -= 1e-6;
-                let fd = (loss(&sigma, &cp, &delta, &mid, bg, g) - loss(&sigma, &cm, &delta, &mid, bg, g)) / 2e-6;
-                assert!((gc[j][c] - fd).abs() <= 1e-4 * fd.abs() + 1e-9, "case {case} dL/dc[{j}][{c}]: {} vs FD {fd}", gc[j][c]);
+                let fd = (loss(&sigma, &cp, &delta, &mid, bg, g)
+                    - loss(&sigma, &cm, &delta, &mid, bg, g))
+                    / 2e-6;
+                assert!(
+                    (gc[j][c] - fd).abs() <= 1e-4 * fd.abs() + 1e-9,
+                    "case {case} dL/dc[{j}][{c}]: {} vs FD {fd}",
+                    gc[j][c]
+                );
             }
         }
     }
-    assert!(checked_rel > 1000, "only {checked_rel} gradients were large enough for the relative test");
+    assert!(
+        checked_rel > 1000,
+        "only {checked_rel} gradients were large enough for the relative test"
+    );
     assert!(worst_rel <= 1e-4, "worst relative error {worst_rel}");
 }
 

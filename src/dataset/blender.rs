@@ -104,11 +104,17 @@ impl DatasetSplit {
         // Read them as null so the error below can say which matrix entry is non-finite.
         let root: Value = serde_json::from_str(&nonfinite_to_null(&text))
             .with_context(|| format!("{p}: malformed JSON"))?;
-        let obj = root.as_object().with_context(|| format!("{p}: expected a JSON object at the top level"))?;
+        let obj = root
+            .as_object()
+            .with_context(|| format!("{p}: expected a JSON object at the top level"))?;
 
         let fov = match obj.get("camera_angle_x") {
-            None => bail!("{p}: field camera_angle_x is missing (the horizontal field of view in radians)"),
-            Some(v) => v.as_f64().with_context(|| format!("{p}: field camera_angle_x = {v}: expected a number"))?,
+            None => bail!(
+                "{p}: field camera_angle_x is missing (the horizontal field of view in radians)"
+            ),
+            Some(v) => v
+                .as_f64()
+                .with_context(|| format!("{p}: field camera_angle_x = {v}: expected a number"))?,
         };
         if !(fov > 0.0 && fov < std::f64::consts::PI) {
             bail!("{p}: field camera_angle_x = {fov}: expected a horizontal field of view in radians, 0 < camera_angle_x < π");
@@ -129,7 +135,8 @@ impl DatasetSplit {
         }
 
         // Unique names: the level images are written as images/d{j}/<name>.png.
-        let mut names: Vec<(&str, usize)> = frames.iter().map(|f| (f.name.as_str(), f.index)).collect();
+        let mut names: Vec<(&str, usize)> =
+            frames.iter().map(|f| (f.name.as_str(), f.index)).collect();
         names.sort();
         for w in names.windows(2) {
             if w[0].0 == w[1].0 {
@@ -141,7 +148,11 @@ impl DatasetSplit {
         let mut size: Option<(u32, u32)> = None;
         for f in &frames {
             let (w, h) = image::image_dimensions(&f.image_path).with_context(|| {
-                format!("{}: truncated or corrupt image (frames[{}] of {p})", f.image_path.display(), f.index)
+                format!(
+                    "{}: truncated or corrupt image (frames[{}] of {p})",
+                    f.image_path.display(),
+                    f.index
+                )
             })?;
             match size {
                 None => size = Some((w, h)),
@@ -184,7 +195,11 @@ impl DatasetSplit {
 
     /// The full-resolution camera of frame `i`.
     pub fn camera(&self, i: usize) -> Camera {
-        Camera { cx: self.cx, cy: self.cy, ..Camera::new(self.frames[i].c2w, self.width, self.height, self.focal) }
+        Camera {
+            cx: self.cx,
+            cy: self.cy,
+            ..Camera::new(self.frames[i].c2w, self.width, self.height, self.focal)
+        }
     }
 
     /// Decodes frame `i` as straight RGBA in [0, 1] (sRGB-encoded colour), shrunk and
@@ -192,15 +207,20 @@ impl DatasetSplit {
     /// are normalised by [`read_png`] (alpha 1 when absent).
     pub fn load_image(&self, i: usize) -> Result<RgbaImage> {
         let f = &self.frames[i];
-        let img = read_png(&f.image_path)
-            .with_context(|| format!("frames[{}] of {}", f.index, self.transforms_path.display()))?;
+        let img = read_png(&f.image_path).with_context(|| {
+            format!("frames[{}] of {}", f.index, self.transforms_path.display())
+        })?;
         if (img.width, img.height) != self.source_size {
             bail!(
                 "{}: decoded as {}×{}, expected {}×{} like the rest of the split (frames[{}] of {})",
                 f.image_path.display(), img.width, img.height, self.source_size.0, self.source_size.1, f.index, self.transforms_path.display()
             );
         }
-        let img = if self.shrink > 1 { crate::pyramid::shrink(&img, self.shrink) } else { img };
+        let img = if self.shrink > 1 {
+            crate::pyramid::shrink(&img, self.shrink)
+        } else {
+            img
+        };
         Ok(crate::pyramid::crop(img, self.width, self.height))
     }
 }
@@ -208,7 +228,10 @@ impl DatasetSplit {
 /// Checks that a size fits the pyramid (divisible by 2^(levels−1)) and the uint16 pixel tables.
 pub(crate) fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> Result<()> {
     if !(1..=crate::pyramid::MAX_LEVELS).contains(&levels) {
-        bail!("--levels {levels}: expected 1 to {}", crate::pyramid::MAX_LEVELS);
+        bail!(
+            "--levels {levels}: expected 1 to {}",
+            crate::pyramid::MAX_LEVELS
+        );
     }
     let k = 1u32 << (levels - 1);
     if width == 0 || height == 0 || width % k != 0 || height % k != 0 {
@@ -220,14 +243,19 @@ pub(crate) fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> 
         );
     }
     if width > 65536 || height > 65536 {
-        bail!("{}: {width}×{height} is too large: pixel_x / pixel_y are stored as uint16", image.display());
+        bail!(
+            "{}: {width}×{height} is too large: pixel_x / pixel_y are stored as uint16",
+            image.display()
+        );
     }
     Ok(())
 }
 
 fn parse_frame(dir: &Path, path: &Path, i: usize, fv: &Value) -> Result<Frame> {
     let p = path.display();
-    let fo = fv.as_object().with_context(|| format!("{p}: frames[{i}]: expected an object"))?;
+    let fo = fv
+        .as_object()
+        .with_context(|| format!("{p}: frames[{i}]: expected an object"))?;
     let file_path = match fo.get("file_path") {
         None => bail!("{p}: frames[{i}]: field file_path is missing"),
         Some(Value::String(s)) if !s.is_empty() => s.clone(),
@@ -236,13 +264,22 @@ fn parse_frame(dir: &Path, path: &Path, i: usize, fv: &Value) -> Result<Frame> {
     let what = format!("{p}: frames[{i}] (file_path '{file_path}')");
     let m = match fo.get("transform_matrix") {
         None => bail!("{what}: field transform_matrix is missing"),
-        Some(v) => parse_matrix(v).map_err(|e| anyhow::anyhow!("{what}: field transform_matrix{e}"))?,
+        Some(v) => {
+            parse_matrix(v).map_err(|e| anyhow::anyhow!("{what}: field transform_matrix{e}"))?
+        }
     };
-    check_rigid(&m).map_err(|e| anyhow::anyhow!("{what}: field transform_matrix is not a rigid camera-to-world transform: {e}"))?;
+    check_rigid(&m).map_err(|e| {
+        anyhow::anyhow!(
+            "{what}: field transform_matrix is not a rigid camera-to-world transform: {e}"
+        )
+    })?;
 
     // nerf_synthetic omits the extension; tolerate datasets that include it.
     let with_png = dir.join(format!("{file_path}.png"));
-    let image_path = if !with_png.is_file() && file_path.to_ascii_lowercase().ends_with(".png") && dir.join(&file_path).is_file() {
+    let image_path = if !with_png.is_file()
+        && file_path.to_ascii_lowercase().ends_with(".png")
+        && dir.join(&file_path).is_file()
+    {
         dir.join(&file_path)
     } else {
         with_png
@@ -254,22 +291,43 @@ fn parse_frame(dir: &Path, path: &Path, i: usize, fv: &Value) -> Result<Frame> {
         .file_stem()
         .and_then(|s| s.to_str())
         .filter(|s| !s.is_empty())
-        .with_context(|| format!("{what}: cannot take an image name from {}", image_path.display()))?
+        .with_context(|| {
+            format!(
+                "{what}: cannot take an image name from {}",
+                image_path.display()
+            )
+        })?
         .to_string();
 
     let rows = m.map(|r| r.map(|v| v as f32));
-    Ok(Frame { index: i, file_path, name, image_path, c2w: Mat4::from_cols_array_2d(&rows).transpose() })
+    Ok(Frame {
+        index: i,
+        file_path,
+        name,
+        image_path,
+        c2w: Mat4::from_cols_array_2d(&rows).transpose(),
+    })
 }
 
 /// A 4×4 array of finite numbers, row-major. The error says which entry is wrong.
 fn parse_matrix(v: &Value) -> std::result::Result<[[f64; 4]; 4], String> {
-    let rows = v.as_array().filter(|r| r.len() == 4).ok_or_else(|| format!(" = {}: expected a 4×4 array of numbers", short(v)))?;
+    let rows = v
+        .as_array()
+        .filter(|r| r.len() == 4)
+        .ok_or_else(|| format!(" = {}: expected a 4×4 array of numbers", short(v)))?;
     let mut m = [[0.0; 4]; 4];
     for (r, row) in rows.iter().enumerate() {
-        let row = row.as_array().filter(|c| c.len() == 4).ok_or_else(|| format!(" row {r} = {}: expected 4 numbers", short(row)))?;
+        let row = row
+            .as_array()
+            .filter(|c| c.len() == 4)
+            .ok_or_else(|| format!(" row {r} = {}: expected 4 numbers", short(row)))?;
         for (c, x) in row.iter().enumerate() {
             let val = match x {
-                Value::Null => return Err(format!("[{r}][{c}] is not a finite number (NaN, Infinity or null)")),
+                Value::Null => {
+                    return Err(format!(
+                        "[{r}][{c}] is not a finite number (NaN, Infinity or null)"
+                    ))
+                }
                 Value::Number(n) => n.as_f64().unwrap_or(f64::NAN),
                 other => return Err(format!("[{r}][{c}] = {}: expected a number", short(other))),
             };
@@ -297,10 +355,13 @@ pub(crate) fn check_rigid(m: &[[f64; 4]; 4]) -> std::result::Result<(), String> 
     if worst > ROTATION_TOLERANCE {
         return Err(format!("rotation block is not orthonormal (max |RᵀR − I| = {worst:.3e} > {ROTATION_TOLERANCE:e}; scale or shear?)"));
     }
-    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+    let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
     if det < 0.0 {
-        return Err(format!("rotation block has determinant {det:.4}: a reflection, not a rotation"));
+        return Err(format!(
+            "rotation block has determinant {det:.4}: a reflection, not a rotation"
+        ));
     }
     Ok(())
 }
@@ -342,7 +403,9 @@ fn nonfinite_to_null(text: &str) -> std::borrow::Cow<'_, str> {
             continue;
         }
         let rest = &b[i..];
-        let token = [&b"-Infinity"[..], b"Infinity", b"NaN"].into_iter().find(|t| rest.starts_with(t));
+        let token = [&b"-Infinity"[..], b"Infinity", b"NaN"]
+            .into_iter()
+            .find(|t| rest.starts_with(t));
         if let Some(t) = token {
             out.push_str(&text[start..i]);
             out.push_str("null");
@@ -370,7 +433,12 @@ mod tests {
 
     #[test]
     fn rigid_check() {
-        let mut m = [[1.0, 0.0, 0.0, 3.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let mut m = [
+            [1.0, 0.0, 0.0, 3.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
         assert!(check_rigid(&m).is_ok());
         m[0][0] = 1.01;
         assert!(check_rigid(&m).unwrap_err().contains("orthonormal"));

@@ -56,42 +56,64 @@ pub fn ring_pose(i: usize, n: usize, distance: f32) -> Mat4 {
 
 /// The 8-bit straight RGBA pixels of image `i` (row-major).
 pub fn image_rgba(spec: &FixtureSpec, i: usize) -> Vec<u8> {
-    let mut rng = rand_pcg::Pcg64::seed_from_u64(spec.seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
+    let mut rng =
+        rand_pcg::Pcg64::seed_from_u64(spec.seed.wrapping_mul(1_000_003).wrapping_add(i as u64));
     let (w, h) = (spec.width as f32, spec.height as f32);
     let s = w.min(h);
     // A few overlapping discs: centre, radius (pixels).
     let discs: Vec<(f32, f32, f32)> = (0..3)
-        .map(|_| (w * rng.gen_range(0.3..0.7), h * rng.gen_range(0.3..0.7), s * rng.gen_range(0.12..0.3)))
+        .map(|_| {
+            (
+                w * rng.gen_range(0.3..0.7),
+                h * rng.gen_range(0.3..0.7),
+                s * rng.gen_range(0.12..0.3),
+            )
+        })
         .collect();
-    let c0: [f32; 3] = [rng.gen_range(0.0..1.0), rng.gen_range(0.0..1.0), rng.gen_range(0.0..1.0)];
-    let c1: [f32; 3] = [rng.gen_range(0.0..1.0), rng.gen_range(0.0..1.0), rng.gen_range(0.0..1.0)];
+    let c0: [f32; 3] = [
+        rng.gen_range(0.0..1.0),
+        rng.gen_range(0.0..1.0),
+        rng.gen_range(0.0..1.0),
+    ];
+    let c1: [f32; 3] = [
+        rng.gen_range(0.0..1.0),
+        rng.gen_range(0.0..1.0),
+        rng.gen_range(0.0..1.0),
+    ];
     let check = (s / rng.gen_range(6.0..20.0)).max(1.0);
     let noise_seed: u64 = rng.gen();
     let tr = spec.transparent_rgb;
     let mut out = vec![0u8; (spec.width * spec.height * 4) as usize];
-    out.par_chunks_mut((spec.width * 4) as usize).enumerate().for_each(|(y, row)| {
-        for x in 0..spec.width as usize {
-            let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
-            // Signed distance (pixels) to the union of discs → analytic coverage of the pixel.
-            let d = discs.iter().map(|&(cx, cy, r)| ((px - cx).powi(2) + (py - cy).powi(2)).sqrt() - r).fold(f32::MAX, f32::min);
-            let a = (0.5 - d).clamp(0.0, 1.0);
-            let p = &mut row[4 * x..4 * x + 4];
-            if a == 0.0 {
-                p.copy_from_slice(&[tr[0], tr[1], tr[2], 0]);
-                continue;
+    out.par_chunks_mut((spec.width * 4) as usize)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for x in 0..spec.width as usize {
+                let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
+                // Signed distance (pixels) to the union of discs → analytic coverage of the pixel.
+                let d = discs
+                    .iter()
+                    .map(|&(cx, cy, r)| ((px - cx).powi(2) + (py - cy).powi(2)).sqrt() - r)
+                    .fold(f32::MAX, f32::min);
+                let a = (0.5 - d).clamp(0.0, 1.0);
+                let p = &mut row[4 * x..4 * x + 4];
+                if a == 0.0 {
+                    p.copy_from_slice(&[tr[0], tr[1], tr[2], 0]);
+                    continue;
+                }
+                let odd = ((px / check).floor() as i64 + (py / check).floor() as i64) & 1 == 1;
+                let base = if odd { c1 } else { c0 };
+                // Per-pixel hash noise: texture at the finest scale.
+                let hsh = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+                    ^ noise_seed;
+                let hsh = (hsh ^ (hsh >> 29)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                let n = ((hsh >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.3;
+                for k in 0..3 {
+                    p[k] = ((base[k] + n).clamp(0.0, 1.0) * 255.0).round() as u8;
+                }
+                p[3] = (a * 255.0).round() as u8;
             }
-            let odd = ((px / check).floor() as i64 + (py / check).floor() as i64) & 1 == 1;
-            let base = if odd { c1 } else { c0 };
-            // Per-pixel hash noise: texture at the finest scale.
-            let hsh = (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ noise_seed;
-            let hsh = (hsh ^ (hsh >> 29)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            let n = ((hsh >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.3;
-            for k in 0..3 {
-                p[k] = ((base[k] + n).clamp(0.0, 1.0) * 255.0).round() as u8;
-            }
-            p[3] = (a * 255.0).round() as u8;
-        }
-    });
+        });
     out
 }
 
@@ -100,8 +122,15 @@ pub fn write_split(dir: &Path, split: &str, spec: &FixtureSpec) -> Result<()> {
     let mut frames = Vec::with_capacity(spec.images);
     for i in 0..spec.images {
         let rgba = image_rgba(spec, i);
-        write_png_rgba8(&dir.join(split).join(format!("r_{i}.png")), spec.width, spec.height, &rgba)?;
-        let rows = ring_pose(i, spec.images, spec.distance).transpose().to_cols_array_2d();
+        write_png_rgba8(
+            &dir.join(split).join(format!("r_{i}.png")),
+            spec.width,
+            spec.height,
+            &rgba,
+        )?;
+        let rows = ring_pose(i, spec.images, spec.distance)
+            .transpose()
+            .to_cols_array_2d();
         frames.push(serde_json::json!({
             "file_path": format!("./{split}/r_{i}"),
             "rotation": 0.012566370614359171,

@@ -48,7 +48,12 @@ pub struct LlffOptions {
 
 impl Default for LlffOptions {
     fn default() -> Self {
-        Self { factor: 4, hold: 8, bd_factor: 0.75, ndc: true }
+        Self {
+            factor: 4,
+            hold: 8,
+            bd_factor: 0.75,
+            ndc: true,
+        }
     }
 }
 
@@ -79,7 +84,12 @@ impl LlffPose {
     /// A camera-to-world in OpenGL axes (+x right, +y up, +z back) as LLFF stores it:
     /// rotation columns [down, right, back] = [−y, x, z], with its hwf column.
     pub fn from_opengl(c2w: DMat4, height: f64, width: f64, focal: f64, bounds: [f64; 2]) -> Self {
-        let (x, y, z, t) = (c2w.x_axis.truncate(), c2w.y_axis.truncate(), c2w.z_axis.truncate(), c2w.w_axis.truncate());
+        let (x, y, z, t) = (
+            c2w.x_axis.truncate(),
+            c2w.y_axis.truncate(),
+            c2w.z_axis.truncate(),
+            c2w.w_axis.truncate(),
+        );
         let cols = [-y, x, z, t, DVec3::new(height, width, focal)];
         let matrix = [0, 1, 2].map(|r| cols.map(|c| c[r]));
         Self { matrix, bounds }
@@ -89,7 +99,10 @@ impl LlffPose {
 /// Reads `poses_bounds.npy`: N rows of 17 finite numbers. Errors name the file and what is wrong.
 pub fn read_poses_bounds(path: &Path) -> Result<Vec<LlffPose>> {
     if !path.is_file() {
-        bail!("{}: no such file (an LLFF capture holds poses_bounds.npy and images/)", path.display());
+        bail!(
+            "{}: no such file (an LLFF capture holds poses_bounds.npy and images/)",
+            path.display()
+        );
     }
     let h = read_npy_header(path)?;
     if h.shape.len() != 2 || h.shape[1] != 17 {
@@ -104,18 +117,32 @@ pub fn read_poses_bounds(path: &Path) -> Result<Vec<LlffPose>> {
     }
     let values: Vec<f64> = match h.dtype.as_str() {
         "float64" => read_rows::<f64>(path, 17, 0, n)?,
-        "float32" => read_rows::<f32>(path, 17, 0, n)?.into_iter().map(f64::from).collect(),
-        other => bail!("{}: dtype {other}: expected float64 (or float32)", path.display()),
+        "float32" => read_rows::<f32>(path, 17, 0, n)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
+        other => bail!(
+            "{}: dtype {other}: expected float64 (or float32)",
+            path.display()
+        ),
     };
     let mut poses = Vec::with_capacity(n);
     for (i, row) in values.chunks_exact(17).enumerate() {
         if let Some(k) = row.iter().position(|v| !v.is_finite()) {
-            bail!("{}: row {i}, column {k} is {}: expected a finite number", path.display(), row[k]);
+            bail!(
+                "{}: row {i}, column {k} is {}: expected a finite number",
+                path.display(),
+                row[k]
+            );
         }
         let matrix = [0, 1, 2].map(|r| [0, 1, 2, 3, 4].map(|c| row[5 * r + c]));
         let bounds = [row[15], row[16]];
         if !(bounds[0] > 0.0 && bounds[1] > bounds[0]) {
-            bail!("{}: row {i}: bounds (columns 15, 16) = {:?}: expected 0 < near < far", path.display(), bounds);
+            bail!(
+                "{}: row {i}: bounds (columns 15, 16) = {:?}: expected 0 < near < far",
+                path.display(),
+                bounds
+            );
         }
         let [hh, ww, f] = [matrix[0][4], matrix[1][4], matrix[2][4]];
         if !(hh >= 1.0 && ww >= 1.0 && f > 0.0) {
@@ -127,7 +154,12 @@ pub fn read_poses_bounds(path: &Path) -> Result<Vec<LlffPose>> {
             m4[r][3] = matrix[r][3];
         }
         m4[3][3] = 1.0;
-        check_rigid(&m4).map_err(|e| anyhow::anyhow!("{}: row {i}: the pose is not a rigid camera-to-world transform: {e}", path.display()))?;
+        check_rigid(&m4).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: row {i}: the pose is not a rigid camera-to-world transform: {e}",
+                path.display()
+            )
+        })?;
         poses.push(LlffPose { matrix, bounds });
     }
     Ok(poses)
@@ -152,23 +184,39 @@ pub fn process_poses(poses: &[LlffPose], bd_factor: f64) -> ProcessedPoses {
         .iter()
         .map(|p| {
             let col = |c: usize| DVec3::new(p.matrix[0][c], p.matrix[1][c], p.matrix[2][c]);
-            DMat4::from_cols(col(1).extend(0.0), (-col(0)).extend(0.0), col(2).extend(0.0), col(3).extend(1.0))
+            DMat4::from_cols(
+                col(1).extend(0.0),
+                (-col(0)).extend(0.0),
+                col(2).extend(0.0),
+                col(3).extend(1.0),
+            )
         })
         .collect();
     // 2. Rescale translations and bounds.
-    let min_bound = poses.iter().map(|p| p.bounds[0]).fold(f64::INFINITY, f64::min);
+    let min_bound = poses
+        .iter()
+        .map(|p| p.bounds[0])
+        .fold(f64::INFINITY, f64::min);
     let scale = 1.0 / (bd_factor * min_bound);
     for m in &mut c2w {
         m.w_axis = (m.w_axis.truncate() * scale).extend(1.0);
     }
-    let bounds: Vec<[f64; 2]> = poses.iter().map(|p| [p.bounds[0] * scale, p.bounds[1] * scale]).collect();
+    let bounds: Vec<[f64; 2]> = poses
+        .iter()
+        .map(|p| [p.bounds[0] * scale, p.bounds[1] * scale])
+        .collect();
     // 3. Recentre on the average pose.
     let average = average_pose(&c2w);
     let inv = average.inverse();
     for m in &mut c2w {
         *m = inv * *m;
     }
-    ProcessedPoses { c2w, bounds, scale, average }
+    ProcessedPoses {
+        c2w,
+        bounds,
+        scale,
+        average,
+    }
 }
 
 /// The references' average pose: mean centre; z = normalise(Σ z axes); x = normalise(Σ y × z);
@@ -176,11 +224,20 @@ pub fn process_poses(poses: &[LlffPose], bd_factor: f64) -> ProcessedPoses {
 pub fn average_pose(c2w: &[DMat4]) -> DMat4 {
     let n = c2w.len() as f64;
     let centre = c2w.iter().map(|m| m.w_axis.truncate()).sum::<DVec3>() / n;
-    let z = c2w.iter().map(|m| m.z_axis.truncate()).sum::<DVec3>().normalize();
+    let z = c2w
+        .iter()
+        .map(|m| m.z_axis.truncate())
+        .sum::<DVec3>()
+        .normalize();
     let up = c2w.iter().map(|m| m.y_axis.truncate()).sum::<DVec3>();
     let x = up.cross(z).normalize();
     let y = z.cross(x);
-    DMat4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), centre.extend(1.0))
+    DMat4::from_cols(
+        x.extend(0.0),
+        y.extend(0.0),
+        z.extend(0.0),
+        centre.extend(1.0),
+    )
 }
 
 /// Image files of a folder (png, jpg, jpeg; any case), sorted by name.
@@ -190,7 +247,9 @@ fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
             p.is_file()
-                && p.extension().and_then(|e| e.to_str()).is_some_and(|e| ["png", "jpg", "jpeg"].contains(&e.to_ascii_lowercase().as_str()))
+                && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    ["png", "jpg", "jpeg"].contains(&e.to_ascii_lowercase().as_str())
+                })
         })
         .collect();
     files.sort();
@@ -203,10 +262,17 @@ fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
 /// multiples of 2^(levels−1) (as [`DatasetSplit::open_blender`] requires them to be).
 pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSplit>> {
     if !dir.is_dir() {
-        bail!("{}: dataset directory not found (an LLFF capture: poses_bounds.npy and images/)", dir.display());
+        bail!(
+            "{}: dataset directory not found (an LLFF capture: poses_bounds.npy and images/)",
+            dir.display()
+        );
     }
     if opts.factor == 0 || opts.hold == 0 {
-        bail!("LLFF factor and hold must be at least 1 (got factor {}, hold {})", opts.factor, opts.hold);
+        bail!(
+            "LLFF factor and hold must be at least 1 (got factor {}, hold {})",
+            opts.factor,
+            opts.hold
+        );
     }
     let pb = poses_bounds_path(dir);
     let poses = read_poses_bounds(&pb)?;
@@ -221,7 +287,10 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
     } else if opts.factor > 1 {
         bail!("{}: neither images_{}/ nor images/ found (an LLFF capture holds its images in images/, optionally pre-shrunk copies in images_N/)", dir.display(), opts.factor);
     } else {
-        bail!("{}: images/ not found (an LLFF capture holds its images in images/)", dir.display());
+        bail!(
+            "{}: images/ not found (an LLFF capture holds its images in images/)",
+            dir.display()
+        );
     };
     let files = list_images(&image_dir)?;
     if files.len() != poses.len() {
@@ -232,7 +301,13 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
     }
     let mut size: Option<(u32, u32)> = None;
     for (i, f) in files.iter().enumerate() {
-        let wh = image::image_dimensions(f).with_context(|| format!("{}: truncated or corrupt image (image {i} of {})", f.display(), image_dir.display()))?;
+        let wh = image::image_dimensions(f).with_context(|| {
+            format!(
+                "{}: truncated or corrupt image (image {i} of {})",
+                f.display(),
+                image_dir.display()
+            )
+        })?;
         match size {
             None => size = Some(wh),
             Some(s) if s != wh => bail!(
@@ -260,11 +335,18 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
     super::blender::check_size(&files[0], width.max(1), height.max(1), levels)?;
 
     let processed = process_poses(&poses, opts.bd_factor);
-    let ndc = opts.ndc.then(|| NdcProjection::new(w_used as f64, h_used as f64, focal, 1.0));
+    let ndc = opts
+        .ndc
+        .then(|| NdcProjection::new(w_used as f64, h_used as f64, focal, 1.0));
     let bounds = if opts.ndc {
         (0.0, 1.0)
     } else {
-        let near = processed.bounds.iter().map(|b| b[0]).fold(f64::INFINITY, f64::min) * 0.9;
+        let near = processed
+            .bounds
+            .iter()
+            .map(|b| b[0])
+            .fold(f64::INFINITY, f64::min)
+            * 0.9;
         let far = processed.bounds.iter().map(|b| b[1]).fold(0.0, f64::max);
         (near as f32, far as f32)
     };
@@ -274,7 +356,11 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
         .map(|(i, f)| Frame {
             index: i,
             file_path: f.strip_prefix(dir).unwrap_or(f).display().to_string(),
-            name: f.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_string(),
+            name: f
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("image")
+                .to_string(),
             image_path: f.clone(),
             c2w: Mat4::from_cols_array(&processed.c2w[i].to_cols_array().map(|v| v as f32)),
         })
@@ -300,8 +386,15 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
     let test = split("test", &|i| i % hold == 0);
     let train = split("train", &|i| i % hold != 0);
     if train.frames.is_empty() {
-        bail!("{}: {} images leave none for training with every {hold}th held out", pb.display(), frames.len());
+        bail!(
+            "{}: {} images leave none for training with every {hold}th held out",
+            pb.display(),
+            frames.len()
+        );
     }
-    let val = DatasetSplit { split: "val".into(), ..test.clone() };
+    let val = DatasetSplit {
+        split: "val".into(),
+        ..test.clone()
+    };
     Ok(vec![train, val, test])
 }

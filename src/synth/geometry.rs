@@ -8,11 +8,21 @@ use glam::Vec3;
 /// A primitive's shape, in world coordinates (z up).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Shape {
-    Sphere { centre: Vec3, radius: f32 },
+    Sphere {
+        centre: Vec3,
+        radius: f32,
+    },
     /// Axis-aligned box.
-    Box { min: Vec3, max: Vec3 },
+    Box {
+        min: Vec3,
+        max: Vec3,
+    },
     /// Vertical (z-axis) capped cylinder: `base` is the centre of its bottom cap.
-    Cylinder { base: Vec3, radius: f32, height: f32 },
+    Cylinder {
+        base: Vec3,
+        radius: f32,
+        height: f32,
+    },
 }
 
 /// A shape with the index of its material in [`super::SynthScene::materials`].
@@ -49,7 +59,9 @@ impl Shape {
                     return None;
                 }
                 let s = disc.sqrt();
-                let t = [(-b - s) / a, (-b + s) / a].into_iter().find(|&t| t > t_min)?;
+                let t = [(-b - s) / a, (-b + s) / a]
+                    .into_iter()
+                    .find(|&t| t > t_min)?;
                 Some((t, (o + t * d - centre) / radius))
             }
             Shape::Box { min, max } => {
@@ -67,7 +79,11 @@ impl Shape {
                     let (t0, t1) = {
                         let a = (min[k] - o[k]) * inv;
                         let b = (max[k] - o[k]) * inv;
-                        if a < b { (a, b) } else { (b, a) }
+                        if a < b {
+                            (a, b)
+                        } else {
+                            (b, a)
+                        }
                     };
                     if t0 > t_near {
                         t_near = t0;
@@ -96,7 +112,11 @@ impl Shape {
                     None
                 }
             }
-            Shape::Cylinder { base, radius, height } => {
+            Shape::Cylinder {
+                base,
+                radius,
+                height,
+            } => {
                 let top = base.z + height;
                 let mut best: Option<(f32, Vec3)> = None;
                 let mut consider = |t: f32, n: Vec3| {
@@ -142,9 +162,15 @@ impl Shape {
     /// Axis-aligned bounding box (min, max).
     pub fn aabb(&self) -> (Vec3, Vec3) {
         match *self {
-            Shape::Sphere { centre, radius } => (centre - Vec3::splat(radius), centre + Vec3::splat(radius)),
+            Shape::Sphere { centre, radius } => {
+                (centre - Vec3::splat(radius), centre + Vec3::splat(radius))
+            }
             Shape::Box { min, max } => (min, max),
-            Shape::Cylinder { base, radius, height } => (
+            Shape::Cylinder {
+                base,
+                radius,
+                height,
+            } => (
                 base - Vec3::new(radius, radius, 0.0),
                 base + Vec3::new(radius, radius, height),
             ),
@@ -159,7 +185,11 @@ impl Shape {
                 let far = (min - p).abs().max((max - p).abs());
                 far.length()
             }
-            Shape::Cylinder { base, radius, height } => {
+            Shape::Cylinder {
+                base,
+                radius,
+                height,
+            } => {
                 let dxy = ((base.x - p.x).powi(2) + (base.y - p.y).powi(2)).sqrt() + radius;
                 let dz = (base.z - p.z).abs().max((base.z + height - p.z).abs());
                 (dxy * dxy + dz * dz).sqrt()
@@ -200,10 +230,17 @@ pub fn trace_among(
             }
         }
     }
-    best.map(|(t, normal, primitive)| Hit { t, point: o + t * d, normal, primitive })
+    best.map(|(t, normal, primitive)| Hit {
+        t,
+        point: o + t * d,
+        normal,
+        primitive,
+    })
 }
 
 /// Whether anything lies along the ray at t > `t_min` (shadow rays: any hit will do).
 pub fn occluded(prims: &[Primitive], o: Vec3, d: Vec3, t_min: f32) -> bool {
-    prims.iter().any(|p| p.shape.intersect(o, d, t_min).is_some())
+    prims
+        .iter()
+        .any(|p| p.shape.intersect(o, d, t_min).is_some())
 }

@@ -23,8 +23,8 @@ mod spec;
 pub use geometry::{Hit, Primitive, Shape};
 pub use render::{view_key, Rgba8Image, Split};
 pub use spec::{
-    Albedo, CameraRig, Effect, Effects, ForwardRig, Light, Material, SynthOptions, SynthScene, DEFAULT_SPP, MAX_ELEVATION_DEG,
-    MAX_SIZE, MAX_SPP,
+    Albedo, CameraRig, Effect, Effects, ForwardRig, Light, Material, SynthOptions, SynthScene,
+    DEFAULT_SPP, MAX_ELEVATION_DEG, MAX_SIZE, MAX_SPP,
 };
 
 use anyhow::{Context, Result};
@@ -74,7 +74,14 @@ pub struct SynthSummary {
 
 impl SynthSummary {
     /// What `scene` wrote under `out`, timed from `start`.
-    fn of(scene: &SynthScene, out: &Path, transforms: Vec<PathBuf>, image_dirs: Vec<(PathBuf, u32)>, info: PathBuf, start: Instant) -> Self {
+    fn of(
+        scene: &SynthScene,
+        out: &Path,
+        transforms: Vec<PathBuf>,
+        image_dirs: Vec<(PathBuf, u32)>,
+        info: PathBuf,
+        start: Instant,
+    ) -> Self {
         Self {
             out_dir: out.to_path_buf(),
             transforms,
@@ -153,16 +160,22 @@ pub fn transforms_path(out: &Path, split: Split) -> PathBuf {
 /// Each file is written atomically. Old transforms files in `out` are removed first and
 /// the new ones are written after all images, so an interrupted run never leaves a
 /// complete-looking dataset that mixes old and new images.
-pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Sync)) -> Result<SynthSummary> {
+pub fn render_dataset(
+    scene: &SynthScene,
+    out: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SynthSummary> {
     if scene.forward.is_some() {
         return render_llff(scene, out, progress);
     }
     let start = Instant::now();
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create output directory {}", out.display()))?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
     for split in Split::ALL {
         let p = transforms_path(out, split);
         if p.exists() {
-            std::fs::remove_file(&p).with_context(|| format!("cannot remove old {}", p.display()))?;
+            std::fs::remove_file(&p)
+                .with_context(|| format!("cannot remove old {}", p.display()))?;
         }
     }
     let mut all = Vec::new();
@@ -170,15 +183,28 @@ pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + 
     for split in Split::ALL {
         let cameras = scene.cameras(split);
         let dir = out.join(split.name());
-        std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
         let mut frames = Vec::with_capacity(cameras.len());
         for (k, cam) in cameras.iter().enumerate() {
-            let img = scene.render_view(cam, view_key(scene.seed, split, k as u32), &|| progress(1));
-            write_png_rgba8(&dir.join(format!("r_{k}.png")), img.width, img.height, &img.data)?;
+            let img =
+                scene.render_view(cam, view_key(scene.seed, split, k as u32), &|| progress(1));
+            write_png_rgba8(
+                &dir.join(format!("r_{k}.png")),
+                img.width,
+                img.height,
+                &img.data,
+            )?;
             frames.push(frame(split, k, cam));
         }
         image_dirs.push((dir, cameras.len() as u32));
-        all.push((split, Transforms { camera_angle_x: scene.camera.camera_angle_x, frames }));
+        all.push((
+            split,
+            Transforms {
+                camera_angle_x: scene.camera.camera_angle_x,
+                frames,
+            },
+        ));
     }
     let info = out.join("synth_info.json");
     write_json(&info, &SynthInfo::of(scene, None))?;
@@ -188,7 +214,9 @@ pub fn render_dataset(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + 
         write_json(&p, t)?;
         transforms.push(p);
     }
-    Ok(SynthSummary::of(scene, out, transforms, image_dirs, info, start))
+    Ok(SynthSummary::of(
+        scene, out, transforms, image_dirs, info, start,
+    ))
 }
 
 /// The 3×5 + 2 row LLFF stores for a camera with bounds (near, far) (REFERENCE.md §9).
@@ -210,11 +238,18 @@ pub fn llff_pose(camera: &Camera, bounds: (f32, f32)) -> crate::dataset::llff::L
 /// surface depth seen through the pixel centres) and `synth_info.json`. Every view must be
 /// covered by geometry (a capture has no transparent background). `poses_bounds.npy` is
 /// removed first and written last, so an interrupted run leaves no complete-looking capture.
-pub fn render_llff(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Sync)) -> Result<SynthSummary> {
+pub fn render_llff(
+    scene: &SynthScene,
+    out: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SynthSummary> {
     use anyhow::bail;
     let start = Instant::now();
-    let cameras = scene.forward_cameras().context("render_llff needs a forward-facing rig")?;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create output directory {}", out.display()))?;
+    let cameras = scene
+        .forward_cameras()
+        .context("render_llff needs a forward-facing rig")?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let pb = crate::dataset::llff::poses_bounds_path(out);
     if pb.exists() {
         std::fs::remove_file(&pb).with_context(|| format!("cannot remove old {}", pb.display()))?;
@@ -222,13 +257,17 @@ pub fn render_llff(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Syn
     let factor = scene.forward.map_or(1, |f| f.factor);
     let full_dir = out.join("images");
     let small_dir = out.join(format!("images_{factor}"));
-    std::fs::create_dir_all(&full_dir).with_context(|| format!("cannot create {}", full_dir.display()))?;
+    std::fs::create_dir_all(&full_dir)
+        .with_context(|| format!("cannot create {}", full_dir.display()))?;
     if factor > 1 {
-        std::fs::create_dir_all(&small_dir).with_context(|| format!("cannot create {}", small_dir.display()))?;
+        std::fs::create_dir_all(&small_dir)
+            .with_context(|| format!("cannot create {}", small_dir.display()))?;
     }
     let mut rows = Vec::with_capacity(cameras.len() * 17);
     for (k, cam) in cameras.iter().enumerate() {
-        let img = scene.render_view(cam, view_key(scene.seed, Split::Train, k as u32), &|| progress(1));
+        let img = scene.render_view(cam, view_key(scene.seed, Split::Train, k as u32), &|| {
+            progress(1)
+        });
         let uncovered = img.data.chunks_exact(4).filter(|p| p[3] < 255).count();
         if uncovered > 0 {
             bail!(
@@ -236,31 +275,58 @@ pub fn render_llff(scene: &SynthScene, out: &Path, progress: &(dyn Fn(u64) + Syn
                 scene.source
             );
         }
-        let rgb: Vec<u8> = img.data.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+        let rgb: Vec<u8> = img
+            .data
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
         let name = format!("{k:03}.png");
         crate::image_io::write_png_rgb8(&full_dir.join(&name), img.width, img.height, &rgb)?;
         if factor > 1 {
             let decoded = crate::image_io::RgbaImage {
                 width: img.width,
                 height: img.height,
-                pixels: img.data.chunks_exact(4).map(|p| [p[0], p[1], p[2], p[3]].map(|v| v as f32 / 255.0)).collect(),
+                pixels: img
+                    .data
+                    .chunks_exact(4)
+                    .map(|p| [p[0], p[1], p[2], p[3]].map(|v| v as f32 / 255.0))
+                    .collect(),
                 bit_depth: 8,
                 had_alpha: false,
             };
             let small = crate::pyramid::shrink(&decoded, factor);
-            let bytes: Vec<u8> = small.pixels.iter().flat_map(|p| [p[0], p[1], p[2]].map(crate::image_io::to_u8_round)).collect();
-            crate::image_io::write_png_rgb8(&small_dir.join(&name), small.width, small.height, &bytes)?;
+            let bytes: Vec<u8> = small
+                .pixels
+                .iter()
+                .flat_map(|p| [p[0], p[1], p[2]].map(crate::image_io::to_u8_round))
+                .collect();
+            crate::image_io::write_png_rgb8(
+                &small_dir.join(&name),
+                small.width,
+                small.height,
+                &bytes,
+            )?;
         }
-        let bounds = scene.depth_bounds(cam, 1).context("a view sees no geometry")?;
+        let bounds = scene
+            .depth_bounds(cam, 1)
+            .context("a view sees no geometry")?;
         rows.extend(llff_pose(cam, bounds).to_row());
     }
     let info = out.join("synth_info.json");
     write_json(&info, &SynthInfo::of(scene, Some(factor)))?;
-    let table = ndarray::Array2::from_shape_vec((cameras.len(), 17), rows).expect("17 values a view");
+    let table =
+        ndarray::Array2::from_shape_vec((cameras.len(), 17), rows).expect("17 values a view");
     crate::io::write_npy(&pb, &table)?;
     let mut image_dirs = vec![(full_dir, cameras.len() as u32)];
     if factor > 1 {
         image_dirs.push((small_dir, cameras.len() as u32));
     }
-    Ok(SynthSummary::of(scene, out, vec![pb], image_dirs, info, start))
+    Ok(SynthSummary::of(
+        scene,
+        out,
+        vec![pb],
+        image_dirs,
+        info,
+        start,
+    ))
 }

@@ -54,7 +54,12 @@ impl Rgba8Image {
     /// The pixel at column `i`, row `j`.
     pub fn pixel(&self, i: u32, j: u32) -> [u8; 4] {
         let k = 4 * (j as usize * self.width as usize + i as usize);
-        [self.data[k], self.data[k + 1], self.data[k + 2], self.data[k + 3]]
+        [
+            self.data[k],
+            self.data[k + 1],
+            self.data[k + 2],
+            self.data[k + 3],
+        ]
     }
 }
 
@@ -102,9 +107,17 @@ impl SynthScene {
         (0..n)
             .map(|k| {
                 let (azimuth, elevation) = match split {
-                    Split::Test => (TAU * (k as f32 + 0.5) / n as f32, self.camera.test_elevation_deg.to_radians()),
+                    Split::Test => (
+                        TAU * (k as f32 + 0.5) / n as f32,
+                        self.camera.test_elevation_deg.to_radians(),
+                    ),
                     Split::Train | Split::Val => {
-                        let mut rng = Pcg64::seed_from_u64(derive(&[self.seed, PURPOSE_POSE, split.tag(), k as u64]));
+                        let mut rng = Pcg64::seed_from_u64(derive(&[
+                            self.seed,
+                            PURPOSE_POSE,
+                            split.tag(),
+                            k as u64,
+                        ]));
                         let azimuth = TAU * rng.gen::<f32>();
                         // Uniform by area on a spherical band: sin(elevation) is uniform.
                         let s = lo.sin() + (hi.sin() - lo.sin()) * rng.gen::<f32>();
@@ -112,8 +125,17 @@ impl SynthScene {
                     }
                 };
                 let eye = self.camera.radius
-                    * Vec3::new(elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(), elevation.sin());
-                Camera::new(look_at(eye, Vec3::ZERO, Vec3::Z), self.width, self.height, focal)
+                    * Vec3::new(
+                        elevation.cos() * azimuth.cos(),
+                        elevation.cos() * azimuth.sin(),
+                        elevation.sin(),
+                    );
+                Camera::new(
+                    look_at(eye, Vec3::ZERO, Vec3::Z),
+                    self.width,
+                    self.height,
+                    focal,
+                )
             })
             .collect()
     }
@@ -134,7 +156,8 @@ impl SynthScene {
             (0..gx * gy)
                 .map(|k| {
                     let (i, j) = (k % gx, k / gx);
-                    let mut rng = Pcg64::seed_from_u64(derive(&[self.seed, PURPOSE_POSE, 4, k as u64]));
+                    let mut rng =
+                        Pcg64::seed_from_u64(derive(&[self.seed, PURPOSE_POSE, 4, k as u64]));
                     let mut jit = |cells: u32, extent: f32| {
                         let cell = extent / cells as f32;
                         rng.gen_range(-rig.jitter..=rig.jitter) * cell
@@ -142,8 +165,12 @@ impl SynthScene {
                     let (jx, jy) = (jit(gx, rig.spread[0]), jit(gy, rig.spread[1]));
                     let fx = (i as f32 + 0.5) / gx as f32 - 0.5;
                     let fy = 0.5 - (j as f32 + 0.5) / gy as f32;
-                    let eye = rig.centre + right * (fx * rig.spread[0] + jx) + up * (fy * rig.spread[1] + jy);
-                    let look = rig.target + right * rng.gen_range(-tilt..=tilt) + up * rng.gen_range(-tilt..=tilt);
+                    let eye = rig.centre
+                        + right * (fx * rig.spread[0] + jx)
+                        + up * (fy * rig.spread[1] + jy);
+                    let look = rig.target
+                        + right * rng.gen_range(-tilt..=tilt)
+                        + up * rng.gen_range(-tilt..=tilt);
                     Camera::new(look_at(eye, look, Vec3::Z), self.width, self.height, focal)
                 })
                 .collect(),
@@ -171,7 +198,10 @@ impl SynthScene {
                 b
             })
             .collect();
-        per_row.into_iter().flatten().reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
+        per_row
+            .into_iter()
+            .flatten()
+            .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
     }
 
     /// The nearest surface along a ray, or `None` for background.
@@ -192,7 +222,11 @@ impl SynthScene {
         let l = &self.light;
         // Seen from inside a surface (not for closed shapes seen from outside), shade the
         // side facing the viewer.
-        let n = if hit.normal.dot(d) > 0.0 { -hit.normal } else { hit.normal };
+        let n = if hit.normal.dot(d) > 0.0 {
+            -hit.normal
+        } else {
+            hit.normal
+        };
         let mut c = Vec3::ZERO;
         if e.ambient {
             c += albedo * l.ambient;
@@ -201,7 +235,8 @@ impl SynthScene {
             let ndl = n.dot(l.direction);
             // Offset the shadow ray's origin off the surface so it does not hit it again.
             let lit = ndl > 0.0
-                && !(e.shadows && occluded(&self.primitives, hit.point + 1e-4 * n, l.direction, 0.0));
+                && !(e.shadows
+                    && occluded(&self.primitives, hit.point + 1e-4 * n, l.direction, 0.0));
             if lit {
                 if e.lambert {
                     c += albedo * l.colour * ndl;
@@ -232,18 +267,32 @@ impl SynthScene {
         self.render_view_culled(camera, key, &|| {}, false)
     }
 
-    fn render_view_culled(&self, camera: &Camera, key: u64, on_row: &(dyn Fn() + Sync), cull: bool) -> Rgba8Image {
+    fn render_view_culled(
+        &self,
+        camera: &Camera,
+        key: u64,
+        on_row: &(dyn Fn() + Sync),
+        cull: bool,
+    ) -> Rgba8Image {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let mut data = vec![0u8; 4 * w * h];
         if w == 0 || h == 0 {
-            return Rgba8Image { width: camera.width, height: camera.height, data };
+            return Rgba8Image {
+                width: camera.width,
+                height: camera.height,
+                data,
+            };
         }
         let side = (self.spp as f64).sqrt().round() as u32;
         let inv_side = 1.0 / side as f32;
         let inv_spp = 1.0 / (side * side) as f32;
         let origin = camera.origin();
         let rot: Mat3 = camera.rotation();
-        let boxes = if cull { self.screen_boxes(camera) } else { vec![None; self.primitives.len()] };
+        let boxes = if cull {
+            self.screen_boxes(camera)
+        } else {
+            vec![None; self.primitives.len()]
+        };
         data.par_chunks_mut(4 * w).enumerate().for_each(|(j, row)| {
             let (v0, v1) = (j as f32, j as f32 + 1.0);
             let row_candidates: Vec<usize> = (0..self.primitives.len())
@@ -254,7 +303,10 @@ impl SynthScene {
                 let (u0, u1) = (i as f32, i as f32 + 1.0);
                 candidates.clear();
                 candidates.extend(
-                    row_candidates.iter().copied().filter(|&k| boxes[k].is_none_or(|b| b[0] <= u1 && b[1] >= u0)),
+                    row_candidates
+                        .iter()
+                        .copied()
+                        .filter(|&k| boxes[k].is_none_or(|b| b[0] <= u1 && b[1] >= u0)),
                 );
                 if candidates.is_empty() {
                     continue; // nothing projects onto this pixel: transparent
@@ -270,7 +322,13 @@ impl SynthScene {
                         if misses_sphere(origin, d, self.bound.0, self.bound.1) {
                             continue;
                         }
-                        if let Some(hit) = trace_among(&self.primitives, candidates.iter().copied(), origin, d, 0.0) {
+                        if let Some(hit) = trace_among(
+                            &self.primitives,
+                            candidates.iter().copied(),
+                            origin,
+                            d,
+                            0.0,
+                        ) {
                             sum += self.shade(&hit, d);
                             hits += 1;
                         }
@@ -290,7 +348,11 @@ impl SynthScene {
             }
             on_row();
         });
-        Rgba8Image { width: camera.width, height: camera.height, data }
+        Rgba8Image {
+            width: camera.width,
+            height: camera.height,
+            data,
+        }
     }
 
     /// Conservative pixel-space bounds `[u0, u1, v0, v1]` of each primitive in a view: the
@@ -303,7 +365,12 @@ impl SynthScene {
             .iter()
             .map(|p| {
                 let (lo, hi) = p.shape.aabb();
-                let mut b = [f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY];
+                let mut b = [
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                ];
                 for k in 0..8 {
                     let corner = Vec3::new(
                         if k & 1 == 0 { lo.x } else { hi.x },

@@ -135,10 +135,14 @@ impl RawPrimitive {
     /// Reads `shape`, then the rest of the table as that shape's struct. (A serde
     /// internally tagged enum would buffer the table and lose the key path in messages.)
     fn parse(v: &toml::Value, source: &str, table: &str) -> Result<Self> {
-        let t = v.as_table().ok_or_else(|| anyhow!("{source}: {table}: expected a table"))?;
+        let t = v
+            .as_table()
+            .ok_or_else(|| anyhow!("{source}: {table}: expected a table"))?;
         let shape = match t.get("shape") {
             Some(toml::Value::String(s)) => s.as_str(),
-            Some(other) => bail!("{source}: {table}.shape = {other}: expected a string, one of {SHAPES}"),
+            Some(other) => {
+                bail!("{source}: {table}.shape = {other}: expected a string, one of {SHAPES}")
+            }
             None => bail!("{source}: {table}: missing field `shape` (one of {SHAPES})"),
         };
         let mut rest = t.clone();
@@ -148,7 +152,9 @@ impl RawPrimitive {
             "sphere" => RawPrimitive::Sphere(deserialize(&rest, source, table)?),
             "box" => RawPrimitive::Box(deserialize(&rest, source, table)?),
             "cylinder" => RawPrimitive::Cylinder(deserialize(&rest, source, table)?),
-            other => bail!("{source}: {table}.shape = \"{other}\": unknown shape, expected one of {SHAPES}"),
+            other => bail!(
+                "{source}: {table}.shape = \"{other}\": unknown shape, expected one of {SHAPES}"
+            ),
         })
     }
 }
@@ -248,10 +254,17 @@ pub enum Albedo {
     Uniform(Vec3),
     /// 3-D checkerboard of cubes of side `cell` (half the period): colour 0 where
     /// ⌊x/cell⌋ + ⌊y/cell⌋ + ⌊z/cell⌋ is even.
-    Checker { colours: [Vec3; 2], cell: f32 },
+    Checker {
+        colours: [Vec3; 2],
+        cell: f32,
+    },
     /// Slabs of thickness `cell` (half the period) across the unit vector `direction`:
     /// colour 0 where ⌊p·direction / cell⌋ is even.
-    Stripes { colours: [Vec3; 2], cell: f32, direction: Vec3 },
+    Stripes {
+        colours: [Vec3; 2],
+        cell: f32,
+        direction: Vec3,
+    },
 }
 
 impl Albedo {
@@ -265,7 +278,11 @@ impl Albedo {
                 let parity = (q.x as i64 + q.y as i64 + q.z as i64).rem_euclid(2);
                 colours[parity as usize]
             }
-            Albedo::Stripes { colours, cell, direction } => {
+            Albedo::Stripes {
+                colours,
+                cell,
+                direction,
+            } => {
                 let parity = ((p.dot(direction) / cell).floor() as i64).rem_euclid(2);
                 colours[parity as usize]
             }
@@ -403,7 +420,11 @@ impl SynthScene {
 
 /// Deserialises a TOML value; the message names the file, the table and the field
 /// (toml reports the key path as "in `a.b`").
-fn deserialize<T: serde::de::DeserializeOwned>(value: &toml::Value, source: &str, table: &str) -> Result<T> {
+fn deserialize<T: serde::de::DeserializeOwned>(
+    value: &toml::Value,
+    source: &str,
+    table: &str,
+) -> Result<T> {
     T::deserialize(value.clone()).map_err(|e| {
         let msg = e.to_string().trim().replace('\n', " ");
         anyhow!("{source}: {table}: {msg}")
@@ -446,7 +467,12 @@ fn check_period(p: f32, what: &str) -> Result<f32> {
     Ok(p)
 }
 
-fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) -> Result<SynthScene> {
+fn build(
+    scene: &SceneConfig,
+    source: &str,
+    raw: RawSynth,
+    opts: &SynthOptions,
+) -> Result<SynthScene> {
     let n = Namer { source };
 
     // Resolution, views, seed, samples: the override wins, and its message names the flag.
@@ -520,30 +546,56 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
         }
     }
     if effects.shadows && !effects.directional() {
-        bail!("{}: \"shadows\" needs a directional term (\"lambert\" or \"specular\") to shadow", n.field("effects"));
+        bail!(
+            "{}: \"shadows\" needs a directional term (\"lambert\" or \"specular\") to shadow",
+            n.field("effects")
+        );
     }
     if !effects.ambient && !effects.directional() {
-        bail!("{}: declare \"ambient\", \"lambert\" or \"specular\" (nothing would emit light)", n.field("effects"));
+        bail!(
+            "{}: declare \"ambient\", \"lambert\" or \"specular\" (nothing would emit light)",
+            n.field("effects")
+        );
     }
 
     // Light: exactly the parameters the declared effects use.
-    let raw_light = raw.light.unwrap_or(RawLight { direction: None, colour: None, ambient: None });
-    let mut light = Light { direction: Vec3::Z, colour: Vec3::ZERO, ambient: Vec3::ZERO };
+    let raw_light = raw.light.unwrap_or(RawLight {
+        direction: None,
+        colour: None,
+        ambient: None,
+    });
+    let mut light = Light {
+        direction: Vec3::Z,
+        colour: Vec3::ZERO,
+        ambient: Vec3::ZERO,
+    };
     if effects.directional() {
         let d = raw_light.direction.ok_or_else(|| {
-            anyhow!("{}: missing; \"lambert\"/\"specular\" need the direction towards the light", n.field("light.direction"))
+            anyhow!(
+                "{}: missing; \"lambert\"/\"specular\" need the direction towards the light",
+                n.field("light.direction")
+            )
         })?;
         let dv = Vec3::from(d);
         if !finite3(d) || dv.length() < 1e-6 {
-            bail!("{} = {d:?}: must be a finite non-zero vector", n.field("light.direction"));
+            bail!(
+                "{} = {d:?}: must be a finite non-zero vector",
+                n.field("light.direction")
+            );
         }
         light.direction = dv.normalize();
         let c = raw_light.colour.ok_or_else(|| {
-            anyhow!("{}: missing; \"lambert\"/\"specular\" need the light's colour", n.field("light.colour"))
+            anyhow!(
+                "{}: missing; \"lambert\"/\"specular\" need the light's colour",
+                n.field("light.colour")
+            )
         })?;
         light.colour = check_radiance(c, &n.field("light.colour"))?;
     } else {
-        for (v, f) in [(raw_light.direction, "light.direction"), (raw_light.colour, "light.colour")] {
+        for (v, f) in [
+            (raw_light.direction, "light.direction"),
+            (raw_light.colour, "light.colour"),
+        ] {
             if v.is_some() {
                 bail!("{}: set, but effects lists neither \"lambert\" nor \"specular\" (the renderer simulates only declared effects; remove it or declare the effect)", n.field(f));
             }
@@ -551,8 +603,14 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
     }
     match (effects.ambient, raw_light.ambient) {
         (true, Some(a)) => light.ambient = check_radiance(a, &n.field("light.ambient"))?,
-        (true, None) => bail!("{}: missing; \"ambient\" needs the ambient light's colour", n.field("light.ambient")),
-        (false, Some(_)) => bail!("{}: set, but effects does not list \"ambient\" (remove it or declare the effect)", n.field("light.ambient")),
+        (true, None) => bail!(
+            "{}: missing; \"ambient\" needs the ambient light's colour",
+            n.field("light.ambient")
+        ),
+        (false, Some(_)) => bail!(
+            "{}: set, but effects does not list \"ambient\" (remove it or declare the effect)",
+            n.field("light.ambient")
+        ),
         (false, None) => {}
     }
 
@@ -563,21 +621,34 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
         let albedo = match (m.colour, &m.checker, &m.stripes) {
             (Some(c), None, None) => Albedo::Uniform(check_colour(c, &f("colour"))?),
             (None, Some(t), None) => Albedo::Checker {
-                colours: [check_colour(t.colours[0], &f("checker.colours"))?, check_colour(t.colours[1], &f("checker.colours"))?],
+                colours: [
+                    check_colour(t.colours[0], &f("checker.colours"))?,
+                    check_colour(t.colours[1], &f("checker.colours"))?,
+                ],
                 cell: 0.5 * check_period(t.period, &f("checker.period"))?,
             },
             (None, None, Some(t)) => {
                 let d = Vec3::from(t.direction);
                 if !finite3(t.direction) || d.length() < 1e-6 {
-                    bail!("{} = {:?}: must be a finite non-zero vector", f("stripes.direction"), t.direction);
+                    bail!(
+                        "{} = {:?}: must be a finite non-zero vector",
+                        f("stripes.direction"),
+                        t.direction
+                    );
                 }
                 Albedo::Stripes {
-                    colours: [check_colour(t.colours[0], &f("stripes.colours"))?, check_colour(t.colours[1], &f("stripes.colours"))?],
+                    colours: [
+                        check_colour(t.colours[0], &f("stripes.colours"))?,
+                        check_colour(t.colours[1], &f("stripes.colours"))?,
+                    ],
                     cell: 0.5 * check_period(t.period, &f("stripes.period"))?,
                     direction: d.normalize(),
                 }
             }
-            _ => bail!("{}: give exactly one of colour, checker, stripes", n.field(&format!("materials.{name}"))),
+            _ => bail!(
+                "{}: give exactly one of colour, checker, stripes",
+                n.field(&format!("materials.{name}"))
+            ),
         };
         let (specular, shininess) = match (effects.specular, m.specular, m.shininess) {
             (false, None, None) => (0.0, 1.0),
@@ -594,7 +665,12 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
                 (s, k)
             }
         };
-        materials.push(Material { name: name.clone(), albedo, specular, shininess });
+        materials.push(Material {
+            name: name.clone(),
+            albedo,
+            specular,
+            shininess,
+        });
     }
 
     // Primitives.
@@ -619,13 +695,21 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
         };
         let (shape, material) = match p {
             RawPrimitive::Sphere(s) => (
-                Shape::Sphere { centre: point(s.centre, "centre")?, radius: positive(s.radius, "radius")? },
+                Shape::Sphere {
+                    centre: point(s.centre, "centre")?,
+                    radius: positive(s.radius, "radius")?,
+                },
                 s.material,
             ),
             RawPrimitive::Box(b) => {
                 let (lo, hi) = (point(b.min, "min")?, point(b.max, "max")?);
                 if !lo.cmplt(hi).all() {
-                    bail!("{}: min = {:?} must be below max = {:?} on every axis", n.field(&format!("primitives[{i}]")), b.min, b.max);
+                    bail!(
+                        "{}: min = {:?} must be below max = {:?} on every axis",
+                        n.field(&format!("primitives[{i}]")),
+                        b.min,
+                        b.max
+                    );
                 }
                 (Shape::Box { min: lo, max: hi }, b.material)
             }
@@ -638,10 +722,17 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
                 c.material,
             ),
         };
-        let material = materials.iter().position(|m| m.name == material).ok_or_else(|| {
-            let names: Vec<&str> = materials.iter().map(|m| m.name.as_str()).collect();
-            anyhow!("{} = \"{material}\": no such material (defined: {})", f("material"), names.join(", "))
-        })?;
+        let material = materials
+            .iter()
+            .position(|m| m.name == material)
+            .ok_or_else(|| {
+                let names: Vec<&str> = materials.iter().map(|m| m.name.as_str()).collect();
+                anyhow!(
+                    "{} = \"{material}\": no such material (defined: {})",
+                    f("material"),
+                    names.join(", ")
+                )
+            })?;
         check_faces_off_boundaries(&shape, &materials[material], &f(""))?;
         primitives.push(Primitive { shape, material });
     }
@@ -656,9 +747,25 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
                 }
             }
             let radius = (forward.target - forward.centre).length();
-            (CameraRig { radius, camera_angle_x: f.camera_angle_x, elevation_deg: [0.0, 0.0], test_elevation_deg: 0.0 }, Some(forward))
+            (
+                CameraRig {
+                    radius,
+                    camera_angle_x: f.camera_angle_x,
+                    elevation_deg: [0.0, 0.0],
+                    test_elevation_deg: 0.0,
+                },
+                Some(forward),
+            )
         }
-        None => (orbit_rig(raw.camera.as_ref().expect("one rig, checked above"), &n, scene, bound)?, None),
+        None => (
+            orbit_rig(
+                raw.camera.as_ref().expect("one rig, checked above"),
+                &n,
+                scene,
+                bound,
+            )?,
+            None,
+        ),
     };
 
     Ok(SynthScene {
@@ -682,15 +789,28 @@ fn build(scene: &SceneConfig, source: &str, raw: RawSynth, opts: &SynthOptions) 
 }
 
 /// Checks `[synth.camera]` (the orbit rig) against the scene's depth range.
-fn orbit_rig(c: &RawCamera, n: &Namer, scene: &SceneConfig, bound: (Vec3, f32)) -> Result<CameraRig> {
+fn orbit_rig(
+    c: &RawCamera,
+    n: &Namer,
+    scene: &SceneConfig,
+    bound: (Vec3, f32),
+) -> Result<CameraRig> {
     if scene.format() != crate::config::DatasetFormat::Blender {
         bail!("{}: the orbit rig writes the Blender layout, but the scene says format = \"llff\" (use [synth.forward_facing])", n.field("camera"));
     }
     if !(c.radius.is_finite() && c.radius > 0.0) {
-        bail!("{} = {}: must be positive", n.field("camera.radius"), c.radius);
+        bail!(
+            "{} = {}: must be positive",
+            n.field("camera.radius"),
+            c.radius
+        );
     }
     if !(c.camera_angle_x > 0.0 && c.camera_angle_x < 3.0) {
-        bail!("{} = {}: horizontal field of view in radians, expected in (0, 3)", n.field("camera.camera_angle_x"), c.camera_angle_x);
+        bail!(
+            "{} = {}: horizontal field of view in radians, expected in (0, 3)",
+            n.field("camera.camera_angle_x"),
+            c.camera_angle_x
+        );
     }
     let [lo, hi] = c.elevation_deg;
     if !(lo >= 0.0 && lo <= hi && hi <= MAX_ELEVATION_DEG) {
@@ -698,7 +818,10 @@ fn orbit_rig(c: &RawCamera, n: &Namer, scene: &SceneConfig, bound: (Vec3, f32)) 
     }
     let te = c.test_elevation_deg;
     if !(0.0..=MAX_ELEVATION_DEG).contains(&te) {
-        bail!("{} = {te}: expected 0 <= elevation <= {MAX_ELEVATION_DEG} degrees", n.field("camera.test_elevation_deg"));
+        bail!(
+            "{} = {te}: expected 0 <= elevation <= {MAX_ELEVATION_DEG} degrees",
+            n.field("camera.test_elevation_deg")
+        );
     }
     // A camera at distance r from the origin looking at it sees a point p at depth
     // r − p·ê, |p·ê| <= |p|, so every depth lies in [r − R, r + R], R = max |p|.
@@ -709,17 +832,29 @@ fn orbit_rig(c: &RawCamera, n: &Namer, scene: &SceneConfig, bound: (Vec3, f32)) 
             n.field("camera.radius"), c.radius, c.radius - extent, c.radius + extent, scene.near, scene.far
         );
     }
-    Ok(CameraRig { radius: c.radius, camera_angle_x: c.camera_angle_x, elevation_deg: [lo, hi], test_elevation_deg: te })
+    Ok(CameraRig {
+        radius: c.radius,
+        camera_angle_x: c.camera_angle_x,
+        elevation_deg: [lo, hi],
+        test_elevation_deg: te,
+    })
 }
 
 /// Checks `[synth.forward_facing]`: the field of view, a sweep smaller than the distance
 /// to the target (a handheld capture moves little relative to the scene), jitter and tilt.
 fn forward_rig(f: &RawForward, n: &Namer, scene: &SceneConfig) -> Result<ForwardRig> {
     if !(f.camera_angle_x > 0.0 && f.camera_angle_x < 3.0) {
-        bail!("{} = {}: horizontal field of view in radians, expected in (0, 3)", n.field("forward_facing.camera_angle_x"), f.camera_angle_x);
+        bail!(
+            "{} = {}: horizontal field of view in radians, expected in (0, 3)",
+            n.field("forward_facing.camera_angle_x"),
+            f.camera_angle_x
+        );
     }
     if !(finite3(f.centre) && finite3(f.target)) {
-        bail!("{}: centre and target must be finite points", n.field("forward_facing"));
+        bail!(
+            "{}: centre and target must be finite points",
+            n.field("forward_facing")
+        );
     }
     let (centre, target) = (Vec3::from(f.centre), Vec3::from(f.target));
     let dist = (target - centre).length();
@@ -733,17 +868,31 @@ fn forward_rig(f: &RawForward, n: &Namer, scene: &SceneConfig) -> Result<Forward
     }
     let jitter = f.jitter.unwrap_or(0.25);
     if !(0.0..=0.5).contains(&jitter) {
-        bail!("{} = {jitter}: expected a fraction of a grid cell in [0, 0.5]", n.field("forward_facing.jitter"));
+        bail!(
+            "{} = {jitter}: expected a fraction of a grid cell in [0, 0.5]",
+            n.field("forward_facing.jitter")
+        );
     }
     let tilt_deg = f.tilt_deg.unwrap_or(1.0);
     if !(0.0..=10.0).contains(&tilt_deg) {
-        bail!("{} = {tilt_deg}: expected 0 to 10 degrees", n.field("forward_facing.tilt_deg"));
+        bail!(
+            "{} = {tilt_deg}: expected 0 to 10 degrees",
+            n.field("forward_facing.tilt_deg")
+        );
     }
     if !scene.forward_facing || scene.format() != crate::config::DatasetFormat::Llff {
         bail!("{}: a forward-facing rig needs format = \"llff\" and forward_facing = true (NDC rays) in the scene config", n.field("forward_facing"));
     }
     let factor = scene.factor.unwrap_or(4);
-    Ok(ForwardRig { centre, target, spread: f.spread, grid: f.grid, jitter, tilt_deg, factor })
+    Ok(ForwardRig {
+        centre,
+        target,
+        spread: f.spread,
+        grid: f.grid,
+        jitter,
+        tilt_deg,
+        factor,
+    })
 }
 
 /// A sphere enclosing every primitive: centred on the union of their boxes.
@@ -755,14 +904,19 @@ fn bounding_sphere(prims: &[Primitive]) -> (Vec3, f32) {
         hi = hi.max(b);
     }
     let centre = 0.5 * (lo + hi);
-    let radius = prims.iter().map(|p| p.shape.farthest_from(centre)).fold(0.0, f32::max);
+    let radius = prims
+        .iter()
+        .map(|p| p.shape.farthest_from(centre))
+        .fold(0.0, f32::max);
     (centre, radius * (1.0 + 1e-5) + 1e-6)
 }
 
 /// A flat face lying on a texture cell boundary would flicker between the two colours
 /// with rounding noise; reject it so the author shifts the face (or the pattern).
 fn check_faces_off_boundaries(shape: &Shape, m: &Material, what: &str) -> Result<()> {
-    let Some(cell) = m.albedo.cell() else { return Ok(()) };
+    let Some(cell) = m.albedo.cell() else {
+        return Ok(());
+    };
     // Flat faces as (axis, coordinate).
     let faces: Vec<(usize, f32)> = match *shape {
         Shape::Sphere { .. } => Vec::new(),

@@ -22,7 +22,11 @@ impl std::ops::Deref for TempDir {
 
 /// `$TMPDIR/msnerf-test-<test file>-<tag>-<pid>`, empty.
 pub fn temp_dir(tag: &str) -> TempDir {
-    let d = std::env::temp_dir().join(format!("msnerf-test-{}-{tag}-{}", env!("CARGO_CRATE_NAME"), std::process::id()));
+    let d = std::env::temp_dir().join(format!(
+        "msnerf-test-{}-{tag}-{}",
+        env!("CARGO_CRATE_NAME"),
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     TempDir(d)
@@ -35,8 +39,15 @@ pub fn s(p: &Path) -> &str {
 
 /// Runs a stage binary that must succeed and not panic; returns stdout + stderr.
 pub fn ok(bin: &str, args: &[&str]) -> String {
-    let out = Command::new(bin).args(args).output().expect("stage binary runs");
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(bin)
+        .args(args)
+        .output()
+        .expect("stage binary runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(out.status.success(), "{bin} {args:?} failed:\n{text}");
     assert!(!text.contains("panicked"), "{bin} panicked:\n{text}");
     text
