@@ -38,10 +38,11 @@ struct Args {
 fn main() {
     let a = Args::parse();
     let run = || -> anyhow::Result<()> {
-        let sgemm = msnerf::bench::sgemm_ceiling(65536, 256, 9);
+        let sgemm = msnerf::stages::bench::sgemm_ceiling(65536, 256, 9);
         let threads = rayon::current_num_threads();
-        let sgemm_sharded = msnerf::bench::sgemm_sharded_ceiling(65536, 256, 9, threads);
-        let dfdx_sharded = msnerf::bench::dfdx_matmul_sharded_gflops(65536, 256, 9, threads);
+        let sgemm_sharded = msnerf::stages::bench::sgemm_sharded_ceiling(65536, 256, 9, threads);
+        let dfdx_sharded =
+            msnerf::stages::bench::dfdx_matmul_sharded_gflops(65536, 256, 9, threads);
         eprintln!("bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} GFLOP/s as {threads} one-thread shards; dfdx's matmul {dfdx_sharded:.1} GFLOP/s as shards");
         let mut rows = Vec::new();
         for arch in &a.archs {
@@ -50,21 +51,21 @@ fn main() {
                 let method = msnerf::config::load_method(m)?;
                 for &k in &a.shards {
                     eprintln!("bench: {arch} / {m} / {k} shard(s) …");
-                    rows.push(msnerf::bench::bench_one(
+                    rows.push(msnerf::stages::bench::bench_one(
                         &method, &preset, a.samples, a.steps, k,
                     )?);
                 }
             }
         }
-        let report = msnerf::bench::BenchReport {
+        let report = msnerf::stages::bench::BenchReport {
             threads,
             sgemm_gflops: sgemm,
             sgemm_sharded_gflops: sgemm_sharded,
             dfdx_matmul_sharded_gflops: dfdx_sharded,
             rows,
-            peak_rss_mib: msnerf::bench::peak_rss_mib(),
+            peak_rss_mib: msnerf::stages::bench::peak_rss_mib(),
         };
-        println!("{}", msnerf::bench::markdown(&report));
+        println!("{}", msnerf::stages::bench::markdown(&report));
         msnerf::io::write_json(&a.out, &report)?;
         println!("wrote {}", a.out.display());
         Ok(())

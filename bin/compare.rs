@@ -45,11 +45,13 @@ fn main() {
         let runs = a
             .methods
             .iter()
-            .map(|m| msnerf::report::load_run(&a.scene_dir.join(m).join(&a.run), m, &a.split))
+            .map(|m| {
+                msnerf::stages::compare::load_run(&a.scene_dir.join(m).join(&a.run), m, &a.split)
+            })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let fig_dir = a.scene_dir.join("compare").join(&a.run);
         let prep = a.prep.clone().unwrap_or_else(|| a.scene_dir.join("prep"));
-        let figures = msnerf::report::write_figures(
+        let figures = msnerf::stages::compare::write_figures(
             &prep.join(&a.split),
             &runs,
             &a.levels,
@@ -61,7 +63,7 @@ fn main() {
             .file_name()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
-        let md = msnerf::report::markdown(&scene, &a.run, &runs, &figures, &a.scene_dir);
+        let md = msnerf::stages::compare::markdown(&scene, &a.run, &runs, &figures, &a.scene_dir);
         let out = a.scene_dir.join("compare.md");
         msnerf::io::write_bytes_atomic(&out, md.as_bytes())?;
         println!("{md}");

@@ -1,7 +1,7 @@
-//! `prep`: a Blender dataset or an LLFF capture → multiscale ray tables (`msnerf::prep`).
+//! `prep`: a Blender dataset or an LLFF capture → multiscale ray tables (`msnerf::stages::prep`).
 
 use clap::Parser;
-use msnerf::pyramid::Mode;
+use msnerf::data::pyramid::Mode;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -48,8 +48,8 @@ struct Args {
 
     /// Number of pyramid levels (level j is 1/2^j of full resolution; image sizes must be
     /// divisible by 2^(levels−1)).
-    #[arg(long, default_value_t = msnerf::pyramid::DEFAULT_LEVELS,
-          value_parser = clap::value_parser!(u32).range(1..=msnerf::pyramid::MAX_LEVELS as i64))]
+    #[arg(long, default_value_t = msnerf::data::pyramid::DEFAULT_LEVELS,
+          value_parser = clap::value_parser!(u32).range(1..=msnerf::data::pyramid::MAX_LEVELS as i64))]
     levels: u32,
 
     /// Instead of preparing, measure how far the mipnerf ground truth is from the exact
@@ -74,14 +74,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         ),
     };
     let out = args.out.clone().unwrap_or_default();
-    let mut opts = msnerf::prep::PrepOptions::new(&data, &out, &scene);
+    let mut opts = msnerf::stages::prep::PrepOptions::new(&data, &out, &scene);
     opts.mode = args.mode;
     opts.splits = args.splits.iter().map(|s| s.trim().to_string()).collect();
     opts.levels = args.levels;
     opts.progress = !args.no_progress;
 
     if args.compare_modes {
-        for c in msnerf::prep::compare(&opts)? {
+        for c in msnerf::stages::prep::compare(&opts)? {
             println!("{c}");
         }
         return Ok(());
@@ -95,7 +95,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         opts.levels,
         opts.splits.join(",")
     );
-    let summary = msnerf::prep::run(&opts)?;
+    let summary = msnerf::stages::prep::run(&opts)?;
     println!("{summary}");
     Ok(())
 }

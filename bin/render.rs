@@ -31,7 +31,7 @@ struct Args {
     /// comma-separated image:level:x:y, e.g. `0:0:64:64,0:3:8:8` (the same point at full
     /// and 1/8 resolution).
     #[arg(long, value_delimiter = ',')]
-    dump: Vec<msnerf::render::PixelRef>,
+    dump: Vec<msnerf::stages::render::PixelRef>,
     /// Do not draw a progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -39,7 +39,7 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    let opts = msnerf::render::RenderOptions {
+    let opts = msnerf::stages::render::RenderOptions {
         checkpoint: args.checkpoint,
         split_dir: args.split,
         out_dir: args.out,
@@ -48,7 +48,7 @@ fn main() {
         dump: args.dump,
         progress: !args.no_progress,
     };
-    match msnerf::render::render(&opts) {
+    match msnerf::stages::render::render(&opts) {
         Ok(s) => {
             println!(
                 "render: {} / {}: {} rays in {:.1} s ({:.0} rays/s), {} files in {}",

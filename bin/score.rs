@@ -1,11 +1,11 @@
 //! `score`: PSNR and SSIM of renders against a prepared split, or of a single image pair.
-//! Thin: parses arguments and calls `msnerf::score`.
+//! Thin: parses arguments and calls `msnerf::stages::score`.
 
 use anyhow::Result;
 use clap::{ArgGroup, Parser, ValueEnum};
 use std::path::PathBuf;
 
-use msnerf::score;
+use msnerf::stages::score;
 
 /// Scores renders (PSNR, SSIM as mipnerf) against the ground truth of a prepared split.
 ///

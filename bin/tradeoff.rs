@@ -45,7 +45,8 @@ fn main() {
         .out
         .clone()
         .unwrap_or_else(|| a.scene_dir.join("tradeoff").join(&a.run));
-    match msnerf::tradeoff::run(&a.scene_dir, &a.run, &a.methods, &split, &a.samples, &out) {
+    match msnerf::stages::tradeoff::run(&a.scene_dir, &a.run, &a.methods, &split, &a.samples, &out)
+    {
         Ok(o) => {
             println!("{}", o.markdown);
             for f in o.files {

@@ -1,39 +1,30 @@
 //! msnerf: anti-aliasing in neural radiance fields, as a pipeline of stages.
 //!
 //! `synth` → `prep` → `train` → `render` → `score`, exchanging `.npy` and EXR files.
-//! One concept a module; the binaries in `bin/` only parse arguments and call these.
+//! The folders are the layers, each using only those listed before it:
+//!
+//! - [`config`], [`io`]: the configs in `pipelines/` and every file format (npy, images,
+//!   checkpoints, training logs, run directories);
+//! - [`data`]: cameras, datasets on disk, the multiscale pyramid, prepared ray tables;
+//! - [`metrics`]: image metrics;
+//! - [`field`]: the radiance field (encodings, the dense layer, the MLP, activations);
+//! - [`ray`]: what happens along one ray (sample placement, volume compositing);
+//! - [`render`]: the coarse → fine passes and the data-parallel drivers;
+//! - [`train`]: the optimiser and the training step;
+//! - [`synth`]: procedural scenes;
+//! - [`stages`]: one module per binary; `bin/*.rs` only parse arguments and call these.
 
-pub mod camera;
 pub mod config;
-pub mod image_io;
 pub mod io;
-pub mod manifest;
 
-// Datasets and the multiscale pyramid (prep stage).
-pub mod dataset;
-pub mod prep;
-pub mod pyramid;
+pub mod data;
+pub mod metrics;
 
-// Procedural scenes (synth stage).
+pub mod field;
+pub mod ray;
+pub mod render;
+pub mod train;
+
 pub mod synth;
 
-// Metrics (score stage).
-pub mod metrics;
-pub mod score;
-
-// The radiance field: encodings, sampling, compositing, network, optimiser.
-pub mod activations;
-pub mod bench;
-pub mod checkpoint;
-pub mod dense;
-pub mod encoding;
-pub mod model;
-pub mod optim;
-pub mod progress;
-pub mod render;
-pub mod renderer;
-pub mod report;
-pub mod sampling;
-pub mod tradeoff;
-pub mod train;
-pub mod volume;
+pub mod stages;

@@ -4,10 +4,10 @@
 //! non-zero exit, no panic and no partial output.
 
 use msnerf::config::load_scene;
-use msnerf::dataset::fixture::{write_split, FixtureSpec};
-use msnerf::dataset::DatasetSplit;
-use msnerf::manifest::{RayTable, SplitManifest};
-use msnerf::prep::{run, PrepOptions};
+use msnerf::data::fixture::{write_split, FixtureSpec};
+use msnerf::data::manifest::{RayTable, SplitManifest};
+use msnerf::data::DatasetSplit;
+use msnerf::stages::prep::{run, PrepOptions};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,4 +1,4 @@
-//! Tests of `msnerf::dense`, the fused dense layer on dfdx's tape: its forward values and
+//! Tests of `msnerf::field::dense`, the fused dense layer on dfdx's tape: its forward values and
 //! every gradient it writes (weights, bias, second-input weights, input) against f64
 //! references of the closed forms (y = act(x·Wᵀ + x₂·W₂ᵀ + b); g = u ⊙ act'(z);
 //! dW = gᵀx, db = Σ_rows g, dx = g·W), on row counts that cross the row blocks and end in
@@ -7,7 +7,7 @@
 
 use dfdx::nn::modules::Linear;
 use dfdx::prelude::*;
-use msnerf::dense::{dense, dense2, Act, Activation, BLOCK_ROWS};
+use msnerf::field::dense::{dense, dense2, Act, Activation, BLOCK_ROWS};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -330,7 +330,7 @@ fn product_matches_f64_on_odd_shapes() {
     let (m, k, n) = (37, 19, 23);
     let (a, b) = (random(m * k, &mut rng), random(k * n, &mut rng));
     let mut c = vec![f32::NAN; m * n];
-    msnerf::dense::product(&a, &b, &mut c, m, k, n);
+    msnerf::field::dense::product(&a, &b, &mut c, m, k, n);
     let want: Vec<f64> = (0..m * n)
         .map(|e| {
             (0..k)

@@ -1,11 +1,11 @@
-//! Tests of `msnerf::encoding` (PE, footprint PE, IPE, the conical-frustum Gaussian) and of
-//! the footprint geometry in `msnerf::camera` (s = z/f, cone radius), against independent
+//! Tests of `msnerf::field::encoding` (PE, footprint PE, IPE, the conical-frustum Gaussian) and of
+//! the footprint geometry in `msnerf::data::camera` (s = z/f, cone radius), against independent
 //! references: f64 closed forms, exact Gauss–Legendre quadrature over the frustum, and
 //! Monte Carlo over points drawn uniformly inside the frustum. Fixed seeds throughout.
 
 use glam::Vec3;
-use msnerf::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera};
-use msnerf::encoding::{
+use msnerf::data::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera};
+use msnerf::field::encoding::{
     conical_frustum_gaussian, flush_subnormal, footprint_encoding, frustum_moments,
     integrated_positional_encoding, pe_width, positional_encoding,
 };

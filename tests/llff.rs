@@ -1,5 +1,5 @@
 //! Tests of LLFF forward-facing captures end to end: `synth` writes the small `alcove`
-//! scene (128×96, 1 spp) in the LLFF layout, `msnerf::dataset::llff` reads it, `prep` turns
+//! scene (128×96, 1 spp) in the LLFF layout, `msnerf::data::llff` reads it, `prep` turns
 //! it into NDC ray tables. The truths are independent of the code under test:
 //! - the pose processing of REFERENCE.md §9 (axis reorder, rescale, recentre on the
 //!   average pose) redone here in plain f64 from the `.npy` read with `ndarray_npy`;
@@ -12,10 +12,10 @@
 use glam::Vec3;
 use image::RgbImage;
 use msnerf::config::{load_scene, DatasetFormat};
-use msnerf::dataset::llff::{self, read_poses_bounds, LlffOptions};
-use msnerf::manifest::{RayTable, SplitManifest};
-use msnerf::prep::{run, PrepOptions};
-use msnerf::pyramid::DEFAULT_LEVELS;
+use msnerf::data::llff::{self, read_poses_bounds, LlffOptions};
+use msnerf::data::manifest::{RayTable, SplitManifest};
+use msnerf::data::pyramid::DEFAULT_LEVELS;
+use msnerf::stages::prep::{run, PrepOptions};
 use msnerf::synth::{render_dataset, SynthOptions, SynthScene};
 use ndarray::{Array1, Array2};
 use std::path::{Path, PathBuf};
@@ -587,7 +587,7 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
         (ndc.scale_x - 3f64.sqrt()).abs() < 1e-5 && ndc.near == 1.0,
         "{ndc:?}"
     );
-    assert_eq!(m.ray_shape, msnerf::encoding::RayShape::Cylinder);
+    assert_eq!(m.ray_shape, msnerf::field::encoding::RayShape::Cylinder);
     assert_eq!((m.near, m.far), (0.0, 1.0));
     assert_eq!(m.images.len(), 21 * 4);
     assert!(t.near.iter().all(|&v| v == 0.0) && t.far.iter().all(|&v| v == 1.0));

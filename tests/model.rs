@@ -1,11 +1,11 @@
-//! Tests of `msnerf::model`: network input widths per method, parameter counts against
+//! Tests of `msnerf::field::mlp`: network input widths per method, parameter counts against
 //! NeRF's layer list (595,844 per MLP for the paper architecture), and the parameter
 //! gradients of `Field::forward_backward` (host-injected upstream gradient) against central
 //! finite differences of `Field::forward`. Run from the repository root (cargo does), so
 //! that `pipelines/` resolves. Fixed seeds throughout.
 
 use msnerf::config::{load_method, load_preset, METHOD_NAMES};
-use msnerf::model::{build_field, Field, DIR_FEATURES, SUPPORTED_IN};
+use msnerf::field::mlp::{build_field, Field, DIR_FEATURES, SUPPORTED_IN};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 

@@ -1,6 +1,6 @@
 //! Tests of the forward-facing geometry: the NDC projection and NDC rays
-//! (`msnerf::camera::NdcProjection`), the NDC pixel footprint (`ndc_footprint`) and the
-//! cylinder moments Mip-NeRF uses for NDC rays (`msnerf::encoding::cylinder_moments`,
+//! (`msnerf::data::camera::NdcProjection`), the NDC pixel footprint (`ndc_footprint`) and the
+//! cylinder moments Mip-NeRF uses for NDC rays (`msnerf::field::encoding::cylinder_moments`,
 //! `frustum_gaussian(RayShape::Cylinder, …)`).
 //!
 //! Every expected value is computed here: the NDC formulas of REFERENCE.md §9 written out
@@ -9,8 +9,8 @@
 //! points drawn uniformly inside a cylinder. Fixed seeds throughout.
 
 use glam::{Mat4, Vec3};
-use msnerf::camera::{footprint_at, look_at, ndc_footprint, Camera, NdcProjection};
-use msnerf::encoding::{cylinder_moments, frustum_gaussian, RayShape};
+use msnerf::data::camera::{footprint_at, look_at, ndc_footprint, Camera, NdcProjection};
+use msnerf::field::encoding::{cylinder_moments, frustum_gaussian, RayShape};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 

@@ -1,11 +1,11 @@
-//! Tests of `msnerf::optim`: Adam against a hand-computed f64 reference (PyTorch's bias
+//! Tests of `msnerf::train::optim`: Adam against a hand-computed f64 reference (PyTorch's bias
 //! correction, ε outside the square root), convergence on an ill-conditioned quadratic,
 //! and the log-linear learning-rate schedule (endpoints, geometric-mean midpoint, NeRF's
 //! formula, clamping).
 
 use dfdx::prelude::*;
-use msnerf::model::{device, Param};
-use msnerf::optim::{learning_rate, Adam};
+use msnerf::field::mlp::{device, Param};
+use msnerf::train::optim::{learning_rate, Adam};
 
 /// Adam in f64, one parameter vector: returns the new (w, m, v). The hyper-parameters are
 /// the exact values of the f32 constants (0.9f32 = 0.89999998, 0.999f32 = 0.99900001, so

@@ -3,10 +3,10 @@
 //! claim, and the binary works. `lego_scale_benchmark` (ignored) measures a lego-sized run.
 
 use msnerf::config::{load_scene, Background};
-use msnerf::dataset::fixture::{write_split, FixtureSpec};
-use msnerf::manifest::{RayTable, SplitManifest};
-use msnerf::prep::{run, PrepOptions};
-use msnerf::pyramid::Mode;
+use msnerf::data::fixture::{write_split, FixtureSpec};
+use msnerf::data::manifest::{RayTable, SplitManifest};
+use msnerf::data::pyramid::Mode;
+use msnerf::stages::prep::{run, PrepOptions};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -87,7 +87,7 @@ fn tiny_split_satisfies_the_manifest_contract() {
         // Blender scenes: world rays, cones, no viewdirs table; 13 tables.
         assert_eq!(m.arrays.len(), 13);
         assert!(!m.arrays.contains_key("viewdirs") && m.ndc.is_none());
-        assert_eq!(m.ray_shape, msnerf::encoding::RayShape::Cone);
+        assert_eq!(m.ray_shape, msnerf::field::encoding::RayShape::Cone);
         // The footprint is s = t/f: (s0, s1) = (0, 1/f) at the ray's level.
         for e in &m.images {
             let f = focal0(16) / (1 << e.level) as f64;

@@ -3,10 +3,10 @@
 //! alignment of the baked rays, and the loss multipliers.
 
 use msnerf::config::{load_scene, Background};
-use msnerf::dataset::fixture::{write_split, FixtureSpec};
-use msnerf::image_io::RgbaImage;
-use msnerf::manifest::{RayTable, SplitManifest};
-use msnerf::pyramid::{self, build, Mode};
+use msnerf::data::fixture::{write_split, FixtureSpec};
+use msnerf::data::manifest::{RayTable, SplitManifest};
+use msnerf::data::pyramid::{self, build, Mode};
+use msnerf::io::image::RgbaImage;
 use rand::{Rng, SeedableRng};
 
 mod common;
@@ -393,9 +393,9 @@ fn baked_levels_are_aligned_and_equally_weighted() {
     write_split(&data, "train", &spec).unwrap();
     let out = data.parent().unwrap().join("out");
     let scene = load_scene("checkers").unwrap();
-    let mut opts = msnerf::prep::PrepOptions::new(&data, &out, &scene);
+    let mut opts = msnerf::stages::prep::PrepOptions::new(&data, &out, &scene);
     opts.splits = vec!["train".into()];
-    msnerf::prep::run(&opts).unwrap();
+    msnerf::stages::prep::run(&opts).unwrap();
     let dir = out.join("train");
     let m = SplitManifest::load(&dir).unwrap();
     let t = RayTable::load(&dir, &m).unwrap();
@@ -481,7 +481,7 @@ fn mode_comparison_report() {
             },
         )
         .unwrap();
-        let split = msnerf::dataset::DatasetSplit::open_blender(&data, "train", 4).unwrap();
+        let split = msnerf::data::DatasetSplit::open_blender(&data, "train", 4).unwrap();
         let c = pyramid::compare_modes(&split, 4, Background::White).unwrap();
         println!("transparent pixels hold {tag}:\n{c}");
         let _ = std::fs::remove_dir_all(data.parent().unwrap());

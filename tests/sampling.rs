@@ -1,9 +1,9 @@
-//! Tests of `msnerf::sampling`: stratified points and fenceposts, inverse-CDF resampling of
+//! Tests of `msnerf::ray::sampling`: stratified points and fenceposts, inverse-CDF resampling of
 //! a piecewise-constant density (against its exact CDF in f64: quantiles, a chi-square
 //! histogram test and Kolmogorov–Smirnov distances), the Mip-NeRF weight blur against a
 //! brute-force reference, and merging of sorted lists. Fixed seeds throughout.
 
-use msnerf::sampling::{
+use msnerf::ray::sampling::{
     blur_weights, merge_sorted, sample_pdf, stratified_fenceposts, stratified_points, Variates,
 };
 use rand::{Rng, SeedableRng};

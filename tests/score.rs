@@ -2,10 +2,11 @@
 //! perturbed by a known constant give the closed-form PSNR; missing or wrong renders fail
 //! with a message naming the file; the single-pair mode prints the right PSNR.
 
-use msnerf::image_io::{srgb_to_linear, write_exr, write_png_rgba8, ExrChannel};
-use msnerf::io::{write_json, write_npy};
-use msnerf::manifest::{ArrayInfo, ImageEntry, LevelInfo, SplitManifest, MANIFEST_VERSION};
-use msnerf::score::{self, ImageScore, LevelScore, MetricPair, Scores};
+use msnerf::data::manifest::{ArrayInfo, ImageEntry, LevelInfo, SplitManifest, MANIFEST_VERSION};
+use msnerf::io::image::{srgb_to_linear, write_exr, write_png_rgba8, ExrChannel};
+use msnerf::io::npy::write_npy;
+use msnerf::io::write_json;
+use msnerf::stages::score::{self, ImageScore, LevelScore, MetricPair, Scores};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -150,7 +151,7 @@ fn write_split(dir: &Path) {
     write_json(&SplitManifest::path(dir), &m).unwrap();
     // The split must be readable by the real loaders.
     let m = SplitManifest::load(dir).unwrap();
-    msnerf::manifest::RayTable::load(dir, &m).unwrap();
+    msnerf::data::manifest::RayTable::load(dir, &m).unwrap();
 }
 
 /// Writes an EXR (linear, with A and Z) of the given sRGB pixels.

@@ -8,19 +8,19 @@
 //! General properties are checked with proptest (fixed RNG seed, no failure persistence);
 //! the named extreme values are also checked one by one.
 
-use msnerf::activations::{colour, density, sigmoid, softplus};
-use msnerf::camera::{cone_radius, footprint};
 use msnerf::config::{load_method, MethodConfig, SamplingConfig};
-use msnerf::encoding::{
+use msnerf::data::camera::{cone_radius, footprint};
+use msnerf::field::activations::{colour, density, sigmoid, softplus};
+use msnerf::field::encoding::{
     conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding,
     positional_encoding, safe_cos, safe_sin,
 };
-use msnerf::model::build_field;
-use msnerf::renderer::{
+use msnerf::field::mlp::build_field;
+use msnerf::ray::sampling::{sample_pdf, Variates};
+use msnerf::ray::volume::{composite, composite_backward, deltas_and_mids, Spacing};
+use msnerf::render::pass::{
     coarse_samples, composite_pass, features, fine_samples, RayBatch, Samples, Supervision,
 };
-use msnerf::sampling::{sample_pdf, Variates};
-use msnerf::volume::{composite, composite_backward, deltas_and_mids, Spacing};
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use rand::{Rng, SeedableRng};
@@ -962,7 +962,7 @@ fn rendering_loss_gradients_match_finite_differences_in_f64() {
 }
 
 /// The study's per-pass loss in f64 from raw network outputs, written independently of
-/// `renderer::composite_pass`: activations (relu/softplus with bias, padded sigmoid),
+/// `pass::composite_pass`: activations (relu/softplus with bias, padded sigmoid),
 /// compositing, Σ_r m_r ‖C_r − C*_r‖² / (3 Σ m), times the level weight.
 #[allow(clippy::too_many_arguments)]
 fn pass_loss_f64(
@@ -1123,10 +1123,10 @@ fn empty_sample_lists_and_bin_free_edges_do_not_panic() {
     assert_eq!(out, [3.0; 5]);
     // No samples requested: nothing happens.
     sample_pdf::<Pcg64>(&[2.0, 6.0], &[1.0], 0.0, Variates::Deterministic, &mut []);
-    msnerf::sampling::stratified_points::<Pcg64>(2.0, 6.0, 0, None, &mut []);
-    msnerf::sampling::stratified_points(2.0, 6.0, 0, Some(&mut rng), &mut []);
+    msnerf::ray::sampling::stratified_points::<Pcg64>(2.0, 6.0, 0, None, &mut []);
+    msnerf::ray::sampling::stratified_points(2.0, 6.0, 0, Some(&mut rng), &mut []);
     let mut one = [0f32; 1];
-    msnerf::sampling::stratified_fenceposts::<Pcg64>(2.0, 6.0, 0, None, &mut one);
+    msnerf::ray::sampling::stratified_fenceposts::<Pcg64>(2.0, 6.0, 0, None, &mut one);
     assert_eq!(one, [2.0]);
 }
 
@@ -1146,7 +1146,7 @@ fn safe_normalize_gives_unit_view_directions_at_any_length() {
         for e in (-30..=30).step_by(3) {
             let k = 10f32.powi(e);
             let d = b.map(|v| v * k);
-            let u = msnerf::encoding::safe_normalize(d);
+            let u = msnerf::field::encoding::safe_normalize(d);
             let n = (u.iter().map(|&v| (v as f64).powi(2)).sum::<f64>()).sqrt();
             assert!(
                 (n - 1.0).abs() <= 1e-6,
@@ -1166,7 +1166,7 @@ fn safe_normalize_gives_unit_view_directions_at_any_length() {
         [f32::INFINITY, 0.0, 0.0],
         [1e-45, 0.0, 0.0],
     ] {
-        let u = msnerf::encoding::safe_normalize(d);
+        let u = msnerf::field::encoding::safe_normalize(d);
         assert!(u.iter().all(|v| v.is_finite()), "{d:?} → {u:?}");
     }
 }

@@ -3,8 +3,8 @@
 //! areas, stratified-sampling bounds, and the shading formulas of the declared effects.
 
 use glam::{DVec3, Mat4, Vec3};
-use msnerf::camera::{focal_from_fov_x, look_at, Camera};
-use msnerf::image_io::{read_png, srgb_to_linear};
+use msnerf::data::camera::{focal_from_fov_x, look_at, Camera};
+use msnerf::io::image::{read_png, srgb_to_linear};
 use msnerf::synth::{
     render_dataset, view_key, Rgba8Image, Split, SynthOptions, SynthScene, Transforms,
 };

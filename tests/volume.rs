@@ -1,9 +1,9 @@
-//! Tests of `msnerf::volume` in f64 (the functions are generic over Float): compositing
+//! Tests of `msnerf::ray::volume` in f64 (the functions are generic over Float): compositing
 //! against closed forms (a constant-density slab, an opaque sample, the expected depth of a
 //! slab, NeRF's δ_last = 1e10), and the analytic backward pass against central finite
 //! differences of the forward pass on random and saturated rays. Fixed seeds throughout.
 
-use msnerf::volume::{
+use msnerf::ray::volume::{
     composite, composite_backward, deltas_and_mids, Composite, Spacing, LAST_DELTA,
 };
 use rand::{Rng, SeedableRng};

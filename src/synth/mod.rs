@@ -32,8 +32,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use crate::camera::Camera;
-use crate::image_io::write_png_rgba8;
+use crate::data::camera::Camera;
+use crate::io::image::write_png_rgba8;
 use crate::io::write_json;
 
 /// One frame of a `transforms_*.json`.
@@ -220,8 +220,8 @@ pub fn render_dataset(
 }
 
 /// The 3×5 + 2 row LLFF stores for a camera with bounds (near, far) (REFERENCE.md §9).
-pub fn llff_pose(camera: &Camera, bounds: (f32, f32)) -> crate::dataset::llff::LlffPose {
-    crate::dataset::llff::LlffPose::from_opengl(
+pub fn llff_pose(camera: &Camera, bounds: (f32, f32)) -> crate::data::llff::LlffPose {
+    crate::data::llff::LlffPose::from_opengl(
         camera.c2w.as_dmat4(),
         camera.height as f64,
         camera.width as f64,
@@ -250,7 +250,7 @@ pub fn render_llff(
         .context("render_llff needs a forward-facing rig")?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
-    let pb = crate::dataset::llff::poses_bounds_path(out);
+    let pb = crate::data::llff::poses_bounds_path(out);
     if pb.exists() {
         std::fs::remove_file(&pb).with_context(|| format!("cannot remove old {}", pb.display()))?;
     }
@@ -281,9 +281,9 @@ pub fn render_llff(
             .flat_map(|p| [p[0], p[1], p[2]])
             .collect();
         let name = format!("{k:03}.png");
-        crate::image_io::write_png_rgb8(&full_dir.join(&name), img.width, img.height, &rgb)?;
+        crate::io::image::write_png_rgb8(&full_dir.join(&name), img.width, img.height, &rgb)?;
         if factor > 1 {
-            let decoded = crate::image_io::RgbaImage {
+            let decoded = crate::io::image::RgbaImage {
                 width: img.width,
                 height: img.height,
                 pixels: img
@@ -294,13 +294,13 @@ pub fn render_llff(
                 bit_depth: 8,
                 had_alpha: false,
             };
-            let small = crate::pyramid::shrink(&decoded, factor);
+            let small = crate::data::pyramid::shrink(&decoded, factor);
             let bytes: Vec<u8> = small
                 .pixels
                 .iter()
-                .flat_map(|p| [p[0], p[1], p[2]].map(crate::image_io::to_u8_round))
+                .flat_map(|p| [p[0], p[1], p[2]].map(crate::io::image::to_u8_round))
                 .collect();
-            crate::image_io::write_png_rgb8(
+            crate::io::image::write_png_rgb8(
                 &small_dir.join(&name),
                 small.width,
                 small.height,
@@ -316,7 +316,7 @@ pub fn render_llff(
     write_json(&info, &SynthInfo::of(scene, Some(factor)))?;
     let table =
         ndarray::Array2::from_shape_vec((cameras.len(), 17), rows).expect("17 values a view");
-    crate::io::write_npy(&pb, &table)?;
+    crate::io::npy::write_npy(&pb, &table)?;
     let mut image_dirs = vec![(full_dir, cameras.len() as u32)];
     if factor > 1 {
         image_dirs.push((small_dir, cameras.len() as u32));

@@ -6,8 +6,8 @@ use rand_pcg::Pcg64;
 use rayon::prelude::*;
 use std::f32::consts::TAU;
 
-use crate::camera::{focal_from_fov_x, look_at, Camera};
-use crate::image_io::{linear_to_srgb, to_u8_round};
+use crate::data::camera::{focal_from_fov_x, look_at, Camera};
+use crate::io::image::{linear_to_srgb, to_u8_round};
 
 use super::geometry::{misses_sphere, occluded, trace, trace_among, Hit};
 use super::spec::SynthScene;

@@ -13,7 +13,7 @@ use serde::Deserialize;
 use std::collections::BTreeMap;
 
 use crate::config::{load_scene, load_text, SceneConfig, SceneKind};
-use crate::image_io::srgb_to_linear;
+use crate::io::image::srgb_to_linear;
 
 use super::geometry::{Primitive, Shape};
 

@@ -22,14 +22,14 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::camera::{cone_radius, ndc_pixel_ray, Camera, NdcProjection};
 use crate::config::{Background, DatasetFormat, SceneConfig};
-use crate::dataset::llff::LlffOptions;
-use crate::dataset::DatasetSplit;
-use crate::encoding::RayShape;
-use crate::io::NpyStreamWriter;
-use crate::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
-use crate::pyramid::{self, Level, Mode, ModeComparison};
+use crate::data::camera::{cone_radius, ndc_pixel_ray, Camera, NdcProjection};
+use crate::data::llff::LlffOptions;
+use crate::data::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
+use crate::data::pyramid::{self, Level, Mode, ModeComparison};
+use crate::data::DatasetSplit;
+use crate::field::encoding::RayShape;
+use crate::io::npy::NpyStreamWriter;
 
 /// What to prepare. `near`, `far` and `background` normally come from the scene config
 /// ([`PrepOptions::new`]).
@@ -48,7 +48,7 @@ pub struct PrepOptions {
     /// Background the images are composited over.
     pub background: Background,
     /// Ray bounds in camera depth (t along the unnormalised direction); LLFF captures
-    /// prescribe their own ([`crate::dataset::llff`]), which replace these.
+    /// prescribe their own ([`crate::data::llff`]), which replace these.
     pub near: f32,
     pub far: f32,
     /// Dataset layout, and for LLFF how it is read (factor, hold-out, NDC).
@@ -243,7 +243,7 @@ pub fn open_splits(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
             .map(|s| DatasetSplit::open_blender(&opts.data, s, opts.levels))
             .collect(),
         DatasetFormat::Llff => {
-            let all = crate::dataset::llff::open(&opts.data, &opts.llff, opts.levels)?;
+            let all = crate::data::llff::open(&opts.data, &opts.llff, opts.levels)?;
             opts.splits
                 .iter()
                 .map(|s| {
@@ -299,7 +299,7 @@ struct Tables {
 
 impl Tables {
     fn create(dir: &Path, infos: &BTreeMap<String, ArrayInfo>) -> Result<Self> {
-        fn w<T: crate::io::NpyElement>(
+        fn w<T: crate::io::npy::NpyElement>(
             dir: &Path,
             infos: &BTreeMap<String, ArrayInfo>,
             name: &str,
@@ -422,7 +422,7 @@ fn pixel_ray(cam: &Camera, ndc: Option<&NdcProjection>, x: u32, y: u32) -> Resul
     Ok(PixelRay {
         origin: on.map(|c| c as f32),
         direction: dn.map(|c| c as f32),
-        viewdir: crate::encoding::safe_normalize(d.to_array()),
+        viewdir: crate::field::encoding::safe_normalize(d.to_array()),
         footprint: [s0, s1],
         radius: s0 * (2.0 / 12f32.sqrt()),
     })

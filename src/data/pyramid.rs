@@ -30,9 +30,9 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use crate::config::Background;
-use crate::dataset::DatasetSplit;
-use crate::image_io::{write_png_rgb8, write_png_rgba8, RgbaImage};
-use crate::manifest::LevelInfo;
+use crate::data::manifest::LevelInfo;
+use crate::data::DatasetSplit;
+use crate::io::image::{write_png_rgb8, write_png_rgba8, RgbaImage};
 
 /// Mip-NeRF's number of levels (800, 400, 200, 100 px).
 pub const DEFAULT_LEVELS: u32 = 4;
@@ -154,7 +154,7 @@ pub fn build(
 
 // ------------------------------------------------------------------ exact mode
 
-/// sRGB-encoded → linear light, in f64 (IEC 61966-2-1, as `image_io::srgb_to_linear`).
+/// sRGB-encoded → linear light, in f64 (IEC 61966-2-1, as `image::srgb_to_linear`).
 pub fn srgb_to_linear_f64(c: f64) -> f64 {
     if c <= 0.04045 {
         c / 12.92

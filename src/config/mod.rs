@@ -14,57 +14,57 @@ const EMBEDDED: &[(&str, &str, &str)] = &[
     (
         "presets",
         "tiny",
-        include_str!("../pipelines/presets/tiny.toml"),
+        include_str!("../../pipelines/presets/tiny.toml"),
     ),
     (
         "presets",
         "cpu",
-        include_str!("../pipelines/presets/cpu.toml"),
+        include_str!("../../pipelines/presets/cpu.toml"),
     ),
     (
         "presets",
         "paper",
-        include_str!("../pipelines/presets/paper.toml"),
+        include_str!("../../pipelines/presets/paper.toml"),
     ),
     (
         "methods",
         "nerf",
-        include_str!("../pipelines/methods/nerf.toml"),
+        include_str!("../../pipelines/methods/nerf.toml"),
     ),
     (
         "methods",
         "scale_raw",
-        include_str!("../pipelines/methods/scale_raw.toml"),
+        include_str!("../../pipelines/methods/scale_raw.toml"),
     ),
     (
         "methods",
         "scale_pe",
-        include_str!("../pipelines/methods/scale_pe.toml"),
+        include_str!("../../pipelines/methods/scale_pe.toml"),
     ),
     (
         "methods",
         "mipnerf",
-        include_str!("../pipelines/methods/mipnerf.toml"),
+        include_str!("../../pipelines/methods/mipnerf.toml"),
     ),
     (
         "scenes",
         "checkers",
-        include_str!("../pipelines/scenes/checkers.toml"),
+        include_str!("../../pipelines/scenes/checkers.toml"),
     ),
     (
         "scenes",
         "lego",
-        include_str!("../pipelines/scenes/lego.toml"),
+        include_str!("../../pipelines/scenes/lego.toml"),
     ),
     (
         "scenes",
         "alcove",
-        include_str!("../pipelines/scenes/alcove.toml"),
+        include_str!("../../pipelines/scenes/alcove.toml"),
     ),
     (
         "scenes",
         "fern",
-        include_str!("../pipelines/scenes/fern.toml"),
+        include_str!("../../pipelines/scenes/fern.toml"),
     ),
 ];
 

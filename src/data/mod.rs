@@ -8,7 +8,10 @@
 //!   and benchmarks that must not depend on a download.
 
 pub mod blender;
+pub mod camera;
 pub mod fixture;
 pub mod llff;
+pub mod manifest;
+pub mod pyramid;
 
 pub use blender::{DatasetSplit, Frame};

@@ -6,6 +6,8 @@
 //! (seed, k), and the optimiser state is checkpointed, so a run interrupted and resumed
 //! ends with the same weights as an uninterrupted one (same seed and thread count).
 
+pub mod optim;
+
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -14,18 +16,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::checkpoint::{self, CheckpointMeta};
 use crate::config::{MethodConfig, PresetConfig, SamplingConfig};
-use crate::manifest::{RayTable, SplitManifest};
-use crate::model::build_field;
-use crate::optim::{learning_rate, Adam};
-use crate::renderer::{self, Networks, RayBatch, Supervision};
+use crate::data::manifest::{RayTable, SplitManifest};
+use crate::field::mlp::build_field;
+use crate::io::checkpoint::{self, CheckpointMeta};
+use crate::render::pass::{self, Networks, RayBatch, Supervision};
+use crate::train::optim::{learning_rate, Adam};
 
 /// Builds the networks of a method for a preset, seeded.
 pub fn build_networks(method: &MethodConfig, preset: &PresetConfig) -> Result<Networks> {
     let m = &preset.model;
     let in_f = method.position_features();
-    if method.direction_features() != crate::model::DIR_FEATURES {
+    if method.direction_features() != crate::field::mlp::DIR_FEATURES {
         bail!(
             "method '{}': direction_bands = {}, expected 4 (27 direction features)",
             method.name,
@@ -226,7 +228,7 @@ impl ValidationSet {
         while start < n {
             let end = (start + chunk).min(n);
             let b = self.batch.rows(start..end);
-            let (_, fine, _, _) = renderer::render_batch(nets, method, sampling, bg, &b);
+            let (_, fine, _, _) = pass::render_batch(nets, method, sampling, bg, &b);
             for (k, i) in (start..end).enumerate() {
                 let j = self.level[i] as usize;
                 for c in 0..3 {
@@ -330,8 +332,7 @@ impl Trainer {
     /// Uses `n` data-parallel shards per step (default: rayon's thread count; 1 = the
     /// whole batch through one pass, whose matrix products still use every thread).
     pub fn set_shards(&mut self, n: usize) -> Result<()> {
-        self.pools =
-            renderer::single_thread_pools(n).context("cannot start the training threads")?;
+        self.pools = pass::single_thread_pools(n).context("cannot start the training threads")?;
         Ok(())
     }
 
@@ -423,7 +424,7 @@ impl Trainer {
         let finite = loss.is_finite() && grads.iter().flatten().flatten().all(|g| g.is_finite());
         let t_opt = Instant::now();
         if finite {
-            let mut nets: Vec<&mut Box<dyn crate::model::Field>> = vec![&mut self.nets.coarse];
+            let mut nets: Vec<&mut Box<dyn crate::field::mlp::Field>> = vec![&mut self.nets.coarse];
             if let Some(f) = self.nets.fine.as_mut() {
                 nets.push(f);
             }
@@ -492,9 +493,9 @@ fn shard_pass(
         .collect();
 
     // Coarse pass.
-    let coarse = renderer::coarse_samples(&batch, method, sampling, Some(seed ^ 0xC0A5));
+    let coarse = pass::coarse_samples(&batch, method, sampling, Some(seed ^ 0xC0A5));
     times.sampling += lap(&mut t);
-    let (x, d, n) = renderer::features(&batch, &coarse, method);
+    let (x, d, n) = pass::features(&batch, &coarse, method);
     times.encoding += lap(&mut t);
     let sup_c = Supervision {
         target: &target,
@@ -510,7 +511,7 @@ fn shard_pass(
         n,
         &mut |s, c| {
             let tc = Instant::now();
-            let pg = renderer::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
+            let pg = pass::composite_pass(&batch, &coarse, s, c, method, bg, Some(&sup_c));
             let g = (pg.grad_sigma, pg.grad_rgb);
             coarse_out = Some((pg.out, pg.loss));
             comp_s += tc.elapsed().as_secs_f64();
@@ -524,7 +525,7 @@ fn shard_pass(
     lap(&mut t);
 
     // Fine pass on resampled depths (no gradient through the resampling).
-    let fine = renderer::fine_samples(
+    let fine = pass::fine_samples(
         &batch,
         &coarse,
         &cpass.weights,
@@ -533,7 +534,7 @@ fn shard_pass(
         Some(seed ^ 0xF1E),
     );
     times.sampling += lap(&mut t);
-    let (x, d, n) = renderer::features(&batch, &fine, method);
+    let (x, d, n) = pass::features(&batch, &fine, method);
     times.encoding += lap(&mut t);
     let sup_f = Supervision {
         target: &target,
@@ -553,7 +554,7 @@ fn shard_pass(
         n,
         &mut |s, c| {
             let tc = Instant::now();
-            let pg = renderer::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
+            let pg = pass::composite_pass(&batch, &fine, s, c, method, bg, Some(&sup_f));
             let g = (pg.grad_sigma, pg.grad_rgb);
             fine_out = Some((pg.out, pg.loss));
             comp_s += tc.elapsed().as_secs_f64();
@@ -649,7 +650,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             .context("cannot install signal handler")?;
     }
 
-    let pb = crate::progress::bar(opts.progress, (total - start.min(total)) as u64, "train");
+    let pb = crate::io::progress::bar(opts.progress, (total - start.min(total)) as u64, "train");
     let t0 = Instant::now();
     let elapsed = |t0: &Instant| elapsed_before + t0.elapsed().as_secs_f64();
     let save = |trainer: &mut Trainer, it: usize, el: f64, skipped: usize| -> Result<()> {
@@ -715,7 +716,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
                 "skipped step: non-finite loss or gradient (loss = {})",
                 st.loss
             );
-            crate::progress::say(&pb, format!("iteration {it}: {note}"));
+            crate::io::progress::say(&pb, format!("iteration {it}: {note}"));
             if consecutive_bad >= 20 {
                 rows.push(LogRow {
                     iteration: it,
@@ -767,7 +768,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             ));
             if let Some(v) = val {
                 let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
-                crate::progress::say(
+                crate::io::progress::say(
                     &pb,
                     format!(
                         "iteration {it} ({:.0} s): val PSNR per scale [{}] dB",
@@ -784,7 +785,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     }
     if interrupted {
         save(&mut trainer, it, elapsed(&t0), skipped)?;
-        crate::progress::say(
+        crate::io::progress::say(
             &pb,
             format!("interrupted at iteration {it}: checkpoint written; continue with --resume"),
         );

@@ -16,8 +16,8 @@ use glam::Mat4;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
-use crate::camera::{focal_from_fov_x, Camera};
-use crate::image_io::{read_png, RgbaImage};
+use crate::data::camera::{focal_from_fov_x, Camera};
+use crate::io::image::{read_png, RgbaImage};
 
 /// Tolerance on |RᵀR − I| for a pose's rotation block.
 pub const ROTATION_TOLERANCE: f64 = 1e-3;
@@ -74,7 +74,7 @@ pub struct DatasetSplit {
     /// Size of the decoded images, before `shrink` and cropping.
     pub source_size: (u32, u32),
     /// Rays go through this NDC projection (forward-facing scenes); `None`: world rays.
-    pub ndc: Option<crate::camera::NdcProjection>,
+    pub ndc: Option<crate::data::camera::NdcProjection>,
     /// Ray bounds the dataset prescribes (LLFF: (0, 1) in NDC, or from the depth bounds),
     /// overriding the scene config's; `None`: the scene config's near and far.
     pub bounds: Option<(f32, f32)>,
@@ -217,20 +217,20 @@ impl DatasetSplit {
             );
         }
         let img = if self.shrink > 1 {
-            crate::pyramid::shrink(&img, self.shrink)
+            crate::data::pyramid::shrink(&img, self.shrink)
         } else {
             img
         };
-        Ok(crate::pyramid::crop(img, self.width, self.height))
+        Ok(crate::data::pyramid::crop(img, self.width, self.height))
     }
 }
 
 /// Checks that a size fits the pyramid (divisible by 2^(levels−1)) and the uint16 pixel tables.
 pub(crate) fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> Result<()> {
-    if !(1..=crate::pyramid::MAX_LEVELS).contains(&levels) {
+    if !(1..=crate::data::pyramid::MAX_LEVELS).contains(&levels) {
         bail!(
             "--levels {levels}: expected 1 to {}",
-            crate::pyramid::MAX_LEVELS
+            crate::data::pyramid::MAX_LEVELS
         );
     }
     let k = 1u32 << (levels - 1);

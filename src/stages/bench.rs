@@ -9,8 +9,8 @@ use serde::Serialize;
 use std::time::Instant;
 
 use crate::config::{MethodConfig, PresetConfig};
-use crate::manifest::RayTable;
-use crate::renderer;
+use crate::data::manifest::RayTable;
+use crate::render::pass;
 use crate::train::{StepTimes, Trainer};
 
 /// Rays through a unit-ish scene from cameras on a sphere of radius 4, random targets:
@@ -22,14 +22,14 @@ pub fn synthetic_rays(n: usize, seed: u64) -> RayTable {
         let az: f32 = rng.gen_range(0.0..std::f32::consts::TAU);
         let el: f32 = rng.gen_range(0.2..1.2);
         let eye = glam::Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * 4.0;
-        let c2w = crate::camera::look_at(eye, glam::Vec3::ZERO, glam::Vec3::Z);
-        let cam = crate::camera::Camera::new(c2w, 128, 128, 178.0);
+        let c2w = crate::data::camera::look_at(eye, glam::Vec3::ZERO, glam::Vec3::Z);
+        let cam = crate::data::camera::Camera::new(c2w, 128, 128, 178.0);
         let (o, d) = cam.pixel_ray(rng.gen_range(0..128), rng.gen_range(0..128));
         t.origins.push(o.into());
         t.directions.push(d.into());
         t.focal.push(178.0);
         t.footprint.push([0.0, 1.0 / 178.0]);
-        t.radius.push(crate::camera::cone_radius(178.0));
+        t.radius.push(crate::data::camera::cone_radius(178.0));
         t.near.push(2.0);
         t.far.push(6.0);
         t.level.push(0);
@@ -94,7 +94,7 @@ pub struct BenchReport {
 }
 
 /// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through the
-/// kernel the network's layers run on ([`crate::dense::product`], gemm 0.19), after two
+/// kernel the network's layers run on ([`crate::field::dense::product`], gemm 0.19), after two
 /// warm-up products, with rayon's current thread count.
 pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
@@ -102,7 +102,7 @@ pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
     let b: Vec<f32> = (0..k * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
     let mut c = vec![0f32; n * k];
     median_gflops(n, k, reps, || {
-        crate::dense::product(&a, &b, &mut c, n, k, k)
+        crate::field::dense::product(&a, &b, &mut c, n, k, k)
     })
 }
 
@@ -110,11 +110,11 @@ pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
 /// Rust): what the network's products ran at before `dense`, for comparison.
 pub fn dfdx_matmul_gflops(n: usize, k: usize, reps: usize) -> f64 {
     use dfdx::prelude::*;
-    let dev = crate::model::device();
+    let dev = crate::field::mlp::device();
     let a: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(n, k));
     let b: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(k, k));
     let gflops = median_gflops(n, k, reps, || drop(a.clone().matmul(b.clone())));
-    crate::model::release_cached_buffers();
+    crate::field::mlp::release_cached_buffers();
     gflops
 }
 
@@ -143,7 +143,7 @@ pub fn dfdx_matmul_sharded_gflops(n: usize, k: usize, reps: usize, shards: usize
 }
 
 fn sharded(n: usize, shards: usize, gflops: impl Fn(usize) -> f64 + Sync) -> f64 {
-    let Ok(pools) = renderer::single_thread_pools(shards) else {
+    let Ok(pools) = pass::single_thread_pools(shards) else {
         return f64::NAN;
     };
     let per = n.div_ceil(shards.max(1));
@@ -238,7 +238,7 @@ pub fn bench_one(
     let rays = (4 * p.train.batch_rays).min(table.len());
     let sampling = p.sampling_for(&method.name);
     let render = || {
-        renderer::render_chunked(
+        pass::render_chunked(
             &trainer.nets,
             method,
             &sampling,
@@ -255,7 +255,7 @@ pub fn bench_one(
     let render_s = t.elapsed().as_secs_f64();
     let rss = rss_mib();
     // Each configuration has its own tensor shapes: drop the cached buffers of this one.
-    crate::renderer::release_cached_buffers();
+    crate::render::pass::release_cached_buffers();
     Ok(BenchRow {
         arch: preset.name.clone(),
         method: method.name.clone(),

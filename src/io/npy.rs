@@ -1,8 +1,8 @@
-//! File I/O shared by every stage: atomic writes, `.npy` tables (streamed and whole), JSON.
+//! `.npy` files, the one place that writes and reads them: whole ndarrays (ndarray-npy),
+//! tables streamed to disk block by block, headers read and checked without the data,
+//! and row ranges read without loading the rest of a file.
 //!
-//! Every output goes to `<name>.tmp` in the same directory and is renamed into place
-//! once complete, so an interrupted stage leaves the old file or the new one, never a
-//! torn one. Every read error names the file and what was expected.
+//! Written files go to a temporary name and are renamed into place (see [`super`]).
 
 use anyhow::{bail, Context, Result};
 use ndarray::{Array, Dimension};
@@ -11,69 +11,7 @@ use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-/// Temporary sibling of `path` used while it is being written.
-pub fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    path.with_file_name(name)
-}
-
-/// Creates the parent directory of `path` if needed.
-pub fn ensure_parent(path: &Path) -> Result<()> {
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() {
-            fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create directory {}", dir.display()))?;
-        }
-    }
-    Ok(())
-}
-
-/// Writes a file atomically: `write` fills `<path>.tmp`, which is then renamed to `path`.
-/// On error the temporary file is removed and `path` is left untouched.
-pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
-where
-    F: FnOnce(&Path) -> Result<()>,
-{
-    ensure_parent(path)?;
-    let tmp = tmp_path(path);
-    match write(&tmp) {
-        Ok(()) => fs::rename(&tmp, path)
-            .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display())),
-        Err(e) => {
-            let _ = fs::remove_file(&tmp);
-            Err(e)
-        }
-    }
-}
-
-/// Writes bytes atomically.
-pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, |tmp| {
-        let mut f =
-            File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-        f.write_all(bytes)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.sync_all().ok();
-        Ok(())
-    })
-}
-
-/// Serialises `value` as pretty JSON, atomically.
-pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
-    let text = serde_json::to_string_pretty(value)?;
-    write_bytes_atomic(path, text.as_bytes())
-}
-
-/// Reads and parses a JSON file; errors name the file and the serde message (which names the field).
-pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text =
-        fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: malformed JSON", path.display()))
-}
+use super::{ensure_parent, tmp_path, write_atomic};
 
 /// Writes a whole ndarray as `.npy`, atomically.
 pub fn write_npy<A, D>(path: &Path, array: &Array<A, D>) -> Result<()>
@@ -249,5 +187,173 @@ impl<T: NpyElement> Drop for NpyStreamWriter<T> {
         if self.out.take().is_some() {
             let _ = fs::remove_file(&self.tmp);
         }
+    }
+}
+
+/// What the header of a `.npy` file says.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NpyHeader {
+    /// numpy dtype name (`float32`, `uint8`, …).
+    pub dtype: String,
+    pub shape: Vec<usize>,
+    /// Byte offset of the first element.
+    pub data_offset: u64,
+}
+
+/// Reads only the header of a `.npy` file and checks the data is all there.
+/// Errors name the file.
+pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
+    use std::io::Read;
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut pre = [0u8; 10];
+    f.read_exact(&mut pre)
+        .with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    if &pre[..6] != b"\x93NUMPY" {
+        bail!("{}: not a .npy file (bad magic)", path.display());
+    }
+    let (hlen, skip) = match pre[6] {
+        1 => (u16::from_le_bytes([pre[8], pre[9]]) as usize, 0),
+        2 | 3 => {
+            let mut more = [0u8; 2];
+            f.read_exact(&mut more)?;
+            (
+                u32::from_le_bytes([pre[8], pre[9], more[0], more[1]]) as usize,
+                2,
+            )
+        }
+        v => bail!("{}: unsupported .npy version {v}", path.display()),
+    };
+    let mut header = vec![0u8; hlen];
+    f.read_exact(&mut header)
+        .with_context(|| format!("{}: truncated .npy header", path.display()))?;
+    let header = String::from_utf8_lossy(&header).to_string();
+    let descr = header
+        .split("'descr':")
+        .nth(1)
+        .and_then(|s| s.split('\'').nth(1))
+        .with_context(|| format!("{}: .npy header without descr", path.display()))?;
+    let dtype = match descr {
+        "<f4" => "float32",
+        "<f8" => "float64",
+        "|u1" | "<u1" => "uint8",
+        "<u2" => "uint16",
+        "<u4" => "uint32",
+        "<i4" => "int32",
+        "<i8" => "int64",
+        other => other,
+    }
+    .to_string();
+    if header.contains("'fortran_order': True") {
+        bail!("{}: Fortran-order arrays are not supported", path.display());
+    }
+    let shape_str = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|s| s.split('(').nth(1))
+        .and_then(|s| s.split(')').next())
+        .with_context(|| format!("{}: .npy header without shape", path.display()))?;
+    let shape: Vec<usize> = shape_str
+        .split(',')
+        .map(|s| s.trim())
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<usize>())
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("{}: bad shape in .npy header", path.display()))?;
+    // The data must be all there: a truncated table is caught here, not mid-training.
+    let elem = match dtype.as_str() {
+        "float32" | "uint32" | "int32" => 4,
+        "float64" | "int64" => 8,
+        "uint16" => 2,
+        _ => 1,
+    };
+    let data_len = f.metadata()?.len() as usize - (10 + skip + hlen);
+    let want = shape.iter().product::<usize>() * elem;
+    if data_len < want {
+        bail!(
+            "{}: truncated: {} data bytes, expected {} for shape {:?}",
+            path.display(),
+            data_len,
+            want,
+            shape
+        );
+    }
+    Ok(NpyHeader {
+        dtype,
+        shape,
+        data_offset: (10 + skip + hlen) as u64,
+    })
+}
+
+/// Reads rows `offset..offset + count` of a C-order `.npy` array of `T` with `row_len`
+/// elements per row, without loading the rest of the file (a full test split is
+/// gigabytes; one image is one block).
+pub fn read_rows<T: NpyPod>(
+    path: &Path,
+    row_len: usize,
+    offset: usize,
+    count: usize,
+) -> Result<Vec<T>> {
+    use std::io::{Read, Seek, SeekFrom};
+    let h = read_npy_header(path)?;
+    if h.dtype != T::DTYPE {
+        bail!(
+            "{}: dtype {}, expected {}",
+            path.display(),
+            h.dtype,
+            T::DTYPE
+        );
+    }
+    let rows = h.shape.first().copied().unwrap_or(0);
+    let per_row: usize = h.shape.iter().skip(1).product();
+    if per_row != row_len || offset + count > rows {
+        bail!(
+            "{}: shape {:?} cannot give rows {}..{} of {} values",
+            path.display(),
+            h.shape,
+            offset,
+            offset + count,
+            row_len
+        );
+    }
+    let size = std::mem::size_of::<T>();
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    f.seek(SeekFrom::Start(
+        h.data_offset + (offset * row_len * size) as u64,
+    ))
+    .with_context(|| format!("cannot seek in {}", path.display()))?;
+    let mut bytes = vec![0u8; count * row_len * size];
+    f.read_exact(&mut bytes).with_context(|| {
+        format!(
+            "{}: truncated (rows {offset}..{})",
+            path.display(),
+            offset + count
+        )
+    })?;
+    Ok(bytes.chunks_exact(size).map(T::from_le).collect())
+}
+
+/// Element types [`read_rows`] can decode.
+pub trait NpyPod: Copy {
+    const DTYPE: &'static str;
+    fn from_le(bytes: &[u8]) -> Self;
+}
+impl NpyPod for f32 {
+    const DTYPE: &'static str = "float32";
+    fn from_le(b: &[u8]) -> Self {
+        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    }
+}
+impl NpyPod for f64 {
+    const DTYPE: &'static str = "float64";
+    fn from_le(b: &[u8]) -> Self {
+        f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
+    }
+}
+impl NpyPod for u8 {
+    const DTYPE: &'static str = "uint8";
+    fn from_le(b: &[u8]) -> Self {
+        b[0]
     }
 }

@@ -14,8 +14,8 @@ use std::fs::File;
 use std::path::Path;
 
 use crate::config::{MethodConfig, PresetConfig};
-use crate::optim::Adam;
-use crate::renderer::Networks;
+use crate::render::pass::Networks;
+use crate::train::optim::Adam;
 
 pub const CHECKPOINT_VERSION: u32 = 1;
 
@@ -37,7 +37,7 @@ pub struct CheckpointMeta {
     pub params: Vec<Vec<(String, usize)>>,
 }
 
-fn mlps(nets: &mut Networks) -> Vec<&mut Box<dyn crate::model::Field>> {
+fn mlps(nets: &mut Networks) -> Vec<&mut Box<dyn crate::field::mlp::Field>> {
     let mut v = vec![&mut nets.coarse];
     if let Some(f) = nets.fine.as_mut() {
         v.push(f);

@@ -14,8 +14,8 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use std::path::Path;
 
-use crate::camera::look_at;
-use crate::image_io::write_png_rgba8;
+use crate::data::camera::look_at;
+use crate::io::image::write_png_rgba8;
 
 /// What to generate.
 #[derive(Clone, Debug)]
@@ -138,5 +138,5 @@ pub fn write_split(dir: &Path, split: &str, spec: &FixtureSpec) -> Result<()> {
         }));
     }
     let json = serde_json::json!({ "camera_angle_x": spec.camera_angle_x, "frames": frames });
-    crate::io::write_json(&crate::dataset::blender::transforms_path(dir, split), &json)
+    crate::io::write_json(&crate::data::blender::transforms_path(dir, split), &json)
 }

@@ -6,9 +6,9 @@
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
-use crate::image_io;
-use crate::manifest::SplitManifest;
-use crate::score::{self, Scores};
+use crate::data::manifest::SplitManifest;
+use crate::io::image;
+use crate::stages::score::{self, Scores};
 
 /// One method's results, read from its run directory.
 pub struct MethodRun {
@@ -98,24 +98,24 @@ pub fn write_figures(
     for e in m.images.iter().filter(|e| levels.contains(&e.level)) {
         let (w, h) = (e.width as usize, e.height as usize);
         let gt: Vec<[u8; 3]> =
-            crate::manifest::read_rows::<f32>(&rgb_path, 3, e.ray_offset, e.ray_count)?
+            crate::io::npy::read_rows::<f32>(&rgb_path, 3, e.ray_offset, e.ray_count)?
                 .chunks_exact(3)
                 .map(|c| {
                     [
-                        image_io::to_u8_round(c[0]),
-                        image_io::to_u8_round(c[1]),
-                        image_io::to_u8_round(c[2]),
+                        image::to_u8_round(c[0]),
+                        image::to_u8_round(c[1]),
+                        image::to_u8_round(c[2]),
                     ]
                 })
                 .collect();
         let mut columns = vec![gt];
         for r in runs {
             let path = r.render_dir.join(format!("{}_d{}.png", e.name, e.level));
-            let img = image_io::read_png(&path)?;
+            let img = image::read_png(&path)?;
             columns.push(
                 img.pixels
                     .iter()
-                    .map(|p| [0, 1, 2].map(|c| image_io::to_u8_round(p[c])))
+                    .map(|p| [0, 1, 2].map(|c| image::to_u8_round(p[c])))
                     .collect(),
             );
         }
@@ -149,7 +149,7 @@ pub fn write_figures(
         }
         let path = out_dir.join(format!("{}_d{}.png", e.name, e.level));
         let bytes: Vec<u8> = fig.iter().flatten().copied().collect();
-        image_io::write_png_rgb8(&path, fig_w as u32, fig_h as u32, &bytes)?;
+        image::write_png_rgb8(&path, fig_w as u32, fig_h as u32, &bytes)?;
         written.push(path);
     }
     Ok(written)

@@ -17,8 +17,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-use crate::image_io::{linear_to_srgb, read_exr, read_png};
-use crate::manifest::{ImageEntry, SplitManifest};
+use crate::data::manifest::{ImageEntry, SplitManifest};
+use crate::io::image::{linear_to_srgb, read_exr, read_png};
 use crate::metrics;
 
 /// Version of the `scores.json` layout.
@@ -169,7 +169,7 @@ impl GroundTruth {
 
     /// Rows `offset..offset + count` of the (N, 3) float32 table.
     fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
-        let v = crate::manifest::read_rows::<f32>(&self.path, 3, offset, count)?;
+        let v = crate::io::npy::read_rows::<f32>(&self.path, 3, offset, count)?;
         let px: Vec<[f32; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         if px.iter().flatten().any(|v| !v.is_finite()) {
             bail!(

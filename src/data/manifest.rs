@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use crate::config::Background;
+use crate::io::npy::{read_npy_header, read_rows, NpyHeader};
 
 /// 2: `footprint.npy`, optional `viewdirs.npy`, `ray_shape` and `ndc` (forward-facing scenes).
 pub const MANIFEST_VERSION: u32 = 2;
@@ -69,10 +70,10 @@ pub struct SplitManifest {
     pub near: f32,
     pub far: f32,
     /// Cone (perspective rays) or cylinder (NDC rays): the pixel regions Mip-NeRF integrates.
-    pub ray_shape: crate::encoding::RayShape,
+    pub ray_shape: crate::field::encoding::RayShape,
     /// The NDC projection the rays were mapped through, for forward-facing scenes; `None`
     /// when rays are in world space.
-    pub ndc: Option<crate::camera::NdcProjection>,
+    pub ndc: Option<crate::data::camera::NdcProjection>,
     pub num_rays: usize,
     pub levels: Vec<LevelInfo>,
     pub images: Vec<ImageEntry>,
@@ -169,174 +170,6 @@ impl SplitManifest {
     }
 }
 
-/// What the header of a `.npy` file says.
-#[derive(Clone, Debug, PartialEq)]
-pub struct NpyHeader {
-    /// numpy dtype name (`float32`, `uint8`, …).
-    pub dtype: String,
-    pub shape: Vec<usize>,
-    /// Byte offset of the first element.
-    pub data_offset: u64,
-}
-
-/// Reads only the header of a `.npy` file and checks the data is all there.
-/// Errors name the file.
-pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
-    use std::io::Read;
-    let mut f =
-        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut pre = [0u8; 10];
-    f.read_exact(&mut pre)
-        .with_context(|| format!("{}: truncated .npy header", path.display()))?;
-    if &pre[..6] != b"\x93NUMPY" {
-        bail!("{}: not a .npy file (bad magic)", path.display());
-    }
-    let (hlen, skip) = match pre[6] {
-        1 => (u16::from_le_bytes([pre[8], pre[9]]) as usize, 0),
-        2 | 3 => {
-            let mut more = [0u8; 2];
-            f.read_exact(&mut more)?;
-            (
-                u32::from_le_bytes([pre[8], pre[9], more[0], more[1]]) as usize,
-                2,
-            )
-        }
-        v => bail!("{}: unsupported .npy version {v}", path.display()),
-    };
-    let mut header = vec![0u8; hlen];
-    f.read_exact(&mut header)
-        .with_context(|| format!("{}: truncated .npy header", path.display()))?;
-    let header = String::from_utf8_lossy(&header).to_string();
-    let descr = header
-        .split("'descr':")
-        .nth(1)
-        .and_then(|s| s.split('\'').nth(1))
-        .with_context(|| format!("{}: .npy header without descr", path.display()))?;
-    let dtype = match descr {
-        "<f4" => "float32",
-        "<f8" => "float64",
-        "|u1" | "<u1" => "uint8",
-        "<u2" => "uint16",
-        "<u4" => "uint32",
-        "<i4" => "int32",
-        "<i8" => "int64",
-        other => other,
-    }
-    .to_string();
-    if header.contains("'fortran_order': True") {
-        bail!("{}: Fortran-order arrays are not supported", path.display());
-    }
-    let shape_str = header
-        .split("'shape':")
-        .nth(1)
-        .and_then(|s| s.split('(').nth(1))
-        .and_then(|s| s.split(')').next())
-        .with_context(|| format!("{}: .npy header without shape", path.display()))?;
-    let shape: Vec<usize> = shape_str
-        .split(',')
-        .map(|s| s.trim())
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>())
-        .collect::<std::result::Result<_, _>>()
-        .with_context(|| format!("{}: bad shape in .npy header", path.display()))?;
-    // The data must be all there: a truncated table is caught here, not mid-training.
-    let elem = match dtype.as_str() {
-        "float32" | "uint32" | "int32" => 4,
-        "float64" | "int64" => 8,
-        "uint16" => 2,
-        _ => 1,
-    };
-    let data_len = f.metadata()?.len() as usize - (10 + skip + hlen);
-    let want = shape.iter().product::<usize>() * elem;
-    if data_len < want {
-        bail!(
-            "{}: truncated: {} data bytes, expected {} for shape {:?}",
-            path.display(),
-            data_len,
-            want,
-            shape
-        );
-    }
-    Ok(NpyHeader {
-        dtype,
-        shape,
-        data_offset: (10 + skip + hlen) as u64,
-    })
-}
-
-/// Reads rows `offset..offset + count` of a C-order `.npy` array of `T` with `row_len`
-/// elements per row, without loading the rest of the file (a full test split is
-/// gigabytes; one image is one block).
-pub fn read_rows<T: NpyPod>(
-    path: &Path,
-    row_len: usize,
-    offset: usize,
-    count: usize,
-) -> Result<Vec<T>> {
-    use std::io::{Read, Seek, SeekFrom};
-    let h = read_npy_header(path)?;
-    if h.dtype != T::DTYPE {
-        bail!(
-            "{}: dtype {}, expected {}",
-            path.display(),
-            h.dtype,
-            T::DTYPE
-        );
-    }
-    let rows = h.shape.first().copied().unwrap_or(0);
-    let per_row: usize = h.shape.iter().skip(1).product();
-    if per_row != row_len || offset + count > rows {
-        bail!(
-            "{}: shape {:?} cannot give rows {}..{} of {} values",
-            path.display(),
-            h.shape,
-            offset,
-            offset + count,
-            row_len
-        );
-    }
-    let size = std::mem::size_of::<T>();
-    let mut f =
-        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    f.seek(SeekFrom::Start(
-        h.data_offset + (offset * row_len * size) as u64,
-    ))
-    .with_context(|| format!("cannot seek in {}", path.display()))?;
-    let mut bytes = vec![0u8; count * row_len * size];
-    f.read_exact(&mut bytes).with_context(|| {
-        format!(
-            "{}: truncated (rows {offset}..{})",
-            path.display(),
-            offset + count
-        )
-    })?;
-    Ok(bytes.chunks_exact(size).map(T::from_le).collect())
-}
-
-/// Element types [`read_rows`] can decode.
-pub trait NpyPod: Copy {
-    const DTYPE: &'static str;
-    fn from_le(bytes: &[u8]) -> Self;
-}
-impl NpyPod for f32 {
-    const DTYPE: &'static str = "float32";
-    fn from_le(b: &[u8]) -> Self {
-        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
-    }
-}
-impl NpyPod for f64 {
-    const DTYPE: &'static str = "float64";
-    fn from_le(b: &[u8]) -> Self {
-        f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
-    }
-}
-impl NpyPod for u8 {
-    const DTYPE: &'static str = "uint8";
-    fn from_le(b: &[u8]) -> Self {
-        b[0]
-    }
-}
-
 /// The per-ray tables of a split, in memory (struct of arrays).
 #[derive(Clone, Debug, Default)]
 pub struct RayTable {
@@ -348,7 +181,7 @@ pub struct RayTable {
     /// are NDC); empty otherwise, and the view direction is `directions` normalised.
     pub viewdirs: Vec<[f32; 3]>,
     pub focal: Vec<f32>,
-    /// Pixel footprint (s0, s1): s(t) = s0 + s1·t ([`crate::camera::footprint_at`]).
+    /// Pixel footprint (s0, s1): s(t) = s0 + s1·t ([`crate::data::camera::footprint_at`]).
     pub footprint: Vec<[f32; 2]>,
     pub radius: Vec<f32>,
     pub near: Vec<f32>,
@@ -356,7 +189,7 @@ pub struct RayTable {
     pub level: Vec<u8>,
     pub rgb: Vec<[f32; 3]>,
     pub lossmult: Vec<f32>,
-    pub shape: crate::encoding::RayShape,
+    pub shape: crate::field::encoding::RayShape,
 }
 
 fn rows3(v: Vec<f32>) -> Vec<[f32; 3]> {

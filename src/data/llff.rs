@@ -20,7 +20,7 @@
 //!    is no separate validation set in LLFF, so `val` is the test split (as the
 //!    references validate on it).
 //!
-//! Forward-facing scenes are rendered in NDC ([`crate::camera::NdcProjection`], near plane
+//! Forward-facing scenes are rendered in NDC ([`crate::data::camera::NdcProjection`], near plane
 //! 1): rays t ∈ [0, 1]. Without NDC, rays span [0.9·min bound, max bound] (nerf-pytorch).
 //! Sizes not divisible by 2^(levels−1) are cropped at the right and bottom (real captures
 //! rarely are: fern's `images_8` is 504×378); the principal point stays where it was.
@@ -30,8 +30,8 @@ use glam::{DMat4, DVec3, Mat4};
 use std::path::{Path, PathBuf};
 
 use super::blender::{check_rigid, DatasetSplit, Frame};
-use crate::camera::NdcProjection;
-use crate::manifest::{read_npy_header, read_rows};
+use crate::data::camera::NdcProjection;
+use crate::io::npy::{read_npy_header, read_rows};
 
 /// How a capture is read; the defaults are the references'.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -330,7 +330,7 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
         );
     }
     // Crop to whole pixels at every pyramid level.
-    let k = crate::pyramid::factor(levels.max(1) - 1);
+    let k = crate::data::pyramid::factor(levels.max(1) - 1);
     let (width, height) = (w_used - w_used % k, h_used - h_used % k);
     super::blender::check_size(&files[0], width.max(1), height.max(1), levels)?;
 

@@ -9,8 +9,8 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::manifest::{RayTable, SplitManifest};
-use crate::renderer;
+use crate::data::manifest::{RayTable, SplitManifest};
+use crate::render::pass;
 
 /// One validation point of a training run.
 #[derive(Clone, Debug)]
@@ -79,7 +79,7 @@ pub fn render_point(
     n_coarse: usize,
     n_fine: usize,
 ) -> Result<RenderPoint> {
-    let (nets, meta) = crate::render::load_networks(checkpoint)?;
+    let (nets, meta) = crate::stages::render::load_networks(checkpoint)?;
     let m = SplitManifest::load(split_dir)?;
     let mut sampling = meta.preset.sampling_for(&meta.method.name);
     sampling.n_coarse = n_coarse;
@@ -91,7 +91,7 @@ pub fn render_point(
     for e in &m.images {
         let table = RayTable::load_range(split_dir, &m, e.ray_offset..e.ray_offset + e.ray_count)?;
         let t = Instant::now();
-        let out = renderer::render_chunked(
+        let out = pass::render_chunked(
             &nets,
             &meta.method,
             &sampling,
@@ -102,7 +102,7 @@ pub fn render_point(
             |_| {},
         );
         seconds += t.elapsed().as_secs_f64();
-        crate::renderer::release_cached_buffers();
+        crate::render::pass::release_cached_buffers();
         let pred: Vec<[f32; 3]> = out
             .rgb
             .iter()
@@ -290,7 +290,7 @@ pub fn run(
     samples: &[usize],
     out_dir: &Path,
 ) -> Result<TradeoffOutputs> {
-    let levels_label = |j: usize| crate::score::level_label(1 << j);
+    let levels_label = |j: usize| crate::stages::score::level_label(1 << j);
     let mut curves = Vec::new();
     let mut renders = Vec::new();
     for m in methods {

@@ -4,7 +4,7 @@
 //! fed again into layer `skip` (NeRF: after the 5th of 8) → density head (W → 1) and a
 //! linear feature layer (W → W) → concatenated with the 27 view-direction features →
 //! ReLU layer of width `H` → RGB head (H → 3). Outputs are raw (pre-activation); the
-//! activations live in [`crate::activations`].
+//! activations live in [`crate::field::activations`].
 //!
 //! Concatenations are written as sums of two products, `[h, x]·Wᵀ = h·W_hᵀ + x·W_xᵀ`,
 //! which is the same layer without materialising the concatenated activations (dfdx's
@@ -14,7 +14,7 @@
 //! dfdx layer widths are types, so one `Mlp<IN, W, H>` is compiled per supported
 //! (input width, hidden width) pair and used through the object-safe [`Field`] trait.
 
-use crate::dense::{
+use crate::field::dense::{
     dense, dense2, Act,
     Activation::{Identity, Relu},
 };
@@ -206,7 +206,7 @@ impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
     }
 
     /// The forward pass for any tape type (none for rendering, owned for training), every
-    /// layer one fused dense operation on dfdx's tape ([`crate::dense`]).
+    /// layer one fused dense operation on dfdx's tape ([`crate::field::dense`]).
     fn run<T>(&self, x: Act<IN, T>, d: &Act<DIR_FEATURES>) -> (Act<1, T>, Act<3, T>)
     where
         T: Tape<f32, Cpu> + Merge<T> + 'static,

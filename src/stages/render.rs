@@ -11,10 +11,10 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::checkpoint;
-use crate::image_io::{self, ExrChannel};
-use crate::manifest::{RayTable, SplitManifest};
-use crate::renderer::{self, Networks};
+use crate::data::manifest::{RayTable, SplitManifest};
+use crate::io::checkpoint;
+use crate::io::image::{self, ExrChannel};
+use crate::render::pass::{self, Networks};
 use crate::train::build_networks;
 
 #[derive(Clone, Debug)]
@@ -103,9 +103,9 @@ pub fn dump_pixel(
     }
     let row = e.ray_offset + (px.y * e.width + px.x) as usize;
     let table = RayTable::load_range(split_dir, manifest, row..row + 1)?;
-    let ray = renderer::RayBatch::slice(&table, 0..1);
+    let ray = pass::RayBatch::slice(&table, 0..1);
     let sampling = meta.preset.sampling_for(&meta.method.name);
-    let (coarse, fine) = renderer::inspect_ray(
+    let (coarse, fine) = pass::inspect_ray(
         nets,
         &meta.method,
         &sampling,
@@ -117,7 +117,7 @@ pub fn dump_pixel(
         .join(format!("{}_d{}_x{}_y{}", e.name, e.level, px.x, px.y));
     for (pass, s) in [("coarse", &coarse), ("fine", &fine)] {
         let one = |name: &str, v: &[f32]| {
-            crate::io::write_npy(
+            crate::io::npy::write_npy(
                 &dir.join(format!("{pass}_{name}.npy")),
                 &ndarray::Array1::from(v.to_vec()),
             )
@@ -130,7 +130,7 @@ pub fn dump_pixel(
             for (name, v) in [("mean", &s.mean), ("var", &s.var)] {
                 let flat: Vec<f32> = v.iter().flatten().copied().collect();
                 let a = ndarray::Array2::from_shape_vec((v.len(), 3), flat).expect("n×3");
-                crate::io::write_npy(&dir.join(format!("{pass}_{name}.npy")), &a)?;
+                crate::io::npy::write_npy(&dir.join(format!("{pass}_{name}.npy")), &a)?;
             }
         }
     }
@@ -170,7 +170,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         .filter(|e| opts.images.as_ref().map_or(true, |s| s.contains(&e.image)))
         .collect();
     let total_rays: usize = entries.iter().map(|e| e.ray_count).sum();
-    let pb = crate::progress::bar(opts.progress, total_rays as u64, "render");
+    let pb = crate::io::progress::bar(opts.progress, total_rays as u64, "render");
     let t0 = Instant::now();
     let mut files = Vec::new();
     for e in entries {
@@ -180,7 +180,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             &manifest,
             e.ray_offset..e.ray_offset + e.ray_count,
         )?;
-        let out = renderer::render_chunked(
+        let out = pass::render_chunked(
             &nets,
             &meta.method,
             &sampling,
@@ -199,12 +199,12 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         let channel = |c: usize| {
             encoded
                 .iter()
-                .map(|p| image_io::srgb_to_linear(p[c]))
+                .map(|p| image::srgb_to_linear(p[c]))
                 .collect::<Vec<f32>>()
         };
         let stem = format!("{}_d{}", e.name, e.level);
         let exr = opts.out_dir.join(format!("{stem}.exr"));
-        image_io::write_exr(
+        image::write_exr(
             &exr,
             w,
             h,
@@ -232,11 +232,11 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             ],
         )?;
         let png = opts.out_dir.join(format!("{stem}.png"));
-        image_io::write_png_rgb_f32(&png, e.width, e.height, &encoded)?;
+        image::write_png_rgb_f32(&png, e.width, e.height, &encoded)?;
         files.push(exr);
         files.push(png);
         // Image blocks differ in size; keep the tensor cache from holding one set each.
-        crate::renderer::release_cached_buffers();
+        crate::render::pass::release_cached_buffers();
     }
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();

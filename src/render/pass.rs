@@ -9,15 +9,15 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use rayon::prelude::*;
 
-use crate::activations;
 use crate::config::{MethodConfig, PositionEncoding, SamplingConfig, ScaleInput};
-use crate::encoding;
-use crate::model::{Field, DIR_FEATURES};
-use crate::sampling::{self, Variates};
-use crate::volume::{self, Spacing};
+use crate::field::activations;
+use crate::field::encoding;
+use crate::field::mlp::{Field, DIR_FEATURES};
+use crate::ray::sampling::{self, Variates};
+use crate::ray::volume::{self, Spacing};
 
 /// A batch of rays, gathered from a ray table (struct of arrays). See
-/// [`crate::manifest::RayTable`] for what each column means.
+/// [`crate::data::manifest::RayTable`] for what each column means.
 #[derive(Clone, Debug, Default)]
 pub struct RayBatch {
     pub origins: Vec<[f32; 3]>,
@@ -25,7 +25,7 @@ pub struct RayBatch {
     /// Unit view directions for the direction encoding; empty = normalised `directions`
     /// (NDC scenes carry the world directions here, their `directions` being NDC).
     pub viewdirs: Vec<[f32; 3]>,
-    /// Pixel footprint s(t) = s0 + s1·t as (s0, s1) ([`crate::camera::footprint_at`]).
+    /// Pixel footprint s(t) = s0 + s1·t as (s0, s1) ([`crate::data::camera::footprint_at`]).
     pub footprint: Vec<[f32; 2]>,
     pub radius: Vec<f32>,
     pub near: Vec<f32>,
@@ -51,7 +51,7 @@ impl RayBatch {
         self.origins.is_empty()
     }
     /// Gathers rows `indices` of a ray table.
-    pub fn gather(table: &crate::manifest::RayTable, indices: &[usize]) -> Self {
+    pub fn gather(table: &crate::data::manifest::RayTable, indices: &[usize]) -> Self {
         let ix = || indices.iter().copied();
         Self {
             origins: pick(&table.origins, ix()),
@@ -79,7 +79,7 @@ impl RayBatch {
         }
     }
     /// Rows `range` of a ray table.
-    pub fn slice(table: &crate::manifest::RayTable, range: std::ops::Range<usize>) -> Self {
+    pub fn slice(table: &crate::data::manifest::RayTable, range: std::ops::Range<usize>) -> Self {
         Self::gather(table, &range.collect::<Vec<_>>())
     }
     /// The unit view direction of ray r.
@@ -320,7 +320,7 @@ pub fn features(
                 // The footprint at the sample: s = t/f for perspective rays (t is camera depth,
                 // directions have z = −1), the NDC pixel size for NDC rays.
                 let [s0, s1] = batch.footprint[r];
-                let s = crate::camera::footprint_at(s0, s1, depth) * method.scale_multiplier;
+                let s = crate::data::camera::footprint_at(s0, s1, depth) * method.scale_multiplier;
                 match method.scale_input {
                     ScaleInput::None => {}
                     ScaleInput::Raw => row[pos_w] = s,
@@ -517,11 +517,11 @@ fn shard_pools() -> &'static [rayon::ThreadPool] {
 }
 
 /// Empties the tensor caches of this thread and of the rendering shards (see
-/// [`crate::model::release_cached_buffers`]).
+/// [`crate::field::mlp::release_cached_buffers`]).
 pub fn release_cached_buffers() {
-    crate::model::release_cached_buffers();
+    crate::field::mlp::release_cached_buffers();
     for p in shard_pools() {
-        p.install(crate::model::release_cached_buffers);
+        p.install(crate::field::mlp::release_cached_buffers);
     }
 }
 
@@ -533,7 +533,7 @@ pub fn render_chunked(
     method: &MethodConfig,
     sampling: &SamplingConfig,
     background: Option<f32>,
-    table: &crate::manifest::RayTable,
+    table: &crate::data::manifest::RayTable,
     range: std::ops::Range<usize>,
     chunk: usize,
     mut on_chunk: impl FnMut(usize),
@@ -643,7 +643,7 @@ pub fn inspect_ray(
                 }
             };
             out.t.push(tk);
-            out.footprint.push(crate::camera::footprint_at(
+            out.footprint.push(crate::data::camera::footprint_at(
                 ray.footprint[0][0],
                 ray.footprint[0][1],
                 tk,

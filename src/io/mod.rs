@@ -1,0 +1,80 @@
+//! File formats and the files of a run: atomic writes and JSON here; `.npy` in [`npy`],
+//! EXR and PNG in [`image`], checkpoints in [`checkpoint`], terminal progress in [`progress`].
+//!
+//! Every output goes to `<name>.tmp` in the same directory and is renamed into place
+//! once complete, so an interrupted stage leaves the old file or the new one, never a
+//! torn one. Every read error names the file and what was expected.
+
+pub mod checkpoint;
+pub mod image;
+pub mod npy;
+pub mod progress;
+
+use anyhow::{Context, Result};
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Temporary sibling of `path` used while it is being written.
+pub fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Creates the parent directory of `path` if needed.
+pub fn ensure_parent(path: &Path) -> Result<()> {
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() {
+            fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create directory {}", dir.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes a file atomically: `write` fills `<path>.tmp`, which is then renamed to `path`.
+/// On error the temporary file is removed and `path` is left untouched.
+pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
+where
+    F: FnOnce(&Path) -> Result<()>,
+{
+    ensure_parent(path)?;
+    let tmp = tmp_path(path);
+    match write(&tmp) {
+        Ok(()) => fs::rename(&tmp, path)
+            .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display())),
+        Err(e) => {
+            let _ = fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+/// Writes bytes atomically.
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic(path, |tmp| {
+        let mut f =
+            File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        f.write_all(bytes)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.sync_all().ok();
+        Ok(())
+    })
+}
+
+/// Serialises `value` as pretty JSON, atomically.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    write_bytes_atomic(path, text.as_bytes())
+}
+
+/// Reads and parses a JSON file; errors name the file and the serde message (which names the field).
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text =
+        fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: malformed JSON", path.display()))
+}

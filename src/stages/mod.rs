@@ -1,0 +1,9 @@
+//! One module per stage binary: each reads its inputs, calls the layers below and writes
+//! its outputs atomically.
+
+pub mod bench;
+pub mod compare;
+pub mod prep;
+pub mod render;
+pub mod score;
+pub mod tradeoff;
