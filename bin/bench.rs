@@ -38,6 +38,12 @@ struct Args {
 fn main() {
     let a = Args::parse();
     let run = || -> anyhow::Result<()> {
+        use msnerf::config::check::{self, Origin};
+        check::count(Origin::Flag, "samples", a.samples, 1, 1 << 24)?;
+        check::count(Origin::Flag, "steps", a.steps, 1, 1000)?;
+        for &k in &a.shards {
+            check::count(Origin::Flag, "shards", k, 1, 256)?;
+        }
         let sgemm = msnerf::stages::bench::sgemm_ceiling(65536, 256, 9);
         let threads = rayon::current_num_threads();
         let sgemm_sharded = msnerf::stages::bench::sgemm_sharded_ceiling(65536, 256, 9, threads);
@@ -48,7 +54,7 @@ fn main() {
         for arch in &a.archs {
             let preset = msnerf::config::load_preset(arch)?;
             for m in &a.methods {
-                let method = msnerf::config::load_method(m)?;
+                let method = msnerf::method::Method::load(m, &preset)?;
                 for &k in &a.shards {
                     eprintln!("bench: {arch} / {m} / {k} shard(s) …");
                     rows.push(msnerf::stages::bench::bench_one(

@@ -46,7 +46,11 @@ fn main() {
             .methods
             .iter()
             .map(|m| {
-                msnerf::stages::compare::load_run(&a.scene_dir.join(m).join(&a.run), m, &a.split)
+                msnerf::stages::compare::load_run(
+                    &msnerf::io::run_dir::RunDir::of(&a.scene_dir, m, &a.run),
+                    m,
+                    &a.split,
+                )
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let fig_dir = a.scene_dir.join("compare").join(&a.run);

@@ -37,11 +37,12 @@ struct Args {
     #[arg(long)]
     checkpoint_every: Option<usize>,
     /// Multiply the learning rate (for stress tests of the non-finite-step guard).
-    #[arg(long, default_value_t = 1.0)]
-    lr_scale: f32,
-    /// Add to the density bias (for stress tests of the non-finite-step guard).
-    #[arg(long, default_value_t = 0.0)]
-    density_bias_offset: f32,
+    #[arg(long)]
+    lr_scale: Option<f32>,
+    /// Add to the density bias (for stress tests of the non-finite-step guard); the
+    /// checkpoint records the biased method, so `render` uses what training used.
+    #[arg(long)]
+    density_bias_offset: Option<f32>,
     /// Do not draw a progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -50,21 +51,25 @@ struct Args {
 fn main() {
     let args = Args::parse();
     let run = || -> anyhow::Result<()> {
-        let method = msnerf::config::load_method(&args.method)?;
-        let preset = msnerf::config::load_preset(&args.preset)?;
-        let opts = msnerf::train::TrainOptions {
+        let overrides = msnerf::config::PresetOverrides {
+            iterations: args.iterations,
+            checkpoint_every: args.checkpoint_every,
+            lr_scale: args.lr_scale,
+        };
+        let preset = msnerf::config::load_preset(&args.preset)?.with_overrides(&overrides)?;
+        let mut method = msnerf::method::Method::load(&args.method, &preset)?;
+        if let Some(offset) = args.density_bias_offset {
+            method = method.with_density_bias_offset(offset)?;
+        }
+        let opts = msnerf::stages::train::TrainOptions {
             prep_dir: args.prep.clone(),
             out_dir: args.out.clone(),
             method,
             preset,
             resume: args.resume,
-            iterations: args.iterations,
-            checkpoint_every: args.checkpoint_every,
-            lr_scale: args.lr_scale,
-            density_bias_offset: args.density_bias_offset,
             progress: !args.no_progress,
         };
-        let s = msnerf::train::train(&opts)?;
+        let s = msnerf::stages::train::train(&opts)?;
         let val: Vec<String> = s.val_psnr.iter().map(|p| format!("{p:.2}")).collect();
         println!(
             "train: {} / {}: {} iterations in {:.1} s ({} parameters){}",

@@ -9,6 +9,7 @@
 //! - [`metrics`]: image metrics;
 //! - [`field`]: the radiance field (encodings, the dense layer, the MLP, activations);
 //! - [`ray`]: what happens along one ray (sample placement, volume compositing);
+//! - [`method`]: a method resolved from its config: inputs, sampler, activations, loss;
 //! - [`render`]: the coarse → fine passes and the data-parallel drivers;
 //! - [`train`]: the optimiser and the training step;
 //! - [`synth`]: procedural scenes;
@@ -22,6 +23,8 @@ pub mod metrics;
 
 pub mod field;
 pub mod ray;
+
+pub mod method;
 pub mod render;
 pub mod train;
 

@@ -587,7 +587,7 @@ fn prep_writes_ndc_cylinder_tables_with_the_capture_pixels() {
         (ndc.scale_x - 3f64.sqrt()).abs() < 1e-5 && ndc.near == 1.0,
         "{ndc:?}"
     );
-    assert_eq!(m.ray_shape, msnerf::field::encoding::RayShape::Cylinder);
+    assert_eq!(m.ray_shape, msnerf::data::camera::RayShape::Cylinder);
     assert_eq!((m.near, m.far), (0.0, 1.0));
     assert_eq!(m.images.len(), 21 * 4);
     assert!(t.near.iter().all(|&v| v == 0.0) && t.far.iter().all(|&v| v == 1.0));

@@ -4,8 +4,9 @@
 //! finite differences of `Field::forward`. Run from the repository root (cargo does), so
 //! that `pipelines/` resolves. Fixed seeds throughout.
 
-use msnerf::config::{load_method, load_preset, METHOD_NAMES};
+use msnerf::config::{load_preset, METHOD_NAMES};
 use msnerf::field::mlp::{build_field, Field, DIR_FEATURES, SUPPORTED_IN};
+use msnerf::method::Method;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -37,10 +38,10 @@ fn position_features_per_method_and_network_input_widths() {
     ];
     assert_eq!(METHOD_NAMES.len(), expect.len());
     for (name, width) in expect {
-        let m = load_method(name).unwrap();
+        let m = Method::load(name, &load_preset("cpu").unwrap()).unwrap();
         assert_eq!(m.position_features(), width, "{name}: position features");
         assert_eq!(
-            m.direction_features(),
+            3 + 6 * msnerf::method::DIRECTION_BANDS,
             DIR_FEATURES,
             "{name}: view features"
         );

@@ -9,8 +9,9 @@
 //! points drawn uniformly inside a cylinder. Fixed seeds throughout.
 
 use glam::{Mat4, Vec3};
+use msnerf::data::camera::RayShape;
 use msnerf::data::camera::{footprint_at, look_at, ndc_footprint, Camera, NdcProjection};
-use msnerf::field::encoding::{cylinder_moments, frustum_gaussian, RayShape};
+use msnerf::field::encoding::{cylinder_moments, frustum_gaussian};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 

@@ -87,7 +87,7 @@ fn tiny_split_satisfies_the_manifest_contract() {
         // Blender scenes: world rays, cones, no viewdirs table; 13 tables.
         assert_eq!(m.arrays.len(), 13);
         assert!(!m.arrays.contains_key("viewdirs") && m.ndc.is_none());
-        assert_eq!(m.ray_shape, msnerf::field::encoding::RayShape::Cone);
+        assert_eq!(m.ray_shape, msnerf::data::camera::RayShape::Cone);
         // The footprint is s = t/f: (s0, s1) = (0, 1/f) at the ray's level.
         for e in &m.images {
             let f = focal0(16) / (1 << e.level) as f64;

@@ -8,19 +8,20 @@
 //! General properties are checked with proptest (fixed RNG seed, no failure persistence);
 //! the named extreme values are also checked one by one.
 
-use msnerf::config::{load_method, MethodConfig, SamplingConfig};
+use msnerf::config::load_preset;
 use msnerf::data::camera::{cone_radius, footprint};
-use msnerf::field::activations::{colour, density, sigmoid, softplus};
+use msnerf::field::activations::{sigmoid, softplus};
 use msnerf::field::encoding::{
     conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding,
     positional_encoding, safe_cos, safe_sin,
 };
 use msnerf::field::mlp::build_field;
+use msnerf::method::Method;
+use msnerf::ray::batch::RayBatch;
+use msnerf::ray::sampling::Samples;
 use msnerf::ray::sampling::{sample_pdf, Variates};
 use msnerf::ray::volume::{composite, composite_backward, deltas_and_mids, Spacing};
-use msnerf::render::pass::{
-    coarse_samples, composite_pass, features, fine_samples, RayBatch, Samples, Supervision,
-};
+use msnerf::render::pass::{composite_pass, Supervision};
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use rand::{Rng, SeedableRng};
@@ -236,11 +237,11 @@ fn zero_length_and_coincident_samples() {
 
 const METHODS: [&str; 4] = ["nerf", "scale_raw", "scale_pe", "mipnerf"];
 
-fn sampling() -> SamplingConfig {
-    SamplingConfig {
-        n_coarse: 16,
-        n_fine: 16,
-    }
+/// A shipped method resolved for the `tiny` preset (16 + 16 samples).
+fn method(name: &str) -> Method {
+    let m = Method::load(name, &load_preset("tiny").unwrap()).unwrap();
+    assert_eq!((m.samples.n_coarse, m.samples.n_fine), (16, 16));
+    m
 }
 
 fn batch(dirs: &[[f32; 3]], near: f32, far: f32) -> RayBatch {
@@ -277,8 +278,7 @@ fn check_samples(b: &RayBatch, s: &Samples, what: &str) {
 
 /// Runs the coarse and fine passes of `method` on `b` through a tiny real network, with a
 /// supervised (gradient-producing) compositing pass, and checks that everything is finite.
-fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
-    let sc = sampling();
+fn run_renderer(method: &Method, b: &RayBatch, seed: Option<u64>) {
     let net = build_field(method.position_features(), 32, 4, 2, 3).unwrap();
     let target = vec![[0.5f32, 0.25, 1.0]; b.len()];
     let lossmult = vec![1.0f32; b.len()];
@@ -289,11 +289,11 @@ fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
         weight: 1.0,
     };
     let name = &method.name;
-    let coarse = coarse_samples(b, method, &sc, seed);
+    let coarse = method.coarse_samples(b, seed);
     check_samples(b, &coarse, &format!("{name} coarse"));
     let mut samples = coarse.clone();
     for pass in ["coarse", "fine"] {
-        let (x, d, n) = features(b, &samples, method);
+        let (x, d, n) = method.features(b, &samples);
         assert_eq!(n, b.len() * samples.evals_per_ray());
         assert!(
             x.iter().all(|v| v.is_finite()),
@@ -335,7 +335,7 @@ fn run_renderer(method: &MethodConfig, b: &RayBatch, seed: Option<u64>) {
             let w = composite_pass(b, &samples, &s, &c, method, Some(1.0), None)
                 .out
                 .weights;
-            samples = fine_samples(b, &coarse, &w, method, &sc, seed);
+            samples = method.fine_samples(b, &coarse, &w, seed);
             check_samples(b, &samples, &format!("{name} fine"));
         }
     }
@@ -355,7 +355,7 @@ fn renderer_is_finite_for_degenerate_directions() {
     ];
     let b = batch(&dirs, 2.0, 6.0);
     for name in METHODS {
-        let m = load_method(name).unwrap();
+        let m = method(name);
         run_renderer(&m, &b, None);
         run_renderer(&m, &b, Some(7));
     }
@@ -365,8 +365,8 @@ fn renderer_is_finite_for_degenerate_directions() {
 fn renderer_is_finite_when_near_equals_far() {
     let b = batch(&[[0.0, 0.0, -1.0], [0.3, -0.2, -1.0]], 4.0, 4.0);
     for name in METHODS {
-        let m = load_method(name).unwrap();
-        let coarse = coarse_samples(&b, &m, &sampling(), Some(1));
+        let m = method(name);
+        let coarse = m.coarse_samples(&b, Some(1));
         assert!(
             coarse.t.iter().all(|&t| t == 4.0),
             "{name}: every sample at near = far"
@@ -495,15 +495,14 @@ proptest! {
 #[test]
 fn fine_samples_with_degenerate_coarse_weights() {
     let b = batch(&[[0.0, 0.0, -1.0], [0.5, 0.1, -1.0]], 2.0, 6.0);
-    let sc = sampling();
     for name in ["nerf", "mipnerf"] {
-        let m = load_method(name).unwrap();
+        let m = method(name);
         for seed in [None, Some(5)] {
-            let coarse = coarse_samples(&b, &m, &sc, seed);
+            let coarse = m.coarse_samples(&b, seed);
             let evals = coarse.evals_per_ray();
             for (wname, w) in weight_patterns(evals) {
                 let weights: Vec<f32> = (0..b.len()).flat_map(|_| w.clone()).collect();
-                let fine = fine_samples(&b, &coarse, &weights, &m, &sc, seed);
+                let fine = m.fine_samples(&b, &coarse, &weights, seed);
                 // NeRF merges 16 coarse + 16 fine points; Mip-NeRF draws 17 new fenceposts.
                 let expect = if name == "nerf" { 32 } else { 17 };
                 assert_eq!(fine.per_ray, expect);
@@ -826,8 +825,8 @@ fn activations_at_extremes_and_against_f64() {
         );
     }
     // Density and colour activations with their derivatives: finite for ±100, ±∞ and NaN.
-    let nerf = load_method("nerf").unwrap();
-    let mip = load_method("mipnerf").unwrap();
+    let nerf = method("nerf");
+    let mip = method("mipnerf");
     for raw in [
         100.0f32,
         -100.0,
@@ -839,14 +838,14 @@ fn activations_at_extremes_and_against_f64() {
         -1e30,
     ] {
         for m in [&nerf, &mip] {
-            let (sigma, ds) = density(raw, m);
+            let (sigma, ds) = m.density(raw);
             assert!(
                 sigma >= 0.0 && !sigma.is_nan() && ds.is_finite() && ds >= 0.0,
                 "{}: density({raw}) = ({sigma}, {ds})",
                 m.name
             );
-            let (c, dc) = colour(raw, m.rgb_padding);
-            let p = m.rgb_padding;
+            let (c, dc) = m.colour(raw);
+            let p = m.colour_padding;
             assert!(
                 c.is_finite()
                     && c >= -p - 1e-7
@@ -859,8 +858,8 @@ fn activations_at_extremes_and_against_f64() {
         }
     }
     // Mip-NeRF: softplus(raw − 1), and at raw = 100 the density is 99 with derivative 1.
-    assert_eq!(density(100.0, &mip), (99.0, 1.0));
-    let (c, _) = colour(100.0, mip.rgb_padding);
+    assert_eq!(mip.density(100.0), (99.0, 1.0));
+    let (c, _) = mip.colour(100.0);
     assert!((c - 1.001).abs() < 1e-6);
 }
 
@@ -966,7 +965,7 @@ fn rendering_loss_gradients_match_finite_differences_in_f64() {
 /// compositing, Σ_r m_r ‖C_r − C*_r‖² / (3 Σ m), times the level weight.
 #[allow(clippy::too_many_arguments)]
 fn pass_loss_f64(
-    m: &MethodConfig,
+    m: &Method,
     t: &[Vec<f32>],
     dir_norm: &[f64],
     raw_s: &[f64],
@@ -975,11 +974,7 @@ fn pass_loss_f64(
     target: &[[f32; 3]],
     weight: f64,
 ) -> f64 {
-    let spacing = if m.uses_intervals() {
-        Spacing::Intervals
-    } else {
-        Spacing::Points
-    };
+    let spacing = m.spacing();
     let evals = raw_s.len() / t.len();
     let mut total = 0.0;
     for r in 0..t.len() {
@@ -988,8 +983,8 @@ fn pass_loss_f64(
         deltas_and_mids(&tr, spacing, dir_norm[r], &mut delta, &mut mid);
         let sigma: Vec<f64> = (0..evals)
             .map(|k| {
-                let x = raw_s[r * evals + k] + m.density_bias as f64;
-                match m.density_activation {
+                let x = raw_s[r * evals + k] + m.density.bias as f64;
+                match m.density.activation {
                     msnerf::config::DensityActivation::Relu => x.max(0.0),
                     msnerf::config::DensityActivation::Softplus => {
                         x.max(0.0) + (-x.abs()).exp().ln_1p()
@@ -997,7 +992,7 @@ fn pass_loss_f64(
                 }
             })
             .collect();
-        let p = m.rgb_padding as f64;
+        let p = m.colour_padding as f64;
         let rgb: Vec<[f64; 3]> = (0..evals)
             .map(|k| {
                 [0, 1, 2]
@@ -1022,13 +1017,13 @@ fn composite_pass_gradients_match_finite_differences_of_an_f64_reference() {
     // (f32 compositing of up to 17 samples, cancellation in T_{j+1}c_j − suffix included).
     let mut rng = Pcg64::seed_from_u64(52);
     for name in ["nerf", "mipnerf"] {
-        let m = load_method(name).unwrap();
+        let m = method(name);
         let b = batch(
             &[[0.0, 0.0, -1.0], [0.6, -0.3, -1.0], [-0.2, 0.9, -1.1]],
             2.0,
             6.0,
         );
-        let coarse = coarse_samples(&b, &m, &sampling(), Some(3));
+        let coarse = m.coarse_samples(&b, Some(3));
         let evals = coarse.evals_per_ray();
         let t: Vec<Vec<f32>> = (0..b.len()).map(|r| coarse.ray(r).to_vec()).collect();
         let dir_norm: Vec<f64> = b

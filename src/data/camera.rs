@@ -250,3 +250,15 @@ pub fn ndc_pixel_ray(
     let (s_near, s_far) = (at(0.0), at(1.0));
     Some((o, d, (s_near as f32, (s_far - s_near) as f32)))
 }
+
+/// The shape of the region a pixel's ray stands for (Mip-NeRF's `ray_shape`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RayShape {
+    /// A cone with its apex at the ray origin, radius `radius`·t (perspective rays).
+    #[default]
+    Cone,
+    /// A cylinder of constant radius `radius`: rays in NDC, where one image's pixel
+    /// rays are (nearly) parallel and a pixel keeps its size along the ray.
+    Cylinder,
+}

@@ -70,7 +70,7 @@ pub struct SplitManifest {
     pub near: f32,
     pub far: f32,
     /// Cone (perspective rays) or cylinder (NDC rays): the pixel regions Mip-NeRF integrates.
-    pub ray_shape: crate::field::encoding::RayShape,
+    pub ray_shape: crate::data::camera::RayShape,
     /// The NDC projection the rays were mapped through, for forward-facing scenes; `None`
     /// when rays are in world space.
     pub ndc: Option<crate::data::camera::NdcProjection>,
@@ -189,7 +189,7 @@ pub struct RayTable {
     pub level: Vec<u8>,
     pub rgb: Vec<[f32; 3]>,
     pub lossmult: Vec<f32>,
-    pub shape: crate::field::encoding::RayShape,
+    pub shape: crate::data::camera::RayShape,
 }
 
 fn rows3(v: Vec<f32>) -> Vec<[f32; 3]> {

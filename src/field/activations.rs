@@ -4,7 +4,7 @@
 //! - density: NeRF `relu(raw)`; Mip-NeRF `softplus(raw + bias)`, bias −1;
 //! - colour: `sigmoid(raw)·(1 + 2p) − p` (p = 0 for NeRF, 0.001 for Mip-NeRF).
 
-use crate::config::{DensityActivation, MethodConfig};
+use crate::config::DensityActivation;
 
 /// `stable_sigmoid`: 1/(1+e^{−x}) without overflow for |x| large (100 → 1 exactly, −100 → 3.7e−44,
 /// never NaN; NaN input → 0.5).
@@ -31,11 +31,10 @@ pub fn softplus(x: f32) -> f32 {
     }
 }
 
-/// Density and dσ/draw for one raw network output.
+/// Density and dσ/dx at `x` (the raw network output plus the method's density bias).
 #[inline]
-pub fn density(raw: f32, method: &MethodConfig) -> (f32, f32) {
-    let x = raw + method.density_bias;
-    match method.density_activation {
+pub fn density(x: f32, activation: DensityActivation) -> (f32, f32) {
+    match activation {
         DensityActivation::Relu => {
             if x > 0.0 {
                 (x, 1.0)

@@ -9,6 +9,8 @@
 //! - IPE, Mip-NeRF layout: `[sin(y)·e^{−v/2} for (l, xyz)] ++ [cos(y)·e^{−v/2}]` with
 //!   y = 2^l μ, v = 4^l σ², l < L, no identity term: 6L.
 
+use crate::data::camera::RayShape;
+
 /// `safe_sin_cos`: sine and cosine that stay finite and accurate for any f32 argument.
 ///
 /// Frequencies up to 2^15 times coordinates up to 1e4 give arguments near 3e8 rad, where
@@ -153,18 +155,6 @@ pub fn conical_frustum_gaussian(
     radius: f32,
 ) -> ([f32; 3], [f32; 3]) {
     lift_gaussian(origin, d, frustum_moments(t0, t1, radius))
-}
-
-/// The shape of the region a pixel's ray stands for (Mip-NeRF's `ray_shape`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RayShape {
-    /// A cone with its apex at the ray origin, radius `radius`·t (perspective rays).
-    #[default]
-    Cone,
-    /// A cylinder of constant radius `radius`: rays in NDC, where one image's pixel
-    /// rays are (nearly) parallel and a pixel keeps its size along the ray.
-    Cylinder,
 }
 
 /// Mean and diagonal variance of the segment [t0, t1] of a ray of shape `shape`.

@@ -5,3 +5,4 @@ pub mod activations;
 pub mod dense;
 pub mod encoding;
 pub mod mlp;
+pub mod networks;

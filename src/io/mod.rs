@@ -1,14 +1,16 @@
 //! File formats and the files of a run: atomic writes and JSON here; `.npy` in [`npy`],
-//! EXR and PNG in [`image`], checkpoints in [`checkpoint`], terminal progress in [`progress`].
+//! EXR and PNG in [`image`], the training log in [`train_log`], the paths of a run in
+//! [`run_dir`], terminal progress in [`progress`].
 //!
 //! Every output goes to `<name>.tmp` in the same directory and is renamed into place
 //! once complete, so an interrupted stage leaves the old file or the new one, never a
 //! torn one. Every read error names the file and what was expected.
 
-pub mod checkpoint;
 pub mod image;
 pub mod npy;
 pub mod progress;
+pub mod run_dir;
+pub mod train_log;
 
 use anyhow::{Context, Result};
 use std::fs::{self, File};

@@ -5,7 +5,10 @@
 //! NeRF uses *points* t_0..t_{n−1}; Mip-NeRF uses *fenceposts* t_0..t_n bounding n
 //! intervals. All outputs are sorted, finite and inside [near, far].
 
-use rand::Rng;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+use crate::ray::volume::Spacing;
 
 /// NeRF's stratified points: `n` points of linspace(near, far, n); with `jitter`, each is
 /// moved uniformly inside [lower, upper], the midpoints to its neighbours (the first and
@@ -202,5 +205,43 @@ pub fn merge_sorted(a: &[f32], b: &[f32], out: &mut [f32]) {
             *o = b[j];
             j += 1;
         }
+    }
+}
+
+/// Sample positions of a batch: `per_ray` values of t per ray, ray-major (points, or the
+/// fenceposts of intervals).
+#[derive(Clone, Debug)]
+pub struct Samples {
+    pub per_ray: usize,
+    pub t: Vec<f32>,
+    pub spacing: Spacing,
+}
+
+impl Samples {
+    /// Network evaluations per ray (points, or intervals between fenceposts).
+    pub fn evals_per_ray(&self) -> usize {
+        match self.spacing {
+            Spacing::Points => self.per_ray,
+            Spacing::Intervals => self.per_ray - 1,
+        }
+    }
+    pub fn ray(&self, r: usize) -> &[f32] {
+        &self.t[r * self.per_ray..(r + 1) * self.per_ray]
+    }
+}
+
+/// A reproducible random stream per (seed, ray): results do not depend on thread count.
+pub fn ray_rng(seed: u64, ray: usize) -> Pcg64 {
+    Pcg64::seed_from_u64(
+        seed ^ (ray as u64)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .rotate_left(17),
+    )
+}
+
+pub fn variates(rng: &mut Option<Pcg64>) -> Variates<'_, Pcg64> {
+    match rng {
+        Some(g) => Variates::Stratified(g),
+        None => Variates::Deterministic,
     }
 }

@@ -1,4 +1,7 @@
-//! From rays to pixels with a method's networks: the hierarchical coarse → fine pass and
-//! the data-parallel drivers shared by training, validation and the render stage.
+//! From rays to pixels with a method's networks: the coarse → fine pass ([`pass`]), the
+//! chunked, data-parallel driver shared by validation-free rendering ([`chunked`]) and the
+//! per-sample dump of one ray ([`inspect`]).
 
+pub mod chunked;
+pub mod inspect;
 pub mod pass;

@@ -8,10 +8,11 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use std::time::Instant;
 
-use crate::config::{MethodConfig, PresetConfig};
+use crate::config::PresetConfig;
 use crate::data::manifest::RayTable;
-use crate::render::pass;
-use crate::train::{StepTimes, Trainer};
+use crate::method::Method;
+use crate::render::chunked::{release_cached_buffers, render_chunked, single_thread_pools};
+use crate::train::trainer::{StepTimes, Trainer};
 
 /// Rays through a unit-ish scene from cameras on a sphere of radius 4, random targets:
 /// the work per ray is what matters here, not what is learnt.
@@ -37,18 +38,6 @@ pub fn synthetic_rays(n: usize, seed: u64) -> RayTable {
         t.lossmult.push(1.0);
     }
     t
-}
-
-/// MLP evaluations per ray of a method in a preset (coarse + fine).
-pub fn evals_per_ray(method: &MethodConfig, preset: &PresetConfig) -> usize {
-    let s = preset.sampling_for(&method.name);
-    if method.uses_intervals() {
-        s.n_coarse + s.n_fine
-    } else if method.merge_coarse_samples {
-        2 * s.n_coarse + s.n_fine
-    } else {
-        s.n_coarse + s.n_fine
-    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -143,7 +132,7 @@ pub fn dfdx_matmul_sharded_gflops(n: usize, k: usize, reps: usize, shards: usize
 }
 
 fn sharded(n: usize, shards: usize, gflops: impl Fn(usize) -> f64 + Sync) -> f64 {
-    let Ok(pools) = pass::single_thread_pools(shards) else {
+    let Ok(pools) = single_thread_pools(shards) else {
         return f64::NAN;
     };
     let per = n.div_ceil(shards.max(1));
@@ -196,16 +185,18 @@ pub fn rss_mib() -> f64 {
     status_mib("VmRSS:")
 }
 
-/// Benchmarks one method on one architecture: `steps` timed training steps of about
-/// `samples` MLP evaluations each (after one warm-up step), then rendering.
+/// Benchmarks one method (resolved for `preset`) on one architecture: `steps` timed
+/// training steps of about `samples` MLP evaluations each (after one warm-up step), then
+/// rendering.
 pub fn bench_one(
-    method: &MethodConfig,
+    method: &Method,
     preset: &PresetConfig,
     samples: usize,
     steps: usize,
     shards: usize,
 ) -> Result<BenchRow> {
-    let evals = evals_per_ray(method, preset);
+    let (coarse_evals, fine_evals) = method.evals_per_ray();
+    let evals = coarse_evals + fine_evals;
     let mut p = preset.clone();
     p.train.batch_rays = (samples / evals).max(1);
     let table = synthetic_rays(100_000, 7);
@@ -236,12 +227,10 @@ pub fn bench_one(
     // (one chunk, or a part of one: a paper chunk of 8192 rays is 2.5 TFLOP). A first pass
     // warms the shards' buffers.
     let rays = (4 * p.train.batch_rays).min(table.len());
-    let sampling = p.sampling_for(&method.name);
     let render = || {
-        pass::render_chunked(
+        render_chunked(
             &trainer.nets,
             method,
-            &sampling,
             Some(1.0),
             &table,
             0..rays,
@@ -255,7 +244,7 @@ pub fn bench_one(
     let render_s = t.elapsed().as_secs_f64();
     let rss = rss_mib();
     // Each configuration has its own tensor shapes: drop the cached buffers of this one.
-    crate::render::pass::release_cached_buffers();
+    release_cached_buffers();
     Ok(BenchRow {
         arch: preset.name.clone(),
         method: method.name.clone(),

@@ -6,8 +6,11 @@
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
+use crate::config::check::{self, Origin};
 use crate::data::manifest::SplitManifest;
+use crate::data::pyramid::MAX_LEVELS;
 use crate::io::image;
+use crate::io::run_dir::{render_summary, RunDir};
 use crate::stages::score::{self, Scores};
 
 /// One method's results, read from its run directory.
@@ -27,19 +30,17 @@ fn json_field(path: &Path, field: &str) -> Option<f64> {
 }
 
 /// Reads a run directory's `scores.json`, `train_summary.json` and `render/<split>/`.
-pub fn load_run(dir: &Path, method: &str, split: &str) -> Result<MethodRun> {
-    let dir = dir.to_path_buf();
-    let scores_path = dir.join("scores.json");
-    let scores = score::load_scores(&scores_path).with_context(|| {
+pub fn load_run(dir: &RunDir, method: &str, split: &str) -> Result<MethodRun> {
+    let scores = score::load_scores(&dir.scores_json()).with_context(|| {
         format!("method '{method}': no scores (run `make score method={method}` first)")
     })?;
-    let render_dir = dir.join("render").join(split);
+    let render_dir = dir.render(split);
     Ok(MethodRun {
         method: method.to_string(),
         scores,
-        train_seconds: json_field(&dir.join("train_summary.json"), "elapsed_seconds"),
-        render_seconds: json_field(&render_dir.join("render_summary.json"), "seconds"),
-        num_params: json_field(&dir.join("train_summary.json"), "num_params").map(|v| v as u64),
+        train_seconds: json_field(&dir.train_summary(), "elapsed_seconds"),
+        render_seconds: json_field(&render_summary(&render_dir), "seconds"),
+        num_params: json_field(&dir.train_summary(), "num_params").map(|v| v as u64),
         render_dir,
     })
 }
@@ -92,6 +93,16 @@ pub fn write_figures(
     out_dir: &Path,
     display: usize,
 ) -> Result<Vec<PathBuf>> {
+    check::count(Origin::Flag, "display", display, 16, 4096)?;
+    for &l in levels {
+        check::count(
+            Origin::Flag,
+            "levels",
+            l as usize,
+            0,
+            MAX_LEVELS as usize - 1,
+        )?;
+    }
     let m = SplitManifest::load(prep_split)?;
     let rgb_path = m.array_path(prep_split, "rgb")?;
     let mut written = Vec::new();

@@ -7,3 +7,4 @@ pub mod prep;
 pub mod render;
 pub mod score;
 pub mod tradeoff;
+pub mod train;

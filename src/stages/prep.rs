@@ -23,12 +23,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::config::{Background, DatasetFormat, SceneConfig};
+use crate::data::camera::RayShape;
 use crate::data::camera::{cone_radius, ndc_pixel_ray, Camera, NdcProjection};
 use crate::data::llff::LlffOptions;
 use crate::data::manifest::{ArrayInfo, ImageEntry, SplitManifest, MANIFEST_VERSION};
 use crate::data::pyramid::{self, Level, Mode, ModeComparison};
 use crate::data::DatasetSplit;
-use crate::field::encoding::RayShape;
 use crate::io::npy::NpyStreamWriter;
 
 /// What to prepare. `near`, `far` and `background` normally come from the scene config

@@ -11,11 +11,14 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::config::check::{self, Origin};
 use crate::data::manifest::{RayTable, SplitManifest};
-use crate::io::checkpoint;
+use crate::field::networks::Networks;
 use crate::io::image::{self, ExrChannel};
-use crate::render::pass::{self, Networks};
-use crate::train::build_networks;
+use crate::ray::batch::RayBatch;
+use crate::render::chunked::{release_cached_buffers, render_chunked};
+use crate::render::inspect::inspect_ray;
+use crate::train::checkpoint::{self, load_networks};
 
 #[derive(Clone, Debug)]
 pub struct RenderOptions {
@@ -103,15 +106,8 @@ pub fn dump_pixel(
     }
     let row = e.ray_offset + (px.y * e.width + px.x) as usize;
     let table = RayTable::load_range(split_dir, manifest, row..row + 1)?;
-    let ray = pass::RayBatch::slice(&table, 0..1);
-    let sampling = meta.preset.sampling_for(&meta.method.name);
-    let (coarse, fine) = pass::inspect_ray(
-        nets,
-        &meta.method,
-        &sampling,
-        manifest.background.colour(),
-        &ray,
-    );
+    let ray = RayBatch::slice(&table, 0..1);
+    let (coarse, fine) = inspect_ray(nets, &meta.method, manifest.background.colour(), &ray);
     let dir = out_dir
         .join("samples")
         .join(format!("{}_d{}_x{}_y{}", e.name, e.level, px.x, px.y));
@@ -147,19 +143,24 @@ pub struct RenderSummary {
     pub rays_per_second: f64,
 }
 
-/// Loads a checkpoint into freshly built networks; returns them with its metadata.
-pub fn load_networks(path: &Path) -> Result<(Networks, checkpoint::CheckpointMeta)> {
-    let meta = checkpoint::read_meta(path)?;
-    let mut nets = build_networks(&meta.method, &meta.preset)?;
-    checkpoint::load_into(path, &meta, &mut nets, None)?;
-    Ok((nets, meta))
-}
-
 pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let (nets, meta) = load_networks(&opts.checkpoint)?;
     let manifest = SplitManifest::load(&opts.split_dir)?;
-    let sampling = meta.preset.sampling_for(&meta.method.name);
-    let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
+    let chunk = match opts.chunk_rays {
+        Some(c) => check::count(Origin::Flag, "chunk", c, 1, check::MAX_RAYS)?,
+        None => meta.preset.render.chunk_rays,
+    };
+    if let Some(wanted) = &opts.images {
+        if let Some(bad) = wanted
+            .iter()
+            .find(|&&i| !manifest.images.iter().any(|e| e.image == i))
+        {
+            anyhow::bail!(
+                "flag --images {bad}: the split {} has no image {bad}",
+                opts.split_dir.display()
+            );
+        }
+    }
     let background = manifest.background.colour();
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
@@ -180,10 +181,9 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             &manifest,
             e.ray_offset..e.ray_offset + e.ray_count,
         )?;
-        let out = pass::render_chunked(
+        let out = render_chunked(
             &nets,
             &meta.method,
-            &sampling,
             background,
             &table,
             0..e.ray_count,
@@ -236,7 +236,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         files.push(exr);
         files.push(png);
         // Image blocks differ in size; keep the tensor cache from holding one set each.
-        crate::render::pass::release_cached_buffers();
+        release_cached_buffers();
     }
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
@@ -258,6 +258,6 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         seconds,
         rays_per_second: total_rays as f64 / seconds.max(1e-9),
     };
-    crate::io::write_json(&opts.out_dir.join("render_summary.json"), &summary)?;
+    crate::io::write_json(&crate::io::run_dir::render_summary(&opts.out_dir), &summary)?;
     Ok(summary)
 }

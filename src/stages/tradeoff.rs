@@ -9,8 +9,12 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::config::check::{self, Origin};
 use crate::data::manifest::{RayTable, SplitManifest};
-use crate::render::pass;
+use crate::io::run_dir::RunDir;
+use crate::io::train_log::TrainLog;
+use crate::render::chunked::{release_cached_buffers, render_chunked};
+use crate::train::checkpoint::load_networks;
 
 /// One validation point of a training run.
 #[derive(Clone, Debug)]
@@ -36,39 +40,18 @@ pub fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-/// Reads the validation rows of a `train_log.csv`.
+/// The validation points of a run's training log.
 pub fn read_training_curve(log: &Path, method: &str) -> Result<Vec<TrainPoint>> {
-    let text = std::fs::read_to_string(log).with_context(|| {
-        format!(
-            "cannot read {} (train method '{method}' first)",
-            log.display()
-        )
-    })?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let cols: Vec<usize> = (0..header.len())
-        .filter(|&i| header[i].starts_with("val_psnr_d"))
-        .collect();
-    let mut out = Vec::new();
-    for l in lines {
-        let f: Vec<&str> = l.split(',').collect();
-        if f.len() < header.len() - 1 {
-            continue;
-        }
-        let psnr: Vec<f64> = cols
-            .iter()
-            .filter_map(|&c| f.get(c).and_then(|v| v.parse().ok()))
-            .collect();
-        if psnr.len() == cols.len() && !psnr.is_empty() {
-            out.push(TrainPoint {
-                method: method.into(),
-                iteration: f[0].parse().unwrap_or(0),
-                seconds: f[4].parse().unwrap_or(0.0),
-                psnr,
-            });
-        }
-    }
-    Ok(out)
+    let log = TrainLog::read(log).with_context(|| format!("method '{method}': train it first"))?;
+    Ok(log
+        .validations()
+        .map(|(row, psnr)| TrainPoint {
+            method: method.into(),
+            iteration: row.iteration,
+            seconds: row.elapsed,
+            psnr: psnr.to_vec(),
+        })
+        .collect())
 }
 
 /// Renders every image block of a split with `n_coarse` + `n_fine` samples and returns
@@ -79,11 +62,12 @@ pub fn render_point(
     n_coarse: usize,
     n_fine: usize,
 ) -> Result<RenderPoint> {
-    let (nets, meta) = crate::stages::render::load_networks(checkpoint)?;
+    let (nets, meta) = load_networks(checkpoint)?;
     let m = SplitManifest::load(split_dir)?;
-    let mut sampling = meta.preset.sampling_for(&meta.method.name);
-    sampling.n_coarse = n_coarse;
-    sampling.n_fine = n_fine;
+    let method = meta
+        .method
+        .clone()
+        .with_samples(n_coarse, n_fine, "samples")?;
     let bg = m.background.colour();
     let levels = m.num_levels();
     let (mut sum, mut cnt) = (vec![0.0; levels], vec![0usize; levels]);
@@ -91,10 +75,9 @@ pub fn render_point(
     for e in &m.images {
         let table = RayTable::load_range(split_dir, &m, e.ray_offset..e.ray_offset + e.ray_count)?;
         let t = Instant::now();
-        let out = pass::render_chunked(
+        let out = render_chunked(
             &nets,
-            &meta.method,
-            &sampling,
+            &method,
             bg,
             &table,
             0..e.ray_count,
@@ -102,7 +85,7 @@ pub fn render_point(
             |_| {},
         );
         seconds += t.elapsed().as_secs_f64();
-        crate::render::pass::release_cached_buffers();
+        release_cached_buffers();
         let pred: Vec<[f32; 3]> = out
             .rgb
             .iter()
@@ -290,15 +273,18 @@ pub fn run(
     samples: &[usize],
     out_dir: &Path,
 ) -> Result<TradeoffOutputs> {
+    for &k in samples {
+        check::count(Origin::Flag, "samples", k, 2, check::MAX_SAMPLES)?;
+    }
     let levels_label = |j: usize| crate::stages::score::level_label(1 << j);
     let mut curves = Vec::new();
     let mut renders = Vec::new();
     for m in methods {
-        let dir = scene_dir.join(m).join(run);
-        curves.push(read_training_curve(&dir.join("train_log.csv"), m)?);
+        let dir = RunDir::of(scene_dir, m, run);
+        curves.push(read_training_curve(&dir.train_log(), m)?);
         for &k in samples {
             eprintln!("tradeoff: {m}, {k} + {k} samples …");
-            renders.push(render_point(&dir.join("checkpoint.npz"), split_dir, k, k)?);
+            renders.push(render_point(&dir.checkpoint(), split_dir, k, k)?);
         }
     }
     let mut files = Vec::new();

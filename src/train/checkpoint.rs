@@ -13,16 +13,21 @@ use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::path::Path;
 
-use crate::config::{MethodConfig, PresetConfig};
-use crate::render::pass::Networks;
+use crate::config::PresetConfig;
+use crate::field::networks::Networks;
+use crate::method::Method;
 use crate::train::optim::Adam;
 
-pub const CHECKPOINT_VERSION: u32 = 1;
+/// 2: the method is stored resolved (a [`Method`]), and method and preset as trained
+/// (after command-line overrides).
+pub const CHECKPOINT_VERSION: u32 = 2;
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct CheckpointMeta {
     pub format_version: u32,
-    pub method: MethodConfig,
+    /// The method as trained (after overrides): what `render` uses.
+    pub method: Method,
+    /// The preset as trained (after overrides).
     pub preset: PresetConfig,
     pub scene: String,
     /// Iterations completed.
@@ -37,30 +42,9 @@ pub struct CheckpointMeta {
     pub params: Vec<Vec<(String, usize)>>,
 }
 
-fn mlps(nets: &mut Networks) -> Vec<&mut Box<dyn crate::field::mlp::Field>> {
-    let mut v = vec![&mut nets.coarse];
-    if let Some(f) = nets.fine.as_mut() {
-        v.push(f);
-    }
-    v
-}
-
-/// Parameter names and sizes of every MLP.
-pub fn param_layout(nets: &mut Networks) -> Vec<Vec<(String, usize)>> {
-    mlps(nets)
-        .into_iter()
-        .map(|m| {
-            m.params_mut()
-                .into_iter()
-                .map(|(n, p)| (n, p.len()))
-                .collect()
-        })
-        .collect()
-}
-
 /// Refuses to write non-finite weights: a NaN checkpoint would cost a day to discover.
 pub fn check_finite(nets: &mut Networks) -> Result<()> {
-    for (k, m) in mlps(nets).into_iter().enumerate() {
+    for (k, m) in nets.mlps_mut().into_iter().enumerate() {
         for (name, p) in m.params_mut() {
             if p.read().iter().any(|v| !v.is_finite()) {
                 bail!("parameter mlp{k}.{name} is not finite: refusing to write a checkpoint");
@@ -77,7 +61,7 @@ pub fn save(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: &[Ada
         let mut npz = NpzWriter::new(std::io::BufWriter::new(f));
         let meta_bytes = serde_json::to_vec(meta)?;
         npz.add_array("meta.npy", &Array1::from(meta_bytes))?;
-        for (k, m) in mlps(nets).into_iter().enumerate() {
+        for (k, m) in nets.mlps_mut().into_iter().enumerate() {
             for (i, (name, p)) in m.params_mut().into_iter().enumerate() {
                 npz.add_array(format!("mlp{k}.{name}.npy"), &Array1::from(p.read()))?;
                 npz.add_array(
@@ -133,7 +117,7 @@ pub fn read_meta(path: &Path) -> Result<CheckpointMeta> {
 pub fn check_compatible(
     path: &Path,
     meta: &CheckpointMeta,
-    method: &MethodConfig,
+    method: &Method,
     preset: &PresetConfig,
 ) -> Result<()> {
     if meta.method.name != method.name || meta.preset.name != preset.name {
@@ -159,7 +143,7 @@ pub fn load_into(
     nets: &mut Networks,
     opts: Option<&mut [Adam]>,
 ) -> Result<()> {
-    let layout = param_layout(nets);
+    let layout = nets.param_layout();
     if layout != meta.params {
         bail!(
             "{}: parameter layout differs from the network built for method '{}' / preset '{}'",
@@ -183,7 +167,7 @@ pub fn load_into(
         Ok(a.into_raw_vec())
     };
     let mut opts = opts;
-    for (k, m) in mlps(nets).into_iter().enumerate() {
+    for (k, m) in nets.mlps_mut().into_iter().enumerate() {
         for (i, (name, p)) in m.params_mut().into_iter().enumerate() {
             let w = read(format!("mlp{k}.{name}"), p.len())?;
             p.write(&w);
@@ -195,4 +179,14 @@ pub fn load_into(
         }
     }
     Ok(())
+}
+
+/// Loads a checkpoint into freshly built networks; returns them with its metadata.
+pub fn load_networks(path: &Path) -> Result<(Networks, CheckpointMeta)> {
+    let meta = read_meta(path)?;
+    let mut nets = meta
+        .method
+        .build_networks(&meta.preset.model, meta.preset.train.seed)?;
+    load_into(path, &meta, &mut nets, None)?;
+    Ok((nets, meta))
 }

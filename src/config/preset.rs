@@ -1,0 +1,185 @@
+//! Preset configs (`pipelines/presets/*.toml`): the network size, sample counts, training
+//! budget and schedule, and the render chunk, shared by every method of a comparison.
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+
+use super::check::{self, Origin};
+use super::parse;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    pub width: usize,
+    pub depth: usize,
+    pub skip: usize,
+    pub view_width: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplingConfig {
+    pub n_coarse: usize,
+    pub n_fine: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub iterations: usize,
+    pub batch_rays: usize,
+    pub lr_init: f32,
+    pub lr_final: f32,
+    pub val_every: usize,
+    pub val_rays_per_scale: usize,
+    pub checkpoint_every: usize,
+    pub log_every: usize,
+    pub seed: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RenderConfig {
+    pub chunk_rays: usize,
+}
+
+/// Per-method overrides inside a preset (`[methods.mipnerf.sampling]`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodOverride {
+    #[serde(default)]
+    pub sampling: Option<SamplingConfig>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PresetConfig {
+    pub name: String,
+    pub model: ModelConfig,
+    pub sampling: SamplingConfig,
+    pub train: TrainConfig,
+    pub render: RenderConfig,
+    #[serde(default)]
+    pub methods: std::collections::BTreeMap<String, MethodOverride>,
+}
+
+/// Hidden widths the model code is compiled for (dfdx layer widths are types).
+pub const SUPPORTED_WIDTHS: &[usize] = &[32, 64, 128, 256];
+
+impl PresetConfig {
+    /// The sample counts for a method, with the preset's per-method override applied.
+    pub fn sampling_for(&self, method: &str) -> SamplingConfig {
+        self.methods
+            .get(method)
+            .and_then(|o| o.sampling.clone())
+            .unwrap_or_else(|| self.sampling.clone())
+    }
+}
+
+/// Reads a preset by name or path and checks every field.
+pub fn load_preset(name_or_path: &str) -> Result<PresetConfig> {
+    let (source, p): (String, PresetConfig) = parse("presets", name_or_path)?;
+    p.check(Origin::File(&source))?;
+    Ok(p)
+}
+
+/// Command-line overrides of a preset's training budget (`train --iterations …`).
+#[derive(Clone, Debug, Default)]
+pub struct PresetOverrides {
+    pub iterations: Option<usize>,
+    pub checkpoint_every: Option<usize>,
+    /// Multiplies both learning rates.
+    pub lr_scale: Option<f32>,
+}
+
+impl PresetConfig {
+    /// Checks every field; `origin` names the file in messages.
+    pub fn check(&self, origin: Origin) -> Result<()> {
+        let m = &self.model;
+        check::one_of(origin, "model.width", m.width, SUPPORTED_WIDTHS)?;
+        check::count(origin, "model.depth", m.depth, 2, 16)?;
+        check::count(origin, "model.skip", m.skip, 1, m.depth - 1)?;
+        check::one_of(origin, "model.view_width", m.view_width, &[m.width / 2])?;
+        let sampling = std::iter::once(("sampling".to_string(), &self.sampling)).chain(
+            self.methods.iter().filter_map(|(name, o)| {
+                o.sampling
+                    .as_ref()
+                    .map(|s| (format!("methods.{name}.sampling"), s))
+            }),
+        );
+        for (table, s) in sampling {
+            // Two coarse samples at least: the fine pass resamples between them.
+            check::count(
+                origin,
+                &format!("{table}.n_coarse"),
+                s.n_coarse,
+                2,
+                check::MAX_SAMPLES,
+            )?;
+            check::count(
+                origin,
+                &format!("{table}.n_fine"),
+                s.n_fine,
+                1,
+                check::MAX_SAMPLES,
+            )?;
+        }
+        let t = &self.train;
+        let periods = [
+            ("train.iterations", t.iterations),
+            ("train.val_every", t.val_every),
+            ("train.checkpoint_every", t.checkpoint_every),
+            ("train.log_every", t.log_every),
+        ];
+        for (field, v) in periods {
+            check::count(origin, field, v, 1, check::MAX_ITERATIONS)?;
+        }
+        check::count(origin, "train.batch_rays", t.batch_rays, 1, check::MAX_RAYS)?;
+        check::count(
+            origin,
+            "train.val_rays_per_scale",
+            t.val_rays_per_scale,
+            1,
+            check::MAX_RAYS,
+        )?;
+        check::positive(origin, "train.lr_init", t.lr_init, check::MAX_LEARNING_RATE)?;
+        check::positive(
+            origin,
+            "train.lr_final",
+            t.lr_final,
+            check::MAX_LEARNING_RATE,
+        )?;
+        check::count(
+            origin,
+            "render.chunk_rays",
+            self.render.chunk_rays,
+            1,
+            check::MAX_RAYS,
+        )?;
+        Ok(())
+    }
+
+    /// The preset with command-line overrides applied, each checked as its field is.
+    pub fn with_overrides(&self, o: &PresetOverrides) -> Result<Self> {
+        let mut p = self.clone();
+        if let Some(n) = o.iterations {
+            p.train.iterations =
+                check::count(Origin::Flag, "iterations", n, 1, check::MAX_ITERATIONS)?;
+        }
+        if let Some(n) = o.checkpoint_every {
+            p.train.checkpoint_every = check::count(
+                Origin::Flag,
+                "checkpoint-every",
+                n,
+                1,
+                check::MAX_ITERATIONS,
+            )?;
+        }
+        if let Some(s) = o.lr_scale {
+            let s = check::positive(Origin::Flag, "lr-scale", s, 1e6)?;
+            p.train.lr_init *= s;
+            p.train.lr_final *= s;
+        }
+        Ok(p)
+    }
+}

@@ -1,0 +1,337 @@
+//! A method: everything that decides how a ray becomes network inputs and a pixel —
+//! vanilla NeRF, the scale-conditioned variants, Mip-NeRF, or any recombination of their
+//! parts. A method file (`pipelines/methods/*.toml`) is resolved once, at load, against
+//! the preset's sample counts into a [`Method`] of enums; combinations that do not make
+//! sense are errors there. The render and train layers ask the method (input widths,
+//! evaluations per ray, sample placement in [`placement`], network inputs in [`inputs`],
+//! activations, loss weights) and never read a method's name or flags themselves.
+
+pub mod inputs;
+pub mod placement;
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::config::check::{self, Origin};
+use crate::config::{
+    load_method, DensityActivation, MethodConfig, ModelConfig, PositionKind, PresetConfig,
+    SamplingConfig, ScaleKind,
+};
+use crate::field::activations;
+use crate::field::mlp::{build_field, DIR_FEATURES, SUPPORTED_IN};
+use crate::field::networks::Networks;
+use crate::ray::volume::Spacing;
+
+/// How a sample's position is encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PositionEncoding {
+    /// NeRF: PE of the sample point, bands 0..bands−1, identity included (3 + 6·bands).
+    Pe { bands: usize },
+    /// Mip-NeRF: IPE of the frustum's Gaussian, degrees 0..degrees−1, no identity (6·degrees).
+    Ipe { degrees: usize },
+}
+
+/// What of the pixel footprint s(t) (`footprint.npy`) the network is fed, after
+/// multiplying it by `multiplier`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum ScaleInput {
+    None,
+    /// s as one raw number (the study's `scale_raw`).
+    Raw {
+        multiplier: f32,
+    },
+    /// [sin(2^l π s), cos(2^l π s)], l < bands (the study's `scale_pe`).
+    Pe {
+        bands: usize,
+        multiplier: f32,
+    },
+}
+
+/// Which MLP evaluates which pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NetworkLayout {
+    /// A coarse and a fine MLP (NeRF).
+    CoarseFine,
+    /// One MLP for both passes (Mip-NeRF).
+    Shared,
+}
+
+/// Where samples go along a ray, and how the fine pass resamples the coarse weights.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Sampler {
+    /// NeRF: points; the fine points are drawn from the coarse weights over the bins
+    /// between coarse midpoints, and with `merge` the fine pass evaluates coarse ∪ fine.
+    Points { merge: bool, padding: f32 },
+    /// Mip-NeRF: fenceposts bounding intervals; the fine fenceposts are drawn from the
+    /// coarse weights, blurred first (max of neighbours, then mean) with `blur`.
+    Intervals { blur: bool, padding: f32 },
+}
+
+/// Raw density output → density: `activation(raw + bias)`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Density {
+    pub activation: DensityActivation,
+    pub bias: f32,
+}
+
+/// How the passes' errors make the loss.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LossWeights {
+    /// Weight of the coarse pass (the fine pass weighs 1).
+    pub coarse: f32,
+    /// Weight each ray by its level's 4^level multiplier (Mip-NeRF's area loss).
+    pub area_weighted: bool,
+}
+
+/// A method resolved against a preset's sample counts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Method {
+    pub name: String,
+    pub position: PositionEncoding,
+    pub scale: ScaleInput,
+    pub networks: NetworkLayout,
+    pub sampler: Sampler,
+    /// Coarse and fine samples per ray (points, or intervals).
+    pub samples: SamplingConfig,
+    pub density: Density,
+    /// Colour = sigmoid(raw)·(1 + 2p) − p.
+    pub colour_padding: f32,
+    pub loss: LossWeights,
+}
+
+/// View-direction bands the MLP is built for (27 direction features).
+pub const DIRECTION_BANDS: usize = 4;
+
+impl Method {
+    /// Loads a method file by name or path and resolves it for `preset`.
+    pub fn load(name_or_path: &str, preset: &PresetConfig) -> Result<Self> {
+        let (source, cfg) = load_method(name_or_path)?;
+        Self::resolve(&cfg, Origin::File(&source), preset)
+    }
+
+    /// Checks a method file's fields and combines them, with the preset's sample counts
+    /// for this method, into a method. `origin` names the file in messages.
+    pub fn resolve(cfg: &MethodConfig, origin: Origin, preset: &PresetConfig) -> Result<Self> {
+        let position = match cfg.position_encoding {
+            PositionKind::Pe => PositionEncoding::Pe {
+                bands: check::count(origin, "position_bands", cfg.position_bands, 0, 16)?,
+            },
+            PositionKind::Ipe => PositionEncoding::Ipe {
+                degrees: check::count(origin, "position_bands", cfg.position_bands, 1, 16)?,
+            },
+        };
+        check::one_of(
+            origin,
+            "direction_bands",
+            cfg.direction_bands,
+            &[DIRECTION_BANDS],
+        )?;
+        let not_for = |field: &str, what: &str| -> Result<()> {
+            bail!(
+                "{}: {field} does not apply to {what}: remove it",
+                describe(origin)
+            )
+        };
+        let multiplier =
+            |m: Option<f32>| check::positive(origin, "scale_multiplier", m.unwrap_or(1.0), 1e6);
+        let scale = match cfg.scale_input {
+            ScaleKind::None => {
+                if cfg.scale_bands.is_some() || cfg.scale_multiplier.is_some() {
+                    not_for("scale_bands / scale_multiplier", "scale_input = \"none\"")?;
+                }
+                ScaleInput::None
+            }
+            ScaleKind::Raw => {
+                if cfg.scale_bands.is_some() {
+                    not_for("scale_bands", "scale_input = \"raw\"")?;
+                }
+                ScaleInput::Raw {
+                    multiplier: multiplier(cfg.scale_multiplier)?,
+                }
+            }
+            ScaleKind::Pe => {
+                let Some(bands) = cfg.scale_bands else {
+                    bail!(
+                        "{}: scale_input = \"pe\" needs scale_bands",
+                        describe(origin)
+                    );
+                };
+                ScaleInput::Pe {
+                    bands: check::count(origin, "scale_bands", bands, 1, 16)?,
+                    multiplier: multiplier(cfg.scale_multiplier)?,
+                }
+            }
+        };
+        let padding = check::real(origin, "resample_padding", cfg.resample_padding, 0.0, 1.0)?;
+        let sampler = match cfg.position_encoding {
+            PositionKind::Pe => {
+                if cfg.resample_blur.is_some() {
+                    not_for(
+                        "resample_blur",
+                        "point samples (position_encoding = \"pe\")",
+                    )?;
+                }
+                let Some(merge) = cfg.merge_coarse_samples else {
+                    bail!(
+                        "{}: point samples need merge_coarse_samples",
+                        describe(origin)
+                    );
+                };
+                Sampler::Points { merge, padding }
+            }
+            PositionKind::Ipe => {
+                if cfg.merge_coarse_samples.is_some() {
+                    not_for(
+                        "merge_coarse_samples",
+                        "intervals (position_encoding = \"ipe\")",
+                    )?;
+                }
+                let blur = cfg.resample_blur.unwrap_or(false);
+                Sampler::Intervals { blur, padding }
+            }
+        };
+        let method = Method {
+            name: cfg.name.clone(),
+            position,
+            scale,
+            networks: if cfg.shared_mlp {
+                NetworkLayout::Shared
+            } else {
+                NetworkLayout::CoarseFine
+            },
+            sampler,
+            samples: preset.sampling_for(&cfg.name),
+            density: Density {
+                activation: cfg.density_activation,
+                bias: check::real(origin, "density_bias", cfg.density_bias, -100.0, 100.0)?,
+            },
+            colour_padding: check::real(origin, "rgb_padding", cfg.rgb_padding, 0.0, 0.5)?,
+            loss: LossWeights {
+                coarse: check::real(
+                    origin,
+                    "coarse_loss_weight",
+                    cfg.coarse_loss_weight,
+                    0.0,
+                    100.0,
+                )?,
+                area_weighted: cfg.use_lossmult,
+            },
+        };
+        let width = method.position_features();
+        if !SUPPORTED_IN.contains(&width) {
+            bail!(
+                "{}: position features = {width} (from position_bands, scale_input and \
+                 scale_bands): the networks are compiled for {SUPPORTED_IN:?}",
+                describe(origin)
+            );
+        }
+        Ok(method)
+    }
+
+    /// The method with `offset` added to its density bias (`train --density-bias-offset`).
+    pub fn with_density_bias_offset(mut self, offset: f32) -> Result<Self> {
+        check::real(Origin::Flag, "density-bias-offset", offset, -100.0, 100.0)?;
+        self.density.bias += offset;
+        Ok(self)
+    }
+
+    /// The method with other sample counts (render sweeps), checked as the flag `flag`.
+    pub fn with_samples(mut self, n_coarse: usize, n_fine: usize, flag: &str) -> Result<Self> {
+        self.samples = SamplingConfig {
+            n_coarse: check::count(Origin::Flag, flag, n_coarse, 2, check::MAX_SAMPLES)?,
+            n_fine: check::count(Origin::Flag, flag, n_fine, 1, check::MAX_SAMPLES)?,
+        };
+        Ok(self)
+    }
+
+    /// Width of the position features fed to the MLP (the scale features included): 63
+    /// (nerf), 64 (scale_raw), 71 (scale_pe), 96 (mipnerf) with the default bands.
+    pub fn position_features(&self) -> usize {
+        let pos = match self.position {
+            PositionEncoding::Pe { bands } => 3 + 6 * bands,
+            PositionEncoding::Ipe { degrees } => 6 * degrees,
+        };
+        pos + self.scale_features()
+    }
+
+    /// Width of the footprint features, the last columns of the position features.
+    pub fn scale_features(&self) -> usize {
+        match self.scale {
+            ScaleInput::None => 0,
+            ScaleInput::Raw { .. } => 1,
+            ScaleInput::Pe { bands, .. } => 2 * bands,
+        }
+    }
+
+    /// Samples are points or the fenceposts of intervals.
+    pub fn spacing(&self) -> Spacing {
+        match self.sampler {
+            Sampler::Points { .. } => Spacing::Points,
+            Sampler::Intervals { .. } => Spacing::Intervals,
+        }
+    }
+
+    /// Network evaluations per ray: (coarse pass, fine pass).
+    pub fn evals_per_ray(&self) -> (usize, usize) {
+        let SamplingConfig { n_coarse, n_fine } = self.samples;
+        match self.sampler {
+            Sampler::Points { merge: true, .. } => (n_coarse, n_coarse + n_fine),
+            Sampler::Points { merge: false, .. } | Sampler::Intervals { .. } => (n_coarse, n_fine),
+        }
+    }
+
+    /// Density and dσ/draw for one raw network output.
+    #[inline]
+    pub fn density(&self, raw: f32) -> (f32, f32) {
+        activations::density(raw + self.density.bias, self.density.activation)
+    }
+
+    /// Colour channel and dc/draw for one raw network output.
+    #[inline]
+    pub fn colour(&self, raw: f32) -> (f32, f32) {
+        activations::colour(raw, self.colour_padding)
+    }
+
+    /// The coarse pass's weight in the loss (the fine pass weighs 1).
+    pub fn coarse_loss_weight(&self) -> f32 {
+        self.loss.coarse
+    }
+
+    /// A ray's weight in the loss, given its level's loss multiplier 4^level.
+    pub fn ray_weight(&self, lossmult: f32) -> f32 {
+        if self.loss.area_weighted {
+            lossmult
+        } else {
+            1.0
+        }
+    }
+
+    /// The method's networks for a preset's model size, seeded (same seed → same weights).
+    pub fn build_networks(&self, model: &ModelConfig, seed: u64) -> Result<Networks> {
+        let in_f = self.position_features();
+        let build = |k: u64| {
+            build_field(
+                in_f,
+                model.width,
+                model.depth,
+                model.skip,
+                seed.wrapping_mul(2).wrapping_add(k),
+            )
+        };
+        debug_assert_eq!(3 + 6 * DIRECTION_BANDS, DIR_FEATURES);
+        Ok(Networks {
+            coarse: build(1)?,
+            fine: match self.networks {
+                NetworkLayout::CoarseFine => Some(build(2)?),
+                NetworkLayout::Shared => None,
+            },
+        })
+    }
+}
+
+fn describe(origin: Origin) -> String {
+    match origin {
+        Origin::File(source) => source.to_string(),
+        Origin::Flag => "command line".to_string(),
+    }
+}

@@ -1,0 +1,318 @@
+//! The train stage: the loop around [`Trainer::step`] — periodic validation per scale,
+//! the training log, checkpoints (every `checkpoint_every` iterations, at the end and on
+//! SIGINT/SIGTERM), exact resume, and the guard against runs that diverge.
+//!
+//! A run interrupted and resumed ends with the same weights as an uninterrupted one (same
+//! seed and thread count): iteration k's randomness depends on (seed, k) only, and the
+//! optimiser state is checkpointed.
+
+use anyhow::{bail, Context, Result};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::config::PresetConfig;
+use crate::data::manifest::{RayTable, SplitManifest};
+use crate::io::progress;
+use crate::io::run_dir::RunDir;
+use crate::io::train_log::{LogRow, TrainLog};
+use crate::method::Method;
+use crate::train::checkpoint::{self, CheckpointMeta};
+use crate::train::optim::learning_rate;
+use crate::train::trainer::Trainer;
+use crate::train::validation::ValidationSet;
+
+/// Options of one training run. `method` and `preset` are as trained: command-line
+/// overrides are applied before (they are what the checkpoint records).
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// The prepared dataset: contains `train/` and `val/` split directories.
+    pub prep_dir: PathBuf,
+    pub out_dir: PathBuf,
+    pub method: Method,
+    pub preset: PresetConfig,
+    /// Continue from `out_dir/checkpoint.npz` if it exists.
+    pub resume: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+/// What a run wrote and measured.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainSummary {
+    pub checkpoint: PathBuf,
+    pub log: PathBuf,
+    pub iterations: usize,
+    pub elapsed_seconds: f64,
+    pub skipped_steps: usize,
+    pub interrupted: bool,
+    pub final_train_psnr: f64,
+    /// Last validation PSNR per level.
+    pub val_psnr: Vec<f64>,
+    pub num_params: usize,
+}
+
+/// Consecutive non-finite steps after which a run is declared diverged.
+pub const MAX_CONSECUTIVE_BAD_STEPS: usize = 20;
+
+/// The prepared rays a run trains and validates on.
+struct TrainingData {
+    manifest: SplitManifest,
+    table: RayTable,
+    validation: ValidationSet,
+}
+
+impl TrainingData {
+    fn open(opts: &TrainOptions) -> Result<Self> {
+        let train_dir = opts.prep_dir.join("train");
+        let val_dir = opts.prep_dir.join("val");
+        let manifest = SplitManifest::load(&train_dir)?;
+        let table = RayTable::load(&train_dir, &manifest)?;
+        if table.is_empty() {
+            bail!("{}: the train split has no rays", train_dir.display());
+        }
+        let val_manifest = SplitManifest::load(&val_dir)?;
+        let val_table = RayTable::load(&val_dir, &val_manifest)?;
+        let t = &opts.preset.train;
+        let validation = ValidationSet::new(
+            &val_table,
+            manifest.num_levels(),
+            t.val_rays_per_scale,
+            t.seed,
+        );
+        Ok(Self {
+            manifest,
+            table,
+            validation,
+        })
+    }
+}
+
+/// A run in progress: the trainer, its log and its counters.
+struct Run<'a> {
+    opts: &'a TrainOptions,
+    dir: RunDir,
+    scene: String,
+    trainer: Trainer,
+    log: TrainLog,
+    /// Iterations done, and seconds spent on them before this process started.
+    iteration: usize,
+    elapsed_before: f64,
+    started: Instant,
+    skipped: usize,
+}
+
+impl Run<'_> {
+    fn elapsed(&self) -> f64 {
+        self.elapsed_before + self.started.elapsed().as_secs_f64()
+    }
+
+    fn learning_rate(&self, iteration: usize) -> f32 {
+        let t = &self.opts.preset.train;
+        learning_rate(iteration, t.iterations, t.lr_init, t.lr_final)
+    }
+
+    fn validate(&self, data: &TrainingData) -> Vec<f64> {
+        data.validation.evaluate(
+            &self.trainer.nets,
+            &self.trainer.method,
+            self.trainer.background,
+            self.opts.preset.render.chunk_rays,
+        )
+    }
+
+    fn save(&mut self) -> Result<()> {
+        let meta = CheckpointMeta {
+            format_version: checkpoint::CHECKPOINT_VERSION,
+            method: self.opts.method.clone(),
+            preset: self.opts.preset.clone(),
+            scene: self.scene.clone(),
+            iteration: self.iteration,
+            elapsed_seconds: self.elapsed(),
+            skipped_steps: self.skipped,
+            adam_steps: self.trainer.opts.iter().map(|o| o.step).collect(),
+            params: self.trainer.nets.param_layout(),
+        };
+        let t = &mut self.trainer;
+        checkpoint::save(&self.dir.checkpoint(), &meta, &mut t.nets, &t.opts)
+    }
+
+    /// Continues from the checkpoint if asked and there is one; otherwise logs the
+    /// untrained network's validation as iteration 0, so curves start where training does.
+    fn start(&mut self, data: &TrainingData) -> Result<()> {
+        let ckpt = self.dir.checkpoint();
+        if self.opts.resume && ckpt.is_file() {
+            let meta = checkpoint::read_meta(&ckpt)?;
+            checkpoint::check_compatible(&ckpt, &meta, &self.opts.method, &self.opts.preset)?;
+            let t = &mut self.trainer;
+            checkpoint::load_into(&ckpt, &meta, &mut t.nets, Some(&mut t.opts))?;
+            self.iteration = meta.iteration;
+            self.elapsed_before = meta.elapsed_seconds;
+            self.skipped = meta.skipped_steps;
+            if let Ok(mut log) = TrainLog::read(&self.dir.train_log()) {
+                log.truncate_after(self.iteration);
+                self.log.rows = log.rows;
+            }
+        }
+        if self.iteration == 0 && self.log.rows.is_empty() {
+            let v = self.validate(data);
+            self.log.rows.push(LogRow {
+                iteration: 0,
+                loss: f64::NAN,
+                train_psnr: f64::NAN,
+                lr: self.learning_rate(0),
+                elapsed: 0.0,
+                val_psnr: Some(v),
+                note: "untrained".into(),
+            });
+            self.log.write(&self.dir.train_log())?;
+        }
+        Ok(())
+    }
+}
+
+/// Trains a method on a prepared dataset. Checkpoints every `checkpoint_every`
+/// iterations, at the end, and on SIGINT/SIGTERM (then returns with `interrupted`).
+pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
+    let data = TrainingData::open(opts)?;
+    let dir = RunDir::new(&opts.out_dir);
+    std::fs::create_dir_all(dir.path())
+        .with_context(|| format!("cannot create {}", dir.path().display()))?;
+    let background = data.manifest.background.colour();
+    let mut run = Run {
+        opts,
+        dir,
+        scene: data.manifest.scene.clone(),
+        trainer: Trainer::new(opts.method.clone(), opts.preset.clone(), background)?,
+        log: TrainLog::new(data.manifest.num_levels()),
+        iteration: 0,
+        elapsed_before: 0.0,
+        started: Instant::now(),
+        skipped: 0,
+    };
+    run.start(&data)?;
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("cannot install signal handler")?;
+    }
+    let total = opts.preset.train.iterations;
+    let pb = progress::bar(
+        opts.progress,
+        (total - run.iteration.min(total)) as u64,
+        "train",
+    );
+    run.started = Instant::now();
+    let mut last_val = run
+        .log
+        .validations()
+        .last()
+        .map(|(_, v)| v.to_vec())
+        .unwrap_or_default();
+    let mut last_psnr = f64::NAN;
+    let mut consecutive_bad = 0usize;
+    let mut interrupted = false;
+    while run.iteration < total {
+        if stop.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        let lr = run.learning_rate(run.iteration);
+        let st = run.trainer.step(&data.table, run.iteration, lr);
+        run.iteration += 1;
+        let it = run.iteration;
+        last_psnr = st.train_psnr;
+        let mut note = String::new();
+        if st.applied {
+            consecutive_bad = 0;
+        } else {
+            run.skipped += 1;
+            consecutive_bad += 1;
+            note = format!(
+                "skipped step: non-finite loss or gradient (loss = {})",
+                st.loss
+            );
+            progress::say(&pb, format!("iteration {it}: {note}"));
+            if consecutive_bad >= MAX_CONSECUTIVE_BAD_STEPS {
+                run.log.rows.push(LogRow {
+                    iteration: it,
+                    loss: st.loss,
+                    train_psnr: st.train_psnr,
+                    lr,
+                    elapsed: run.elapsed(),
+                    val_psnr: None,
+                    note: format!(
+                        "stopped: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps"
+                    ),
+                });
+                run.log.write(&run.dir.train_log())?;
+                bail!(
+                    "training diverged: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps up \
+                     to iteration {it}; the last good checkpoint is {} (lower the learning rate)",
+                    run.dir.checkpoint().display()
+                );
+            }
+        }
+        let t = &opts.preset.train;
+        let do_val = it % t.val_every == 0 || it == total;
+        if do_val || it % t.log_every == 0 || !note.is_empty() {
+            let val = do_val.then(|| run.validate(&data));
+            if let Some(v) = &val {
+                last_val = v.clone();
+                let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
+                let msg = format!(
+                    "iteration {it} ({:.0} s): val PSNR per scale [{}] dB",
+                    run.elapsed(),
+                    vs.join(", ")
+                );
+                progress::say(&pb, msg);
+            }
+            let row = LogRow {
+                iteration: it,
+                loss: st.loss,
+                train_psnr: st.train_psnr,
+                lr,
+                elapsed: run.elapsed(),
+                val_psnr: val,
+                note,
+            };
+            run.log.rows.push(row);
+            run.log.write(&run.dir.train_log())?;
+            pb.set_message(format!(
+                "loss {:.2e}  psnr {:.2} dB",
+                st.loss, st.train_psnr
+            ));
+        }
+        if it % t.checkpoint_every == 0 || it == total {
+            run.save()?;
+        }
+        pb.inc(1);
+    }
+    if interrupted {
+        run.save()?;
+        let it = run.iteration;
+        progress::say(
+            &pb,
+            format!("interrupted at iteration {it}: checkpoint written; continue with --resume"),
+        );
+    }
+    pb.finish_and_clear();
+    let summary = TrainSummary {
+        checkpoint: run.dir.checkpoint(),
+        log: run.dir.train_log(),
+        iterations: run.iteration,
+        elapsed_seconds: run.elapsed(),
+        skipped_steps: run.skipped,
+        interrupted,
+        final_train_psnr: last_psnr,
+        val_psnr: last_val,
+        num_params: run.trainer.nets.num_params(),
+    };
+    // Written only when training completed: `make` uses it as the stage's output.
+    if !interrupted {
+        crate::io::write_json(&run.dir.train_summary(), &summary)?;
+    }
+    Ok(summary)
+}

@@ -1,0 +1,339 @@
+//! One training step: a batch drawn uniformly over every ray of every image and scale,
+//! the coarse and fine passes forward and backward on data-parallel shards, the
+//! multiscale loss, and Adam.
+//!
+//! Determinism: iteration k draws everything (ray indices, jitter) from a stream seeded by
+//! (seed, k), and shard gradients are summed in shard order, so the same seed and thread
+//! count give the same bits.
+
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use std::time::Instant;
+
+use crate::config::PresetConfig;
+use crate::data::manifest::RayTable;
+use crate::field::mlp::Field;
+use crate::field::networks::Networks;
+use crate::method::Method;
+use crate::metrics::mse_to_psnr;
+use crate::ray::batch::RayBatch;
+use crate::ray::sampling::Samples;
+use crate::render::chunked::single_thread_pools;
+use crate::render::pass::{composite_pass, PassOutput, Supervision};
+use crate::train::optim::Adam;
+
+/// Result of one optimisation step.
+pub struct StepStats {
+    pub loss: f64,
+    pub train_psnr: f64,
+    pub applied: bool,
+    pub times: StepTimes,
+}
+
+/// Where a step's time went, in seconds (the benchmark's breakdown).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StepTimes {
+    pub sampling: f64,
+    pub encoding: f64,
+    pub mlp_forward: f64,
+    pub mlp_backward: f64,
+    pub compositing: f64,
+    pub optimizer: f64,
+    pub total: f64,
+}
+
+impl std::ops::AddAssign for StepTimes {
+    fn add_assign(&mut self, o: Self) {
+        self.sampling += o.sampling;
+        self.encoding += o.encoding;
+        self.mlp_forward += o.mlp_forward;
+        self.mlp_backward += o.mlp_backward;
+        self.compositing += o.compositing;
+        self.optimizer += o.optimizer;
+        self.total += o.total;
+    }
+}
+
+/// The state of a run: networks, optimisers, data.
+pub struct Trainer {
+    pub method: Method,
+    pub preset: PresetConfig,
+    pub nets: Networks,
+    pub opts: Vec<Adam>,
+    pub background: Option<f32>,
+    /// One single-threaded pool per shard of a batch (as many as rayon has threads).
+    pools: Vec<rayon::ThreadPool>,
+}
+
+/// The seed of iteration k's random stream.
+pub fn iteration_seed(seed: u64, iteration: usize) -> u64 {
+    let mut z = seed
+        ^ (iteration as u64)
+            .wrapping_add(1)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A zeroed gradient buffer per parameter of every MLP.
+fn zero_grads(nets: &mut Networks) -> Vec<Vec<Vec<f32>>> {
+    nets.param_layout()
+        .iter()
+        .map(|l| l.iter().map(|(_, n)| vec![0f32; *n]).collect())
+        .collect()
+}
+
+impl Trainer {
+    pub fn new(method: Method, preset: PresetConfig, background: Option<f32>) -> Result<Self> {
+        let mut nets = method.build_networks(&preset.model, preset.train.seed)?;
+        let opts = nets
+            .param_layout()
+            .iter()
+            .map(|l| Adam::new(&l.iter().map(|(_, n)| *n).collect::<Vec<_>>()))
+            .collect();
+        let mut trainer = Self {
+            method,
+            preset,
+            nets,
+            opts,
+            background,
+            pools: Vec::new(),
+        };
+        trainer.set_shards(rayon::current_num_threads())?;
+        Ok(trainer)
+    }
+
+    /// Uses `n` data-parallel shards per step (default: rayon's thread count; 1 = the
+    /// whole batch through one pass, whose matrix products still use every thread).
+    pub fn set_shards(&mut self, n: usize) -> Result<()> {
+        self.pools = single_thread_pools(n).context("cannot start the training threads")?;
+        Ok(())
+    }
+
+    /// One step at iteration `it` with learning rate `lr`.
+    pub fn step(&mut self, table: &RayTable, it: usize, lr: f32) -> StepStats {
+        let t_step = Instant::now();
+        let seed = iteration_seed(self.preset.train.seed, it);
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let b = self.preset.train.batch_rays;
+        let idx: Vec<usize> = (0..b).map(|_| rng.gen_range(0..table.len())).collect();
+        let lossmult_sum: f32 = idx
+            .iter()
+            .map(|&i| self.method.ray_weight(table.lossmult[i]))
+            .sum();
+        let results = self.run_shards(table, &idx, lossmult_sum, seed);
+        let mut times = StepTimes::default();
+        let mut grads = results[0].grads.clone();
+        let (mut loss, mut sse) = (0f64, 0f64);
+        for (k, r) in results.iter().enumerate() {
+            if k > 0 {
+                for (acc, g) in grads.iter_mut().flatten().zip(r.grads.iter().flatten()) {
+                    acc.iter_mut().zip(g).for_each(|(a, v)| *a += v);
+                }
+            }
+            loss += r.loss;
+            sse += r.sse;
+            // Shards run concurrently: report the slowest shard's breakdown.
+            if r.times.total > times.total {
+                times = r.times;
+            }
+        }
+        let train_psnr = mse_to_psnr(sse / (3 * b) as f64);
+        let finite = loss.is_finite() && grads.iter().flatten().flatten().all(|g| g.is_finite());
+        let t_opt = Instant::now();
+        if finite {
+            for (k, net) in self.nets.mlps_mut().into_iter().enumerate() {
+                self.opts[k].update(net.params_mut(), &grads[k], lr);
+            }
+        }
+        times.optimizer = t_opt.elapsed().as_secs_f64();
+        times.total = t_step.elapsed().as_secs_f64();
+        StepStats {
+            loss,
+            train_psnr,
+            applied: finite,
+            times,
+        }
+    }
+
+    /// Data parallel over the cores: each shard of rays runs the whole pass (encoding,
+    /// MLP, compositing) on one thread, so the single-threaded parts of dfdx (bias,
+    /// activation and reduction kernels) do not leave the other core idle.
+    fn run_shards(
+        &mut self,
+        table: &RayTable,
+        idx: &[usize],
+        lossmult_sum: f32,
+        seed: u64,
+    ) -> Vec<ShardResult> {
+        let shards = self.pools.len().clamp(1, idx.len());
+        let per = idx.len().div_ceil(shards);
+        let shard = ShardJob {
+            method: &self.method,
+            background: self.background,
+            table,
+            lossmult_sum,
+        };
+        if shards == 1 {
+            return vec![shard.run(&mut self.nets, idx, seed)];
+        }
+        let mut clones: Vec<Networks> = (0..shards).map(|_| self.nets.clone_networks()).collect();
+        let shard = &shard;
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = clones
+                .iter_mut()
+                .zip(idx.chunks(per))
+                .zip(&self.pools)
+                .enumerate()
+                .map(|(k, ((nets, ids), pool))| {
+                    let shard_seed = iteration_seed(seed, k);
+                    scope.spawn(move || pool.install(|| shard.run(nets, ids, shard_seed)))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("shard thread"))
+                .collect()
+        })
+    }
+}
+
+/// What one shard of a training batch produced.
+struct ShardResult {
+    /// Parameter gradients per MLP (coarse or shared, then fine).
+    grads: Vec<Vec<Vec<f32>>>,
+    /// Its share of the total loss (normalised by the whole batch's Σ lossmult).
+    loss: f64,
+    /// Σ squared error of the fine colours (for the train PSNR).
+    sse: f64,
+    times: StepTimes,
+}
+
+/// What every shard of a step shares.
+struct ShardJob<'a> {
+    method: &'a Method,
+    background: Option<f32>,
+    table: &'a RayTable,
+    /// Σ of the rays' loss weights over the whole batch (the loss normaliser).
+    lossmult_sum: f32,
+}
+
+impl ShardJob<'_> {
+    /// The coarse and fine passes of rays `idx` of the table, forward and backward.
+    fn run(&self, nets: &mut Networks, idx: &[usize], seed: u64) -> ShardResult {
+        let t_all = Instant::now();
+        let mut times = StepTimes::default();
+        let method = self.method;
+        let mut t = Instant::now();
+        let batch = RayBatch::gather(self.table, idx);
+        let target: Vec<[f32; 3]> = idx.iter().map(|&i| self.table.rgb[i]).collect();
+        let lossmult: Vec<f32> = idx
+            .iter()
+            .map(|&i| method.ray_weight(self.table.lossmult[i]))
+            .collect();
+        let mut grads = zero_grads(nets);
+        let sup = |weight| Supervision {
+            target: &target,
+            lossmult: &lossmult,
+            lossmult_sum: self.lossmult_sum,
+            weight,
+        };
+
+        let coarse = method.coarse_samples(&batch, Some(seed ^ 0xC0A5));
+        times.sampling += lap(&mut t);
+        let (cpass, closs) = self.pass(
+            nets.coarse.as_mut(),
+            &batch,
+            &coarse,
+            &sup(method.coarse_loss_weight()),
+            &mut grads[0],
+            &mut times,
+            &mut t,
+        );
+
+        // Fine pass on resampled depths (no gradient through the resampling).
+        let fine = method.fine_samples(&batch, &coarse, &cpass.weights, Some(seed ^ 0xF1E));
+        times.sampling += lap(&mut t);
+        let fine_index = nets.fine_index();
+        let fine_net = match nets.fine.as_mut() {
+            Some(f) => f.as_mut(),
+            None => nets.coarse.as_mut(),
+        };
+        let (fpass, floss) = self.pass(
+            fine_net,
+            &batch,
+            &fine,
+            &sup(1.0),
+            &mut grads[fine_index],
+            &mut times,
+            &mut t,
+        );
+        let mut sse = 0f64;
+        for (p, q) in fpass.rgb.iter().zip(&target) {
+            for c in 0..3 {
+                sse += ((p[c] - q[c]) as f64).powi(2);
+            }
+        }
+        times.total = t_all.elapsed().as_secs_f64();
+        ShardResult {
+            grads,
+            loss: method.coarse_loss_weight() as f64 * closs + floss,
+            sse,
+            times,
+        }
+    }
+
+    /// One supervised pass: features, the network forward, compositing and its loss, and
+    /// the network backward, adding the parameter gradients into `grads`.
+    #[allow(clippy::too_many_arguments)]
+    fn pass(
+        &self,
+        net: &mut dyn Field,
+        batch: &RayBatch,
+        samples: &Samples,
+        sup: &Supervision,
+        grads: &mut [Vec<f32>],
+        times: &mut StepTimes,
+        t: &mut Instant,
+    ) -> (PassOutput, f64) {
+        let (x, d, n) = self.method.features(batch, samples);
+        times.encoding += lap(t);
+        let mut result = None;
+        let mut comp_s = 0.0;
+        let (f_s, b_s) = net.forward_backward(
+            x,
+            d,
+            n,
+            &mut |s, c| {
+                let tc = Instant::now();
+                let pg = composite_pass(
+                    batch,
+                    samples,
+                    s,
+                    c,
+                    self.method,
+                    self.background,
+                    Some(sup),
+                );
+                result = Some((pg.out, pg.loss));
+                comp_s += tc.elapsed().as_secs_f64();
+                (pg.grad_sigma, pg.grad_rgb)
+            },
+            grads,
+        );
+        times.mlp_forward += f_s;
+        times.mlp_backward += b_s;
+        times.compositing += comp_s;
+        lap(t);
+        result.expect("upstream called")
+    }
+}
+
+/// Seconds since `t`, and restarts it.
+fn lap(t: &mut Instant) -> f64 {
+    let s = t.elapsed().as_secs_f64();
+    *t = Instant::now();
+    s
+}
