@@ -42,6 +42,7 @@ struct Args {
 fn main() {
     let a = Args::parse();
     let run = || -> anyhow::Result<()> {
+        msnerf::stages::compare::check_figure_options(&a.levels, a.display)?;
         let runs = a
             .methods
             .iter()

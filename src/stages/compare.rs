@@ -83,6 +83,21 @@ fn detail_window(px: &[[u8; 3]], w: usize, h: usize, side: usize) -> (usize, usi
     (best.0, best.1)
 }
 
+/// Checks the figures' options (`compare --levels`, `--display`).
+pub fn check_figure_options(levels: &[u32], display: usize) -> Result<()> {
+    check::count(Origin::Flag, "display", display, 16, 4096)?;
+    for &l in levels {
+        check::count(
+            Origin::Flag,
+            "levels",
+            l as usize,
+            0,
+            MAX_LEVELS as usize - 1,
+        )?;
+    }
+    Ok(())
+}
+
 /// Writes one comparison figure per (test image, level): a top row with ground truth and
 /// each method's render, upscaled to `display` pixels, and a bottom row with the same
 /// zoomed crop of each. Columns: ground truth, then `runs` in order, 4 px gaps.

@@ -144,12 +144,12 @@ pub struct RenderSummary {
 }
 
 pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
+    if let Some(c) = opts.chunk_rays {
+        check::count(Origin::Flag, "chunk", c, 1, check::MAX_RAYS)?;
+    }
     let (nets, meta) = load_networks(&opts.checkpoint)?;
     let manifest = SplitManifest::load(&opts.split_dir)?;
-    let chunk = match opts.chunk_rays {
-        Some(c) => check::count(Origin::Flag, "chunk", c, 1, check::MAX_RAYS)?,
-        None => meta.preset.render.chunk_rays,
-    };
+    let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
     if let Some(wanted) = &opts.images {
         if let Some(bad) = wanted
             .iter()
