@@ -15,6 +15,10 @@
 //! - [`synth`]: procedural scenes;
 //! - [`stages`]: one module per binary; `bin/*.rs` only parse arguments and call these.
 
+// Numeric code: `!(x > 0.0)` is how the guards catch NaN together with out-of-range
+// values, and one index over several parallel arrays reads clearer than zipped iterators.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
+
 pub mod config;
 pub mod io;
 

@@ -291,6 +291,7 @@ fn last_key(key: &str) -> &str {
 fn every_numeric_config_field_is_checked_at_load() {
     let dir = temp_dir("fields");
     let missing = dir.join("no-such-prep");
+    let out = dir.join("out");
     let mut cases = 0;
     for (base, key, kind, valid) in PRESET_FIELDS
         .iter()
@@ -302,14 +303,7 @@ fn every_numeric_config_field_is_checked_at_load() {
             with_value(base, key, toml_value(*kind, v), &file);
             let what = format!("{base}: {key} = {v:?}");
             let (bin, args, downstream) = if base.contains("/scenes/") {
-                let args = [
-                    "--scene",
-                    s(&file),
-                    "--data",
-                    s(&missing),
-                    "--out",
-                    s(&dir.join("out")),
-                ];
+                let args = ["--scene", s(&file), "--data", s(&missing), "--out", s(&out)];
                 (
                     env!("CARGO_BIN_EXE_prep"),
                     args.map(String::from).to_vec(),
@@ -321,7 +315,7 @@ fn every_numeric_config_field_is_checked_at_load() {
                 } else {
                     (s(&file).to_string(), "cpu".to_string())
                 };
-                let args = ["--prep", s(&missing), "--out", s(&dir.join("out"))].map(String::from);
+                let args = ["--prep", s(&missing), "--out", s(&out)].map(String::from);
                 let mut args = args.to_vec();
                 args.extend(["--method".into(), method, "--preset".into(), preset]);
                 (env!("CARGO_BIN_EXE_train"), args, "no manifest")

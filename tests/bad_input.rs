@@ -2,6 +2,14 @@
 //! file (or the name) and what is wrong, without a panic and without partial output.
 //! (Dataset-level bad inputs are covered in tests/dataset.rs.)
 
+// Test code: reference values are printed to full precision, parallel arrays share one
+// index, and table-driven cases are tuples.
+#![allow(
+    clippy::excessive_precision,
+    clippy::needless_range_loop,
+    clippy::type_complexity
+)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -3,6 +3,14 @@
 //! must be one error naming the file and the field or frame; through the binary also a
 //! non-zero exit, no panic and no partial output.
 
+// Test code: reference values are printed to full precision, parallel arrays share one
+// index, and table-driven cases are tuples.
+#![allow(
+    clippy::excessive_precision,
+    clippy::needless_range_loop,
+    clippy::type_complexity
+)]
+
 use msnerf::config::load_scene;
 use msnerf::data::fixture::{write_split, FixtureSpec};
 use msnerf::data::manifest::{RayTable, SplitManifest};

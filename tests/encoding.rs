@@ -3,6 +3,14 @@
 //! references: f64 closed forms, exact Gauss–Legendre quadrature over the frustum, and
 //! Monte Carlo over points drawn uniformly inside the frustum. Fixed seeds throughout.
 
+// Test code: reference values are printed to full precision, parallel arrays share one
+// index, and table-driven cases are tuples.
+#![allow(
+    clippy::excessive_precision,
+    clippy::needless_range_loop,
+    clippy::type_complexity
+)]
+
 use glam::Vec3;
 use msnerf::data::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera};
 use msnerf::field::encoding::{

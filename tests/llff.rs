@@ -62,7 +62,7 @@ struct Pose {
 
 impl Pose {
     /// World → this pose's frame: Rᵀ(p − c).
-    fn to_local(&self, p: V3) -> V3 {
+    fn to_local(self, p: V3) -> V3 {
         let q = sub(p, self.centre);
         self.axes.map(|a| dot(a, q))
     }
@@ -270,7 +270,7 @@ fn loader_poses_are_the_reference_processing_of_the_table() {
     let (_tmp, data, _scene) = alcove_capture("poses");
     let exp = expected_poses(&data.join("poses_bounds.npy"));
     let splits = llff::open(&data, &LlffOptions::default(), DEFAULT_LEVELS).unwrap();
-    let mut seen = vec![false; N_VIEWS];
+    let mut seen = [false; N_VIEWS];
     for split in &splits {
         for f in &split.frames {
             let d = max_pose_diff(&pose_of(&f.c2w.as_dmat4()), &exp.c2w[f.index]);

@@ -49,7 +49,7 @@ fn gradient(w: usize, h: usize) -> Image {
 
 fn checker(w: usize, h: usize, s: usize) -> Image {
     from_fn(w, h, |x, y, c| {
-        if (x / s + y / s + c) % 2 == 0 {
+        if (x / s + y / s + c).is_multiple_of(2) {
             0.25
         } else {
             0.75
@@ -380,7 +380,7 @@ fn ssim_is_symmetric_and_at_most_one() {
         let ba = ssim(b, a, *w, *h).unwrap();
         assert!((ab - ba).abs() < 1e-12, "case {i}: {ab} vs {ba}");
         assert!(
-            ab <= 1.0 && ab >= -1.0,
+            (-1.0..=1.0).contains(&ab),
             "case {i}: SSIM {ab} outside [-1, 1]"
         );
     }

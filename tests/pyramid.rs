@@ -2,6 +2,14 @@
 //! REFERENCE.md §2 recipe written out here and numpy's own output (mipnerf mode), level
 //! alignment of the baked rays, and the loss multipliers.
 
+// Test code: reference values are printed to full precision, parallel arrays share one
+// index, and table-driven cases are tuples.
+#![allow(
+    clippy::excessive_precision,
+    clippy::needless_range_loop,
+    clippy::type_complexity
+)]
+
 use msnerf::config::{load_scene, Background};
 use msnerf::data::fixture::{write_split, FixtureSpec};
 use msnerf::data::manifest::{RayTable, SplitManifest};
@@ -251,9 +259,7 @@ fn mipnerf_mode_matches_numpy_output() {
         "7a8876747d8b7a78817f7d8b8472818f887684828b7988766f7d8b7972808e7d897785737c8a8977807e8c7a8381707e878573817a8876857e7c7a88816f7d8c",
         "788684827b7988867f7d7b8982807f7d86848270798785747c7b8977807e6c8b778583817a7887857e7c7a88817f7d7c7483817f787684838b7a78868f7d7b7a",
     );
-    let d3 = concat!(
-        "7b7d848282847a797d7b7d84847e7c7f857b7980787e847f7f817b8282847e7c7f857f76827c7e85857f7d7f787a8482797f8583807e7c827b818379867c7a80",
-    );
+    let d3 = "7b7d848282847a797d7b7d84847e7c7f857b7980787e847f7f817b8282847e7c7f857f76827c7e85857f7d7f787a8482797f8583807e7c827b818379867c7a80";
     // Composited over white, first 4 pixels of level 3 (f32, printed by numpy as f64).
     let d3_composite: [f32; 12] = [
         0.736101508140564,

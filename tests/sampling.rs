@@ -3,6 +3,14 @@
 //! histogram test and Kolmogorov–Smirnov distances), the Mip-NeRF weight blur against a
 //! brute-force reference, and merging of sorted lists. Fixed seeds throughout.
 
+// Test code: reference values are printed to full precision, parallel arrays share one
+// index, and table-driven cases are tuples.
+#![allow(
+    clippy::excessive_precision,
+    clippy::needless_range_loop,
+    clippy::type_complexity
+)]
+
 use msnerf::ray::sampling::{
     blur_weights, merge_sorted, sample_pdf, stratified_fenceposts, stratified_points, Variates,
 };

@@ -530,7 +530,16 @@ fn pe_at_huge_arguments_matches_f64_of_the_same_input() {
     // own f32 rounding no f32 code can do better than chance at 2^15·1e4: ulp(1e4)/2·2^15 ≈ 16
     // rad, so that comparison is meaningless and IPE relies on damping such degrees away.
     let mut rng = Pcg64::seed_from_u64(41);
-    let mut xs: Vec<f32> = vec![1e4, -1e4, 9999.999, 0.0, -0.0, 1e-30, 3.1415927, 5000.5];
+    let mut xs: Vec<f32> = vec![
+        1e4,
+        -1e4,
+        9999.999,
+        0.0,
+        -0.0,
+        1e-30,
+        std::f32::consts::PI,
+        5000.5,
+    ];
     xs.extend((0..2000).map(|_| rng.gen_range(-1e4f32..1e4)));
     let mut out = vec![0f32; 3 + 6 * 16];
     let (mut worst, mut mip_worst) = (0f64, 0f64);
@@ -720,7 +729,7 @@ fn frustum_moments_across_scale_sweeps() {
                 assert!(tm >= t0 && tm <= t1, "{what}: mean outside [t0, t1]");
                 let exact = [(tm, m), (tv, v), (rv, (r as f64).powi(2) * et2 / 4.0)];
                 for (i, (got, want)) in exact.into_iter().enumerate() {
-                    if want >= 1e-30 && want <= 1e30 {
+                    if (1e-30..=1e30).contains(&want) {
                         assert!(
                             ((got as f64 - want) / want).abs() <= 2e-5,
                             "{what}: moment {i} = {got}, exact {want}"
@@ -738,7 +747,7 @@ fn footprint_limits() {
     for f in [f32::INFINITY, f32::MAX, 1e30] {
         let s = footprint(4.0, f);
         assert!(
-            s.is_finite() && s >= 0.0 && s <= 4.0 / 1e30,
+            s.is_finite() && (0.0..=4.0 / 1e30).contains(&s),
             "f = {f}: s = {s}"
         );
     }

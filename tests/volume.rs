@@ -3,6 +3,14 @@
 //! slab, NeRF's δ_last = 1e10), and the analytic backward pass against central finite
 //! differences of the forward pass on random and saturated rays. Fixed seeds throughout.
 
+// Test code: reference values are printed to full precision, parallel arrays share one
+// index, and table-driven cases are tuples.
+#![allow(
+    clippy::excessive_precision,
+    clippy::needless_range_loop,
+    clippy::type_complexity
+)]
+
 use msnerf::ray::volume::{
     composite, composite_backward, deltas_and_mids, Composite, Spacing, LAST_DELTA,
 };

@@ -20,64 +20,25 @@ pub use scene::*;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
-/// Config files compiled into the binaries: (kind, name, text).
-const EMBEDDED: &[(&str, &str, &str)] = &[
-    (
-        "presets",
-        "tiny",
-        include_str!("../../pipelines/presets/tiny.toml"),
-    ),
-    (
-        "presets",
-        "cpu",
-        include_str!("../../pipelines/presets/cpu.toml"),
-    ),
-    (
-        "presets",
-        "paper",
-        include_str!("../../pipelines/presets/paper.toml"),
-    ),
-    (
-        "methods",
-        "nerf",
-        include_str!("../../pipelines/methods/nerf.toml"),
-    ),
-    (
-        "methods",
-        "scale_raw",
-        include_str!("../../pipelines/methods/scale_raw.toml"),
-    ),
-    (
-        "methods",
-        "scale_pe",
-        include_str!("../../pipelines/methods/scale_pe.toml"),
-    ),
-    (
-        "methods",
-        "mipnerf",
-        include_str!("../../pipelines/methods/mipnerf.toml"),
-    ),
-    (
-        "scenes",
-        "checkers",
-        include_str!("../../pipelines/scenes/checkers.toml"),
-    ),
-    (
-        "scenes",
-        "lego",
-        include_str!("../../pipelines/scenes/lego.toml"),
-    ),
-    (
-        "scenes",
-        "alcove",
-        include_str!("../../pipelines/scenes/alcove.toml"),
-    ),
-    (
-        "scenes",
-        "fern",
-        include_str!("../../pipelines/scenes/fern.toml"),
-    ),
-];
+/// Config files compiled into the binaries, `(kind, name, text)`, so that every stage runs
+/// from any directory.
+macro_rules! embed {
+    ($($kind:literal: [$($name:literal),* $(,)?]),* $(,)?) => {
+        &[$($(
+            ($kind, $name, include_str!(concat!("../../pipelines/", $kind, "/", $name, ".toml"))),
+        )*)*]
+    };
+}
+
+const EMBEDDED: &[(&str, &str, &str)] = embed! {
+    "presets": ["tiny", "cpu", "paper"],
+    "methods": ["nerf", "scale_raw", "scale_pe", "mipnerf"],
+    "scenes": [
+        "checkers", "alcove",
+        "chair", "drums", "ficus", "hotdog", "lego", "materials", "mic", "ship",
+        "fern", "flower", "fortress", "horns", "leaves", "orchids", "room", "trex",
+    ],
+};
 
 /// Names of the embedded configs of one kind (`presets`, `methods`, `scenes`).
 pub fn embedded_names(kind: &str) -> Vec<&'static str> {
@@ -94,7 +55,7 @@ pub fn available_names(kind: &str) -> Vec<String> {
     if let Ok(rd) = std::fs::read_dir(Path::new("pipelines").join(kind)) {
         for e in rd.flatten() {
             let p = e.path();
-            if p.extension().map_or(false, |x| x == "toml") {
+            if p.extension().is_some_and(|x| x == "toml") {
                 if let Some(stem) = p.file_stem().and_then(|s| s.to_str()) {
                     if !names.iter().any(|n| n == stem) {
                         names.push(stem.to_string());

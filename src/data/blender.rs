@@ -234,7 +234,7 @@ pub(crate) fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> 
         );
     }
     let k = 1u32 << (levels - 1);
-    if width == 0 || height == 0 || width % k != 0 || height % k != 0 {
+    if width == 0 || height == 0 || !width.is_multiple_of(k) || !height.is_multiple_of(k) {
         bail!(
             "{}: the split's images are {width}×{height}, not divisible by {k}: {levels} pyramid levels halve the image {} times, \
              and every level must have whole pixels, each the average of a {k}×{k} block aligned with full resolution \

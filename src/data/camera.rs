@@ -223,15 +223,13 @@ pub fn ndc_footprint(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Optio
     ndc_pixel_ray(cam, ndc, u, v).map(|(_, _, footprint)| footprint)
 }
 
+/// An NDC ray: origin, direction, and the pixel footprint (s0, s1).
+pub type NdcPixelRay = ([f64; 3], [f64; 3], (f32, f32));
+
 /// The NDC ray (origin, direction) through pixel coordinates (u, v) of `cam`, with its
 /// footprint (s0, s1) as [`ndc_footprint`] defines it: the centre ray is converted once
 /// and serves both.
-pub fn ndc_pixel_ray(
-    cam: &Camera,
-    ndc: &NdcProjection,
-    u: f32,
-    v: f32,
-) -> Option<([f64; 3], [f64; 3], (f32, f32))> {
+pub fn ndc_pixel_ray(cam: &Camera, ndc: &NdcProjection, u: f32, v: f32) -> Option<NdcPixelRay> {
     let ray = |u: f32, v: f32| {
         let (o, d) = cam.ray_at(u, v);
         ndc.ray(o.as_dvec3().to_array(), d.as_dvec3().to_array())

@@ -136,8 +136,8 @@ pub fn build(
         bail!("{levels} pyramid levels: expected 1 to {MAX_LEVELS}");
     }
     let k = factor(levels - 1);
-    if img.width % k != 0
-        || img.height % k != 0
+    if !img.width.is_multiple_of(k)
+        || !img.height.is_multiple_of(k)
         || img.pixels.len() != (img.width * img.height) as usize
     {
         bail!(

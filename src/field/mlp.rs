@@ -70,6 +70,9 @@ pub const FORWARD_BLOCK: usize = 8192;
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.
 pub trait Param {
     fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
     fn read(&self) -> Vec<f32>;
     fn write(&mut self, values: &[f32]);
     /// Adds this parameter's gradient in `grads` (none: zeros) to `acc`, in place.
@@ -93,6 +96,10 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
         acc.iter_mut().zip(g.iter()).for_each(|(a, v)| *a += v);
     }
 }
+
+/// The upstream gradient of a pass: given the raw density (n) and raw colour (n×3), the
+/// loss's gradients with respect to them.
+pub type Upstream<'a> = dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + 'a;
 
 /// The object-safe interface of an MLP of any compiled width.
 pub trait Field: Send {
@@ -119,7 +126,7 @@ pub trait Field: Send {
         x: Vec<f32>,
         d: Vec<f32>,
         n: usize,
-        upstream: &mut dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>),
+        upstream: &mut Upstream,
         grad_acc: &mut [Vec<f32>],
     ) -> (f64, f64);
 }
@@ -331,7 +338,7 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
         x: Vec<f32>,
         d: Vec<f32>,
         n: usize,
-        upstream: &mut dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>),
+        upstream: &mut Upstream,
         grad_acc: &mut [Vec<f32>],
     ) -> (f64, f64) {
         let t0 = std::time::Instant::now();

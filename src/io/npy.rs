@@ -50,7 +50,7 @@ where
         || shape
             .iter()
             .zip(expected)
-            .any(|(s, e)| e.map_or(false, |e| e != *s))
+            .any(|(s, e)| e.is_some_and(|e| e != *s))
     {
         bail!(
             "{}: shape {:?}, expected {}",

@@ -450,7 +450,7 @@ impl RayBlock {
             radius: rays.iter().map(|r| r.radius).collect(),
             pixel_x: (0..h).flat_map(|_| 0..w as u16).collect(),
             pixel_y: (0..h as u16)
-                .flat_map(|y| std::iter::repeat(y).take(w))
+                .flat_map(|y| std::iter::repeat_n(y, w))
                 .collect(),
             rgb: level.rgb.iter().flatten().copied().collect(),
         })

@@ -168,7 +168,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let entries: Vec<_> = manifest
         .images
         .iter()
-        .filter(|e| opts.images.as_ref().map_or(true, |s| s.contains(&e.image)))
+        .filter(|e| opts.images.as_ref().is_none_or(|s| s.contains(&e.image)))
         .collect();
     let total_rays: usize = entries.iter().map(|e| e.ray_count).sum();
     let pb = crate::io::progress::bar(opts.progress, total_rays as u64, "render");

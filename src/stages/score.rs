@@ -141,7 +141,7 @@ pub fn read_image_srgb(path: &Path, background: f32) -> Result<(usize, usize, Ve
     }
     if path
         .extension()
-        .map_or(false, |e| e.eq_ignore_ascii_case("exr"))
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"))
     {
         return read_exr_srgb(path);
     }

@@ -256,8 +256,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
             }
         }
         let t = &opts.preset.train;
-        let do_val = it % t.val_every == 0 || it == total;
-        if do_val || it % t.log_every == 0 || !note.is_empty() {
+        let do_val = it.is_multiple_of(t.val_every) || it == total;
+        if do_val || it.is_multiple_of(t.log_every) || !note.is_empty() {
             let val = do_val.then(|| run.validate(&data));
             if let Some(v) = &val {
                 last_val = v.clone();
@@ -285,7 +285,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
                 st.loss, st.train_psnr
             ));
         }
-        if it % t.checkpoint_every == 0 || it == total {
+        if it.is_multiple_of(t.checkpoint_every) || it == total {
             run.save()?;
         }
         pb.inc(1);

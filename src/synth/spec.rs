@@ -510,7 +510,7 @@ fn build(
                 }
             }
             let views = f.grid[0].saturating_mul(f.grid[1]);
-            if views < 2 || views > 10_000 {
+            if !(2..=10_000).contains(&views) {
                 bail!("{} = {:?}: expected at least 2 views (and at most 10000)", n.field("forward_facing.grid"), f.grid);
             }
             (views, 0, 0)
