@@ -10,18 +10,9 @@ use common::{ok as run, s, temp_dir};
 
 /// Validation PSNR per scale of each validation row of a training log.
 fn val_rows(log: &Path) -> Vec<(usize, Vec<f64>)> {
-    let text = std::fs::read_to_string(log).unwrap();
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let cols: Vec<usize> = (0..header.len())
-        .filter(|&i| header[i].starts_with("val_psnr_d"))
-        .collect();
-    text.lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            let v: Vec<f64> = cols.iter().filter_map(|&c| f[c].parse().ok()).collect();
-            (v.len() == cols.len()).then(|| (f[0].parse().unwrap(), v))
-        })
+    let log = msnerf::io::train_log::TrainLog::read(log).unwrap();
+    log.validations()
+        .map(|(row, v)| (row.iteration, v.to_vec()))
         .collect()
 }
 

@@ -19,6 +19,14 @@ pub enum Origin<'a> {
 }
 
 impl Origin<'_> {
+    /// The file, or "command line".
+    pub fn source(&self) -> String {
+        match self {
+            Origin::File(source) => source.to_string(),
+            Origin::Flag => "command line".to_string(),
+        }
+    }
+
     /// `"<file>: <field> = <value>"` or `"flag --<field> <value>"`.
     fn describe(&self, field: &str, value: impl Display) -> String {
         match self {

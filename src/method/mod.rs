@@ -112,94 +112,29 @@ impl Method {
     /// Checks a method file's fields and combines them, with the preset's sample counts
     /// for this method, into a method. `origin` names the file in messages.
     pub fn resolve(cfg: &MethodConfig, origin: Origin, preset: &PresetConfig) -> Result<Self> {
-        let position = match cfg.position_encoding {
-            PositionKind::Pe => PositionEncoding::Pe {
-                bands: check::count(origin, "position_bands", cfg.position_bands, 0, 16)?,
-            },
-            PositionKind::Ipe => PositionEncoding::Ipe {
-                degrees: check::count(origin, "position_bands", cfg.position_bands, 1, 16)?,
-            },
-        };
         check::one_of(
             origin,
             "direction_bands",
             cfg.direction_bands,
             &[DIRECTION_BANDS],
         )?;
-        let not_for = |field: &str, what: &str| -> Result<()> {
-            bail!(
-                "{}: {field} does not apply to {what}: remove it",
-                describe(origin)
-            )
-        };
-        let multiplier =
-            |m: Option<f32>| check::positive(origin, "scale_multiplier", m.unwrap_or(1.0), 1e6);
-        let scale = match cfg.scale_input {
-            ScaleKind::None => {
-                if cfg.scale_bands.is_some() || cfg.scale_multiplier.is_some() {
-                    not_for("scale_bands / scale_multiplier", "scale_input = \"none\"")?;
-                }
-                ScaleInput::None
-            }
-            ScaleKind::Raw => {
-                if cfg.scale_bands.is_some() {
-                    not_for("scale_bands", "scale_input = \"raw\"")?;
-                }
-                ScaleInput::Raw {
-                    multiplier: multiplier(cfg.scale_multiplier)?,
-                }
-            }
-            ScaleKind::Pe => {
-                let Some(bands) = cfg.scale_bands else {
-                    bail!(
-                        "{}: scale_input = \"pe\" needs scale_bands",
-                        describe(origin)
-                    );
-                };
-                ScaleInput::Pe {
-                    bands: check::count(origin, "scale_bands", bands, 1, 16)?,
-                    multiplier: multiplier(cfg.scale_multiplier)?,
-                }
-            }
-        };
-        let padding = check::real(origin, "resample_padding", cfg.resample_padding, 0.0, 1.0)?;
-        let sampler = match cfg.position_encoding {
-            PositionKind::Pe => {
-                if cfg.resample_blur.is_some() {
-                    not_for(
-                        "resample_blur",
-                        "point samples (position_encoding = \"pe\")",
-                    )?;
-                }
-                let Some(merge) = cfg.merge_coarse_samples else {
-                    bail!(
-                        "{}: point samples need merge_coarse_samples",
-                        describe(origin)
-                    );
-                };
-                Sampler::Points { merge, padding }
-            }
-            PositionKind::Ipe => {
-                if cfg.merge_coarse_samples.is_some() {
-                    not_for(
-                        "merge_coarse_samples",
-                        "intervals (position_encoding = \"ipe\")",
-                    )?;
-                }
-                let blur = cfg.resample_blur.unwrap_or(false);
-                Sampler::Intervals { blur, padding }
-            }
-        };
+        let coarse_weight = check::real(
+            origin,
+            "coarse_loss_weight",
+            cfg.coarse_loss_weight,
+            0.0,
+            100.0,
+        )?;
         let method = Method {
             name: cfg.name.clone(),
-            position,
-            scale,
+            position: resolve_position(cfg, origin)?,
+            scale: resolve_scale(cfg, origin)?,
             networks: if cfg.shared_mlp {
                 NetworkLayout::Shared
             } else {
                 NetworkLayout::CoarseFine
             },
-            sampler,
+            sampler: resolve_sampler(cfg, origin)?,
             samples: preset.sampling_for(&cfg.name),
             density: Density {
                 activation: cfg.density_activation,
@@ -207,13 +142,7 @@ impl Method {
             },
             colour_padding: check::real(origin, "rgb_padding", cfg.rgb_padding, 0.0, 0.5)?,
             loss: LossWeights {
-                coarse: check::real(
-                    origin,
-                    "coarse_loss_weight",
-                    cfg.coarse_loss_weight,
-                    0.0,
-                    100.0,
-                )?,
+                coarse: coarse_weight,
                 area_weighted: cfg.use_lossmult,
             },
         };
@@ -222,7 +151,7 @@ impl Method {
             bail!(
                 "{}: position features = {width} (from position_bands, scale_input and \
                  scale_bands): the networks are compiled for {SUPPORTED_IN:?}",
-                describe(origin)
+                origin.source()
             );
         }
         Ok(method)
@@ -329,9 +258,93 @@ impl Method {
     }
 }
 
-fn describe(origin: Origin) -> String {
-    match origin {
-        Origin::File(source) => source.to_string(),
-        Origin::Flag => "command line".to_string(),
-    }
+/// An error for a field given where it does not apply.
+fn not_for(origin: Origin, field: &str, what: &str) -> Result<()> {
+    bail!(
+        "{}: {field} does not apply to {what}: remove it",
+        origin.source()
+    )
+}
+
+fn resolve_position(cfg: &MethodConfig, origin: Origin) -> Result<PositionEncoding> {
+    Ok(match cfg.position_encoding {
+        PositionKind::Pe => PositionEncoding::Pe {
+            bands: check::count(origin, "position_bands", cfg.position_bands, 0, 16)?,
+        },
+        PositionKind::Ipe => PositionEncoding::Ipe {
+            degrees: check::count(origin, "position_bands", cfg.position_bands, 1, 16)?,
+        },
+    })
+}
+
+fn resolve_scale(cfg: &MethodConfig, origin: Origin) -> Result<ScaleInput> {
+    let multiplier =
+        |m: Option<f32>| check::positive(origin, "scale_multiplier", m.unwrap_or(1.0), 1e6);
+    Ok(match cfg.scale_input {
+        ScaleKind::None => {
+            if cfg.scale_bands.is_some() || cfg.scale_multiplier.is_some() {
+                not_for(
+                    origin,
+                    "scale_bands / scale_multiplier",
+                    "scale_input = \"none\"",
+                )?;
+            }
+            ScaleInput::None
+        }
+        ScaleKind::Raw => {
+            if cfg.scale_bands.is_some() {
+                not_for(origin, "scale_bands", "scale_input = \"raw\"")?;
+            }
+            ScaleInput::Raw {
+                multiplier: multiplier(cfg.scale_multiplier)?,
+            }
+        }
+        ScaleKind::Pe => {
+            let Some(bands) = cfg.scale_bands else {
+                bail!(
+                    "{}: scale_input = \"pe\" needs scale_bands",
+                    origin.source()
+                );
+            };
+            ScaleInput::Pe {
+                bands: check::count(origin, "scale_bands", bands, 1, 16)?,
+                multiplier: multiplier(cfg.scale_multiplier)?,
+            }
+        }
+    })
+}
+
+fn resolve_sampler(cfg: &MethodConfig, origin: Origin) -> Result<Sampler> {
+    let padding = check::real(origin, "resample_padding", cfg.resample_padding, 0.0, 1.0)?;
+    Ok(match cfg.position_encoding {
+        PositionKind::Pe => {
+            if cfg.resample_blur.is_some() {
+                not_for(
+                    origin,
+                    "resample_blur",
+                    "point samples (position_encoding = \"pe\")",
+                )?;
+            }
+            let Some(merge) = cfg.merge_coarse_samples else {
+                bail!(
+                    "{}: point samples need merge_coarse_samples",
+                    origin.source()
+                );
+            };
+            Sampler::Points { merge, padding }
+        }
+        PositionKind::Ipe => {
+            if cfg.merge_coarse_samples.is_some() {
+                not_for(
+                    origin,
+                    "merge_coarse_samples",
+                    "intervals (position_encoding = \"ipe\")",
+                )?;
+            }
+            Sampler::Intervals {
+                blur: cfg.resample_blur.unwrap_or(false),
+                padding,
+            }
+        }
+    })
 }

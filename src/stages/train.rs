@@ -101,6 +101,11 @@ struct Run<'a> {
     elapsed_before: f64,
     started: Instant,
     skipped: usize,
+    /// Non-finite steps in a row (the divergence guard).
+    consecutive_bad: usize,
+    /// The last validation PSNR per level, and the last step's train PSNR.
+    last_val: Vec<f64>,
+    last_train_psnr: f64,
 }
 
 impl Run<'_> {
@@ -172,6 +177,77 @@ impl Run<'_> {
     }
 }
 
+impl Run<'_> {
+    /// One training step and what follows it: the guard against divergence, the log row
+    /// and the validation when due, the checkpoint when due.
+    fn iterate(&mut self, data: &TrainingData, pb: &indicatif::ProgressBar) -> Result<()> {
+        let lr = self.learning_rate(self.iteration);
+        let st = self.trainer.step(&data.table, self.iteration, lr);
+        self.iteration += 1;
+        let it = self.iteration;
+        self.last_train_psnr = st.train_psnr;
+        let mut row = LogRow {
+            iteration: it,
+            loss: st.loss,
+            train_psnr: st.train_psnr,
+            lr,
+            elapsed: self.elapsed(),
+            val_psnr: None,
+            note: String::new(),
+        };
+        if st.applied {
+            self.consecutive_bad = 0;
+        } else {
+            self.skipped += 1;
+            self.consecutive_bad += 1;
+            row.note = format!(
+                "skipped step: non-finite loss or gradient (loss = {})",
+                st.loss
+            );
+            progress::say(pb, format!("iteration {it}: {}", row.note));
+            if self.consecutive_bad >= MAX_CONSECUTIVE_BAD_STEPS {
+                row.note =
+                    format!("stopped: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps");
+                self.log.rows.push(row);
+                self.log.write(&self.dir.train_log())?;
+                bail!(
+                    "training diverged: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps up \
+                     to iteration {it}; the last good checkpoint is {} (lower the learning rate)",
+                    self.dir.checkpoint().display()
+                );
+            }
+        }
+        let t = &self.opts.preset.train;
+        let last = it == t.iterations;
+        let do_val = it.is_multiple_of(t.val_every) || last;
+        if do_val || it.is_multiple_of(t.log_every) || !row.note.is_empty() {
+            if do_val {
+                let v = self.validate(data);
+                let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
+                let msg = format!(
+                    "iteration {it} ({:.0} s): val PSNR per scale [{}] dB",
+                    self.elapsed(),
+                    vs.join(", ")
+                );
+                progress::say(pb, msg);
+                row.elapsed = self.elapsed();
+                self.last_val = v.clone();
+                row.val_psnr = Some(v);
+            }
+            self.log.rows.push(row);
+            self.log.write(&self.dir.train_log())?;
+            pb.set_message(format!(
+                "loss {:.2e}  psnr {:.2} dB",
+                st.loss, st.train_psnr
+            ));
+        }
+        if it.is_multiple_of(t.checkpoint_every) || last {
+            self.save()?;
+        }
+        Ok(())
+    }
+}
+
 /// Trains a method on a prepared dataset. Checkpoints every `checkpoint_every`
 /// iterations, at the end, and on SIGINT/SIGTERM (then returns with `interrupted`).
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
@@ -190,8 +266,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         elapsed_before: 0.0,
         started: Instant::now(),
         skipped: 0,
+        consecutive_bad: 0,
+        last_val: Vec::new(),
+        last_train_psnr: f64::NAN,
     };
     run.start(&data)?;
+    run.last_val = run
+        .log
+        .validations()
+        .last()
+        .map(|(_, v)| v.to_vec())
+        .unwrap_or_default();
 
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -205,89 +290,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         "train",
     );
     run.started = Instant::now();
-    let mut last_val = run
-        .log
-        .validations()
-        .last()
-        .map(|(_, v)| v.to_vec())
-        .unwrap_or_default();
-    let mut last_psnr = f64::NAN;
-    let mut consecutive_bad = 0usize;
     let mut interrupted = false;
     while run.iteration < total {
         if stop.load(Ordering::SeqCst) {
             interrupted = true;
             break;
         }
-        let lr = run.learning_rate(run.iteration);
-        let st = run.trainer.step(&data.table, run.iteration, lr);
-        run.iteration += 1;
-        let it = run.iteration;
-        last_psnr = st.train_psnr;
-        let mut note = String::new();
-        if st.applied {
-            consecutive_bad = 0;
-        } else {
-            run.skipped += 1;
-            consecutive_bad += 1;
-            note = format!(
-                "skipped step: non-finite loss or gradient (loss = {})",
-                st.loss
-            );
-            progress::say(&pb, format!("iteration {it}: {note}"));
-            if consecutive_bad >= MAX_CONSECUTIVE_BAD_STEPS {
-                run.log.rows.push(LogRow {
-                    iteration: it,
-                    loss: st.loss,
-                    train_psnr: st.train_psnr,
-                    lr,
-                    elapsed: run.elapsed(),
-                    val_psnr: None,
-                    note: format!(
-                        "stopped: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps"
-                    ),
-                });
-                run.log.write(&run.dir.train_log())?;
-                bail!(
-                    "training diverged: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps up \
-                     to iteration {it}; the last good checkpoint is {} (lower the learning rate)",
-                    run.dir.checkpoint().display()
-                );
-            }
-        }
-        let t = &opts.preset.train;
-        let do_val = it.is_multiple_of(t.val_every) || it == total;
-        if do_val || it.is_multiple_of(t.log_every) || !note.is_empty() {
-            let val = do_val.then(|| run.validate(&data));
-            if let Some(v) = &val {
-                last_val = v.clone();
-                let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
-                let msg = format!(
-                    "iteration {it} ({:.0} s): val PSNR per scale [{}] dB",
-                    run.elapsed(),
-                    vs.join(", ")
-                );
-                progress::say(&pb, msg);
-            }
-            let row = LogRow {
-                iteration: it,
-                loss: st.loss,
-                train_psnr: st.train_psnr,
-                lr,
-                elapsed: run.elapsed(),
-                val_psnr: val,
-                note,
-            };
-            run.log.rows.push(row);
-            run.log.write(&run.dir.train_log())?;
-            pb.set_message(format!(
-                "loss {:.2e}  psnr {:.2} dB",
-                st.loss, st.train_psnr
-            ));
-        }
-        if it.is_multiple_of(t.checkpoint_every) || it == total {
-            run.save()?;
-        }
+        run.iterate(&data, &pb)?;
         pb.inc(1);
     }
     if interrupted {
@@ -306,8 +315,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         elapsed_seconds: run.elapsed(),
         skipped_steps: run.skipped,
         interrupted,
-        final_train_psnr: last_psnr,
-        val_psnr: last_val,
+        final_train_psnr: run.last_train_psnr,
+        val_psnr: run.last_val.clone(),
         num_params: run.trainer.nets.num_params(),
     };
     // Written only when training completed: `make` uses it as the stage's output.

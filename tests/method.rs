@@ -1,0 +1,252 @@
+//! The method layer: every shipped method file resolves to the parts its reference
+//! defines (REFERENCE.md §4, §5; the study for the footprint inputs), fields that do not
+//! apply to a method are errors, and a new method made of existing parts needs one
+//! `.toml` and nothing else — trained, rendered and scored here through the binaries.
+
+use std::path::Path;
+
+use msnerf::config::{load_preset, DensityActivation};
+use msnerf::method::{Method, NetworkLayout, PositionEncoding, Sampler, ScaleInput};
+
+mod common;
+use common::{ok, s, temp_dir};
+
+fn method(name: &str, preset: &str) -> Method {
+    Method::load(name, &load_preset(preset).unwrap()).unwrap()
+}
+
+#[test]
+fn shipped_methods_resolve_to_their_references_parts() {
+    let nerf = method("nerf", "cpu");
+    assert_eq!(nerf.position, PositionEncoding::Pe { bands: 10 });
+    assert_eq!(nerf.scale, ScaleInput::None);
+    assert_eq!(nerf.networks, NetworkLayout::CoarseFine);
+    assert_eq!(
+        nerf.sampler,
+        Sampler::Points {
+            merge: true,
+            padding: 1e-5
+        }
+    );
+    assert_eq!(nerf.density.activation, DensityActivation::Relu);
+    // NeRF's fine pass evaluates the coarse points again, merged with the fine ones.
+    assert_eq!(nerf.evals_per_ray(), (16, 32));
+    assert_eq!(nerf.position_features(), 63);
+
+    let raw = method("scale_raw", "cpu");
+    assert_eq!(raw.scale, ScaleInput::Raw { multiplier: 1.0 });
+    assert_eq!(raw.position_features(), 64);
+    let pe = method("scale_pe", "cpu");
+    assert_eq!(
+        pe.scale,
+        ScaleInput::Pe {
+            bands: 4,
+            multiplier: 1.0
+        }
+    );
+    assert_eq!(pe.position_features(), 71);
+    for m in [&raw, &pe] {
+        let same_as_nerf = (m.position, m.networks, m.sampler, m.density, m.loss);
+        assert_eq!(
+            same_as_nerf,
+            (
+                nerf.position,
+                nerf.networks,
+                nerf.sampler,
+                nerf.density,
+                nerf.loss
+            )
+        );
+    }
+
+    let mip = method("mipnerf", "paper");
+    assert_eq!(mip.position, PositionEncoding::Ipe { degrees: 16 });
+    assert_eq!(mip.networks, NetworkLayout::Shared);
+    assert_eq!(
+        mip.sampler,
+        Sampler::Intervals {
+            blur: true,
+            padding: 0.01
+        }
+    );
+    assert_eq!(
+        (mip.density.activation, mip.density.bias),
+        (DensityActivation::Softplus, -1.0)
+    );
+    assert!(mip.loss.area_weighted && mip.coarse_loss_weight() == 0.1);
+    assert_eq!(mip.position_features(), 96);
+    // The paper preset gives Mip-NeRF its own 128 + 128 intervals (NeRF: 64 + 128 points).
+    assert_eq!(mip.evals_per_ray(), (128, 128));
+    assert_eq!(method("nerf", "paper").evals_per_ray(), (64, 192));
+    assert_eq!(mip.ray_weight(16.0), 16.0);
+    assert_eq!(nerf.ray_weight(16.0), 1.0);
+}
+
+/// Writes `base` (a shipped method file) with `edit` applied to its text, then resolves it.
+fn resolve_edited(base: &str, edit: impl Fn(String) -> String, dir: &Path) -> String {
+    let text = std::fs::read_to_string(format!("pipelines/methods/{base}.toml")).unwrap();
+    let path = dir.join(format!("{base}-edited.toml"));
+    std::fs::write(&path, edit(text)).unwrap();
+    match Method::load(s(&path), &load_preset("cpu").unwrap()) {
+        Ok(m) => panic!("{base}: edited method should be refused, resolved to {m:?}"),
+        Err(e) => format!("{e:#}"),
+    }
+}
+
+#[test]
+fn fields_that_do_not_apply_or_combinations_that_cannot_work_are_errors() {
+    let dir = temp_dir("edited");
+    let add = |line: &'static str| move |t: String| format!("{t}\n{line}\n");
+    let cases: Vec<(&str, Box<dyn Fn(String) -> String>, &str)> = vec![
+        (
+            "nerf",
+            Box::new(add("resample_blur = true")),
+            "resample_blur does not apply",
+        ),
+        (
+            "mipnerf",
+            Box::new(add("merge_coarse_samples = true")),
+            "merge_coarse_samples does not apply",
+        ),
+        (
+            "nerf",
+            Box::new(add("scale_bands = 4")),
+            "does not apply to scale_input = \"none\"",
+        ),
+        (
+            "scale_raw",
+            Box::new(add("scale_bands = 4")),
+            "scale_bands does not apply",
+        ),
+        (
+            "scale_pe",
+            Box::new(|t: String| t.replace("scale_bands = 4", "")),
+            "needs scale_bands",
+        ),
+        (
+            "nerf",
+            Box::new(|t: String| t.replace("merge_coarse_samples = true", "")),
+            "need merge_coarse_samples",
+        ),
+        // 3 + 6·9 = 57 position features: no network is compiled for that width.
+        (
+            "nerf",
+            Box::new(|t: String| t.replace("position_bands = 10", "position_bands = 9")),
+            "compiled for",
+        ),
+    ];
+    for (base, edit, expect) in cases {
+        let err = resolve_edited(base, edit, &dir);
+        assert!(
+            err.contains(expect),
+            "{base}: expected {expect:?} in: {err}"
+        );
+        assert!(
+            err.contains("-edited.toml"),
+            "{base}: the error names the file: {err}"
+        );
+    }
+}
+
+#[test]
+fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
+    let file =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/methods/ipe_two_networks.toml");
+    let m = Method::load(s(&file), &load_preset("tiny").unwrap()).unwrap();
+    assert_eq!(m.networks, NetworkLayout::CoarseFine);
+    assert!(matches!(m.position, PositionEncoding::Ipe { degrees: 16 }));
+    assert!(matches!(m.sampler, Sampler::Intervals { .. }));
+
+    let dir = temp_dir("fifth");
+    let (data, prep, run) = (dir.join("data"), dir.join("prep"), dir.join("run"));
+    let synth = [
+        "--scene",
+        "checkers",
+        "--out",
+        s(&data),
+        "--width",
+        "32",
+        "--height",
+        "32",
+    ];
+    let sizes = [
+        "--n-train",
+        "16",
+        "--n-val",
+        "2",
+        "--n-test",
+        "1",
+        "--spp",
+        "4",
+    ];
+    ok(
+        env!("CARGO_BIN_EXE_synth"),
+        &[&synth[..], &sizes[..]].concat(),
+    );
+    ok(
+        env!("CARGO_BIN_EXE_prep"),
+        &[
+            "--data",
+            s(&data),
+            "--out",
+            s(&prep),
+            "--scene",
+            "checkers",
+            "--no-progress",
+        ],
+    );
+    let train = [
+        "--prep",
+        s(&prep),
+        "--out",
+        s(&run),
+        "--method",
+        s(&file),
+        "--preset",
+        "tiny",
+    ];
+    ok(
+        env!("CARGO_BIN_EXE_train"),
+        &[&train[..], &["--no-progress"]].concat(),
+    );
+
+    let log = msnerf::io::train_log::TrainLog::read(&run.join("train_log.csv")).unwrap();
+    let vals: Vec<f64> = log
+        .validations()
+        .map(|(_, v)| v.iter().sum::<f64>() / v.len() as f64)
+        .collect();
+    let (first, last) = (vals[0], *vals.last().unwrap());
+    assert!(
+        last >= first + 3.0,
+        "validation PSNR rose only from {first:.2} to {last:.2} dB"
+    );
+    // Two networks in the checkpoint, and the method recorded as resolved.
+    let (mut nets, meta) =
+        msnerf::train::checkpoint::load_networks(&run.join("checkpoint.npz")).unwrap();
+    assert_eq!(nets.mlps_mut().len(), 2);
+    assert_eq!(meta.method, m);
+
+    let (render, ckpt, test) = (run.join("render"), run.join("checkpoint.npz"), prep.join("test"));
+    let args = [
+        "--checkpoint",
+        s(&ckpt),
+        "--split",
+        s(&test),
+        "--out",
+        s(&render),
+        "--no-progress",
+    ];
+    ok(env!("CARGO_BIN_EXE_render"), &args);
+    ok(
+        env!("CARGO_BIN_EXE_score"),
+        &[
+            "--prep",
+            s(&prep.join("test")),
+            "--render",
+            s(&render),
+            "--out",
+            s(&run),
+        ],
+    );
+    assert!(run.join("scores.json").is_file());
+}
