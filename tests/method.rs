@@ -97,7 +97,8 @@ fn resolve_edited(base: &str, edit: impl Fn(String) -> String, dir: &Path) -> St
 fn fields_that_do_not_apply_or_combinations_that_cannot_work_are_errors() {
     let dir = temp_dir("edited");
     let add = |line: &'static str| move |t: String| format!("{t}\n{line}\n");
-    let cases: Vec<(&str, Box<dyn Fn(String) -> String>, &str)> = vec![
+    type Edit = Box<dyn Fn(String) -> String>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "nerf",
             Box::new(add("resample_blur = true")),
@@ -226,7 +227,11 @@ fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
     assert_eq!(nets.mlps_mut().len(), 2);
     assert_eq!(meta.method, m);
 
-    let (render, ckpt, test) = (run.join("render"), run.join("checkpoint.npz"), prep.join("test"));
+    let (render, ckpt, test) = (
+        run.join("render"),
+        run.join("checkpoint.npz"),
+        prep.join("test"),
+    );
     let args = [
         "--checkpoint",
         s(&ckpt),

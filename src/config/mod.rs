@@ -7,6 +7,8 @@
 //!
 //! Every value is checked where it is loaded ([`check`]), and so is every command-line
 //! override, so nothing downstream sees a count of 0, a NaN or an unsupported width.
+//! This layer parses and checks; it does not interpret a method (that is [`crate::method`])
+//! nor touch datasets.
 
 pub mod check;
 pub mod method;

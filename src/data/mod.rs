@@ -1,4 +1,6 @@
-//! Datasets on disk, as read by `prep`.
+//! Data: cameras ([`camera`]), datasets on disk as `prep` reads them, the multiscale pyramid
+//! ([`pyramid`]), and the prepared ray tables every later stage reads ([`manifest`]).
+//! Knows nothing of networks or methods.
 //!
 //! - [`blender`]: the Blender / nerf_synthetic layout (`transforms_{split}.json` + RGBA PNGs,
 //!   REFERENCE.md §1), validated up front, images decoded one at a time.

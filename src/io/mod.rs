@@ -4,7 +4,8 @@
 //!
 //! Every output goes to `<name>.tmp` in the same directory and is renamed into place
 //! once complete, so an interrupted stage leaves the old file or the new one, never a
-//! torn one. Every read error names the file and what was expected.
+//! torn one. Every read error names the file and what was expected. This layer owns
+//! formats only: it does not decide what is written, nor train or render anything.
 
 pub mod image;
 pub mod npy;

@@ -1,6 +1,7 @@
 //! Training: the optimiser ([`optim`]), one step of the coarse and fine passes forward and
 //! backward ([`trainer`]), validation per scale ([`validation`]) and checkpoints
-//! ([`checkpoint`]). The loop around them is the train stage ([`crate::stages::train`]).
+//! ([`checkpoint`]). The loop around them is the train stage ([`crate::stages::train`]);
+//! nothing here parses arguments or prints.
 
 pub mod checkpoint;
 pub mod optim;
