@@ -71,12 +71,15 @@ $(BIN)/.built: $(SOURCES)
 	@touch $@
 $(BINS): $(BIN)/.built
 
-# ---- synth (synthetic scenes) or the real dataset
+# ---- synth (synthetic scenes) or the real dataset. A synthetic scene's data is remade
+# when its config changes; real data never depends on the config (a .toml copied or
+# edited after the data must not make make look for the data again).
 synth: check-config $(DATA_MARK)
-$(DATA_MARK): $(SCENE_TOML) | $(BIN)/.built
 ifeq ($(SCENE_KIND),synthetic)
+$(DATA_MARK): $(SCENE_TOML) | $(BIN)/.built
 	$(BIN)/synth --scene $(scene) --out $(DATA)
 else
+$(DATA_MARK):
 	@echo "error: $(DATA_MARK) not found. $(DATA_HELP) (see README.md, 'Real data')." >&2; exit 1
 endif
 

@@ -28,9 +28,10 @@ struct Args {
 
     /// Scene config, by name (checkers, lego, or ./pipelines/scenes/NAME.toml) or as a path to
     /// a .toml. It gives the background the images are composited over, the near/far ray
-    /// bounds and the default --data.
-    #[arg(long, value_name = "NAME_OR_TOML")]
-    scene: String,
+    /// bounds and the default --data. Without it, --data is read with the references'
+    /// defaults for its layout (Blender: white, near 2, far 6; LLFF: NDC, images_4/).
+    #[arg(long, value_name = "NAME_OR_TOML", required_unless_present = "data")]
+    scene: Option<String>,
 
     /// How the lower levels are made: exact = what a camera with 2^j× bigger pixels sees;
     /// mipnerf = Mip-NeRF's convert_blender_data.py bit for bit, composited at load time.
@@ -64,7 +65,17 @@ struct Args {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let scene = msnerf::config::load_scene(&args.scene)?;
+    let scene = match (&args.scene, &args.data) {
+        (Some(name), _) => msnerf::config::load_scene(name)?,
+        (None, Some(dir)) => {
+            let (scene, which) = msnerf::config::SceneConfig::defaults_for(dir)?;
+            println!("prep: no --scene: {} is {which}", dir.display());
+            scene
+        }
+        (None, None) => anyhow::bail!(
+            "pass --scene NAME_OR_TOML, or --data DIR of a Blender dataset or LLFF capture"
+        ),
+    };
     let data = match (&args.data, &scene.data) {
         (Some(d), _) => d.clone(),
         (None, Some(d)) => PathBuf::from(d),

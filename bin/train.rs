@@ -43,6 +43,10 @@ struct Args {
     /// checkpoint records the biased method, so `render` uses what training used.
     #[arg(long)]
     density_bias_offset: Option<f32>,
+    /// Train on when the run collapses (validation PSNR stays at the background-only PSNR,
+    /// i.e. the networks render nothing): a warning instead of an error.
+    #[arg(long)]
+    allow_collapse: bool,
     /// Do not draw a progress bar.
     #[arg(long)]
     no_progress: bool,
@@ -68,6 +72,7 @@ fn main() {
             preset,
             resume: args.resume,
             progress: !args.no_progress,
+            allow_collapse: args.allow_collapse,
         };
         let s = msnerf::stages::train::train(&opts)?;
         let val: Vec<String> = s.val_psnr.iter().map(|p| format!("{p:.2}")).collect();
@@ -80,12 +85,22 @@ fn main() {
             s.num_params,
             if s.interrupted { ", interrupted" } else { "" }
         );
+        let bg: Vec<String> = s
+            .background_psnr
+            .iter()
+            .map(|p| format!("{p:.2}"))
+            .collect();
         println!(
-            "  train PSNR {:.2} dB; validation PSNR per scale [{}] dB; skipped steps {}",
+            "  train PSNR {:.2} dB; validation PSNR per scale [{}] dB (background only: [{}] dB); \
+             skipped steps {}",
             s.final_train_psnr,
             val.join(", "),
+            bg.join(", "),
             s.skipped_steps
         );
+        if s.collapsed {
+            println!("  warning: the run collapsed (renders only the background): see the log");
+        }
         println!("  wrote {}", s.checkpoint.display());
         println!("  wrote {}", s.log.display());
         if s.interrupted {

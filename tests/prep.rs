@@ -439,3 +439,98 @@ fn lego_scale_benchmark() {
     assert_eq!(m.num_rays, 100 * (640_000 + 160_000 + 40_000 + 10_000));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn without_a_scene_config_a_blender_folder_gets_the_blender_defaults() {
+    let (tmp, data) = tiny_dataset("defaults", 16, 2, &["train", "val", "test"]);
+    let out = tmp.join("prep");
+    let o = Command::new(env!("CARGO_BIN_EXE_prep"))
+        .args([
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--no-progress",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("Blender defaults (background white, near 2, far 6)"),
+        "{text}"
+    );
+    let m = SplitManifest::load(&out.join("test")).unwrap();
+    assert_eq!((m.background, m.near, m.far), (Background::White, 2.0, 6.0));
+    // Neither layout: a clear error naming the directory, nothing written.
+    let empty = tmp.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_prep"))
+        .args([
+            "--data",
+            empty.to_str().unwrap(),
+            "--out",
+            tmp.join("p2").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("neither a Blender dataset"),
+        "{err}"
+    );
+    assert!(!tmp.join("p2").exists());
+}
+
+#[test]
+fn a_scene_can_name_a_fixed_subset_of_test_views() {
+    let (tmp, data) = tiny_dataset("test-views", 16, 4, &["train", "test"]);
+    let full = tmp.join("full");
+    run(&options(&data, &full, Mode::Exact, &["test"])).unwrap();
+    let mut o = options(&data, &tmp.join("subset"), Mode::Exact, &["test"]);
+    o.test_views = Some(vec![3, 1]);
+    run(&o).unwrap();
+    let (mf, ms) = (
+        SplitManifest::load(&full.join("test")).unwrap(),
+        SplitManifest::load(&tmp.join("subset/test")).unwrap(),
+    );
+    let names = |m: &SplitManifest| -> Vec<String> {
+        m.images
+            .iter()
+            .filter(|e| e.level == 0)
+            .map(|e| e.name.clone())
+            .collect()
+    };
+    let all = names(&mf);
+    assert_eq!(names(&ms), vec![all[3].clone(), all[1].clone()]);
+    // The subset's rays are the full split's rays of those views, in that order.
+    let (tf, ts) = (
+        RayTable::load(&full.join("test"), &mf).unwrap(),
+        RayTable::load(&tmp.join("subset/test"), &ms).unwrap(),
+    );
+    let block = |m: &SplitManifest, name: &str| -> Vec<usize> {
+        m.images
+            .iter()
+            .filter(|e| e.name == name)
+            .flat_map(|e| e.ray_offset..e.ray_offset + e.ray_count)
+            .collect()
+    };
+    for name in [&all[3], &all[1]] {
+        let (a, b) = (block(&mf, name), block(&ms, name));
+        assert_eq!(a.len(), b.len());
+        for (i, j) in a.into_iter().zip(b) {
+            assert_eq!(
+                (tf.origins[i], tf.directions[i], tf.rgb[i]),
+                (ts.origins[j], ts.directions[j], ts.rgb[j])
+            );
+        }
+    }
+    // A view that does not exist is an error naming the file.
+    let mut o = options(&data, &tmp.join("bad"), Mode::Exact, &["test"]);
+    o.test_views = Some(vec![0, 4]);
+    let err = format!("{:#}", run(&o).unwrap_err());
+    assert!(
+        err.contains("test_views: view 4 does not exist") && err.contains("transforms_test.json"),
+        "{err}"
+    );
+}

@@ -35,6 +35,44 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     pub log_every: usize,
     pub seed: u64,
+    /// Safeguards of the references against early collapse (0 = off; README "Training").
+    #[serde(default)]
+    pub safeguards: Safeguards,
+}
+
+/// The references' safeguards against runs that collapse early, all off by default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Safeguards {
+    /// Mip-NeRF's learning-rate warm-up: the rate is multiplied by
+    /// `mult + (1 − mult)·sin(π/2 · min(step / lr_warmup_steps, 1))` (2500 and 0.01 there).
+    pub lr_warmup_steps: usize,
+    pub lr_warmup_mult: f32,
+    /// nerf-pytorch's centre crop: for the first `precrop_iters` iterations rays are drawn
+    /// only from the central `precrop_frac` of every image (500 and 0.5 for lego there).
+    pub precrop_iters: usize,
+    pub precrop_frac: f32,
+    /// Global gradient-norm clipping (0: off; Mip-NeRF's `grad_max_norm`).
+    pub grad_max_norm: f32,
+}
+
+impl Default for Safeguards {
+    fn default() -> Self {
+        Self {
+            lr_warmup_steps: 0,
+            lr_warmup_mult: 0.01,
+            precrop_iters: 0,
+            precrop_frac: 0.5,
+            grad_max_norm: 0.0,
+        }
+    }
+}
+
+impl Safeguards {
+    /// Iterations during which training is still warming up (the collapse guard waits).
+    pub fn warmup(&self) -> usize {
+        self.lr_warmup_steps.max(self.precrop_iters)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

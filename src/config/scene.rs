@@ -3,6 +3,7 @@
 
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 use super::check::{self, Origin};
 use super::parse;
@@ -74,6 +75,11 @@ pub struct SceneConfig {
     /// `images/` shrunk at load). Default 4, as Mip-NeRF's LLFF config.
     #[serde(default)]
     pub factor: Option<u32>,
+    /// Only these views of the test split are prepared (indices into its frames, in the
+    /// order given): a fixed subset keeps scoring big images affordable, the same for
+    /// every method.
+    #[serde(default)]
+    pub test_views: Option<Vec<usize>>,
     /// Procedural description, read by `synth` (only for `synthetic` scenes).
     #[serde(default)]
     pub synth: Option<toml::Value>,
@@ -87,6 +93,53 @@ impl SceneConfig {
             SceneKind::Blender => DatasetFormat::Blender,
             SceneKind::Synthetic => self.format.unwrap_or_default(),
         }
+    }
+}
+
+impl SceneConfig {
+    /// The scene `prep` uses for a dataset given without a scene config: the references'
+    /// conventions for the layout found in `dir` (Blender: white background, near 2,
+    /// far 6; LLFF: NDC rays, `images_4/`, no background), and a line saying which.
+    pub fn defaults_for(dir: &Path) -> Result<(Self, String)> {
+        let name = dir
+            .file_name()
+            .map_or("scene".into(), |n| n.to_string_lossy().to_string());
+        let blender = dir.join("transforms_train.json").is_file();
+        let llff = dir.join("poses_bounds.npy").is_file();
+        let scene = |kind, background, near, far, forward_facing, factor| SceneConfig {
+            name: name.clone(),
+            kind,
+            data: Some(dir.display().to_string()),
+            background,
+            near,
+            far,
+            format: None,
+            forward_facing,
+            factor,
+            test_views: None,
+            synth: None,
+        };
+        Ok(match (blender, llff) {
+            (true, false) => (
+                scene(SceneKind::Blender, Background::White, 2.0, 6.0, false, None),
+                "a Blender dataset: using the Blender defaults (background white, near 2, far 6)"
+                    .into(),
+            ),
+            (false, true) => (
+                scene(SceneKind::Llff, Background::None, 0.0, 1.0, true, Some(4)),
+                "an LLFF capture: using the LLFF defaults (NDC rays, images_4/, no background)"
+                    .into(),
+            ),
+            (true, true) => bail!(
+                "{}: holds both transforms_train.json and poses_bounds.npy: pass --scene",
+                dir.display()
+            ),
+            (false, false) => bail!(
+                "{}: neither a Blender dataset (transforms_train.json) nor an LLFF capture \
+                 (poses_bounds.npy); pass --data DIR of one, or --scene",
+                dir.display()
+            ),
+        })
     }
 }
 
@@ -122,6 +175,14 @@ pub fn load_scene(name_or_path: &str) -> Result<SceneConfig> {
     }
     if let Some(f) = scene.factor {
         check::count(origin, "factor", f as usize, 1, 64)?;
+    }
+    if let Some(views) = &scene.test_views {
+        let mut sorted = views.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if views.is_empty() || sorted.len() != views.len() {
+            bail!("{source}: test_views = {views:?}: expected distinct view indices, at least one");
+        }
     }
     Ok(scene)
 }

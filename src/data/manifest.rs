@@ -168,6 +168,27 @@ impl SplitManifest {
     pub fn num_levels(&self) -> usize {
         self.levels.len()
     }
+
+    /// The rays of the central `frac` of every image block, as nerf-pytorch's centre crop
+    /// picks them (rows and columns `[H/2 − ⌊H/2·frac⌋, H/2 + ⌊H/2·frac⌋)`); a block too
+    /// small to have a centre crop keeps all its rays.
+    pub fn centre_rays(&self, frac: f32) -> Vec<u32> {
+        let mut rays = Vec::new();
+        for e in &self.images {
+            let (w, h) = (e.width as usize, e.height as usize);
+            let half = |n: usize| ((n / 2) as f32 * frac) as usize;
+            let (dw, dh) = (half(w), half(h));
+            let (cols, rows) = if dw == 0 || dh == 0 {
+                (0..w, 0..h)
+            } else {
+                (w / 2 - dw..w / 2 + dw, h / 2 - dh..h / 2 + dh)
+            };
+            for y in rows {
+                rays.extend(cols.clone().map(|x| (e.ray_offset + y * w + x) as u32));
+            }
+        }
+        rays
+    }
 }
 
 /// The per-ray tables of a split, in memory (struct of arrays).

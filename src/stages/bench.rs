@@ -202,11 +202,11 @@ pub fn bench_one(
     let table = synthetic_rays(100_000, 7);
     let mut trainer = Trainer::new(method.clone(), p.clone(), Some(1.0))?;
     trainer.set_shards(shards)?;
-    trainer.step(&table, 0, 1e-4);
+    trainer.step(&table, None, 0, 1e-4);
     let mut acc = StepTimes::default();
     let faults0 = minor_faults();
     for it in 1..=steps {
-        acc += trainer.step(&table, it, 1e-4).times;
+        acc += trainer.step(&table, None, it, 1e-4).times;
     }
     let faults_per_step = (minor_faults() - faults0) / steps as f64;
     let k = steps as f64;

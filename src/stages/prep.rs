@@ -54,6 +54,8 @@ pub struct PrepOptions {
     /// Dataset layout, and for LLFF how it is read (factor, hold-out, NDC).
     pub format: DatasetFormat,
     pub llff: LlffOptions,
+    /// Only these views of the test split (indices into its frames); None: all.
+    pub test_views: Option<Vec<usize>>,
     /// Draw a progress bar on stderr.
     #[serde(skip)]
     pub progress: bool,
@@ -78,6 +80,7 @@ impl PrepOptions {
                 ndc: scene.forward_facing,
                 ..LlffOptions::default()
             },
+            test_views: scene.test_views.clone(),
             progress: false,
         }
     }
@@ -208,6 +211,31 @@ fn ground_truth_note(mode: Mode) -> &'static str {
 
 /// Checks the options and opens (validates) every split; nothing is written.
 pub fn open_splits(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
+    let splits = open_all_views(opts)?;
+    splits
+        .into_iter()
+        .map(|s| match &opts.test_views {
+            Some(views) if s.split == "test" => select_views(s, views),
+            _ => Ok(s),
+        })
+        .collect()
+}
+
+/// The split with only the frames `views`, in that order.
+fn select_views(mut split: DatasetSplit, views: &[usize]) -> Result<DatasetSplit> {
+    let n = split.frames.len();
+    if let Some(bad) = views.iter().find(|&&v| v >= n) {
+        bail!(
+            "test_views: view {bad} does not exist: {} has {n} test views (0..{})",
+            split.transforms_path.display(),
+            n.saturating_sub(1)
+        );
+    }
+    split.frames = views.iter().map(|&v| split.frames[v].clone()).collect();
+    Ok(split)
+}
+
+fn open_all_views(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
     if opts.splits.is_empty() {
         bail!("--splits is empty: name at least one split (train, val, test)");
     }

@@ -19,9 +19,10 @@ use crate::io::run_dir::RunDir;
 use crate::io::train_log::{LogRow, TrainLog};
 use crate::method::Method;
 use crate::train::checkpoint::{self, CheckpointMeta};
-use crate::train::optim::learning_rate;
+use crate::train::collapse::{Collapse, CollapseGuard};
+use crate::train::optim::{learning_rate, warmup_multiplier};
 use crate::train::trainer::Trainer;
-use crate::train::validation::ValidationSet;
+use crate::train::validation::{Validation, ValidationSet};
 
 /// Options of one training run. `method` and `preset` are as trained: command-line
 /// overrides are applied before (they are what the checkpoint records).
@@ -36,6 +37,8 @@ pub struct TrainOptions {
     pub resume: bool,
     /// Show a progress bar.
     pub progress: bool,
+    /// Train on when the collapse guard fires (a warning instead of an error).
+    pub allow_collapse: bool,
 }
 
 /// What a run wrote and measured.
@@ -50,6 +53,10 @@ pub struct TrainSummary {
     pub final_train_psnr: f64,
     /// Last validation PSNR per level.
     pub val_psnr: Vec<f64>,
+    /// What a render with no density scores on the same validation rays, per level.
+    pub background_psnr: Vec<f64>,
+    /// The collapse guard fired (the run went on because `--allow-collapse` was given).
+    pub collapsed: bool,
     pub num_params: usize,
 }
 
@@ -61,6 +68,8 @@ struct TrainingData {
     manifest: SplitManifest,
     table: RayTable,
     validation: ValidationSet,
+    /// The rays of the images' centre crops, during the centre-crop warm-up.
+    centre: Option<Vec<u32>>,
 }
 
 impl TrainingData {
@@ -80,11 +89,15 @@ impl TrainingData {
             manifest.num_levels(),
             t.val_rays_per_scale,
             t.seed,
+            manifest.background.colour(),
         );
+        let g = &t.safeguards;
+        let centre = (g.precrop_iters > 0).then(|| manifest.centre_rays(g.precrop_frac));
         Ok(Self {
             manifest,
             table,
             validation,
+            centre,
         })
     }
 }
@@ -106,6 +119,8 @@ struct Run<'a> {
     /// The last validation PSNR per level, and the last step's train PSNR.
     last_val: Vec<f64>,
     last_train_psnr: f64,
+    guard: CollapseGuard,
+    collapsed: bool,
 }
 
 impl Run<'_> {
@@ -115,16 +130,15 @@ impl Run<'_> {
 
     fn learning_rate(&self, iteration: usize) -> f32 {
         let t = &self.opts.preset.train;
-        learning_rate(iteration, t.iterations, t.lr_init, t.lr_final)
+        let g = &t.safeguards;
+        let warmup = warmup_multiplier(iteration, g.lr_warmup_steps, g.lr_warmup_mult);
+        learning_rate(iteration, t.iterations, t.lr_init, t.lr_final) * warmup
     }
 
-    fn validate(&self, data: &TrainingData) -> Vec<f64> {
-        data.validation.evaluate(
-            &self.trainer.nets,
-            &self.trainer.method,
-            self.trainer.background,
-            self.opts.preset.render.chunk_rays,
-        )
+    fn validate(&self, data: &TrainingData) -> Validation {
+        let chunk = self.opts.preset.render.chunk_rays;
+        data.validation
+            .evaluate(&self.trainer.nets, &self.trainer.method, chunk)
     }
 
     fn save(&mut self) -> Result<()> {
@@ -162,14 +176,20 @@ impl Run<'_> {
         }
         if self.iteration == 0 && self.log.rows.is_empty() {
             let v = self.validate(data);
+            let bg: Vec<String> = self
+                .guard
+                .background_psnr()
+                .iter()
+                .map(|p| format!("{p:.4}"))
+                .collect();
             self.log.rows.push(LogRow {
                 iteration: 0,
                 loss: f64::NAN,
                 train_psnr: f64::NAN,
                 lr: self.learning_rate(0),
                 elapsed: 0.0,
-                val_psnr: Some(v),
-                note: "untrained".into(),
+                val_psnr: Some(v.psnr),
+                note: format!("untrained; background-only PSNR {}", bg.join(" ")),
             });
             self.log.write(&self.dir.train_log())?;
         }
@@ -182,7 +202,9 @@ impl Run<'_> {
     /// and the validation when due, the checkpoint when due.
     fn iterate(&mut self, data: &TrainingData, pb: &indicatif::ProgressBar) -> Result<()> {
         let lr = self.learning_rate(self.iteration);
-        let st = self.trainer.step(&data.table, self.iteration, lr);
+        let warming = self.iteration < self.opts.preset.train.safeguards.precrop_iters;
+        let subset = data.centre.as_deref().filter(|_| warming);
+        let st = self.trainer.step(&data.table, subset, self.iteration, lr);
         self.iteration += 1;
         let it = self.iteration;
         self.last_train_psnr = st.train_psnr;
@@ -223,7 +245,7 @@ impl Run<'_> {
         if do_val || it.is_multiple_of(t.log_every) || !row.note.is_empty() {
             if do_val {
                 let v = self.validate(data);
-                let vs: Vec<String> = v.iter().map(|p| format!("{p:.2}")).collect();
+                let vs: Vec<String> = v.psnr.iter().map(|p| format!("{p:.2}")).collect();
                 let msg = format!(
                     "iteration {it} ({:.0} s): val PSNR per scale [{}] dB",
                     self.elapsed(),
@@ -231,8 +253,11 @@ impl Run<'_> {
                 );
                 progress::say(pb, msg);
                 row.elapsed = self.elapsed();
-                self.last_val = v.clone();
-                row.val_psnr = Some(v);
+                self.last_val = v.psnr.clone();
+                if let Some(collapse) = self.guard.observe(it, &v) {
+                    self.on_collapse(&collapse, &mut row, pb)?;
+                }
+                row.val_psnr = Some(v.psnr);
             }
             self.log.rows.push(row);
             self.log.write(&self.dir.train_log())?;
@@ -245,6 +270,33 @@ impl Run<'_> {
             self.save()?;
         }
         Ok(())
+    }
+}
+
+impl Run<'_> {
+    /// A collapse: stops the run with the guard's message (after writing the log row and a
+    /// checkpoint to look at), or with `--allow-collapse` says it once and goes on.
+    fn on_collapse(
+        &mut self,
+        collapse: &Collapse,
+        row: &mut LogRow,
+        pb: &indicatif::ProgressBar,
+    ) -> Result<()> {
+        let first = !self.collapsed;
+        self.collapsed = true;
+        if self.opts.allow_collapse {
+            row.note = "collapsed (--allow-collapse: going on)".into();
+            if first {
+                progress::say(pb, format!("warning: {collapse}"));
+            }
+            return Ok(());
+        }
+        row.note = "stopped: collapsed".into();
+        row.val_psnr = Some(collapse.psnr.clone());
+        self.log.rows.push(row.clone());
+        self.log.write(&self.dir.train_log())?;
+        self.save()?;
+        bail!("{collapse}; log {}", self.dir.train_log().display())
     }
 }
 
@@ -269,6 +321,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         consecutive_bad: 0,
         last_val: Vec::new(),
         last_train_psnr: f64::NAN,
+        guard: CollapseGuard::new(
+            data.validation.background_psnr(),
+            opts.preset.train.safeguards.warmup(),
+        ),
+        collapsed: false,
     };
     run.start(&data)?;
     run.last_val = run
@@ -317,6 +374,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         interrupted,
         final_train_psnr: run.last_train_psnr,
         val_psnr: run.last_val.clone(),
+        background_psnr: run.guard.background_psnr().to_vec(),
+        collapsed: run.collapsed,
         num_params: run.trainer.nets.num_params(),
     };
     // Written only when training completed: `make` uses it as the stage's output.

@@ -4,6 +4,7 @@
 //! nothing here parses arguments or prints.
 
 pub mod checkpoint;
+pub mod collapse;
 pub mod optim;
 pub mod trainer;
 pub mod validation;

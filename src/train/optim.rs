@@ -57,3 +57,15 @@ pub fn learning_rate(iteration: usize, total: usize, lr_init: f32, lr_final: f32
     let frac = (iteration as f64 / total.max(1) as f64).clamp(0.0, 1.0);
     ((lr_init as f64).ln() * (1.0 - frac) + (lr_final as f64).ln() * frac).exp() as f32
 }
+
+/// Mip-NeRF's warm-up multiplier of the learning rate at `iteration`:
+/// `mult + (1 − mult)·sin(π/2 · min(iteration / steps, 1))`; exactly 1 without a warm-up
+/// (`steps` = 0) and from `steps` on.
+pub fn warmup_multiplier(iteration: usize, steps: usize, mult: f32) -> f32 {
+    if iteration >= steps {
+        return 1.0;
+    }
+    let frac = iteration as f64 / steps as f64;
+    let m = mult as f64;
+    (m + (1.0 - m) * (0.5 * std::f64::consts::PI * frac).sin()) as f32
+}

@@ -112,13 +112,25 @@ impl Trainer {
         Ok(())
     }
 
-    /// One step at iteration `it` with learning rate `lr`.
-    pub fn step(&mut self, table: &RayTable, it: usize, lr: f32) -> StepStats {
+    /// One step at iteration `it` with learning rate `lr`, the batch drawn uniformly from
+    /// every ray of the table, or from the rays `subset` (the centre crop) when given.
+    pub fn step(
+        &mut self,
+        table: &RayTable,
+        subset: Option<&[u32]>,
+        it: usize,
+        lr: f32,
+    ) -> StepStats {
         let t_step = Instant::now();
         let seed = iteration_seed(self.preset.train.seed, it);
         let mut rng = Pcg64::seed_from_u64(seed);
         let b = self.preset.train.batch_rays;
-        let idx: Vec<usize> = (0..b).map(|_| rng.gen_range(0..table.len())).collect();
+        let idx: Vec<usize> = match subset {
+            Some(rays) => (0..b)
+                .map(|_| rays[rng.gen_range(0..rays.len())] as usize)
+                .collect(),
+            None => (0..b).map(|_| rng.gen_range(0..table.len())).collect(),
+        };
         let lossmult_sum: f32 = idx
             .iter()
             .map(|&i| self.method.ray_weight(table.lossmult[i]))
@@ -142,6 +154,9 @@ impl Trainer {
         }
         let train_psnr = mse_to_psnr(sse / (3 * b) as f64);
         let finite = loss.is_finite() && grads.iter().flatten().flatten().all(|g| g.is_finite());
+        if finite {
+            clip_global_norm(&mut grads, self.preset.train.safeguards.grad_max_norm);
+        }
         let t_opt = Instant::now();
         if finite {
             for (k, net) in self.nets.mlps_mut().into_iter().enumerate() {
@@ -197,6 +212,29 @@ impl Trainer {
                 .map(|h| h.join().expect("shard thread"))
                 .collect()
         })
+    }
+}
+
+/// Guard `clip_global_norm`: scales every gradient by `max_norm / ‖g‖` when the global
+/// L2 norm over all parameters exceeds `max_norm` (0: off).
+pub fn clip_global_norm(grads: &mut [Vec<Vec<f32>>], max_norm: f32) {
+    if max_norm <= 0.0 {
+        return;
+    }
+    let norm = grads
+        .iter()
+        .flatten()
+        .flatten()
+        .map(|&g| (g as f64) * (g as f64))
+        .sum::<f64>()
+        .sqrt();
+    if norm > max_norm as f64 {
+        let scale = (max_norm as f64 / norm) as f32;
+        grads
+            .iter_mut()
+            .flatten()
+            .flatten()
+            .for_each(|g| *g *= scale);
     }
 }
 
