@@ -68,7 +68,15 @@ fn main() {
             .file_name()
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
-        let md = msnerf::stages::compare::markdown(&scene, &a.run, &runs, &figures, &a.scene_dir);
+        let background = msnerf::stages::score::score_background(&prep.join(&a.split))?;
+        let md = msnerf::stages::compare::markdown(
+            &scene,
+            &a.run,
+            &runs,
+            &background,
+            &figures,
+            &a.scene_dir,
+        );
         let out = a.scene_dir.join("compare.md");
         msnerf::io::write_bytes_atomic(&out, md.as_bytes())?;
         println!("{md}");

@@ -190,14 +190,31 @@ pub fn markdown(
     scene: &str,
     preset: &str,
     runs: &[MethodRun],
+    background: &Scores,
     figures: &[PathBuf],
     figure_base: &Path,
 ) -> String {
-    let rows: Vec<(String, &Scores)> = runs.iter().map(|r| (r.method.clone(), &r.scores)).collect();
+    let mut rows: Vec<(String, &Scores)> =
+        runs.iter().map(|r| (r.method.clone(), &r.scores)).collect();
+    rows.push(("*background only*".into(), background));
     let mut s = format!("# Method comparison: scene `{scene}`, preset `{preset}`\n\n");
     s.push_str("All methods trained on the same multiscale rays with the same seed and iteration budget.\n");
-    s.push_str("PSNR (dB) and SSIM on the test views per scale; Avg is the mean over scales.\n\n");
+    s.push_str("PSNR (dB) and SSIM on the test views per scale; Avg is the mean over scales.\n");
+    s.push_str("*Background only*: a render with no density anywhere (the background colour, or black, everywhere), what a collapsed run scores.\n\n");
     s.push_str(&score::markdown_table(&rows));
+    s.push_str("\nSmallest margin over *background only* across scales (PSNR dB): ");
+    let margins: Vec<String> = runs
+        .iter()
+        .map(|r| {
+            let m = r.scores.levels.iter().filter_map(|l| {
+                let b = background.levels.iter().find(|b| b.level == l.level)?;
+                Some(l.psnr - b.psnr)
+            });
+            format!("{} {:+.2}", r.method, m.fold(f64::INFINITY, f64::min))
+        })
+        .collect();
+    s.push_str(&margins.join(", "));
+    s.push('\n');
     s.push_str("\n| Method | Train (s) | Render (s) | Parameters |\n|---|---:|---:|---:|\n");
     for r in runs {
         s.push_str(&format!(

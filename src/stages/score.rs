@@ -284,7 +284,54 @@ pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) ->
         .map(|e| score_entry(&gt, render_dir, e))
         .collect();
     let images = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let render = render_dir.display().to_string();
+    Ok(summarize(&m, split_dir, render, method, images))
+}
 
+/// The scores of a render with nothing in it: every pixel the scene's background (black
+/// where it has none), what a collapsed run scores. The reference row of `compare.md`.
+pub fn score_background(split_dir: &Path) -> Result<Scores> {
+    let m = SplitManifest::load(split_dir)?;
+    let gt = GroundTruth::open(split_dir, &m)?;
+    let bg = m.background.colour().unwrap_or(0.0);
+    let results: Vec<Result<ImageScore>> = m
+        .images
+        .par_iter()
+        .map(|e| {
+            let truth = gt.block(e.ray_offset, e.ray_count)?;
+            let pred = vec![[bg; 3]; truth.len()];
+            let (psnr, ssim) = psnr_ssim(&pred, &truth, e.width as usize, e.height as usize)?;
+            Ok(ImageScore {
+                image: e.image,
+                name: e.name.clone(),
+                level: e.level,
+                width: e.width,
+                height: e.height,
+                render_file: String::new(),
+                psnr,
+                ssim,
+            })
+        })
+        .collect();
+    let images = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let label = "background only".to_string();
+    Ok(summarize(
+        &m,
+        split_dir,
+        label.clone(),
+        Some(&label),
+        images,
+    ))
+}
+
+/// Per-level means of image scores and their average, as [`Scores`].
+fn summarize(
+    m: &SplitManifest,
+    split_dir: &Path,
+    render: String,
+    method: Option<&str>,
+    images: Vec<ImageScore>,
+) -> Scores {
     let mut level_ids: Vec<u32> = images.iter().map(|s| s.level).collect();
     level_ids.sort_unstable();
     level_ids.dedup();
@@ -311,17 +358,17 @@ pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) ->
         psnr: mean(levels.iter().map(|l| l.psnr)),
         ssim: mean_opt(levels.iter().map(|l| l.ssim)),
     };
-    Ok(Scores {
+    Scores {
         format_version: SCORES_VERSION,
         method: method.map(str::to_string),
         scene: m.scene.clone(),
         split: m.split.clone(),
         prep: split_dir.display().to_string(),
-        render: render_dir.display().to_string(),
+        render,
         levels,
         avg,
         images,
-    })
+    }
 }
 
 /// Writes `scores.json` and `scores.md` into `out_dir` (atomically); returns their paths.
