@@ -69,6 +69,7 @@ fn main() {
             .map(|s| s.to_string_lossy().to_string())
             .unwrap_or_default();
         let background = msnerf::stages::score::score_background(&prep.join(&a.split))?;
+        msnerf::io::write_json(&fig_dir.join("background_scores.json"), &background)?;
         let md = msnerf::stages::compare::markdown(
             &scene,
             &a.run,

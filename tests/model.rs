@@ -34,6 +34,7 @@ fn position_features_per_method_and_network_input_widths() {
         ("nerf", 63usize),
         ("scale_raw", 64),
         ("scale_pe", 71),
+        ("scale_log", 71),
         ("mipnerf", 96),
     ];
     assert_eq!(METHOD_NAMES.len(), expect.len());

@@ -27,6 +27,8 @@ pub enum ScaleKind {
     Raw,
     /// s encoded as [sin(2^l π s), cos(2^l π s)], l < scale_bands.
     Pe,
+    /// log₂(s / s_ref) encoded with scale_bands bands (see [`crate::method::ScaleInput::Log`]).
+    Log,
 }
 
 /// `density_activation`: raw network output → density.
@@ -74,7 +76,7 @@ pub struct MethodConfig {
 }
 
 /// The methods shipped in `pipelines/methods/`.
-pub const METHOD_NAMES: &[&str] = &["nerf", "scale_raw", "scale_pe", "mipnerf"];
+pub const METHOD_NAMES: &[&str] = &["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"];
 
 /// Reads a method file by name or path: (where it came from, its fields). Use
 /// [`crate::method::Method::load`] for the checked method.

@@ -34,7 +34,7 @@ macro_rules! embed {
 
 const EMBEDDED: &[(&str, &str, &str)] = embed! {
     "presets": ["tiny", "cpu", "paper"],
-    "methods": ["nerf", "scale_raw", "scale_pe", "mipnerf"],
+    "methods": ["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"],
     "scenes": [
         "checkers", "alcove",
         "chair", "drums", "ficus", "hotdog", "lego", "materials", "mic", "ship",

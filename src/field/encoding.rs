@@ -72,6 +72,32 @@ pub fn footprint_encoding(s: f32, bands: usize, out: &mut [f32]) {
     }
 }
 
+/// Period, in units of x, of the lowest band of [`log_footprint_encoding`]: 16 pyramid
+/// levels, so that every x the pyramid and the depth range produce (0 to about 8) has its
+/// own feature vector.
+pub const LOG_FOOTPRINT_PERIOD: f32 = 16.0;
+
+/// The footprint encoding of `scale_log`: `[sin(2^l · 2π x / P), cos(2^l · 2π x / P)]`,
+/// l < bands, with x = log₂(s / s_ref) and P = [`LOG_FOOTPRINT_PERIOD`]; periods of 16,
+/// 8, 4 and 2 levels for 4 bands (the finest band flips sign from one level to the next).
+pub fn log_footprint_encoding(x: f32, bands: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), 2 * bands);
+    let base = std::f32::consts::TAU / LOG_FOOTPRINT_PERIOD;
+    for l in 0..bands {
+        let (sn, co) = safe_sin_cos((1u32 << l) as f32 * base * x);
+        out[2 * l] = sn;
+        out[2 * l + 1] = co;
+    }
+}
+
+/// Guard `safe_log_footprint`: log₂(s / s_ref), with s clamped to at least
+/// s_ref·2^−16 (a footprint of 0, or NaN, would give −∞ or NaN): x ≥ −16.
+pub fn safe_log_footprint(s: f32, reference: f32) -> f32 {
+    let floor = reference * f32::powi(2.0, -16);
+    let s = if s >= floor { s } else { floor };
+    (s / reference).log2()
+}
+
 /// `safe_normalize`: unit vector of `d`. When ‖d‖² is not a normal f32 (lengths below
 /// ~1e-19 or above ~1e19) `d` is first divided by its largest component, so the result is
 /// still a unit vector; a zero or non-finite direction gives a finite (zero) vector rather

@@ -72,6 +72,11 @@ impl Method {
                             let s = footprint_at(s0, s1, depth) * multiplier;
                             encoding::footprint_encoding(s, bands, &mut row[pos_w..])
                         }
+                        ScaleInput::Log { bands, reference } => {
+                            let s = footprint_at(s0, s1, depth);
+                            let x = encoding::safe_log_footprint(s, reference);
+                            encoding::log_footprint_encoding(x, bands, &mut row[pos_w..])
+                        }
                     }
                     dr[k * DIR_FEATURES..(k + 1) * DIR_FEATURES].copy_from_slice(&dir_enc);
                 }

@@ -17,6 +17,8 @@ use crate::config::{
     load_method, DensityActivation, MethodConfig, ModelConfig, PositionKind, PresetConfig,
     SamplingConfig, ScaleKind,
 };
+use crate::data::camera::footprint_at;
+use crate::data::manifest::RayTable;
 use crate::field::activations;
 use crate::field::mlp::{build_field, DIR_FEATURES, SUPPORTED_IN};
 use crate::field::networks::Networks;
@@ -44,6 +46,17 @@ pub enum ScaleInput {
     Pe {
         bands: usize,
         multiplier: f32,
+    },
+    /// `scale_log`: x = log₂(s / s_ref) encoded by [`encoding::log_footprint_encoding`],
+    /// with s_ref the footprint of a full-resolution pixel at the near bound, taken from
+    /// the training rays (0 until [`Method::with_footprint_reference`]). Each pyramid level
+    /// is exactly one unit of x, at any image size: the input means the same at 128 and at
+    /// 800 px, where s itself differs by the ratio of the focal lengths.
+    ///
+    /// [`encoding::log_footprint_encoding`]: crate::field::encoding::log_footprint_encoding
+    Log {
+        bands: usize,
+        reference: f32,
     },
 }
 
@@ -157,6 +170,30 @@ impl Method {
         Ok(method)
     }
 
+    /// The method with its data-dependent parts taken from the training rays: for
+    /// `scale_log`, s_ref = the mean footprint of the full-resolution rays at their near
+    /// bound. Other methods are returned unchanged.
+    pub fn with_footprint_reference(mut self, table: &RayTable) -> Result<Self> {
+        if let ScaleInput::Log { reference, .. } = &mut self.scale {
+            let (mut sum, mut n) = (0f64, 0usize);
+            for i in (0..table.len()).filter(|&i| table.level[i] == 0) {
+                let [s0, s1] = table.footprint[i];
+                sum += footprint_at(s0, s1, table.near[i]) as f64;
+                n += 1;
+            }
+            let s = (sum / n.max(1) as f64) as f32;
+            if !(s.is_finite() && s > 0.0) {
+                bail!(
+                    "method '{}': the footprint of the full-resolution training rays at their \
+                     near bound is {s}, no reference for scale_input = \"log\"",
+                    self.name
+                );
+            }
+            *reference = s;
+        }
+        Ok(self)
+    }
+
     /// The method with `offset` added to its density bias (`train --density-bias-offset`).
     pub fn with_density_bias_offset(mut self, offset: f32) -> Result<Self> {
         check::real(Origin::Flag, "density-bias-offset", offset, -100.0, 100.0)?;
@@ -188,7 +225,7 @@ impl Method {
         match self.scale {
             ScaleInput::None => 0,
             ScaleInput::Raw { .. } => 1,
-            ScaleInput::Pe { bands, .. } => 2 * bands,
+            ScaleInput::Pe { bands, .. } | ScaleInput::Log { bands, .. } => 2 * bands,
         }
     }
 
@@ -297,6 +334,25 @@ fn resolve_scale(cfg: &MethodConfig, origin: Origin) -> Result<ScaleInput> {
             }
             ScaleInput::Raw {
                 multiplier: multiplier(cfg.scale_multiplier)?,
+            }
+        }
+        ScaleKind::Log => {
+            if cfg.scale_multiplier.is_some() {
+                not_for(
+                    origin,
+                    "scale_multiplier",
+                    "scale_input = \"log\" (s is divided by s_ref)",
+                )?;
+            }
+            let Some(bands) = cfg.scale_bands else {
+                bail!(
+                    "{}: scale_input = \"log\" needs scale_bands",
+                    origin.source()
+                );
+            };
+            ScaleInput::Log {
+                bands: check::count(origin, "scale_bands", bands, 1, 16)?,
+                reference: 0.0,
             }
         }
         ScaleKind::Pe => {

@@ -144,7 +144,7 @@ impl Run<'_> {
     fn save(&mut self) -> Result<()> {
         let meta = CheckpointMeta {
             format_version: checkpoint::CHECKPOINT_VERSION,
-            method: self.opts.method.clone(),
+            method: self.trainer.method.clone(),
             preset: self.opts.preset.clone(),
             scene: self.scene.clone(),
             iteration: self.iteration,
@@ -163,7 +163,7 @@ impl Run<'_> {
         let ckpt = self.dir.checkpoint();
         if self.opts.resume && ckpt.is_file() {
             let meta = checkpoint::read_meta(&ckpt)?;
-            checkpoint::check_compatible(&ckpt, &meta, &self.opts.method, &self.opts.preset)?;
+            checkpoint::check_compatible(&ckpt, &meta, &self.trainer.method, &self.opts.preset)?;
             let t = &mut self.trainer;
             checkpoint::load_into(&ckpt, &meta, &mut t.nets, Some(&mut t.opts))?;
             self.iteration = meta.iteration;
@@ -308,11 +308,13 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     std::fs::create_dir_all(dir.path())
         .with_context(|| format!("cannot create {}", dir.path().display()))?;
     let background = data.manifest.background.colour();
+    // The method as trained: its data-dependent parts (scale_log's s_ref) from these rays.
+    let method = opts.method.clone().with_footprint_reference(&data.table)?;
     let mut run = Run {
         opts,
         dir,
         scene: data.manifest.scene.clone(),
-        trainer: Trainer::new(opts.method.clone(), opts.preset.clone(), background)?,
+        trainer: Trainer::new(method, opts.preset.clone(), background)?,
         log: TrainLog::new(data.manifest.num_levels()),
         iteration: 0,
         elapsed_before: 0.0,

@@ -1,0 +1,70 @@
+#!/usr/bin/env python3
+"""The cross-scene table of a study: for each scene and method, test PSNR per scale from
+`work/<scene>/<method>/<run>/scores.json`, beside the background-only PSNR that `compare`
+writes (`work/<scene>/compare/<run>/background_scores.json`), and whether the study's
+ordering (scale_pe above nerf at 1/4 and 1/8) holds. Markdown on stdout.
+
+    python3 pipelines/results_table.py --run cpu checkers alcove zoo_checker ...
+"""
+import argparse
+import json
+import os
+import sys
+
+
+def load(path):
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        return None
+
+
+def psnrs(scores):
+    return [l["psnr"] for l in scores["levels"]]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--run", default="cpu", help="run name inside each method directory (the preset)")
+    ap.add_argument("--methods", default="nerf,scale_raw,scale_pe,mipnerf")
+    ap.add_argument("--work", default="work")
+    a = ap.parse_args()
+    methods = a.methods.split(",")
+    print("| scene | method | PSNR Full | 1/2 | 1/4 | 1/8 | min margin over background (dB) | collapsed |")
+    print("|---|---|---:|---:|---:|---:|---:|---|")
+    orderings = []
+    for scene in a.scenes:
+        bg = load(os.path.join(a.work, scene, "compare", a.run, "background_scores.json"))
+        if bg is None:
+            print(f"| {scene} | (no compare run) | | | | | | |")
+            continue
+        b = psnrs(bg)
+        print(f"| {scene} | *background only* | " + " | ".join(f"{v:.2f}" for v in b) + " | | |")
+        per = {}
+        for m in methods:
+            run = os.path.join(a.work, scene, m, a.run)
+            s = load(os.path.join(run, "scores.json"))
+            if s is None:
+                print(f"| {scene} | {m} | — | — | — | — | — | |")
+                continue
+            p = psnrs(s)
+            per[m] = p
+            summary = load(os.path.join(run, "train_summary.json")) or {}
+            margin = min(x - y for x, y in zip(p, b))
+            flag = "yes" if summary.get("collapsed") else ""
+            print(f"| {scene} | {m} | " + " | ".join(f"{v:.2f}" for v in p) + f" | {margin:+.2f} | {flag} |")
+        if "nerf" in per and "scale_pe" in per:
+            d4, d8 = per["scale_pe"][2] - per["nerf"][2], per["scale_pe"][3] - per["nerf"][3]
+            orderings.append((scene, d4, d8))
+    if orderings:
+        print("\nscale_pe − nerf at 1/4 and 1/8 (dB; the study's ordering holds where both are > 0):\n")
+        for scene, d4, d8 in orderings:
+            ok = "holds" if d4 > 0 and d8 > 0 else "does not hold"
+            print(f"- {scene}: {d4:+.2f} / {d8:+.2f} ({ok})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
