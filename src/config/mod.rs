@@ -36,7 +36,7 @@ const EMBEDDED: &[(&str, &str, &str)] = embed! {
     "presets": ["tiny", "cpu", "paper"],
     "methods": ["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"],
     "scenes": [
-        "checkers", "alcove",
+        "checkers", "checkers_400", "checkers_800", "alcove",
         "chair", "drums", "ficus", "hotdog", "lego", "materials", "mic", "ship",
         "fern", "flower", "fortress", "horns", "leaves", "orchids", "room", "trex",
     ],
