@@ -5,8 +5,9 @@
 //! footprint limits; activations at ±100 and NaN; and rendering-loss gradients against
 //! central finite differences in f64, saturated cases included.
 //!
-//! General properties are checked with proptest (fixed RNG seed, no failure persistence);
-//! the named extreme values are also checked one by one.
+//! General properties are checked on many random cases drawn from fixed seeds (a failing
+//! case reports its index and inputs; rerunning reproduces it); the named extreme values
+//! are also checked one by one.
 
 use msnerf::config::load_preset;
 use msnerf::data::camera::{cone_radius, footprint};
@@ -22,18 +23,39 @@ use msnerf::ray::sampling::Samples;
 use msnerf::ray::sampling::{sample_pdf, Variates};
 use msnerf::ray::volume::{composite, composite_backward, deltas_and_mids, Spacing};
 use msnerf::render::pass::{composite_pass, Supervision};
-use proptest::prelude::*;
-use proptest::test_runner::RngSeed;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-fn config(cases: u32, seed: u64) -> ProptestConfig {
-    ProptestConfig {
-        cases,
-        failure_persistence: None,
-        rng_seed: RngSeed::Fixed(seed),
-        ..ProptestConfig::default()
+/// Runs `property` on `cases` random cases, case k drawing from its own stream seeded by
+/// (`seed`, k); panics with the case index and the property's message on the first failure.
+fn for_random_cases(
+    cases: u64,
+    seed: u64,
+    mut property: impl FnMut(&mut Pcg64) -> Result<(), String>,
+) {
+    for k in 0..cases {
+        let mut rng = Pcg64::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ k);
+        if let Err(e) = property(&mut rng) {
+            panic!("case {k} of seed {seed}: {e}");
+        }
     }
+}
+
+/// One of `choices`, picked with probability proportional to its weight.
+fn weighted<T>(rng: &mut Pcg64, choices: &[(u32, &dyn Fn(&mut Pcg64) -> T)]) -> T {
+    let total: u32 = choices.iter().map(|c| c.0).sum();
+    let mut pick = rng.gen_range(0..total);
+    for (w, f) in choices {
+        if pick < *w {
+            return f(rng);
+        }
+        pick -= w;
+    }
+    unreachable!("weights sum to {total}")
+}
+
+fn select<T: Copy>(rng: &mut Pcg64, values: &[T]) -> T {
+    values[rng.gen_range(0..values.len())]
 }
 
 fn is_sorted(v: &[f32]) -> bool {
@@ -120,51 +142,96 @@ fn check_composite(
     Ok(w)
 }
 
-fn density_strategy() -> impl Strategy<Value = f32> {
-    prop_oneof![
-        3 => prop::sample::select(EXTREME_DENSITIES.to_vec()),
-        1 => prop::sample::select(vec![-1.0f32, f32::NEG_INFINITY, f32::MAX, f32::MIN_POSITIVE, 1e-45]),
-        3 => (-6.0f32..4.0).prop_map(|e| 10f32.powf(e)),
-        1 => 0.0f32..10.0,
-    ]
+fn random_density(rng: &mut Pcg64) -> f32 {
+    weighted(
+        rng,
+        &[
+            (3, &|r| select(r, &EXTREME_DENSITIES)),
+            (1, &|r| {
+                select(
+                    r,
+                    &[
+                        -1.0f32,
+                        f32::NEG_INFINITY,
+                        f32::MAX,
+                        f32::MIN_POSITIVE,
+                        1e-45,
+                    ],
+                )
+            }),
+            (3, &|r| 10f32.powf(r.gen_range(-6.0f32..4.0))),
+            (1, &|r| r.gen_range(0.0f32..10.0)),
+        ],
+    )
 }
 
-fn gap_strategy() -> impl Strategy<Value = f32> {
-    prop_oneof![2 => Just(0.0f32), 1 => Just(1e-7f32), 4 => 0.0f32..0.5, 1 => Just(50.0f32)]
+fn random_gap(rng: &mut Pcg64) -> f32 {
+    weighted(
+        rng,
+        &[
+            (2, &|_| 0.0f32),
+            (1, &|_| 1e-7f32),
+            (4, &|r| r.gen_range(0.0f32..0.5)),
+            (1, &|_| 50.0f32),
+        ],
+    )
 }
 
-fn colour_strategy() -> impl Strategy<Value = [f32; 3]> {
-    prop_oneof![9 => [0.0f32..=1.0, 0.0f32..=1.0, 0.0f32..=1.0], 1 => Just([f32::NAN, 0.5, f32::INFINITY])]
+fn random_colour(rng: &mut Pcg64) -> [f32; 3] {
+    weighted(
+        rng,
+        &[
+            (9, &|r| {
+                [
+                    r.gen_range(0.0f32..=1.0),
+                    r.gen_range(0.0f32..=1.0),
+                    r.gen_range(0.0f32..=1.0),
+                ]
+            }),
+            (1, &|_| [f32::NAN, 0.5, f32::INFINITY]),
+        ],
+    )
 }
 
-prop_compose! {
-    fn ray_strategy()(n in 1usize..40)(
-        sigma in prop::collection::vec(density_strategy(), n),
-        gaps in prop::collection::vec(gap_strategy(), n + 1),
-        rgb in prop::collection::vec(colour_strategy(), n),
-        start in 0.0f32..6.0,
-        dir_norm in prop::sample::select(vec![0.0f32, 1e-6, 1.0, 1.7, 1e6]),
-        points in any::<bool>(),
-        bg in prop::option::of(0.0f32..=1.0),
-    ) -> (Vec<f32>, Vec<[f32; 3]>, Vec<f32>, Vec<f32>, Option<f32>) {
-        let n = sigma.len();
-        let mut t = vec![start];
-        for g in &gaps { let last = *t.last().unwrap(); t.push(last + g); }
-        let (spacing, t) = if points { (Spacing::Points, t[..n].to_vec()) } else { (Spacing::Intervals, t[..n + 1].to_vec()) };
-        let (mut delta, mut mid) = (vec![0f32; n], vec![0f32; n]);
-        deltas_and_mids(&t, spacing, dir_norm, &mut delta, &mut mid);
-        (sigma, rgb, delta, mid, bg)
+/// A random ray: densities, colours, deltas and midpoints from random gaps (points or
+/// intervals, direction norms from 0 to 1e6), and an optional background.
+#[allow(clippy::type_complexity)]
+fn random_ray(rng: &mut Pcg64) -> (Vec<f32>, Vec<[f32; 3]>, Vec<f32>, Vec<f32>, Option<f32>) {
+    let n = rng.gen_range(1usize..40);
+    let sigma: Vec<f32> = (0..n).map(|_| random_density(rng)).collect();
+    let gaps: Vec<f32> = (0..n + 1).map(|_| random_gap(rng)).collect();
+    let rgb: Vec<[f32; 3]> = (0..n).map(|_| random_colour(rng)).collect();
+    let start = rng.gen_range(0.0f32..6.0);
+    let dir_norm = select(rng, &[0.0f32, 1e-6, 1.0, 1.7, 1e6]);
+    let points: bool = rng.gen();
+    let bg = if rng.gen() {
+        Some(rng.gen_range(0.0f32..=1.0))
+    } else {
+        None
+    };
+    let mut t = vec![start];
+    for g in &gaps {
+        let last = *t.last().unwrap();
+        t.push(last + g);
     }
+    let (spacing, t) = if points {
+        (Spacing::Points, t[..n].to_vec())
+    } else {
+        (Spacing::Intervals, t[..n + 1].to_vec())
+    };
+    let (mut delta, mut mid) = (vec![0f32; n], vec![0f32; n]);
+    deltas_and_mids(&t, spacing, dir_norm, &mut delta, &mut mid);
+    (sigma, rgb, delta, mid, bg)
 }
 
-proptest! {
-    #![proptest_config(config(2000, 101))]
-    #[test]
-    fn compositing_stays_bounded_for_any_densities_and_spacings((sigma, rgb, delta, mid, bg) in ray_strategy()) {
-        if let Err(e) = check_composite(&sigma, &rgb, &delta, &mid, bg) {
-            return Err(TestCaseError::fail(format!("{e}\nσ = {sigma:?}\nδ = {delta:?}")));
-        }
-    }
+#[test]
+fn compositing_stays_bounded_for_any_densities_and_spacings() {
+    for_random_cases(2000, 101, |rng| {
+        let (sigma, rgb, delta, mid, bg) = random_ray(rng);
+        check_composite(&sigma, &rgb, &delta, &mid, bg)
+            .map(|_| ())
+            .map_err(|e| format!("{e}\nσ = {sigma:?}\nδ = {delta:?}"))
+    });
 }
 
 #[test]
@@ -458,38 +525,69 @@ fn sample_pdf_with_degenerate_weights_is_sorted_finite_and_in_range() {
     assert!(out.iter().all(|&s| (5.0..=6.0).contains(&s)), "{out:?}");
 }
 
-proptest! {
-    #![proptest_config(config(1000, 102))]
-    #[test]
-    fn sample_pdf_is_sorted_finite_and_in_range_for_any_input(
-        gaps in prop::collection::vec(prop_oneof![Just(0.0f32), 0.0f32..1.0, Just(1e-6f32)], 1..40),
-        wseed in any::<u64>(),
-        padding in prop::sample::select(vec![0.0f32, 1e-5, 0.01]),
-        n in 1usize..130,
-        det in any::<bool>(),
-        start in -5.0f32..5.0,
-    ) {
+#[test]
+fn sample_pdf_is_sorted_finite_and_in_range_for_any_input() {
+    for_random_cases(1000, 102, |rng| {
+        let m = rng.gen_range(1usize..40);
+        let gaps: Vec<f32> = (0..m)
+            .map(|_| {
+                weighted(
+                    rng,
+                    &[
+                        (1, &|_| 0.0f32),
+                        (1, &|r| r.gen_range(0.0f32..1.0)),
+                        (1, &|_| 1e-6f32),
+                    ],
+                )
+            })
+            .collect();
+        let wseed: u64 = rng.gen();
+        let padding = select(rng, &[0.0f32, 1e-5, 0.01]);
+        let n = rng.gen_range(1usize..130);
+        let det: bool = rng.gen();
+        let start = rng.gen_range(-5.0f32..5.0);
         let mut edges = vec![start];
-        for g in &gaps { let last = *edges.last().unwrap(); edges.push(last + g); }
-        let m = gaps.len();
+        for g in &gaps {
+            let last = *edges.last().unwrap();
+            edges.push(last + g);
+        }
         let mut rng = Pcg64::seed_from_u64(wseed);
-        let w: Vec<f32> = (0..m).map(|_| match rng.gen_range(0..6) {
-            0 => 0.0,
-            1 => f32::NAN,
-            2 => 10f32.powf(rng.gen_range(-40.0f32..38.0)),
-            3 => -rng.gen::<f32>(),
-            _ => rng.gen(),
-        }).collect();
+        let w: Vec<f32> = (0..m)
+            .map(|_| match rng.gen_range(0..6) {
+                0 => 0.0,
+                1 => f32::NAN,
+                2 => 10f32.powf(rng.gen_range(-40.0f32..38.0)),
+                3 => -rng.gen::<f32>(),
+                _ => rng.gen(),
+            })
+            .collect();
         let mut out = vec![0f32; n];
         if det {
             sample_pdf::<Pcg64>(&edges, &w, padding, Variates::Deterministic, &mut out);
         } else {
-            sample_pdf(&edges, &w, padding, Variates::Stratified(&mut rng), &mut out);
+            sample_pdf(
+                &edges,
+                &w,
+                padding,
+                Variates::Stratified(&mut rng),
+                &mut out,
+            );
         }
-        prop_assert!(out.iter().all(|v| v.is_finite()), "{:?}", out);
-        prop_assert!(is_sorted(&out), "{:?}", out);
-        prop_assert!(out[0] >= edges[0] && out[n - 1] <= edges[m], "{:?} outside [{}, {}]", out, edges[0], edges[m]);
-    }
+        let what = format!("edges {edges:?}, weights {w:?}, padding {padding}, det {det}");
+        if !out.iter().all(|v| v.is_finite()) {
+            return Err(format!("non-finite {out:?} ({what})"));
+        }
+        if !is_sorted(&out) {
+            return Err(format!("unsorted {out:?} ({what})"));
+        }
+        if !(out[0] >= edges[0] && out[n - 1] <= edges[m]) {
+            return Err(format!(
+                "{out:?} outside [{}, {}] ({what})",
+                edges[0], edges[m]
+            ));
+        }
+        Ok(())
+    });
 }
 
 #[test]
@@ -593,27 +691,30 @@ fn pe_at_huge_arguments_matches_f64_of_the_same_input() {
     }
 }
 
-proptest! {
-    #![proptest_config(config(3000, 103))]
-    #[test]
-    fn safe_sin_and_cos_are_f64_accurate_for_any_finite_f32(bits in any::<u32>()) {
-        let x = f32::from_bits(bits);
+#[test]
+fn safe_sin_and_cos_are_f64_accurate_for_any_finite_f32() {
+    for_random_cases(3000, 103, |rng| {
+        let x = f32::from_bits(rng.gen::<u32>());
         if x.is_finite() {
-            prop_assert!((safe_sin(x) as f64 - (x as f64).sin()).abs() <= 6e-8, "sin({})", x);
-            prop_assert!((safe_cos(x) as f64 - (x as f64).cos()).abs() <= 6e-8, "cos({})", x);
-        } else {
-            prop_assert_eq!((safe_sin(x), safe_cos(x)), (0.0, 0.0));
+            if (safe_sin(x) as f64 - (x as f64).sin()).abs() > 6e-8 {
+                return Err(format!("sin({x})"));
+            }
+            if (safe_cos(x) as f64 - (x as f64).cos()).abs() > 6e-8 {
+                return Err(format!("cos({x})"));
+            }
+        } else if (safe_sin(x), safe_cos(x)) != (0.0, 0.0) {
+            return Err(format!("sin/cos({x}) not (0, 0)"));
         }
-    }
+        Ok(())
+    });
+}
 
-    #[test]
-    fn ipe_is_bounded_by_its_damping_for_any_variance(
-        mean in prop::array::uniform3(-1e4f32..1e4),
-        var_exp in prop::array::uniform3(-45.0f32..38.0),
-        special in 0usize..8,
-    ) {
-        let mut var = var_exp.map(|e| 10f32.powf(e));
-        match special {
+#[test]
+fn ipe_is_bounded_by_its_damping_for_any_variance() {
+    for_random_cases(3000, 104, |rng| {
+        let mean: [f32; 3] = std::array::from_fn(|_| rng.gen_range(-1e4f32..1e4));
+        let mut var: [f32; 3] = std::array::from_fn(|_| 10f32.powf(rng.gen_range(-45.0f32..38.0)));
+        match rng.gen_range(0usize..8) {
             0 => var[0] = 0.0,
             1 => var[1] = f32::INFINITY,
             2 => var[2] = f32::NAN,
@@ -625,16 +726,26 @@ proptest! {
         for l in 0..16 {
             for c in 0..3 {
                 // Documented semantics: negative (rounding residue) → 0; NaN → feature 0.
-                let damp = if var[c].is_nan() { 0.0 } else { (-0.5 * 4f64.powi(l as i32) * (var[c] as f64).max(0.0)).exp() };
+                let damp = if var[c].is_nan() {
+                    0.0
+                } else {
+                    (-0.5 * 4f64.powi(l as i32) * (var[c] as f64).max(0.0)).exp()
+                };
                 let y = 2f64.powi(l as i32) * mean[c] as f64;
-                for (a, e) in [(out[3 * l + c], y.sin() * damp), (out[48 + 3 * l + c], y.cos() * damp)] {
-                    prop_assert!(a.is_finite());
-                    // f64 closed form of the same f32 inputs, tolerance 5e-7 (as in tests/encoding.rs).
-                    prop_assert!((a as f64 - e).abs() <= 5e-7, "l={} c={} var={}: {} vs {}", l, c, var[c], a, e);
+                for (a, e) in [
+                    (out[3 * l + c], y.sin() * damp),
+                    (out[48 + 3 * l + c], y.cos() * damp),
+                ] {
+                    // f64 closed form of the same f32 inputs, tolerance 5e-7 (as in
+                    // tests/encoding.rs).
+                    if !(a.is_finite() && (a as f64 - e).abs() <= 5e-7) {
+                        return Err(format!("l={l} c={c} mean={mean:?} var={var:?}: {a} vs {e}"));
+                    }
                 }
             }
         }
-    }
+        Ok(())
+    });
 }
 
 #[test]

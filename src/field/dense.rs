@@ -419,8 +419,9 @@ pub fn product(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize
     }
 }
 
-/// `dst (m×n) [+]= lhs (m×k) · rhs (k×n)` with [row, column] strides, through the `gemm`
-/// crate with the thread count of the current rayon pool (one inside a training shard).
+/// `dst (m×n) [+]= lhs (m×k) · rhs (k×n)` with [row, column] strides, through gemm's f32
+/// kernels (`gemm-f32`, what the `gemm` front crate dispatches f32 to) with the thread
+/// count of the current rayon pool (one inside a training shard).
 #[allow(clippy::too_many_arguments)]
 unsafe fn matmul(
     m: usize,
@@ -436,24 +437,38 @@ unsafe fn matmul(
 ) {
     let threads = rayon::current_num_threads();
     let parallelism = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
+        gemm_common::Parallelism::Rayon(threads)
     } else {
-        gemm::Parallelism::None
+        gemm_common::Parallelism::None
     };
-    gemm::gemm(
+    let [dst_rs, dst_cs] = dst_strides.map(|s| s as isize);
+    let [lhs_rs, lhs_cs] = lhs_strides.map(|s| s as isize);
+    let [rhs_rs, rhs_cs] = rhs_strides.map(|s| s as isize);
+    // The kernels want a column-oriented destination: a row-major product is computed as
+    // its transpose, dstᵀ = rhsᵀ·lhsᵀ (what the `gemm` front crate does before dispatch).
+    let (m, n, dst_rs, dst_cs, lhs, lhs_rs, lhs_cs, rhs, rhs_rs, rhs_cs) = if dst_cs < dst_rs {
+        (
+            n, m, dst_cs, dst_rs, rhs, rhs_cs, rhs_rs, lhs, lhs_cs, lhs_rs,
+        )
+    } else {
+        (
+            m, n, dst_rs, dst_cs, lhs, lhs_rs, lhs_cs, rhs, rhs_rs, rhs_cs,
+        )
+    };
+    gemm_f32::gemm::f32::get_gemm_fn()(
         m,
         n,
         k,
         dst,
-        dst_strides[1] as isize,
-        dst_strides[0] as isize,
+        dst_cs,
+        dst_rs,
         accumulate,
         lhs,
-        lhs_strides[1] as isize,
-        lhs_strides[0] as isize,
+        lhs_cs,
+        lhs_rs,
         rhs,
-        rhs_strides[1] as isize,
-        rhs_strides[0] as isize,
+        rhs_cs,
+        rhs_rs,
         1.0,
         1.0,
         false,
