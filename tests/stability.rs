@@ -42,7 +42,10 @@ fn for_random_cases(
 }
 
 /// One of `choices`, picked with probability proportional to its weight.
-fn weighted<T>(rng: &mut Pcg64, choices: &[(u32, &dyn Fn(&mut Pcg64) -> T)]) -> T {
+/// A draw with its weight.
+type Choice<'a, T> = (u32, &'a dyn Fn(&mut Pcg64) -> T);
+
+fn weighted<T>(rng: &mut Pcg64, choices: &[Choice<T>]) -> T {
     let total: u32 = choices.iter().map(|c| c.0).sum();
     let mut pick = rng.gen_range(0..total);
     for (w, f) in choices {
