@@ -58,7 +58,11 @@ fn main() {
                 for &k in &a.shards {
                     eprintln!("bench: {arch} / {m} / {k} shard(s) …");
                     rows.push(msnerf::stages::bench::bench_one(
-                        &method, &preset, a.samples, a.steps, k,
+                        &method,
+                        &preset.for_method(&method.name),
+                        a.samples,
+                        a.steps,
+                        k,
                     )?);
                 }
             }

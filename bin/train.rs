@@ -62,6 +62,8 @@ fn main() {
         };
         let preset = msnerf::config::load_preset(&args.preset)?.with_overrides(&overrides)?;
         let mut method = msnerf::method::Method::load(&args.method, &preset)?;
+        // The preset as this method trains with it (its per-method overrides applied).
+        let preset = preset.for_method(&method.name);
         if let Some(offset) = args.density_bias_offset {
             method = method.with_density_bias_offset(offset)?;
         }

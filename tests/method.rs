@@ -255,3 +255,48 @@ fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
     );
     assert!(run.join("scores.json").is_file());
 }
+
+#[test]
+fn a_preset_can_train_each_method_with_its_own_recipe() {
+    let own = load_preset("cpu_own").unwrap();
+    let base = load_preset("cpu").unwrap();
+    let nerf = own.for_method("nerf");
+    assert_eq!(
+        (nerf.train.lr_init, nerf.train.safeguards.precrop_iters),
+        (5e-4, 500)
+    );
+    let mip = own.for_method("mipnerf");
+    assert_eq!((mip.train.lr_init, mip.train.lr_final), (5e-4, 5e-6));
+    assert_eq!(
+        (
+            mip.train.safeguards.lr_warmup_steps,
+            mip.train.safeguards.lr_warmup_mult
+        ),
+        (2500, 0.01)
+    );
+    assert_eq!(mip.train.safeguards.precrop_iters, 0);
+    // The budget is the shared one; what a checkpoint records has no override table left.
+    for p in [&nerf, &mip] {
+        assert_eq!(
+            (
+                &p.model,
+                &p.sampling,
+                p.train.iterations,
+                p.train.batch_rays
+            ),
+            (
+                &base.model,
+                &base.sampling,
+                base.train.iterations,
+                base.train.batch_rays
+            )
+        );
+        assert!(p.methods.is_empty());
+    }
+    // A method the preset does not name trains with its shared settings.
+    let other = own.for_method("ipe_two_networks");
+    assert_eq!(
+        (other.train.lr_init, other.train.safeguards.clone()),
+        (own.train.lr_init, own.train.safeguards.clone())
+    );
+}

@@ -81,12 +81,27 @@ pub struct RenderConfig {
     pub chunk_rays: usize,
 }
 
-/// Per-method overrides inside a preset (`[methods.mipnerf.sampling]`).
+/// Per-method overrides inside a preset (`[methods.mipnerf.sampling]`,
+/// `[methods.mipnerf.train]`): how a method's authors train it, beside the shared budget.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MethodOverride {
     #[serde(default)]
     pub sampling: Option<SamplingConfig>,
+    #[serde(default)]
+    pub train: Option<TrainOverride>,
+}
+
+/// The training fields a method may set for itself in a preset.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainOverride {
+    #[serde(default)]
+    pub lr_init: Option<f32>,
+    #[serde(default)]
+    pub lr_final: Option<f32>,
+    #[serde(default)]
+    pub safeguards: Option<Safeguards>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -105,6 +120,26 @@ pub struct PresetConfig {
 pub const SUPPORTED_WIDTHS: &[usize] = &[32, 64, 128, 256];
 
 impl PresetConfig {
+    /// The preset as `method` trains with it: its per-method overrides applied (and the
+    /// override table dropped, so a checkpoint records what was used).
+    pub fn for_method(&self, method: &str) -> PresetConfig {
+        let mut p = self.clone();
+        if let Some(o) = self.methods.get(method) {
+            if let Some(s) = &o.sampling {
+                p.sampling = s.clone();
+            }
+            if let Some(t) = &o.train {
+                p.train.lr_init = t.lr_init.unwrap_or(p.train.lr_init);
+                p.train.lr_final = t.lr_final.unwrap_or(p.train.lr_final);
+                if let Some(g) = &t.safeguards {
+                    p.train.safeguards = g.clone();
+                }
+            }
+        }
+        p.methods.clear();
+        p
+    }
+
     /// The sample counts for a method, with the preset's per-method override applied.
     pub fn sampling_for(&self, method: &str) -> SamplingConfig {
         self.methods
@@ -131,37 +166,41 @@ pub struct PresetOverrides {
 }
 
 impl PresetConfig {
-    /// Checks every field; `origin` names the file in messages.
+    /// Checks every field, and every per-method override as its method will train with
+    /// it; `origin` names the file in messages.
     pub fn check(&self, origin: Origin) -> Result<()> {
+        self.check_fields(origin, "")?;
+        for name in self.methods.keys() {
+            self.for_method(name)
+                .check_fields(origin, &format!("methods.{name}."))?;
+        }
+        Ok(())
+    }
+
+    /// Checks the fields of one resolved preset; `prefix` names a per-method table.
+    fn check_fields(&self, origin: Origin, prefix: &str) -> Result<()> {
+        let f = |field: &str| format!("{prefix}{field}");
         let m = &self.model;
         check::one_of(origin, "model.width", m.width, SUPPORTED_WIDTHS)?;
         check::count(origin, "model.depth", m.depth, 2, 16)?;
         check::count(origin, "model.skip", m.skip, 1, m.depth - 1)?;
         check::one_of(origin, "model.view_width", m.view_width, &[m.width / 2])?;
-        let sampling = std::iter::once(("sampling".to_string(), &self.sampling)).chain(
-            self.methods.iter().filter_map(|(name, o)| {
-                o.sampling
-                    .as_ref()
-                    .map(|s| (format!("methods.{name}.sampling"), s))
-            }),
-        );
-        for (table, s) in sampling {
-            // Two coarse samples at least: the fine pass resamples between them.
-            check::count(
-                origin,
-                &format!("{table}.n_coarse"),
-                s.n_coarse,
-                2,
-                check::MAX_SAMPLES,
-            )?;
-            check::count(
-                origin,
-                &format!("{table}.n_fine"),
-                s.n_fine,
-                1,
-                check::MAX_SAMPLES,
-            )?;
-        }
+        // Two coarse samples at least: the fine pass resamples between them.
+        let s = &self.sampling;
+        check::count(
+            origin,
+            &f("sampling.n_coarse"),
+            s.n_coarse,
+            2,
+            check::MAX_SAMPLES,
+        )?;
+        check::count(
+            origin,
+            &f("sampling.n_fine"),
+            s.n_fine,
+            1,
+            check::MAX_SAMPLES,
+        )?;
         let t = &self.train;
         let periods = [
             ("train.iterations", t.iterations),
@@ -173,27 +212,36 @@ impl PresetConfig {
             check::count(origin, field, v, 1, check::MAX_ITERATIONS)?;
         }
         check::count(origin, "train.batch_rays", t.batch_rays, 1, check::MAX_RAYS)?;
+        let per_scale = t.val_rays_per_scale;
         check::count(
             origin,
             "train.val_rays_per_scale",
-            t.val_rays_per_scale,
+            per_scale,
             1,
             check::MAX_RAYS,
         )?;
-        check::positive(origin, "train.lr_init", t.lr_init, check::MAX_LEARNING_RATE)?;
         check::positive(
             origin,
-            "train.lr_final",
+            &f("train.lr_init"),
+            t.lr_init,
+            check::MAX_LEARNING_RATE,
+        )?;
+        check::positive(
+            origin,
+            &f("train.lr_final"),
             t.lr_final,
             check::MAX_LEARNING_RATE,
         )?;
-        check::count(
-            origin,
-            "render.chunk_rays",
-            self.render.chunk_rays,
-            1,
-            check::MAX_RAYS,
-        )?;
+        let g = &t.safeguards;
+        let sg = |field: &str| f(&format!("train.safeguards.{field}"));
+        let most = check::MAX_ITERATIONS;
+        check::count(origin, &sg("lr_warmup_steps"), g.lr_warmup_steps, 0, most)?;
+        check::positive(origin, &sg("lr_warmup_mult"), g.lr_warmup_mult, 1.0)?;
+        check::count(origin, &sg("precrop_iters"), g.precrop_iters, 0, most)?;
+        check::positive(origin, &sg("precrop_frac"), g.precrop_frac, 1.0)?;
+        check::real(origin, &sg("grad_max_norm"), g.grad_max_norm, 0.0, 1e6)?;
+        let chunk = self.render.chunk_rays;
+        check::count(origin, "render.chunk_rays", chunk, 1, check::MAX_RAYS)?;
         Ok(())
     }
 
