@@ -474,30 +474,114 @@ fn build(
     opts: &SynthOptions,
 ) -> Result<SynthScene> {
     let n = Namer { source };
+    // The checks run in this order, so a config with several errors reports the first.
+    let size = Size::pick(&raw, opts, &n)?;
+    let (n_train, n_val, n_test) = view_counts(&raw, opts, &n)?;
+    let seed = opts.seed.unwrap_or(raw.seed);
+    let spp = samples_per_pixel(raw.spp, opts.spp, &n)?;
+    let effects = declared_effects(&raw.effects, &n)?;
+    let light = light(raw.light, effects, &n)?;
+    let materials = raw
+        .materials
+        .iter()
+        .map(|(name, m)| material(name, m, effects, &n))
+        .collect::<Result<Vec<_>>>()?;
+    let primitives = primitives(&raw.primitives, &materials, &n)?;
 
-    // Resolution, views, seed, samples: the override wins, and its message names the flag.
-    let pick = |v: u32, o: Option<u32>, field: &str, flag: &str| -> (u32, String) {
+    let bound = bounding_sphere(&primitives);
+    let (camera, forward) = match &raw.forward_facing {
+        Some(f) => {
+            let (camera, forward) = forward_camera(f, &n, scene, &size)?;
+            (camera, Some(forward))
+        }
+        None => (
+            orbit_rig(
+                raw.camera.as_ref().expect("one rig, checked above"),
+                &n,
+                scene,
+                bound,
+            )?,
+            None,
+        ),
+    };
+
+    Ok(SynthScene {
+        name: scene.name.clone(),
+        source: source.to_string(),
+        width: size.width,
+        height: size.height,
+        n_train,
+        n_val,
+        n_test,
+        seed,
+        spp,
+        effects,
+        camera,
+        forward,
+        light,
+        materials,
+        primitives,
+        bound,
+    })
+}
+
+impl Namer<'_> {
+    /// A setting and how messages name it: the override wins, and its message names the flag.
+    fn pick(&self, v: u32, o: Option<u32>, field: &str, flag: &str) -> (u32, String) {
         match o {
             Some(x) => (x, format!("{flag} {x}")),
-            None => (v, format!("{} = {v}", n.field(field))),
-        }
-    };
-    let (width, wl) = pick(raw.width, opts.width, "width", "--width");
-    let (height, hl) = pick(raw.height, opts.height, "height", "--height");
-    for (v, l) in [(width, &wl), (height, &hl)] {
-        if v == 0 || v % 8 != 0 || v > MAX_SIZE {
-            bail!("{l}: must be a positive multiple of 8 (for the 1/2, 1/4, 1/8 pyramid), at most {MAX_SIZE}");
+            None => (v, format!("{} = {v}", self.field(field))),
         }
     }
-    let (n_train, n_val, n_test) = match (&raw.camera, &raw.forward_facing) {
+}
+
+/// The image size, each side with how messages name where it came from (field or flag).
+struct Size {
+    width: u32,
+    height: u32,
+    labels: [String; 2],
+}
+
+impl Size {
+    /// Width and height from the scene or the flags, checked against the pyramid.
+    fn pick(raw: &RawSynth, opts: &SynthOptions, n: &Namer) -> Result<Self> {
+        let (width, wl) = n.pick(raw.width, opts.width, "width", "--width");
+        let (height, hl) = n.pick(raw.height, opts.height, "height", "--height");
+        let size = Size {
+            width,
+            height,
+            labels: [wl, hl],
+        };
+        for (v, l) in size.sides() {
+            if v == 0 || v % 8 != 0 || v > MAX_SIZE {
+                bail!("{l}: must be a positive multiple of 8 (for the 1/2, 1/4, 1/8 pyramid), at most {MAX_SIZE}");
+            }
+        }
+        Ok(size)
+    }
+
+    fn sides(&self) -> [(u32, &str); 2] {
+        [
+            (self.width, &self.labels[0]),
+            (self.height, &self.labels[1]),
+        ]
+    }
+}
+
+/// Views of train, val and test: the orbit rig's counts (or their flags), or the
+/// forward-facing grid's views, all in train (prep holds the test views out). Also checks
+/// that the scene has exactly one rig.
+fn view_counts(raw: &RawSynth, opts: &SynthOptions, n: &Namer) -> Result<(u32, u32, u32)> {
+    let source = n.source;
+    Ok(match (&raw.camera, &raw.forward_facing) {
         (Some(_), None) => {
             let need = |v: Option<u32>, k: &str| v.ok_or_else(|| anyhow!("{}: missing (views of that split of the orbit rig)", n.field(k)));
-            let (n_train, tl) = pick(need(raw.n_train, "n_train")?, opts.n_train, "n_train", "--n-train");
+            let (n_train, tl) = n.pick(need(raw.n_train, "n_train")?, opts.n_train, "n_train", "--n-train");
             if n_train == 0 {
                 bail!("{tl}: at least one training view is needed");
             }
-            let (n_val, _) = pick(need(raw.n_val, "n_val")?, opts.n_val, "n_val", "--n-val");
-            let (n_test, _) = pick(need(raw.n_test, "n_test")?, opts.n_test, "n_test", "--n-test");
+            let (n_val, _) = n.pick(need(raw.n_val, "n_val")?, opts.n_val, "n_val", "--n-val");
+            let (n_test, _) = n.pick(need(raw.n_test, "n_test")?, opts.n_test, "n_test", "--n-test");
             (n_train, n_val, n_test)
         }
         (None, Some(f)) => {
@@ -517,9 +601,12 @@ fn build(
         }
         (Some(_), Some(_)) => bail!("{}: give one camera rig, [synth.camera] (orbit, Blender layout) or [synth.forward_facing] (LLFF layout), not both", n.field("camera")),
         (None, None) => bail!("{}: missing: give [synth.camera] (orbit, Blender layout) or [synth.forward_facing] (LLFF layout)", n.field("camera")),
-    };
-    let seed = opts.seed.unwrap_or(raw.seed);
-    let (spp, sl) = match (opts.spp, raw.spp) {
+    })
+}
+
+/// Samples a pixel: the flag, the scene's `spp` or [`DEFAULT_SPP`], a perfect square.
+fn samples_per_pixel(raw: Option<u32>, flag: Option<u32>, n: &Namer) -> Result<u32> {
+    let (spp, sl) = match (flag, raw) {
         (Some(x), _) => (x, format!("--spp {x}")),
         (None, Some(x)) => (x, format!("{} = {x}", n.field("spp"))),
         (None, None) => (DEFAULT_SPP, format!("default spp {DEFAULT_SPP}")),
@@ -528,14 +615,17 @@ fn build(
     if spp == 0 || spp > MAX_SPP || side * side != spp {
         bail!("{sl}: samples per pixel must be a perfect square (a stratified n×n grid: 1, 4, 9, 16, 25, 64, ...) of at most {MAX_SPP}");
     }
+    Ok(spp)
+}
 
-    // Effects.
-    if raw.effects.is_empty() {
+/// The `effects` list as flags: no repeats, and something that emits light.
+fn declared_effects(list: &[Effect], n: &Namer) -> Result<Effects> {
+    if list.is_empty() {
         bail!("{}: declare at least one shading term (\"ambient\", \"lambert\", \"specular\", \"shadows\")", n.field("effects"));
     }
     let mut effects = Effects::default();
-    for (i, e) in raw.effects.iter().enumerate() {
-        if raw.effects[..i].contains(e) {
+    for (i, e) in list.iter().enumerate() {
+        if list[..i].contains(e) {
             bail!("{}: {:?} is listed twice", n.field("effects"), e);
         }
         match e {
@@ -557,9 +647,12 @@ fn build(
             n.field("effects")
         );
     }
+    Ok(effects)
+}
 
-    // Light: exactly the parameters the declared effects use.
-    let raw_light = raw.light.unwrap_or(RawLight {
+/// `[synth.light]`: exactly the parameters the declared effects use.
+fn light(raw: Option<RawLight>, effects: Effects, n: &Namer) -> Result<Light> {
+    let raw_light = raw.unwrap_or(RawLight {
         direction: None,
         colour: None,
         ambient: None,
@@ -570,27 +663,7 @@ fn build(
         ambient: Vec3::ZERO,
     };
     if effects.directional() {
-        let d = raw_light.direction.ok_or_else(|| {
-            anyhow!(
-                "{}: missing; \"lambert\"/\"specular\" need the direction towards the light",
-                n.field("light.direction")
-            )
-        })?;
-        let dv = Vec3::from(d);
-        if !finite3(d) || dv.length() < 1e-6 {
-            bail!(
-                "{} = {d:?}: must be a finite non-zero vector",
-                n.field("light.direction")
-            );
-        }
-        light.direction = dv.normalize();
-        let c = raw_light.colour.ok_or_else(|| {
-            anyhow!(
-                "{}: missing; \"lambert\"/\"specular\" need the light's colour",
-                n.field("light.colour")
-            )
-        })?;
-        light.colour = check_radiance(c, &n.field("light.colour"))?;
+        (light.direction, light.colour) = directional_light(&raw_light, n)?;
     } else {
         for (v, f) in [
             (raw_light.direction, "light.direction"),
@@ -613,100 +686,170 @@ fn build(
         ),
         (false, None) => {}
     }
+    Ok(light)
+}
 
-    // Materials.
-    let mut materials = Vec::with_capacity(raw.materials.len());
-    for (name, m) in &raw.materials {
-        let f = |k: &str| n.field(&format!("materials.{name}.{k}"));
-        let albedo = match (m.colour, &m.checker, &m.stripes) {
-            (Some(c), None, None) => Albedo::Uniform(check_colour(c, &f("colour"))?),
-            (None, Some(t), None) => Albedo::Checker {
-                colours: [
-                    check_colour(t.colours[0], &f("checker.colours"))?,
-                    check_colour(t.colours[1], &f("checker.colours"))?,
-                ],
-                cell: 0.5 * check_period(t.period, &f("checker.period"))?,
-            },
-            (None, None, Some(t)) => {
-                let d = Vec3::from(t.direction);
-                if !finite3(t.direction) || d.length() < 1e-6 {
-                    bail!(
-                        "{} = {:?}: must be a finite non-zero vector",
-                        f("stripes.direction"),
-                        t.direction
-                    );
-                }
-                Albedo::Stripes {
-                    colours: [
-                        check_colour(t.colours[0], &f("stripes.colours"))?,
-                        check_colour(t.colours[1], &f("stripes.colours"))?,
-                    ],
-                    cell: 0.5 * check_period(t.period, &f("stripes.period"))?,
-                    direction: d.normalize(),
-                }
-            }
-            _ => bail!(
-                "{}: give exactly one of colour, checker, stripes",
-                n.field(&format!("materials.{name}"))
-            ),
-        };
-        let (specular, shininess) = match (effects.specular, m.specular, m.shininess) {
-            (false, None, None) => (0.0, 1.0),
-            (false, _, _) => bail!("{}: specular/shininess set, but effects does not list \"specular\" (remove them or declare the effect)", n.field(&format!("materials.{name}"))),
-            (true, s, k) => {
-                let s = s.unwrap_or(0.0);
-                let k = k.unwrap_or(32.0);
-                if !(0.0..=1.0).contains(&s) {
-                    bail!("{} = {s}: must lie in [0, 1]", f("specular"));
-                }
-                if !(k.is_finite() && k >= 1.0) {
-                    bail!("{} = {k}: must be a finite exponent >= 1", f("shininess"));
-                }
-                (s, k)
-            }
-        };
-        materials.push(Material {
-            name: name.clone(),
-            albedo,
-            specular,
-            shininess,
-        });
+/// The directional light's unit direction and colour, both required by lambert/specular.
+fn directional_light(raw_light: &RawLight, n: &Namer) -> Result<(Vec3, Vec3)> {
+    let d = raw_light.direction.ok_or_else(|| {
+        anyhow!(
+            "{}: missing; \"lambert\"/\"specular\" need the direction towards the light",
+            n.field("light.direction")
+        )
+    })?;
+    let dv = Vec3::from(d);
+    if !finite3(d) || dv.length() < 1e-6 {
+        bail!(
+            "{} = {d:?}: must be a finite non-zero vector",
+            n.field("light.direction")
+        );
     }
+    let c = raw_light.colour.ok_or_else(|| {
+        anyhow!(
+            "{}: missing; \"lambert\"/\"specular\" need the light's colour",
+            n.field("light.colour")
+        )
+    })?;
+    Ok((dv.normalize(), check_radiance(c, &n.field("light.colour"))?))
+}
 
-    // Primitives.
-    if raw.primitives.is_empty() {
+/// `[synth.materials.<name>]`: its albedo, then its highlight.
+fn material(name: &str, m: &RawMaterial, effects: Effects, n: &Namer) -> Result<Material> {
+    let albedo = albedo(name, m, n)?;
+    let (specular, shininess) = highlight(name, m, effects, n)?;
+    Ok(Material {
+        name: name.to_string(),
+        albedo,
+        specular,
+        shininess,
+    })
+}
+
+/// A material's albedo: exactly one of `colour`, `checker`, `stripes`.
+fn albedo(name: &str, m: &RawMaterial, n: &Namer) -> Result<Albedo> {
+    let f = |k: &str| n.field(&format!("materials.{name}.{k}"));
+    Ok(match (m.colour, &m.checker, &m.stripes) {
+        (Some(c), None, None) => Albedo::Uniform(check_colour(c, &f("colour"))?),
+        (None, Some(t), None) => Albedo::Checker {
+            colours: [
+                check_colour(t.colours[0], &f("checker.colours"))?,
+                check_colour(t.colours[1], &f("checker.colours"))?,
+            ],
+            cell: 0.5 * check_period(t.period, &f("checker.period"))?,
+        },
+        (None, None, Some(t)) => {
+            let d = Vec3::from(t.direction);
+            if !finite3(t.direction) || d.length() < 1e-6 {
+                bail!(
+                    "{} = {:?}: must be a finite non-zero vector",
+                    f("stripes.direction"),
+                    t.direction
+                );
+            }
+            Albedo::Stripes {
+                colours: [
+                    check_colour(t.colours[0], &f("stripes.colours"))?,
+                    check_colour(t.colours[1], &f("stripes.colours"))?,
+                ],
+                cell: 0.5 * check_period(t.period, &f("stripes.period"))?,
+                direction: d.normalize(),
+            }
+        }
+        _ => bail!(
+            "{}: give exactly one of colour, checker, stripes",
+            n.field(&format!("materials.{name}"))
+        ),
+    })
+}
+
+/// A material's Blinn-Phong (specular, shininess): only with "specular" declared.
+fn highlight(name: &str, m: &RawMaterial, effects: Effects, n: &Namer) -> Result<(f32, f32)> {
+    let f = |k: &str| n.field(&format!("materials.{name}.{k}"));
+    Ok(match (effects.specular, m.specular, m.shininess) {
+        (false, None, None) => (0.0, 1.0),
+        (false, _, _) => bail!("{}: specular/shininess set, but effects does not list \"specular\" (remove them or declare the effect)", n.field(&format!("materials.{name}"))),
+        (true, s, k) => {
+            let s = s.unwrap_or(0.0);
+            let k = k.unwrap_or(32.0);
+            if !(0.0..=1.0).contains(&s) {
+                bail!("{} = {s}: must lie in [0, 1]", f("specular"));
+            }
+            if !(k.is_finite() && k >= 1.0) {
+                bail!("{} = {k}: must be a finite exponent >= 1", f("shininess"));
+            }
+            (s, k)
+        }
+    })
+}
+
+/// `[[synth.primitives]]`: at least one, each checked in order.
+fn primitives(values: &[toml::Value], materials: &[Material], n: &Namer) -> Result<Vec<Primitive>> {
+    if values.is_empty() {
         bail!("{}: the scene has no primitives", n.field("primitives"));
     }
-    let mut primitives = Vec::with_capacity(raw.primitives.len());
-    for (i, v) in raw.primitives.iter().enumerate() {
-        let p = RawPrimitive::parse(v, source, &format!("synth.primitives[{i}]"))?;
-        let f = |k: &str| n.field(&format!("primitives[{i}].{k}"));
-        let positive = |x: f32, k: &str| -> Result<f32> {
-            if !(x.is_finite() && x > 0.0) {
-                bail!("{} = {x}: must be positive", f(k));
-            }
-            Ok(x)
-        };
-        let point = |x: [f32; 3], k: &str| -> Result<Vec3> {
-            if !finite3(x) {
-                bail!("{} = {x:?}: must be finite", f(k));
-            }
-            Ok(Vec3::from(x))
-        };
-        let (shape, material) = match p {
+    values
+        .iter()
+        .enumerate()
+        .map(|(i, v)| primitive(i, v, materials, n))
+        .collect()
+}
+
+/// Primitive `index`: its shape, its material (by name), its faces against the texture.
+fn primitive(
+    index: usize,
+    v: &toml::Value,
+    materials: &[Material],
+    n: &Namer,
+) -> Result<Primitive> {
+    let p = RawPrimitive::parse(v, n.source, &format!("synth.primitives[{index}]"))?;
+    let f = PrimitiveFields { n, index };
+    let (shape, material) = f.shape(p)?;
+    let material = f.material_index(&material, materials)?;
+    check_faces_off_boundaries(&shape, &materials[material], &f.field(""))?;
+    Ok(Primitive { shape, material })
+}
+
+/// Names and checks the fields of `synth.primitives[index]`.
+struct PrimitiveFields<'a> {
+    n: &'a Namer<'a>,
+    index: usize,
+}
+
+impl PrimitiveFields<'_> {
+    fn field(&self, k: &str) -> String {
+        self.n.field(&format!("primitives[{}].{k}", self.index))
+    }
+
+    fn positive(&self, x: f32, k: &str) -> Result<f32> {
+        if !(x.is_finite() && x > 0.0) {
+            bail!("{} = {x}: must be positive", self.field(k));
+        }
+        Ok(x)
+    }
+
+    fn point(&self, x: [f32; 3], k: &str) -> Result<Vec3> {
+        if !finite3(x) {
+            bail!("{} = {x:?}: must be finite", self.field(k));
+        }
+        Ok(Vec3::from(x))
+    }
+
+    /// The checked shape and the name of its material.
+    fn shape(&self, p: RawPrimitive) -> Result<(Shape, String)> {
+        Ok(match p {
             RawPrimitive::Sphere(s) => (
                 Shape::Sphere {
-                    centre: point(s.centre, "centre")?,
-                    radius: positive(s.radius, "radius")?,
+                    centre: self.point(s.centre, "centre")?,
+                    radius: self.positive(s.radius, "radius")?,
                 },
                 s.material,
             ),
             RawPrimitive::Box(b) => {
-                let (lo, hi) = (point(b.min, "min")?, point(b.max, "max")?);
+                let (lo, hi) = (self.point(b.min, "min")?, self.point(b.max, "max")?);
                 if !lo.cmplt(hi).all() {
                     bail!(
                         "{}: min = {:?} must be below max = {:?} on every axis",
-                        n.field(&format!("primitives[{i}]")),
+                        self.n.field(&format!("primitives[{}]", self.index)),
                         b.min,
                         b.max
                     );
@@ -715,77 +858,53 @@ fn build(
             }
             RawPrimitive::Cylinder(c) => (
                 Shape::Cylinder {
-                    base: point(c.base, "base")?,
-                    radius: positive(c.radius, "radius")?,
-                    height: positive(c.height, "height")?,
+                    base: self.point(c.base, "base")?,
+                    radius: self.positive(c.radius, "radius")?,
+                    height: self.positive(c.height, "height")?,
                 },
                 c.material,
             ),
-        };
-        let material = materials
+        })
+    }
+
+    /// The index of the material named `material`.
+    fn material_index(&self, material: &str, materials: &[Material]) -> Result<usize> {
+        materials
             .iter()
             .position(|m| m.name == material)
             .ok_or_else(|| {
                 let names: Vec<&str> = materials.iter().map(|m| m.name.as_str()).collect();
                 anyhow!(
                     "{} = \"{material}\": no such material (defined: {})",
-                    f("material"),
+                    self.field("material"),
                     names.join(", ")
                 )
-            })?;
-        check_faces_off_boundaries(&shape, &materials[material], &f(""))?;
-        primitives.push(Primitive { shape, material });
+            })
     }
+}
 
-    let bound = bounding_sphere(&primitives);
-    let (camera, forward) = match &raw.forward_facing {
-        Some(f) => {
-            let forward = forward_rig(f, &n, scene)?;
-            for (v, l) in [(width, &wl), (height, &hl)] {
-                if v % (8 * forward.factor) != 0 {
-                    bail!("{l}: must be a multiple of 8 × factor = {} (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)", 8 * forward.factor, forward.factor);
-                }
-            }
-            let radius = (forward.target - forward.centre).length();
-            (
-                CameraRig {
-                    radius,
-                    camera_angle_x: f.camera_angle_x,
-                    elevation_deg: [0.0, 0.0],
-                    test_elevation_deg: 0.0,
-                },
-                Some(forward),
-            )
+/// The forward-facing rig, its factor checked against the image size, and the orbit
+/// fields it still fills (`camera_angle_x`; `radius`, the distance to the target).
+fn forward_camera(
+    f: &RawForward,
+    n: &Namer,
+    scene: &SceneConfig,
+    size: &Size,
+) -> Result<(CameraRig, ForwardRig)> {
+    let forward = forward_rig(f, n, scene)?;
+    for (v, l) in size.sides() {
+        if v % (8 * forward.factor) != 0 {
+            bail!("{l}: must be a multiple of 8 × factor = {} (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)", 8 * forward.factor, forward.factor);
         }
-        None => (
-            orbit_rig(
-                raw.camera.as_ref().expect("one rig, checked above"),
-                &n,
-                scene,
-                bound,
-            )?,
-            None,
-        ),
+    }
+    let radius = (forward.target - forward.centre).length();
+    let camera = CameraRig {
+        radius,
+        camera_angle_x: f.camera_angle_x,
+        elevation_deg: [0.0, 0.0],
+        test_elevation_deg: 0.0,
     };
-
-    Ok(SynthScene {
-        name: scene.name.clone(),
-        source: source.to_string(),
-        width,
-        height,
-        n_train,
-        n_val,
-        n_test,
-        seed,
-        spp,
-        effects,
-        camera,
-        forward,
-        light,
-        materials,
-        primitives,
-        bound,
-    })
+    Ok((camera, forward))
 }
 
 /// Checks `[synth.camera]` (the orbit rig) against the scene's depth range.
