@@ -283,69 +283,14 @@ impl SynthScene {
                 data,
             };
         }
-        let side = (self.spp as f64).sqrt().round() as u32;
-        let inv_side = 1.0 / side as f32;
-        let inv_spp = 1.0 / (side * side) as f32;
-        let origin = camera.origin();
-        let rot: Mat3 = camera.rotation();
         let boxes = if cull {
             self.screen_boxes(camera)
         } else {
             vec![None; self.primitives.len()]
         };
+        let sampler = PixelSampler::new(self, camera, key);
         data.par_chunks_mut(4 * w).enumerate().for_each(|(j, row)| {
-            let (v0, v1) = (j as f32, j as f32 + 1.0);
-            let row_candidates: Vec<usize> = (0..self.primitives.len())
-                .filter(|&k| boxes[k].is_none_or(|b| b[2] <= v1 && b[3] >= v0))
-                .collect();
-            let mut candidates = Vec::with_capacity(row_candidates.len());
-            for (i, px) in row.chunks_exact_mut(4).enumerate() {
-                let (u0, u1) = (i as f32, i as f32 + 1.0);
-                candidates.clear();
-                candidates.extend(
-                    row_candidates
-                        .iter()
-                        .copied()
-                        .filter(|&k| boxes[k].is_none_or(|b| b[0] <= u1 && b[1] >= u0)),
-                );
-                if candidates.is_empty() {
-                    continue; // nothing projects onto this pixel: transparent
-                }
-                let mut rng = Pcg64::seed_from_u64(derive(&[key, j as u64, i as u64]));
-                let mut sum = Vec3::ZERO;
-                let mut hits = 0u32;
-                for sy in 0..side {
-                    for sx in 0..side {
-                        let u = i as f32 + (sx as f32 + rng.gen::<f32>()) * inv_side;
-                        let v = j as f32 + (sy as f32 + rng.gen::<f32>()) * inv_side;
-                        let d = rot * camera.camera_dir(u, v);
-                        if misses_sphere(origin, d, self.bound.0, self.bound.1) {
-                            continue;
-                        }
-                        if let Some(hit) = trace_among(
-                            &self.primitives,
-                            candidates.iter().copied(),
-                            origin,
-                            d,
-                            0.0,
-                        ) {
-                            sum += self.shade(&hit, d);
-                            hits += 1;
-                        }
-                    }
-                }
-                let alpha = to_u8_round(hits as f32 * inv_spp);
-                if alpha > 0 {
-                    // sum/spp is premultiplied; dividing by coverage hits/spp leaves sum/hits.
-                    let c = sum / hits as f32;
-                    px.copy_from_slice(&[
-                        to_u8_round(linear_to_srgb(c.x)),
-                        to_u8_round(linear_to_srgb(c.y)),
-                        to_u8_round(linear_to_srgb(c.z)),
-                        alpha,
-                    ]);
-                }
-            }
+            sampler.row(j, row, &boxes);
             on_row();
         });
         Rgba8Image {
@@ -383,5 +328,101 @@ impl SynthScene {
                 Some([b[0] - MARGIN, b[1] + MARGIN, b[2] - MARGIN, b[3] + MARGIN])
             })
             .collect()
+    }
+}
+
+/// What the pixels of one view share: the scene, the camera's origin and rotation, the
+/// √spp × √spp strata, and the key the jitter generators are seeded from.
+struct PixelSampler<'a> {
+    scene: &'a SynthScene,
+    camera: &'a Camera,
+    key: u64,
+    side: u32,
+    inv_side: f32,
+    inv_spp: f32,
+    origin: Vec3,
+    rot: Mat3,
+}
+
+impl<'a> PixelSampler<'a> {
+    fn new(scene: &'a SynthScene, camera: &'a Camera, key: u64) -> Self {
+        let side = (scene.spp as f64).sqrt().round() as u32;
+        Self {
+            scene,
+            camera,
+            key,
+            side,
+            inv_side: 1.0 / side as f32,
+            inv_spp: 1.0 / (side * side) as f32,
+            origin: camera.origin(),
+            rot: camera.rotation(),
+        }
+    }
+
+    /// Fills pixel row `j` (4 bytes a pixel, zeroed: transparent), testing each pixel only
+    /// against the primitives whose screen box (`boxes`; `None`: always test) overlaps it.
+    fn row(&self, j: usize, row: &mut [u8], boxes: &[Option<[f32; 4]>]) {
+        let (v0, v1) = (j as f32, j as f32 + 1.0);
+        let row_candidates: Vec<usize> = (0..self.scene.primitives.len())
+            .filter(|&k| boxes[k].is_none_or(|b| b[2] <= v1 && b[3] >= v0))
+            .collect();
+        let mut candidates = Vec::with_capacity(row_candidates.len());
+        for (i, px) in row.chunks_exact_mut(4).enumerate() {
+            let (u0, u1) = (i as f32, i as f32 + 1.0);
+            candidates.clear();
+            candidates.extend(
+                row_candidates
+                    .iter()
+                    .copied()
+                    .filter(|&k| boxes[k].is_none_or(|b| b[0] <= u1 && b[1] >= u0)),
+            );
+            if candidates.is_empty() {
+                continue; // nothing projects onto this pixel: transparent
+            }
+            if let Some(rgba) = self.pixel(i, j, &candidates) {
+                px.copy_from_slice(&rgba);
+            }
+        }
+    }
+
+    /// Pixel (i, j) traced against `candidates`: straight-alpha sRGB RGBA, or `None` where
+    /// alpha rounds to 0 (the pixel stays transparent, RGB 0).
+    fn pixel(&self, i: usize, j: usize, candidates: &[usize]) -> Option<[u8; 4]> {
+        let scene = self.scene;
+        let mut rng = Pcg64::seed_from_u64(derive(&[self.key, j as u64, i as u64]));
+        let mut sum = Vec3::ZERO;
+        let mut hits = 0u32;
+        for sy in 0..self.side {
+            for sx in 0..self.side {
+                let u = i as f32 + (sx as f32 + rng.gen::<f32>()) * self.inv_side;
+                let v = j as f32 + (sy as f32 + rng.gen::<f32>()) * self.inv_side;
+                let d = self.rot * self.camera.camera_dir(u, v);
+                if misses_sphere(self.origin, d, scene.bound.0, scene.bound.1) {
+                    continue;
+                }
+                if let Some(hit) = trace_among(
+                    &scene.primitives,
+                    candidates.iter().copied(),
+                    self.origin,
+                    d,
+                    0.0,
+                ) {
+                    sum += scene.shade(&hit, d);
+                    hits += 1;
+                }
+            }
+        }
+        let alpha = to_u8_round(hits as f32 * self.inv_spp);
+        if alpha == 0 {
+            return None;
+        }
+        // sum/spp is premultiplied; dividing by coverage hits/spp leaves sum/hits.
+        let c = sum / hits as f32;
+        Some([
+            to_u8_round(linear_to_srgb(c.x)),
+            to_u8_round(linear_to_srgb(c.y)),
+            to_u8_round(linear_to_srgb(c.z)),
+            alpha,
+        ])
     }
 }
