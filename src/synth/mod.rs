@@ -243,7 +243,6 @@ pub fn render_llff(
     out: &Path,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SynthSummary> {
-    use anyhow::bail;
     let start = Instant::now();
     let cameras = scene
         .forward_cameras()
@@ -254,73 +253,25 @@ pub fn render_llff(
     if pb.exists() {
         std::fs::remove_file(&pb).with_context(|| format!("cannot remove old {}", pb.display()))?;
     }
-    let factor = scene.forward.map_or(1, |f| f.factor);
-    let full_dir = out.join("images");
-    let small_dir = out.join(format!("images_{factor}"));
-    std::fs::create_dir_all(&full_dir)
-        .with_context(|| format!("cannot create {}", full_dir.display()))?;
-    if factor > 1 {
-        std::fs::create_dir_all(&small_dir)
-            .with_context(|| format!("cannot create {}", small_dir.display()))?;
-    }
+    let folders = LlffFolders::create(out, scene.forward.map_or(1, |f| f.factor))?;
     let mut rows = Vec::with_capacity(cameras.len() * 17);
     for (k, cam) in cameras.iter().enumerate() {
         let img = scene.render_view(cam, view_key(scene.seed, Split::Train, k as u32), &|| {
             progress(1)
         });
-        let uncovered = img.data.chunks_exact(4).filter(|p| p[3] < 255).count();
-        if uncovered > 0 {
-            bail!(
-                "{}: view {k}: {uncovered} pixels see no geometry: a forward-facing capture must fill the frame (extend the backdrop, or narrow synth.forward_facing)",
-                scene.source
-            );
-        }
-        let rgb: Vec<u8> = img
-            .data
-            .chunks_exact(4)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect();
-        let name = format!("{k:03}.png");
-        crate::io::image::write_png_rgb8(&full_dir.join(&name), img.width, img.height, &rgb)?;
-        if factor > 1 {
-            let decoded = crate::io::image::RgbaImage {
-                width: img.width,
-                height: img.height,
-                pixels: img
-                    .data
-                    .chunks_exact(4)
-                    .map(|p| [p[0], p[1], p[2], p[3]].map(|v| v as f32 / 255.0))
-                    .collect(),
-                bit_depth: 8,
-                had_alpha: false,
-            };
-            let small = crate::data::pyramid::shrink(&decoded, factor);
-            let bytes: Vec<u8> = small
-                .pixels
-                .iter()
-                .flat_map(|p| [p[0], p[1], p[2]].map(crate::io::image::to_u8_round))
-                .collect();
-            crate::io::image::write_png_rgb8(
-                &small_dir.join(&name),
-                small.width,
-                small.height,
-                &bytes,
-            )?;
-        }
+        check_fills_frame(scene, k, &img)?;
+        folders.write(&format!("{k:03}.png"), &img)?;
         let bounds = scene
             .depth_bounds(cam, 1)
             .context("a view sees no geometry")?;
         rows.extend(llff_pose(cam, bounds).to_row());
     }
     let info = out.join("synth_info.json");
-    write_json(&info, &SynthInfo::of(scene, Some(factor)))?;
+    write_json(&info, &SynthInfo::of(scene, Some(folders.factor)))?;
     let table =
         ndarray::Array2::from_shape_vec((cameras.len(), 17), rows).expect("17 values a view");
     crate::io::npy::write_npy(&pb, &table)?;
-    let mut image_dirs = vec![(full_dir, cameras.len() as u32)];
-    if factor > 1 {
-        image_dirs.push((small_dir, cameras.len() as u32));
-    }
+    let image_dirs = folders.image_dirs(cameras.len() as u32);
     Ok(SynthSummary::of(
         scene,
         out,
@@ -329,4 +280,92 @@ pub fn render_llff(
         info,
         start,
     ))
+}
+
+/// A capture has no transparent background: every pixel of a view must see geometry.
+fn check_fills_frame(scene: &SynthScene, k: usize, img: &Rgba8Image) -> Result<()> {
+    let uncovered = img.data.chunks_exact(4).filter(|p| p[3] < 255).count();
+    if uncovered > 0 {
+        anyhow::bail!(
+            "{}: view {k}: {uncovered} pixels see no geometry: a forward-facing capture must fill the frame (extend the backdrop, or narrow synth.forward_facing)",
+            scene.source
+        );
+    }
+    Ok(())
+}
+
+/// The image folders of the LLFF layout: `images/`, and `images_<factor>/` when the
+/// factor is above 1.
+struct LlffFolders {
+    full: PathBuf,
+    small: PathBuf,
+    factor: u32,
+}
+
+impl LlffFolders {
+    fn create(out: &Path, factor: u32) -> Result<Self> {
+        let full = out.join("images");
+        let small = out.join(format!("images_{factor}"));
+        std::fs::create_dir_all(&full)
+            .with_context(|| format!("cannot create {}", full.display()))?;
+        if factor > 1 {
+            std::fs::create_dir_all(&small)
+                .with_context(|| format!("cannot create {}", small.display()))?;
+        }
+        Ok(Self {
+            full,
+            small,
+            factor,
+        })
+    }
+
+    /// Writes one view as `name` in each folder: 8-bit RGB as rendered, then area-averaged
+    /// by the factor.
+    fn write(&self, name: &str, img: &Rgba8Image) -> Result<()> {
+        let rgb: Vec<u8> = img
+            .data
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        crate::io::image::write_png_rgb8(&self.full.join(name), img.width, img.height, &rgb)?;
+        if self.factor > 1 {
+            let small = crate::data::pyramid::shrink(&as_decoded(img), self.factor);
+            let bytes: Vec<u8> = small
+                .pixels
+                .iter()
+                .flat_map(|p| [p[0], p[1], p[2]].map(crate::io::image::to_u8_round))
+                .collect();
+            crate::io::image::write_png_rgb8(
+                &self.small.join(name),
+                small.width,
+                small.height,
+                &bytes,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// The folders written, each holding `views` images.
+    fn image_dirs(self, views: u32) -> Vec<(PathBuf, u32)> {
+        let mut image_dirs = vec![(self.full, views)];
+        if self.factor > 1 {
+            image_dirs.push((self.small, views));
+        }
+        image_dirs
+    }
+}
+
+/// A rendered view as a decoded 8-bit file reads, so that it shrinks as a loaded image would.
+fn as_decoded(img: &Rgba8Image) -> crate::io::image::RgbaImage {
+    crate::io::image::RgbaImage {
+        width: img.width,
+        height: img.height,
+        pixels: img
+            .data
+            .chunks_exact(4)
+            .map(|p| [p[0], p[1], p[2], p[3]].map(|v| v as f32 / 255.0))
+            .collect(),
+        bit_depth: 8,
+        had_alpha: false,
+    }
 }
