@@ -276,69 +276,126 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
     }
     let pb = poses_bounds_path(dir);
     let poses = read_poses_bounds(&pb)?;
-
-    // The images: the pre-shrunk folder if there is one, else images/ shrunk at load.
-    let shrunk_dir = dir.join(format!("images_{}", opts.factor));
-    let full_dir = dir.join("images");
-    let (image_dir, shrink) = if opts.factor > 1 && shrunk_dir.is_dir() {
-        (shrunk_dir, 1)
-    } else if full_dir.is_dir() {
-        (full_dir, opts.factor)
-    } else if opts.factor > 1 {
-        bail!("{}: neither images_{}/ nor images/ found (an LLFF capture holds its images in images/, optionally pre-shrunk copies in images_N/)", dir.display(), opts.factor);
-    } else {
-        bail!(
-            "{}: images/ not found (an LLFF capture holds its images in images/)",
-            dir.display()
-        );
-    };
-    let files = list_images(&image_dir)?;
-    if files.len() != poses.len() {
+    let images = CaptureImages::find(dir, opts.factor)?;
+    if images.files.len() != poses.len() {
         bail!(
             "{}: {} images (png/jpg) but {} has {} poses: expected one image per pose, in file-name order",
-            image_dir.display(), files.len(), pb.display(), poses.len()
+            images.dir.display(), images.files.len(), pb.display(), poses.len()
         );
     }
-    let mut size: Option<(u32, u32)> = None;
-    for (i, f) in files.iter().enumerate() {
-        let wh = image::image_dimensions(f).with_context(|| {
-            format!(
-                "{}: truncated or corrupt image (image {i} of {})",
-                f.display(),
-                image_dir.display()
-            )
-        })?;
-        match size {
-            None => size = Some(wh),
-            Some(s) if s != wh => bail!(
-                "{}: image is {}×{} but {} is {}×{}: all images of a capture must have the same size",
-                f.display(), wh.0, wh.1, files[0].display(), s.0, s.1
-            ),
-            _ => {}
-        }
-    }
-    let source_size = size.expect("at least one image");
+    let source_size = images.common_size()?;
+    let shrink = images.shrink;
     let (w_used, h_used) = (source_size.0 / shrink, source_size.1 / shrink);
-    // The focal of the images used: hwf's focal is of the original images (hwf's height),
-    // scaled by how much smaller the images used are.
-    let hwf = poses[0].matrix;
-    let focal = hwf[2][4] * h_used as f64 / hwf[0][4];
-    if (hwf[1][4] * h_used as f64 / hwf[0][4] - w_used as f64).abs() > 0.02 * w_used as f64 + 1.0 {
-        bail!(
-            "{}: images are {}×{} (after shrinking by {shrink}) but hwf says {}×{}: not the same aspect ratio (wrong images folder?)",
-            image_dir.display(), w_used, h_used, hwf[1][4], hwf[0][4]
-        );
-    }
+    let focal = images.focal(&poses[0].matrix, (w_used, h_used))?;
     // Crop to whole pixels at every pyramid level.
     let k = crate::data::pyramid::factor(levels.max(1) - 1);
     let (width, height) = (w_used - w_used % k, h_used - h_used % k);
-    super::blender::check_size(&files[0], width.max(1), height.max(1), levels)?;
+    super::blender::check_size(&images.files[0], width.max(1), height.max(1), levels)?;
 
     let processed = process_poses(&poses, opts.bd_factor);
     let ndc = opts
         .ndc
         .then(|| NdcProjection::new(w_used as f64, h_used as f64, focal, 1.0));
-    let bounds = if opts.ndc {
+    let frames = capture_frames(dir, &images.files, &processed);
+    let fov_x = 2.0 * (0.5 * w_used as f64 / focal).atan();
+    let template = DatasetSplit {
+        dir: dir.to_path_buf(),
+        split: String::new(),
+        transforms_path: pb,
+        camera_angle_x: fov_x as f32,
+        width,
+        height,
+        focal: focal as f32,
+        cx: 0.5 * w_used as f32,
+        cy: 0.5 * h_used as f32,
+        shrink,
+        source_size,
+        ndc,
+        bounds: Some(ray_bounds(&processed, opts.ndc)),
+        frames: Vec::new(),
+    };
+    hold_out(&template, &frames, opts.hold)
+}
+
+/// The image files a capture is read from, and the factor they are shrunk by at load.
+struct CaptureImages {
+    dir: PathBuf,
+    /// Sorted by name: the order of the poses.
+    files: Vec<PathBuf>,
+    /// 1 when the pre-shrunk folder is used.
+    shrink: u32,
+}
+
+impl CaptureImages {
+    /// The images: the pre-shrunk folder if there is one, else images/ shrunk at load.
+    fn find(dir: &Path, factor: u32) -> Result<Self> {
+        let shrunk_dir = dir.join(format!("images_{factor}"));
+        let full_dir = dir.join("images");
+        let (image_dir, shrink) = if factor > 1 && shrunk_dir.is_dir() {
+            (shrunk_dir, 1)
+        } else if full_dir.is_dir() {
+            (full_dir, factor)
+        } else if factor > 1 {
+            bail!("{}: neither images_{}/ nor images/ found (an LLFF capture holds its images in images/, optionally pre-shrunk copies in images_N/)", dir.display(), factor);
+        } else {
+            bail!(
+                "{}: images/ not found (an LLFF capture holds its images in images/)",
+                dir.display()
+            );
+        };
+        let files = list_images(&image_dir)?;
+        Ok(Self {
+            dir: image_dir,
+            files,
+            shrink,
+        })
+    }
+
+    /// The size every image has (from the headers), before shrinking.
+    fn common_size(&self) -> Result<(u32, u32)> {
+        let (files, image_dir) = (&self.files, &self.dir);
+        let mut size: Option<(u32, u32)> = None;
+        for (i, f) in files.iter().enumerate() {
+            let wh = image::image_dimensions(f).with_context(|| {
+                format!(
+                    "{}: truncated or corrupt image (image {i} of {})",
+                    f.display(),
+                    image_dir.display()
+                )
+            })?;
+            match size {
+                None => size = Some(wh),
+                Some(s) if s != wh => bail!(
+                    "{}: image is {}×{} but {} is {}×{}: all images of a capture must have the same size",
+                    f.display(), wh.0, wh.1, files[0].display(), s.0, s.1
+                ),
+                _ => {}
+            }
+        }
+        Ok(size.expect("at least one image"))
+    }
+
+    /// The focal of the images used (`w_used`×`h_used`) from the first pose's hwf, whose
+    /// aspect ratio must be theirs.
+    fn focal(&self, hwf: &[[f64; 5]; 3], (w_used, h_used): (u32, u32)) -> Result<f64> {
+        // hwf's focal is of the original images (hwf's height), scaled by how much smaller
+        // the images used are.
+        let focal = hwf[2][4] * h_used as f64 / hwf[0][4];
+        if (hwf[1][4] * h_used as f64 / hwf[0][4] - w_used as f64).abs()
+            > 0.02 * w_used as f64 + 1.0
+        {
+            bail!(
+                "{}: images are {}×{} (after shrinking by {}) but hwf says {}×{}: not the same aspect ratio (wrong images folder?)",
+                self.dir.display(), w_used, h_used, self.shrink, hwf[1][4], hwf[0][4]
+            );
+        }
+        Ok(focal)
+    }
+}
+
+/// Ray bounds: (0, 1) in NDC, else [0.9·min bound, max bound] of the processed poses.
+fn ray_bounds(processed: &ProcessedPoses, ndc: bool) -> (f32, f32) {
+    if ndc {
         (0.0, 1.0)
     } else {
         let near = processed
@@ -349,8 +406,12 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
             * 0.9;
         let far = processed.bounds.iter().map(|b| b[1]).fold(0.0, f64::max);
         (near as f32, far as f32)
-    };
-    let frames: Vec<Frame> = files
+    }
+}
+
+/// One frame per image file, in capture order, with its processed pose.
+fn capture_frames(dir: &Path, files: &[PathBuf], processed: &ProcessedPoses) -> Vec<Frame> {
+    files
         .iter()
         .enumerate()
         .map(|(i, f)| Frame {
@@ -364,31 +425,23 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
             image_path: f.clone(),
             c2w: Mat4::from_cols_array(&processed.c2w[i].to_cols_array().map(|v| v as f32)),
         })
-        .collect();
-    let fov_x = 2.0 * (0.5 * w_used as f64 / focal).atan();
+        .collect()
+}
+
+/// The `train`, `val` (= test) and `test` splits of `frames`: every `hold`-th frame is
+/// held out for testing. `template` gives everything but the split name and the frames.
+fn hold_out(template: &DatasetSplit, frames: &[Frame], hold: usize) -> Result<Vec<DatasetSplit>> {
     let split = |name: &str, keep: &dyn Fn(usize) -> bool| DatasetSplit {
-        dir: dir.to_path_buf(),
         split: name.to_string(),
-        transforms_path: pb.clone(),
-        camera_angle_x: fov_x as f32,
-        width,
-        height,
-        focal: focal as f32,
-        cx: 0.5 * w_used as f32,
-        cy: 0.5 * h_used as f32,
-        shrink,
-        source_size,
-        ndc,
-        bounds: Some(bounds),
         frames: frames.iter().filter(|f| keep(f.index)).cloned().collect(),
+        ..template.clone()
     };
-    let hold = opts.hold;
     let test = split("test", &|i| i % hold == 0);
     let train = split("train", &|i| i % hold != 0);
     if train.frames.is_empty() {
         bail!(
             "{}: {} images leave none for training with every {hold}th held out",
-            pb.display(),
+            template.transforms_path.display(),
             frames.len()
         );
     }
