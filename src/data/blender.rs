@@ -99,71 +99,19 @@ impl DatasetSplit {
         if !path.is_file() {
             bail!("{p}: no such file (expected the transforms of split '{split}' of a Blender-format dataset in {})", dir.display());
         }
-        let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {p}"))?;
-        // Python's json.dump writes NaN / Infinity, which JSON (and serde_json) rejects.
-        // Read them as null so the error below can say which matrix entry is non-finite.
-        let root: Value = serde_json::from_str(&nonfinite_to_null(&text))
-            .with_context(|| format!("{p}: malformed JSON"))?;
+        let root = read_json(&path)?;
         let obj = root
             .as_object()
             .with_context(|| format!("{p}: expected a JSON object at the top level"))?;
 
-        let fov = match obj.get("camera_angle_x") {
-            None => bail!(
-                "{p}: field camera_angle_x is missing (the horizontal field of view in radians)"
-            ),
-            Some(v) => v
-                .as_f64()
-                .with_context(|| format!("{p}: field camera_angle_x = {v}: expected a number"))?,
-        };
-        if !(fov > 0.0 && fov < std::f64::consts::PI) {
-            bail!("{p}: field camera_angle_x = {fov}: expected a horizontal field of view in radians, 0 < camera_angle_x < π");
-        }
-
-        let frames_v = match obj.get("frames") {
-            None => bail!("{p}: field frames is missing"),
-            Some(Value::Array(a)) => a,
-            Some(_) => bail!("{p}: field frames: expected an array of frames"),
-        };
-        if frames_v.is_empty() {
-            bail!("{p}: field frames is empty: a split needs at least one image");
-        }
-
-        let mut frames = Vec::with_capacity(frames_v.len());
-        for (i, fv) in frames_v.iter().enumerate() {
-            frames.push(parse_frame(dir, &path, i, fv)?);
-        }
-
-        // Unique names: the level images are written as images/d{j}/<name>.png.
-        let mut names: Vec<(&str, usize)> =
-            frames.iter().map(|f| (f.name.as_str(), f.index)).collect();
-        names.sort();
-        for w in names.windows(2) {
-            if w[0].0 == w[1].0 {
-                bail!("{p}: frames[{}] and frames[{}] have the same image name '{}': names must be unique within a split", w[0].1, w[1].1, w[0].0);
-            }
-        }
-
-        // Sizes from the PNG headers only (cheap); pixels are decoded later, one at a time.
-        let mut size: Option<(u32, u32)> = None;
-        for f in &frames {
-            let (w, h) = image::image_dimensions(&f.image_path).with_context(|| {
-                format!(
-                    "{}: truncated or corrupt image (frames[{}] of {p})",
-                    f.image_path.display(),
-                    f.index
-                )
-            })?;
-            match size {
-                None => size = Some((w, h)),
-                Some((w0, h0)) if (w, h) != (w0, h0) => bail!(
-                    "{}: image is {w}×{h} but {} (frames[0]) is {w0}×{h0}: all images of a split must have the same size (frames[{}] of {p})",
-                    f.image_path.display(), frames[0].image_path.display(), f.index
-                ),
-                _ => {}
-            }
-        }
-        let (width, height) = size.expect("frames is not empty");
+        let fov = camera_angle_x(obj, &path)?;
+        let frames = frame_values(obj, &path)?
+            .iter()
+            .enumerate()
+            .map(|(i, fv)| parse_frame(dir, &path, i, fv))
+            .collect::<Result<Vec<_>>>()?;
+        check_unique_names(&frames, &path)?;
+        let (width, height) = common_image_size(&frames, &path)?;
         check_size(&frames[0].image_path, width, height, levels)?;
 
         let camera_angle_x = fov as f32;
@@ -223,6 +171,84 @@ impl DatasetSplit {
         };
         Ok(crate::data::pyramid::crop(img, self.width, self.height))
     }
+}
+
+/// Reads a transforms file as JSON.
+fn read_json(path: &Path) -> Result<Value> {
+    let p = path.display();
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {p}"))?;
+    // Python's json.dump writes NaN / Infinity, which JSON (and serde_json) rejects.
+    // Read them as null so the error below can say which matrix entry is non-finite.
+    serde_json::from_str(&nonfinite_to_null(&text)).with_context(|| format!("{p}: malformed JSON"))
+}
+
+/// The transforms' `camera_angle_x`: a horizontal field of view in (0, π).
+fn camera_angle_x(obj: &serde_json::Map<String, Value>, path: &Path) -> Result<f64> {
+    let p = path.display();
+    let fov = match obj.get("camera_angle_x") {
+        None => {
+            bail!("{p}: field camera_angle_x is missing (the horizontal field of view in radians)")
+        }
+        Some(v) => v
+            .as_f64()
+            .with_context(|| format!("{p}: field camera_angle_x = {v}: expected a number"))?,
+    };
+    if !(fov > 0.0 && fov < std::f64::consts::PI) {
+        bail!("{p}: field camera_angle_x = {fov}: expected a horizontal field of view in radians, 0 < camera_angle_x < π");
+    }
+    Ok(fov)
+}
+
+/// The transforms' `frames`: a non-empty array.
+fn frame_values<'a>(obj: &'a serde_json::Map<String, Value>, path: &Path) -> Result<&'a [Value]> {
+    let p = path.display();
+    let frames_v = match obj.get("frames") {
+        None => bail!("{p}: field frames is missing"),
+        Some(Value::Array(a)) => a,
+        Some(_) => bail!("{p}: field frames: expected an array of frames"),
+    };
+    if frames_v.is_empty() {
+        bail!("{p}: field frames is empty: a split needs at least one image");
+    }
+    Ok(frames_v)
+}
+
+/// Unique names: the level images are written as images/d{j}/<name>.png.
+fn check_unique_names(frames: &[Frame], path: &Path) -> Result<()> {
+    let p = path.display();
+    let mut names: Vec<(&str, usize)> = frames.iter().map(|f| (f.name.as_str(), f.index)).collect();
+    names.sort();
+    for w in names.windows(2) {
+        if w[0].0 == w[1].0 {
+            bail!("{p}: frames[{}] and frames[{}] have the same image name '{}': names must be unique within a split", w[0].1, w[1].1, w[0].0);
+        }
+    }
+    Ok(())
+}
+
+/// The size every image of the split has. From the PNG headers only (cheap); pixels are
+/// decoded later, one at a time.
+fn common_image_size(frames: &[Frame], path: &Path) -> Result<(u32, u32)> {
+    let p = path.display();
+    let mut size: Option<(u32, u32)> = None;
+    for f in frames {
+        let (w, h) = image::image_dimensions(&f.image_path).with_context(|| {
+            format!(
+                "{}: truncated or corrupt image (frames[{}] of {p})",
+                f.image_path.display(),
+                f.index
+            )
+        })?;
+        match size {
+            None => size = Some((w, h)),
+            Some((w0, h0)) if (w, h) != (w0, h0) => bail!(
+                "{}: image is {w}×{h} but {} (frames[0]) is {w0}×{h0}: all images of a split must have the same size (frames[{}] of {p})",
+                f.image_path.display(), frames[0].image_path.display(), f.index
+            ),
+            _ => {}
+        }
+    }
+    Ok(size.expect("frames is not empty"))
 }
 
 /// Checks that a size fits the pyramid (divisible by 2^(levels−1)) and the uint16 pixel tables.
