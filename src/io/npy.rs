@@ -203,15 +203,49 @@ pub struct NpyHeader {
 /// Reads only the header of a `.npy` file and checks the data is all there.
 /// Errors name the file.
 pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
-    use std::io::Read;
     let mut f =
         std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let (header, data_offset) = read_header_dict(&mut f, path)?;
+    let descr = header
+        .split("'descr':")
+        .nth(1)
+        .and_then(|s| s.split('\'').nth(1))
+        .with_context(|| format!("{}: .npy header without descr", path.display()))?;
+    let dtype = dtype_name(descr).to_string();
+    if header.contains("'fortran_order': True") {
+        bail!("{}: Fortran-order arrays are not supported", path.display());
+    }
+    let shape = header_shape(&header, path)?;
+    // The data must be all there: a truncated table is caught here, not mid-training.
+    let data_len = f.metadata()?.len() as usize - data_offset;
+    let want = shape.iter().product::<usize>() * element_size(&dtype);
+    if data_len < want {
+        bail!(
+            "{}: truncated: {} data bytes, expected {} for shape {:?}",
+            path.display(),
+            data_len,
+            want,
+            shape
+        );
+    }
+    Ok(NpyHeader {
+        dtype,
+        shape,
+        data_offset: data_offset as u64,
+    })
+}
+
+/// Reads the magic, the version and the header dictionary (versions 1 to 3); returns the
+/// dictionary's text and the byte offset of the data after it.
+fn read_header_dict(f: &mut File, path: &Path) -> Result<(String, usize)> {
+    use std::io::Read;
     let mut pre = [0u8; 10];
     f.read_exact(&mut pre)
         .with_context(|| format!("{}: truncated .npy header", path.display()))?;
     if &pre[..6] != b"\x93NUMPY" {
         bail!("{}: not a .npy file (bad magic)", path.display());
     }
+    // Version 1 stores the dictionary's length in 2 bytes, versions 2 and 3 in 4.
     let (hlen, skip) = match pre[6] {
         1 => (u16::from_le_bytes([pre[8], pre[9]]) as usize, 0),
         2 | 3 => {
@@ -228,12 +262,12 @@ pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
     f.read_exact(&mut header)
         .with_context(|| format!("{}: truncated .npy header", path.display()))?;
     let header = String::from_utf8_lossy(&header).to_string();
-    let descr = header
-        .split("'descr':")
-        .nth(1)
-        .and_then(|s| s.split('\'').nth(1))
-        .with_context(|| format!("{}: .npy header without descr", path.display()))?;
-    let dtype = match descr {
+    Ok((header, 10 + skip + hlen))
+}
+
+/// numpy's name of a little-endian (or byte) `descr`; other descrs are kept as they are.
+fn dtype_name(descr: &str) -> &str {
+    match descr {
         "<f4" => "float32",
         "<f8" => "float64",
         "|u1" | "<u1" => "uint8",
@@ -243,46 +277,33 @@ pub fn read_npy_header(path: &Path) -> Result<NpyHeader> {
         "<i8" => "int64",
         other => other,
     }
-    .to_string();
-    if header.contains("'fortran_order': True") {
-        bail!("{}: Fortran-order arrays are not supported", path.display());
-    }
+}
+
+/// The `shape` tuple of a header dictionary.
+fn header_shape(header: &str, path: &Path) -> Result<Vec<usize>> {
     let shape_str = header
         .split("'shape':")
         .nth(1)
         .and_then(|s| s.split('(').nth(1))
         .and_then(|s| s.split(')').next())
         .with_context(|| format!("{}: .npy header without shape", path.display()))?;
-    let shape: Vec<usize> = shape_str
+    shape_str
         .split(',')
         .map(|s| s.trim())
         .filter(|s| !s.is_empty())
         .map(|s| s.parse::<usize>())
         .collect::<std::result::Result<_, _>>()
-        .with_context(|| format!("{}: bad shape in .npy header", path.display()))?;
-    // The data must be all there: a truncated table is caught here, not mid-training.
-    let elem = match dtype.as_str() {
+        .with_context(|| format!("{}: bad shape in .npy header", path.display()))
+}
+
+/// Bytes an element of a `dtype_name` takes (1 for names it does not know).
+fn element_size(dtype: &str) -> usize {
+    match dtype {
         "float32" | "uint32" | "int32" => 4,
         "float64" | "int64" => 8,
         "uint16" => 2,
         _ => 1,
-    };
-    let data_len = f.metadata()?.len() as usize - (10 + skip + hlen);
-    let want = shape.iter().product::<usize>() * elem;
-    if data_len < want {
-        bail!(
-            "{}: truncated: {} data bytes, expected {} for shape {:?}",
-            path.display(),
-            data_len,
-            want,
-            shape
-        );
     }
-    Ok(NpyHeader {
-        dtype,
-        shape,
-        data_offset: (10 + skip + hlen) as u64,
-    })
 }
 
 /// Reads rows `offset..offset + count` of a C-order `.npy` array of `T` with `row_len`
