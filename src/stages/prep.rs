@@ -504,15 +504,68 @@ fn write_split(
     dir: &Path,
     written: &mut Vec<String>,
 ) -> Result<SplitSummary> {
-    let per_image = rays_per_image(split.width, split.height, opts.levels);
-    let n = per_image * split.len();
-    let infos = array_infos(n, split.ndc.is_some());
-    let bounds = split.bounds.unwrap_or((opts.near, opts.far));
-    let mut tables = Tables::create(dir, &infos)?;
-    let mut entries = Vec::with_capacity(split.len() * opts.levels as usize);
-    let mut rays_per_level = vec![0usize; opts.levels as usize];
+    let plan = TablePlan::of(split, opts);
+    let tables = Tables::create(dir, &plan.infos)?;
+    let bar = progress_bar(split, opts.progress);
+    let mut images = LevelImages::new(split, opts, dir, written);
+    let tables = images.write_overlapped(tables, plan.bounds, &bar)?;
+    bar.finish_and_clear();
+    let LevelImages {
+        entries,
+        rays_per_level,
+        written,
+        ..
+    } = images;
+    written.extend(plan.infos.values().map(|a| a.file.clone()));
+    tables.finish()?;
 
-    let bar = if opts.progress {
+    let manifest = split_manifest(split, opts, &plan, entries);
+    written.push("manifest.json".into());
+    crate::io::write_json(&SplitManifest::path(dir), &manifest)?;
+    // The contract downstream relies on: the manifest loads and matches the tables on disk.
+    SplitManifest::load(dir)?;
+
+    let table_bytes = plan
+        .infos
+        .values()
+        .filter_map(|a| std::fs::metadata(dir.join(&a.file)).ok())
+        .map(|m| m.len())
+        .sum();
+    Ok(SplitSummary {
+        split: split.split.clone(),
+        dir: dir.to_path_buf(),
+        images: split.len(),
+        rays_per_level,
+        num_rays: plan.num_rays,
+        files: written.clone(),
+        table_bytes,
+        seconds: 0.0,
+    })
+}
+
+/// The tables of a split, fixed before any image is read: the ray count, each file's
+/// description and the ray bounds.
+struct TablePlan {
+    num_rays: usize,
+    infos: BTreeMap<String, ArrayInfo>,
+    bounds: (f32, f32),
+}
+
+impl TablePlan {
+    fn of(split: &DatasetSplit, opts: &PrepOptions) -> Self {
+        let per_image = rays_per_image(split.width, split.height, opts.levels);
+        let n = per_image * split.len();
+        Self {
+            num_rays: n,
+            infos: array_infos(n, split.ndc.is_some()),
+            bounds: split.bounds.unwrap_or((opts.near, opts.far)),
+        }
+    }
+}
+
+/// The bar counting a split's images (hidden unless asked for).
+fn progress_bar(split: &DatasetSplit, show: bool) -> indicatif::ProgressBar {
+    let bar = if show {
         indicatif::ProgressBar::new(split.len() as u64)
     } else {
         indicatif::ProgressBar::hidden()
@@ -523,80 +576,144 @@ fn write_split(
             .progress_chars("=> "),
     );
     bar.set_prefix(split.split.clone());
+    bar
+}
 
-    // Two stages overlap: this thread decodes an image and builds its pyramid and rays
-    // (in parallel), a writer thread appends the previous image's blocks to the tables.
-    // The channel holds one image, so at most three images' rays are in memory.
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<(Level, RayBlock, PathBuf)>>(1);
-    let tables = std::thread::scope(|scope| -> Result<Tables> {
-        let writer = scope.spawn(move || -> Result<Tables> {
-            for blocks in rx {
-                for (lv, block, png) in &blocks {
-                    lv.write_png(png)?;
-                    tables.write(block, bounds)?;
+/// A level image, its rays and the path its PNG is written to.
+type LevelBlock = (Level, RayBlock, PathBuf);
+
+/// Makes the level images and ray blocks of a split, image by image, and records what the
+/// manifest and the summary say of them.
+struct LevelImages<'a> {
+    split: &'a DatasetSplit,
+    opts: &'a PrepOptions,
+    dir: &'a Path,
+    /// Files of the split directory, recorded before they are written.
+    written: &'a mut Vec<String>,
+    entries: Vec<ImageEntry>,
+    rays_per_level: Vec<usize>,
+    /// Rays of the images made so far: where the next block starts in the tables.
+    offset: usize,
+}
+
+impl<'a> LevelImages<'a> {
+    fn new(
+        split: &'a DatasetSplit,
+        opts: &'a PrepOptions,
+        dir: &'a Path,
+        written: &'a mut Vec<String>,
+    ) -> Self {
+        Self {
+            split,
+            opts,
+            dir,
+            written,
+            entries: Vec::with_capacity(split.len() * opts.levels as usize),
+            rays_per_level: vec![0usize; opts.levels as usize],
+            offset: 0,
+        }
+    }
+
+    /// Makes every image's blocks and writes them into `tables` (and the PNGs), then
+    /// returns the tables, not yet finished.
+    fn write_overlapped(
+        &mut self,
+        mut tables: Tables,
+        bounds: (f32, f32),
+        bar: &indicatif::ProgressBar,
+    ) -> Result<Tables> {
+        // Two stages overlap: this thread decodes an image and builds its pyramid and rays
+        // (in parallel), a writer thread appends the previous image's blocks to the tables.
+        // The channel holds one image, so at most three images' rays are in memory.
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<LevelBlock>>(1);
+        std::thread::scope(|scope| -> Result<Tables> {
+            let writer = scope.spawn(move || -> Result<Tables> {
+                for blocks in rx {
+                    for (lv, block, png) in &blocks {
+                        lv.write_png(png)?;
+                        tables.write(block, bounds)?;
+                    }
                 }
-            }
-            Ok(tables)
+                Ok(tables)
+            });
+            let produced = (|| -> Result<()> {
+                for i in 0..self.split.frames.len() {
+                    let blocks = self.image_blocks(i)?;
+                    if tx.send(blocks).is_err() {
+                        break; // the writer stopped on an error, which join reports
+                    }
+                    bar.inc(1);
+                }
+                Ok(())
+            })();
+            drop(tx);
+            let written_tables = writer
+                .join()
+                .map_err(|_| anyhow::anyhow!("the table writer thread panicked"))?;
+            produced?;
+            written_tables
+        })
+    }
+
+    /// Image `i`: decoded, its pyramid built, one block per level.
+    fn image_blocks(&mut self, i: usize) -> Result<Vec<LevelBlock>> {
+        let (split, opts) = (self.split, self.opts);
+        let frame = &split.frames[i];
+        let img = split.load_image(i)?;
+        let levels = pyramid::build(&img, opts.levels, opts.mode, opts.background)
+            .with_context(|| format!("{}", frame.image_path.display()))?;
+        drop(img);
+        let cam0 = split.camera(i);
+        let mut blocks = Vec::with_capacity(levels.len());
+        for lv in levels {
+            blocks.push(self.level_block(i, &cam0, lv)?);
+        }
+        Ok(blocks)
+    }
+
+    /// Level `lv` of image `i` (full-resolution camera `cam0`): its manifest entry, then its rays.
+    fn level_block(&mut self, i: usize, cam0: &Camera, lv: Level) -> Result<LevelBlock> {
+        let split = self.split;
+        let frame = &split.frames[i];
+        let cam = cam0.downscaled(lv.level);
+        let file = image_file(&frame.name, lv.level);
+        // Recorded before it is written: a half-written file is removed on error too.
+        self.written.push(file.clone());
+        let count = (cam.width * cam.height) as usize;
+        self.entries.push(ImageEntry {
+            image: i,
+            name: frame.name.clone(),
+            level: lv.level,
+            width: cam.width,
+            height: cam.height,
+            focal: cam.focal,
+            c2w: frame.c2w_rows(),
+            ray_offset: self.offset,
+            ray_count: count,
+            image_file: file.clone(),
         });
-        let produced = (|| -> Result<()> {
-            let mut offset = 0usize;
-            for (i, frame) in split.frames.iter().enumerate() {
-                let img = split.load_image(i)?;
-                let levels = pyramid::build(&img, opts.levels, opts.mode, opts.background)
-                    .with_context(|| format!("{}", frame.image_path.display()))?;
-                drop(img);
-                let cam0 = split.camera(i);
-                let mut blocks = Vec::with_capacity(levels.len());
-                for lv in levels {
-                    let cam = cam0.downscaled(lv.level);
-                    let file = image_file(&frame.name, lv.level);
-                    // Recorded before it is written: a half-written file is removed on error too.
-                    written.push(file.clone());
-                    let count = (cam.width * cam.height) as usize;
-                    entries.push(ImageEntry {
-                        image: i,
-                        name: frame.name.clone(),
-                        level: lv.level,
-                        width: cam.width,
-                        height: cam.height,
-                        focal: cam.focal,
-                        c2w: frame.c2w_rows(),
-                        ray_offset: offset,
-                        ray_count: count,
-                        image_file: file.clone(),
-                    });
-                    offset += count;
-                    rays_per_level[lv.level as usize] += count;
-                    let block = RayBlock::new(i as u32, &cam, &lv, split.ndc.as_ref())
-                        .with_context(|| {
-                            format!(
-                                "{} (image {}, level {})",
-                                split.transforms_path.display(),
-                                frame.name,
-                                lv.level
-                            )
-                        })?;
-                    blocks.push((lv, block, dir.join(file)));
-                }
-                if tx.send(blocks).is_err() {
-                    break; // the writer stopped on an error, which join reports
-                }
-                bar.inc(1);
-            }
-            Ok(())
-        })();
-        drop(tx);
-        let written_tables = writer
-            .join()
-            .map_err(|_| anyhow::anyhow!("the table writer thread panicked"))?;
-        produced?;
-        written_tables
-    })?;
-    bar.finish_and_clear();
-    written.extend(infos.values().map(|a| a.file.clone()));
-    tables.finish()?;
+        self.offset += count;
+        self.rays_per_level[lv.level as usize] += count;
+        let block = RayBlock::new(i as u32, &cam, &lv, split.ndc.as_ref()).with_context(|| {
+            format!(
+                "{} (image {}, level {})",
+                split.transforms_path.display(),
+                frame.name,
+                lv.level
+            )
+        })?;
+        Ok((lv, block, self.dir.join(file)))
+    }
+}
 
-    let manifest = SplitManifest {
+/// The split's `manifest.json`: the tables of `plan`, the level images of `entries`.
+fn split_manifest(
+    split: &DatasetSplit,
+    opts: &PrepOptions,
+    plan: &TablePlan,
+    entries: Vec<ImageEntry>,
+) -> SplitManifest {
+    SplitManifest {
         format_version: MANIFEST_VERSION,
         split: split.split.clone(),
         source: std::fs::canonicalize(&split.dir)
@@ -606,54 +723,39 @@ fn write_split(
         scene: opts.scene.clone(),
         mode: opts.mode.name().to_string(),
         background: opts.background,
-        near: bounds.0,
-        far: bounds.1,
+        near: plan.bounds.0,
+        far: plan.bounds.1,
         ray_shape: if split.ndc.is_some() {
             RayShape::Cylinder
         } else {
             RayShape::Cone
         },
         ndc: split.ndc,
-        num_rays: n,
+        num_rays: plan.num_rays,
         levels: pyramid::level_infos(opts.levels),
         images: entries,
-        arrays: infos.clone(),
-        config: serde_json::json!({
-            "options": opts,
-            "camera_angle_x": split.camera_angle_x,
-            "full_resolution": [split.width, split.height],
-            "focal_full_resolution": split.focal,
-            "principal_point_full_resolution": [split.cx, split.cy],
-            "format": opts.format,
-            "llff": (opts.format == DatasetFormat::Llff).then(|| serde_json::json!({
-                "factor": opts.llff.factor, "shrunk_at_load_by": split.shrink, "source_size": split.source_size,
-                "hold": opts.llff.hold, "bd_factor": opts.llff.bd_factor, "ndc": opts.llff.ndc,
-                "val_is_test": true,
-            })),
-            "ray_order": "image-major, then level, then row-major pixels",
-            "ground_truth": ground_truth_note(opts.mode),
-            "program": concat!("msnerf prep ", env!("CARGO_PKG_VERSION")),
-        }),
-    };
-    written.push("manifest.json".into());
-    crate::io::write_json(&SplitManifest::path(dir), &manifest)?;
-    // The contract downstream relies on: the manifest loads and matches the tables on disk.
-    SplitManifest::load(dir)?;
+        arrays: plan.infos.clone(),
+        config: manifest_config(split, opts),
+    }
+}
 
-    let table_bytes = infos
-        .values()
-        .filter_map(|a| std::fs::metadata(dir.join(&a.file)).ok())
-        .map(|m| m.len())
-        .sum();
-    Ok(SplitSummary {
-        split: split.split.clone(),
-        dir: dir.to_path_buf(),
-        images: split.len(),
-        rays_per_level,
-        num_rays: n,
-        files: written.clone(),
-        table_bytes,
-        seconds: 0.0,
+/// The manifest's `config`: the options and the dataset's intrinsics it was prepared with.
+fn manifest_config(split: &DatasetSplit, opts: &PrepOptions) -> serde_json::Value {
+    serde_json::json!({
+        "options": opts,
+        "camera_angle_x": split.camera_angle_x,
+        "full_resolution": [split.width, split.height],
+        "focal_full_resolution": split.focal,
+        "principal_point_full_resolution": [split.cx, split.cy],
+        "format": opts.format,
+        "llff": (opts.format == DatasetFormat::Llff).then(|| serde_json::json!({
+            "factor": opts.llff.factor, "shrunk_at_load_by": split.shrink, "source_size": split.source_size,
+            "hold": opts.llff.hold, "bd_factor": opts.llff.bd_factor, "ndc": opts.llff.ndc,
+            "val_is_test": true,
+        })),
+        "ray_order": "image-major, then level, then row-major pixels",
+        "ground_truth": ground_truth_note(opts.mode),
+        "program": concat!("msnerf prep ", env!("CARGO_PKG_VERSION")),
     })
 }
 
