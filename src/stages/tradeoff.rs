@@ -5,6 +5,7 @@
 //! Markdown summary naming the Pareto front, and PNG plots.
 
 use anyhow::{Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -162,46 +163,110 @@ pub fn line_plot(
     series: &[(String, Vec<(f64, f64)>)],
     log_x: bool,
 ) -> Result<()> {
-    let text = register_font();
-    let all: Vec<(f64, f64)> = series
-        .iter()
-        .flat_map(|s| s.1.iter().copied())
-        .filter(|p| p.0.is_finite() && p.1.is_finite())
-        .collect();
-    if all.is_empty() {
+    let plot = LinePlot {
+        title,
+        x_label,
+        y_label,
+        series,
+        log_x,
+        text: register_font(),
+    };
+    let Some((x, y)) = plot.axis_ranges() else {
         return Ok(());
-    }
-    let (mut x0, mut x1) = all
-        .iter()
-        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
-    let (mut y0, mut y1) = all
-        .iter()
-        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
-    if log_x {
-        x0 = x0.max(1e-3).log10();
-        x1 = x1.max(1e-3).log10();
-    }
-    let pad = |a: f64, b: f64| if b - a < 1e-9 { 0.5 } else { 0.05 * (b - a) };
-    let (px, py) = (pad(x0, x1), pad(y0, y1));
-    (x0, x1, y0, y1) = (x0 - px, x1 + px, y0 - py, y1 + py);
+    };
     // The bitmap backend picks the image format from the extension, so the temporary
     // name keeps `.png` last; it is renamed into place once complete.
     let tmp = path.with_extension("tmp.png");
     crate::io::ensure_parent(path)?;
-    {
-        let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    plot.draw(&tmp, path, x, y)?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {}", tmp.display()))
+}
+
+/// The chart of a [`LinePlot`]: f64 axes on a bitmap.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// plotters' errors carry no message of ours; they are reported as they print.
+fn plot_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("{e:?}")
+}
+
+/// What [`line_plot`] draws; `text` says whether a font is there for the labels.
+struct LinePlot<'a> {
+    title: &'a str,
+    x_label: &'a str,
+    y_label: &'a str,
+    series: &'a [(String, Vec<(f64, f64)>)],
+    log_x: bool,
+    text: bool,
+}
+
+impl LinePlot<'_> {
+    /// The x and y ranges of the finite points (x as log10 on a log axis), padded; `None`
+    /// when there is no finite point.
+    fn axis_ranges(&self) -> Option<(std::ops::Range<f64>, std::ops::Range<f64>)> {
+        let all: Vec<(f64, f64)> = self
+            .series
+            .iter()
+            .flat_map(|s| s.1.iter().copied())
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+            .collect();
+        if all.is_empty() {
+            return None;
+        }
+        let (mut x0, mut x1) = all
+            .iter()
+            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+        let (y0, y1) = all
+            .iter()
+            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+        if self.log_x {
+            x0 = x0.max(1e-3).log10();
+            x1 = x1.max(1e-3).log10();
+        }
+        let pad = |a: f64, b: f64| if b - a < 1e-9 { 0.5 } else { 0.05 * (b - a) };
+        let (px, py) = (pad(x0, x1), pad(y0, y1));
+        Some((x0 - px..x1 + px, y0 - py..y1 + py))
+    }
+
+    /// Draws the plot into the PNG `tmp` (`path` names it in messages).
+    fn draw(
+        &self,
+        tmp: &Path,
+        path: &Path,
+        x: std::ops::Range<f64>,
+        y: std::ops::Range<f64>,
+    ) -> Result<()> {
+        let root = BitMapBackend::new(tmp, (900, 560)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_error)?;
         let mut builder = ChartBuilder::on(&root);
         builder
             .margin(16)
-            .x_label_area_size(if text { 44 } else { 8 })
-            .y_label_area_size(if text { 56 } else { 8 });
-        if text {
-            builder.caption(title, ("sans-serif", 22));
+            .x_label_area_size(if self.text { 44 } else { 8 })
+            .y_label_area_size(if self.text { 56 } else { 8 });
+        if self.text {
+            builder.caption(self.title, ("sans-serif", 22));
         }
-        let mut chart = builder
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let mut chart = builder.build_cartesian_2d(x, y).map_err(plot_error)?;
+        self.draw_mesh(&mut chart)?;
+        self.draw_series(&mut chart)?;
+        if self.text {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .position(SeriesLabelPosition::LowerRight)
+                .draw()
+                .map_err(plot_error)?;
+        }
+        root.present()
+            .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))
+    }
+
+    /// The grid and the axis labels (without a font: no grid lines and no labels).
+    fn draw_mesh(&self, chart: &mut Chart) -> Result<()> {
+        let log_x = self.log_x;
         let xfmt = move |v: &f64| {
             if log_x {
                 format!("{:.3}", 10f64.powf(*v))
@@ -212,9 +277,9 @@ pub fn line_plot(
         let mut mesh = chart.configure_mesh();
         mesh.x_label_formatter(&xfmt)
             .y_label_formatter(&|v| format!("{v:.1}"));
-        if text {
-            mesh.x_desc(x_label)
-                .y_desc(y_label)
+        if self.text {
+            mesh.x_desc(self.x_label)
+                .y_desc(self.y_label)
                 .label_style(("sans-serif", 14));
         } else {
             mesh.disable_x_mesh()
@@ -222,8 +287,13 @@ pub fn line_plot(
                 .x_labels(0)
                 .y_labels(0);
         }
-        mesh.draw().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        for (k, (label, pts)) in series.iter().enumerate() {
+        mesh.draw().map_err(plot_error)
+    }
+
+    /// One line with point markers per series, each with its legend entry.
+    fn draw_series(&self, chart: &mut Chart) -> Result<()> {
+        let log_x = self.log_x;
+        for (k, (label, pts)) in self.series.iter().enumerate() {
             let c = COLOURS[k % COLOURS.len()];
             let pts: Vec<(f64, f64)> = pts
                 .iter()
@@ -231,30 +301,18 @@ pub fn line_plot(
                 .collect();
             let s = chart
                 .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            if text {
+                .map_err(plot_error)?;
+            if self.text {
                 s.label(label.clone()).legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3))
                 });
             }
             chart
                 .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled())))
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                .map_err(plot_error)?;
         }
-        if text {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .position(SeriesLabelPosition::LowerRight)
-                .draw()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        }
-        root.present()
-            .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))?;
+        Ok(())
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {}", tmp.display()))
 }
 
 /// Everything `make tradeoff` writes, for the summary.
@@ -276,7 +334,6 @@ pub fn run(
     for &k in samples {
         check::count(Origin::Flag, "samples", k, 2, check::MAX_SAMPLES)?;
     }
-    let levels_label = |j: usize| crate::stages::score::level_label(1 << j);
     let mut curves = Vec::new();
     let mut renders = Vec::new();
     for m in methods {
@@ -287,14 +344,43 @@ pub fn run(
             renders.push(render_point(&dir.checkpoint(), split_dir, k, k)?);
         }
     }
-    let mut files = Vec::new();
-    // CSV.
     let levels = curves
         .iter()
         .flatten()
         .map(|p| p.psnr.len())
         .max()
         .unwrap_or(0);
+    let mut files = Vec::new();
+    for (name, csv) in [
+        ("tradeoff_training.csv", training_csv(&curves, levels)),
+        ("tradeoff_render.csv", render_csv(&renders, levels)),
+    ] {
+        let f = out_dir.join(name);
+        crate::io::write_bytes_atomic(&f, csv.as_bytes())?;
+        files.push(f);
+    }
+    // Plots: validation PSNR vs training seconds, one panel per scale plus the mean.
+    for j in 0..=levels {
+        files.push(plot_training(out_dir, &curves, levels, j)?);
+    }
+    files.push(plot_render(out_dir, methods, &renders)?);
+    let md = markdown(&curves, &renders, levels);
+    let f = out_dir.join("tradeoff.md");
+    crate::io::write_bytes_atomic(&f, md.as_bytes())?;
+    files.push(f);
+    Ok(TradeoffOutputs {
+        files,
+        markdown: md,
+    })
+}
+
+/// The label of scale `j` (Full, 1/2, ...).
+fn level_name(j: usize) -> String {
+    crate::stages::score::level_label(1 << j)
+}
+
+/// `tradeoff_training.csv`: every validation point of every run, `levels` PSNR columns.
+fn training_csv(curves: &[Vec<TrainPoint>], levels: usize) -> String {
     let mut csv = String::from("method,iteration,train_seconds");
     (0..levels).for_each(|j| csv.push_str(&format!(",val_psnr_d{j}")));
     csv.push_str(",val_psnr_mean\n");
@@ -305,13 +391,15 @@ pub fn run(
             .for_each(|v| csv.push_str(&format!(",{v:.4}")));
         csv.push_str(&format!(",{:.4}\n", mean(&p.psnr)));
     }
-    let f = out_dir.join("tradeoff_training.csv");
-    crate::io::write_bytes_atomic(&f, csv.as_bytes())?;
-    files.push(f);
+    csv
+}
+
+/// `tradeoff_render.csv`: every re-render, `levels` PSNR columns.
+fn render_csv(renders: &[RenderPoint], levels: usize) -> String {
     let mut csv = String::from("method,n_coarse,n_fine,render_seconds");
     (0..levels).for_each(|j| csv.push_str(&format!(",psnr_d{j}")));
     csv.push_str(",psnr_mean\n");
-    for r in &renders {
+    for r in renders {
         csv.push_str(&format!(
             "{},{},{},{:.3}",
             r.method, r.n_coarse, r.n_fine, r.seconds
@@ -321,48 +409,57 @@ pub fn run(
             .for_each(|v| csv.push_str(&format!(",{v:.4}")));
         csv.push_str(&format!(",{:.4}\n", mean(&r.psnr)));
     }
-    let f = out_dir.join("tradeoff_render.csv");
-    crate::io::write_bytes_atomic(&f, csv.as_bytes())?;
-    files.push(f);
+    csv
+}
 
-    // Plots: validation PSNR vs training seconds, one panel per scale plus the mean.
-    for j in 0..=levels {
-        let series: Vec<(String, Vec<(f64, f64)>)> = curves
-            .iter()
-            .filter(|c| !c.is_empty())
-            .map(|c| {
-                let pts = c
-                    .iter()
-                    .map(|p| {
-                        (
-                            p.seconds,
-                            if j == levels {
-                                mean(&p.psnr)
-                            } else {
-                                p.psnr[j]
-                            },
-                        )
-                    })
-                    .collect();
-                (c[0].method.clone(), pts)
-            })
-            .collect();
-        let (name, what) = if j == levels {
-            ("mean".to_string(), "mean over scales".to_string())
-        } else {
-            (format!("d{j}"), levels_label(j))
-        };
-        let f = out_dir.join(format!("tradeoff_training_{name}.png"));
-        line_plot(
-            &f,
-            &format!("Validation PSNR ({what}) vs training time"),
-            "training wall-clock seconds",
-            "PSNR (dB)",
-            &series,
-            false,
-        )?;
-        files.push(f);
-    }
+/// Plots validation PSNR at scale `j` (the mean over scales when `j == levels`) against
+/// training seconds, one line per trained method; returns the PNG's path.
+fn plot_training(
+    out_dir: &Path,
+    curves: &[Vec<TrainPoint>],
+    levels: usize,
+    j: usize,
+) -> Result<PathBuf> {
+    let series: Vec<(String, Vec<(f64, f64)>)> = curves
+        .iter()
+        .filter(|c| !c.is_empty())
+        .map(|c| {
+            let pts = c
+                .iter()
+                .map(|p| {
+                    (
+                        p.seconds,
+                        if j == levels {
+                            mean(&p.psnr)
+                        } else {
+                            p.psnr[j]
+                        },
+                    )
+                })
+                .collect();
+            (c[0].method.clone(), pts)
+        })
+        .collect();
+    let (name, what) = if j == levels {
+        ("mean".to_string(), "mean over scales".to_string())
+    } else {
+        (format!("d{j}"), level_name(j))
+    };
+    let f = out_dir.join(format!("tradeoff_training_{name}.png"));
+    line_plot(
+        &f,
+        &format!("Validation PSNR ({what}) vs training time"),
+        "training wall-clock seconds",
+        "PSNR (dB)",
+        &series,
+        false,
+    )?;
+    Ok(f)
+}
+
+/// Plots render PSNR (mean over scales) against render seconds, one line per method;
+/// returns the PNG's path.
+fn plot_render(out_dir: &Path, methods: &[String], renders: &[RenderPoint]) -> Result<PathBuf> {
     let series: Vec<(String, Vec<(f64, f64)>)> = methods
         .iter()
         .map(|m| {
@@ -385,14 +482,46 @@ pub fn run(
         &series,
         true,
     )?;
-    files.push(f);
+    Ok(f)
+}
 
-    // Markdown with the Pareto fronts.
-    let mut md = String::from("# Accuracy vs time\n\n## Training: final validation PSNR vs training seconds\n\n| method | train s | ");
-    (0..levels).for_each(|j| md.push_str(&format!("{} | ", levels_label(j))));
-    md.push_str("mean | Pareto |\n|---|---:|");
+/// `tradeoff.md`: the training and rendering tables with their Pareto fronts.
+fn markdown(curves: &[Vec<TrainPoint>], renders: &[RenderPoint], levels: usize) -> String {
+    let mut md = String::from("# Accuracy vs time\n\n");
+    md.push_str(&training_table(curves, levels));
+    md.push_str(&render_table(renders, levels));
+    md.push_str("\n![training](tradeoff_training_mean.png)\n\n![render](tradeoff_render.png)\n");
+    md
+}
+
+/// A table's header: the leading columns `first` (aligned by `align`), one column per
+/// scale, the mean and the Pareto mark.
+fn table_header(first: &str, align: &str, levels: usize) -> String {
+    let mut md = String::from(first);
+    (0..levels).for_each(|j| md.push_str(&format!("{} | ", level_name(j))));
+    md.push_str("mean | Pareto |\n");
+    md.push_str(align);
     (0..=levels).for_each(|_| md.push_str("---:|"));
     md.push_str("---|\n");
+    md
+}
+
+/// The end of a table row: PSNR per scale, the mean, and "front" on the Pareto front.
+fn psnr_cells(psnr: &[f64], on_front: bool) -> String {
+    let mut md = String::new();
+    psnr.iter().for_each(|v| md.push_str(&format!("{v:.2} | ")));
+    md.push_str(&format!(
+        "{:.2} | {} |\n",
+        mean(psnr),
+        if on_front { "front" } else { "" }
+    ));
+    md
+}
+
+/// Final validation PSNR of each run against its training seconds.
+fn training_table(curves: &[Vec<TrainPoint>], levels: usize) -> String {
+    let mut md = String::from("## Training: final validation PSNR vs training seconds\n\n");
+    md.push_str(&table_header("| method | train s | ", "|---|---:|", levels));
     let finals: Vec<&TrainPoint> = curves.iter().filter_map(|c| c.last()).collect();
     let front = pareto_front(
         &finals
@@ -402,20 +531,19 @@ pub fn run(
     );
     for (i, p) in finals.iter().enumerate() {
         md.push_str(&format!("| {} | {:.1} | ", p.method, p.seconds));
-        p.psnr
-            .iter()
-            .for_each(|v| md.push_str(&format!("{v:.2} | ")));
-        md.push_str(&format!(
-            "{:.2} | {} |\n",
-            mean(&p.psnr),
-            if front.contains(&i) { "front" } else { "" }
-        ));
+        md.push_str(&psnr_cells(&p.psnr, front.contains(&i)));
     }
-    md.push_str("\n## Rendering: PSNR vs samples per ray and render seconds\n\n| method | samples (coarse + fine) | render s | ");
-    (0..levels).for_each(|j| md.push_str(&format!("{} | ", levels_label(j))));
-    md.push_str("mean | Pareto |\n|---|---|---:|");
-    (0..=levels).for_each(|_| md.push_str("---:|"));
-    md.push_str("---|\n");
+    md
+}
+
+/// Render PSNR of each re-render against its samples and seconds, and the front by name.
+fn render_table(renders: &[RenderPoint], levels: usize) -> String {
+    let mut md = String::from("\n## Rendering: PSNR vs samples per ray and render seconds\n\n");
+    md.push_str(&table_header(
+        "| method | samples (coarse + fine) | render s | ",
+        "|---|---|---:|",
+        levels,
+    ));
     let front = pareto_front(
         &renders
             .iter()
@@ -427,14 +555,7 @@ pub fn run(
             "| {} | {} + {} | {:.2} | ",
             r.method, r.n_coarse, r.n_fine, r.seconds
         ));
-        r.psnr
-            .iter()
-            .for_each(|v| md.push_str(&format!("{v:.2} | ")));
-        md.push_str(&format!(
-            "{:.2} | {} |\n",
-            mean(&r.psnr),
-            if front.contains(&i) { "front" } else { "" }
-        ));
+        md.push_str(&psnr_cells(&r.psnr, front.contains(&i)));
     }
     let names: Vec<String> = front
         .iter()
@@ -453,12 +574,5 @@ pub fn run(
         "\nRender Pareto front (no other point is both faster and better): {}.\n",
         names.join("; ")
     ));
-    md.push_str("\n![training](tradeoff_training_mean.png)\n\n![render](tradeoff_render.png)\n");
-    let f = out_dir.join("tradeoff.md");
-    crate::io::write_bytes_atomic(&f, md.as_bytes())?;
-    files.push(f);
-    Ok(TradeoffOutputs {
-        files,
-        markdown: md,
-    })
+    md
 }
