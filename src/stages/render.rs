@@ -12,12 +12,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::config::check::{self, Origin};
-use crate::data::manifest::{RayTable, SplitManifest};
+use crate::data::manifest::{ImageEntry, RayTable, SplitManifest};
 use crate::field::networks::Networks;
 use crate::io::image::{self, ExrChannel};
 use crate::ray::batch::RayBatch;
 use crate::render::chunked::{release_cached_buffers, render_chunked};
 use crate::render::inspect::inspect_ray;
+use crate::render::pass::PassOutput;
 use crate::train::checkpoint::{self, load_networks};
 
 #[derive(Clone, Debug)]
@@ -150,17 +151,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let (nets, meta) = load_networks(&opts.checkpoint)?;
     let manifest = SplitManifest::load(&opts.split_dir)?;
     let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
-    if let Some(wanted) = &opts.images {
-        if let Some(bad) = wanted
-            .iter()
-            .find(|&&i| !manifest.images.iter().any(|e| e.image == i))
-        {
-            anyhow::bail!(
-                "flag --images {bad}: the split {} has no image {bad}",
-                opts.split_dir.display()
-            );
-        }
-    }
+    check_images_exist(opts, &manifest)?;
     let background = manifest.background.colour();
     std::fs::create_dir_all(&opts.out_dir)
         .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
@@ -190,51 +181,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             chunk,
             |n| pb.inc(n as u64),
         );
-        let (w, h) = (e.width as usize, e.height as usize);
-        let encoded: Vec<[f32; 3]> = out
-            .rgb
-            .iter()
-            .map(|p| p.map(|v| v.clamp(0.0, 1.0)))
-            .collect();
-        let channel = |c: usize| {
-            encoded
-                .iter()
-                .map(|p| image::srgb_to_linear(p[c]))
-                .collect::<Vec<f32>>()
-        };
-        let stem = format!("{}_d{}", e.name, e.level);
-        let exr = opts.out_dir.join(format!("{stem}.exr"));
-        image::write_exr(
-            &exr,
-            w,
-            h,
-            vec![
-                ExrChannel {
-                    name: "R",
-                    values: channel(0),
-                },
-                ExrChannel {
-                    name: "G",
-                    values: channel(1),
-                },
-                ExrChannel {
-                    name: "B",
-                    values: channel(2),
-                },
-                ExrChannel {
-                    name: "A",
-                    values: out.acc.clone(),
-                },
-                ExrChannel {
-                    name: "Z",
-                    values: out.depth.clone(),
-                },
-            ],
-        )?;
-        let png = opts.out_dir.join(format!("{stem}.png"));
-        image::write_png_rgb_f32(&png, e.width, e.height, &encoded)?;
-        files.push(exr);
-        files.push(png);
+        files.extend(write_image(&opts.out_dir, e, &out)?);
         // Image blocks differ in size; keep the tensor cache from holding one set each.
         release_cached_buffers();
     }
@@ -260,4 +207,70 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     };
     crate::io::write_json(&crate::io::run_dir::render_summary(&opts.out_dir), &summary)?;
     Ok(summary)
+}
+
+/// `--images`: every index asked for must be an image of the split.
+fn check_images_exist(opts: &RenderOptions, manifest: &SplitManifest) -> Result<()> {
+    if let Some(wanted) = &opts.images {
+        if let Some(bad) = wanted
+            .iter()
+            .find(|&&i| !manifest.images.iter().any(|e| e.image == i))
+        {
+            anyhow::bail!(
+                "flag --images {bad}: the split {} has no image {bad}",
+                opts.split_dir.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Writes the render of image `e` as `<name>_d<level>.exr` and its `.png` preview;
+/// returns their paths, in that order.
+fn write_image(out_dir: &Path, e: &ImageEntry, out: &PassOutput) -> Result<[PathBuf; 2]> {
+    let (w, h) = (e.width as usize, e.height as usize);
+    let encoded: Vec<[f32; 3]> = out
+        .rgb
+        .iter()
+        .map(|p| p.map(|v| v.clamp(0.0, 1.0)))
+        .collect();
+    let stem = format!("{}_d{}", e.name, e.level);
+    let exr = out_dir.join(format!("{stem}.exr"));
+    image::write_exr(&exr, w, h, exr_channels(&encoded, out))?;
+    let png = out_dir.join(format!("{stem}.png"));
+    image::write_png_rgb_f32(&png, e.width, e.height, &encoded)?;
+    Ok([exr, png])
+}
+
+/// The EXR's channels: R, G, B (the network's sRGB `encoded` colour decoded to linear
+/// light), A (accumulated opacity) and Z (expected depth).
+fn exr_channels(encoded: &[[f32; 3]], out: &PassOutput) -> Vec<ExrChannel<'static>> {
+    let channel = |c: usize| {
+        encoded
+            .iter()
+            .map(|p| image::srgb_to_linear(p[c]))
+            .collect::<Vec<f32>>()
+    };
+    vec![
+        ExrChannel {
+            name: "R",
+            values: channel(0),
+        },
+        ExrChannel {
+            name: "G",
+            values: channel(1),
+        },
+        ExrChannel {
+            name: "B",
+            values: channel(2),
+        },
+        ExrChannel {
+            name: "A",
+            values: out.acc.clone(),
+        },
+        ExrChannel {
+            name: "Z",
+            values: out.depth.clone(),
+        },
+    ]
 }
