@@ -576,12 +576,18 @@ fn view_counts(raw: &RawSynth, opts: &SynthOptions, n: &Namer) -> Result<(u32, u
     Ok(match (&raw.camera, &raw.forward_facing) {
         (Some(_), None) => {
             let need = |v: Option<u32>, k: &str| v.ok_or_else(|| anyhow!("{}: missing (views of that split of the orbit rig)", n.field(k)));
-            let (n_train, tl) = n.pick(need(raw.n_train, "n_train")?, opts.n_train, "n_train", "--n-train");
-            if n_train == 0 {
-                bail!("{tl}: at least one training view is needed");
-            }
-            let (n_val, _) = n.pick(need(raw.n_val, "n_val")?, opts.n_val, "n_val", "--n-val");
-            let (n_test, _) = n.pick(need(raw.n_test, "n_test")?, opts.n_test, "n_test", "--n-test");
+            // Every split needs a view (prep reads val and test, train validates on val),
+            // and more than 10000 views a split is a typo, not a dataset.
+            let count = |raw: Option<u32>, opt: Option<u32>, k: &str, flag: &str| -> Result<u32> {
+                let (v, label) = n.pick(need(raw, k)?, opt, k, flag);
+                if !(1..=10_000).contains(&v) {
+                    bail!("{label}: expected between 1 and 10000 views");
+                }
+                Ok(v)
+            };
+            let n_train = count(raw.n_train, opts.n_train, "n_train", "--n-train")?;
+            let n_val = count(raw.n_val, opts.n_val, "n_val", "--n-val")?;
+            let n_test = count(raw.n_test, opts.n_test, "n_test", "--n-test")?;
             (n_train, n_val, n_test)
         }
         (None, Some(f)) => {
