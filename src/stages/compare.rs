@@ -108,16 +108,7 @@ pub fn write_figures(
     out_dir: &Path,
     display: usize,
 ) -> Result<Vec<PathBuf>> {
-    check::count(Origin::Flag, "display", display, 16, 4096)?;
-    for &l in levels {
-        check::count(
-            Origin::Flag,
-            "levels",
-            l as usize,
-            0,
-            MAX_LEVELS as usize - 1,
-        )?;
-    }
+    check_figure_options(levels, display)?;
     let m = SplitManifest::load(prep_split)?;
     let rgb_path = m.array_path(prep_split, "rgb")?;
     let mut written = Vec::new();
@@ -154,14 +145,20 @@ pub fn write_figures(
         let gap = 4;
         let cols = columns.len();
         let fig_w = cols * tw.max(zw) + (cols - 1) * gap;
-        let fig_h = th + gap + zh;
+        // A strip above the panels for their names, when there is a font to write them.
+        let top = if crate::stages::font::register_font() {
+            LABEL_STRIP
+        } else {
+            0
+        };
+        let fig_h = top + th + gap + zh;
         let mut fig = vec![[255u8; 3]; fig_w * fig_h];
         for (c, px) in columns.iter().enumerate() {
             let x0 = c * (tw.max(zw) + gap);
             let big = upscale(px, w, h, k);
             for y in 0..th {
-                fig[y * fig_w + x0..y * fig_w + x0 + tw]
-                    .copy_from_slice(&big[y * tw..(y + 1) * tw]);
+                let row = (top + y) * fig_w + x0;
+                fig[row..row + tw].copy_from_slice(&big[y * tw..(y + 1) * tw]);
             }
             let crop: Vec<[u8; 3]> = (0..side)
                 .flat_map(|y| (0..side).map(move |x| (x, y)))
@@ -169,16 +166,66 @@ pub fn write_figures(
                 .collect();
             let zoom = upscale(&crop, side, side, zk);
             for y in 0..zh {
-                let row = (th + gap + y) * fig_w + x0;
+                let row = (top + th + gap + y) * fig_w + x0;
                 fig[row..row + zw].copy_from_slice(&zoom[y * zw..(y + 1) * zw]);
             }
         }
         let path = out_dir.join(format!("{}_d{}.png", e.name, e.level));
-        let bytes: Vec<u8> = fig.iter().flatten().copied().collect();
+        let mut bytes: Vec<u8> = fig.iter().flatten().copied().collect();
+        if top > 0 {
+            let names = panel_names(runs, &e.name, e.level);
+            let x0 = |c: usize| c * (tw.max(zw) + gap);
+            let labels: Vec<(usize, String)> = names
+                .into_iter()
+                .enumerate()
+                .map(|(c, n)| (x0(c), n))
+                .collect();
+            draw_labels(&mut bytes, fig_w, fig_h, &labels)?;
+        }
         image::write_png_rgb8(&path, fig_w as u32, fig_h as u32, &bytes)?;
         written.push(path);
     }
     Ok(written)
+}
+
+/// Height in pixels of the strip holding the panels' names.
+const LABEL_STRIP: usize = 20;
+
+/// The name of each panel of a figure: "ground truth", then each method with its PSNR on
+/// this image at this level.
+fn panel_names(runs: &[MethodRun], image: &str, level: u32) -> Vec<String> {
+    let mut names = vec!["ground truth".to_string()];
+    for r in runs {
+        let psnr = r
+            .scores
+            .images
+            .iter()
+            .find(|s| s.name == image && s.level == level);
+        names.push(match psnr {
+            Some(s) => format!("{} {:.2} dB", r.method, s.psnr),
+            None => r.method.clone(),
+        });
+    }
+    names
+}
+
+/// Writes `labels` (left edge, text) into the top strip of an RGB8 figure.
+fn draw_labels(
+    rgb: &mut [u8],
+    width: usize,
+    height: usize,
+    labels: &[(usize, String)],
+) -> Result<()> {
+    use plotters::prelude::*;
+    let root = BitMapBackend::with_buffer(rgb, (width as u32, height as u32)).into_drawing_area();
+    let style = ("sans-serif", 15).into_font().color(&BLACK);
+    for (x0, text) in labels {
+        root.draw_text(text, &style, (*x0 as i32 + 3, 3))
+            .map_err(|e| anyhow::anyhow!("figure label {text:?}: {e:?}"))?;
+    }
+    root.present()
+        .map_err(|e| anyhow::anyhow!("figure labels: {e:?}"))?;
+    Ok(())
 }
 
 fn fmt_opt(v: Option<f64>, digits: usize) -> String {

@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod compare;
+pub mod font;
 pub mod prep;
 pub mod render;
 pub mod score;

@@ -133,27 +133,6 @@ const COLOURS: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-/// Registers a system sans-serif font for the plot labels (plotters' pure-Rust text
-/// path needs the font bytes). Without one, plots are drawn without text.
-fn register_font() -> bool {
-    static DONE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *DONE.get_or_init(|| {
-        for p in [
-            "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-            "/usr/share/fonts/TTF/DejaVuSans.ttf",
-            "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-        ] {
-            if let Ok(bytes) = std::fs::read(p) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                    return true;
-                }
-            }
-        }
-        false
-    })
-}
-
 /// A line plot: one series per (label, points), x and y labels.
 pub fn line_plot(
     path: &Path,
@@ -169,7 +148,7 @@ pub fn line_plot(
         y_label,
         series,
         log_x,
-        text: register_font(),
+        text: crate::stages::font::register_font(),
     };
     let Some((x, y)) = plot.axis_ranges() else {
         return Ok(());
