@@ -1,0 +1,132 @@
+//! The compare stage end to end on a tiny scene: compare.md has every method's row, the
+//! background-only reference row (equal to what `score_background` computes) and each
+//! method's margin over it; the figures are written, their panels named when a font is
+//! available.
+
+mod common;
+use common::{ok, s, temp_dir};
+
+#[test]
+fn compare_reports_methods_beside_the_background_only_row() {
+    let dir = temp_dir("compare");
+    let scene = dir.join("toy");
+    let (data, prep) = (scene.join("data"), scene.join("prep"));
+    let synth = [
+        "--scene",
+        "checkers",
+        "--out",
+        s(&data),
+        "--width",
+        "32",
+        "--height",
+        "32",
+    ];
+    let sizes = [
+        "--n-train",
+        "8",
+        "--n-val",
+        "1",
+        "--n-test",
+        "1",
+        "--spp",
+        "1",
+    ];
+    ok(
+        env!("CARGO_BIN_EXE_synth"),
+        &[&synth[..], &sizes[..]].concat(),
+    );
+    let p = [
+        "--data",
+        s(&data),
+        "--out",
+        s(&prep),
+        "--scene",
+        "checkers",
+        "--no-progress",
+    ];
+    ok(env!("CARGO_BIN_EXE_prep"), &p);
+    let run = scene.join("nerf").join("tiny");
+    let t = [
+        "--prep",
+        s(&prep),
+        "--out",
+        s(&run),
+        "--method",
+        "nerf",
+        "--preset",
+        "tiny",
+    ];
+    ok(
+        env!("CARGO_BIN_EXE_train"),
+        &[&t[..], &["--iterations", "100", "--no-progress"]].concat(),
+    );
+    let (test, render) = (prep.join("test"), run.join("render").join("test"));
+    let ckpt = run.join("checkpoint.npz");
+    let r = [
+        "--checkpoint",
+        s(&ckpt),
+        "--split",
+        s(&test),
+        "--out",
+        s(&render),
+        "--no-progress",
+    ];
+    ok(env!("CARGO_BIN_EXE_render"), &r);
+    let sc = [
+        "--prep",
+        s(&test),
+        "--render",
+        s(&render),
+        "--out",
+        s(&run),
+        "--method",
+        "nerf",
+    ];
+    ok(env!("CARGO_BIN_EXE_score"), &sc);
+    let c = [
+        "--scene-dir",
+        s(&scene),
+        "--methods",
+        "nerf",
+        "--run",
+        "tiny",
+        "--levels",
+        "0,1",
+    ];
+    ok(env!("CARGO_BIN_EXE_compare"), &c);
+
+    let md = std::fs::read_to_string(scene.join("compare.md")).unwrap();
+    let row = |name: &str| {
+        md.lines()
+            .find(|l| l.starts_with(&format!("| {name} |")))
+            .map(str::to_string)
+    };
+    assert!(row("nerf").is_some(), "{md}");
+    let bg_row = row("*background only*").expect("background-only row");
+    let bg = msnerf::stages::score::score_background(&test).unwrap();
+    let first_cell: f64 = bg_row.split('|').nth(2).unwrap().trim().parse().unwrap();
+    assert!(
+        (first_cell - bg.levels[0].psnr).abs() < 1e-3,
+        "{bg_row} vs {:?}",
+        bg.levels[0].psnr
+    );
+    assert!(
+        md.contains("Smallest margin over *background only*") && md.contains("nerf +"),
+        "{md}"
+    );
+    // One figure per test image and chosen level.
+    let figs = scene.join("compare").join("tiny");
+    for level in [0, 1] {
+        let f = figs.join(format!("r_0_d{level}.png"));
+        let img = msnerf::io::image::read_png(&f).unwrap();
+        // Two columns of 256 px at least (ground truth, nerf), 4 px apart.
+        assert!(
+            img.width >= 2 * 256 + 4,
+            "{} is {}×{}",
+            f.display(),
+            img.width,
+            img.height
+        );
+    }
+    assert!(figs.join("background_scores.json").is_file());
+}
