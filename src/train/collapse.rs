@@ -5,9 +5,9 @@
 //! with no density anywhere scores; [`ValidationSet::background_psnr`]). After the warm-up,
 //! a validation is *collapsed* when its PSNR is within [`COLLAPSE_MARGIN_DB`] of that at
 //! every scale, or when no validation ray accumulates more than [`COLLAPSE_OPACITY`] of
-//! opacity. [`COLLAPSE_PATIENCE`] collapsed validations in a row make a collapse: with
-//! ReLU densities, once every density is pushed below zero no gradient reaches them again,
-//! so a run that is there twice stays there.
+//! opacity. [`COLLAPSE_PATIENCE`] collapsed validations in a row make a collapse: a run
+//! that renders the background twice has settled there (painting the background colour
+//! everywhere, or with every ReLU density below zero, where no gradient reaches it).
 //!
 //! [`ValidationSet::background_psnr`]: crate::train::validation::ValidationSet::background_psnr
 
@@ -93,12 +93,15 @@ impl std::fmt::Display for Collapse {
             f,
             "training collapsed: at iteration {} the validation PSNR per scale {} is within \
              {COLLAPSE_MARGIN_DB} dB of the background-only PSNR {} (largest opacity on a \
-             validation ray {:.1e}): the networks render only the background. Likely cause: \
-             every density was pushed to zero early in training and gets no gradient since \
-             (ReLU densities, a learning rate too high for this scene, an object covering \
-             little of the images). Remedies: a lower train.lr_init, a learning-rate warm-up \
-             (train.lr_warmup_steps), a centre-crop warm-up (train.precrop_iters), or another \
-             seed; pass --allow-collapse to train on regardless",
+             validation ray {:.1e}): the renders are indistinguishable from the background. \
+             Likely cause: early in training, with most rays showing the background, the \
+             networks learnt to paint the background colour everywhere (or pushed every \
+             density to zero, where ReLU densities get no gradient again), typically with a \
+             learning rate too high for the scene or an object covering little of the images. \
+             Remedies: a lower train.lr_init, a learning-rate warm-up \
+             (train.safeguards.lr_warmup_steps), a centre-crop warm-up \
+             (train.safeguards.precrop_iters), or another seed; pass --allow-collapse to \
+             train on regardless",
             self.iteration,
             db(&self.psnr),
             db(&self.background_psnr),
