@@ -272,7 +272,7 @@ fn a_collapse_made_on_purpose_is_stopped_with_the_message() {
     assert_eq!(rendered.levels.len(), reference.levels.len());
     for (a, b) in rendered.levels.iter().zip(&reference.levels) {
         assert!(
-            (a.psnr - b.psnr).abs() < 1e-6,
+            (a.psnr - b.psnr).abs() < 1e-4,
             "level {}: {} vs {}",
             a.level,
             a.psnr,

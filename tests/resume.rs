@@ -137,6 +137,9 @@ fn unstable_run_never_writes_nan() {
         "50",
         "--iterations",
         "120",
+        // What is tested here is the non-finite-step guard: such a run may also collapse,
+        // which is allowed so that it goes on to meet its non-finite steps.
+        "--allow-collapse",
     ]);
     let out = Command::new(env!("CARGO_BIN_EXE_train"))
         .args(&args)
