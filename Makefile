@@ -6,6 +6,8 @@
 #   make scene=fern                        a real LLFF capture in data/nerf_llff_data/fern
 #   make prep|train|render|score scene=… method=… preset=…   one stage (and what it needs)
 #   make test                              the test suite
+#   make lpips-weights                     LPIPS weights for score (python3 + torch, torchvision,
+#                                          lpips, and the internet once): data/lpips/{alex,vgg}.npz
 #   make clean                             remove work/ (outputs); `make distclean` also target/
 #
 # Each stage's outputs depend on its real inputs (data, configs), so only stages whose
@@ -51,7 +53,7 @@ endif
 BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare $(BIN)/bench $(BIN)/tradeoff
 SOURCES := Cargo.toml $(wildcard Cargo.lock src/*.rs src/*/*.rs bin/*.rs pipelines/*/*.toml)
 
-.PHONY: all build synth prep train render score compare bench tradeoff figures test clean distclean check-config
+.PHONY: all build synth prep train render score compare bench tradeoff figures lpips-weights test clean distclean check-config
 .DELETE_ON_ERROR:
 
 all: score
@@ -127,6 +129,15 @@ figures:
 # ---- bench: training-step and render throughput (reports, asserts nothing)
 bench: $(BIN)/.built
 	$(BIN)/bench --out work/bench.json
+
+# ---- lpips-weights: the networks of LPIPS (lpips 0.1: AlexNet, VGG-16) for `score`, exported
+# from the `lpips` package (pip install torch torchvision lpips; torchvision downloads the
+# ImageNet backbones on first use). `score` reads data/lpips/alex.npz by default.
+PYTHON    ?= python3
+LPIPS_DIR ?= data/lpips
+lpips-weights:
+	$(PYTHON) pipelines/lpips/lpips_weights.py --net alex --out $(LPIPS_DIR)/alex.npz
+	$(PYTHON) pipelines/lpips/lpips_weights.py --net vgg --out $(LPIPS_DIR)/vgg.npz
 
 test:
 	$(CARGO) test --release
