@@ -18,6 +18,7 @@ pub mod pyramid;
 pub mod synth;
 
 // Metrics (score stage).
+pub mod lpips;
 pub mod metrics;
 pub mod score;
 
