@@ -109,10 +109,12 @@ fn seeded_weights_equal_the_exported_file() {
 }
 
 /// LPIPS and each of its five layer terms agree with the package's float64 values to 1e-5
-/// relative on every pair it can take.
+/// relative on every pair it can take (all differences are printed before the check, so a
+/// failure shows how far off every term is).
 #[test]
 fn agrees_with_the_lpips_package() {
     let r = reference();
+    let mut failures = Vec::new();
     for (b, key) in backbones() {
         let net = LpipsNet::from_seed(b, seed(&r));
         let mut worst: (f64, String) = (0.0, String::new());
@@ -136,36 +138,38 @@ fn agrees_with_the_lpips_package() {
                 continue;
             }
             let want_layers = want["layers"].as_array().unwrap();
-            for (l, (got, want)) in layers.iter().zip(want_layers).enumerate() {
-                let e = rel(*got, want.as_f64().unwrap());
-                assert!(
-                    e <= TOLERANCE,
-                    "{key} {name} layer {}: {got} vs the package's {want} (relative {e:.2e})",
-                    l + 1
+            let mut terms: Vec<(String, f64, f64)> = layers
+                .iter()
+                .zip(want_layers)
+                .enumerate()
+                .map(|(l, (g, w))| (format!("layer {}", l + 1), *g, w.as_f64().unwrap()))
+                .collect();
+            terms.push(("total".into(), total, want_total));
+            for (term, got, want) in terms {
+                let e = rel(got, want);
+                println!(
+                    "{key} {name} {w}x{h} {term}: {got:.12e} vs {want:.12e}, relative {e:.2e}"
                 );
+                if e > TOLERANCE {
+                    failures.push(format!("{key} {name} {term}: relative {e:.2e}"));
+                }
                 if e > worst.0 {
-                    worst = (e, format!("{name} layer {}", l + 1));
+                    worst = (e, format!("{name} {term}"));
                 }
             }
-            let e = rel(total, want_total);
-            assert!(
-                e <= TOLERANCE,
-                "{key} {name}: {total} vs the package's {want_total} (relative {e:.2e})"
-            );
             let e32 = rel(want["lpips_float32"].as_f64().unwrap(), want_total);
-            println!(
-                "{key} {name} {w}x{h}: {total:.12} vs {want_total:.12}: relative {e:.2e} \
-                 (the package in float32: {e32:.2e})"
-            );
-            if e > worst.0 {
-                worst = (e, name.clone());
-            }
+            println!("{key} {name}: the package in float32 is {e32:.2e} from its float64");
         }
         println!(
             "{key}: largest relative difference {:.2e} ({})",
             worst.0, worst.1
         );
     }
+    assert!(
+        failures.is_empty(),
+        "beyond {TOLERANCE:e} relative:\n{}",
+        failures.join("\n")
+    );
 }
 
 /// The smallest input matches the package's (found by trying sizes there), and below it the
