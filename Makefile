@@ -19,6 +19,12 @@ method ?= scale_pe
 preset ?= cpu
 mode   ?= exact
 split  ?= test
+# LPIPS backbone for score: alex or vgg. Its weights, data/lpips/<lpips>.npz (make
+# lpips-weights), are used when the file exists; otherwise LPIPS is n/a.
+lpips  ?= alex
+LPIPS_DIR     ?= data/lpips
+LPIPS_WEIGHTS ?= $(LPIPS_DIR)/$(lpips).npz
+LPIPS_FLAG    := $(if $(wildcard $(LPIPS_WEIGHTS)),--lpips-weights $(LPIPS_WEIGHTS))
 
 CARGO ?= cargo
 BIN   := target/release
@@ -100,10 +106,11 @@ render: check-config $(RUN)/render/$(split)/render_summary.json
 $(RUN)/render/$(split)/render_summary.json: $(RUN)/train_summary.json $(PREP)/$(split)/manifest.json | $(BIN)/.built
 	$(BIN)/render --checkpoint $(RUN)/checkpoint.npz --split $(PREP)/$(split) --out $(RUN)/render/$(split)
 
-# ---- score: PSNR / SSIM per image and scale, the study's table layout
+# ---- score: PSNR / SSIM / LPIPS per image and scale, the study's table layout (rescored when
+# the LPIPS weights file is newer; `make -B score lpips=vgg` to switch backbones)
 score: check-config $(RUN)/scores.json
-$(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json | $(BIN)/.built
-	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method)
+$(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json $(wildcard $(LPIPS_WEIGHTS)) | $(BIN)/.built
+	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method) $(LPIPS_FLAG)
 
 # ---- compare: every method on the same prepared data, same seed and budget
 METHODS ?= nerf scale_raw scale_pe mipnerf
@@ -111,7 +118,7 @@ comma := ,
 empty :=
 space := $(empty) $(empty)
 compare: check-config
-	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) || exit 1; done
+	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) lpips=$(lpips) LPIPS_WEIGHTS=$(LPIPS_WEIGHTS) || exit 1; done
 	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(preset)$(MODE_SUFFIX) --prep $(PREP)
 
 # ---- tradeoff: accuracy vs training time and vs samples per ray, for every method
@@ -134,7 +141,6 @@ bench: $(BIN)/.built
 # from the `lpips` package (pip install torch torchvision lpips; torchvision downloads the
 # ImageNet backbones on first use). `score` reads data/lpips/alex.npz by default.
 PYTHON    ?= python3
-LPIPS_DIR ?= data/lpips
 lpips-weights:
 	$(PYTHON) pipelines/lpips/lpips_weights.py --net alex --out $(LPIPS_DIR)/alex.npz
 	$(PYTHON) pipelines/lpips/lpips_weights.py --net vgg --out $(LPIPS_DIR)/vgg.npz

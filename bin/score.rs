@@ -1,13 +1,15 @@
-//! `score`: PSNR and SSIM of renders against a prepared split, or of a single image pair.
+//! `score`: PSNR, SSIM and LPIPS of renders against a prepared split, or of a single pair.
 //! Thin: parses arguments and calls `msnerf::score`.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{ArgGroup, Parser, ValueEnum};
 use std::path::PathBuf;
 
+use msnerf::lpips::LpipsNet;
 use msnerf::score;
 
-/// Scores renders (PSNR, SSIM as mipnerf) against the ground truth of a prepared split.
+/// Scores renders (PSNR, SSIM as mipnerf, LPIPS as lpips 0.1) against the ground truth of a
+/// prepared split.
 ///
 /// Split mode: score --prep DIR/<split> --render DIR --out DIR [--method NAME]
 ///   For every image and pyramid level of the split, compares <render>/<name>_d<level>.exr
@@ -17,6 +19,10 @@ use msnerf::score;
 /// Pair mode: score --pred a.exr --gt b.png [--bg white|black]
 ///   Prints the PSNR and SSIM of one pair. EXR files are linear (converted to sRGB), other
 ///   files are read as PNG (sRGB; RGBA is composited over --bg).
+///
+/// LPIPS (both modes): --lpips-weights data/lpips/alex.npz (or vgg.npz), written by
+///   `make lpips-weights`; `make score` passes it when the file exists. Without it LPIPS
+///   is n/a.
 #[derive(Parser, Debug)]
 #[command(name = "score", version, verbatim_doc_comment)]
 #[command(group(ArgGroup::new("mode").required(true).args(["prep", "pred"])))]
@@ -45,6 +51,10 @@ struct Args {
     /// Pair mode: the background that PNG alpha is composited over (rgb·a + bg·(1−a)).
     #[arg(long, value_enum, default_value_t = Bg::White)]
     bg: Bg,
+    /// LPIPS weights: an .npz written by `make lpips-weights` (data/lpips/alex.npz for the
+    /// AlexNet backbone, data/lpips/vgg.npz for VGG-16). Without it LPIPS is n/a.
+    #[arg(long, value_name = "FILE")]
+    lpips_weights: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -54,12 +64,16 @@ enum Bg {
 }
 
 fn run(args: Args) -> Result<()> {
+    let lpips = match &args.lpips_weights {
+        Some(p) => Some(LpipsNet::load(p).context("--lpips-weights")?),
+        None => None,
+    };
     if let (Some(pred), Some(gt)) = (&args.pred, &args.gt) {
         let bg = match args.bg {
             Bg::White => 1.0,
             Bg::Black => 0.0,
         };
-        let s = score::score_pair(pred, gt, bg)?;
+        let s = score::score_pair(pred, gt, bg, lpips.as_ref())?;
         println!(
             "{} vs {} ({}×{})",
             pred.display(),
@@ -75,13 +89,27 @@ fn run(args: Args) -> Result<()> {
                 msnerf::metrics::SSIM_WINDOW
             ),
         }
+        match (s.lpips, &lpips) {
+            (Some(v), Some(net)) => println!(
+                "LPIPS {v:.6} ({}{}; lower is better)",
+                net.backbone().label(),
+                net.random_seed()
+                    .map_or(String::new(), |s| format!(", RANDOM weights, seed {s}"))
+            ),
+            (_, Some(net)) => println!(
+                "LPIPS n/a (images smaller than {} px, the {} minimum)",
+                net.min_side(),
+                net.backbone().label()
+            ),
+            (_, None) => println!("LPIPS n/a (no --lpips-weights)"),
+        }
         return Ok(());
     }
     // clap guarantees the split-mode arguments here (group `mode` + requires_all).
     let (Some(prep), Some(render), Some(out)) = (&args.prep, &args.render, &args.out) else {
         anyhow::bail!("give either --prep, --render and --out, or --pred and --gt");
     };
-    let scores = score::score_split(prep, render, args.method.as_deref())?;
+    let scores = score::score_split(prep, render, args.method.as_deref(), lpips.as_ref())?;
     let (json, md) = score::write_scores(out, &scores)?;
     print!(
         "{}",
@@ -107,6 +135,17 @@ fn run(args: Args) -> Result<()> {
             "SSIM undefined (—) for levels with images smaller than {} px",
             msnerf::metrics::SSIM_WINDOW
         );
+    }
+    match &lpips {
+        None => println!(
+            "LPIPS n/a: no --lpips-weights (`make lpips-weights` writes data/lpips/alex.npz)"
+        ),
+        Some(net) if scores.levels.iter().any(|l| l.lpips.is_none()) => println!(
+            "LPIPS undefined (—) for levels with images smaller than {} px ({})",
+            net.min_side(),
+            net.backbone().label()
+        ),
+        Some(_) => {}
     }
     println!("wrote {}", json.display());
     println!("wrote {}", md.display());

@@ -170,7 +170,9 @@ pub fn markdown(
     let rows: Vec<(String, &Scores)> = runs.iter().map(|r| (r.method.clone(), &r.scores)).collect();
     let mut s = format!("# Method comparison: scene `{scene}`, preset `{preset}`\n\n");
     s.push_str("All methods trained on the same multiscale rays with the same seed and iteration budget.\n");
-    s.push_str("PSNR (dB) and SSIM on the test views per scale; Avg is the mean over scales.\n\n");
+    s.push_str("PSNR (dB) and SSIM on the test views per scale; Avg is the mean over scales. ");
+    let scores: Vec<&Scores> = runs.iter().map(|r| &r.scores).collect();
+    s.push_str(&format!("{}.\n\n", score::lpips_sentence(&scores)));
     s.push_str(&score::markdown_table(&rows));
     s.push_str("\n| Method | Train (s) | Render (s) | Parameters |\n|---|---:|---:|---:|\n");
     for r in runs {

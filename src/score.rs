@@ -1,4 +1,4 @@
-//! The `score` stage: PSNR and SSIM of rendered images against a prepared split.
+//! The `score` stage: PSNR, SSIM and LPIPS of rendered images against a prepared split.
 //!
 //! For every (image, level) block of a split manifest, the render
 //! `<render>/<name>_d<level>.exr` (linear RGB, plus A and Z which are ignored) is converted to
@@ -11,6 +11,11 @@
 //! A PSNR of identical images is +∞; it is stored in JSON as the string `"inf"` (JSON has no
 //! infinity) and propagates to the means. SSIM is `null` for images smaller than the 11-px
 //! SSIM window (and then so are the level mean and Avg), rather than failing the stage.
+//!
+//! LPIPS ([`crate::lpips`]) is computed when a network is given (`--lpips-weights`); its
+//! backbone and weights are recorded in [`Scores::lpips`]. Without one every LPIPS value is
+//! `null` and the table says `n/a`; an image smaller than the network takes (AlexNet: 31 px)
+//! has `null` like SSIM's, shown as `—`.
 
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
@@ -18,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use crate::image_io::{linear_to_srgb, read_exr, read_png};
+use crate::lpips::LpipsNet;
 use crate::manifest::{ImageEntry, SplitManifest};
 use crate::metrics;
 
@@ -41,6 +47,9 @@ pub struct ImageScore {
     pub psnr: f64,
     /// SSIM; `None` (`null`) if the image is smaller than the 11-px window.
     pub ssim: Option<f64>,
+    /// LPIPS; `None` without weights or below the network's smallest input.
+    #[serde(default)]
+    pub lpips: Option<f64>,
 }
 
 /// Means over the images of one pyramid level.
@@ -55,14 +64,43 @@ pub struct LevelScore {
     #[serde(with = "metric_value")]
     pub psnr: f64,
     pub ssim: Option<f64>,
+    #[serde(default)]
+    pub lpips: Option<f64>,
 }
 
-/// A pair of metric values (used for the average over levels).
+/// The metric values averaged over levels.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct MetricPair {
     #[serde(with = "metric_value")]
     pub psnr: f64,
     pub ssim: Option<f64>,
+    #[serde(default)]
+    pub lpips: Option<f64>,
+}
+
+/// Which LPIPS the scores hold.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct LpipsInfo {
+    /// `alex` or `vgg` (the `lpips` package's `net=`).
+    pub backbone: String,
+    /// The weights file.
+    pub weights: String,
+    /// Set if the file holds seeded random weights: a check of the code path, not a
+    /// perceptual distance.
+    pub random_seed: Option<u64>,
+}
+
+impl LpipsInfo {
+    pub fn of(net: &LpipsNet) -> LpipsInfo {
+        LpipsInfo {
+            backbone: net.backbone().name().to_string(),
+            weights: match net.source() {
+                crate::lpips::Source::File { path, .. } => path.clone(),
+                crate::lpips::Source::Seed(s) => format!("seed {s}"),
+            },
+            random_seed: net.random_seed(),
+        }
+    }
 }
 
 /// Contents of `scores.json`: every image's scores, the per-level means and their average.
@@ -80,6 +118,9 @@ pub struct Scores {
     pub levels: Vec<LevelScore>,
     /// Mean of the per-level means (the study's "Avg").
     pub avg: MetricPair,
+    /// The LPIPS network used; `None` (`null`): scored without LPIPS weights.
+    #[serde(default)]
+    pub lpips: Option<LpipsInfo>,
     /// Per (image, level), in manifest order (image-major).
     pub images: Vec<ImageScore>,
 }
@@ -184,20 +225,28 @@ impl GroundTruth {
 
 // ------------------------------------------------------------------ scoring
 
-/// PSNR and SSIM of one pair; SSIM is `None` below the 11-px window.
+/// PSNR, SSIM and LPIPS of one pair; SSIM is `None` below the 11-px window, LPIPS without
+/// a network or below its smallest input.
 fn psnr_ssim(
     pred: &[[f32; 3]],
     gt: &[[f32; 3]],
     width: usize,
     height: usize,
-) -> Result<(f64, Option<f64>)> {
+    lpips: Option<&LpipsNet>,
+) -> Result<(f64, Option<f64>, Option<f64>)> {
     let psnr = metrics::psnr(pred, gt)?;
     let ssim = if width < metrics::SSIM_WINDOW || height < metrics::SSIM_WINDOW {
         None
     } else {
         Some(metrics::ssim(pred, gt, width, height)?)
     };
-    Ok((psnr, ssim))
+    let lpips = match lpips {
+        Some(net) if width.min(height) >= net.min_side() => {
+            Some(net.distance(pred, gt, width, height)?)
+        }
+        _ => None,
+    };
+    Ok((psnr, ssim, lpips))
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {
@@ -211,7 +260,12 @@ fn mean_opt(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     v.map(|v| mean(v.into_iter()))
 }
 
-fn score_entry(gt: &GroundTruth, render_dir: &Path, e: &ImageEntry) -> Result<ImageScore> {
+fn score_entry(
+    gt: &GroundTruth,
+    render_dir: &Path,
+    e: &ImageEntry,
+    lpips: Option<&LpipsNet>,
+) -> Result<ImageScore> {
     let path = render_path(render_dir, e);
     let (w, h, pred) = read_exr_srgb(&path)?;
     if (w, h) != (e.width as usize, e.height as usize) {
@@ -225,8 +279,8 @@ fn score_entry(gt: &GroundTruth, render_dir: &Path, e: &ImageEntry) -> Result<Im
         );
     }
     let truth = gt.block(e.ray_offset, e.ray_count)?;
-    let (psnr, ssim) =
-        psnr_ssim(&pred, &truth, w, h).with_context(|| format!("scoring {}", path.display()))?;
+    let (psnr, ssim, lpips) = psnr_ssim(&pred, &truth, w, h, lpips)
+        .with_context(|| format!("scoring {}", path.display()))?;
     Ok(ImageScore {
         image: e.image,
         name: e.name.clone(),
@@ -238,13 +292,19 @@ fn score_entry(gt: &GroundTruth, render_dir: &Path, e: &ImageEntry) -> Result<Im
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
         psnr,
         ssim,
+        lpips,
     })
 }
 
 /// Scores every (image, level) render of `render_dir` against the prepared split in
 /// `split_dir`. Fails, naming the file and the stage to run, if the split or any render is
-/// missing, or if a render has the wrong size.
-pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) -> Result<Scores> {
+/// missing, or if a render has the wrong size. LPIPS is computed with `lpips` if given.
+pub fn score_split(
+    split_dir: &Path,
+    render_dir: &Path,
+    method: Option<&str>,
+    lpips: Option<&LpipsNet>,
+) -> Result<Scores> {
     let m = SplitManifest::load(split_dir)?;
     if m.images.is_empty() {
         bail!(
@@ -281,7 +341,7 @@ pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) ->
     let results: Vec<Result<ImageScore>> = m
         .images
         .par_iter()
-        .map(|e| score_entry(&gt, render_dir, e))
+        .map(|e| score_entry(&gt, render_dir, e, lpips))
         .collect();
     let images = results.into_iter().collect::<Result<Vec<_>>>()?;
 
@@ -304,12 +364,14 @@ pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) ->
                 num_images: of_level().count(),
                 psnr: mean(of_level().map(|s| s.psnr)),
                 ssim: mean_opt(of_level().map(|s| s.ssim)),
+                lpips: mean_opt(of_level().map(|s| s.lpips)),
             }
         })
         .collect();
     let avg = MetricPair {
         psnr: mean(levels.iter().map(|l| l.psnr)),
         ssim: mean_opt(levels.iter().map(|l| l.ssim)),
+        lpips: mean_opt(levels.iter().map(|l| l.lpips)),
     };
     Ok(Scores {
         format_version: SCORES_VERSION,
@@ -320,6 +382,7 @@ pub fn score_split(split_dir: &Path, render_dir: &Path, method: Option<&str>) ->
         render: render_dir.display().to_string(),
         levels,
         avg,
+        lpips: lpips.map(LpipsInfo::of),
         images,
     })
 }
@@ -330,11 +393,12 @@ pub fn write_scores(out_dir: &Path, scores: &Scores) -> Result<(PathBuf, PathBuf
     let md = out_dir.join("scores.md");
     crate::io::write_json(&json, scores)?;
     let text = format!(
-        "# Scores: scene {}, split {}\n\nRender `{}`, ground truth `{}`. PSNR in dB; SSIM as mipnerf (11-tap Gaussian, σ = 1.5). Avg = mean of the per-level means.\n\n{}",
+        "# Scores: scene {}, split {}\n\nRender `{}`, ground truth `{}`. PSNR in dB; SSIM as mipnerf (11-tap Gaussian, σ = 1.5); {}. Avg = mean of the per-level means.\n\n{}",
         scores.scene,
         scores.split,
         scores.render,
         scores.prep,
+        lpips_sentence(&[scores]),
         markdown_table(&[(scores.display_name(), scores)])
     );
     crate::io::write_bytes_atomic(&md, text.as_bytes())?;
@@ -367,10 +431,61 @@ fn fmt_ssim(v: Option<f64>) -> String {
     v.map_or("—".to_string(), |v| format!("{v:.4}"))
 }
 
+/// The LPIPS networks of `rows` (backbone, random seed), deduplicated, in row order.
+fn lpips_nets<'a>(rows: impl IntoIterator<Item = &'a Scores>) -> Vec<(&'a str, Option<u64>)> {
+    let mut nets: Vec<(&str, Option<u64>)> = Vec::new();
+    for n in rows.into_iter().filter_map(|s| s.lpips.as_ref()) {
+        if !nets.contains(&(n.backbone.as_str(), n.random_seed)) {
+            nets.push((n.backbone.as_str(), n.random_seed));
+        }
+    }
+    nets
+}
+
+fn backbone_label(name: &str) -> &str {
+    crate::lpips::Backbone::from_name(name).map_or(name, |b| b.label())
+}
+
+/// The LPIPS block's label: `LPIPS-AlexNet↓` (lower is better), `(random weights)` when
+/// the weights are the seeded ones, `LPIPS↓` without weights or with mixed networks.
+fn lpips_label(rows: &[(String, &Scores)]) -> String {
+    match lpips_nets(rows.iter().map(|(_, s)| *s)).as_slice() {
+        [(b, None)] => format!("LPIPS-{}↓", backbone_label(b)),
+        [(b, Some(_))] => format!("LPIPS-{}↓ (random weights)", backbone_label(b)),
+        _ => "LPIPS↓".to_string(),
+    }
+}
+
+/// A sentence on the LPIPS of `rows` for the text above a table.
+pub fn lpips_sentence(rows: &[&Scores]) -> String {
+    let nets = lpips_nets(rows.iter().copied());
+    let without = rows.iter().any(|s| s.lpips.is_none());
+    let mut parts: Vec<String> = nets
+        .iter()
+        .map(|&(b, seed)| {
+            let min = crate::lpips::Backbone::from_name(b).map_or(0, |b| b.min_side());
+            match seed {
+                None => format!("LPIPS with the {} backbone (lpips 0.1; — below {min} px)", backbone_label(b)),
+                Some(s) => format!(
+                    "LPIPS with the {} backbone and RANDOM weights (seed {s}): a check of the computation, not a perceptual score (— below {min} px)",
+                    backbone_label(b)
+                ),
+            }
+        })
+        .collect();
+    if without {
+        parts.push(
+            "LPIPS n/a: scored without LPIPS weights (make lpips-weights, then rescore)".into(),
+        );
+    }
+    format!("{}; lower is better", parts.join("; "))
+}
+
 /// A Markdown table in the study's layout, one row per (name, scores):
-/// `Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | 1/2 | 1/4 | 1/8 | Avg`.
+/// `Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | … | Avg | LPIPS-AlexNet↓ Full | … | Avg`.
 /// The level columns are the union of the rows' levels (a row without a level shows "—");
-/// each row's Avg is its own mean over its levels. PSNR has 3 decimals, SSIM 4.
+/// each row's Avg is its own mean over its levels. PSNR has 3 decimals, SSIM and LPIPS 4;
+/// a row scored without LPIPS weights shows `n/a` in the LPIPS block.
 pub fn markdown_table(rows: &[(String, &Scores)]) -> String {
     // Level → factor, over all rows, by increasing level.
     let mut cols: Vec<(u32, u32)> = rows
@@ -402,6 +517,7 @@ pub fn markdown_table(rows: &[(String, &Scores)]) -> String {
     let mut header = vec!["Method".to_string()];
     header.extend(block("PSNR"));
     header.extend(block("SSIM"));
+    header.extend(block(&lpips_label(rows)));
     let mut out = format!("| {} |\n", header.join(" | "));
     out.push_str(&format!("|---|{}\n", "---:|".repeat(header.len() - 1)));
     for (name, s) in rows {
@@ -417,6 +533,15 @@ pub fn markdown_table(rows: &[(String, &Scores)]) -> String {
                 .map(|&(l, _)| fmt_ssim(level(l).and_then(|x| x.ssim))),
         );
         cells.push(fmt_ssim(s.avg.ssim));
+        if s.lpips.is_some() {
+            cells.extend(
+                cols.iter()
+                    .map(|&(l, _)| fmt_ssim(level(l).and_then(|x| x.lpips))),
+            );
+            cells.push(fmt_ssim(s.avg.lpips));
+        } else {
+            cells.extend(std::iter::repeat_n("n/a".to_string(), cols.len() + 1));
+        }
         out.push_str(&format!("| {} |\n", cells.join(" | ")));
     }
     out
@@ -432,11 +557,19 @@ pub struct PairScore {
     pub psnr: f64,
     /// `None` if the images are smaller than the 11-px SSIM window.
     pub ssim: Option<f64>,
+    /// `None` without a network or below its smallest input.
+    pub lpips: Option<f64>,
 }
 
 /// Scores one pair of image files (see [`read_image_srgb`] for the formats): `background`
-/// (0 or 1) is what PNG alpha is composited over. The sizes must match.
-pub fn score_pair(pred: &Path, gt: &Path, background: f32) -> Result<PairScore> {
+/// (0 or 1) is what PNG alpha is composited over. The sizes must match. LPIPS is computed
+/// with `lpips` if given.
+pub fn score_pair(
+    pred: &Path,
+    gt: &Path,
+    background: f32,
+    lpips: Option<&LpipsNet>,
+) -> Result<PairScore> {
     let (pw, ph, p) = read_image_srgb(pred, background)?;
     let (gw, gh, g) = read_image_srgb(gt, background)?;
     if (pw, ph) != (gw, gh) {
@@ -446,13 +579,14 @@ pub fn score_pair(pred: &Path, gt: &Path, background: f32) -> Result<PairScore> 
             gt.display()
         );
     }
-    let (psnr, ssim) = psnr_ssim(&p, &g, pw, ph)
+    let (psnr, ssim, lpips) = psnr_ssim(&p, &g, pw, ph, lpips)
         .with_context(|| format!("scoring {} against {}", pred.display(), gt.display()))?;
     Ok(PairScore {
         width: pw,
         height: ph,
         psnr,
         ssim,
+        lpips,
     })
 }
 

@@ -488,3 +488,63 @@ fn cost_of_800x800() {
         );
     }
 }
+
+/// `score --pred --gt --lpips-weights` prints the package's LPIPS for a fixture pair (to
+/// its 6 printed decimals); a missing weights file is an error naming the flag and file.
+#[test]
+fn score_pair_mode_prints_the_packages_lpips() {
+    let dir = common::temp_dir("pair");
+    let r = reference();
+    let weights = dir.join("alex.npz");
+    write_npz(
+        &weights,
+        &meta("alex", seed(&r)),
+        &lpips::seeded_parameters(Backbone::Alex, seed(&r)),
+    );
+    let fx = root().join("tests/fixtures/lpips");
+    let run = |pred: &str, gt: &str, weights: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_score"))
+            .arg("--pred")
+            .arg(fx.join(pred))
+            .arg("--gt")
+            .arg(fx.join(gt))
+            .arg("--lpips-weights")
+            .arg(weights)
+            .output()
+            .unwrap()
+    };
+    let o = run("p208x176_a.png", "p208x176_b.png", &weights);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let line = out.lines().find(|l| l.starts_with("LPIPS ")).unwrap();
+    let got: f64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let want = r["backbones"]["alex"]["pairs"]["p208x176"]["lpips"]
+        .as_f64()
+        .unwrap();
+    assert!((got - want).abs() <= 5e-7, "{line} vs the package's {want}");
+    assert!(
+        line.contains("AlexNet") && line.contains("RANDOM"),
+        "{line}"
+    );
+    // Below AlexNet's smallest input: n/a, not a failure.
+    let o = run("p20x16_a.png", "p20x16_b.png", &weights);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && out.contains("LPIPS n/a (images smaller than 31 px"),
+        "{out}"
+    );
+    // A missing weights file.
+    let o = run("p20x16_a.png", "p20x16_b.png", &dir.join("nope.npz"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.code() == Some(1)
+            && err.contains("--lpips-weights")
+            && err.contains("nope.npz")
+            && !err.contains("panicked"),
+        "{err}"
+    );
+}

@@ -219,7 +219,7 @@ const PSNR_TOL: f64 = 2e-3;
 #[test]
 fn split_scores_match_closed_form() {
     let (_root, split, render, _) = fixture("closed-form");
-    let s = score::score_split(&split, &render, Some("fake-method")).unwrap();
+    let s = score::score_split(&split, &render, Some("fake-method"), None).unwrap();
     assert_eq!(s.images.len(), NAMES.len() * SIZES.len());
     for im in &s.images {
         let want = closed_form_psnr(im.image, im.level as usize);
@@ -271,6 +271,66 @@ fn split_scores_match_closed_form() {
     assert_eq!(s.images[0].render_file, "r_0_d0.exr");
 }
 
+/// With a network, each image's LPIPS is the network's distance of that render and its
+/// ground truth; levels below the network's smallest input (VGG-16: 16 px) are undefined,
+/// and so is Avg; without one every value is null and the table says n/a.
+#[test]
+fn split_lpips_is_the_networks_distance_and_na_without_weights() {
+    use msnerf::lpips::{Backbone, LpipsNet};
+    let (_root, split, render, _) = fixture("lpips");
+    let net = LpipsNet::from_seed(Backbone::Vgg, 1);
+    let s = score::score_split(&split, &render, None, Some(&net)).unwrap();
+    for im in &s.images {
+        if (im.width.min(im.height) as usize) < net.min_side() {
+            assert_eq!(im.lpips, None, "{} level {}", im.name, im.level);
+            continue;
+        }
+        let (w, h, pred) = score::read_exr_srgb(&render.join(&im.render_file)).unwrap();
+        let gt: Vec<[f32; 3]> = (0..h as u32)
+            .flat_map(|y| (0..w as u32).map(move |x| (x, y)))
+            .map(|(x, y)| [0, 1, 2].map(|c| gt_pixel(im.image, x, y, c)))
+            .collect();
+        let want = net.distance(&pred, &gt, w, h).unwrap();
+        assert!(want > 0.0);
+        assert_eq!(im.lpips, Some(want), "{} level {}", im.name, im.level);
+    }
+    let level0: Vec<f64> = s
+        .images
+        .iter()
+        .filter(|i| i.level == 0)
+        .map(|i| i.lpips.unwrap())
+        .collect();
+    let mean = level0.iter().sum::<f64>() / level0.len() as f64;
+    assert!((s.levels[0].lpips.unwrap() - mean).abs() <= 1e-15);
+    assert_eq!(
+        (s.levels[1].lpips, s.levels[2].lpips, s.avg.lpips),
+        (None, None, None)
+    );
+    let info = s.lpips.as_ref().unwrap();
+    assert_eq!((info.backbone.as_str(), info.random_seed), ("vgg", Some(1)));
+    let t = score::markdown_table(&[("m".to_string(), &s)]);
+    assert!(t.contains("LPIPS-VGG-16↓ (random weights) Full"), "{t}");
+    assert!(
+        t.contains(&format!(
+            "| {:.4} | — | — | — |",
+            s.levels[0].lpips.unwrap()
+        )),
+        "{t}"
+    );
+
+    let none = score::score_split(&split, &render, None, None).unwrap();
+    assert!(none.lpips.is_none() && none.avg.lpips.is_none());
+    assert!(none.images.iter().all(|i| i.lpips.is_none()));
+    assert!(
+        score::markdown_table(&[("m".to_string(), &none)]).contains("| n/a | n/a | n/a | n/a |")
+    );
+    // The rest is unchanged by LPIPS.
+    assert_eq!(
+        (none.levels[0].psnr, none.avg.ssim),
+        (s.levels[0].psnr, s.avg.ssim)
+    );
+}
+
 #[test]
 fn binary_writes_scores_json_and_md() {
     let (_root, split, render, out) = fixture("binary");
@@ -293,10 +353,15 @@ fn binary_writes_scores_json_and_md() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(
-        stdout.contains("| Method | PSNR Full | 1/2 | 1/4 | Avg | SSIM Full | 1/2 | 1/4 | Avg |"),
+        stdout.contains(
+            "| Method | PSNR Full | 1/2 | 1/4 | Avg | SSIM Full | 1/2 | 1/4 | Avg \
+             | LPIPS↓ Full | 1/2 | 1/4 | Avg |"
+        ),
         "{stdout}"
     );
     assert!(stdout.contains("| nerf |"), "{stdout}");
+    assert!(stdout.contains("| n/a | n/a | n/a | n/a |"), "{stdout}");
+    assert!(stdout.contains("LPIPS n/a: no --lpips-weights"), "{stdout}");
     assert!(
         stdout.contains("scores.json") && stdout.contains("scores.md"),
         "{stdout}"
@@ -305,7 +370,7 @@ fn binary_writes_scores_json_and_md() {
     let s = score::load_scores(&out.join("scores.json")).unwrap();
     // The file holds what the library computes for the same arguments (to the last ulp or
     // so: serde_json's default float parser is not correctly rounded).
-    let lib = score::score_split(&split, &render, Some("nerf")).unwrap();
+    let lib = score::score_split(&split, &render, Some("nerf"), None).unwrap();
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(1.0);
     let close_opt = |a: Option<f64>, b: Option<f64>| match (a, b) {
         (Some(a), Some(b)) => close(a, b),
@@ -408,7 +473,7 @@ fn wrong_size_render_fails_naming_the_file() {
     write_linear_exr(&bad, 15, 12, |_, _, _| 0.5);
     let e = format!(
         "{:#}",
-        score::score_split(&split, &render, None).unwrap_err()
+        score::score_split(&split, &render, None, None).unwrap_err()
     );
     assert!(
         e.contains(&bad.display().to_string()) && e.contains("15×12") && e.contains("16×12"),
@@ -421,13 +486,13 @@ fn missing_split_and_render_dir_say_which_stage_to_run() {
     let root = scratch("no-split");
     let e = format!(
         "{:#}",
-        score::score_split(&root.join("nope"), &root, None).unwrap_err()
+        score::score_split(&root.join("nope"), &root, None, None).unwrap_err()
     );
     assert!(e.contains("manifest.json") && e.contains("prep"), "{e}");
     let (_root2, split, _, _) = fixture("no-render-dir");
     let e = format!(
         "{:#}",
-        score::score_split(&split, &root.join("no-render"), None).unwrap_err()
+        score::score_split(&split, &root.join("no-render"), None, None).unwrap_err()
     );
     assert!(e.contains("no-render") && e.contains("run `render`"), "{e}");
 }
@@ -496,7 +561,7 @@ fn pair_mode_prints_the_right_psnr() {
     assert!(ok && out_black != out, "{out_black}");
 
     // Library result agrees with the printed one.
-    let s = score::score_pair(&pred, &gt, 1.0).unwrap();
+    let s = score::score_pair(&pred, &gt, 1.0, None).unwrap();
     assert!((s.psnr - psnr).abs() < 1e-5);
 
     // Size mismatch: a clear error naming both files, exit 1.
@@ -544,11 +609,14 @@ fn scores_json_round_trips_infinite_psnr() {
             num_images: 1,
             psnr: f64::INFINITY,
             ssim: Some(1.0),
+            lpips: None,
         }],
         avg: MetricPair {
             psnr: f64::INFINITY,
             ssim: Some(1.0),
+            lpips: None,
         },
+        lpips: None,
         images: vec![ImageScore {
             image: 0,
             name: "r_0".into(),
@@ -558,6 +626,7 @@ fn scores_json_round_trips_infinite_psnr() {
             render_file: "r_0_d0.exr".into(),
             psnr: f64::INFINITY,
             ssim: Some(1.0),
+            lpips: Some(0.0),
         }],
     };
     let dir = scratch("inf");
@@ -580,8 +649,9 @@ fn markdown_table_has_the_study_layout() {
         num_images: 1,
         psnr,
         ssim: Some(ssim),
+        lpips: (l < 3).then_some(0.25 + l as f64 / 8.0),
     };
-    let mk = |levels: Vec<LevelScore>| {
+    let mk = |levels: Vec<LevelScore>, lpips: Option<score::LpipsInfo>| {
         let n = levels.len() as f64;
         Scores {
             format_version: 1,
@@ -593,29 +663,63 @@ fn markdown_table_has_the_study_layout() {
             avg: MetricPair {
                 psnr: levels.iter().map(|l| l.psnr).sum::<f64>() / n,
                 ssim: Some(levels.iter().map(|l| l.ssim.unwrap()).sum::<f64>() / n),
+                lpips: levels
+                    .iter()
+                    .map(|l| l.lpips)
+                    .sum::<Option<f64>>()
+                    .map(|s| s / n),
             },
             levels,
+            lpips,
             images: vec![],
         }
     };
-    let a = mk((0..4)
-        .map(|l| level(l, 30.0 + l as f64, 0.9 + l as f64 / 100.0))
-        .collect());
-    let b = mk(vec![level(0, 31.1964, 0.94981)]);
+    let alex = score::LpipsInfo {
+        backbone: "alex".into(),
+        weights: "data/lpips/alex.npz".into(),
+        random_seed: None,
+    };
+    let a = mk(
+        (0..4)
+            .map(|l| level(l, 30.0 + l as f64, 0.9 + l as f64 / 100.0))
+            .collect(),
+        Some(alex.clone()),
+    );
+    let b = mk(vec![level(0, 31.1964, 0.94981)], None);
     let t = score::markdown_table(&[("NeRF".to_string(), &a), ("mip|nerf".to_string(), &b)]);
     let lines: Vec<&str> = t.lines().collect();
     assert_eq!(
         lines[0],
-        "| Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | 1/2 | 1/4 | 1/8 | Avg |"
+        "| Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | 1/2 | 1/4 | 1/8 | Avg \
+         | LPIPS-AlexNet↓ Full | 1/2 | 1/4 | 1/8 | Avg |"
     );
+    assert_eq!(lines[1], format!("|---|{}", "---:|".repeat(15)));
     assert_eq!(
-        lines[1],
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        lines[2],
+        "| NeRF | 30.000 | 31.000 | 32.000 | 33.000 | 31.500 | 0.9000 | 0.9100 | 0.9200 | 0.9300 \
+         | 0.9150 | 0.2500 | 0.3750 | 0.5000 | — | — |"
     );
-    assert_eq!(lines[2], "| NeRF | 30.000 | 31.000 | 32.000 | 33.000 | 31.500 | 0.9000 | 0.9100 | 0.9200 | 0.9300 | 0.9150 |");
     assert_eq!(
         lines[3],
-        "| mip\\|nerf | 31.196 | — | — | — | 31.196 | 0.9498 | — | — | — | 0.9498 |"
+        "| mip\\|nerf | 31.196 | — | — | — | 31.196 | 0.9498 | — | — | — | 0.9498 \
+         | n/a | n/a | n/a | n/a | n/a |"
     );
     assert_eq!(lines.len(), 4);
+    // Random weights and a second backbone are named in the header.
+    let random = score::LpipsInfo {
+        random_seed: Some(1),
+        ..alex.clone()
+    };
+    let c = mk(vec![level(0, 30.0, 0.9)], Some(random));
+    let t = score::markdown_table(&[("x".to_string(), &c)]);
+    assert!(t.starts_with("| Method | PSNR Full | Avg | SSIM Full | Avg | LPIPS-AlexNet↓ (random weights) Full | Avg |"), "{t}");
+    let vgg = score::LpipsInfo {
+        backbone: "vgg".into(),
+        ..alex
+    };
+    let d = mk(vec![level(0, 30.0, 0.9)], Some(vgg));
+    let t = score::markdown_table(&[("x".to_string(), &d)]);
+    assert!(t.contains("| LPIPS-VGG-16↓ Full | Avg |"), "{t}");
+    let t = score::markdown_table(&[("x".to_string(), &a), ("y".to_string(), &d)]);
+    assert!(t.contains("| LPIPS↓ Full |"), "mixed backbones: {t}");
 }
