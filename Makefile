@@ -6,6 +6,8 @@
 #   make scene=fern                        a real LLFF capture in data/nerf_llff_data/fern
 #   make prep|train|render|score scene=… method=… preset=…   one stage (and what it needs)
 #   make test                              the test suite
+#   make lpips-weights                     LPIPS weights for score (python3 + torch, torchvision,
+#                                          lpips, and the internet once): data/lpips/{alex,vgg}.npz
 #   make clean                             remove work/ (outputs); `make distclean` also target/
 #
 # Each stage's outputs depend on its real inputs (data, configs), so only stages whose
@@ -17,6 +19,12 @@ method ?= scale_pe
 preset ?= cpu
 mode   ?= exact
 split  ?= test
+# LPIPS backbone for score: alex or vgg. Its weights, data/lpips/<lpips>.npz (make
+# lpips-weights), are used when the file exists; otherwise LPIPS is n/a.
+lpips  ?= alex
+LPIPS_DIR     ?= data/lpips
+LPIPS_WEIGHTS ?= $(LPIPS_DIR)/$(lpips).npz
+LPIPS_FLAG    := $(if $(wildcard $(LPIPS_WEIGHTS)),--lpips-weights $(LPIPS_WEIGHTS))
 
 CARGO ?= cargo
 BIN   := target/release
@@ -51,7 +59,7 @@ endif
 BINS    := $(BIN)/synth $(BIN)/prep $(BIN)/train $(BIN)/render $(BIN)/score $(BIN)/compare $(BIN)/bench $(BIN)/tradeoff
 SOURCES := Cargo.toml $(wildcard Cargo.lock src/*.rs src/*/*.rs bin/*.rs pipelines/*/*.toml)
 
-.PHONY: all build synth prep train render score compare bench tradeoff figures test clean distclean check-config
+.PHONY: all build synth prep train render score compare bench tradeoff figures lpips-weights test clean distclean check-config
 .DELETE_ON_ERROR:
 
 all: score
@@ -101,10 +109,11 @@ render: check-config $(RUN)/render/$(split)/render_summary.json
 $(RUN)/render/$(split)/render_summary.json: $(RUN)/train_summary.json $(PREP)/$(split)/manifest.json | $(BIN)/.built
 	$(BIN)/render --checkpoint $(RUN)/checkpoint.npz --split $(PREP)/$(split) --out $(RUN)/render/$(split)
 
-# ---- score: PSNR / SSIM per image and scale, the study's table layout
+# ---- score: PSNR / SSIM / LPIPS per image and scale, the study's table layout (rescored when
+# the LPIPS weights file is newer; `make -B score lpips=vgg` to switch backbones)
 score: check-config $(RUN)/scores.json
-$(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json | $(BIN)/.built
-	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method)
+$(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json $(wildcard $(LPIPS_WEIGHTS)) | $(BIN)/.built
+	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method) $(LPIPS_FLAG)
 
 # ---- compare: every method on the same prepared data, same seed and budget
 METHODS ?= nerf scale_raw scale_pe mipnerf
@@ -112,7 +121,7 @@ comma := ,
 empty :=
 space := $(empty) $(empty)
 compare: check-config
-	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) || exit 1; done
+	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) lpips=$(lpips) LPIPS_WEIGHTS=$(LPIPS_WEIGHTS) || exit 1; done
 	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(preset)$(MODE_SUFFIX) --prep $(PREP)
 
 # ---- tradeoff: accuracy vs training time and vs samples per ray, for every method
@@ -130,6 +139,14 @@ figures:
 # ---- bench: training-step and render throughput (reports, asserts nothing)
 bench: $(BIN)/.built
 	$(BIN)/bench --out work/bench.json
+
+# ---- lpips-weights: the networks of LPIPS (lpips 0.1: AlexNet, VGG-16) for `score`, exported
+# from the `lpips` package (pip install torch torchvision lpips; torchvision downloads the
+# ImageNet backbones on first use). `score` reads data/lpips/alex.npz by default.
+PYTHON    ?= python3
+lpips-weights:
+	$(PYTHON) pipelines/lpips/lpips_weights.py --net alex --out $(LPIPS_DIR)/alex.npz
+	$(PYTHON) pipelines/lpips/lpips_weights.py --net vgg --out $(LPIPS_DIR)/vgg.npz
 
 test:
 	$(CARGO) test --release

@@ -3,8 +3,8 @@
 //! `synth` → `prep` → `train` → `render` → `score`, exchanging `.npy` and EXR files.
 //! The folders are the layers, each using only those listed before it:
 //!
-//! - [`config`], [`io`]: the configs in `pipelines/` and every file format (npy, images,
-//!   checkpoints, training logs, run directories);
+//! - [`config`], [`io`], [`linalg`]: the configs in `pipelines/`, every file format (npy,
+//!   images, training logs, run directories), matrix products;
 //! - [`data`]: cameras, datasets on disk, the multiscale pyramid, prepared ray tables;
 //! - [`metrics`]: image metrics;
 //! - [`field`]: the radiance field (encodings, the dense layer, the MLP, activations);
@@ -21,6 +21,7 @@
 
 pub mod config;
 pub mod io;
+pub mod linalg;
 
 pub mod data;
 pub mod metrics;

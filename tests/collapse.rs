@@ -267,7 +267,7 @@ fn a_collapse_made_on_purpose_is_stopped_with_the_message() {
         "--no-progress",
     ];
     ok(env!("CARGO_BIN_EXE_render"), &args);
-    let rendered = msnerf::stages::score::score_split(&test, &render, None).unwrap();
+    let rendered = msnerf::stages::score::score_split(&test, &render, None, None).unwrap();
     let reference = msnerf::stages::score::score_background(&test).unwrap();
     assert_eq!(rendered.levels.len(), reference.levels.len());
     for (a, b) in rendered.levels.iter().zip(&reference.levels) {

@@ -397,31 +397,10 @@ fn column_sums_into(g: &[f32], cols: usize, acc: &mut [f32]) {
 
 /// `c (m×n) = a (m×k) · b (k×n)`, all row-major: the products of this module on plain
 /// slices (the benchmark's ceiling is measured with it).
-pub fn product(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
-    assert!(
-        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
-        "product: slices shorter than {m}×{k}·{k}×{n}"
-    );
-    // SAFETY: the lengths are checked above; `c` is a unique borrow.
-    unsafe {
-        matmul(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            [n, 1],
-            false,
-            a.as_ptr(),
-            [k, 1],
-            b.as_ptr(),
-            [n, 1],
-        )
-    }
-}
+pub use crate::linalg::product;
 
-/// `dst (m×n) [+]= lhs (m×k) · rhs (k×n)` with [row, column] strides, through gemm's f32
-/// kernels (`gemm-f32`, what the `gemm` front crate dispatches f32 to) with the thread
-/// count of the current rayon pool (one inside a training shard).
+/// [`crate::linalg::matmul`] with the thread count of the current rayon pool (one inside
+/// a training shard).
 #[allow(clippy::too_many_arguments)]
 unsafe fn matmul(
     m: usize,
@@ -436,44 +415,20 @@ unsafe fn matmul(
     rhs_strides: [usize; 2],
 ) {
     let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 {
-        gemm_common::Parallelism::Rayon(threads)
-    } else {
-        gemm_common::Parallelism::None
-    };
-    let [dst_rs, dst_cs] = dst_strides.map(|s| s as isize);
-    let [lhs_rs, lhs_cs] = lhs_strides.map(|s| s as isize);
-    let [rhs_rs, rhs_cs] = rhs_strides.map(|s| s as isize);
-    // The kernels want a column-oriented destination: a row-major product is computed as
-    // its transpose, dstᵀ = rhsᵀ·lhsᵀ (what the `gemm` front crate does before dispatch).
-    let (m, n, dst_rs, dst_cs, lhs, lhs_rs, lhs_cs, rhs, rhs_rs, rhs_cs) = if dst_cs < dst_rs {
-        (
-            n, m, dst_cs, dst_rs, rhs, rhs_cs, rhs_rs, lhs, lhs_cs, lhs_rs,
+    // SAFETY: the caller's contract is linalg::matmul's.
+    unsafe {
+        crate::linalg::matmul(
+            m,
+            n,
+            k,
+            dst,
+            dst_strides,
+            accumulate,
+            lhs,
+            lhs_strides,
+            rhs,
+            rhs_strides,
+            threads,
         )
-    } else {
-        (
-            m, n, dst_rs, dst_cs, lhs, lhs_rs, lhs_cs, rhs, rhs_rs, rhs_cs,
-        )
-    };
-    gemm_f32::gemm::f32::get_gemm_fn()(
-        m,
-        n,
-        k,
-        dst,
-        dst_cs,
-        dst_rs,
-        accumulate,
-        lhs,
-        lhs_cs,
-        lhs_rs,
-        rhs,
-        rhs_cs,
-        rhs_rs,
-        1.0,
-        1.0,
-        false,
-        false,
-        false,
-        parallelism,
-    )
+    }
 }

@@ -10,6 +10,10 @@
 //! `structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
 //! use_sample_covariance=False, data_range=1, channel_axis=-1)` (checked in
 //! `tests/metrics.rs` against committed skimage values).
+//!
+//! LPIPS (a learned perceptual distance, AlexNet or VGG-16 features) is in [`lpips`].
+
+pub mod lpips;
 
 use anyhow::{bail, Result};
 use rayon::prelude::*;
