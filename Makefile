@@ -136,3 +136,25 @@ clean:
 
 distclean: clean
 	$(CARGO) clean
+
+# ---- zoo: scenes rendered by Mitsuba 3 (not our renderer) into data/zoo/<name>, in the
+# nerf_synthetic layout; see pipelines/zoo/README.md. `make zoo` creates the venv
+# $(ZOO_VENV) if missing, proves the camera convention (pipelines/zoo/check_conventions.py,
+# part 2 runs $(ZOO_PREP) when it exists), then renders every scene not yet complete;
+# `make zoo ZOO=zoo_rods,zoo_gloss` renders a subset. Then e.g. `make scene=zoo_rods`.
+ZOO        ?=
+ZOO_PYTHON ?= python3.11
+ZOO_VENV   ?= .venv-zoo
+ZOO_PREP   ?= $(BIN)/prep
+ZOO_NICE   ?= nice -n 19
+
+.PHONY: zoo
+$(ZOO_VENV)/.installed: pipelines/zoo/requirements.txt
+	test -x $(ZOO_VENV)/bin/python || $(ZOO_NICE) $(ZOO_PYTHON) -m venv $(ZOO_VENV)
+	$(ZOO_NICE) $(ZOO_VENV)/bin/pip install --quiet -r pipelines/zoo/requirements.txt
+	@touch $@
+
+zoo: $(ZOO_VENV)/.installed
+	@mkdir -p data/zoo
+	$(ZOO_NICE) $(ZOO_VENV)/bin/python pipelines/zoo/check_conventions.py --prep $(ZOO_PREP) --report data/zoo/conventions.json
+	$(ZOO_NICE) $(ZOO_VENV)/bin/python pipelines/zoo/make_zoo.py $(if $(ZOO),--scenes $(ZOO))
