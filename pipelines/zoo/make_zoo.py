@@ -131,18 +131,23 @@ def noise_floor(mi, scene, params, spec, c2w, seed):
     b = zc.to_straight_srgb(zc.render_linear(mi, scene, seed + 0x40000000))
     p_float = zc.psnr(zc.over_white(a), zc.over_white(b))
     p_8bit = zc.psnr(zc.over_white(zc.quantize(a) / 255.0), zc.over_white(zc.quantize(b) / 255.0))
+    # The same on the object's pixels only (alpha > 0 in either render): the transparent
+    # background is noise-free and would flatter scenes of small coverage.
+    m = (a[..., 3] > 0) | (b[..., 3] > 0)
+    p_obj = zc.psnr(zc.over_white(a)[m], zc.over_white(b)[m])
     return {"view": "train/r_0", "seeds": [seed, seed + 0x40000000],
             "psnr_ab_db": p_float, "noise_floor_db": zc.noise_floor_db(p_float),
             "psnr_ab_8bit_db": p_8bit, "noise_floor_8bit_db": zc.noise_floor_db(p_8bit),
+            "object_pixels": int(m.sum()), "noise_floor_object_db": zc.noise_floor_db(p_obj),
             "formula": "noise floor = PSNR(a, b) + 10 log10(2): a and b carry independent "
                        "noise of equal variance, so MSE(a, b) is twice each one's MSE"}
 
 
-def render_scene(mi, variant, name, spec, root, force=False):
+def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False):
     out = os.path.join(root, name)
     key = spec_hash(spec, variant)
     info_path = os.path.join(out, "zoo_info.json")
-    if not force and os.path.exists(info_path):
+    if not force and not refresh_info and os.path.exists(info_path):
         with open(info_path) as f:
             if json.load(f).get("spec_hash") == key:
                 print(f"{name}: complete ({info_path}), skipped")
@@ -198,7 +203,8 @@ def render_scene(mi, variant, name, spec, root, force=False):
     nf = noise_floor(mi, scene, params, spec, cams["train"][0], view_seed(spec, "train", 0))
     nf["seconds"] = round(time.time() - t0, 2)
     print(f"{name}: noise floor {nf['noise_floor_db']:.2f} dB "
-          f"(PSNR(a, b) = {nf['psnr_ab_db']:.2f} dB; 8-bit {nf['noise_floor_8bit_db']:.2f} dB)")
+          f"(PSNR(a, b) = {nf['psnr_ab_db']:.2f} dB; 8-bit {nf['noise_floor_8bit_db']:.2f} dB; "
+          f"object pixels only {nf['noise_floor_object_db']:.2f} dB)")
 
     # Coverage from the written PNGs (8-bit alpha), train views.
     alphas = [zc.read_png_rgba(os.path.join(out, "train", f"r_{k}.png"))[..., 3].mean() / 255.0
@@ -239,6 +245,9 @@ def main():
     ap.add_argument("--out", default="data/zoo")
     ap.add_argument("--variant", default="auto", help="auto | llvm_ad_rgb | scalar_rgb")
     ap.add_argument("--force", action="store_true", help="re-render even if complete")
+    ap.add_argument("--refresh-info", action="store_true",
+                    help="recompute the noise floor and zoo_info.json of a rendered scene "
+                         "(views already rendered with the same spec are kept)")
     ap.add_argument("--survey", action="store_true",
                     help="only the geometry check and ray-cast coverage of each scene")
     ap.add_argument("--spp", type=int, default=0, help="override spp (tests only)")
@@ -273,9 +282,10 @@ def main():
                 dt = (time.time() - t0) / 2
                 print(f"{name} spp {spec['spp']}: {dt:.2f} s/view, 130 views "
                       f"{130 * dt / 60:.1f} min, noise floor {nf['noise_floor_db']:.2f} dB "
-                      f"(8-bit {nf['noise_floor_8bit_db']:.2f})", flush=True)
+                      f"(8-bit {nf['noise_floor_8bit_db']:.2f}, object pixels "
+                      f"{nf['noise_floor_object_db']:.2f})", flush=True)
             continue
-        render_scene(mi, variant, name, spec, args.out, args.force)
+        render_scene(mi, variant, name, spec, args.out, args.force, args.refresh_info)
 
 
 if __name__ == "__main__":
