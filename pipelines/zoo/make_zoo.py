@@ -187,11 +187,12 @@ def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False)
         if rel in log["views"] and os.path.exists(png):
             continue
         zc.set_camera(mi, params, cams[split][k])
-        t0 = time.time()
+        t0, c0 = time.time(), time.process_time()
         lin = zc.render_linear(mi, scene, view_seed(spec, split, k))
-        dt = time.time() - t0
+        dt, dc = time.time() - t0, time.process_time() - c0
         zc.write_png_rgba(png, zc.quantize(zc.to_straight_srgb(lin)))
-        log["views"][rel] = {"seconds": round(dt, 3), "alpha_mean": float(lin[..., 3].mean()),
+        log["views"][rel] = {"seconds": round(dt, 3), "cpu_seconds": round(dc, 3),
+                             "alpha_mean": float(lin[..., 3].mean()),
                              "seed": view_seed(spec, split, k)}
         zc.write_json(log_path, log)
         if idx % 10 == 0 or idx == n_total - 1:
@@ -210,6 +211,8 @@ def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False)
     alphas = [zc.read_png_rgba(os.path.join(out, "train", f"r_{k}.png"))[..., 3].mean() / 255.0
               for k in range(zc.SPLITS["train"])]
     secs = sum(v["seconds"] for v in log["views"].values())
+    timed = [v["cpu_seconds"] for v in log["views"].values() if "cpu_seconds" in v]
+    cpu = sum(timed) * len(log["views"]) / len(timed) if timed else None
     import mitsuba
     info = {
         "name": name,
@@ -227,6 +230,11 @@ def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False)
         "sample_seeds": "seed * 100000 + split_id * 1000 + view (split_id: train 0, val 1, test 2)",
         "render_seconds": round(secs, 1),
         "render_seconds_per_view": round(secs / max(1, len(log["views"])), 3),
+        "render_note": "wall-clock seconds of the view renders on a shared 2-core machine, "
+                       "under nice 19; cpu_seconds: process CPU time (all threads), "
+                       "extrapolated from the views that recorded it",
+        "render_cpu_seconds": round(cpu, 1) if cpu is not None else None,
+        "render_cpu_views_timed": len(timed),
         "noise": nf,
         "coverage_mean_alpha_train": float(np.mean(alphas)),
         "coverage_range_train": [float(np.min(alphas)), float(np.max(alphas))],
