@@ -194,7 +194,7 @@ def zoo_big():
     return {
         "description": "lego's camera at 800 px, large coverage: 4-px stripes, 2.6-px tiles, "
                        "1-px rods, rough plastic and conductors",
-        "width": 800, "angle_x": LEGO_ANGLE_X, "spp": 64, "seed": 15,
+        "width": 800, "angle_x": LEGO_ANGLE_X, "spp": 100, "seed": 15,
         "sky": SKY, "sun": SUN,
         "materials": {
             # 2.3 across, 160 periods: 0.0144 = 4 px at depth 4 (800 px).
