@@ -158,3 +158,4 @@ zoo: $(ZOO_VENV)/.installed
 	@mkdir -p data/zoo
 	$(ZOO_NICE) $(ZOO_VENV)/bin/python pipelines/zoo/check_conventions.py --prep $(ZOO_PREP) --report data/zoo/conventions.json
 	$(ZOO_NICE) $(ZOO_VENV)/bin/python pipelines/zoo/make_zoo.py $(if $(ZOO),--scenes $(ZOO))
+	@$(ZOO_VENV)/bin/python pipelines/zoo/zoo_table.py data/zoo
