@@ -122,7 +122,7 @@ def zoo_gloss():
     return {
         "description": "glossy: rough conductors (Au a=0.12, Cu a=0.25, Al a=0.4) and rough "
                        "plastic (a=0.1, 0.2); view-dependent highlights and inter-reflections",
-        "width": 256, "angle_x": LEGO_ANGLE_X, "spp": 256, "seed": 13,
+        "width": 256, "angle_x": LEGO_ANGLE_X, "spp": 400, "seed": 13,
         "sky": 0.5, "sun": SUN,
         "point": {"position": [-1.8, 1.2, 2.6], "intensity": 6.0},
         "materials": {
