@@ -15,6 +15,7 @@ For each scene <name> (tables in scenes.py) it writes data/zoo/<name>/:
 """
 
 import argparse
+import fcntl
 import hashlib
 import json
 import os
@@ -143,7 +144,20 @@ def noise_floor(mi, scene, params, spec, c2w, seed):
                        "noise of equal variance, so MSE(a, b) is twice each one's MSE"}
 
 
-def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False):
+def log_view(log_path, rel, rec):
+    """Adds one view's record to render_log.json under an exclusive lock (shards of one
+    scene render in parallel processes and share the file)."""
+    with open(log_path + ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        with open(log_path) as f:
+            log = json.load(f)
+        log["views"][rel] = rec
+        zc.write_json(log_path, log)
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    return log
+
+
+def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False, shard=(0, 1)):
     out = os.path.join(root, name)
     key = spec_hash(spec, variant)
     info_path = os.path.join(out, "zoo_info.json")
@@ -158,11 +172,16 @@ def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False)
         with open(log_path) as f:
             log = json.load(f)
     if force or log.get("spec_hash") != key:
+        if shard[1] > 1:
+            raise SystemExit(f"{name}: --shard needs a scene already begun with this spec "
+                             "(start it without --shard)")
         if os.path.isdir(out):
             shutil.rmtree(out)   # stale (another spec): start over
         log = {"spec_hash": key, "views": {}}
     for split in zc.SPLITS:
         os.makedirs(os.path.join(out, split), exist_ok=True)
+    if not os.path.exists(log_path):
+        zc.write_json(log_path, log)
     if os.path.exists(info_path):
         os.remove(info_path)
 
@@ -184,22 +203,28 @@ def render_scene(mi, variant, name, spec, root, force=False, refresh_info=False)
     for idx, (split, k) in enumerate(todo):
         png = os.path.join(out, split, f"r_{k}.png")
         rel = f"{split}/r_{k}"
-        if rel in log["views"] and os.path.exists(png):
+        if idx % shard[1] != shard[0] or (rel in log["views"] and os.path.exists(png)):
             continue
         zc.set_camera(mi, params, cams[split][k])
         t0, c0 = time.time(), time.process_time()
         lin = zc.render_linear(mi, scene, view_seed(spec, split, k))
         dt, dc = time.time() - t0, time.process_time() - c0
         zc.write_png_rgba(png, zc.quantize(zc.to_straight_srgb(lin)))
-        log["views"][rel] = {"seconds": round(dt, 3), "cpu_seconds": round(dc, 3),
-                             "alpha_mean": float(lin[..., 3].mean()),
-                             "seed": view_seed(spec, split, k)}
-        zc.write_json(log_path, log)
+        log = log_view(log_path, rel, {"seconds": round(dt, 3), "cpu_seconds": round(dc, 3),
+                                       "alpha_mean": float(lin[..., 3].mean()),
+                                       "seed": view_seed(spec, split, k)})
         if idx % 10 == 0 or idx == n_total - 1:
             el = time.time() - t_start
             print(f"{name}: {idx + 1}/{n_total} {rel} {dt:.1f} s "
                   f"(elapsed {el / 60:.1f} min)", flush=True)
 
+    with open(log_path) as f:
+        log = json.load(f)
+    missing = [f"{s}/r_{k}" for s, k in todo if f"{s}/r_{k}" not in log["views"]]
+    if missing:
+        print(f"{name}: shard {shard[0]}/{shard[1]} done; {len(missing)} views left to "
+              "other shards (the last one to finish writes zoo_info.json)")
+        return
     t0 = time.time()
     nf = noise_floor(mi, scene, params, spec, cams["train"][0], view_seed(spec, "train", 0))
     nf["seconds"] = round(time.time() - t0, 2)
@@ -258,6 +283,8 @@ def main():
                          "(views already rendered with the same spec are kept)")
     ap.add_argument("--survey", action="store_true",
                     help="only the geometry check and ray-cast coverage of each scene")
+    ap.add_argument("--shard", default="0/1", help="K/N: render only views with index "
+                    "%% N == K (N processes of one scene in parallel; share render_log.json)")
     ap.add_argument("--spp", type=int, default=0, help="override spp (tests only)")
     ap.add_argument("--timing", default="", help="SPLIT/K: render one view, print seconds "
                     "and its noise floor, write nothing")
@@ -293,7 +320,8 @@ def main():
                       f"(8-bit {nf['noise_floor_8bit_db']:.2f}, object pixels "
                       f"{nf['noise_floor_object_db']:.2f})", flush=True)
             continue
-        render_scene(mi, variant, name, spec, args.out, args.force, args.refresh_info)
+        shard = tuple(int(x) for x in args.shard.split("/"))
+        render_scene(mi, variant, name, spec, args.out, args.force, args.refresh_info, shard)
 
 
 if __name__ == "__main__":
