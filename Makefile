@@ -168,13 +168,20 @@ ZOO_VENV   ?= .venv-zoo
 ZOO_PREP   ?= $(BIN)/prep
 ZOO_NICE   ?= nice -n 19
 
-.PHONY: zoo
+.PHONY: zoo zoo-llvm
 $(ZOO_VENV)/.installed: pipelines/zoo/requirements.txt
 	test -x $(ZOO_VENV)/bin/python || $(ZOO_NICE) $(ZOO_PYTHON) -m venv $(ZOO_VENV)
 	$(ZOO_NICE) $(ZOO_VENV)/bin/pip install --quiet -r pipelines/zoo/requirements.txt
 	@touch $@
 
-zoo: $(ZOO_VENV)/.installed
+# Mitsuba's vectorised llvm variant needs libLLVM >= 17 (Debian 12 ships 14 and 15, which
+# abort on `fminimum`): installed from Debian's packages when none is found, so that the
+# zoo is rendered with the variant its spec hash records.
+zoo-llvm: $(ZOO_VENV)/.installed
+	@$(ZOO_VENV)/bin/python -c 'import sys; sys.path.insert(0, "pipelines/zoo"); import zoo_common as z; sys.exit(z.find_libllvm() is None)' \
+	  || { echo "make zoo: no libLLVM >= 17: apt-get install libllvm19"; apt-get update -qq && apt-get install -y -qq libllvm19; }
+
+zoo: $(ZOO_VENV)/.installed zoo-llvm
 	@mkdir -p data/zoo
 	$(ZOO_NICE) $(ZOO_VENV)/bin/python pipelines/zoo/check_conventions.py --prep $(ZOO_PREP) --report data/zoo/conventions.json
 	$(ZOO_NICE) $(ZOO_VENV)/bin/python pipelines/zoo/make_zoo.py $(if $(ZOO),--scenes $(ZOO))
