@@ -20,6 +20,17 @@ def load(path):
         return None
 
 
+def collapse_note(log):
+    """'stopped at iteration N' when a run's log ends in a stop (a collapse), else ''."""
+    try:
+        with open(log) as f:
+            last = f.read().strip().splitlines()[-1]
+    except (FileNotFoundError, IndexError):
+        return "not trained"
+    it, note = last.split(",")[0], last.split(",")[-1]
+    return f"{note} at iteration {it}" if note.startswith("stopped") else "not scored"
+
+
 def psnrs(scores):
     return [l["psnr"] for l in scores["levels"]]
 
@@ -47,7 +58,8 @@ def main():
             run = os.path.join(a.work, scene, m, a.run)
             s = load(os.path.join(run, "scores.json"))
             if s is None:
-                print(f"| {scene} | {m} | — | — | — | — | — | |")
+                note = collapse_note(os.path.join(run, "train_log.csv"))
+                print(f"| {scene} | {m} | — | — | — | — | — | {note} |")
                 continue
             p = psnrs(s)
             per[m] = p
