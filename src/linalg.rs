@@ -6,24 +6,34 @@
 /// rayon pool (the products of the dense layers; the benchmark's ceiling is measured with
 /// it).
 pub fn product(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
+    product_on(a, b, c, m, k, n, rayon::current_num_threads())
+}
+
+/// [`product`] on this thread only (the caller parallelises over tiles).
+pub fn product_on_this_thread(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
+    product_on(a, b, c, m, k, n, 1)
+}
+
+fn product_on(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize, threads: usize) {
     assert!(
         a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
         "product: slices shorter than {m}×{k}·{k}×{n}"
     );
+    let (dst, lhs, rhs) = (c.as_mut_ptr(), a.as_ptr(), b.as_ptr());
     // SAFETY: the lengths are checked above; `c` is a unique borrow.
     unsafe {
         matmul(
             m,
             n,
             k,
-            c.as_mut_ptr(),
+            dst,
             [n, 1],
             false,
-            a.as_ptr(),
+            lhs,
             [k, 1],
-            b.as_ptr(),
+            rhs,
             [n, 1],
-            rayon::current_num_threads(),
+            threads,
         )
     }
 }
@@ -89,28 +99,4 @@ pub unsafe fn matmul(
         false,
         parallelism,
     )
-}
-
-/// [`product`] on this thread only (the caller parallelises over tiles).
-pub fn product_on_this_thread(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
-    assert!(
-        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
-        "product: slices shorter than {m}×{k}·{k}×{n}"
-    );
-    // SAFETY: the lengths are checked above; `c` is a unique borrow.
-    unsafe {
-        matmul(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            [n, 1],
-            false,
-            a.as_ptr(),
-            [k, 1],
-            b.as_ptr(),
-            [n, 1],
-            1,
-        )
-    }
 }

@@ -98,42 +98,7 @@ fn gradient_clipping_scales_to_the_global_norm() {
 
 /// A tiny prepared scene: 16×16 views of the embedded scene.
 fn prepared(dir: &std::path::Path) -> std::path::PathBuf {
-    let (data, prep) = (dir.join("data"), dir.join("prep"));
-    let synth = [
-        "--scene",
-        "checkers",
-        "--out",
-        s(&data),
-        "--width",
-        "16",
-        "--height",
-        "16",
-    ];
-    let sizes = [
-        "--n-train",
-        "4",
-        "--n-val",
-        "1",
-        "--n-test",
-        "1",
-        "--spp",
-        "1",
-    ];
-    ok(
-        env!("CARGO_BIN_EXE_synth"),
-        &[&synth[..], &sizes[..]].concat(),
-    );
-    let args = [
-        "--data",
-        s(&data),
-        "--out",
-        s(&prep),
-        "--scene",
-        "checkers",
-        "--no-progress",
-    ];
-    ok(env!("CARGO_BIN_EXE_prep"), &args);
-    prep
+    common::tiny_scene(dir, 16, [4, 1, 1], 1)
 }
 
 #[test]

@@ -10,41 +10,7 @@ use common::{ok, s, temp_dir};
 fn compare_reports_methods_beside_the_background_only_row() {
     let dir = temp_dir("compare");
     let scene = dir.join("toy");
-    let (data, prep) = (scene.join("data"), scene.join("prep"));
-    let synth = [
-        "--scene",
-        "checkers",
-        "--out",
-        s(&data),
-        "--width",
-        "32",
-        "--height",
-        "32",
-    ];
-    let sizes = [
-        "--n-train",
-        "8",
-        "--n-val",
-        "1",
-        "--n-test",
-        "1",
-        "--spp",
-        "1",
-    ];
-    ok(
-        env!("CARGO_BIN_EXE_synth"),
-        &[&synth[..], &sizes[..]].concat(),
-    );
-    let p = [
-        "--data",
-        s(&data),
-        "--out",
-        s(&prep),
-        "--scene",
-        "checkers",
-        "--no-progress",
-    ];
-    ok(env!("CARGO_BIN_EXE_prep"), &p);
+    let prep = common::tiny_scene(&scene, 32, [8, 1, 1], 1);
     let run = scene.join("nerf").join("tiny");
     let t = [
         "--prep",

@@ -159,43 +159,7 @@ fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
     assert!(matches!(m.sampler, Sampler::Intervals { .. }));
 
     let dir = temp_dir("fifth");
-    let (data, prep, run) = (dir.join("data"), dir.join("prep"), dir.join("run"));
-    let synth = [
-        "--scene",
-        "checkers",
-        "--out",
-        s(&data),
-        "--width",
-        "32",
-        "--height",
-        "32",
-    ];
-    let sizes = [
-        "--n-train",
-        "16",
-        "--n-val",
-        "2",
-        "--n-test",
-        "1",
-        "--spp",
-        "4",
-    ];
-    ok(
-        env!("CARGO_BIN_EXE_synth"),
-        &[&synth[..], &sizes[..]].concat(),
-    );
-    ok(
-        env!("CARGO_BIN_EXE_prep"),
-        &[
-            "--data",
-            s(&data),
-            "--out",
-            s(&prep),
-            "--scene",
-            "checkers",
-            "--no-progress",
-        ],
-    );
+    let (prep, run) = (common::tiny_scene(&dir, 32, [16, 2, 1], 4), dir.join("run"));
     let train = [
         "--prep",
         s(&prep),

@@ -16,41 +16,7 @@ use common::{ok, s, temp_dir};
 
 /// A tiny prepared dataset (16 views of 32×32).
 fn prepared(dir: &Path) -> PathBuf {
-    let (data, prep) = (dir.join("data"), dir.join("prep"));
-    ok(
-        env!("CARGO_BIN_EXE_synth"),
-        &[
-            "--scene",
-            "checkers",
-            "--out",
-            s(&data),
-            "--width",
-            "32",
-            "--height",
-            "32",
-            "--n-train",
-            "16",
-            "--n-val",
-            "2",
-            "--n-test",
-            "1",
-            "--spp",
-            "4",
-        ],
-    );
-    ok(
-        env!("CARGO_BIN_EXE_prep"),
-        &[
-            "--data",
-            s(&data),
-            "--out",
-            s(&prep),
-            "--scene",
-            "checkers",
-            "--no-progress",
-        ],
-    );
-    prep
+    common::tiny_scene(dir, 32, [16, 2, 1], 4)
 }
 
 /// Every weight and optimiser array of a checkpoint, by name (the metadata excluded: it

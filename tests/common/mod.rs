@@ -52,3 +52,45 @@ pub fn ok(bin: &str, args: &[&str]) -> String {
     assert!(!text.contains("panicked"), "{bin} panicked:\n{text}");
     text
 }
+
+/// The embedded scene rendered small by `synth` and prepared by `prep`, in `dir/data` and
+/// `dir/prep`: `size`² pixels, `views` = [train, val, test], `spp` samples a pixel.
+/// Returns the prep directory.
+pub fn tiny_scene(dir: &Path, size: u32, views: [u32; 3], spp: u32) -> PathBuf {
+    let (data, prep) = (dir.join("data"), dir.join("prep"));
+    let (size, [train, val, test], spp) = (
+        size.to_string(),
+        views.map(|v| v.to_string()),
+        spp.to_string(),
+    );
+    let synth = [
+        "--scene",
+        "checkers",
+        "--out",
+        s(&data),
+        "--width",
+        &size,
+        "--height",
+        &size,
+        "--n-train",
+        &train,
+        "--n-val",
+        &val,
+        "--n-test",
+        &test,
+        "--spp",
+        &spp,
+    ];
+    ok(env!("CARGO_BIN_EXE_synth"), &synth);
+    let args = [
+        "--data",
+        s(&data),
+        "--out",
+        s(&prep),
+        "--scene",
+        "checkers",
+        "--no-progress",
+    ];
+    ok(env!("CARGO_BIN_EXE_prep"), &args);
+    prep
+}
