@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result};
 use clap::{ArgGroup, Parser, ValueEnum};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use msnerf::metrics::lpips::LpipsNet;
 use msnerf::stages::score;
@@ -73,43 +73,60 @@ fn run(args: Args) -> Result<()> {
             Bg::White => 1.0,
             Bg::Black => 0.0,
         };
-        let s = score::score_pair(pred, gt, bg, lpips.as_ref())?;
-        println!(
-            "{} vs {} ({}×{})",
-            pred.display(),
-            gt.display(),
-            s.width,
-            s.height
-        );
-        println!("PSNR {:.6} dB", s.psnr);
-        match s.ssim {
-            Some(v) => println!("SSIM {v:.6}"),
-            None => println!(
-                "SSIM n/a (images smaller than {} px)",
-                msnerf::metrics::SSIM_WINDOW
-            ),
-        }
-        match (s.lpips, &lpips) {
-            (Some(v), Some(net)) => println!(
-                "LPIPS {v:.6} ({}{}; lower is better)",
-                net.backbone().label(),
-                net.random_seed()
-                    .map_or(String::new(), |s| format!(", RANDOM weights, seed {s}"))
-            ),
-            (_, Some(net)) => println!(
-                "LPIPS n/a (images smaller than {} px, the {} minimum)",
-                net.min_side(),
-                net.backbone().label()
-            ),
-            (_, None) => println!("LPIPS n/a (no --lpips-weights)"),
-        }
-        return Ok(());
+        return pair(pred, gt, bg, lpips.as_ref());
     }
     // clap guarantees the split-mode arguments here (group `mode` + requires_all).
     let (Some(prep), Some(render), Some(out)) = (&args.prep, &args.render, &args.out) else {
         anyhow::bail!("give either --prep, --render and --out, or --pred and --gt");
     };
-    let scores = score::score_split(prep, render, args.method.as_deref(), lpips.as_ref())?;
+    split(prep, render, out, args.method.as_deref(), lpips.as_ref())
+}
+
+/// Pair mode: scores one image against another and prints the metrics.
+fn pair(pred: &Path, gt: &Path, bg: f32, lpips: Option<&LpipsNet>) -> Result<()> {
+    let s = score::score_pair(pred, gt, bg, lpips)?;
+    println!(
+        "{} vs {} ({}×{})",
+        pred.display(),
+        gt.display(),
+        s.width,
+        s.height
+    );
+    println!("PSNR {:.6} dB", s.psnr);
+    match s.ssim {
+        Some(v) => println!("SSIM {v:.6}"),
+        None => println!(
+            "SSIM n/a (images smaller than {} px)",
+            msnerf::metrics::SSIM_WINDOW
+        ),
+    }
+    match (s.lpips, lpips) {
+        (Some(v), Some(net)) => println!(
+            "LPIPS {v:.6} ({}{}; lower is better)",
+            net.backbone().label(),
+            net.random_seed()
+                .map_or(String::new(), |s| format!(", RANDOM weights, seed {s}"))
+        ),
+        (_, Some(net)) => println!(
+            "LPIPS n/a (images smaller than {} px, the {} minimum)",
+            net.min_side(),
+            net.backbone().label()
+        ),
+        (_, None) => println!("LPIPS n/a (no --lpips-weights)"),
+    }
+    Ok(())
+}
+
+/// Split mode: scores every render of a split, writes scores.json and scores.md, prints
+/// the table.
+fn split(
+    prep: &Path,
+    render: &Path,
+    out: &Path,
+    method: Option<&str>,
+    lpips: Option<&LpipsNet>,
+) -> Result<()> {
+    let scores = score::score_split(prep, render, method, lpips)?;
     let (json, md) = score::write_scores(out, &scores)?;
     print!(
         "{}",
@@ -136,7 +153,7 @@ fn run(args: Args) -> Result<()> {
             msnerf::metrics::SSIM_WINDOW
         );
     }
-    match &lpips {
+    match lpips {
         None => println!(
             "LPIPS n/a: no --lpips-weights (`make lpips-weights` writes data/lpips/alex.npz)"
         ),

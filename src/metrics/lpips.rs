@@ -392,6 +392,93 @@ struct Meta {
     lpips: Option<String>,
 }
 
+/// The backbone a weights file's meta names, checked against the one `expected`.
+fn meta_backbone(path: &Path, meta: &Meta, expected: Option<Backbone>) -> Result<Backbone> {
+    let Some(backbone) = Backbone::from_name(&meta.backbone) else {
+        bail!(
+            "{}: meta backbone '{}', expected 'alex' or 'vgg'",
+            path.display(),
+            meta.backbone
+        );
+    };
+    if let Some(e) = expected.filter(|&e| e != backbone) {
+        bail!(
+            "{}: holds the LPIPS {} weights (backbone '{}'), expected {} ('{}')",
+            path.display(),
+            backbone.label(),
+            backbone.name(),
+            e.label(),
+            e.name()
+        );
+    }
+    Ok(backbone)
+}
+
+/// Every wanted array is in the file, and nothing else is.
+fn check_names(
+    path: &Path,
+    backbone: Backbone,
+    names: &BTreeSet<String>,
+    wanted: &[(&str, &[usize])],
+) -> Result<()> {
+    if let Some((name, shape)) = wanted.iter().find(|(n, _)| !names.contains(*n)) {
+        let other = [Backbone::Alex, Backbone::Vgg]
+            .into_iter()
+            .find(|&o| o != backbone && names.contains(&parameter_layout(o)[0].0));
+        let hint = other.map_or(String::new(), |o| {
+            format!(
+                " (the file holds LPIPS {} arrays: its meta is wrong)",
+                o.label()
+            )
+        });
+        bail!(
+            "{}: array '{name}' (shape {shape:?}) missing from the LPIPS {} weights{hint}",
+            path.display(),
+            backbone.label()
+        );
+    }
+    let known = |n: &str| n == "meta" || wanted.iter().any(|(w, _)| *w == n);
+    if let Some(extra) = names.iter().find(|n| !known(n)) {
+        bail!(
+            "{}: unexpected array '{extra}' in an LPIPS {} weights file",
+            path.display(),
+            backbone.label()
+        );
+    }
+    Ok(())
+}
+
+/// One parameter array of the file, checked for shape and finiteness.
+fn read_parameter(
+    path: &Path,
+    npz: &mut NpzReader<File>,
+    backbone: Backbone,
+    name: &str,
+    shape: &[usize],
+) -> Result<Parameter> {
+    let a = read_f32(path, npz, name)?;
+    if a.shape() != shape {
+        bail!(
+            "{}: array '{name}' has shape {:?}, expected {shape:?} (LPIPS {})",
+            path.display(),
+            a.shape(),
+            backbone.label()
+        );
+    }
+    let values: Vec<f32> = a.iter().copied().collect();
+    if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        bail!(
+            "{}: array '{name}' has a non-finite value at flat index {i}",
+            path.display()
+        );
+    }
+    Ok(Parameter {
+        name: name.to_string(),
+        shape: shape.to_vec(),
+        values,
+    })
+}
+
 fn read_meta(path: &Path, npz: &mut NpzReader<File>) -> Result<Meta> {
     let bytes: ndarray::Array1<u8> = npz.by_name("meta.npy").with_context(|| {
         format!(
@@ -451,29 +538,8 @@ impl LpipsNet {
             .map(|n| n.strip_suffix(".npy").unwrap_or(&n).to_string())
             .collect();
         let meta = read_meta(path, &mut npz)?;
-        let Some(backbone) = Backbone::from_name(&meta.backbone) else {
-            bail!(
-                "{}: meta backbone '{}', expected 'alex' or 'vgg'",
-                path.display(),
-                meta.backbone
-            );
-        };
-        if let Some(e) = expected.filter(|&e| e != backbone) {
-            bail!(
-                "{}: holds the LPIPS {} weights (backbone '{}'), expected {} ('{}')",
-                path.display(),
-                backbone.label(),
-                backbone.name(),
-                e.label(),
-                e.name()
-            );
-        }
+        let backbone = meta_backbone(path, &meta, expected)?;
         let layout = parameter_layout(backbone);
-        let known: BTreeSet<&str> = layout
-            .iter()
-            .map(|(n, _)| n.as_str())
-            .chain(["meta", "scaling.shift", "scaling.scale"])
-            .collect();
         let wanted: Vec<(&str, &[usize])> = layout
             .iter()
             .map(|(n, s)| (n.as_str(), s.as_slice()))
@@ -482,53 +548,11 @@ impl LpipsNet {
                 ("scaling.scale", &[3usize][..]),
             ])
             .collect();
-        if let Some((name, shape)) = wanted.iter().find(|(n, _)| !names.contains(*n)) {
-            let other = [Backbone::Alex, Backbone::Vgg]
-                .into_iter()
-                .find(|&o| o != backbone && names.contains(&parameter_layout(o)[0].0));
-            let hint = other.map_or(String::new(), |o| {
-                format!(
-                    " (the file holds LPIPS {} arrays: its meta is wrong)",
-                    o.label()
-                )
-            });
-            bail!(
-                "{}: array '{name}' (shape {shape:?}) missing from the LPIPS {} weights{hint}",
-                path.display(),
-                backbone.label()
-            );
-        }
-        if let Some(extra) = names.iter().find(|n| !known.contains(n.as_str())) {
-            bail!(
-                "{}: unexpected array '{extra}' in an LPIPS {} weights file",
-                path.display(),
-                backbone.label()
-            );
-        }
-        let mut params = Vec::with_capacity(layout.len());
-        for &(name, shape) in &wanted {
-            let a = read_f32(path, &mut npz, name)?;
-            if a.shape() != shape {
-                bail!(
-                    "{}: array '{name}' has shape {:?}, expected {shape:?} (LPIPS {})",
-                    path.display(),
-                    a.shape(),
-                    backbone.label()
-                );
-            }
-            let values: Vec<f32> = a.iter().copied().collect();
-            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                bail!(
-                    "{}: array '{name}' has a non-finite value at flat index {i}",
-                    path.display()
-                );
-            }
-            params.push(Parameter {
-                name: name.to_string(),
-                shape: shape.to_vec(),
-                values,
-            });
-        }
+        check_names(path, backbone, &names, &wanted)?;
+        let mut params = wanted
+            .iter()
+            .map(|&(name, shape)| read_parameter(path, &mut npz, backbone, name, shape))
+            .collect::<Result<Vec<_>>>()?;
         for (p, want) in params[layout.len()..].iter().zip([SHIFT, SCALE]) {
             if p.values != want {
                 bail!(

@@ -113,29 +113,54 @@ pub fn write_figures(
     let rgb_path = m.array_path(prep_split, "rgb")?;
     let mut written = Vec::new();
     for e in m.images.iter().filter(|e| levels.contains(&e.level)) {
-        let (w, h) = (e.width as usize, e.height as usize);
         let gt: Vec<[u8; 3]> =
             crate::io::npy::read_rows::<f32>(&rgb_path, 3, e.ray_offset, e.ray_count)?
                 .chunks_exact(3)
-                .map(|c| {
-                    [
-                        image::to_u8_round(c[0]),
-                        image::to_u8_round(c[1]),
-                        image::to_u8_round(c[2]),
-                    ]
-                })
+                .map(|c| [c[0], c[1], c[2]].map(image::to_u8_round))
                 .collect();
         let mut columns = vec![gt];
         for r in runs {
             let path = r.render_dir.join(format!("{}_d{}.png", e.name, e.level));
             let img = image::read_png(&path)?;
-            columns.push(
-                img.pixels
-                    .iter()
-                    .map(|p| [0, 1, 2].map(|c| image::to_u8_round(p[c])))
-                    .collect(),
-            );
+            let px = img
+                .pixels
+                .iter()
+                .map(|p| [0, 1, 2].map(|c| image::to_u8_round(p[c])));
+            columns.push(px.collect());
         }
+        let mut fig = Figure::compose(&columns, e.width as usize, e.height as usize, display);
+        if fig.top > 0 {
+            let names = panel_names(runs, &e.name, e.level);
+            let labels: Vec<(usize, String)> = names
+                .into_iter()
+                .enumerate()
+                .map(|(c, n)| (fig.column_x(c), n))
+                .collect();
+            draw_labels(&mut fig.rgb, fig.width, fig.height, &labels)?;
+        }
+        let path = out_dir.join(format!("{}_d{}.png", e.name, e.level));
+        image::write_png_rgb8(&path, fig.width as u32, fig.height as u32, &fig.rgb)?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// A comparison figure: the panels laid out in columns, as RGB8 bytes.
+struct Figure {
+    rgb: Vec<u8>,
+    width: usize,
+    height: usize,
+    /// Height of the label strip above the panels (0 without a font).
+    top: usize,
+    /// Width of a column and the gap between columns.
+    column: usize,
+    gap: usize,
+}
+
+impl Figure {
+    /// Lays out `columns` (w×h images): each upscaled to about `display` pixels on top, the
+    /// ground truth's most detailed window zoomed below, the same window for every column.
+    fn compose(columns: &[Vec<[u8; 3]>], w: usize, h: usize, display: usize) -> Self {
         let k = (display / w.max(1)).max(1);
         let side = (w / 4).max(4).min(w);
         let (cx, cy) = detail_window(&columns[0], w, h, side);
@@ -170,22 +195,20 @@ pub fn write_figures(
                 fig[row..row + zw].copy_from_slice(&zoom[y * zw..(y + 1) * zw]);
             }
         }
-        let path = out_dir.join(format!("{}_d{}.png", e.name, e.level));
-        let mut bytes: Vec<u8> = fig.iter().flatten().copied().collect();
-        if top > 0 {
-            let names = panel_names(runs, &e.name, e.level);
-            let x0 = |c: usize| c * (tw.max(zw) + gap);
-            let labels: Vec<(usize, String)> = names
-                .into_iter()
-                .enumerate()
-                .map(|(c, n)| (x0(c), n))
-                .collect();
-            draw_labels(&mut bytes, fig_w, fig_h, &labels)?;
+        Figure {
+            rgb: fig.iter().flatten().copied().collect(),
+            width: fig_w,
+            height: fig_h,
+            top,
+            column: tw.max(zw),
+            gap,
         }
-        image::write_png_rgb8(&path, fig_w as u32, fig_h as u32, &bytes)?;
-        written.push(path);
     }
-    Ok(written)
+
+    /// Left edge of column `c`.
+    fn column_x(&self, c: usize) -> usize {
+        c * (self.column + self.gap)
+    }
 }
 
 /// Height in pixels of the strip holding the panels' names.

@@ -300,35 +300,57 @@ impl Run<'_> {
     }
 }
 
+impl<'a> Run<'a> {
+    /// A run of `opts` on `data`, before its start ([`Run::start`]).
+    fn new(opts: &'a TrainOptions, data: &TrainingData) -> Result<Self> {
+        let dir = RunDir::new(&opts.out_dir);
+        std::fs::create_dir_all(dir.path())
+            .with_context(|| format!("cannot create {}", dir.path().display()))?;
+        let background = data.manifest.background.colour();
+        // The method as trained: its data-dependent parts (scale_log's s_ref) from these rays.
+        let method = opts.method.clone().with_footprint_reference(&data.table)?;
+        let warmup = opts.preset.train.safeguards.warmup();
+        Ok(Run {
+            opts,
+            dir,
+            scene: data.manifest.scene.clone(),
+            trainer: Trainer::new(method, opts.preset.clone(), background)?,
+            log: TrainLog::new(data.manifest.num_levels()),
+            iteration: 0,
+            elapsed_before: 0.0,
+            started: Instant::now(),
+            skipped: 0,
+            consecutive_bad: 0,
+            last_val: Vec::new(),
+            last_train_psnr: f64::NAN,
+            guard: CollapseGuard::new(data.validation.background_psnr(), warmup),
+            collapsed: false,
+        })
+    }
+
+    /// What the run wrote and measured.
+    fn summary(&self, interrupted: bool) -> TrainSummary {
+        TrainSummary {
+            checkpoint: self.dir.checkpoint(),
+            log: self.dir.train_log(),
+            iterations: self.iteration,
+            elapsed_seconds: self.elapsed(),
+            skipped_steps: self.skipped,
+            interrupted,
+            final_train_psnr: self.last_train_psnr,
+            val_psnr: self.last_val.clone(),
+            background_psnr: self.guard.background_psnr().to_vec(),
+            collapsed: self.collapsed,
+            num_params: self.trainer.nets.num_params(),
+        }
+    }
+}
+
 /// Trains a method on a prepared dataset. Checkpoints every `checkpoint_every`
 /// iterations, at the end, and on SIGINT/SIGTERM (then returns with `interrupted`).
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
     let data = TrainingData::open(opts)?;
-    let dir = RunDir::new(&opts.out_dir);
-    std::fs::create_dir_all(dir.path())
-        .with_context(|| format!("cannot create {}", dir.path().display()))?;
-    let background = data.manifest.background.colour();
-    // The method as trained: its data-dependent parts (scale_log's s_ref) from these rays.
-    let method = opts.method.clone().with_footprint_reference(&data.table)?;
-    let mut run = Run {
-        opts,
-        dir,
-        scene: data.manifest.scene.clone(),
-        trainer: Trainer::new(method, opts.preset.clone(), background)?,
-        log: TrainLog::new(data.manifest.num_levels()),
-        iteration: 0,
-        elapsed_before: 0.0,
-        started: Instant::now(),
-        skipped: 0,
-        consecutive_bad: 0,
-        last_val: Vec::new(),
-        last_train_psnr: f64::NAN,
-        guard: CollapseGuard::new(
-            data.validation.background_psnr(),
-            opts.preset.train.safeguards.warmup(),
-        ),
-        collapsed: false,
-    };
+    let mut run = Run::new(opts, &data)?;
     run.start(&data)?;
     run.last_val = run
         .log
@@ -367,19 +389,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
         );
     }
     pb.finish_and_clear();
-    let summary = TrainSummary {
-        checkpoint: run.dir.checkpoint(),
-        log: run.dir.train_log(),
-        iterations: run.iteration,
-        elapsed_seconds: run.elapsed(),
-        skipped_steps: run.skipped,
-        interrupted,
-        final_train_psnr: run.last_train_psnr,
-        val_psnr: run.last_val.clone(),
-        background_psnr: run.guard.background_psnr().to_vec(),
-        collapsed: run.collapsed,
-        num_params: run.trainer.nets.num_params(),
-    };
+    let summary = run.summary(interrupted);
     // Written only when training completed: `make` uses it as the stage's output.
     if !interrupted {
         crate::io::write_json(&run.dir.train_summary(), &summary)?;
