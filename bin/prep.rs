@@ -50,7 +50,8 @@ struct Args {
     /// Number of pyramid levels (level j is 1/2^j of full resolution; image sizes must be
     /// divisible by 2^(levels−1)).
     #[arg(long, default_value_t = msnerf::data::pyramid::DEFAULT_LEVELS,
-          value_parser = clap::value_parser!(u32).range(1..=msnerf::data::pyramid::MAX_LEVELS as i64))]
+          value_parser = clap::value_parser!(u32)
+              .range(1..=msnerf::data::pyramid::MAX_LEVELS as i64))]
     levels: u32,
 
     /// Instead of preparing, measure how far the mipnerf ground truth is from the exact
@@ -80,7 +81,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         (Some(d), _) => d.clone(),
         (None, Some(d)) => PathBuf::from(d),
         (None, None) => anyhow::bail!(
-            "scene '{}' names no dataset directory: pass --data DIR (the directory holding transforms_train.json)",
+            "scene '{}' names no dataset directory: pass --data DIR \
+             (the directory holding transforms_train.json)",
             scene.name
         ),
     };

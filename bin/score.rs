@@ -29,7 +29,8 @@ use msnerf::stages::score;
 struct Args {
     /// Split mode: the prepared split directory (a `prep` output such as runs/prep/test),
     /// whose manifest.json and rgb.npy give the ground truth.
-    #[arg(long, value_name = "DIR", requires_all = ["render", "out"], conflicts_with_all = ["pred", "gt"])]
+    #[arg(long, value_name = "DIR", requires_all = ["render", "out"],
+          conflicts_with_all = ["pred", "gt"])]
     prep: Option<PathBuf>,
     /// Split mode: the directory the `render` stage wrote, holding <name>_d<level>.exr
     /// for every image and level of the split.

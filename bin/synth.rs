@@ -68,12 +68,29 @@ fn run() -> Result<()> {
     let scene = SynthScene::load(&args.scene, &opts)?;
     match scene.forward {
         Some(f) => eprintln!(
-            "synth: scene '{}' ({}): forward-facing, {}×{}, {} views ({}×{} grid), {} spp, seed {}, LLFF layout",
-            scene.name, scene.source, scene.width, scene.height, scene.n_views(), f.grid[0], f.grid[1], scene.spp, scene.seed
+            "synth: scene '{}' ({}): forward-facing, {}×{}, {} views ({}×{} grid), {} spp, \
+             seed {}, LLFF layout",
+            scene.name,
+            scene.source,
+            scene.width,
+            scene.height,
+            scene.n_views(),
+            f.grid[0],
+            f.grid[1],
+            scene.spp,
+            scene.seed
         ),
         None => eprintln!(
             "synth: scene '{}' ({}): {}×{}, {}+{}+{} views, {} spp, seed {}",
-            scene.name, scene.source, scene.width, scene.height, scene.n_train, scene.n_val, scene.n_test, scene.spp, scene.seed
+            scene.name,
+            scene.source,
+            scene.width,
+            scene.height,
+            scene.n_train,
+            scene.n_val,
+            scene.n_test,
+            scene.spp,
+            scene.seed
         ),
     }
     let bar = ProgressBar::new(scene.total_rows());

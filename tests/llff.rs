@@ -559,7 +559,11 @@ fn a_surface_point_projects_to_its_pixel_and_lies_on_its_ndc_ray() {
             let q = [-sx * p[0] / p[2], -sy * p[1] / p[2], 1.0 + 2.0 / p[2]];
             let s = dot(sub(q, on), dn) / dot(dn, dn);
             let dist = norm(sub(q, add(on, scale(dn, s))));
-            assert!(dist < 1e-4, "view {view} pixel ({x}, {y}): NDC image {q:?} is {dist:e} off the ray ({on:?}, {dn:?})");
+            assert!(
+                dist < 1e-4,
+                "view {view} pixel ({x}, {y}): NDC image {q:?} is {dist:e} \
+                 off the ray ({on:?}, {dn:?})"
+            );
             assert!((0.0..=1.0).contains(&s), "NDC parameter {s}");
             // viewdirs: the world unit direction from the camera centre to P.
             let want = normalize(sub(p, exp.c2w[view].centre));

@@ -1,7 +1,7 @@
-//! Tests of `msnerf::metrics::lpips` against the `lpips` package (0.1.4): reference values computed by
-//! the package on the committed image pairs with seeded random weights, which this code
-//! regenerates from the same formula (`pipelines/lpips/make_reference.py` made both the
-//! pairs and `tests/reference/lpips_reference.json`); and the weights file's checks.
+//! Tests of `msnerf::metrics::lpips` against the `lpips` package (0.1.4): reference values
+//! computed by the package on the committed image pairs with seeded random weights, which
+//! this code regenerates from the same formula (`pipelines/lpips/make_reference.py` made
+//! both the pairs and `tests/reference/lpips_reference.json`); and the weights file's checks.
 
 use msnerf::io::image::read_png;
 use msnerf::metrics::lpips::{self, Backbone, LpipsNet, Parameter};
@@ -250,7 +250,8 @@ fn write_npz(path: &Path, meta: &str, params: &[Parameter]) {
 
 fn meta(backbone: &str, seed: u64) -> String {
     format!(
-        r#"{{"format": "msnerf-lpips", "version": 1, "backbone": "{backbone}", "weights": "random", "seed": {seed}, "lpips": "0.1.4"}}"#
+        "{{\"format\": \"msnerf-lpips\", \"version\": 1, \"backbone\": \"{backbone}\", \
+         \"weights\": \"random\", \"seed\": {seed}, \"lpips\": \"0.1.4\"}}"
     )
 }
 

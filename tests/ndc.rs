@@ -296,7 +296,8 @@ fn ndc_ray_passes_through_the_ndc_images_of_the_world_ray_points() {
                 "t {t}: NDC parameter {s} (previous {last})"
             );
             last = s;
-            // Closed form: s = 1 − o'_z / q_z (o' the near-plane crossing), i.e. linear in disparity.
+            // Closed form: s = 1 − o'_z / q_z (o' the near-plane crossing), i.e. linear in
+            // disparity.
             let want = 1.0 - onear[2] / q[2];
             assert!(
                 close(s, want, 1e-12),

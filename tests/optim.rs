@@ -79,8 +79,8 @@ fn adam_steps_match_a_hand_computed_f64_update() {
                 lr as f64,
             );
             for i in 0..4 {
-                // Compare the update, not the weight: |Δ32 − Δ64| ≤ 1e-5·|Δ64| (f32 moments)
-                // + 2.4e-7·|w| (two f32 roundings of the weight).
+                // Compare the update, not the weight: |Δ32 − Δ64| ≤ 1e-5·|Δ64|
+                // (f32 moments) + 2.4e-7·|w| (two f32 roundings of the weight).
                 let d32 = after[k][i] as f64 - before[k][i] as f64;
                 let d64 = w2[i] - w_ref[k][i];
                 let tol = 1e-5 * d64.abs() + 2.4e-7 * w2[i].abs().max(1e-30);
@@ -102,8 +102,9 @@ fn adam_steps_match_a_hand_computed_f64_update() {
             v_ref[k] = v2;
         }
         if s == 0 {
-            // First step: m̂ = g and v̂ = g², so the update is lr·g/(|g| + ε): ±lr for ordinary
-            // gradients, exactly 0 for a zero gradient, lr·1e-10/(1e-10 + 1e-8) for the tiny one.
+            // First step: m̂ = g and v̂ = g², so the update is lr·g/(|g| + ε): ±lr for
+            // ordinary gradients, exactly 0 for a zero gradient, lr·1e-10/(1e-10 + 1e-8) for
+            // the tiny one.
             assert_eq!(after[0][1], before[0][1]);
             let tiny = before[0][2] as f64 - after[0][2] as f64;
             assert!(

@@ -231,7 +231,8 @@ fn tables_hold_what_the_manifest_says() {
             );
             assert_eq!(t.lossmult[i], 4f32.powi(e.level as i32));
             assert_eq!((t.near[i], t.far[i]), (2.0, 6.0));
-            // Origin = c2w translation; camera-space direction = Rᵀ d = ((x+.5−W/2)/f, −(y+.5−H/2)/f, −1).
+            // Origin = c2w translation; camera-space direction = Rᵀ d =
+            // ((x+.5−W/2)/f, −(y+.5−H/2)/f, −1).
             assert_eq!(t.origins[i], [r[0][3], r[1][3], r[2][3]]);
             let d = t.directions[i].map(|v| v as f64);
             let cam: Vec<f64> = (0..3)

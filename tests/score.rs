@@ -713,7 +713,13 @@ fn markdown_table_has_the_study_layout() {
     };
     let c = mk(vec![level(0, 30.0, 0.9)], Some(random));
     let t = score::markdown_table(&[("x".to_string(), &c)]);
-    assert!(t.starts_with("| Method | PSNR Full | Avg | SSIM Full | Avg | LPIPS-AlexNet↓ (random weights) Full | Avg |"), "{t}");
+    assert!(
+        t.starts_with(
+            "| Method | PSNR Full | Avg | SSIM Full | Avg | \
+             LPIPS-AlexNet↓ (random weights) Full | Avg |"
+        ),
+        "{t}"
+    );
     let vgg = score::LpipsInfo {
         backbone: "vgg".into(),
         ..alex

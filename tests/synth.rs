@@ -21,7 +21,8 @@ use common::temp_dir;
 /// A scene config file around a `[synth]` body (depth range wide enough for any test).
 fn scene_text(synth: &str) -> String {
     format!(
-        "name = \"test\"\nkind = \"synthetic\"\nbackground = \"white\"\nnear = 0.5\nfar = 30.0\n\n[synth]\n{synth}\n"
+        "name = \"test\"\nkind = \"synthetic\"\nbackground = \"white\"\nnear = 0.5\nfar = 30.0\n\n\
+         [synth]\n{synth}\n"
     )
 }
 
@@ -69,14 +70,16 @@ fn unlit_materials(mats: &[(&str, [f32; 3])]) -> String {
 
 fn sphere(centre: [f64; 3], radius: f64, material: &str) -> String {
     format!(
-        "\n[[synth.primitives]]\nshape = \"sphere\"\ncentre = [{}, {}, {}]\nradius = {radius}\nmaterial = \"{material}\"\n",
+        "\n[[synth.primitives]]\nshape = \"sphere\"\ncentre = [{}, {}, {}]\nradius = {radius}\n\
+         material = \"{material}\"\n",
         centre[0], centre[1], centre[2]
     )
 }
 
 fn cuboid(min: [f64; 3], max: [f64; 3], material: &str) -> String {
     format!(
-        "\n[[synth.primitives]]\nshape = \"box\"\nmin = [{}, {}, {}]\nmax = [{}, {}, {}]\nmaterial = \"{material}\"\n",
+        "\n[[synth.primitives]]\nshape = \"box\"\nmin = [{}, {}, {}]\nmax = [{}, {}, {}]\n\
+         material = \"{material}\"\n",
         min[0], min[1], min[2], max[0], max[1], max[2]
     )
 }
@@ -527,7 +530,8 @@ fn supersampling_averages_linear_light() {
     let tmp = temp_dir("linear");
     let w = 32u32;
     let rest = "effects = [\"ambient\"]\n\n[synth.light]\nambient = [1.0, 1.0, 1.0]\n\n\
-                [synth.materials.fine]\nchecker = { colours = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], period = 0.0021 }\n"
+                [synth.materials.fine]\n\
+                checker = { colours = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], period = 0.0021 }\n"
         .to_string()
         + &cuboid([-3.0, -1.0, -3.0], [3.0, 1.0, 3.0], "fine");
     let body = synth_body(w, &rest)
@@ -665,7 +669,8 @@ fn same_seed_gives_identical_bytes_with_any_thread_count() {
 /// Light table for lambert (+ ambient), light along `dir`.
 fn lit(effects: &str, dir: [f64; 3], extra_material: &str) -> String {
     format!(
-        "effects = {effects}\n\n[synth.light]\ndirection = [{}, {}, {}]\ncolour = [0.7, 0.7, 0.7]\nambient = [0.3, 0.3, 0.3]\n\n\
+        "effects = {effects}\n\n[synth.light]\ndirection = [{}, {}, {}]\n\
+         colour = [0.7, 0.7, 0.7]\nambient = [0.3, 0.3, 0.3]\n\n\
          [synth.materials.m]\ncolour = [0.8, 0.5, 0.3]\n{extra_material}\n",
         dir[0], dir[1], dir[2]
     )
@@ -855,23 +860,101 @@ fn config_errors_name_the_file_and_field() {
     let good = synth_body(32, &good_rest);
     assert!(load(&tmp.0, &good, &SynthOptions::default()).is_ok());
     let cases: Vec<(String, SynthOptions, &[&str])> = vec![
-        (good.replace("radius = 4.0", "radius = 4.0\nradus = 1.0"), SynthOptions::default(), &["radus", "camera"]),
-        (good.replace("width = 32", "width = 36"), SynthOptions::default(), &["synth.width", "multiple of 8"]),
-        (good.clone(), SynthOptions { height: Some(100), ..Default::default() }, &["--height 100"]),
-        (good.replace("spp = 16", "spp = 10"), SynthOptions::default(), &["synth.spp", "perfect square"]),
-        (good.replace("material = \"m\"", "material = \"nope\""), SynthOptions::default(), &["primitives[0].material", "nope"]),
-        (good.replace("radius = 0.5", "radius = \"big\""), SynthOptions::default(), &["primitives[0]", "radius"]),
-        (good.replace("radius = 0.5", "radius = -0.5"), SynthOptions::default(), &["primitives[0].radius"]),
-        (good.replace("shape = \"sphere\"", "shape = \"torus\""), SynthOptions::default(), &["primitives[0]", "torus"]),
-        (good.replace("[\"ambient\"]", "[\"ambient\", \"phong\"]"), SynthOptions::default(), &["effects", "phong"]),
-        (good.replace("ambient = [1.0, 1.0, 1.0]", "ambient = [1.0, 1.0, 1.0]\ndirection = [0.0, 0.0, 1.0]"), SynthOptions::default(), &["light.direction", "lambert"]),
-        (good.replace("colour = [0.5, 0.5, 0.5]", "colour = [0.5, 0.5, 0.5]\nspecular = 0.5"), SynthOptions::default(), &["materials.m", "specular"]),
-        (good.replace("colour = [0.5, 0.5, 0.5]", "colour = [0.5, 1.5, 0.5]"), SynthOptions::default(), &["materials.m.colour"]),
-        (good.replace("radius = 0.5", "radius = 3.9"), SynthOptions::default(), &["camera.radius", "near"]),
-        (good.replace("elevation_deg = [10.0, 80.0]", "elevation_deg = [10.0, 95.0]"), SynthOptions::default(), &["camera.elevation_deg"]),
-        (good.replace("n_test = 3\n", ""), SynthOptions::default(), &["n_test"]),
         (
-            synth_body(32, &(unlit_materials(&[]) + "\n[synth.materials.c]\nchecker = { colours = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], period = 0.2 }\n" + &cuboid([-0.5, -0.5, -0.5], [0.5, 0.5, 0.35], "c"))),
+            good.replace("radius = 4.0", "radius = 4.0\nradus = 1.0"),
+            SynthOptions::default(),
+            &["radus", "camera"],
+        ),
+        (
+            good.replace("width = 32", "width = 36"),
+            SynthOptions::default(),
+            &["synth.width", "multiple of 8"],
+        ),
+        (
+            good.clone(),
+            SynthOptions {
+                height: Some(100),
+                ..Default::default()
+            },
+            &["--height 100"],
+        ),
+        (
+            good.replace("spp = 16", "spp = 10"),
+            SynthOptions::default(),
+            &["synth.spp", "perfect square"],
+        ),
+        (
+            good.replace("material = \"m\"", "material = \"nope\""),
+            SynthOptions::default(),
+            &["primitives[0].material", "nope"],
+        ),
+        (
+            good.replace("radius = 0.5", "radius = \"big\""),
+            SynthOptions::default(),
+            &["primitives[0]", "radius"],
+        ),
+        (
+            good.replace("radius = 0.5", "radius = -0.5"),
+            SynthOptions::default(),
+            &["primitives[0].radius"],
+        ),
+        (
+            good.replace("shape = \"sphere\"", "shape = \"torus\""),
+            SynthOptions::default(),
+            &["primitives[0]", "torus"],
+        ),
+        (
+            good.replace("[\"ambient\"]", "[\"ambient\", \"phong\"]"),
+            SynthOptions::default(),
+            &["effects", "phong"],
+        ),
+        (
+            good.replace(
+                "ambient = [1.0, 1.0, 1.0]",
+                "ambient = [1.0, 1.0, 1.0]\ndirection = [0.0, 0.0, 1.0]",
+            ),
+            SynthOptions::default(),
+            &["light.direction", "lambert"],
+        ),
+        (
+            good.replace(
+                "colour = [0.5, 0.5, 0.5]",
+                "colour = [0.5, 0.5, 0.5]\nspecular = 0.5",
+            ),
+            SynthOptions::default(),
+            &["materials.m", "specular"],
+        ),
+        (
+            good.replace("colour = [0.5, 0.5, 0.5]", "colour = [0.5, 1.5, 0.5]"),
+            SynthOptions::default(),
+            &["materials.m.colour"],
+        ),
+        (
+            good.replace("radius = 0.5", "radius = 3.9"),
+            SynthOptions::default(),
+            &["camera.radius", "near"],
+        ),
+        (
+            good.replace(
+                "elevation_deg = [10.0, 80.0]",
+                "elevation_deg = [10.0, 95.0]",
+            ),
+            SynthOptions::default(),
+            &["camera.elevation_deg"],
+        ),
+        (
+            good.replace("n_test = 3\n", ""),
+            SynthOptions::default(),
+            &["n_test"],
+        ),
+        (
+            synth_body(
+                32,
+                &(unlit_materials(&[])
+                    + "\n[synth.materials.c]\n\
+                       checker = { colours = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], period = 0.2 }\n"
+                    + &cuboid([-0.5, -0.5, -0.5], [0.5, 0.5, 0.35], "c")),
+            ),
             SynthOptions::default(),
             &["primitives[0]", "cell boundary", "x = -0.5"],
         ),
@@ -896,8 +979,10 @@ fn config_errors_name_the_file_and_field() {
 fn forward_facing_config_errors_name_the_file_and_field() {
     let tmp = temp_dir("ff-errors");
     let path = tmp.0.join("scene.toml");
-    let header = "name = \"ff\"\nkind = \"synthetic\"\nformat = \"llff\"\nforward_facing = true\nfactor = 2\nbackground = \"none\"\nnear = 0.5\nfar = 30.0\n";
-    let rig = "\n[synth.forward_facing]\ncamera_angle_x = 1.0\ncentre = [0.0, -3.0, 0.0]\ntarget = [0.0, 1.0, 0.0]\nspread = [0.4, 0.3]\ngrid = [3, 2]\n";
+    let header = "name = \"ff\"\nkind = \"synthetic\"\nformat = \"llff\"\nforward_facing = true\n\
+                  factor = 2\nbackground = \"none\"\nnear = 0.5\nfar = 30.0\n";
+    let rig = "\n[synth.forward_facing]\ncamera_angle_x = 1.0\ncentre = [0.0, -3.0, 0.0]\n\
+               target = [0.0, 1.0, 0.0]\nspread = [0.4, 0.3]\ngrid = [3, 2]\n";
     let wall = unlit_materials(&[("m", [0.5, 0.5, 0.5])])
         + &cuboid([-20.0, 4.0, -20.0], [20.0, 4.5, 20.0], "m");
     let body = format!("width = 32\nheight = 16\nseed = 1\nspp = 1\n{wall}{rig}");
@@ -909,14 +994,48 @@ fn forward_facing_config_errors_name_the_file_and_field() {
     assert_eq!(good.n_views(), 6);
     assert_eq!(good.forward_cameras().unwrap().len(), 6);
     let cases: Vec<(String, String, &[&str])> = vec![
-        (header.into(), body.replace("seed = 1", "seed = 1\nn_train = 4"), &["n_train", "forward-facing"]),
-        (header.into(), body.clone() + "\n[synth.camera]\nradius = 4.0\ncamera_angle_x = 0.7\nelevation_deg = [10.0, 80.0]\ntest_elevation_deg = 35.0\n", &["synth.camera", "not both"]),
-        (header.into(), body.replace(rig, ""), &["synth.camera", "missing"]),
-        (header.replace("forward_facing = true\n", ""), body.clone(), &["forward_facing", "NDC"]),
-        (header.into(), body.replace("spread = [0.4, 0.3]", "spread = [5.0, 0.3]"), &["forward_facing.spread"]),
-        (header.into(), body.replace("height = 16", "height = 24"), &["synth.height", "8 × factor"]),
-        (header.into(), body.replace("grid = [3, 2]", "grid = [1, 1]"), &["forward_facing.grid"]),
-        (header.into(), body.replace("target = [0.0, 1.0, 0.0]", "target = [0.0, -3.0, 5.0]"), &["forward_facing", "straight up"]),
+        (
+            header.into(),
+            body.replace("seed = 1", "seed = 1\nn_train = 4"),
+            &["n_train", "forward-facing"],
+        ),
+        (
+            header.into(),
+            body.clone()
+                + "\n[synth.camera]\nradius = 4.0\ncamera_angle_x = 0.7\n\
+                   elevation_deg = [10.0, 80.0]\ntest_elevation_deg = 35.0\n",
+            &["synth.camera", "not both"],
+        ),
+        (
+            header.into(),
+            body.replace(rig, ""),
+            &["synth.camera", "missing"],
+        ),
+        (
+            header.replace("forward_facing = true\n", ""),
+            body.clone(),
+            &["forward_facing", "NDC"],
+        ),
+        (
+            header.into(),
+            body.replace("spread = [0.4, 0.3]", "spread = [5.0, 0.3]"),
+            &["forward_facing.spread"],
+        ),
+        (
+            header.into(),
+            body.replace("height = 16", "height = 24"),
+            &["synth.height", "8 × factor"],
+        ),
+        (
+            header.into(),
+            body.replace("grid = [3, 2]", "grid = [1, 1]"),
+            &["forward_facing.grid"],
+        ),
+        (
+            header.into(),
+            body.replace("target = [0.0, 1.0, 0.0]", "target = [0.0, -3.0, 5.0]"),
+            &["forward_facing", "straight up"],
+        ),
     ];
     for (h, b, needles) in cases {
         let err = match load_text(&h, &b) {

@@ -44,8 +44,9 @@ fn rel(a: f64, b: f64) -> f64 {
 
 #[test]
 fn constant_density_slab_matches_the_closed_form() {
-    // σ over a world length L, colour c: acc = 1 − e^{−σL}, C = c·acc + bg·e^{−σL}, for any
-    // subdivision and any direction length (δ = Δt·‖d‖). Tolerance rel 1e-12 (f64 sums).
+    // σ over a world length L, colour c: acc = 1 − e^{−σL}, C = c·acc + bg·e^{−σL}, for
+    // any subdivision and any direction length (δ = Δt·‖d‖). Tolerance rel 1e-12 (f64
+    // sums).
     let c = [0.2, 0.5, 0.9];
     for &(sigma, len) in &[(1.7f64, 2.3f64), (0.01, 4.0), (25.0, 1.0), (3.0, 0.001)] {
         for &n in &[1usize, 7, 64, 1000] {
@@ -115,7 +116,8 @@ fn nerf_last_delta_makes_any_density_on_the_last_sample_opaque() {
         for &last in &[1e-4f64, 1e-3, 1.0] {
             s[n - 1] = last;
             let (out, w) = comp(&s, &rgb, &delta, &mid, Some(1.0));
-            // 1 − e^{−1e10·σ·‖d‖} = 1 to f64 precision once σ‖d‖ ≥ 1e-8 (here ≥ 1e-7).
+            // 1 − e^{−1e10·σ·‖d‖} = 1 to f64 precision once σ‖d‖ ≥ 1e-8
+            // (here ≥ 1e-7).
             assert!(
                 rel(w[n - 1], t_last) <= 1e-12,
                 "last weight {} vs T {t_last}",
@@ -178,9 +180,10 @@ fn single_opaque_sample_takes_all_the_weight() {
 
 #[test]
 fn expected_depth_of_a_slab() {
-    // Empty space on [2, 3), density σ on [3, 3 + L]: E[t | hit] = 3 + 1/σ − L e^{−σL}/(1 − e^{−σL})
-    // for the continuous ray. Midpoint compositing on 3000 intervals of 1e-3 differs from it
-    // by ≈ σδ²/12 (≤ 1e-6 here); tolerance 2e-6.
+    // Empty space on [2, 3), density σ on [3, 3 + L]:
+    // E[t | hit] = 3 + 1/σ − L e^{−σL}/(1 − e^{−σL}) for the continuous ray. Midpoint
+    // compositing on 3000 intervals of 1e-3 differs from it by ≈ σδ²/12 (≤ 1e-6 here);
+    // tolerance 2e-6.
     let (a, len) = (3.0f64, 2.0f64);
     let n = 3000;
     let t = linspace(2.0, a + len, n + 1);

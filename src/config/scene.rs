@@ -164,14 +164,25 @@ pub fn load_scene(name_or_path: &str) -> Result<SceneConfig> {
     }
     if let Some(f) = scene.format {
         if scene.kind != SceneKind::Synthetic && f != scene.format() {
-            bail!("{source}: format = \"{}\" contradicts kind = \"{}\" (format is only for synthetic scenes)", format!("{f:?}").to_lowercase(), format!("{:?}", scene.kind).to_lowercase());
+            bail!(
+                "{source}: format = \"{}\" contradicts kind = \"{}\" \
+                 (format is only for synthetic scenes)",
+                format!("{f:?}").to_lowercase(),
+                format!("{:?}", scene.kind).to_lowercase()
+            );
         }
     }
     if scene.forward_facing && scene.format() != DatasetFormat::Llff {
-        bail!("{source}: forward_facing = true needs the LLFF layout (kind = \"llff\", or format = \"llff\" for a synthetic scene)");
+        bail!(
+            "{source}: forward_facing = true needs the LLFF layout \
+             (kind = \"llff\", or format = \"llff\" for a synthetic scene)"
+        );
     }
     if scene.factor.is_some() && scene.format() != DatasetFormat::Llff {
-        bail!("{source}: factor is an LLFF setting (images_<factor>/); this scene is in the Blender layout");
+        bail!(
+            "{source}: factor is an LLFF setting (images_<factor>/); \
+             this scene is in the Blender layout"
+        );
     }
     if let Some(f) = scene.factor {
         check::count(origin, "factor", f as usize, 1, 64)?;

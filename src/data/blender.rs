@@ -97,7 +97,11 @@ impl DatasetSplit {
         let path = transforms_path(dir, split);
         let p = path.display();
         if !path.is_file() {
-            bail!("{p}: no such file (expected the transforms of split '{split}' of a Blender-format dataset in {})", dir.display());
+            bail!(
+                "{p}: no such file (expected the transforms of split '{split}' \
+                 of a Blender-format dataset in {})",
+                dir.display()
+            );
         }
         let root = read_json(&path)?;
         let obj = root
@@ -160,8 +164,15 @@ impl DatasetSplit {
         })?;
         if (img.width, img.height) != self.source_size {
             bail!(
-                "{}: decoded as {}×{}, expected {}×{} like the rest of the split (frames[{}] of {})",
-                f.image_path.display(), img.width, img.height, self.source_size.0, self.source_size.1, f.index, self.transforms_path.display()
+                "{}: decoded as {}×{}, expected {}×{} like the rest of the split \
+                 (frames[{}] of {})",
+                f.image_path.display(),
+                img.width,
+                img.height,
+                self.source_size.0,
+                self.source_size.1,
+                f.index,
+                self.transforms_path.display()
             );
         }
         let img = if self.shrink > 1 {
@@ -194,7 +205,10 @@ fn camera_angle_x(obj: &serde_json::Map<String, Value>, path: &Path) -> Result<f
             .with_context(|| format!("{p}: field camera_angle_x = {v}: expected a number"))?,
     };
     if !(fov > 0.0 && fov < std::f64::consts::PI) {
-        bail!("{p}: field camera_angle_x = {fov}: expected a horizontal field of view in radians, 0 < camera_angle_x < π");
+        bail!(
+            "{p}: field camera_angle_x = {fov}: expected a horizontal field of view in radians, \
+             0 < camera_angle_x < π"
+        );
     }
     Ok(fov)
 }
@@ -220,7 +234,13 @@ fn check_unique_names(frames: &[Frame], path: &Path) -> Result<()> {
     names.sort();
     for w in names.windows(2) {
         if w[0].0 == w[1].0 {
-            bail!("{p}: frames[{}] and frames[{}] have the same image name '{}': names must be unique within a split", w[0].1, w[1].1, w[0].0);
+            bail!(
+                "{p}: frames[{}] and frames[{}] have the same image name '{}': \
+                 names must be unique within a split",
+                w[0].1,
+                w[1].1,
+                w[0].0
+            );
         }
     }
     Ok(())
@@ -242,8 +262,11 @@ fn common_image_size(frames: &[Frame], path: &Path) -> Result<(u32, u32)> {
         match size {
             None => size = Some((w, h)),
             Some((w0, h0)) if (w, h) != (w0, h0) => bail!(
-                "{}: image is {w}×{h} but {} (frames[0]) is {w0}×{h0}: all images of a split must have the same size (frames[{}] of {p})",
-                f.image_path.display(), frames[0].image_path.display(), f.index
+                "{}: image is {w}×{h} but {} (frames[0]) is {w0}×{h0}: \
+                 all images of a split must have the same size (frames[{}] of {p})",
+                f.image_path.display(),
+                frames[0].image_path.display(),
+                f.index
             ),
             _ => {}
         }
@@ -262,10 +285,13 @@ pub(crate) fn check_size(image: &Path, width: u32, height: u32, levels: u32) -> 
     let k = 1u32 << (levels - 1);
     if width == 0 || height == 0 || !width.is_multiple_of(k) || !height.is_multiple_of(k) {
         bail!(
-            "{}: the split's images are {width}×{height}, not divisible by {k}: {levels} pyramid levels halve the image {} times, \
-             and every level must have whole pixels, each the average of a {k}×{k} block aligned with full resolution \
+            "{}: the split's images are {width}×{height}, not divisible by {k}: \
+             {levels} pyramid levels halve the image {} times, \
+             and every level must have whole pixels, \
+             each the average of a {k}×{k} block aligned with full resolution \
              (crop or pad the dataset to a multiple of {k}, or use fewer --levels)",
-            image.display(), levels - 1
+            image.display(),
+            levels - 1
         );
     }
     if width > 65536 || height > 65536 {
@@ -366,7 +392,8 @@ fn parse_matrix(v: &Value) -> std::result::Result<[[f64; 4]; 4], String> {
     Ok(m)
 }
 
-/// Rotation block orthonormal with determinant +1 (within [`ROTATION_TOLERANCE`]) and last row (0, 0, 0, 1).
+/// Rotation block orthonormal with determinant +1 (within [`ROTATION_TOLERANCE`]) and last row
+/// (0, 0, 0, 1).
 pub(crate) fn check_rigid(m: &[[f64; 4]; 4]) -> std::result::Result<(), String> {
     if (0..4).any(|c| (m[3][c] - if c == 3 { 1.0 } else { 0.0 }).abs() > LAST_ROW_TOLERANCE) {
         return Err(format!("last row is {:?}, expected [0, 0, 0, 1]", m[3]));
@@ -379,7 +406,10 @@ pub(crate) fn check_rigid(m: &[[f64; 4]; 4]) -> std::result::Result<(), String> 
         }
     }
     if worst > ROTATION_TOLERANCE {
-        return Err(format!("rotation block is not orthonormal (max |RᵀR − I| = {worst:.3e} > {ROTATION_TOLERANCE:e}; scale or shear?)"));
+        return Err(format!(
+            "rotation block is not orthonormal \
+             (max |RᵀR − I| = {worst:.3e} > {ROTATION_TOLERANCE:e}; scale or shear?)"
+        ));
     }
     let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
         - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])

@@ -46,7 +46,8 @@ impl Default for FixtureSpec {
     }
 }
 
-/// Camera-to-world of frame `i` of `n`: on a tilted ring of radius `distance`, looking at the origin.
+/// Camera-to-world of frame `i` of `n`: on a tilted ring of radius `distance`, looking at the
+/// origin.
 pub fn ring_pose(i: usize, n: usize, distance: f32) -> Mat4 {
     let phi = std::f32::consts::TAU * i as f32 / n.max(1) as f32 + 0.3;
     let elev = 0.35 + 0.25 * (i as f32 * 1.7).sin();
@@ -89,7 +90,8 @@ pub fn image_rgba(spec: &FixtureSpec, i: usize) -> Vec<u8> {
         .for_each(|(y, row)| {
             for x in 0..spec.width as usize {
                 let (px, py) = (x as f32 + 0.5, y as f32 + 0.5);
-                // Signed distance (pixels) to the union of discs → analytic coverage of the pixel.
+                // Signed distance (pixels) to the union of discs → analytic coverage of the
+                // pixel.
                 let d = discs
                     .iter()
                     .map(|&(cx, cy, r)| ((px - cx).powi(2) + (py - cy).powi(2)).sqrt() - r)

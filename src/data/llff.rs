@@ -107,8 +107,10 @@ pub fn read_poses_bounds(path: &Path) -> Result<Vec<LlffPose>> {
     let h = read_npy_header(path)?;
     if h.shape.len() != 2 || h.shape[1] != 17 {
         bail!(
-            "{}: shape {:?}: expected [N, 17] (per image a 3×5 pose [R | t | hwf], row-major, then the near and far bounds)",
-            path.display(), h.shape
+            "{}: shape {:?}: expected [N, 17] \
+             (per image a 3×5 pose [R | t | hwf], row-major, then the near and far bounds)",
+            path.display(),
+            h.shape
         );
     }
     let n = h.shape[0];
@@ -146,7 +148,11 @@ pub fn read_poses_bounds(path: &Path) -> Result<Vec<LlffPose>> {
         }
         let [hh, ww, f] = [matrix[0][4], matrix[1][4], matrix[2][4]];
         if !(hh >= 1.0 && ww >= 1.0 && f > 0.0) {
-            bail!("{}: row {i}: hwf (column 4 of the 3×5 pose) = [{hh}, {ww}, {f}]: expected height, width >= 1 and focal > 0", path.display());
+            bail!(
+                "{}: row {i}: hwf (column 4 of the 3×5 pose) = [{hh}, {ww}, {f}]: \
+                 expected height, width >= 1 and focal > 0",
+                path.display()
+            );
         }
         let mut m4 = [[0.0; 4]; 4];
         for r in 0..3 {
@@ -279,8 +285,12 @@ pub fn open(dir: &Path, opts: &LlffOptions, levels: u32) -> Result<Vec<DatasetSp
     let images = CaptureImages::find(dir, opts.factor)?;
     if images.files.len() != poses.len() {
         bail!(
-            "{}: {} images (png/jpg) but {} has {} poses: expected one image per pose, in file-name order",
-            images.dir.display(), images.files.len(), pb.display(), poses.len()
+            "{}: {} images (png/jpg) but {} has {} poses: \
+             expected one image per pose, in file-name order",
+            images.dir.display(),
+            images.files.len(),
+            pb.display(),
+            poses.len()
         );
     }
     let source_size = images.common_size()?;
@@ -336,7 +346,12 @@ impl CaptureImages {
         } else if full_dir.is_dir() {
             (full_dir, factor)
         } else if factor > 1 {
-            bail!("{}: neither images_{}/ nor images/ found (an LLFF capture holds its images in images/, optionally pre-shrunk copies in images_N/)", dir.display(), factor);
+            bail!(
+                "{}: neither images_{}/ nor images/ found (an LLFF capture holds its images \
+                 in images/, optionally pre-shrunk copies in images_N/)",
+                dir.display(),
+                factor
+            );
         } else {
             bail!(
                 "{}: images/ not found (an LLFF capture holds its images in images/)",
@@ -366,8 +381,14 @@ impl CaptureImages {
             match size {
                 None => size = Some(wh),
                 Some(s) if s != wh => bail!(
-                    "{}: image is {}×{} but {} is {}×{}: all images of a capture must have the same size",
-                    f.display(), wh.0, wh.1, files[0].display(), s.0, s.1
+                    "{}: image is {}×{} but {} is {}×{}: \
+                     all images of a capture must have the same size",
+                    f.display(),
+                    wh.0,
+                    wh.1,
+                    files[0].display(),
+                    s.0,
+                    s.1
                 ),
                 _ => {}
             }
@@ -385,8 +406,14 @@ impl CaptureImages {
             > 0.02 * w_used as f64 + 1.0
         {
             bail!(
-                "{}: images are {}×{} (after shrinking by {}) but hwf says {}×{}: not the same aspect ratio (wrong images folder?)",
-                self.dir.display(), w_used, h_used, self.shrink, hwf[1][4], hwf[0][4]
+                "{}: images are {}×{} (after shrinking by {}) but hwf says {}×{}: \
+                 not the same aspect ratio (wrong images folder?)",
+                self.dir.display(),
+                w_used,
+                h_used,
+                self.shrink,
+                hwf[1][4],
+                hwf[0][4]
             );
         }
         Ok(focal)

@@ -100,7 +100,13 @@ impl SplitManifest {
         }
         let m: SplitManifest = crate::io::read_json(&path)?;
         if m.format_version != MANIFEST_VERSION {
-            bail!("{}: format_version {}, expected {} (prepared by another msnerf version: rerun `prep`)", path.display(), m.format_version, MANIFEST_VERSION);
+            bail!(
+                "{}: format_version {}, expected {} \
+                 (prepared by another msnerf version: rerun `prep`)",
+                path.display(),
+                m.format_version,
+                MANIFEST_VERSION
+            );
         }
         let mut offset = 0;
         for e in &m.images {
@@ -170,8 +176,8 @@ impl SplitManifest {
     }
 
     /// The rays of the central `frac` of every image block, as nerf-pytorch's centre crop
-    /// picks them (rows and columns `[H/2 − ⌊H/2·frac⌋, H/2 + ⌊H/2·frac⌋)`); a block too
-    /// small to have a centre crop keeps all its rays.
+    /// picks them (rows and columns `[H/2 − ⌊H/2·frac⌋, H/2 + ⌊H/2·frac⌋)`); a block
+    /// too small to have a centre crop keeps all its rays.
     pub fn centre_rays(&self, frac: f32) -> Vec<u32> {
         let mut rays = Vec::new();
         for e in &self.images {
@@ -287,7 +293,12 @@ impl RayTable {
             ),
         ] {
             if bad {
-                bail!("{}: array '{}' holds invalid values (non-finite, non-positive focal, negative footprint, or near > far)", split_dir.display(), name);
+                bail!(
+                    "{}: array '{}' holds invalid values \
+                     (non-finite, non-positive focal, negative footprint, or near > far)",
+                    split_dir.display(),
+                    name
+                );
             }
         }
         Ok(t)

@@ -561,15 +561,19 @@ impl std::fmt::Display for ModeComparison {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "exact vs mipnerf ground truth, split '{}': {} images of {}×{}, background {:?}; d = mipnerf − exact",
+            "exact vs mipnerf ground truth, split '{}': {} images of {}×{}, background {:?}; \
+             d = mipnerf − exact",
             self.split, self.images, self.width, self.height, self.background
         )?;
         let t = &self.transparent_rgb_mean;
         writeln!(
             f,
-            "transparent source pixels (alpha = 0): {:.1}% of all, mean stored RGB {:.3} {:.3} {:.3}",
+            "transparent source pixels (alpha = 0): {:.1}% of all, \
+             mean stored RGB {:.3} {:.3} {:.3}",
             100.0 * self.transparent_pixels as f64 / self.source_pixels.max(1) as f64,
-            t[0], t[1], t[2]
+            t[0],
+            t[1],
+            t[2]
         )?;
         writeln!(
             f,

@@ -75,7 +75,8 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     write_bytes_atomic(path, text.as_bytes())
 }
 
-/// Reads and parses a JSON file; errors name the file and the serde message (which names the field).
+/// Reads and parses a JSON file; errors name the file and the serde message (which names the
+/// field).
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text =
         fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;

@@ -6,13 +6,13 @@
 //! (lpips 0.1.4, `lpips/lpips.py`, `lpips/pretrained_networks.py`) and torchvision's
 //! (`models/alexnet.py`, `models/vgg.py`):
 //! - inputs in [0, 1] (sRGB-encoded, as PSNR sees them) become `2x − 1`, then the
-//!   ScalingLayer's `(x − shift) / scale`, shift = (−0.030, −0.088, −0.188), scale = (0.458,
-//!   0.448, 0.450) per RGB channel (float32 constants);
+//!   ScalingLayer's `(x − shift) / scale`, shift = (−0.030, −0.088, −0.188),
+//!   scale = (0.458, 0.448, 0.450) per RGB channel (float32 constants);
 //! - the backbone's convolutions, each followed by a ReLU, with max-pooling (no padding,
 //!   floor) between; five ReLU outputs are tapped, pooling comes after a tap:
-//!   AlexNet: conv 11×11/4 pad 2 (64) → relu1 → pool 3/2 → conv 5×5 pad 2 (192) → relu2 →
-//!   pool 3/2 → conv 3×3 pad 1 (384) → relu3 → conv 3×3 (256) → relu4 → conv 3×3 (256) →
-//!   relu5 (the last pool of torchvision's `features` is not used);
+//!   AlexNet: conv 11×11/4 pad 2 (64) → relu1 → pool 3/2 → conv 5×5 pad 2 (192) →
+//!   relu2 → pool 3/2 → conv 3×3 pad 1 (384) → relu3 → conv 3×3 (256) → relu4 →
+//!   conv 3×3 (256) → relu5 (the last pool of torchvision's `features` is not used);
 //!   VGG-16: 3×3 pad 1 convs 64, 64 → relu1_2 → pool 2/2 → 128, 128 → relu2_2 → pool →
 //!   256 ×3 → relu3_3 → pool → 512 ×3 → relu4_3 → pool → 512 ×3 → relu5_3;
 //! - each tapped map is unit-normalised over channels per pixel, `f / (‖f‖ + 1e-10)`;
@@ -308,8 +308,9 @@ fn splitmix64(x: u64) -> u64 {
 
 /// The seeded formula of `lpips_weights.seeded_values` (see that docstring): for element i
 /// of tensor t, `h = splitmix64(splitmix64(splitmix64(seed) ^ t) ^ i)`, `u = h >> 40`;
-/// conv weights `(u − 2²³)/2²³ · √(6/fan_in)`, biases `(u − 2²³)/2²³ · √(1/fan_in)`,
-/// linear weights `u/2²⁴ · √(1/fan_in)`. Exact in f32 up to the last product.
+/// conv weights `(u − 2²³)/2²³ · √(6/fan_in)`,
+/// biases `(u − 2²³)/2²³ · √(1/fan_in)`, linear weights `u/2²⁴ · √(1/fan_in)`.
+/// Exact in f32 up to the last product.
 fn seeded_values(seed: u64, tensor: u64, n: usize, fan_in: usize, kind: Kind) -> Vec<f32> {
     let base = splitmix64(splitmix64(seed) ^ tensor);
     let gain = if kind == Kind::ConvWeight { 6.0 } else { 1.0 };
@@ -343,8 +344,8 @@ pub fn seeded_parameters(b: Backbone, seed: u64) -> Vec<Parameter> {
         .collect()
 }
 
-/// `Σ bits(vᵢ)·(2i + 1) mod 2⁶⁴` over the f32 bit patterns, as `lpips_weights.bits_checksum`:
-/// equal exactly when the values are equal bit for bit.
+/// `Σ bits(vᵢ)·(2i + 1) mod 2⁶⁴` over the f32 bit patterns, as
+/// `lpips_weights.bits_checksum`: equal exactly when the values are equal bit for bit.
 pub fn bits_checksum(values: &[f32]) -> u64 {
     values.iter().enumerate().fold(0u64, |acc, (i, v)| {
         acc.wrapping_add((v.to_bits() as u64).wrapping_mul(2 * i as u64 + 1))
@@ -842,8 +843,9 @@ impl Map {
     }
 }
 
-/// One layer's term: the mean over pixels of `Σ_c w_c (f̂a_c − f̂b_c)²`, `f̂ = f / (‖f‖ + ε)`.
-/// Row sums are added in row order, so the result does not depend on the thread schedule.
+/// One layer's term: the mean over pixels of `Σ_c w_c (f̂a_c − f̂b_c)²`,
+/// `f̂ = f / (‖f‖ + ε)`. Row sums are added in row order, so the result does not depend
+/// on the thread schedule.
 fn layer_distance(a: &Map, b: &Map, lin: &[f32]) -> f64 {
     let c = a.c;
     let row_sums: Vec<f64> = a

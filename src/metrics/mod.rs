@@ -5,8 +5,8 @@
 //!
 //! SSIM follows mipnerf's `compute_ssim` (= `tf.image.ssim`): a separable, normalised
 //! 11-tap Gaussian window (σ = 1.5), 'valid' filtering per channel, variances clamped at 0
-//! and the covariance at ±√(σ₀₀σ₁₁), C1 = 0.01², C2 = 0.03², and the mean of the SSIM map
-//! over rows, columns and channels. It equals scikit-image's
+//! and the covariance at ±√(σ₀₀σ₁₁), C1 = 0.01², C2 = 0.03², and the mean of the
+//! SSIM map over rows, columns and channels. It equals scikit-image's
 //! `structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
 //! use_sample_covariance=False, data_range=1, channel_axis=-1)` (checked in
 //! `tests/metrics.rs` against committed skimage values).
@@ -123,7 +123,10 @@ pub fn ssim(a: &[[f32; 3]], b: &[[f32; 3]], width: usize, height: usize) -> Resu
         );
     }
     if width < SSIM_WINDOW || height < SSIM_WINDOW {
-        bail!("SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} px, got {width}×{height}");
+        bail!(
+            "SSIM needs images of at least {SSIM_WINDOW}×{SSIM_WINDOW} px, \
+             got {width}×{height}"
+        );
     }
     let k = ssim_kernel();
     let (wv, hv) = (width - SSIM_WINDOW + 1, height - SSIM_WINDOW + 1);

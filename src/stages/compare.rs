@@ -268,11 +268,17 @@ pub fn markdown(
         runs.iter().map(|r| (r.method.clone(), &r.scores)).collect();
     rows.push(("*background only*".into(), background));
     let mut s = format!("# Method comparison: scene `{scene}`, preset `{preset}`\n\n");
-    s.push_str("All methods trained on the same multiscale rays with the same seed and iteration budget.\n");
+    s.push_str(
+        "All methods trained on the same multiscale rays with the same seed and \
+         iteration budget.\n",
+    );
     s.push_str("PSNR (dB) and SSIM on the test views per scale; Avg is the mean over scales. ");
     let scores: Vec<&Scores> = runs.iter().map(|r| &r.scores).collect();
     s.push_str(&format!("{}.\n", score::lpips_sentence(&scores)));
-    s.push_str("*Background only*: a render with no density anywhere (the background colour, or black, everywhere), what a collapsed run scores.\n\n");
+    s.push_str(
+        "*Background only*: a render with no density anywhere \
+         (the background colour, or black, everywhere), what a collapsed run scores.\n\n",
+    );
     s.push_str(&score::markdown_table(&rows));
     s.push_str("\nSmallest margin over *background only* across scales (PSNR dB): ");
     let margins: Vec<String> = runs
@@ -299,7 +305,9 @@ pub fn markdown(
     }
     let names: Vec<&str> = runs.iter().map(|r| r.method.as_str()).collect();
     s.push_str(&format!(
-        "\n## Figures\n\nColumns: ground truth, {}. Top: the whole view (nearest-neighbour upscaled); bottom: the ground truth's most detailed window, zoomed.\n\n",
+        "\n## Figures\n\nColumns: ground truth, {}. \
+         Top: the whole view (nearest-neighbour upscaled); \
+         bottom: the ground truth's most detailed window, zoomed.\n\n",
         names.join(", ")
     ));
     for f in figures {

@@ -149,50 +149,171 @@ pub fn array_infos(n: usize, ndc: bool) -> BTreeMap<String, ArrayInfo> {
     };
     let mut infos: BTreeMap<String, ArrayInfo> = if ndc {
         [
-            a("origins", 3, "float32", "NDC",
-              "ray origin in normalised device coordinates of the reference (average) camera: the world ray moved onto the near plane \
-               z = -1 (world) and projected, so origins have NDC z = -1 (REFERENCE.md §9)"),
-            a("directions", 3, "float32", "NDC per unit of t",
-              "NDC ray direction: origin + 1·direction is the NDC image of the world ray's point at infinity (NDC z = +1), so t ∈ [0, 1] \
-               is linear in disparity"),
-            a("viewdirs", 3, "float32", "unit vector",
-              "world-space unit view direction of the ray (recentred world, OpenGL axes), fed to the direction encoding as the references do"),
-            a("radius", 1, "float32", "NDC units",
-              "Mip-NeRF cylinder radius 2/√12 · s0: NDC rays of one image are (nearly) parallel, so the pixel's region is a cylinder (ray_shape)"),
-            a("footprint", 2, "float32", "NDC units, NDC units per unit of t",
-              "(s0, s1): pixel footprint s(t) = s0 + s1·t = mean distance, at NDC parameter t, to the NDC rays of the right and lower \
-               neighbour pixels (exact at t = 0 and t = 1); about 1/W + 1/H at level size W×H (NDC spans the view with 2/W per pixel \
-               across, 2/H up): the pixel's size in the coordinates the MLP sees"),
-            a("near", 1, "float32", "NDC t", "near bound of the ray: 0 (the near plane)"),
-            a("far", 1, "float32", "NDC t", "far bound of the ray: 1 (infinity)"),
+            a(
+                "origins",
+                3,
+                "float32",
+                "NDC",
+                "ray origin in normalised device coordinates of the reference (average) \
+                 camera: the world ray moved onto the near plane z = -1 (world) and projected, \
+                 so origins have NDC z = -1 (REFERENCE.md §9)",
+            ),
+            a(
+                "directions",
+                3,
+                "float32",
+                "NDC per unit of t",
+                "NDC ray direction: origin + 1·direction is the NDC image of the world ray's \
+                 point at infinity (NDC z = +1), so t ∈ [0, 1] is linear in disparity",
+            ),
+            a(
+                "viewdirs",
+                3,
+                "float32",
+                "unit vector",
+                "world-space unit view direction of the ray (recentred world, OpenGL axes), \
+                 fed to the direction encoding as the references do",
+            ),
+            a(
+                "radius",
+                1,
+                "float32",
+                "NDC units",
+                "Mip-NeRF cylinder radius 2/√12 · s0: NDC rays of one image are (nearly) \
+                 parallel, so the pixel's region is a cylinder (ray_shape)",
+            ),
+            a(
+                "footprint",
+                2,
+                "float32",
+                "NDC units, NDC units per unit of t",
+                "(s0, s1): pixel footprint s(t) = s0 + s1·t = mean distance, at NDC parameter t, \
+                 to the NDC rays of the right and lower neighbour pixels \
+                 (exact at t = 0 and t = 1); about 1/W + 1/H at level size W×H \
+                 (NDC spans the view with 2/W per pixel across, 2/H up): \
+                 the pixel's size in the coordinates the MLP sees",
+            ),
+            a(
+                "near",
+                1,
+                "float32",
+                "NDC t",
+                "near bound of the ray: 0 (the near plane)",
+            ),
+            a(
+                "far",
+                1,
+                "float32",
+                "NDC t",
+                "far bound of the ray: 1 (infinity)",
+            ),
         ]
         .into_iter()
         .collect()
     } else {
         [
-            a("origins", 3, "float32", "world units", "ray origin = camera centre, world coordinates (the c2w translation)"),
-            a("directions", 3, "float32", "world units per unit of camera depth",
-              "ray direction, NOT normalised: c2w rotation × ((x + 0.5 − cx)/f, −(y + 0.5 − cy)/f, −1) at the ray's level \
-               (OpenGL camera: +x right, +y up, looking down −z; pixel centres at +0.5), so camera-space z = −1 and t = camera depth"),
-            a("radius", 1, "float32", "world units per unit of t",
-              "Mip-NeRF base cone radius 2/√12 · (1/focal) = 1/(√3 · focal): the cone's radius at t = 1 along the unnormalised direction"),
-            a("footprint", 2, "float32", "world units, world units per unit of t",
-              "(s0, s1) = (0, 1/focal): pixel footprint s(t) = s0 + s1·t = t/f, the distance between neighbouring pixel rays at camera depth t"),
-            a("near", 1, "float32", "camera depth (t)", "near bound of the ray, from the scene config"),
-            a("far", 1, "float32", "camera depth (t)", "far bound of the ray, from the scene config"),
+            a(
+                "origins",
+                3,
+                "float32",
+                "world units",
+                "ray origin = camera centre, world coordinates (the c2w translation)",
+            ),
+            a(
+                "directions",
+                3,
+                "float32",
+                "world units per unit of camera depth",
+                "ray direction, NOT normalised: c2w rotation × \
+                 ((x + 0.5 − cx)/f, −(y + 0.5 − cy)/f, −1) at the ray's level \
+                 (OpenGL camera: +x right, +y up, looking down −z; pixel centres at +0.5), \
+                 so camera-space z = −1 and t = camera depth",
+            ),
+            a(
+                "radius",
+                1,
+                "float32",
+                "world units per unit of t",
+                "Mip-NeRF base cone radius 2/√12 · (1/focal) = 1/(√3 · focal): \
+                 the cone's radius at t = 1 along the unnormalised direction",
+            ),
+            a(
+                "footprint",
+                2,
+                "float32",
+                "world units, world units per unit of t",
+                "(s0, s1) = (0, 1/focal): pixel footprint s(t) = s0 + s1·t = t/f, \
+                 the distance between neighbouring pixel rays at camera depth t",
+            ),
+            a(
+                "near",
+                1,
+                "float32",
+                "camera depth (t)",
+                "near bound of the ray, from the scene config",
+            ),
+            a(
+                "far",
+                1,
+                "float32",
+                "camera depth (t)",
+                "far bound of the ray, from the scene config",
+            ),
         ]
         .into_iter()
         .collect()
     };
     infos.extend([
-        a("focal", 1, "float32", "pixels", "focal length at the ray's level, f0 / 2^level"),
-        a("level", 1, "uint8", "pyramid level", "pyramid level j of the ray: 0 = full resolution, j = 1/2^j"),
-        a("image", 1, "uint32", "index", "index of the source image within the split (frames[] order)"),
-        a("pixel_x", 1, "uint16", "pixels", "column of the ray's pixel at its level (0 = left)"),
-        a("pixel_y", 1, "uint16", "pixels", "row of the ray's pixel at its level (0 = top)"),
-        a("rgb", 3, "float32", "sRGB-encoded, [0, 1]",
-          "target colour = the ground truth of the ray's pixel, composited over the background (see config.ground_truth)"),
-        a("lossmult", 1, "float32", "weight", "loss multiplier 4^level: every scale carries the same total weight"),
+        a(
+            "focal",
+            1,
+            "float32",
+            "pixels",
+            "focal length at the ray's level, f0 / 2^level",
+        ),
+        a(
+            "level",
+            1,
+            "uint8",
+            "pyramid level",
+            "pyramid level j of the ray: 0 = full resolution, j = 1/2^j",
+        ),
+        a(
+            "image",
+            1,
+            "uint32",
+            "index",
+            "index of the source image within the split (frames[] order)",
+        ),
+        a(
+            "pixel_x",
+            1,
+            "uint16",
+            "pixels",
+            "column of the ray's pixel at its level (0 = left)",
+        ),
+        a(
+            "pixel_y",
+            1,
+            "uint16",
+            "pixels",
+            "row of the ray's pixel at its level (0 = top)",
+        ),
+        a(
+            "rgb",
+            3,
+            "float32",
+            "sRGB-encoded, [0, 1]",
+            "target colour = the ground truth of the ray's pixel, composited over the background \
+             (see config.ground_truth)",
+        ),
+        a(
+            "lossmult",
+            1,
+            "float32",
+            "weight",
+            "loss multiplier 4^level: every scale carries the same total weight",
+        ),
     ]);
     infos
 }
@@ -200,12 +321,18 @@ pub fn array_infos(n: usize, ndc: bool) -> BTreeMap<String, ArrayInfo> {
 /// How `rgb.npy` and the level images relate, per mode (recorded in the manifest's config).
 fn ground_truth_note(mode: Mode) -> &'static str {
     match mode {
-        Mode::Exact => "exact: level j = area average over 2^j×2^j blocks of premultiplied linear-light RGBA, composited over the \
-                        background in linear light (none: un-premultiplied), sRGB-encoded, rounded to 8 bits; image_file is that \
-                        RGB PNG and rgb = its value / 255",
-        Mode::Mipnerf => "mipnerf: level j = iterated 2×2 f32 means of straight sRGB RGBA (Mip-NeRF convert_blender_data.py), \
-                          truncated to 8 bits; image_file is that straight RGBA PNG; rgb = r·a + bg·(1 − a) of its values / 255 \
-                          (f32; no background: r), i.e. the ground truth is the composited RGBA image, not re-quantised",
+        Mode::Exact => {
+            "exact: level j = area average over 2^j×2^j blocks of premultiplied linear-light \
+             RGBA, composited over the background in linear light (none: un-premultiplied), \
+             sRGB-encoded, rounded to 8 bits; image_file is that RGB PNG and rgb = its value / 255"
+        }
+        Mode::Mipnerf => {
+            "mipnerf: level j = iterated 2×2 f32 means of straight sRGB RGBA \
+             (Mip-NeRF convert_blender_data.py), truncated to 8 bits; \
+             image_file is that straight RGBA PNG; rgb = r·a + bg·(1 − a) of its values / 255 \
+             (f32; no background: r), i.e. the ground truth is the composited RGBA image, \
+             not re-quantised"
+        }
     }
 }
 
@@ -275,9 +402,15 @@ fn open_all_views(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
             opts.splits
                 .iter()
                 .map(|s| {
-                    all.iter().find(|x| &x.split == s).cloned().with_context(|| {
-                        format!("--splits: an LLFF capture has the splits train, val (= test) and test, not '{s}'")
-                    })
+                    all.iter()
+                        .find(|x| &x.split == s)
+                        .cloned()
+                        .with_context(|| {
+                            format!(
+                                "--splits: an LLFF capture has the splits train, val (= test) \
+                                 and test, not '{s}'"
+                            )
+                        })
                 })
                 .collect()
         }
@@ -444,7 +577,11 @@ fn pixel_ray(cam: &Camera, ndc: Option<&NdcProjection>, x: u32, y: u32) -> Resul
     };
     let (u, v) = (x as f32 + 0.5, y as f32 + 0.5);
     let fail = || {
-        anyhow::anyhow!("pixel ({x}, {y}): its ray does not head into the scene (world d_z >= 0 after recentring): cannot map it to NDC; is the capture really forward-facing?")
+        anyhow::anyhow!(
+            "pixel ({x}, {y}): its ray does not head into the scene \
+             (world d_z >= 0 after recentring): cannot map it to NDC; \
+             is the capture really forward-facing?"
+        )
     };
     let (on, dn, (s0, s1)) = ndc_pixel_ray(cam, p, u, v).ok_or_else(fail)?;
     Ok(PixelRay {
@@ -599,9 +736,12 @@ fn progress_bar(split: &DatasetSplit, show: bool) -> indicatif::ProgressBar {
         indicatif::ProgressBar::hidden()
     };
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix:>5} [{wide_bar}] {pos}/{len} images, {elapsed_precise} elapsed, ETA {eta_precise}")
-            .expect("valid template")
-            .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template(
+            "{prefix:>5} [{wide_bar}] {pos}/{len} images, {elapsed_precise} elapsed, \
+             ETA {eta_precise}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     bar.set_prefix(split.split.clone());
     bar
@@ -777,7 +917,8 @@ fn manifest_config(split: &DatasetSplit, opts: &PrepOptions) -> serde_json::Valu
         "principal_point_full_resolution": [split.cx, split.cy],
         "format": opts.format,
         "llff": (opts.format == DatasetFormat::Llff).then(|| serde_json::json!({
-            "factor": opts.llff.factor, "shrunk_at_load_by": split.shrink, "source_size": split.source_size,
+            "factor": opts.llff.factor, "shrunk_at_load_by": split.shrink,
+            "source_size": split.source_size,
             "hold": opts.llff.hold, "bd_factor": opts.llff.bd_factor, "ndc": opts.llff.ndc,
             "val_is_test": true,
         })),

@@ -444,7 +444,9 @@ pub fn write_scores(out_dir: &Path, scores: &Scores) -> Result<(PathBuf, PathBuf
     let md = out_dir.join("scores.md");
     crate::io::write_json(&json, scores)?;
     let text = format!(
-        "# Scores: scene {}, split {}\n\nRender `{}`, ground truth `{}`. PSNR in dB; SSIM as mipnerf (11-tap Gaussian, σ = 1.5); {}. Avg = mean of the per-level means.\n\n{}",
+        "# Scores: scene {}, split {}\n\nRender `{}`, ground truth `{}`. PSNR in dB; \
+         SSIM as mipnerf (11-tap Gaussian, σ = 1.5); {}. \
+         Avg = mean of the per-level means.\n\n{}",
         scores.scene,
         scores.split,
         scores.render,
@@ -516,9 +518,13 @@ pub fn lpips_sentence(rows: &[&Scores]) -> String {
         .map(|&(b, seed)| {
             let min = crate::metrics::lpips::Backbone::from_name(b).map_or(0, |b| b.min_side());
             match seed {
-                None => format!("LPIPS with the {} backbone (lpips 0.1; — below {min} px)", backbone_label(b)),
+                None => format!(
+                    "LPIPS with the {} backbone (lpips 0.1; — below {min} px)",
+                    backbone_label(b)
+                ),
                 Some(s) => format!(
-                    "LPIPS with the {} backbone and RANDOM weights (seed {s}): a check of the computation, not a perceptual score (— below {min} px)",
+                    "LPIPS with the {} backbone and RANDOM weights (seed {s}): \
+                     a check of the computation, not a perceptual score (— below {min} px)",
                     backbone_label(b)
                 ),
             }
@@ -533,7 +539,8 @@ pub fn lpips_sentence(rows: &[&Scores]) -> String {
 }
 
 /// A Markdown table in the study's layout, one row per (name, scores):
-/// `Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | … | Avg | LPIPS-AlexNet↓ Full | … | Avg`.
+/// `Method | PSNR Full | 1/2 | 1/4 | 1/8 | Avg | SSIM Full | … | Avg |
+/// LPIPS-AlexNet↓ Full | … | Avg`.
 /// The level columns are the union of the rows' levels (a row without a level shows "—");
 /// each row's Avg is its own mean over its levels. PSNR has 3 decimals, SSIM and LPIPS 4;
 /// a row scored without LPIPS weights shows `n/a` in the LPIPS block.

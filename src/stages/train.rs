@@ -233,8 +233,9 @@ impl Run<'_> {
                 self.log.rows.push(row);
                 self.log.write(&self.dir.train_log())?;
                 bail!(
-                    "training diverged: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps up \
-                     to iteration {it}; the last good checkpoint is {} (lower the learning rate)",
+                    "training diverged: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite \
+                     steps up to iteration {it}; \
+                     the last good checkpoint is {} (lower the learning rate)",
                     self.dir.checkpoint().display()
                 );
             }

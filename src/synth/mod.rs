@@ -287,7 +287,9 @@ fn check_fills_frame(scene: &SynthScene, k: usize, img: &Rgba8Image) -> Result<(
     let uncovered = img.data.chunks_exact(4).filter(|p| p[3] < 255).count();
     if uncovered > 0 {
         anyhow::bail!(
-            "{}: view {k}: {uncovered} pixels see no geometry: a forward-facing capture must fill the frame (extend the backdrop, or narrow synth.forward_facing)",
+            "{}: view {k}: {uncovered} pixels see no geometry: \
+             a forward-facing capture must fill the frame \
+             (extend the backdrop, or narrow synth.forward_facing)",
             scene.source
         );
     }

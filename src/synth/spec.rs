@@ -397,7 +397,12 @@ impl SynthScene {
     /// Parses and checks `scene.synth`; `source` names the config file in messages.
     pub fn from_scene(scene: &SceneConfig, source: &str, opts: &SynthOptions) -> Result<Self> {
         if scene.kind != SceneKind::Synthetic {
-            bail!("{source}: scene '{}' has kind = \"{}\"; synth renders only kind = \"synthetic\" scenes", scene.name, format!("{:?}", scene.kind).to_lowercase());
+            bail!(
+                "{source}: scene '{}' has kind = \"{}\"; \
+                 synth renders only kind = \"synthetic\" scenes",
+                scene.name,
+                format!("{:?}", scene.kind).to_lowercase()
+            );
         }
         let value = scene
             .synth
@@ -554,7 +559,10 @@ impl Size {
         };
         for (v, l) in size.sides() {
             if v == 0 || v % 8 != 0 || v > MAX_SIZE {
-                bail!("{l}: must be a positive multiple of 8 (for the 1/2, 1/4, 1/8 pyramid), at most {MAX_SIZE}");
+                bail!(
+                    "{l}: must be a positive multiple of 8 (for the 1/2, 1/4, 1/8 pyramid), \
+                     at most {MAX_SIZE}"
+                );
             }
         }
         Ok(size)
@@ -575,7 +583,14 @@ fn view_counts(raw: &RawSynth, opts: &SynthOptions, n: &Namer) -> Result<(u32, u
     let source = n.source;
     Ok(match (&raw.camera, &raw.forward_facing) {
         (Some(_), None) => {
-            let need = |v: Option<u32>, k: &str| v.ok_or_else(|| anyhow!("{}: missing (views of that split of the orbit rig)", n.field(k)));
+            let need = |v: Option<u32>, k: &str| {
+                v.ok_or_else(|| {
+                    anyhow!(
+                        "{}: missing (views of that split of the orbit rig)",
+                        n.field(k)
+                    )
+                })
+            };
             // Every split needs a view (prep reads val and test, train validates on val),
             // and more than 10000 views a split is a typo, not a dataset.
             let count = |raw: Option<u32>, opt: Option<u32>, k: &str, flag: &str| -> Result<u32> {
@@ -591,22 +606,45 @@ fn view_counts(raw: &RawSynth, opts: &SynthOptions, n: &Namer) -> Result<(u32, u
             (n_train, n_val, n_test)
         }
         (None, Some(f)) => {
-            for (v, o, k, flag) in [(raw.n_train, opts.n_train, "n_train", "--n-train"), (raw.n_val, opts.n_val, "n_val", "--n-val"), (raw.n_test, opts.n_test, "n_test", "--n-test")] {
+            for (v, o, k, flag) in [
+                (raw.n_train, opts.n_train, "n_train", "--n-train"),
+                (raw.n_val, opts.n_val, "n_val", "--n-val"),
+                (raw.n_test, opts.n_test, "n_test", "--n-test"),
+            ] {
                 if v.is_some() {
-                    bail!("{}: not used by the forward-facing rig (the LLFF split holds out every 8th view); set synth.forward_facing.grid", n.field(k));
+                    bail!(
+                        "{}: not used by the forward-facing rig \
+                         (the LLFF split holds out every 8th view); set synth.forward_facing.grid",
+                        n.field(k)
+                    );
                 }
                 if o.is_some() {
-                    bail!("{flag}: not used by the forward-facing rig of {source} (the LLFF split holds out every 8th view)");
+                    bail!(
+                        "{flag}: not used by the forward-facing rig of {source} \
+                         (the LLFF split holds out every 8th view)"
+                    );
                 }
             }
             let views = f.grid[0].saturating_mul(f.grid[1]);
             if !(2..=10_000).contains(&views) {
-                bail!("{} = {:?}: expected at least 2 views (and at most 10000)", n.field("forward_facing.grid"), f.grid);
+                bail!(
+                    "{} = {:?}: expected at least 2 views (and at most 10000)",
+                    n.field("forward_facing.grid"),
+                    f.grid
+                );
             }
             (views, 0, 0)
         }
-        (Some(_), Some(_)) => bail!("{}: give one camera rig, [synth.camera] (orbit, Blender layout) or [synth.forward_facing] (LLFF layout), not both", n.field("camera")),
-        (None, None) => bail!("{}: missing: give [synth.camera] (orbit, Blender layout) or [synth.forward_facing] (LLFF layout)", n.field("camera")),
+        (Some(_), Some(_)) => bail!(
+            "{}: give one camera rig, [synth.camera] (orbit, Blender layout) \
+             or [synth.forward_facing] (LLFF layout), not both",
+            n.field("camera")
+        ),
+        (None, None) => bail!(
+            "{}: missing: give [synth.camera] (orbit, Blender layout) \
+             or [synth.forward_facing] (LLFF layout)",
+            n.field("camera")
+        ),
     })
 }
 
@@ -619,7 +657,10 @@ fn samples_per_pixel(raw: Option<u32>, flag: Option<u32>, n: &Namer) -> Result<u
     };
     let side = (spp as f64).sqrt().round() as u32;
     if spp == 0 || spp > MAX_SPP || side * side != spp {
-        bail!("{sl}: samples per pixel must be a perfect square (a stratified n×n grid: 1, 4, 9, 16, 25, 64, ...) of at most {MAX_SPP}");
+        bail!(
+            "{sl}: samples per pixel must be a perfect square \
+             (a stratified n×n grid: 1, 4, 9, 16, 25, 64, ...) of at most {MAX_SPP}"
+        );
     }
     Ok(spp)
 }
@@ -627,7 +668,11 @@ fn samples_per_pixel(raw: Option<u32>, flag: Option<u32>, n: &Namer) -> Result<u
 /// The `effects` list as flags: no repeats, and something that emits light.
 fn declared_effects(list: &[Effect], n: &Namer) -> Result<Effects> {
     if list.is_empty() {
-        bail!("{}: declare at least one shading term (\"ambient\", \"lambert\", \"specular\", \"shadows\")", n.field("effects"));
+        bail!(
+            "{}: declare at least one shading term \
+             (\"ambient\", \"lambert\", \"specular\", \"shadows\")",
+            n.field("effects")
+        );
     }
     let mut effects = Effects::default();
     for (i, e) in list.iter().enumerate() {
@@ -676,7 +721,12 @@ fn light(raw: Option<RawLight>, effects: Effects, n: &Namer) -> Result<Light> {
             (raw_light.colour, "light.colour"),
         ] {
             if v.is_some() {
-                bail!("{}: set, but effects lists neither \"lambert\" nor \"specular\" (the renderer simulates only declared effects; remove it or declare the effect)", n.field(f));
+                bail!(
+                    "{}: set, but effects lists neither \"lambert\" nor \"specular\" \
+                     (the renderer simulates only declared effects; \
+                     remove it or declare the effect)",
+                    n.field(f)
+                );
             }
         }
     }
@@ -773,7 +823,11 @@ fn highlight(name: &str, m: &RawMaterial, effects: Effects, n: &Namer) -> Result
     let f = |k: &str| n.field(&format!("materials.{name}.{k}"));
     Ok(match (effects.specular, m.specular, m.shininess) {
         (false, None, None) => (0.0, 1.0),
-        (false, _, _) => bail!("{}: specular/shininess set, but effects does not list \"specular\" (remove them or declare the effect)", n.field(&format!("materials.{name}"))),
+        (false, _, _) => bail!(
+            "{}: specular/shininess set, but effects does not list \"specular\" \
+             (remove them or declare the effect)",
+            n.field(&format!("materials.{name}"))
+        ),
         (true, s, k) => {
             let s = s.unwrap_or(0.0);
             let k = k.unwrap_or(32.0);
@@ -900,7 +954,12 @@ fn forward_camera(
     let forward = forward_rig(f, n, scene)?;
     for (v, l) in size.sides() {
         if v % (8 * forward.factor) != 0 {
-            bail!("{l}: must be a multiple of 8 × factor = {} (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)", 8 * forward.factor, forward.factor);
+            bail!(
+                "{l}: must be a multiple of 8 × factor = {} \
+                 (the images_{}/ folder, then the 1/2, 1/4, 1/8 pyramid)",
+                8 * forward.factor,
+                forward.factor
+            );
         }
     }
     let radius = (forward.target - forward.centre).length();
@@ -921,7 +980,11 @@ fn orbit_rig(
     bound: (Vec3, f32),
 ) -> Result<CameraRig> {
     if scene.format() != crate::config::DatasetFormat::Blender {
-        bail!("{}: the orbit rig writes the Blender layout, but the scene says format = \"llff\" (use [synth.forward_facing])", n.field("camera"));
+        bail!(
+            "{}: the orbit rig writes the Blender layout, \
+             but the scene says format = \"llff\" (use [synth.forward_facing])",
+            n.field("camera")
+        );
     }
     if !(c.radius.is_finite() && c.radius > 0.0) {
         bail!(
@@ -939,7 +1002,11 @@ fn orbit_rig(
     }
     let [lo, hi] = c.elevation_deg;
     if !(lo >= 0.0 && lo <= hi && hi <= MAX_ELEVATION_DEG) {
-        bail!("{} = [{lo}, {hi}]: expected 0 <= min <= max <= {MAX_ELEVATION_DEG} degrees (upper hemisphere)", n.field("camera.elevation_deg"));
+        bail!(
+            "{} = [{lo}, {hi}]: expected 0 <= min <= max <= {MAX_ELEVATION_DEG} degrees \
+             (upper hemisphere)",
+            n.field("camera.elevation_deg")
+        );
     }
     let te = c.test_elevation_deg;
     if !(0.0..=MAX_ELEVATION_DEG).contains(&te) {
@@ -953,8 +1020,14 @@ fn orbit_rig(
     let extent = bound.0.length() + bound.1;
     if !(c.radius - extent >= scene.near && c.radius + extent <= scene.far && c.radius > extent) {
         bail!(
-            "{} = {} with primitives reaching {extent:.3} from the origin gives depths [{:.3}, {:.3}], outside the scene's near = {} .. far = {}",
-            n.field("camera.radius"), c.radius, c.radius - extent, c.radius + extent, scene.near, scene.far
+            "{} = {} with primitives reaching {extent:.3} from the origin \
+             gives depths [{:.3}, {:.3}], outside the scene's near = {} .. far = {}",
+            n.field("camera.radius"),
+            c.radius,
+            c.radius - extent,
+            c.radius + extent,
+            scene.near,
+            scene.far
         );
     }
     Ok(CameraRig {
@@ -985,11 +1058,20 @@ fn forward_rig(f: &RawForward, n: &Namer, scene: &SceneConfig) -> Result<Forward
     let dist = (target - centre).length();
     let view = (target - centre) / dist;
     if !(dist > 1e-3) || view.z.abs() > 0.9 {
-        bail!("{}: the cameras must look from centre towards a distinct target, not straight up or down (world +z is up)", n.field("forward_facing"));
+        bail!(
+            "{}: the cameras must look from centre towards a distinct target, \
+             not straight up or down (world +z is up)",
+            n.field("forward_facing")
+        );
     }
     let [sx, sy] = f.spread;
     if !(sx >= 0.0 && sy >= 0.0 && sx.max(sy) < dist) {
-        bail!("{} = {:?}: expected non-negative extents smaller than the distance to the target ({dist:.3}): a forward-facing capture moves little", n.field("forward_facing.spread"), f.spread);
+        bail!(
+            "{} = {:?}: expected non-negative extents smaller than the distance to the target \
+             ({dist:.3}): a forward-facing capture moves little",
+            n.field("forward_facing.spread"),
+            f.spread
+        );
     }
     let jitter = f.jitter.unwrap_or(0.25);
     if !(0.0..=0.5).contains(&jitter) {
@@ -1006,7 +1088,11 @@ fn forward_rig(f: &RawForward, n: &Namer, scene: &SceneConfig) -> Result<Forward
         );
     }
     if !scene.forward_facing || scene.format() != crate::config::DatasetFormat::Llff {
-        bail!("{}: a forward-facing rig needs format = \"llff\" and forward_facing = true (NDC rays) in the scene config", n.field("forward_facing"));
+        bail!(
+            "{}: a forward-facing rig needs format = \"llff\" and forward_facing = true \
+             (NDC rays) in the scene config",
+            n.field("forward_facing")
+        );
     }
     let factor = scene.factor.unwrap_or(4);
     Ok(ForwardRig {
@@ -1059,7 +1145,8 @@ fn check_faces_off_boundaries(shape: &Shape, m: &Material, what: &str) -> Result
         let x = coord / cell;
         if relevant && (x - x.round()).abs() < 1e-3 {
             bail!(
-                "{}: the flat face at {} = {coord} lies on a cell boundary of material {}'s texture (cell = period/2 = {cell}); shift the face",
+                "{}: the flat face at {} = {coord} lies on a cell boundary \
+                 of material {}'s texture (cell = period/2 = {cell}); shift the face",
                 what.trim_end_matches('.'),
                 ["x", "y", "z"][axis],
                 m.name

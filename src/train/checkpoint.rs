@@ -122,14 +122,22 @@ pub fn check_compatible(
 ) -> Result<()> {
     if meta.method.name != method.name || meta.preset.name != preset.name {
         bail!(
-            "{}: checkpoint of method '{}' with preset '{}' cannot be loaded as method '{}' with preset '{}'",
-            path.display(), meta.method.name, meta.preset.name, method.name, preset.name
+            "{}: checkpoint of method '{}' with preset '{}' \
+             cannot be loaded as method '{}' with preset '{}'",
+            path.display(),
+            meta.method.name,
+            meta.preset.name,
+            method.name,
+            preset.name
         );
     }
     if meta.method != *method || meta.preset.model != preset.model {
         bail!(
-            "{}: checkpoint of method '{}' / preset '{}' was made with a different configuration of them (edited pipelines/ file?)",
-            path.display(), meta.method.name, meta.preset.name
+            "{}: checkpoint of method '{}' / preset '{}' \
+             was made with a different configuration of them (edited pipelines/ file?)",
+            path.display(),
+            meta.method.name,
+            meta.preset.name
         );
     }
     Ok(())
