@@ -5,9 +5,11 @@ use std::path::PathBuf;
 
 /// Measures, for each architecture (preset) and method, the training step (broken down
 /// into sampling, encoding, MLP forward, MLP backward, compositing, optimizer), its rays/s,
-/// samples/s and GFLOP/s, render rays/s, and peak memory, against a matrix-product
-/// ceiling measured in the same run with the same thread count (RAYON_NUM_THREADS).
-/// Prints a Markdown table and writes JSON. It reports; it asserts nothing.
+/// samples/s and GFLOP/s, render rays/s, and peak memory, against matrix-product ceilings
+/// measured in the same run with the same thread count (RAYON_NUM_THREADS): at each
+/// architecture's own layer width and at 256. Times are wall clock and CPU seconds (robust
+/// to other jobs' load). Prints a Markdown table and writes JSON. It reports; it asserts
+/// nothing.
 #[derive(Parser, Debug)]
 #[command(name = "bench", version)]
 struct Args {
@@ -50,11 +52,16 @@ fn main() {
         let dfdx_sharded =
             msnerf::stages::bench::dfdx_matmul_sharded_gflops(65536, 256, 9, threads);
         eprintln!("bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} GFLOP/s as {threads} one-thread shards; dfdx's matmul {dfdx_sharded:.1} GFLOP/s as shards");
+        let presets = a
+            .archs
+            .iter()
+            .map(|arch| msnerf::config::load_preset(arch))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let ceilings = ceilings(&presets, threads);
         let mut rows = Vec::new();
-        for arch in &a.archs {
-            let preset = msnerf::config::load_preset(arch)?;
+        for (arch, preset) in a.archs.iter().zip(&presets) {
             for m in &a.methods {
-                let method = msnerf::method::Method::load(m, &preset)?;
+                let method = msnerf::method::Method::load(m, preset)?;
                 for &k in &a.shards {
                     eprintln!("bench: {arch} / {m} / {k} shard(s) …");
                     rows.push(msnerf::stages::bench::bench_one(
@@ -72,6 +79,7 @@ fn main() {
             sgemm_gflops: sgemm,
             sgemm_sharded_gflops: sgemm_sharded,
             dfdx_matmul_sharded_gflops: dfdx_sharded,
+            ceilings,
             rows,
             peak_rss_mib: msnerf::stages::bench::peak_rss_mib(),
         };
@@ -84,4 +92,27 @@ fn main() {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
+}
+
+/// The ceiling at each architecture's own layer width, and at the paper's 256.
+fn ceilings(
+    presets: &[msnerf::config::PresetConfig],
+    threads: usize,
+) -> Vec<msnerf::stages::bench::Ceiling> {
+    let mut widths: Vec<usize> = presets.iter().map(|p| p.model.width).collect();
+    widths.push(256);
+    widths.sort_unstable();
+    widths.dedup();
+    widths
+        .iter()
+        .map(|&w| {
+            let c = msnerf::stages::bench::ceiling_at(w, 65536, 9, threads);
+            eprintln!(
+                "bench: ceiling at W = {w}: best {:.1} GFLOP/s, {:.1} per CPU second",
+                c.gflops(),
+                c.gflops_per_cpu_s()
+            );
+            c
+        })
+        .collect()
 }

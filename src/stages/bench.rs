@@ -1,7 +1,13 @@
 //! The benchmark suite (`make bench`): training-step and render throughput of every
 //! method for the `cpu` and `paper` architectures, with a breakdown of where a step's
-//! time goes, achieved GFLOP/s against a matrix-product ceiling measured in the same run
-//! with the same thread count, and peak memory. It reports; it asserts nothing.
+//! time goes, achieved GFLOP/s against matrix-product ceilings measured in the same run
+//! with the same thread count — one at each architecture's own layer shape (W×W) and one
+//! at the paper's 256 — and peak memory. It reports; it asserts nothing.
+//!
+//! Every time is measured twice: wall clock, and CPU seconds of the threads doing the work
+//! (`clock_gettime`). On a machine other jobs share, wall time stretches with their load
+//! while CPU time mostly does not, so the percentages of the ceilings are also given per
+//! CPU second: the work's rate per core-second over the product's rate per core-second.
 
 use anyhow::Result;
 use rand::{Rng, SeedableRng};
@@ -13,6 +19,29 @@ use crate::data::manifest::RayTable;
 use crate::method::Method;
 use crate::render::chunked::{release_cached_buffers, render_chunked, single_thread_pools};
 use crate::train::trainer::{StepTimes, Trainer};
+
+/// CPU seconds used by this process so far (every thread), NaN where the clock is missing.
+pub fn process_cpu_seconds() -> f64 {
+    cpu_clock(libc::CLOCK_PROCESS_CPUTIME_ID)
+}
+
+/// CPU seconds used by the calling thread so far.
+pub fn thread_cpu_seconds() -> f64 {
+    cpu_clock(libc::CLOCK_THREAD_CPUTIME_ID)
+}
+
+fn cpu_clock(clock: libc::clockid_t) -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec for the call's duration.
+    if unsafe { libc::clock_gettime(clock, &mut ts) } == 0 {
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    } else {
+        f64::NAN
+    }
+}
 
 /// Rays through a unit-ish scene from cameras on a sphere of radius 4, random targets:
 /// the work per ray is what matters here, not what is learnt.
@@ -44,28 +73,85 @@ pub fn synthetic_rays(n: usize, seed: u64) -> RayTable {
 pub struct BenchRow {
     pub arch: String,
     pub method: String,
+    /// Hidden width of the architecture (its own ceiling is measured at W×W).
+    pub width: usize,
     /// Data-parallel shards per step (1 = one pass over the whole batch).
     pub shards: usize,
     pub threads: usize,
     pub batch_rays: usize,
     pub samples_per_step: usize,
     pub macs_per_sample: usize,
-    /// Mean seconds per step, and its breakdown.
+    /// Mean seconds per step, and its breakdown (wall clock; the slowest shard's).
     pub step: StepTimes,
+    /// Mean CPU seconds per step, every thread of the process.
+    pub step_cpu_s: f64,
     pub train_rays_per_s: f64,
     pub train_samples_per_s: f64,
     /// MLP FLOPs (6 × MACs × samples: forward + backward) over the MLP's forward+backward
     /// time, and over the whole step.
     pub mlp_gflops: f64,
     pub step_gflops: f64,
+    /// The step's MLP FLOPs per CPU second (per core-second).
+    pub step_gflops_per_cpu_s: f64,
     /// The render stage's path (`render_chunked`: chunks of the preset's `chunk_rays`,
     /// each split into one shard per thread), forward only.
     pub render_rays_per_s: f64,
     pub render_gflops: f64,
+    pub render_gflops_per_cpu_s: f64,
+    pub render_s: f64,
+    pub render_cpu_s: f64,
     /// Minor page faults per timed training step (fresh, untouched memory), and the
     /// resident set after the configuration ran.
     pub faults_per_step: f64,
     pub rss_mib: f64,
+}
+
+/// Rows per cache-resident block of the blocked ceilings: a block's operands stay in L1/L2
+/// between products, as the layers of a network processed block by block see them.
+pub const CEILING_BLOCK_ROWS: usize = 96;
+
+/// A matrix-product ceiling at one layer shape: (65,536 × W)·(W × W) as one single-threaded
+/// shard per thread, all at once (what data-parallel training runs), through gemm 0.19's
+/// f32 kernels, once as one product over all rows (operands streamed from memory) and once
+/// in blocks of [`CEILING_BLOCK_ROWS`] rows whose operands stay in cache.
+#[derive(Clone, Debug, Serialize)]
+pub struct Ceiling {
+    pub width: usize,
+    /// Summed GFLOP/s of the shards, and GFLOP per CPU second of a shard's thread (per
+    /// core).
+    pub gemm_gflops: f64,
+    pub gemm_gflops_per_cpu_s: f64,
+    /// The same in cache-resident blocks.
+    pub gemm_blocked_gflops: f64,
+    pub gemm_blocked_gflops_per_cpu_s: f64,
+}
+
+impl Ceiling {
+    /// The faster of the two (wall, summed over shards): what this machine's cores do on
+    /// this layer shape at best.
+    pub fn gflops(&self) -> f64 {
+        self.gemm_gflops.max(self.gemm_blocked_gflops)
+    }
+    /// The faster of the two per CPU second (per core).
+    pub fn gflops_per_cpu_s(&self) -> f64 {
+        self.gemm_gflops_per_cpu_s
+            .max(self.gemm_blocked_gflops_per_cpu_s)
+    }
+}
+
+/// Every ceiling at width `width`, shards as threads.
+pub fn ceiling_at(width: usize, rows: usize, reps: usize, shards: usize) -> Ceiling {
+    let run = |f: &(dyn Fn(usize) -> (f64, f64) + Sync)| sharded_rates(rows, shards, f);
+    let (gemm_gflops, gemm_gflops_per_cpu_s) = run(&|per| sgemm_rates(per, width, reps));
+    let (gemm_blocked_gflops, gemm_blocked_gflops_per_cpu_s) =
+        run(&|per| blocked_rates(per, width, CEILING_BLOCK_ROWS, reps));
+    Ceiling {
+        width,
+        gemm_gflops,
+        gemm_gflops_per_cpu_s,
+        gemm_blocked_gflops,
+        gemm_blocked_gflops_per_cpu_s,
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -78,20 +164,44 @@ pub struct BenchReport {
     pub sgemm_sharded_gflops: f64,
     /// The sharded product through dfdx's own matmul (gemm 0.15), for comparison.
     pub dfdx_matmul_sharded_gflops: f64,
+    /// One ceiling per architecture width measured (and 256, the paper's).
+    pub ceilings: Vec<Ceiling>,
     pub rows: Vec<BenchRow>,
     pub peak_rss_mib: f64,
 }
 
-/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through the
-/// kernel the network's layers run on ([`crate::field::dense::product`], gemm 0.19), after two
-/// warm-up products, with rayon's current thread count.
-pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
+fn random_operands(n: usize, k: usize) -> (Vec<f32>, Vec<f32>) {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
     let a: Vec<f32> = (0..n * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
     let b: Vec<f32> = (0..k * k).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    (a, b)
+}
+
+/// The matrix-product ceiling: the median of `reps` (n×k)·(k×k) products through gemm
+/// 0.19's kernels ([`crate::linalg::product`]), after two warm-up products, with rayon's
+/// current thread count.
+pub fn sgemm_ceiling(n: usize, k: usize, reps: usize) -> f64 {
+    sgemm_rates(n, k, reps).0
+}
+
+/// [`sgemm_ceiling`]'s (wall GFLOP/s, GFLOP per CPU second of this thread).
+fn sgemm_rates(n: usize, k: usize, reps: usize) -> (f64, f64) {
+    let (a, b) = random_operands(n, k);
     let mut c = vec![0f32; n * k];
-    median_gflops(n, k, reps, || {
-        crate::field::dense::product(&a, &b, &mut c, n, k, k)
+    median_rates(n, k, reps, || {
+        crate::linalg::product(&a, &b, &mut c, n, k, k)
+    })
+}
+
+/// n rows' worth of (block×k)·(k×k) products on one block-sized, cache-resident A and C.
+fn blocked_rates(n: usize, k: usize, block: usize, reps: usize) -> (f64, f64) {
+    let (a, b) = random_operands(block, k);
+    let mut c = vec![0f32; block * k];
+    let blocks = (n / block).max(1);
+    median_rates(blocks * block, k, reps, || {
+        for _ in 0..blocks {
+            crate::linalg::product(&a, &b, &mut c, block, k, k);
+        }
     })
 }
 
@@ -102,48 +212,74 @@ pub fn dfdx_matmul_gflops(n: usize, k: usize, reps: usize) -> f64 {
     let dev = crate::field::mlp::device();
     let a: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(n, k));
     let b: Tensor<(usize, usize), f32, _> = dev.sample_uniform_like(&(k, k));
-    let gflops = median_gflops(n, k, reps, || drop(a.clone().matmul(b.clone())));
+    let gflops = median_rates(n, k, reps, || drop(a.clone().matmul(b.clone()))).0;
     crate::field::mlp::release_cached_buffers();
     gflops
 }
 
-fn median_gflops(n: usize, k: usize, reps: usize, mut product: impl FnMut()) -> f64 {
-    let mut times: Vec<f64> = (0..reps + 2)
-        .map(|_| {
-            let t = Instant::now();
-            product();
-            t.elapsed().as_secs_f64()
-        })
-        .skip(2)
-        .collect();
-    times.sort_by(|x, y| x.total_cmp(y));
-    2.0 * (n * k * k) as f64 / times[times.len() / 2] / 1e9
+/// Median wall GFLOP/s and median GFLOP per thread-CPU second of `product`.
+fn median_rates(n: usize, k: usize, reps: usize, mut product: impl FnMut()) -> (f64, f64) {
+    let mut wall = Vec::new();
+    let mut cpu = Vec::new();
+    for i in 0..reps + 2 {
+        let (t, c) = (Instant::now(), thread_cpu_seconds());
+        product();
+        // The first two are warm-up.
+        if i >= 2 {
+            wall.push(t.elapsed().as_secs_f64());
+            cpu.push(thread_cpu_seconds() - c);
+        }
+    }
+    let flops = 2.0 * (n * k * k) as f64;
+    (
+        flops / median(&mut wall) / 1e9,
+        flops / median(&mut cpu) / 1e9,
+    )
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|x, y| x.total_cmp(y));
+    v[v.len() / 2]
 }
 
 /// The ceiling of `shards` data-parallel shards: each runs (n/shards × k)·(k × k) on its
 /// own single-threaded pool, all at once, as training does; the summed GFLOP/s.
 pub fn sgemm_sharded_ceiling(n: usize, k: usize, reps: usize, shards: usize) -> f64 {
-    sharded(n, shards, |per| sgemm_ceiling(per, k, reps))
+    sharded_rates(n, shards, |per| sgemm_rates(per, k, reps)).0
 }
 
 /// [`dfdx_matmul_gflops`] as shards, like [`sgemm_sharded_ceiling`].
 pub fn dfdx_matmul_sharded_gflops(n: usize, k: usize, reps: usize, shards: usize) -> f64 {
-    sharded(n, shards, |per| dfdx_matmul_gflops(per, k, reps))
+    sharded_rates(n, shards, |per| {
+        (dfdx_matmul_gflops(per, k, reps), f64::NAN)
+    })
+    .0
 }
 
-fn sharded(n: usize, shards: usize, gflops: impl Fn(usize) -> f64 + Sync) -> f64 {
+/// Runs `rates` on one single-threaded pool per shard, all at once: the summed wall
+/// GFLOP/s and the mean per-CPU-second rate.
+fn sharded_rates(
+    n: usize,
+    shards: usize,
+    rates: impl Fn(usize) -> (f64, f64) + Sync,
+) -> (f64, f64) {
     let Ok(pools) = single_thread_pools(shards) else {
-        return f64::NAN;
+        return (f64::NAN, f64::NAN);
     };
     let per = n.div_ceil(shards.max(1));
-    let gflops = &gflops;
-    std::thread::scope(|scope| {
+    let rates = &rates;
+    let all: Vec<(f64, f64)> = std::thread::scope(|scope| {
         let hs: Vec<_> = pools
             .iter()
-            .map(|pool| scope.spawn(move || pool.install(|| gflops(per))))
+            .map(|pool| scope.spawn(move || pool.install(|| rates(per))))
             .collect();
-        hs.into_iter().map(|h| h.join().expect("sgemm shard")).sum()
-    })
+        hs.into_iter()
+            .map(|h| h.join().expect("sgemm shard"))
+            .collect()
+    });
+    let wall = all.iter().map(|r| r.0).sum();
+    let cpu = all.iter().map(|r| r.1).sum::<f64>() / all.len() as f64;
+    (wall, cpu)
 }
 
 /// Minor page faults of this process so far (field 10 of /proc/self/stat).
@@ -202,92 +338,160 @@ pub fn bench_one(
     let table = synthetic_rays(100_000, 7);
     let mut trainer = Trainer::new(method.clone(), p.clone(), Some(1.0))?;
     trainer.set_shards(shards)?;
-    trainer.step(&table, None, 0, 1e-4);
-    let mut acc = StepTimes::default();
-    let faults0 = minor_faults();
-    for it in 1..=steps {
-        acc += trainer.step(&table, None, it, 1e-4).times;
-    }
-    let faults_per_step = (minor_faults() - faults0) / steps as f64;
-    let k = steps as f64;
-    let step = StepTimes {
-        sampling: acc.sampling / k,
-        encoding: acc.encoding / k,
-        mlp_forward: acc.mlp_forward / k,
-        mlp_backward: acc.mlp_backward / k,
-        compositing: acc.compositing / k,
-        optimizer: acc.optimizer / k,
-        total: acc.total / k,
-    };
+    let timed = time_steps(&mut trainer, &table, steps);
     let macs = trainer.nets.coarse.macs_per_sample();
     let samples_per_step = p.train.batch_rays * evals;
     let flops = 6.0 * macs as f64 * samples_per_step as f64;
-    // Rendering through the render stage's path (chunks of `chunk_rays`, each split into
-    // one shard per thread), forward only, deterministic: four times the rays of a step
-    // (one chunk, or a part of one: a paper chunk of 8192 rays is 2.5 TFLOP). A first pass
-    // warms the shards' buffers.
+    // Rendering through the render stage's path, four times the rays of a step (one chunk,
+    // or a part of one: a paper chunk of 8192 rays is 2.5 TFLOP).
     let rays = (4 * p.train.batch_rays).min(table.len());
-    let render = || {
-        render_chunked(
-            &trainer.nets,
-            method,
-            Some(1.0),
-            &table,
-            0..rays,
-            p.render.chunk_rays,
-            |_| {},
-        )
-    };
-    render();
-    let t = Instant::now();
-    render();
-    let render_s = t.elapsed().as_secs_f64();
+    let (render_s, render_cpu_s) = time_render(&trainer, &table, rays);
     let rss = rss_mib();
     // Each configuration has its own tensor shapes: drop the cached buffers of this one.
     release_cached_buffers();
+    let render_flops = 2.0 * macs as f64 * (rays * evals) as f64;
+    let step = timed.step;
     Ok(BenchRow {
         arch: preset.name.clone(),
         method: method.name.clone(),
+        width: preset.model.width,
         shards,
         threads: rayon::current_num_threads(),
         batch_rays: p.train.batch_rays,
         samples_per_step,
         macs_per_sample: macs,
         step,
+        step_cpu_s: timed.cpu_s,
         train_rays_per_s: p.train.batch_rays as f64 / step.total,
         train_samples_per_s: samples_per_step as f64 / step.total,
         mlp_gflops: flops / (step.mlp_forward + step.mlp_backward) / 1e9,
         step_gflops: flops / step.total / 1e9,
+        step_gflops_per_cpu_s: flops / timed.cpu_s / 1e9,
         render_rays_per_s: rays as f64 / render_s,
-        render_gflops: 2.0 * macs as f64 * (rays * evals) as f64 / render_s / 1e9,
-        faults_per_step,
+        render_gflops: render_flops / render_s / 1e9,
+        render_gflops_per_cpu_s: render_flops / render_cpu_s / 1e9,
+        render_s,
+        render_cpu_s,
+        faults_per_step: timed.faults,
         rss_mib: rss,
     })
 }
 
-impl BenchReport {
-    /// The matrix-product ceiling the percentages are taken against: the faster of one
-    /// product on every thread and one single-threaded product per shard.
-    pub fn ceiling(&self) -> f64 {
-        self.sgemm_gflops.max(self.sgemm_sharded_gflops)
+/// Means over the timed steps of a configuration.
+struct TimedSteps {
+    /// The breakdown (wall clock).
+    step: StepTimes,
+    /// CPU seconds of the whole process per step.
+    cpu_s: f64,
+    /// Minor page faults per step.
+    faults: f64,
+}
+
+/// One warm-up step, then `steps` timed ones.
+fn time_steps(trainer: &mut Trainer, table: &RayTable, steps: usize) -> TimedSteps {
+    trainer.step(table, None, 0, 1e-4);
+    let mut acc = StepTimes::default();
+    let (faults0, cpu0) = (minor_faults(), process_cpu_seconds());
+    for it in 1..=steps {
+        acc += trainer.step(table, None, it, 1e-4).times;
+    }
+    let k = steps as f64;
+    TimedSteps {
+        step: StepTimes {
+            sampling: acc.sampling / k,
+            encoding: acc.encoding / k,
+            mlp_forward: acc.mlp_forward / k,
+            mlp_backward: acc.mlp_backward / k,
+            compositing: acc.compositing / k,
+            optimizer: acc.optimizer / k,
+            total: acc.total / k,
+        },
+        cpu_s: (process_cpu_seconds() - cpu0) / k,
+        faults: (minor_faults() - faults0) / k,
     }
 }
 
-/// The report as a Markdown table.
+/// Wall and CPU seconds of rendering the first `rays` rays of `table` through the render
+/// stage's path (chunks of `chunk_rays`, each split into one shard per thread), forward
+/// only, deterministic; a first pass warms the shards' buffers.
+fn time_render(trainer: &Trainer, table: &RayTable, rays: usize) -> (f64, f64) {
+    let render = || {
+        render_chunked(
+            &trainer.nets,
+            &trainer.method,
+            Some(1.0),
+            table,
+            0..rays,
+            trainer.preset.render.chunk_rays,
+            |_| {},
+        )
+    };
+    render();
+    let (t, cpu0) = (Instant::now(), process_cpu_seconds());
+    render();
+    (t.elapsed().as_secs_f64(), process_cpu_seconds() - cpu0)
+}
+
+impl BenchReport {
+    /// The 256-wide matrix-product ceiling: the faster of one product on every thread and
+    /// one single-threaded product per shard (gemm 0.19).
+    pub fn ceiling(&self) -> f64 {
+        self.sgemm_gflops.max(self.sgemm_sharded_gflops)
+    }
+
+    /// The ceiling measured at `width` (the architecture's own layer shape).
+    pub fn ceiling_at(&self, width: usize) -> Option<&Ceiling> {
+        self.ceilings.iter().find(|c| c.width == width)
+    }
+}
+
+fn pct(x: f64, of: f64) -> String {
+    if x.is_finite() && of.is_finite() && of > 0.0 {
+        format!("{:.0}%", 100.0 * x / of)
+    } else {
+        "–".into()
+    }
+}
+
+/// The report as Markdown: the ceilings, then one row per configuration.
 pub fn markdown(r: &BenchReport) -> String {
     let mut s = format!(
-        "threads {}, sgemm ceiling (65536×256·256×256 through the layers' kernel, gemm 0.19) {:.1} GFLOP/s; as {} one-thread shards {:.1} GFLOP/s (percentages: of the faster); dfdx's matmul (gemm 0.15) as shards {:.1} GFLOP/s; peak RSS {:.0} MiB\n\n",
-        r.threads, r.sgemm_gflops, r.threads, r.sgemm_sharded_gflops, r.dfdx_matmul_sharded_gflops, r.peak_rss_mib
+        "threads {}; 65536×256·256×256 through gemm 0.19: {:.1} GFLOP/s on {} threads, {:.1} GFLOP/s as {} one-thread shards; dfdx's matmul (gemm 0.15) as shards {:.1} GFLOP/s; peak RSS {:.0} MiB\n\n",
+        r.threads, r.sgemm_gflops, r.threads, r.sgemm_sharded_gflops, r.threads, r.dfdx_matmul_sharded_gflops, r.peak_rss_mib
     );
-    s.push_str("| arch | method | shards | samples/step | step s | sampling | encoding | MLP fwd | MLP bwd | compositing | optimizer | rays/s | samples/s | MLP GFLOP/s | step GFLOP/s | % ceiling | render rays/s | render GFLOP/s | render % ceiling | faults/step | RSS MiB |\n");
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str(&ceiling_table(&r.ceilings));
+    s.push_str("\nPercentages: of the fastest ceiling at the architecture's own width (\"own\") and of gemm's one product at 256 (\"256\"); \"wall\" compares GFLOP/s, \"CPU\" GFLOP per CPU second (robust to other load).\n\n");
+    s.push_str("| arch | method | shards | samples/step | step s | step CPU s | sampling | encoding | enc % | MLP fwd | MLP bwd | compositing | optimizer | MLP GFLOP/s | step GFLOP/s | % own (wall) | % own (CPU) | % 256 (wall) | render rays/s | render GFLOP/s | render % own (wall) | render % own (CPU) | faults/step | RSS MiB |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for x in &r.rows {
         let t = &x.step;
+        let (own_wall, own_cpu) = r
+            .ceiling_at(x.width)
+            .map_or((f64::NAN, f64::NAN), |c| (c.gflops(), c.gflops_per_cpu_s()));
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.1} | {:.1} | {:.0}% | {:.0} | {:.1} | {:.0}% | {:.0} | {:.0} |\n",
-            x.arch, x.method, x.shards, x.samples_per_step, t.total, t.sampling, t.encoding, t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
-            x.train_rays_per_s, x.train_samples_per_s, x.mlp_gflops, x.step_gflops, 100.0 * x.step_gflops / r.ceiling(), x.render_rays_per_s,
-            x.render_gflops, 100.0 * x.render_gflops / r.ceiling(), x.faults_per_step, x.rss_mib
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} | {:.1} | {} | {} | {} | {:.0} | {:.1} | {} | {} | {:.0} | {:.0} |\n",
+            x.arch, x.method, x.shards, x.samples_per_step, t.total, x.step_cpu_s, t.sampling, t.encoding,
+            pct(t.encoding, t.total), t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
+            x.mlp_gflops, x.step_gflops, pct(x.step_gflops, own_wall), pct(x.step_gflops_per_cpu_s, own_cpu),
+            pct(x.step_gflops, r.ceiling()), x.render_rays_per_s, x.render_gflops, pct(x.render_gflops, own_wall),
+            pct(x.render_gflops_per_cpu_s, own_cpu), x.faults_per_step, x.rss_mib
+        ));
+    }
+    s
+}
+
+/// The ceilings as a table, each product as GFLOP/s (summed over the shards) and GFLOP per
+/// CPU second (per core).
+fn ceiling_table(ceilings: &[Ceiling]) -> String {
+    let mut s = String::from("| ceiling: 65536×W·W×W as shards, GFLOP/s (GFLOP per CPU s, per core) | gemm 0.19, one product | gemm 0.19, cached blocks |\n|---|---:|---:|\n");
+    for c in ceilings {
+        s.push_str(&format!(
+            "| W = {} | {:.1} ({:.1}) | {:.1} ({:.1}) |\n",
+            c.width,
+            c.gemm_gflops,
+            c.gemm_gflops_per_cpu_s,
+            c.gemm_blocked_gflops,
+            c.gemm_blocked_gflops_per_cpu_s,
         ));
     }
     s
