@@ -8,8 +8,15 @@
 //! - Footprint PE (the study's Eq. 4, with π): `[sin(2^l π s), cos(2^l π s)]`, l < L.
 //! - IPE, Mip-NeRF layout: `[sin(y)·e^{−v/2} for (l, xyz)] ++ [cos(y)·e^{−v/2}]` with
 //!   y = 2^l μ, v = 4^l σ², l < L, no identity term: 6L.
+//!
+//! The encoders work on many points at once ([`positional_encoding_rows`] and its
+//! siblings, one row per point): the arguments of a block of points are gathered, their
+//! sines and cosines evaluated in vector lanes ([`sin_cos_slice`], in f64, correctly
+//! rounded to f32 but for ties closer than 1e-13), and scattered into the rows. The
+//! single-point functions are the same code on one row, so both give the same bits.
 
 use crate::data::camera::RayShape;
+use crate::field::sincos::{damped_sin_cos_slice, sin_cos_slice};
 
 /// `safe_sin_cos`: sine and cosine that stay finite and accurate for any f32 argument.
 ///
@@ -49,27 +56,14 @@ pub const fn pe_width(bands: usize) -> usize {
 /// (length 3 + 6·bands).
 pub fn positional_encoding(x: [f32; 3], bands: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), pe_width(bands));
-    out[..3].copy_from_slice(&x);
-    for l in 0..bands {
-        let freq = (1u32 << l) as f32;
-        let base = 3 + 6 * l;
-        for c in 0..3 {
-            let (s, co) = safe_sin_cos(freq * x[c]);
-            out[base + c] = s;
-            out[base + 3 + c] = co;
-        }
-    }
+    positional_encoding_rows(&[x], bands, out, pe_width(bands));
 }
 
 /// Writes the study's footprint encoding `[sin(2^l π s), cos(2^l π s)]`, l < bands,
 /// into `out` (length 2·bands).
 pub fn footprint_encoding(s: f32, bands: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), 2 * bands);
-    for l in 0..bands {
-        let (sn, co) = safe_sin_cos((1u32 << l) as f32 * std::f32::consts::PI * s);
-        out[2 * l] = sn;
-        out[2 * l + 1] = co;
-    }
+    footprint_encoding_rows(&[s], bands, out, 2 * bands);
 }
 
 /// Period, in units of x, of the lowest band of [`log_footprint_encoding`]: 16 pyramid
@@ -82,12 +76,7 @@ pub const LOG_FOOTPRINT_PERIOD: f32 = 16.0;
 /// 8, 4 and 2 levels for 4 bands (the finest band flips sign from one level to the next).
 pub fn log_footprint_encoding(x: f32, bands: usize, out: &mut [f32]) {
     debug_assert_eq!(out.len(), 2 * bands);
-    let base = std::f32::consts::TAU / LOG_FOOTPRINT_PERIOD;
-    for l in 0..bands {
-        let (sn, co) = safe_sin_cos((1u32 << l) as f32 * base * x);
-        out[2 * l] = sn;
-        out[2 * l + 1] = co;
-    }
+    log_footprint_encoding_rows(&[x], bands, out, 2 * bands);
 }
 
 /// Guard `safe_log_footprint`: log₂(s / s_ref), with s clamped to at least
@@ -96,6 +85,153 @@ pub fn safe_log_footprint(s: f32, reference: f32) -> f32 {
     let floor = reference * f32::powi(2.0, -16);
     let s = if s >= floor { s } else { floor };
     (s / reference).log2()
+}
+
+/// Points per block of the batched encoders: one block's arguments (up to 3·16 per point)
+/// fit a few KiB of scratch.
+const ROWS_PER_BLOCK: usize = 16;
+/// Frequency bands the batched encoders accept (the guards are tested up to 2^15).
+pub const MAX_BANDS: usize = 16;
+
+/// [`positional_encoding`] of every point: row i of `out`, starting at `out[i * stride]`,
+/// receives the 3 + 6·bands features of `points[i]`; the rest of each row is untouched.
+pub fn positional_encoding_rows(points: &[[f32; 3]], bands: usize, out: &mut [f32], stride: usize) {
+    let w = pe_width(bands);
+    check_rows(points.len(), w, out.len(), stride, bands);
+    let per = 3 * bands;
+    with_scratch(|sc| {
+        for (b, block) in points.chunks(ROWS_PER_BLOCK).enumerate() {
+            let len = block.len() * per;
+            // 2^l·x is exact in f32 (a power-of-two scaling), as in the one-point form.
+            for (i, p) in block.iter().enumerate() {
+                for l in 0..bands {
+                    let freq = (1u32 << l) as f32;
+                    sc.arg[i * per + 3 * l..][..3].copy_from_slice(&p.map(|v| freq * v));
+                }
+            }
+            sin_cos_slice(&sc.arg[..len], &mut sc.sn[..len], &mut sc.cs[..len]);
+            for (i, p) in block.iter().enumerate() {
+                let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..w];
+                row[..3].copy_from_slice(p);
+                for l in 0..bands {
+                    let (src, dst) = (i * per + 3 * l, 3 + 6 * l);
+                    row[dst..dst + 3].copy_from_slice(&sc.sn[src..src + 3]);
+                    row[dst + 3..dst + 6].copy_from_slice(&sc.cs[src..src + 3]);
+                }
+            }
+        }
+    })
+}
+
+/// [`footprint_encoding`] of every footprint: row i (at `out[i * stride]`) receives the
+/// 2·bands features of `s[i]`.
+pub fn footprint_encoding_rows(s: &[f32], bands: usize, out: &mut [f32], stride: usize) {
+    sine_bands_rows(s, std::f32::consts::PI, bands, out, stride)
+}
+
+/// [`log_footprint_encoding`] of every x = log₂(s / s_ref): row i (at `out[i * stride]`)
+/// receives the 2·bands features of `x[i]`.
+pub fn log_footprint_encoding_rows(x: &[f32], bands: usize, out: &mut [f32], stride: usize) {
+    let base = std::f32::consts::TAU / LOG_FOOTPRINT_PERIOD;
+    sine_bands_rows(x, base, bands, out, stride)
+}
+
+/// `[sin(2^l·base·v), cos(2^l·base·v)]`, l < bands, of every value into its row: the two
+/// footprint encodings, which differ only in the base frequency.
+fn sine_bands_rows(values: &[f32], base: f32, bands: usize, out: &mut [f32], stride: usize) {
+    check_rows(values.len(), 2 * bands, out.len(), stride, bands);
+    with_scratch(|sc| {
+        for (b, block) in values.chunks(ROWS_PER_BLOCK).enumerate() {
+            for (i, &v) in block.iter().enumerate() {
+                for l in 0..bands {
+                    // Evaluated as (2^l·base)·v, as the one-value form always was.
+                    sc.arg[i * bands + l] = (1u32 << l) as f32 * base * v;
+                }
+            }
+            let len = block.len() * bands;
+            sin_cos_slice(&sc.arg[..len], &mut sc.sn[..len], &mut sc.cs[..len]);
+            for i in 0..block.len() {
+                let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..2 * bands];
+                for l in 0..bands {
+                    row[2 * l] = sc.sn[i * bands + l];
+                    row[2 * l + 1] = sc.cs[i * bands + l];
+                }
+            }
+        }
+    })
+}
+
+/// [`integrated_positional_encoding`] of every Gaussian: row i (at `out[i * stride]`)
+/// receives the 6·degrees features of (`means[i]`, `vars[i]`).
+pub fn integrated_positional_encoding_rows(
+    means: &[[f32; 3]],
+    vars: &[[f32; 3]],
+    degrees: usize,
+    out: &mut [f32],
+    stride: usize,
+) {
+    assert_eq!(means.len(), vars.len(), "IPE: one variance per mean");
+    check_rows(means.len(), 6 * degrees, out.len(), stride, degrees);
+    let per = 3 * degrees;
+    with_scratch(|sc| {
+        for (b, (mb, vb)) in means
+            .chunks(ROWS_PER_BLOCK)
+            .zip(vars.chunks(ROWS_PER_BLOCK))
+            .enumerate()
+        {
+            for (i, (m, var)) in mb.iter().zip(vb).enumerate() {
+                for l in 0..degrees {
+                    let freq = (1u32 << l) as f32;
+                    let freq2 = freq * freq;
+                    sc.arg[i * per + 3 * l..][..3].copy_from_slice(&m.map(|v| freq * v));
+                    sc.v[i * per + 3 * l..][..3].copy_from_slice(&var.map(|v| freq2 * v));
+                }
+            }
+            let len = mb.len() * per;
+            let (arg, v) = (&sc.arg[..len], &sc.v[..len]);
+            damped_sin_cos_slice(arg, v, &mut sc.sn[..len], &mut sc.cs[..len]);
+            for i in 0..mb.len() {
+                let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..6 * degrees];
+                row[..per].copy_from_slice(&sc.sn[i * per..(i + 1) * per]);
+                row[per..].copy_from_slice(&sc.cs[i * per..(i + 1) * per]);
+            }
+        }
+    })
+}
+
+fn check_rows(rows: usize, width: usize, out_len: usize, stride: usize, bands: usize) {
+    assert!(
+        bands <= MAX_BANDS,
+        "{bands} frequency bands: at most {MAX_BANDS}"
+    );
+    assert!(
+        width <= stride || rows <= 1,
+        "rows of {width} features overlap at stride {stride}"
+    );
+    assert!(
+        rows == 0 || out_len >= (rows - 1) * stride + width,
+        "{rows} rows of {width} features at stride {stride} need more than {out_len} floats"
+    );
+}
+
+/// Floats per scratch array: one block's arguments or results.
+const SCRATCH_LEN: usize = ROWS_PER_BLOCK * 3 * MAX_BANDS;
+
+/// One block's arguments, damping arguments and results.
+struct Scratch {
+    arg: Vec<f32>,
+    v: Vec<f32>,
+    sn: Vec<f32>,
+    cs: Vec<f32>,
+}
+
+fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    f(&mut Scratch {
+        arg: vec![0.0; SCRATCH_LEN],
+        v: vec![0.0; SCRATCH_LEN],
+        sn: vec![0.0; SCRATCH_LEN],
+        cs: vec![0.0; SCRATCH_LEN],
+    })
 }
 
 /// `safe_normalize`: unit vector of `d`. When ‖d‖² is not a normal f32 (lengths below
@@ -143,26 +279,7 @@ pub fn integrated_positional_encoding(
     out: &mut [f32],
 ) {
     debug_assert_eq!(out.len(), 6 * degrees);
-    let half = 3 * degrees;
-    for l in 0..degrees {
-        let freq = (1u32 << l) as f32;
-        let freq2 = freq * freq;
-        for c in 0..3 {
-            let y = freq * mean[c];
-            // Variance clamped at 0: a negative rounding residue must not amplify. NaN is
-            // tested before the clamp: f32::max returns the non-NaN operand, so a NaN
-            // variance would otherwise become 0 and pass the feature through undamped.
-            let v = freq2 * var[c];
-            let damp = if v.is_nan() {
-                0.0
-            } else {
-                (-0.5 * v.max(0.0)).exp()
-            };
-            let (sn, co) = safe_sin_cos(y);
-            out[3 * l + c] = flush_subnormal(sn * damp);
-            out[half + 3 * l + c] = flush_subnormal(co * damp);
-        }
-    }
+    integrated_positional_encoding_rows(&[mean], &[var], degrees, out, 6 * degrees);
 }
 
 /// Mean and variances of a conical frustum [t0, t1] of a cone with base radius `radius`

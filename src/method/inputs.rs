@@ -1,5 +1,9 @@
 //! A method's network inputs: the position features of every sample (PE of the point, or
 //! IPE of the frustum's Gaussian, then the footprint input) and the view-direction features.
+//!
+//! A ray's samples are encoded in blocks of [`BLOCK`], each block one call of the batched
+//! encoders ([`encoding::positional_encoding_rows`] and its siblings), whose sines and
+//! cosines run in vector lanes.
 
 use rayon::prelude::*;
 
@@ -9,6 +13,9 @@ use crate::field::encoding;
 use crate::field::mlp::DIR_FEATURES;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
+
+/// Samples per call of the batched encoders.
+const BLOCK: usize = 16;
 
 impl Method {
     /// Network inputs for every evaluation of a pass: position features (rows of
@@ -20,67 +27,110 @@ impl Method {
         let n = batch.len() * evals;
         let mut x = vec![0f32; n * in_f];
         let mut d = vec![0f32; n * DIR_FEATURES];
-        let pos_w = in_f - self.scale_features();
         x.par_chunks_mut(evals * in_f)
             .zip(d.par_chunks_mut(evals * DIR_FEATURES))
             .enumerate()
-            .for_each(|(r, (xr, dr))| {
-                let o = batch.origins[r];
-                let dir = batch.directions[r];
-                let t = samples.ray(r);
-                let mut dir_enc = [0f32; DIR_FEATURES];
-                encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, &mut dir_enc);
-                for k in 0..evals {
-                    let row = &mut xr[k * in_f..(k + 1) * in_f];
-                    let depth = match self.position {
-                        PositionEncoding::Pe { bands } => {
-                            let p = [
-                                o[0] + t[k] * dir[0],
-                                o[1] + t[k] * dir[1],
-                                o[2] + t[k] * dir[2],
-                            ];
-                            encoding::positional_encoding(p, bands, &mut row[..pos_w]);
-                            t[k]
-                        }
-                        PositionEncoding::Ipe { degrees } => {
-                            let (mean, var) = encoding::frustum_gaussian(
-                                batch.shape,
-                                o,
-                                dir,
-                                t[k],
-                                t[k + 1],
-                                batch.radius[r],
-                            );
-                            encoding::integrated_positional_encoding(
-                                mean,
-                                var,
-                                degrees,
-                                &mut row[..pos_w],
-                            );
-                            0.5 * (t[k] + t[k + 1])
-                        }
-                    };
-                    // The footprint at the sample: s = t/f for perspective rays (t is
-                    // camera depth, directions have z = −1), the NDC pixel size for NDC rays.
-                    let [s0, s1] = batch.footprint[r];
-                    match self.scale {
-                        ScaleInput::None => {}
-                        ScaleInput::Raw { multiplier } => {
-                            row[pos_w] = footprint_at(s0, s1, depth) * multiplier
-                        }
-                        ScaleInput::Pe { bands, multiplier } => {
-                            let s = footprint_at(s0, s1, depth) * multiplier;
-                            encoding::footprint_encoding(s, bands, &mut row[pos_w..])
-                        }
-                        ScaleInput::Log { bands, reference } => {
-                            let s = footprint_at(s0, s1, depth);
-                            let x = encoding::safe_log_footprint(s, reference);
-                            encoding::log_footprint_encoding(x, bands, &mut row[pos_w..])
-                        }
-                    }
-                    dr[k * DIR_FEATURES..(k + 1) * DIR_FEATURES].copy_from_slice(&dir_enc);
-                }
-            });
+            .for_each(|(r, (xr, dr))| self.ray_features(batch, samples, r, xr, dr));
         (x, d, n)
+    }
+
+    /// The rows of ray `r`: its position and footprint features block by block, and its
+    /// view-direction features (the same for every sample).
+    fn ray_features(
+        &self,
+        batch: &RayBatch,
+        samples: &Samples,
+        r: usize,
+        xr: &mut [f32],
+        dr: &mut [f32],
+    ) {
+        let in_f = self.position_features();
+        let pos_w = in_f - self.scale_features();
+        let evals = samples.evals_per_ray();
+        let t = samples.ray(r);
+        for k0 in (0..evals).step_by(BLOCK) {
+            let m = BLOCK.min(evals - k0);
+            let rows = &mut xr[k0 * in_f..(k0 + m) * in_f];
+            let depth = self.encode_positions(batch, r, &t[k0..], m, rows);
+            self.encode_footprints(batch.footprint[r], &depth[..m], &mut rows[pos_w..]);
+        }
+        let mut dir_enc = [0f32; DIR_FEATURES];
+        encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, &mut dir_enc);
+        for row in dr.chunks_exact_mut(DIR_FEATURES) {
+            row.copy_from_slice(&dir_enc);
+        }
+    }
+
+    /// The position features of `m` samples of ray `r` (`t` from the first sample on) into
+    /// `rows` (rows of [`Method::position_features`]); returns each sample's depth for its
+    /// footprint: the point's t, or the midpoint of the interval.
+    fn encode_positions(
+        &self,
+        batch: &RayBatch,
+        r: usize,
+        t: &[f32],
+        m: usize,
+        rows: &mut [f32],
+    ) -> [f32; BLOCK] {
+        let stride = self.position_features();
+        let (o, dir) = (batch.origins[r], batch.directions[r]);
+        let mut depth = [0f32; BLOCK];
+        match self.position {
+            PositionEncoding::Pe { bands } => {
+                let mut p = [[0f32; 3]; BLOCK];
+                for k in 0..m {
+                    p[k] = [0, 1, 2].map(|c| o[c] + t[k] * dir[c]);
+                    depth[k] = t[k];
+                }
+                encoding::positional_encoding_rows(&p[..m], bands, rows, stride);
+            }
+            PositionEncoding::Ipe { degrees } => {
+                let (mut mean, mut var) = ([[0f32; 3]; BLOCK], [[0f32; 3]; BLOCK]);
+                for k in 0..m {
+                    let (t0, t1) = (t[k], t[k + 1]);
+                    (mean[k], var[k]) =
+                        encoding::frustum_gaussian(batch.shape, o, dir, t0, t1, batch.radius[r]);
+                    depth[k] = 0.5 * (t0 + t1);
+                }
+                encoding::integrated_positional_encoding_rows(
+                    &mean[..m],
+                    &var[..m],
+                    degrees,
+                    rows,
+                    stride,
+                );
+            }
+        }
+        depth
+    }
+
+    /// The footprint features of samples at `depth` along a ray of footprint (s0, s1) into
+    /// `rows` (starting at a row's first footprint column, rows of
+    /// [`Method::position_features`]). The footprint at a sample: s = t/f for perspective
+    /// rays (t is camera depth, directions have z = −1), the NDC pixel size for NDC rays.
+    fn encode_footprints(&self, [s0, s1]: [f32; 2], depth: &[f32], rows: &mut [f32]) {
+        let stride = self.position_features();
+        let mut s = [0f32; BLOCK];
+        let s = &mut s[..depth.len()];
+        match self.scale {
+            ScaleInput::None => {}
+            ScaleInput::Raw { multiplier } => {
+                for (k, &z) in depth.iter().enumerate() {
+                    rows[k * stride] = footprint_at(s0, s1, z) * multiplier;
+                }
+            }
+            ScaleInput::Pe { bands, multiplier } => {
+                for (sk, &z) in s.iter_mut().zip(depth) {
+                    *sk = footprint_at(s0, s1, z) * multiplier;
+                }
+                encoding::footprint_encoding_rows(s, bands, rows, stride);
+            }
+            ScaleInput::Log { bands, reference } => {
+                for (xk, &z) in s.iter_mut().zip(depth) {
+                    *xk = encoding::safe_log_footprint(footprint_at(s0, s1, z), reference);
+                }
+                encoding::log_footprint_encoding_rows(s, bands, rows, stride);
+            }
+        }
     }
 }
