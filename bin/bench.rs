@@ -7,9 +7,9 @@ use std::path::PathBuf;
 /// into sampling, encoding, MLP forward, MLP backward, compositing, optimizer), its rays/s,
 /// samples/s and GFLOP/s, render rays/s, and peak memory, against matrix-product ceilings
 /// measured in the same run with the same thread count (RAYON_NUM_THREADS): at each
-/// architecture's own layer width and at 256. Times are wall clock and CPU seconds (robust
-/// to other jobs' load). Prints a Markdown table and writes JSON. It reports; it asserts
-/// nothing.
+/// architecture's own layer width and at 256, through gemm 0.19 and through the fused
+/// network's kernel. Times are wall clock and CPU seconds (robust to other jobs' load).
+/// Prints a Markdown table and writes JSON. It reports; it asserts nothing.
 #[derive(Parser, Debug)]
 #[command(name = "bench", version)]
 struct Args {

@@ -216,11 +216,13 @@ const PRESET_FIELDS: &[Field] = &[
 ];
 
 const METHOD_FIELDS: &[Field] = &[
+    // 0 bands is PE without frequencies (the identity alone, 3 + 8 features): any input
+    // width has a network.
     (
         "pipelines/methods/scale_pe.toml",
         "position_bands",
         Kind::Int,
-        &[],
+        &[Bad::Zero],
     ),
     (
         "pipelines/methods/scale_pe.toml",

@@ -129,12 +129,6 @@ fn fields_that_do_not_apply_or_combinations_that_cannot_work_are_errors() {
             Box::new(|t: String| t.replace("merge_coarse_samples = true", "")),
             "need merge_coarse_samples",
         ),
-        // 3 + 6·9 = 57 position features: no network is compiled for that width.
-        (
-            "nerf",
-            Box::new(|t: String| t.replace("position_bands = 10", "position_bands = 9")),
-            "compiled for",
-        ),
     ];
     for (base, edit, expect) in cases {
         let err = resolve_edited(base, edit, &dir);
@@ -147,6 +141,30 @@ fn fields_that_do_not_apply_or_combinations_that_cannot_work_are_errors() {
             "{base}: the error names the file: {err}"
         );
     }
+}
+
+#[test]
+fn any_position_feature_width_builds_a_network() {
+    // 3 + 6·9 = 57 position features, a width none of the shipped methods has: network
+    // widths are run-time values, so the method resolves and its networks run.
+    let dir = temp_dir("bands9");
+    let text = std::fs::read_to_string("pipelines/methods/nerf.toml").unwrap();
+    let path = dir.join("nerf9.toml");
+    std::fs::write(
+        &path,
+        text.replace("position_bands = 10", "position_bands = 9"),
+    )
+    .unwrap();
+    let preset = load_preset("tiny").unwrap();
+    let m = Method::load(s(&path), &preset).unwrap();
+    assert_eq!(m.position_features(), 57);
+    let nets = m.build_networks(&preset.model, 1).unwrap();
+    assert_eq!(nets.coarse.in_features(), 57);
+    let (sigma, rgb) = nets
+        .coarse
+        .forward(vec![0.25; 2 * 57], vec![0.5; 2 * 27], 2);
+    assert!(sigma.len() == 2 && rgb.len() == 6);
+    assert!(sigma.iter().chain(&rgb).all(|v| v.is_finite()));
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! that `pipelines/` resolves. Fixed seeds throughout.
 
 use msnerf::config::{load_preset, METHOD_NAMES};
-use msnerf::field::mlp::{build_field, Field, DIR_FEATURES, SUPPORTED_IN};
+use msnerf::field::mlp::{build_field, Field, DIR_FEATURES};
 use msnerf::method::Method;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -46,7 +46,6 @@ fn position_features_per_method_and_network_input_widths() {
             DIR_FEATURES,
             "{name}: view features"
         );
-        assert!(SUPPORTED_IN.contains(&width));
         // Every preset's architecture builds for every method, with that input width.
         for preset in ["tiny", "cpu", "paper"] {
             let p = load_preset(preset).unwrap();
@@ -73,9 +72,15 @@ fn position_features_per_method_and_network_input_widths() {
             );
         }
     }
-    // An unsupported width is an error, not a panic.
-    assert!(build_field(65, 32, 4, 2, 0).is_err());
+    // Any position-feature width builds; a hidden width that is not a multiple of 32 (the
+    // view layer's W/2 must be a multiple of the kernel's 16 columns), zero inputs or zero
+    // layers are errors, not panics.
+    assert_eq!(build_field(65, 32, 4, 2, 0).unwrap().in_features(), 65);
     assert!(build_field(63, 48, 4, 2, 0).is_err());
+    assert!(build_field(63, 0, 4, 2, 0).is_err());
+    assert!(build_field(63, 2048, 4, 2, 0).is_err());
+    assert!(build_field(0, 32, 4, 2, 0).is_err());
+    assert!(build_field(63, 32, 0, 0, 0).is_err());
 }
 
 #[test]

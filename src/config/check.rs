@@ -47,6 +47,23 @@ pub fn count(origin: Origin, field: &str, value: usize, min: usize, max: usize) 
     Ok(value)
 }
 
+/// A positive integer multiple of `step`, at most `max`.
+pub fn multiple_of(
+    origin: Origin,
+    field: &str,
+    value: usize,
+    step: usize,
+    max: usize,
+) -> Result<usize> {
+    if !(value > 0 && value.is_multiple_of(step) && value <= max) {
+        bail!(
+            "{}: expected a multiple of {step} in [{step}, {max}]",
+            origin.describe(field, value)
+        );
+    }
+    Ok(value)
+}
+
 /// A finite real in `[min, max]`.
 pub fn real(origin: Origin, field: &str, value: f32, min: f32, max: f32) -> Result<f32> {
     if !(value.is_finite() && value >= min && value <= max) {

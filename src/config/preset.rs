@@ -116,8 +116,11 @@ pub struct PresetConfig {
     pub methods: std::collections::BTreeMap<String, MethodOverride>,
 }
 
-/// Hidden widths the model code is compiled for (dfdx layer widths are types).
-pub const SUPPORTED_WIDTHS: &[usize] = &[32, 64, 128, 256];
+/// Hidden widths are multiples of this: the fused MLP's kernel takes products of a multiple
+/// of 16 columns, and the view layer is W/2 wide.
+pub const WIDTH_MULTIPLE: usize = 32;
+/// Widest hidden layer accepted (the paper's is 256): a generous bound, as every other.
+pub const MAX_WIDTH: usize = 1024;
 
 impl PresetConfig {
     /// The preset as `method` trains with it: its per-method overrides applied (and the
@@ -181,7 +184,7 @@ impl PresetConfig {
     fn check_fields(&self, origin: Origin, prefix: &str) -> Result<()> {
         let f = |field: &str| format!("{prefix}{field}");
         let m = &self.model;
-        check::one_of(origin, "model.width", m.width, SUPPORTED_WIDTHS)?;
+        check::multiple_of(origin, "model.width", m.width, WIDTH_MULTIPLE, MAX_WIDTH)?;
         check::count(origin, "model.depth", m.depth, 2, 16)?;
         check::count(origin, "model.skip", m.skip, 1, m.depth - 1)?;
         check::one_of(origin, "model.view_width", m.view_width, &[m.width / 2])?;

@@ -74,6 +74,16 @@ impl<const C: usize> Act<C> {
         }
     }
 
+    /// The same activations carrying `tape` (for an operation that records its backward on
+    /// a tape of its own, as the fused network does).
+    pub fn put_tape<T>(self, tape: T) -> Act<C, T> {
+        Act {
+            tensor: self.tensor.put_tape(tape),
+            values: self.values,
+            grad_written: self.grad_written,
+        }
+    }
+
     /// The same activations recording backward operations on a fresh tape (leaky: the
     /// gradients of every tensor are kept, as `leaky_traced`).
     pub fn traced(self) -> Act<C, OwnedTape<f32, Cpu>> {
@@ -324,7 +334,7 @@ fn dense_impl<const I: usize, const O: usize, const I2: usize, T: Tape<f32, Cpu>
 }
 
 /// `t`'s gradient buffer, moved out of `grads` (allocated, zeroed, if it had none).
-fn take_grad<S: Shape>(
+pub(crate) fn take_grad<S: Shape>(
     grads: &mut Gradients<f32, Cpu>,
     t: &Tensor<S, f32, Cpu>,
 ) -> Result<Vec<f32>, CpuError> {
@@ -332,7 +342,7 @@ fn take_grad<S: Shape>(
 }
 
 /// Puts a buffer taken by [`take_grad`] back.
-fn put_grad<S: Shape>(
+pub(crate) fn put_grad<S: Shape>(
     grads: &mut Gradients<f32, Cpu>,
     t: &Tensor<S, f32, Cpu>,
     buffer: Vec<f32>,

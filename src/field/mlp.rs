@@ -1,4 +1,5 @@
-//! The radiance-field MLP (NeRF's architecture), built on dfdx.
+//! The radiance-field MLP (NeRF's architecture): parameters as dfdx tensors, the whole
+//! network as one fully fused operation on dfdx's tape ([`crate::field::fused`]).
 //!
 //! `IN` position features → `depth` ReLU layers of width `W`, with the position features
 //! fed again into layer `skip` (NeRF: after the 5th of 8) → density head (W → 1) and a
@@ -6,25 +7,35 @@
 //! ReLU layer of width `H` → RGB head (H → 3). Outputs are raw (pre-activation); the
 //! activations live in [`crate::field::activations`].
 //!
-//! Concatenations are written as sums of two products, `[h, x]·Wᵀ = h·W_hᵀ + x·W_xᵀ`,
-//! which is the same layer without materialising the concatenated activations (dfdx's
-//! concat is a single-threaded copy; widths are types, and `W + IN` is not expressible
-//! on stable Rust). Both halves are initialised as one layer of fan-in `W + IN` would be.
+//! Concatenations are written as sums of two products, `[h, x]·Wᵀ = h·W_hᵀ + x·W_xᵀ`, in
+//! one accumulation (no concatenated activations). Both halves are initialised as one
+//! layer of fan-in `W + IN` would be.
 //!
-//! dfdx layer widths are types, so one `Mlp<IN, W, H>` is compiled per supported
-//! (input width, hidden width) pair and used through the object-safe [`Field`] trait.
+//! dfdx owns the parameters (tensors, their ids, the [`Gradients`] they receive) and the
+//! tape: [`Mlp::forward_traced`] records the fused network as one backward operation, the
+//! raw outputs are ordinary dfdx tensors, and the upstream gradient enters through a dfdx
+//! surrogate loss, so any dfdx operation may consume the outputs.
+//!
+//! Widths are run-time values: one compiled network for every width (the const-generic
+//! network it replaced compiled 16 of them), any position-feature width, hidden widths
+//! that are multiples of [`crate::config::WIDTH_MULTIPLE`].
 
-use crate::field::dense::{
-    dense, dense2, Act,
-    Activation::{Identity, Relu},
-};
+use crate::config::{MAX_WIDTH, WIDTH_MULTIPLE};
+use crate::field::dense::{put_grad, take_grad, Act};
+use crate::field::fused::{self, PartGrads, Weights};
+use crate::field::kernel::COLUMN_MULTIPLE;
+use crate::field::simd;
 use anyhow::{bail, Result};
-use dfdx::nn::modules::{Linear, UnbiasedLinear};
 use dfdx::prelude::*;
 use rand::{Rng, SeedableRng};
+use std::sync::Arc;
 
 /// View-direction features: PE with 4 bands and identity.
 pub const DIR_FEATURES: usize = 27;
+
+// The kernel's products have a multiple of COLUMN_MULTIPLE columns: W and the view
+// layer's W/2.
+const _: () = assert!((WIDTH_MULTIPLE / 2).is_multiple_of(COLUMN_MULTIPLE));
 
 /// This thread's CPU device, with dfdx's tensor cache on (without it every intermediate
 /// is a fresh zeroed buffer and page faults dominate the step: NOTES-dfdx).
@@ -53,18 +64,19 @@ pub fn param_device() -> Cpu {
     DEV.get_or_init(|| Cpu::seed_from_u64(0)).clone()
 }
 
-/// Returns this thread's cached tensor buffers to the allocator. dfdx's cache keeps every
-/// freed buffer for reuse by a tensor of the same size, which is what a training loop
-/// wants (fixed shapes) but lets memory grow without bound when shapes keep changing
-/// (rendering many image sizes, sweeping sample counts): call this between such phases.
+/// Returns this thread's cached buffers (dfdx's tensor cache and the fused network's
+/// activation buffers) to the allocator. Both keep freed buffers for reuse by one of the
+/// same size, which is what a training loop wants (fixed shapes) but lets memory grow when
+/// shapes keep changing (rendering many image sizes, sweeping sample counts): call this
+/// between such phases.
 pub fn release_cached_buffers() {
     device().empty_cache();
+    fused::release_pooled_buffers();
 }
 
-/// Rows per forward pass when rendering: larger batches gain nothing in the matrix
-/// products (the dense layers work in cache-sized row blocks anyway), but each activation
-/// is rows × width × 4 bytes (an 8192-ray chunk of the paper preset split in two would
-/// make 0.8 GB activations).
+/// Rows per forward pass when rendering (kept for callers that size batches by it): the
+/// fused network streams any number of rows through [`fused::FUSED_ROWS`]-row blocks, so this
+/// bounds nothing but the callers' own buffers.
 pub const FORWARD_BLOCK: usize = 8192;
 
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.
@@ -84,7 +96,9 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
         self.shape().num_elements()
     }
     fn read(&self) -> Vec<f32> {
-        self.as_vec()
+        let mut v = vec![0.0; self.len()];
+        self.copy_into(&mut v);
+        v
     }
     fn write(&mut self, values: &[f32]) {
         self.copy_from(values);
@@ -101,7 +115,10 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
 /// loss's gradients with respect to them.
 pub type Upstream<'a> = dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + 'a;
 
-/// The object-safe interface of an MLP of any compiled width.
+/// The raw outputs of a traced pass (density n×1, colour n×3), carrying the tape.
+pub type TracedOutputs = (Act<1, OwnedTape<f32, Cpu>>, Act<3, OwnedTape<f32, Cpu>>);
+
+/// The object-safe interface of an MLP of any width.
 pub trait Field: Send {
     /// Position-feature width the network was built for.
     fn in_features(&self) -> usize;
@@ -131,79 +148,106 @@ pub trait Field: Send {
     ) -> (f64, f64);
 }
 
-/// NeRF MLP with `IN` position features, hidden width `W`, view width `H`.
+type Matrix = Tensor<(usize, usize), f32, Cpu>;
+type Vector = Tensor<(usize,), f32, Cpu>;
+
+/// One layer's parameters: `weight` is out×in (dfdx's `Linear` layout).
 #[derive(Clone)]
-pub struct Mlp<const IN: usize, const W: usize, const H: usize> {
-    first: Linear<IN, W, f32, Cpu>,
-    /// Layers 1..depth−1.
-    trunk: Vec<Linear<W, W, f32, Cpu>>,
-    /// The position-feature half of layer `skip`.
-    skip_input: UnbiasedLinear<IN, W, f32, Cpu>,
-    skip: usize,
-    sigma: Linear<W, 1, f32, Cpu>,
-    feature: Linear<W, W, f32, Cpu>,
-    view_feature: Linear<W, H, f32, Cpu>,
-    /// The direction half of the view layer.
-    view_dir: UnbiasedLinear<DIR_FEATURES, H, f32, Cpu>,
-    rgb: Linear<H, 3, f32, Cpu>,
+struct Layer {
+    weight: Matrix,
+    bias: Option<Vector>,
 }
 
-fn uniform_fill<S: Shape>(t: &mut Tensor<S, f32, Cpu>, bound: f32, rng: &mut rand_pcg::Pcg64) {
-    let v: Vec<f32> = (0..t.shape().num_elements())
-        .map(|_| rng.gen_range(-bound..bound))
-        .collect();
-    t.copy_from(&v);
-}
-
-fn linear<const I: usize, const O: usize>(
-    dev: &Cpu,
-    fan_in: usize,
-    rng: &mut rand_pcg::Pcg64,
-) -> Linear<I, O, f32, Cpu> {
-    // PyTorch's default Linear init (as nerf-pytorch): U(±1/√fan_in) for weight and bias.
-    let bound = 1.0 / (fan_in as f32).sqrt();
-    let mut l = Linear {
-        weight: dev.zeros(),
-        bias: dev.zeros(),
-    };
-    uniform_fill(&mut l.weight, bound, rng);
-    uniform_fill(&mut l.bias, bound, rng);
-    l
-}
-
-fn unbiased<const I: usize, const O: usize>(
-    dev: &Cpu,
-    fan_in: usize,
-    rng: &mut rand_pcg::Pcg64,
-) -> UnbiasedLinear<I, O, f32, Cpu> {
-    let bound = 1.0 / (fan_in as f32).sqrt();
-    let mut l = UnbiasedLinear {
-        weight: dev.zeros(),
-    };
-    uniform_fill(&mut l.weight, bound, rng);
-    l
-}
-
-impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
-    /// Builds the network with seeded initialisation (same seed → same weights).
-    pub fn new(depth: usize, skip: usize, seed: u64) -> Self {
+impl Layer {
+    /// PyTorch's default Linear init (as nerf-pytorch): U(±1/√fan_in), weight then bias.
+    fn new(outs: usize, ins: usize, fan_in: usize, bias: bool, rng: &mut rand_pcg::Pcg64) -> Self {
         let dev = param_device();
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let mut fill =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| rng.gen_range(-bound..bound)).collect() };
+        let mut weight: Matrix = dev.zeros_like(&(outs, ins));
+        weight.copy_from(&fill(outs * ins));
+        let bias = bias.then(|| {
+            let mut b: Vector = dev.zeros_like(&(outs,));
+            b.copy_from(&fill(outs));
+            b
+        });
+        Self { weight, bias }
+    }
+
+    fn weight(&self) -> Vec<f32> {
+        self.weight.read()
+    }
+
+    /// The weight transposed (in×out): the B operand of the forward product x·Wᵀ.
+    fn weight_t(&self) -> Vec<f32> {
+        let (o, i) = *self.weight.shape();
+        let w = self.weight();
+        let mut t = vec![0f32; o * i];
+        for r in 0..o {
+            for c in 0..i {
+                t[c * o + r] = w[r * i + c];
+            }
+        }
+        t
+    }
+
+    fn bias(&self) -> Vec<f32> {
+        self.bias.as_ref().map_or_else(Vec::new, |b| b.read())
+    }
+}
+
+/// NeRF MLP with `inp` position features, hidden width `width`, view width `view`.
+#[derive(Clone)]
+pub struct Mlp {
+    inp: usize,
+    width: usize,
+    view: usize,
+    skip: usize,
+    first: Layer,
+    /// Layers 1..depth−1.
+    trunk: Vec<Layer>,
+    /// The position-feature half of layer `skip`.
+    skip_input: Layer,
+    sigma: Layer,
+    feature: Layer,
+    view_feature: Layer,
+    /// The direction half of the view layer.
+    view_dir: Layer,
+    rgb: Layer,
+}
+
+impl Mlp {
+    /// Builds the network with seeded initialisation (same seed → same weights, drawn in
+    /// the order the const-generic network drew them: a checkpoint's seed means the same).
+    pub fn new(
+        inp: usize,
+        width: usize,
+        view: usize,
+        depth: usize,
+        skip: usize,
+        seed: u64,
+    ) -> Self {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
-        let first = linear::<IN, W>(&dev, IN, &mut rng);
+        let (w, h) = (width, view);
+        let first = Layer::new(w, inp, inp, true, &mut rng);
         let trunk = (1..depth)
-            .map(|k| linear::<W, W>(&dev, if k == skip { W + IN } else { W }, &mut rng))
+            .map(|k| Layer::new(w, w, if k == skip { w + inp } else { w }, true, &mut rng))
             .collect();
-        let skip_input = unbiased::<IN, W>(&dev, W + IN, &mut rng);
-        let sigma = linear::<W, 1>(&dev, W, &mut rng);
-        let feature = linear::<W, W>(&dev, W, &mut rng);
-        let view_feature = linear::<W, H>(&dev, W + DIR_FEATURES, &mut rng);
-        let view_dir = unbiased::<DIR_FEATURES, H>(&dev, W + DIR_FEATURES, &mut rng);
-        let rgb = linear::<H, 3>(&dev, H, &mut rng);
+        let skip_input = Layer::new(w, inp, w + inp, false, &mut rng);
+        let sigma = Layer::new(1, w, w, true, &mut rng);
+        let feature = Layer::new(w, w, w, true, &mut rng);
+        let view_feature = Layer::new(h, w, w + DIR_FEATURES, true, &mut rng);
+        let view_dir = Layer::new(h, DIR_FEATURES, w + DIR_FEATURES, false, &mut rng);
+        let rgb = Layer::new(3, h, h, true, &mut rng);
         Self {
+            inp,
+            width,
+            view,
+            skip,
             first,
             trunk,
             skip_input,
-            skip,
             sigma,
             feature,
             view_feature,
@@ -212,125 +256,220 @@ impl<const IN: usize, const W: usize, const H: usize> Mlp<IN, W, H> {
         }
     }
 
-    /// The forward pass for any tape type (none for rendering, owned for training), every
-    /// layer one fused dense operation on dfdx's tape ([`crate::field::dense`]).
-    fn run<T>(&self, x: Act<IN, T>, d: &Act<DIR_FEATURES>) -> (Act<1, T>, Act<3, T>)
-    where
-        T: Tape<f32, Cpu> + Merge<T> + 'static,
-    {
-        let x_for_skip = x.branch();
-        // No gradient for the network's inputs.
-        let mut h = dense(x, &self.first.weight, &self.first.bias, Relu, false);
-        for (k, layer) in self.trunk.iter().enumerate() {
-            h = if k + 1 == self.skip {
-                dense2(
-                    h,
-                    &layer.weight,
-                    &x_for_skip,
-                    &self.skip_input.weight,
-                    &layer.bias,
-                    Relu,
-                )
-            } else {
-                dense(h, &layer.weight, &layer.bias, Relu, true)
-            };
+    /// The weights the kernels read (host copies, made for this pass) and this thread's
+    /// instruction set.
+    fn pack(&self) -> fused::Packed {
+        fused::Packed {
+            isa: simd::detected(),
+            weights: Arc::new(self.host_weights()),
         }
-        let sigma = dense(
-            h.branch(),
-            &self.sigma.weight,
-            &self.sigma.bias,
-            Identity,
-            true,
+    }
+
+    fn host_weights(&self) -> Weights {
+        Weights {
+            inp: self.inp,
+            w: self.width,
+            h: self.view,
+            skip: self.skip,
+            first_t: self.first.weight_t(),
+            first_b: self.first.bias(),
+            trunk_t: self.trunk.iter().map(Layer::weight_t).collect(),
+            trunk_w: self.trunk.iter().map(Layer::weight).collect(),
+            trunk_b: self.trunk.iter().map(Layer::bias).collect(),
+            skip_t: self.skip_input.weight_t(),
+            sigma_w: self.sigma.weight(),
+            sigma_b: self.sigma.bias(),
+            feat_t: self.feature.weight_t(),
+            feat_w: self.feature.weight(),
+            feat_b: self.feature.bias(),
+            view_t: self.view_feature.weight_t(),
+            view_w: self.view_feature.weight(),
+            view_b: self.view_feature.bias(),
+            dir_t: self.view_dir.weight_t(),
+            rgb_w: self.rgb.weight(),
+            rgb_b: self.rgb.bias(),
+        }
+    }
+
+    /// The parameter tensors, for addressing [`Gradients`].
+    fn param_tensors(&self) -> ParamTensors {
+        let both = |l: &Layer| (l.weight.clone(), l.bias.clone().expect("a biased layer"));
+        ParamTensors {
+            first: both(&self.first),
+            trunk: self.trunk.iter().map(both).collect(),
+            skip: self.skip_input.weight.clone(),
+            sigma: both(&self.sigma),
+            feature: both(&self.feature),
+            view: both(&self.view_feature),
+            dir: self.view_dir.weight.clone(),
+            rgb: both(&self.rgb),
+        }
+    }
+
+    /// The fused forward of all n rows with a tape: the raw outputs as dfdx tensors, the
+    /// whole network's backward recorded on `tape` as one operation (it writes every
+    /// parameter's gradient into dfdx's [`Gradients`], reading the outputs' gradients).
+    pub fn forward_traced(
+        &self,
+        x: Vec<f32>,
+        d: Vec<f32>,
+        n: usize,
+        mut tape: OwnedTape<f32, Cpu>,
+    ) -> TracedOutputs {
+        self.check_inputs(&x, &d, n);
+        let p = self.pack();
+        let mut acts = fused::forward_all(&p, &x, &d, n);
+        let dev = device();
+        let sigma = Act::<1>::from_host(&dev, &acts.sigma);
+        let rgb = Act::<3>::from_host(&dev, &acts.rgb);
+        let (sigma_id, rgb_id) = (sigma.untaped(), rgb.untaped());
+        let params = self.param_tensors();
+        tape.add_backward_op(move |grads| {
+            let gs = take_grad(grads, &sigma_id)?;
+            let gc = take_grad(grads, &rgb_id)?;
+            let g = fused::backward_all(&p, &mut acts, &x, &d, &gs, &gc);
+            put_grad(grads, &sigma_id, gs)?;
+            put_grad(grads, &rgb_id, gc)?;
+            params.add_grads(&g, &p, grads)
+        });
+        (sigma.put_tape(tape), rgb.put_tape(OwnedTape::default()))
+    }
+
+    fn check_inputs(&self, x: &[f32], d: &[f32], n: usize) {
+        assert_eq!(
+            (x.len(), d.len()),
+            (n * self.inp, n * DIR_FEATURES),
+            "inputs of another size"
         );
-        let feat = dense(h, &self.feature.weight, &self.feature.bias, Identity, true);
-        let v = dense2(
-            feat,
-            &self.view_feature.weight,
-            d,
-            &self.view_dir.weight,
-            &self.view_feature.bias,
-            Relu,
-        );
-        let rgb = dense(v, &self.rgb.weight, &self.rgb.bias, Identity, true);
-        (sigma, rgb)
     }
 }
 
-macro_rules! visit_linear {
+/// The parameter tensors of a network (clones sharing their ids), in the layout of
+/// [`PartGrads`].
+struct ParamTensors {
+    first: (Matrix, Vector),
+    trunk: Vec<(Matrix, Vector)>,
+    skip: Matrix,
+    sigma: (Matrix, Vector),
+    feature: (Matrix, Vector),
+    view: (Matrix, Vector),
+    dir: Matrix,
+    rgb: (Matrix, Vector),
+}
+
+impl ParamTensors {
+    /// Adds the fused backward's gradients into dfdx's buffers of the parameters (out×in;
+    /// the hidden layers' gradients arrive transposed).
+    fn add_grads(
+        &self,
+        g: &PartGrads,
+        p: &Weights,
+        grads: &mut Gradients<f32, Cpu>,
+    ) -> Result<(), CpuError> {
+        let (w, h) = (p.w, p.h);
+        add_grad(grads, &self.first.0, &g.first_t, Some(w))?;
+        add_grad(grads, &self.first.1, &g.first_b, None)?;
+        for (k, (tw, tb)) in self.trunk.iter().enumerate() {
+            add_grad(grads, tw, &g.trunk_t[k], Some(w))?;
+            add_grad(grads, tb, &g.trunk_b[k], None)?;
+        }
+        add_grad(grads, &self.skip, &g.skip_t, Some(w))?;
+        add_grad(grads, &self.sigma.0, &g.sigma_w, None)?;
+        add_grad(grads, &self.sigma.1, &[g.sigma_b], None)?;
+        add_grad(grads, &self.feature.0, &g.feat_t, Some(w))?;
+        add_grad(grads, &self.feature.1, &g.feat_b, None)?;
+        add_grad(grads, &self.view.0, &g.view_t, Some(h))?;
+        add_grad(grads, &self.view.1, &g.view_b, None)?;
+        add_grad(grads, &self.dir, &g.dir_t, Some(h))?;
+        add_grad(grads, &self.rgb.0, &g.rgb_w, None)?;
+        add_grad(grads, &self.rgb.1, &g.rgb_b, None)
+    }
+}
+
+/// Adds `g` to `t`'s gradient buffer; with `Some(outs)`, `g` is the transpose (in×outs).
+fn add_grad<S: Shape>(
+    grads: &mut Gradients<f32, Cpu>,
+    t: &Tensor<S, f32, Cpu>,
+    g: &[f32],
+    transposed: Option<usize>,
+) -> Result<(), CpuError> {
+    let buf = grads.get_or_alloc_mut(t)?;
+    assert_eq!(buf.len(), g.len(), "gradient of another size");
+    match transposed {
+        None => buf.iter_mut().zip(g).for_each(|(a, v)| *a += v),
+        Some(outs) => {
+            let ins = g.len() / outs;
+            for o in 0..outs {
+                for i in 0..ins {
+                    buf[o * ins + i] += g[i * outs + o];
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+macro_rules! visit_layer {
     ($out:ident, $name:expr, $l:expr) => {
         $out.push((
             format!("{}.weight", $name),
             &mut $l.weight as &mut dyn Param,
         ));
-        $out.push((format!("{}.bias", $name), &mut $l.bias as &mut dyn Param));
+        if let Some(b) = $l.bias.as_mut() {
+            $out.push((format!("{}.bias", $name), b as &mut dyn Param));
+        }
     };
 }
 
-impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
+impl Field for Mlp {
     fn in_features(&self) -> usize {
-        IN
+        self.inp
     }
     fn clone_box(&self) -> Box<dyn Field> {
         Box::new(self.clone())
     }
     fn width(&self) -> usize {
-        W
+        self.width
     }
     fn depth(&self) -> usize {
         self.trunk.len() + 1
     }
     fn num_params(&self) -> usize {
+        let (i, w, h) = (self.inp, self.width, self.view);
         let lin = |i: usize, o: usize| i * o + o;
-        lin(IN, W)
-            + self.trunk.len() * lin(W, W)
-            + IN * W
-            + lin(W, 1)
-            + lin(W, W)
-            + lin(W, H)
-            + DIR_FEATURES * H
-            + lin(H, 3)
+        lin(i, w)
+            + self.trunk.len() * lin(w, w)
+            + i * w
+            + lin(w, 1)
+            + lin(w, w)
+            + lin(w, h)
+            + DIR_FEATURES * h
+            + lin(h, 3)
     }
 
     fn macs_per_sample(&self) -> usize {
-        IN * W + self.trunk.len() * W * W + IN * W + W + W * W + W * H + DIR_FEATURES * H + H * 3
+        let (i, w, h) = (self.inp, self.width, self.view);
+        i * w + self.trunk.len() * w * w + i * w + w + w * w + w * h + DIR_FEATURES * h + h * 3
     }
 
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {
         let mut out: Vec<(String, &mut dyn Param)> = Vec::new();
-        visit_linear!(out, "layer0", self.first);
+        visit_layer!(out, "layer0", self.first);
         for (k, l) in self.trunk.iter_mut().enumerate() {
-            visit_linear!(out, format!("layer{}", k + 1), l);
+            visit_layer!(out, format!("layer{}", k + 1), l);
         }
-        out.push((
-            "skip_input.weight".into(),
-            &mut self.skip_input.weight as &mut dyn Param,
-        ));
-        visit_linear!(out, "sigma", self.sigma);
-        visit_linear!(out, "feature", self.feature);
-        visit_linear!(out, "view", self.view_feature);
-        out.push((
-            "view_dir.weight".into(),
-            &mut self.view_dir.weight as &mut dyn Param,
-        ));
-        visit_linear!(out, "rgb", self.rgb);
+        visit_layer!(out, "skip_input", self.skip_input);
+        visit_layer!(out, "sigma", self.sigma);
+        visit_layer!(out, "feature", self.feature);
+        visit_layer!(out, "view", self.view_feature);
+        visit_layer!(out, "view_dir", self.view_dir);
+        visit_layer!(out, "rgb", self.rgb);
         out
     }
 
     fn forward(&self, x: Vec<f32>, d: Vec<f32>, n: usize) -> (Vec<f32>, Vec<f32>) {
-        let dev = device();
-        let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
-        let mut start = 0;
-        while start < n {
-            let end = (start + FORWARD_BLOCK).min(n);
-            let xb = Act::<IN>::from_host(&dev, &x[start * IN..end * IN]);
-            let db =
-                Act::<DIR_FEATURES>::from_host(&dev, &d[start * DIR_FEATURES..end * DIR_FEATURES]);
-            let (s, c) = self.run(xb, &db);
-            sigma[start..end].copy_from_slice(s.values());
-            rgb[3 * start..3 * end].copy_from_slice(c.values());
-            start = end;
-        }
-        (sigma, rgb)
+        self.check_inputs(&x, &d, n);
+        fused::forward_only(&self.pack(), &x, &d, n)
     }
 
     fn forward_backward(
@@ -343,19 +482,15 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
     ) -> (f64, f64) {
         let t0 = std::time::Instant::now();
         let dev = device();
-        debug_assert_eq!((x.len(), d.len()), (n * IN, n * DIR_FEATURES));
-        let x = Act::<IN>::from_host(&dev, &x).traced();
-        let d = Act::<DIR_FEATURES>::from_host(&dev, &d);
-        let (s, c) = self.run(x, &d);
-        let (sv, cv) = (s.values().to_vec(), c.values().to_vec());
-        let (s, c) = (s.into_tensor(), c.into_tensor());
+        let (s, c) = self.forward_traced(x, d, n, OwnedTape::default());
         let forward = t0.elapsed().as_secs_f64();
-        let (gs, gc) = upstream(&sv, &cv);
+        let (gs, gc) = upstream(s.values(), c.values());
         let t1 = std::time::Instant::now();
         // Injects the host-computed upstream gradient: d/dθ Σ raw·g = Σ g·d raw/dθ.
         let gs = Act::<1>::from_host(&dev, &gs).into_tensor();
         let gc = Act::<3>::from_host(&dev, &gc).into_tensor();
-        let surrogate = (s * gs).sum::<Rank0, _>() + (c * gc).sum::<Rank0, _>();
+        let surrogate =
+            (s.into_tensor() * gs).sum::<Rank0, _>() + (c.into_tensor() * gc).sum::<Rank0, _>();
         let mut grads = surrogate.backward();
         let params = self.params_mut();
         for ((_, p), acc) in params.into_iter().zip(grad_acc.iter_mut()) {
@@ -365,23 +500,9 @@ impl<const IN: usize, const W: usize, const H: usize> Field for Mlp<IN, W, H> {
     }
 }
 
-/// Position-feature widths the binaries are compiled for: nerf, scale_raw, scale_pe, mipnerf.
-pub const SUPPORTED_IN: &[usize] = &[63, 64, 71, 96];
-
-macro_rules! dispatch {
-    ($in_f:expr, $w:expr, $depth:expr, $skip:expr, $seed:expr; $( ($i:literal, $wd:literal, $h:literal) ),* ) => {
-        match ($in_f, $w) {
-            $( ($i, $wd) => Ok(Box::new(Mlp::<$i, $wd, $h>::new($depth, $skip, $seed)) as Box<dyn Field>), )*
-            _ => bail!(
-                "no network compiled for {} position features and width {}: supported position widths {:?}, widths {:?}",
-                $in_f, $w, SUPPORTED_IN, crate::config::SUPPORTED_WIDTHS
-            ),
-        }
-    };
-}
-
-/// Builds an MLP for `in_features` position features and hidden width `width`
-/// (view width `width / 2`).
+/// Builds an MLP for `in_features` position features and hidden width `width` (view
+/// width `width / 2`): any position-feature width, a hidden width that is a multiple of
+/// [`WIDTH_MULTIPLE`] up to [`MAX_WIDTH`] (what the fused kernel's products take).
 pub fn build_field(
     in_features: usize,
     width: usize,
@@ -389,10 +510,24 @@ pub fn build_field(
     skip: usize,
     seed: u64,
 ) -> Result<Box<dyn Field>> {
-    dispatch!(in_features, width, depth, skip, seed;
-        (63, 32, 16), (63, 64, 32), (63, 128, 64), (63, 256, 128),
-        (64, 32, 16), (64, 64, 32), (64, 128, 64), (64, 256, 128),
-        (71, 32, 16), (71, 64, 32), (71, 128, 64), (71, 256, 128),
-        (96, 32, 16), (96, 64, 32), (96, 128, 64), (96, 256, 128)
-    )
+    if in_features == 0 {
+        bail!("a network needs at least one position feature");
+    }
+    if width == 0 || !width.is_multiple_of(WIDTH_MULTIPLE) || width > MAX_WIDTH {
+        bail!(
+            "no network of width {width}: widths are multiples of {WIDTH_MULTIPLE} up to \
+             {MAX_WIDTH}"
+        );
+    }
+    if depth == 0 {
+        bail!("a network needs at least one layer");
+    }
+    Ok(Box::new(Mlp::new(
+        in_features,
+        width,
+        width / 2,
+        depth,
+        skip,
+        seed,
+    )))
 }

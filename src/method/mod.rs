@@ -20,7 +20,7 @@ use crate::config::{
 use crate::data::camera::footprint_at;
 use crate::data::manifest::RayTable;
 use crate::field::activations;
-use crate::field::mlp::{build_field, DIR_FEATURES, SUPPORTED_IN};
+use crate::field::mlp::{build_field, DIR_FEATURES};
 use crate::field::networks::Networks;
 use crate::ray::volume::Spacing;
 
@@ -159,14 +159,6 @@ impl Method {
                 area_weighted: cfg.use_lossmult,
             },
         };
-        let width = method.position_features();
-        if !SUPPORTED_IN.contains(&width) {
-            bail!(
-                "{}: position features = {width} (from position_bands, scale_input and \
-                 scale_bands): the networks are compiled for {SUPPORTED_IN:?}",
-                origin.source()
-            );
-        }
         Ok(method)
     }
 

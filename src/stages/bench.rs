@@ -16,6 +16,7 @@ use std::time::Instant;
 
 use crate::config::PresetConfig;
 use crate::data::manifest::RayTable;
+use crate::field::fused::FUSED_ROWS;
 use crate::method::Method;
 use crate::render::chunked::{release_cached_buffers, render_chunked, single_thread_pools};
 use crate::train::trainer::{StepTimes, Trainer};
@@ -106,36 +107,43 @@ pub struct BenchRow {
     pub rss_mib: f64,
 }
 
-/// Rows per cache-resident block of the blocked ceilings: a block's operands stay in L1/L2
-/// between products, as the layers of a network processed block by block see them.
-pub const CEILING_BLOCK_ROWS: usize = 96;
-
 /// A matrix-product ceiling at one layer shape: (65,536 × W)·(W × W) as one single-threaded
-/// shard per thread, all at once (what data-parallel training runs), through gemm 0.19's
-/// f32 kernels, once as one product over all rows (operands streamed from memory) and once
-/// in blocks of [`CEILING_BLOCK_ROWS`] rows whose operands stay in cache.
+/// shard per thread, all at once (what data-parallel training runs), through two kernels,
+/// each once as one product over all rows (operands streamed from memory) and once in
+/// blocks of [`FUSED_ROWS`] rows whose operands stay in cache (what a layer of the fused
+/// network sees).
 #[derive(Clone, Debug, Serialize)]
 pub struct Ceiling {
     pub width: usize,
-    /// Summed GFLOP/s of the shards, and GFLOP per CPU second of a shard's thread (per
-    /// core).
+    /// Through gemm 0.19's f32 kernels: summed GFLOP/s of the shards, and GFLOP per CPU
+    /// second of a shard's thread (per core).
     pub gemm_gflops: f64,
     pub gemm_gflops_per_cpu_s: f64,
     /// The same in cache-resident blocks.
     pub gemm_blocked_gflops: f64,
     pub gemm_blocked_gflops_per_cpu_s: f64,
+    /// Through the fused network's register-tiled kernel ([`crate::field::kernel`]).
+    pub kernel_gflops: f64,
+    pub kernel_gflops_per_cpu_s: f64,
+    pub kernel_blocked_gflops: f64,
+    pub kernel_blocked_gflops_per_cpu_s: f64,
 }
 
 impl Ceiling {
-    /// The faster of the two (wall, summed over shards): what this machine's cores do on
-    /// this layer shape at best.
+    /// The fastest of the four (wall, summed over shards): what this machine's cores do
+    /// on this layer shape at best.
     pub fn gflops(&self) -> f64 {
-        self.gemm_gflops.max(self.gemm_blocked_gflops)
+        self.gemm_gflops
+            .max(self.gemm_blocked_gflops)
+            .max(self.kernel_gflops)
+            .max(self.kernel_blocked_gflops)
     }
-    /// The faster of the two per CPU second (per core).
+    /// The fastest of the four per CPU second (per core).
     pub fn gflops_per_cpu_s(&self) -> f64 {
         self.gemm_gflops_per_cpu_s
             .max(self.gemm_blocked_gflops_per_cpu_s)
+            .max(self.kernel_gflops_per_cpu_s)
+            .max(self.kernel_blocked_gflops_per_cpu_s)
     }
 }
 
@@ -144,13 +152,20 @@ pub fn ceiling_at(width: usize, rows: usize, reps: usize, shards: usize) -> Ceil
     let run = |f: &(dyn Fn(usize) -> (f64, f64) + Sync)| sharded_rates(rows, shards, f);
     let (gemm_gflops, gemm_gflops_per_cpu_s) = run(&|per| sgemm_rates(per, width, reps));
     let (gemm_blocked_gflops, gemm_blocked_gflops_per_cpu_s) =
-        run(&|per| blocked_rates(per, width, CEILING_BLOCK_ROWS, reps));
+        run(&|per| blocked_rates(per, width, FUSED_ROWS, reps, Product::Gemm));
+    let (kernel_gflops, kernel_gflops_per_cpu_s) = run(&|per| kernel_rates(per, width, reps));
+    let (kernel_blocked_gflops, kernel_blocked_gflops_per_cpu_s) =
+        run(&|per| blocked_rates(per, width, FUSED_ROWS, reps, Product::Kernel));
     Ceiling {
         width,
         gemm_gflops,
         gemm_gflops_per_cpu_s,
         gemm_blocked_gflops,
         gemm_blocked_gflops_per_cpu_s,
+        kernel_gflops,
+        kernel_gflops_per_cpu_s,
+        kernel_blocked_gflops,
+        kernel_blocked_gflops_per_cpu_s,
     }
 }
 
@@ -193,14 +208,49 @@ fn sgemm_rates(n: usize, k: usize, reps: usize) -> (f64, f64) {
     })
 }
 
+/// The same product through the fused network's kernel on this thread (k a multiple of 16).
+fn kernel_rates(n: usize, k: usize, reps: usize) -> (f64, f64) {
+    let (a, b) = random_operands(n, k);
+    let mut c = vec![0f32; n * k];
+    median_rates(n, k, reps, || kernel_product(&a, &b, &mut c, n, k))
+}
+
+/// `c (n×k) = a (n×k) · b (k×k)` through the fused network's kernel.
+fn kernel_product(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize) {
+    use crate::field::kernel::{gemm, Epilogue, Term};
+    assert!(a.len() >= n * k && b.len() >= k * k && c.len() >= n * k);
+    let term = Term {
+        a: a.as_ptr(),
+        a_rs: k,
+        a_ks: 1,
+        b: b.as_ptr(),
+        b_rs: k,
+        k,
+    };
+    let isa = crate::field::simd::detected();
+    // SAFETY: a is n×k, b is k×k, c is n×k (checked above), row-major with these strides;
+    // the level was detected on this CPU.
+    unsafe { gemm(isa, n, k, &[term], c.as_mut_ptr(), k, &Epilogue::STORE) }
+}
+
+/// Which kernel a blocked ceiling runs.
+#[derive(Clone, Copy)]
+enum Product {
+    Gemm,
+    Kernel,
+}
+
 /// n rows' worth of (block×k)·(k×k) products on one block-sized, cache-resident A and C.
-fn blocked_rates(n: usize, k: usize, block: usize, reps: usize) -> (f64, f64) {
+fn blocked_rates(n: usize, k: usize, block: usize, reps: usize, product: Product) -> (f64, f64) {
     let (a, b) = random_operands(block, k);
     let mut c = vec![0f32; block * k];
     let blocks = (n / block).max(1);
     median_rates(blocks * block, k, reps, || {
         for _ in 0..blocks {
-            crate::linalg::product(&a, &b, &mut c, block, k, k);
+            match product {
+                Product::Gemm => crate::linalg::product(&a, &b, &mut c, block, k, k),
+                Product::Kernel => kernel_product(&a, &b, &mut c, block, k),
+            }
         }
     })
 }
@@ -483,15 +533,19 @@ pub fn markdown(r: &BenchReport) -> String {
 /// The ceilings as a table, each product as GFLOP/s (summed over the shards) and GFLOP per
 /// CPU second (per core).
 fn ceiling_table(ceilings: &[Ceiling]) -> String {
-    let mut s = String::from("| ceiling: 65536×W·W×W as shards, GFLOP/s (GFLOP per CPU s, per core) | gemm 0.19, one product | gemm 0.19, cached blocks |\n|---|---:|---:|\n");
+    let mut s = String::from("| ceiling: 65536×W·W×W as shards, GFLOP/s (GFLOP per CPU s, per core) | gemm 0.19, one product | gemm 0.19, cached blocks | fused kernel, one product | fused kernel, cached blocks |\n|---|---:|---:|---:|---:|\n");
     for c in ceilings {
         s.push_str(&format!(
-            "| W = {} | {:.1} ({:.1}) | {:.1} ({:.1}) |\n",
+            "| W = {} | {:.1} ({:.1}) | {:.1} ({:.1}) | {:.1} ({:.1}) | {:.1} ({:.1}) |\n",
             c.width,
             c.gemm_gflops,
             c.gemm_gflops_per_cpu_s,
             c.gemm_blocked_gflops,
             c.gemm_blocked_gflops_per_cpu_s,
+            c.kernel_gflops,
+            c.kernel_gflops_per_cpu_s,
+            c.kernel_blocked_gflops,
+            c.kernel_blocked_gflops_per_cpu_s
         ));
     }
     s

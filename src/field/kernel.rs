@@ -1,0 +1,565 @@
+//! Register-tiled matrix products for the fully fused MLP ([`crate::field::fused`]): each
+//! output tile of MR rows × NV vectors is accumulated in registers over every product term,
+//! then finished in one pass (bias, ReLU, a mask by another activation's sign, column sums)
+//! and stored once, so the narrow layers of the `cpu` network cost their multiply-adds and
+//! little else: no packing, no separate elementwise pass, no call overhead per layer
+//! beyond a few tiles. AVX-512 (6×64 tiles), AVX2 and portable paths ([`Isa`]).
+//!
+//! Each output is one chain of fused multiply-adds over k in order, starting from 0, then
+//! the epilogue's additions in a fixed order: every instruction set gives the same bits.
+
+use crate::field::simd::Isa;
+
+/// One product term `A (m×k) · B (k×n)`: `A[i][kk]` at `a + i·a_rs + kk·a_ks`,
+/// `B[kk][j]` at `b + kk·b_rs + j`. Strides are in elements.
+#[derive(Clone, Copy, Debug)]
+pub struct Term {
+    pub a: *const f32,
+    pub a_rs: usize,
+    pub a_ks: usize,
+    pub b: *const f32,
+    pub b_rs: usize,
+    pub k: usize,
+}
+
+/// What is done to each output element `acc` after the products, in this order:
+/// `acc = C + acc` (add_c), `+ bias[j]`, `max(·, 0)` (relu; NaN → 0), `0 unless
+/// mask[i][j] > 0`; then it is stored to C and added to `col_sums[j]` (rows in order).
+/// Null pointers switch a step off.
+#[derive(Clone, Copy, Debug)]
+pub struct Epilogue {
+    pub add_c: bool,
+    pub bias: *const f32,
+    pub relu: bool,
+    pub mask: *const f32,
+    pub mask_rs: usize,
+    pub col_sums: *mut f32,
+}
+
+impl Epilogue {
+    /// Store the products as they are.
+    pub const STORE: Epilogue = Epilogue {
+        add_c: false,
+        bias: std::ptr::null(),
+        relu: false,
+        mask: std::ptr::null(),
+        mask_rs: 0,
+        col_sums: std::ptr::null_mut(),
+    };
+}
+
+/// Columns of every product here are a multiple of this (all layer widths are).
+pub const COLUMN_MULTIPLE: usize = 16;
+
+/// `C (m×n) = epilogue(Σ_terms A·B)` with `C[i][j]` at `c + i·c_rs + j`.
+///
+/// # Safety
+/// Every pointer must address the elements its strides reach for these sizes (and the
+/// epilogue's: `bias[j]`, `mask[i·mask_rs + j]`, `col_sums[j]` for j < n), `c` must not
+/// alias an operand, `n` must be a multiple of [`COLUMN_MULTIPLE`], and `isa` must run
+/// on this CPU (one of [`crate::field::simd::available`]).
+pub unsafe fn gemm(
+    isa: Isa,
+    m: usize,
+    n: usize,
+    terms: &[Term],
+    c: *mut f32,
+    c_rs: usize,
+    epi: &Epilogue,
+) {
+    assert!(
+        n.is_multiple_of(COLUMN_MULTIPLE),
+        "kernel::gemm: {n} columns, not a multiple of {COLUMN_MULTIPLE}"
+    );
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => x86::gemm_avx512(m, n, terms, c, c_rs, epi),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => x86::gemm_avx2(m, n, terms, c, c_rs, epi),
+        _ => gemm_lanes::<Scalar8>(m, n, terms, c, c_rs, epi),
+    }
+}
+
+/// `out[r][o] = bias[o] + Σ_k x[r][k]·w[o][k]` for outputs too few for a vector (the
+/// density and colour heads): per row and output, 16 partial sums over k ≡ l (mod 16)
+/// then a fixed pairwise tree, the same on every instruction set. `k` must be a
+/// multiple of 16.
+///
+/// # Safety
+/// `x` holds `rows` rows of `k` at stride `x_rs`, `w` is `outs`×`k`, `bias` has `outs`,
+/// `out` holds `rows` rows of `outs` at stride `out_rs`; `isa` runs on this CPU.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn head(
+    isa: Isa,
+    rows: usize,
+    k: usize,
+    outs: usize,
+    x: *const f32,
+    x_rs: usize,
+    w: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    out_rs: usize,
+) {
+    assert!(
+        k.is_multiple_of(16),
+        "kernel::head: k = {k} is not a multiple of 16"
+    );
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => x86::head_avx512(rows, k, outs, x, x_rs, w, bias, out, out_rs),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => x86::head_avx2(rows, k, outs, x, x_rs, w, bias, out, out_rs),
+        _ => head_impl(rows, k, outs, x, x_rs, w, bias, out, out_rs),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn head_impl(
+    rows: usize,
+    k: usize,
+    outs: usize,
+    x: *const f32,
+    x_rs: usize,
+    w: *const f32,
+    bias: *const f32,
+    out: *mut f32,
+    out_rs: usize,
+) {
+    for r in 0..rows {
+        let xr = std::slice::from_raw_parts(x.add(r * x_rs), k);
+        for o in 0..outs {
+            let wo = std::slice::from_raw_parts(w.add(o * k), k);
+            let mut p = [0f32; 16];
+            for (xc, wc) in xr.chunks_exact(16).zip(wo.chunks_exact(16)) {
+                for l in 0..16 {
+                    p[l] = xc[l].mul_add(wc[l], p[l]);
+                }
+            }
+            let mut h = [0f32; 8];
+            for l in 0..8 {
+                h[l] = p[l] + p[l + 8];
+            }
+            let q = [h[0] + h[4], h[1] + h[5], h[2] + h[6], h[3] + h[7]];
+            *out.add(r * out_rs + o) = ((q[0] + q[2]) + (q[1] + q[3])) + *bias.add(o);
+        }
+    }
+}
+
+/// A vector of f32 lanes and the operations the tiles need.
+trait Lanes {
+    const V: usize;
+    /// Widest panel, in vectors, that leaves registers for the B row and a broadcast.
+    const NV_MAX: usize;
+    type F: Copy;
+    unsafe fn zero() -> Self::F;
+    unsafe fn splat(x: f32) -> Self::F;
+    unsafe fn load(p: *const f32) -> Self::F;
+    unsafe fn store(p: *mut f32, v: Self::F);
+    /// a·b + c, one rounding.
+    unsafe fn fma(a: Self::F, b: Self::F, c: Self::F) -> Self::F;
+    unsafe fn add(a: Self::F, b: Self::F) -> Self::F;
+    /// a where a > 0, else +0 (NaN → 0).
+    unsafe fn relu(a: Self::F) -> Self::F;
+    /// g where y > 0, else +0.
+    unsafe fn keep_where_positive(g: Self::F, y: Self::F) -> Self::F;
+}
+
+/// Portable lanes (8 wide, as AVX2) for CPUs without AVX2.
+struct Scalar8;
+
+impl Lanes for Scalar8 {
+    const V: usize = 8;
+    const NV_MAX: usize = 2;
+    type F = [f32; 8];
+    #[inline(always)]
+    unsafe fn zero() -> Self::F {
+        [0.0; 8]
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self::F {
+        [x; 8]
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self::F {
+        std::ptr::read_unaligned(p as *const [f32; 8])
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: Self::F) {
+        std::ptr::write_unaligned(p as *mut [f32; 8], v)
+    }
+    #[inline(always)]
+    unsafe fn fma(a: Self::F, b: Self::F, c: Self::F) -> Self::F {
+        std::array::from_fn(|l| a[l].mul_add(b[l], c[l]))
+    }
+    #[inline(always)]
+    unsafe fn add(a: Self::F, b: Self::F) -> Self::F {
+        std::array::from_fn(|l| a[l] + b[l])
+    }
+    #[inline(always)]
+    unsafe fn relu(a: Self::F) -> Self::F {
+        a.map(|v| if v > 0.0 { v } else { 0.0 })
+    }
+    #[inline(always)]
+    unsafe fn keep_where_positive(g: Self::F, y: Self::F) -> Self::F {
+        std::array::from_fn(|l| if y[l] > 0.0 { g[l] } else { 0.0 })
+    }
+}
+
+/// The product over all panels of `NV_MAX` vectors (a narrower last one).
+#[inline(always)]
+unsafe fn gemm_lanes<L: Lanes>(
+    m: usize,
+    n: usize,
+    terms: &[Term],
+    c: *mut f32,
+    c_rs: usize,
+    epi: &Epilogue,
+) {
+    let vectors = n / L::V;
+    let mut j = 0;
+    while j < vectors {
+        let nv = L::NV_MAX.min(vectors - j);
+        let col0 = j * L::V;
+        // Rows per tile: as many as the registers hold (MR·NV accumulators + NV for a
+        // row of B + 1 broadcast ≤ 32 zmm / 16 ymm).
+        match (L::NV_MAX, nv) {
+            (4, 4) => panel::<L, 4, 6>(m, col0, terms, c, c_rs, epi),
+            (4, 3) => panel::<L, 3, 8>(m, col0, terms, c, c_rs, epi),
+            (4, 2) => panel::<L, 2, 12>(m, col0, terms, c, c_rs, epi),
+            (4, 1) => panel::<L, 1, 12>(m, col0, terms, c, c_rs, epi),
+            (_, 2) => panel::<L, 2, 6>(m, col0, terms, c, c_rs, epi),
+            _ => panel::<L, 1, 12>(m, col0, terms, c, c_rs, epi),
+        }
+        j += nv;
+    }
+}
+
+/// Depth of the k chunks of a panel: a chunk of B (KC rows × 4 zmm = 32 KiB) stays in L1
+/// while every row tile passes over it (the 256-wide layers' B panel is 64 KiB).
+const KC: usize = 128;
+
+/// One panel of columns, the products in chunks of at most [`KC`] along k: each tile's
+/// chain of multiply-adds is stored after a chunk and resumed from C by the next, which
+/// gives the same bits as one unbroken chain; the epilogue follows the last chunk.
+#[inline(always)]
+unsafe fn panel<L: Lanes, const NV: usize, const MR: usize>(
+    m: usize,
+    col0: usize,
+    terms: &[Term],
+    c: *mut f32,
+    c_rs: usize,
+    epi: &Epilogue,
+) {
+    let total_k: usize = terms.iter().map(|t| t.k).sum();
+    // With `add_c` C holds what the products add to, so it cannot carry partial chains.
+    if total_k <= KC || epi.add_c {
+        rows::<L, NV, MR>(m, col0, terms, false, c, c_rs, Some(epi));
+        return;
+    }
+    for (ti, t) in terms.iter().enumerate() {
+        let mut k0 = 0;
+        while k0 < t.k {
+            let chunk = Term {
+                a: t.a.add(k0 * t.a_ks),
+                b: t.b.add(k0 * t.b_rs),
+                k: KC.min(t.k - k0),
+                ..*t
+            };
+            let first = ti == 0 && k0 == 0;
+            let last = ti + 1 == terms.len() && k0 + KC >= t.k;
+            rows::<L, NV, MR>(m, col0, &[chunk], !first, c, c_rs, last.then_some(epi));
+            k0 += KC;
+        }
+    }
+}
+
+/// Every row of a panel: full tiles of MR rows, then the rest as tiles of 8, 4, 2, 1.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn rows<L: Lanes, const NV: usize, const MR: usize>(
+    m: usize,
+    col0: usize,
+    terms: &[Term],
+    resume: bool,
+    c: *mut f32,
+    c_rs: usize,
+    epi: Option<&Epilogue>,
+) {
+    let mut i = 0;
+    while i + MR <= m {
+        tile::<L, MR, NV>(i, col0, terms, resume, c, c_rs, epi);
+        i += MR;
+    }
+    if MR > 8 && i + 8 <= m {
+        tile::<L, 8, NV>(i, col0, terms, resume, c, c_rs, epi);
+        i += 8;
+    }
+    if MR > 4 && i + 4 <= m {
+        tile::<L, 4, NV>(i, col0, terms, resume, c, c_rs, epi);
+        i += 4;
+    }
+    if MR > 2 && i + 2 <= m {
+        tile::<L, 2, NV>(i, col0, terms, resume, c, c_rs, epi);
+        i += 2;
+    }
+    if i < m {
+        tile::<L, 1, NV>(i, col0, terms, resume, c, c_rs, epi);
+    }
+}
+
+/// Rows row0..row0+MR × columns col0..col0+NV·V of C: the chains start from 0 (or, with
+/// `resume`, from the partial chains stored in C), run over every term, and end in the
+/// epilogue (or, without one, are stored as they are, to be resumed).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn tile<L: Lanes, const MR: usize, const NV: usize>(
+    row0: usize,
+    col0: usize,
+    terms: &[Term],
+    resume: bool,
+    c: *mut f32,
+    c_rs: usize,
+    epi: Option<&Epilogue>,
+) {
+    let cp = c.add(row0 * c_rs + col0);
+    let mut acc = [[L::zero(); NV]; MR];
+    if resume {
+        for (i, row) in acc.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = L::load(cp.add(i * c_rs + j * L::V));
+            }
+        }
+    }
+    for t in terms {
+        acc = accumulate::<L, MR, NV>(acc, t, row0, col0);
+    }
+    match epi {
+        Some(epi) => finish::<L, MR, NV>(acc, row0, col0, c, c_rs, epi),
+        None => {
+            for (i, row) in acc.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
+                    L::store(cp.add(i * c_rs + j * L::V), *v);
+                }
+            }
+        }
+    }
+}
+
+// Indexed loops on purpose: with constant indices after unrolling, the accumulators stay
+// in registers (iterator forms here left them in a stack array, stored every step).
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
+    mut acc: [[L::F; NV]; MR],
+    t: &Term,
+    row0: usize,
+    col0: usize,
+) -> [[L::F; NV]; MR] {
+    let mut a = t.a.add(row0 * t.a_rs);
+    let mut b = t.b.add(col0);
+    let (a_rs, a_ks, b_rs) = (t.a_rs, t.a_ks, t.b_rs);
+    for _ in 0..t.k {
+        let mut bv = [L::zero(); NV];
+        for j in 0..NV {
+            bv[j] = L::load(b.add(j * L::V));
+        }
+        for i in 0..MR {
+            let av = L::splat(*a.add(i * a_rs));
+            for j in 0..NV {
+                acc[i][j] = L::fma(av, bv[j], acc[i][j]);
+            }
+        }
+        a = a.add(a_ks);
+        b = b.add(b_rs);
+    }
+    acc
+}
+
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+unsafe fn finish<L: Lanes, const MR: usize, const NV: usize>(
+    mut acc: [[L::F; NV]; MR],
+    row0: usize,
+    col0: usize,
+    c: *mut f32,
+    c_rs: usize,
+    epi: &Epilogue,
+) {
+    let cp = c.add(row0 * c_rs + col0);
+    for i in 0..MR {
+        for j in 0..NV {
+            let at = cp.add(i * c_rs + j * L::V);
+            let mut v = acc[i][j];
+            if epi.add_c {
+                v = L::add(L::load(at), v);
+            }
+            if !epi.bias.is_null() {
+                v = L::add(v, L::load(epi.bias.add(col0 + j * L::V)));
+            }
+            if epi.relu {
+                v = L::relu(v);
+            }
+            if !epi.mask.is_null() {
+                let y = L::load(epi.mask.add((row0 + i) * epi.mask_rs + col0 + j * L::V));
+                v = L::keep_where_positive(v, y);
+            }
+            L::store(at, v);
+            acc[i][j] = v;
+        }
+    }
+    if !epi.col_sums.is_null() {
+        for j in 0..NV {
+            let sp = epi.col_sums.add(col0 + j * L::V);
+            let mut s = L::load(sp);
+            for i in 0..MR {
+                s = L::add(s, acc[i][j]);
+            }
+            L::store(sp, s);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{Epilogue, Lanes, Term};
+    use std::arch::x86_64::*;
+
+    pub(super) struct Avx512;
+    pub(super) struct Avx2;
+
+    impl Lanes for Avx512 {
+        const V: usize = 16;
+        const NV_MAX: usize = 4;
+        type F = __m512;
+        #[inline(always)]
+        unsafe fn zero() -> __m512 {
+            _mm512_setzero_ps()
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> __m512 {
+            _mm512_set1_ps(x)
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> __m512 {
+            _mm512_loadu_ps(p)
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: __m512) {
+            _mm512_storeu_ps(p, v)
+        }
+        #[inline(always)]
+        unsafe fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
+            _mm512_fmadd_ps(a, b, c)
+        }
+        #[inline(always)]
+        unsafe fn add(a: __m512, b: __m512) -> __m512 {
+            _mm512_add_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn relu(a: __m512) -> __m512 {
+            // maxps returns its second operand unless the first is greater: NaN, -0 → +0.
+            _mm512_max_ps(a, _mm512_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn keep_where_positive(g: __m512, y: __m512) -> __m512 {
+            let keep = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(y, _mm512_setzero_ps());
+            _mm512_maskz_mov_ps(keep, g)
+        }
+    }
+
+    impl Lanes for Avx2 {
+        const V: usize = 8;
+        const NV_MAX: usize = 2;
+        type F = __m256;
+        #[inline(always)]
+        unsafe fn zero() -> __m256 {
+            _mm256_setzero_ps()
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> __m256 {
+            _mm256_set1_ps(x)
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> __m256 {
+            _mm256_loadu_ps(p)
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: __m256) {
+            _mm256_storeu_ps(p, v)
+        }
+        #[inline(always)]
+        unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
+            _mm256_fmadd_ps(a, b, c)
+        }
+        #[inline(always)]
+        unsafe fn add(a: __m256, b: __m256) -> __m256 {
+            _mm256_add_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn relu(a: __m256) -> __m256 {
+            _mm256_max_ps(a, _mm256_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn keep_where_positive(g: __m256, y: __m256) -> __m256 {
+            _mm256_and_ps(g, _mm256_cmp_ps::<_CMP_GT_OQ>(y, _mm256_setzero_ps()))
+        }
+    }
+
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+    pub(super) unsafe fn gemm_avx512(
+        m: usize,
+        n: usize,
+        terms: &[Term],
+        c: *mut f32,
+        c_rs: usize,
+        epi: &Epilogue,
+    ) {
+        super::gemm_lanes::<Avx512>(m, n, terms, c, c_rs, epi)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gemm_avx2(
+        m: usize,
+        n: usize,
+        terms: &[Term],
+        c: *mut f32,
+        c_rs: usize,
+        epi: &Epilogue,
+    ) {
+        super::gemm_lanes::<Avx2>(m, n, terms, c, c_rs, epi)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+    pub(super) unsafe fn head_avx512(
+        rows: usize,
+        k: usize,
+        outs: usize,
+        x: *const f32,
+        x_rs: usize,
+        w: *const f32,
+        bias: *const f32,
+        out: *mut f32,
+        out_rs: usize,
+    ) {
+        super::head_impl(rows, k, outs, x, x_rs, w, bias, out, out_rs)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn head_avx2(
+        rows: usize,
+        k: usize,
+        outs: usize,
+        x: *const f32,
+        x_rs: usize,
+        w: *const f32,
+        bias: *const f32,
+        out: *mut f32,
+        out_rs: usize,
+    ) {
+        super::head_impl(rows, k, outs, x, x_rs, w, bias, out, out_rs)
+    }
+}
