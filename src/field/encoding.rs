@@ -98,25 +98,38 @@ pub const MAX_BANDS: usize = 16;
 pub fn positional_encoding_rows(points: &[[f32; 3]], bands: usize, out: &mut [f32], stride: usize) {
     let w = pe_width(bands);
     check_rows(points.len(), w, out.len(), stride, bands);
+    if bands == 0 {
+        for (i, p) in points.iter().enumerate() {
+            out[i * stride..][..3].copy_from_slice(p);
+        }
+        return;
+    }
     let per = 3 * bands;
     with_scratch(|sc| {
         for (b, block) in points.chunks(ROWS_PER_BLOCK).enumerate() {
             let len = block.len() * per;
             // 2^l·x is exact in f32 (a power-of-two scaling), as in the one-point form.
-            for (i, p) in block.iter().enumerate() {
-                for l in 0..bands {
+            for (p, a) in block.iter().zip(sc.arg.chunks_exact_mut(per)) {
+                for (l, a3) in a.chunks_exact_mut(3).enumerate() {
                     let freq = (1u32 << l) as f32;
-                    sc.arg[i * per + 3 * l..][..3].copy_from_slice(&p.map(|v| freq * v));
+                    a3.copy_from_slice(&[freq * p[0], freq * p[1], freq * p[2]]);
                 }
             }
             sin_cos_slice(&sc.arg[..len], &mut sc.sn[..len], &mut sc.cs[..len]);
             for (i, p) in block.iter().enumerate() {
                 let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..w];
                 row[..3].copy_from_slice(p);
-                for l in 0..bands {
-                    let (src, dst) = (i * per + 3 * l, 3 + 6 * l);
-                    row[dst..dst + 3].copy_from_slice(&sc.sn[src..src + 3]);
-                    row[dst + 3..dst + 6].copy_from_slice(&sc.cs[src..src + 3]);
+                let (sn, cs) = (
+                    &sc.sn[i * per..(i + 1) * per],
+                    &sc.cs[i * per..(i + 1) * per],
+                );
+                for ((dst, s3), c3) in row[3..]
+                    .chunks_exact_mut(6)
+                    .zip(sn.chunks_exact(3))
+                    .zip(cs.chunks_exact(3))
+                {
+                    dst[..3].copy_from_slice(s3);
+                    dst[3..].copy_from_slice(c3);
                 }
             }
         }
@@ -140,21 +153,24 @@ pub fn log_footprint_encoding_rows(x: &[f32], bands: usize, out: &mut [f32], str
 /// footprint encodings, which differ only in the base frequency.
 fn sine_bands_rows(values: &[f32], base: f32, bands: usize, out: &mut [f32], stride: usize) {
     check_rows(values.len(), 2 * bands, out.len(), stride, bands);
+    if bands == 0 {
+        return;
+    }
     with_scratch(|sc| {
         for (b, block) in values.chunks(ROWS_PER_BLOCK).enumerate() {
-            for (i, &v) in block.iter().enumerate() {
-                for l in 0..bands {
+            for (&v, a) in block.iter().zip(sc.arg.chunks_exact_mut(bands)) {
+                for (l, al) in a.iter_mut().enumerate() {
                     // Evaluated as (2^l·base)·v, as the one-value form always was.
-                    sc.arg[i * bands + l] = (1u32 << l) as f32 * base * v;
+                    *al = (1u32 << l) as f32 * base * v;
                 }
             }
             let len = block.len() * bands;
             sin_cos_slice(&sc.arg[..len], &mut sc.sn[..len], &mut sc.cs[..len]);
             for i in 0..block.len() {
                 let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..2 * bands];
-                for l in 0..bands {
-                    row[2 * l] = sc.sn[i * bands + l];
-                    row[2 * l + 1] = sc.cs[i * bands + l];
+                let (sn, cs) = (&sc.sn[i * bands..], &sc.cs[i * bands..]);
+                for (l, pair) in row.chunks_exact_mut(2).enumerate() {
+                    pair.copy_from_slice(&[sn[l], cs[l]]);
                 }
             }
         }
@@ -172,6 +188,9 @@ pub fn integrated_positional_encoding_rows(
 ) {
     assert_eq!(means.len(), vars.len(), "IPE: one variance per mean");
     check_rows(means.len(), 6 * degrees, out.len(), stride, degrees);
+    if degrees == 0 {
+        return;
+    }
     let per = 3 * degrees;
     with_scratch(|sc| {
         for (b, (mb, vb)) in means
@@ -179,12 +198,17 @@ pub fn integrated_positional_encoding_rows(
             .zip(vars.chunks(ROWS_PER_BLOCK))
             .enumerate()
         {
-            for (i, (m, var)) in mb.iter().zip(vb).enumerate() {
-                for l in 0..degrees {
+            for (((m, var), a), v) in mb
+                .iter()
+                .zip(vb)
+                .zip(sc.arg.chunks_exact_mut(per))
+                .zip(sc.v.chunks_exact_mut(per))
+            {
+                for (l, (a3, v3)) in a.chunks_exact_mut(3).zip(v.chunks_exact_mut(3)).enumerate() {
                     let freq = (1u32 << l) as f32;
                     let freq2 = freq * freq;
-                    sc.arg[i * per + 3 * l..][..3].copy_from_slice(&m.map(|v| freq * v));
-                    sc.v[i * per + 3 * l..][..3].copy_from_slice(&var.map(|v| freq2 * v));
+                    a3.copy_from_slice(&[freq * m[0], freq * m[1], freq * m[2]]);
+                    v3.copy_from_slice(&[freq2 * var[0], freq2 * var[1], freq2 * var[2]]);
                 }
             }
             let len = mb.len() * per;
@@ -225,13 +249,19 @@ struct Scratch {
     cs: Vec<f32>,
 }
 
-fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
-    f(&mut Scratch {
+thread_local! {
+    /// Allocated (and zeroed) once per thread, not per call: zeroing 4 arrays per block of 16
+    /// points cost as much as their sines (2.8 % of the cpu step in memset).
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch {
         arg: vec![0.0; SCRATCH_LEN],
         v: vec![0.0; SCRATCH_LEN],
         sn: vec![0.0; SCRATCH_LEN],
         cs: vec![0.0; SCRATCH_LEN],
-    })
+    });
+}
+
+fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    SCRATCH.with(|s| f(&mut s.borrow_mut()))
 }
 
 /// `safe_normalize`: unit vector of `d`. When ‖d‖² is not a normal f32 (lengths below

@@ -28,7 +28,7 @@ use crate::field::simd;
 use anyhow::{bail, Result};
 use dfdx::prelude::*;
 use rand::{Rng, SeedableRng};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 /// View-direction features: PE with 4 bands and identity.
 pub const DIR_FEATURES: usize = 27;
@@ -215,6 +215,8 @@ pub struct Mlp {
     /// The direction half of the view layer.
     view_dir: Layer,
     rgb: Layer,
+    /// The host copies of the current weights, made on first use.
+    weights: OnceLock<Arc<Weights>>,
 }
 
 impl Mlp {
@@ -253,15 +255,20 @@ impl Mlp {
             view_feature,
             view_dir,
             rgb,
+            weights: OnceLock::new(),
         }
     }
 
-    /// The weights the kernels read (host copies, made for this pass) and this thread's
-    /// instruction set.
+    /// The weights the kernels read and this thread's instruction set, for one pass. The
+    /// host copies are made once per version of the weights (shared by the copies made for
+    /// other threads; `params_mut` drops them).
     fn pack(&self) -> fused::Packed {
         fused::Packed {
             isa: simd::detected(),
-            weights: Arc::new(self.host_weights()),
+            weights: self
+                .weights
+                .get_or_init(|| Arc::new(self.host_weights()))
+                .clone(),
         }
     }
 
@@ -426,6 +433,8 @@ impl Field for Mlp {
         self.inp
     }
     fn clone_box(&self) -> Box<dyn Field> {
+        // The copy shares the host weights (made now if they were not).
+        let _ = self.pack();
         Box::new(self.clone())
     }
     fn width(&self) -> usize {
@@ -453,6 +462,8 @@ impl Field for Mlp {
     }
 
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {
+        // The weights may change through these references: the host copies are stale.
+        self.weights = OnceLock::new();
         let mut out: Vec<(String, &mut dyn Param)> = Vec::new();
         visit_layer!(out, "layer0", self.first);
         for (k, l) in self.trunk.iter_mut().enumerate() {
