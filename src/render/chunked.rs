@@ -1,6 +1,7 @@
 //! Rendering many rays with bounded memory: chunks of rays, each split into one shard per
 //! core on single-threaded pools (dfdx's own kernels are single-threaded, so shards keep
-//! both cores busy), and the pools and tensor caches that go with them.
+//! both cores busy), each shard's rays rendered in sub-batches of about [`RENDER_ROWS`]
+//! network evaluations, and the pools and tensor caches that go with them.
 
 use crate::data::manifest::RayTable;
 use crate::field::networks::Networks;
@@ -34,6 +35,36 @@ pub fn release_cached_buffers() {
     }
 }
 
+/// Network evaluations per render sub-batch: the batch's inputs (≈ 4 MiB of features for
+/// NeRF's 63) stay reusable heap memory instead of fresh pages for every chunk (a shard of
+/// a paper chunk is 786k evaluations, 200 MB of features) and in the caches between stages.
+pub const RENDER_ROWS: usize = 16_384;
+
+/// The fine pass of rays `range` of a table, in sub-batches of about [`RENDER_ROWS`]
+/// evaluations (rays are independent: the result does not depend on the split).
+fn render_range(
+    nets: &Networks,
+    method: &Method,
+    background: Option<f32>,
+    table: &RayTable,
+    range: std::ops::Range<usize>,
+) -> PassOutput {
+    let (coarse, fine) = method.evals_per_ray();
+    let rays = (RENDER_ROWS / (coarse + fine)).max(1);
+    let mut out = PassOutput::default();
+    let mut start = range.start;
+    while start < range.end {
+        let end = (start + rays).min(range.end);
+        let batch = RayBatch::slice(table, start..end);
+        let fine = render_batch(nets, method, background, &batch).1;
+        out.rgb.extend(fine.rgb);
+        out.depth.extend(fine.depth);
+        out.acc.extend(fine.acc);
+        start = end;
+    }
+    out
+}
+
 /// Renders many rays in chunks of `chunk` rays (bounded memory), each chunk split into one
 /// shard per core; returns the fine pass, in ray order.
 pub fn render_chunked(
@@ -53,15 +84,7 @@ pub fn render_chunked(
         let n = end - start;
         let shards = pools.len().clamp(1, n);
         let parts: Vec<PassOutput> = if shards == 1 {
-            vec![
-                render_batch(
-                    nets,
-                    method,
-                    background,
-                    &RayBatch::slice(table, start..end),
-                )
-                .1,
-            ]
+            vec![render_range(nets, method, background, table, start..end)]
         } else {
             std::thread::scope(|scope| {
                 let handles: Vec<_> = (0..shards)
@@ -71,13 +94,7 @@ pub fn render_chunked(
                         let pool = &pools[k];
                         scope.spawn(move || {
                             pool.install(move || {
-                                render_batch(
-                                    &nets,
-                                    method,
-                                    background,
-                                    &RayBatch::slice(table, a..b),
-                                )
-                                .1
+                                render_range(&nets, method, background, table, a..b)
                             })
                         })
                     })
