@@ -51,7 +51,11 @@ fn main() {
         let sgemm_sharded = msnerf::stages::bench::sgemm_sharded_ceiling(65536, 256, 9, threads);
         let dfdx_sharded =
             msnerf::stages::bench::dfdx_matmul_sharded_gflops(65536, 256, 9, threads);
-        eprintln!("bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} GFLOP/s as {threads} one-thread shards; dfdx's matmul {dfdx_sharded:.1} GFLOP/s as shards");
+        eprintln!(
+            "bench: sgemm ceiling {sgemm:.1} GFLOP/s ({threads} threads), {sgemm_sharded:.1} \
+             GFLOP/s as {threads} one-thread shards; dfdx's matmul {dfdx_sharded:.1} GFLOP/s \
+             as shards"
+        );
         let presets = a
             .archs
             .iter()

@@ -113,11 +113,12 @@ fn perp_basis(d: [f64; 3]) -> ([f64; 3], [f64; 3]) {
     (e1, cross(u, e1))
 }
 
-/// One point drawn uniformly from the volume of the conical frustum {o + t d + ρ(cos φ e1 +
-/// sin φ e2) : t ∈ [t0, t1], ρ ≤ r t}: t has density ∝ t² (the disc area at t grows as t²),
-/// inverted as t = (t0³ + u(t1³ − t0³))^{1/3}; the point is uniform in the disc of radius r·t
-/// (ρ = r t √u₂). The disc radius is r·t in world units: `radius` is the spread of
-/// neighbouring *unnormalised* directions, so it is not rescaled by ‖d‖ (REFERENCE §5).
+/// One point drawn uniformly from the volume of the conical frustum
+/// {o + t d + ρ(cos φ e1 + sin φ e2) : t ∈ [t0, t1], ρ ≤ r t}: t has density ∝ t² (the
+/// disc area at t grows as t²), inverted as t = (t0³ + u(t1³ − t0³))^{1/3}; the point is
+/// uniform in the disc of radius r·t (ρ = r t √u₂). The disc radius is r·t in world units:
+/// `radius` is the spread of neighbouring *unnormalised* directions, so it is not rescaled
+/// by ‖d‖ (REFERENCE §5).
 struct Frustum {
     o: [f64; 3],
     d: [f64; 3],
@@ -399,10 +400,11 @@ fn ipe_of_perpendicular_coordinates_tends_to_pe_as_the_radius_shrinks() {
 fn ipe_matches_monte_carlo_over_the_frustum_at_low_frequencies() {
     // IPE is E[sin(2^l x)] under the Gaussian with the frustum's first two moments; the true
     // frustum average differs by the Gaussian approximation's error. To fourth order it is
-    // set by the excess kurtosis κ of the spread: e^{−k²σ²/2}·|κ|(kσ)⁴/24, and the frustum's
-    // marginals are uniform-like (κ = −6/5) or disc-like (κ = −1), i.e. ≈ (kσ)⁴/20. Degrees
-    // 0..2 are compared on an exaggerated cone (radius 0.05, 100× Blender's) where the
-    // damping is visible (kσ up to 0.64). MC: 1M points, standard error ≤ 1/√(2·1M) = 7e-4.
+    // set by the excess kurtosis κ of the spread: e^{−k²σ²/2}·|κ|(kσ)⁴/24, and the
+    // frustum's marginals are uniform-like (κ = −6/5) or disc-like (κ = −1), i.e.
+    // ≈ (kσ)⁴/20. Degrees 0..2 are compared on an exaggerated cone (radius 0.05, 100×
+    // Blender's) where the damping is visible (kσ up to 0.64). MC: 1M points, standard error
+    // ≤ 1/√(2·1M) = 7e-4.
     // Tolerance per feature: 3e-3 (4σ of MC) + 0.06·(kσ)⁴.
     let o = [0.1f32, -0.3, 0.2];
     let d = [0.6f32, -0.5, -0.9];
@@ -502,7 +504,8 @@ fn conical_frustum_gaussian_matches_monte_carlo() {
     let cases: &[([f32; 3], [f32; 3], f32, f32, f32)] = &[
         ([0.1, -0.3, 0.2], [0.6, -0.5, -0.9], 2.0, 2.6, 0.05),
         ([1.0, 2.0, -1.0], [0.0, 0.0, -1.0], 0.5, 3.0, 0.2), // axis-aligned d (zero components)
-        ([0.0, 0.0, 4.0], [2.0, -1.0, -3.0], 1.0, 1.2, 5.2e-4), // Blender-sized radius, ‖d‖ = 3.7
+        // Blender-sized radius, ‖d‖ = 3.7
+        ([0.0, 0.0, 4.0], [2.0, -1.0, -3.0], 1.0, 1.2, 5.2e-4),
     ];
     let n = 400_000;
     for (case, &(o, d, t0, t1, r)) in cases.iter().enumerate() {
@@ -565,7 +568,8 @@ fn stable_and_naive_frustum_forms_agree_where_naive_is_well_conditioned() {
 #[test]
 fn frustum_gaussian_scales_with_the_direction() {
     // Scaling d by k scales the along-ray spread by k and leaves the perpendicular spread
-    // (set by the radius, in world units) alone: var_c = t_var d_c² + r_var (1 − d_c²/‖d‖²).
+    // (set by the radius, in world units) alone:
+    // var_c = t_var d_c² + r_var (1 − d_c²/‖d‖²).
     // Checked against the formula in f64, down to tiny and up to huge directions.
     let (t0, t1, r) = (2.0f32, 2.25, 0.01);
     let (t_mean, t_var, r_var) = frustum_moments(t0, t1, r);
@@ -643,7 +647,11 @@ fn footprint_equals_the_spacing_of_neighbouring_pixels_at_that_depth() {
                 // Every pixel, corners included: the spacing on a plane of constant depth is z/f.
                 for (name, dn) in [("x", dx), ("y", dy)] {
                     let spacing = dist(at_depth(&cam, o, d, z), at_depth(&cam, o, dn, z));
-                    assert!(((spacing - s) / s).abs() <= tol, "level {level} pixel ({i},{j}) {name}-neighbour z={z}: spacing {spacing} vs s {s}");
+                    assert!(
+                        ((spacing - s) / s).abs() <= tol,
+                        "level {level} pixel ({i},{j}) {name}-neighbour z={z}: spacing \
+                         {spacing} vs s {s}"
+                    );
                 }
                 assert!(((s - z / cam.focal as f64) / s).abs() <= 1e-6);
             }

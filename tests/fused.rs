@@ -1,9 +1,10 @@
-//! Tests of the fully fused MLP (`msnerf::field::mlp`, `msnerf::field::fused`): its raw outputs and every parameter
-//! gradient against dfdx's own autodiff of the same network written with dfdx operations
-//! (matmul, broadcast bias, relu, and real concatenations for the skip and view layers,
-//! i.e. nerf-pytorch's layer list), on row counts that cross the fused blocks and end in a
-//! partial one; the render path against the training forward bit for bit; the same bits
-//! on every instruction set; and fixed results for a fixed thread count.
+//! Tests of the fully fused MLP (`msnerf::field::mlp`, `msnerf::field::fused`): its raw
+//! outputs and every parameter gradient against dfdx's own autodiff of the same network
+//! written with dfdx operations (matmul, broadcast bias, relu, and real concatenations for
+//! the skip and view layers, i.e. nerf-pytorch's layer list), on row counts that cross the
+//! fused blocks and end in a partial one; the render path against the training forward bit
+//! for bit; the same bits on every instruction set; and fixed results for a fixed thread
+//! count.
 
 use dfdx::prelude::*;
 use msnerf::field::fused::FUSED_ROWS;

@@ -230,7 +230,8 @@ fn products_follow_the_documented_operation_order_bit_for_bit_on_every_instructi
                     let got = case.run(isa, flags);
                     assert!(
                         bits(&got.0) == bits(&want.0) && bits(&got.1) == bits(&want.1),
-                        "{isa:?} m={m} n={n} k={ks:?} transposed={transposed} {flags:?}: differs from the documented order"
+                        "{isa:?} m={m} n={n} k={ks:?} transposed={transposed} {flags:?}: \
+                         differs from the documented order"
                     );
                 }
             }

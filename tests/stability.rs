@@ -303,7 +303,7 @@ fn zero_length_and_coincident_samples() {
     assert_eq!(w, vec![0.0, 0.0, 0.0, 1.0, 0.0]);
 }
 
-// ------------------------------------------------------------------ the renderer on degenerate rays
+// ----------------------------------------------------------- the renderer on degenerate rays
 
 const METHODS: [&str; 4] = ["nerf", "scale_raw", "scale_pe", "mipnerf"];
 
@@ -935,7 +935,8 @@ fn activations_at_extremes_and_against_f64() {
     assert_eq!(softplus(f32::NAN), 0.0);
     assert_eq!(softplus(f32::NEG_INFINITY), 0.0);
     assert_eq!(softplus(1e30), 1e30);
-    // f64 references on [−80, 80]: relative error ≤ 1e-6 (values down to 1.8e-35 are normal f32).
+    // f64 references on [−80, 80]: relative error ≤ 1e-6 (values down to 1.8e-35 are normal
+    // f32).
     for i in 0..=1600 {
         let x = -80.0 + 0.1 * i as f32;
         let xd = x as f64;
@@ -986,7 +987,7 @@ fn activations_at_extremes_and_against_f64() {
     assert!((c - 1.001).abs() < 1e-6);
 }
 
-// ------------------------------------------------------------------ loss gradients vs finite differences
+// ------------------------------------------------------ loss gradients vs finite differences
 
 /// Squared-error loss of one ray in f64: Σ_c (C_c − C*_c)².
 fn sq_loss(
@@ -1004,9 +1005,10 @@ fn sq_loss(
 
 #[test]
 fn rendering_loss_gradients_match_finite_differences_in_f64() {
-    // dL/dσ and dL/dc of L = ‖C − C*‖² via composite_backward with dL/dC = 2(C − C*), against
-    // 5-point central differences (h = 1e-3·max(σ, 0.01); colours h = 1e-6). Cases range from
-    // thin to saturated (total optical depth up to ~700) and include σ = 1e6 and σ = ∞ samples.
+    // dL/dσ and dL/dc of L = ‖C − C*‖² via composite_backward with dL/dC = 2(C − C*),
+    // against 5-point central differences (h = 1e-3·max(σ, 0.01); colours h = 1e-6). Cases
+    // range from thin to saturated (total optical depth up to ~700) and include σ = 1e6 and
+    // σ = ∞ samples.
     // Tolerance as in tests/volume.rs: 1e-4 relative + 1e-8 absolute.
     let mut rng = Pcg64::seed_from_u64(51);
     let mut worst = 0f64;

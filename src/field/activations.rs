@@ -6,8 +6,8 @@
 
 use crate::config::DensityActivation;
 
-/// `stable_sigmoid`: 1/(1+e^{−x}) without overflow for |x| large (100 → 1 exactly, −100 → 3.7e−44,
-/// never NaN; NaN input → 0.5).
+/// `stable_sigmoid`: 1/(1+e^{−x}) without overflow for |x| large (100 → 1 exactly,
+/// −100 → 3.7e−44, never NaN; NaN input → 0.5).
 #[inline]
 pub fn sigmoid(x: f32) -> f32 {
     if x.is_nan() {

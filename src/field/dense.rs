@@ -167,8 +167,8 @@ pub fn dense<const I: usize, const O: usize, T: Tape<f32, Cpu>>(
     dense_impl::<I, O, 1, T>(x, w, b, None, act, input_grad)
 }
 
-/// `act(x·Wᵀ + x₂·W₂ᵀ + b)`: a layer over the concatenation `[x, x₂]` without forming it.
-/// `x₂` receives no gradient (its tape, if any, is not consulted).
+/// `act(x·Wᵀ + x₂·W₂ᵀ + b)`: a layer over the concatenation `[x, x₂]` without forming
+/// it. `x₂` receives no gradient (its tape, if any, is not consulted).
 pub fn dense2<const I: usize, const I2: usize, const O: usize, T: Tape<f32, Cpu>, T2>(
     x: Act<I, T>,
     w: &Weight<O, I>,

@@ -353,7 +353,8 @@ pub fn cylinder_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
 }
 
 /// Lifts (t mean, t variance, radial variance) along direction d to a world-space
-/// Gaussian with diagonal covariance: mean o + t̄·d, variance σ_t²·d_i² + σ_r²(1 − d_i²/‖d‖²).
+/// Gaussian with diagonal covariance: mean o + t̄·d, variance
+/// σ_t²·d_i² + σ_r²(1 − d_i²/‖d‖²).
 fn lift_gaussian(
     origin: [f32; 3],
     d: [f32; 3],
@@ -375,7 +376,8 @@ fn lift_gaussian(
 ///
 /// Eq. 7 is evaluated through the scale-free ratios q = h²/(3μ² + h²) ∈ [0, 1] and
 /// p = (12μ² − h²)/(3μ² + h²), computed on μ and h divided by the larger of the two:
-/// t_mean = μ(1 + 2q), t_var = h²(1/3 − (4/15)qp), r_var = (rμ)²/4 + (rh)²(5/12 − (4/15)q).
+/// t_mean = μ(1 + 2q), t_var = h²(1/3 − (4/15)qp),
+/// r_var = (rμ)²/4 + (rh)²(5/12 − (4/15)q).
 /// Written with h⁴ and (3μ² + h²)² as in the paper, f32 intermediates underflow already at
 /// t ≈ 1e-9 (and overflow at t ≈ 1e10), silently turning t_var into h²/3 or 0.
 pub fn frustum_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {

@@ -624,8 +624,9 @@ impl BackBlock<'_> {
         kernel::gemm(isa, m, w, &to_feat, s.gf.as_mut_ptr(), w, &epi);
     }
 
-    /// Feature layer (linear) and density head: dWᵀ += lastᵀ·gf, dW_σ += gsᵀ·last; then the
-    /// last trunk output's gradient gf·W_feat + gs·w_σ, masked by its ReLU, into `s.cur`.
+    /// Feature layer (linear) and density head: dWᵀ += lastᵀ·gf, dW_σ += gsᵀ·last; then
+    /// the last trunk output's gradient gf·W_feat + gs·w_σ, masked by its ReLU, into
+    /// `s.cur`.
     unsafe fn feature_and_density(&self, s: &mut BackScratch, g: &mut PartGrads) {
         let (p, m, isa) = (self.p, self.m, self.p.isa);
         let w = p.w;

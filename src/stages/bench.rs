@@ -503,50 +503,124 @@ fn pct(x: f64, of: f64) -> String {
     }
 }
 
+/// The columns of a configuration's row in [`markdown`].
+const ROW_HEADER: [&str; 24] = [
+    "arch",
+    "method",
+    "shards",
+    "samples/step",
+    "step s",
+    "step CPU s",
+    "sampling",
+    "encoding",
+    "enc %",
+    "MLP fwd",
+    "MLP bwd",
+    "compositing",
+    "optimizer",
+    "MLP GFLOP/s",
+    "step GFLOP/s",
+    "% own (wall)",
+    "% own (CPU)",
+    "% 256 (wall)",
+    "render rays/s",
+    "render GFLOP/s",
+    "render % own (wall)",
+    "render % own (CPU)",
+    "faults/step",
+    "RSS MiB",
+];
+
 /// The report as Markdown: the ceilings, then one row per configuration.
 pub fn markdown(r: &BenchReport) -> String {
     let mut s = format!(
-        "threads {}; 65536×256·256×256 through gemm 0.19: {:.1} GFLOP/s on {} threads, {:.1} GFLOP/s as {} one-thread shards; dfdx's matmul (gemm 0.15) as shards {:.1} GFLOP/s; peak RSS {:.0} MiB\n\n",
-        r.threads, r.sgemm_gflops, r.threads, r.sgemm_sharded_gflops, r.threads, r.dfdx_matmul_sharded_gflops, r.peak_rss_mib
+        "threads {}; 65536×256·256×256 through gemm 0.19: {:.1} GFLOP/s on {} threads, \
+         {:.1} GFLOP/s as {} one-thread shards; dfdx's matmul (gemm 0.15) as shards \
+         {:.1} GFLOP/s; peak RSS {:.0} MiB\n\n",
+        r.threads,
+        r.sgemm_gflops,
+        r.threads,
+        r.sgemm_sharded_gflops,
+        r.threads,
+        r.dfdx_matmul_sharded_gflops,
+        r.peak_rss_mib
     );
     s.push_str(&ceiling_table(&r.ceilings));
-    s.push_str("\nPercentages: of the fastest ceiling at the architecture's own width (\"own\") and of gemm's one product at 256 (\"256\"); \"wall\" compares GFLOP/s, \"CPU\" GFLOP per CPU second (robust to other load).\n\n");
-    s.push_str("| arch | method | shards | samples/step | step s | step CPU s | sampling | encoding | enc % | MLP fwd | MLP bwd | compositing | optimizer | MLP GFLOP/s | step GFLOP/s | % own (wall) | % own (CPU) | % 256 (wall) | render rays/s | render GFLOP/s | render % own (wall) | render % own (CPU) | faults/step | RSS MiB |\n");
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str(
+        "\nPercentages: of the fastest ceiling at the architecture's own width (\"own\") and \
+         of gemm's one product at 256 (\"256\"); \"wall\" compares GFLOP/s, \"CPU\" GFLOP per \
+         CPU second (robust to other load).\n\n",
+    );
+    s.push_str(&table_row(ROW_HEADER.map(String::from)));
+    s.push_str(&format!(
+        "|---|---|{}\n",
+        "---:|".repeat(ROW_HEADER.len() - 2)
+    ));
     for x in &r.rows {
-        let t = &x.step;
-        let (own_wall, own_cpu) = r
-            .ceiling_at(x.width)
-            .map_or((f64::NAN, f64::NAN), |c| (c.gflops(), c.gflops_per_cpu_s()));
-        s.push_str(&format!(
-            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} | {:.1} | {} | {} | {} | {:.0} | {:.1} | {} | {} | {:.0} | {:.0} |\n",
-            x.arch, x.method, x.shards, x.samples_per_step, t.total, x.step_cpu_s, t.sampling, t.encoding,
-            pct(t.encoding, t.total), t.mlp_forward, t.mlp_backward, t.compositing, t.optimizer,
-            x.mlp_gflops, x.step_gflops, pct(x.step_gflops, own_wall), pct(x.step_gflops_per_cpu_s, own_cpu),
-            pct(x.step_gflops, r.ceiling()), x.render_rays_per_s, x.render_gflops, pct(x.render_gflops, own_wall),
-            pct(x.render_gflops_per_cpu_s, own_cpu), x.faults_per_step, x.rss_mib
-        ));
+        s.push_str(&table_row(row_cells(r, x)));
     }
     s
+}
+
+fn table_row(cells: impl IntoIterator<Item = String>) -> String {
+    format!(
+        "| {} |\n",
+        cells.into_iter().collect::<Vec<_>>().join(" | ")
+    )
+}
+
+/// One configuration's cells, in [`ROW_HEADER`] order.
+fn row_cells(r: &BenchReport, x: &BenchRow) -> Vec<String> {
+    let t = &x.step;
+    let (own_wall, own_cpu) = r
+        .ceiling_at(x.width)
+        .map_or((f64::NAN, f64::NAN), |c| (c.gflops(), c.gflops_per_cpu_s()));
+    let f = |v: f64, digits: usize| format!("{v:.digits$}");
+    vec![
+        x.arch.clone(),
+        x.method.clone(),
+        x.shards.to_string(),
+        x.samples_per_step.to_string(),
+        f(t.total, 3),
+        f(x.step_cpu_s, 3),
+        f(t.sampling, 3),
+        f(t.encoding, 3),
+        pct(t.encoding, t.total),
+        f(t.mlp_forward, 3),
+        f(t.mlp_backward, 3),
+        f(t.compositing, 3),
+        f(t.optimizer, 3),
+        f(x.mlp_gflops, 1),
+        f(x.step_gflops, 1),
+        pct(x.step_gflops, own_wall),
+        pct(x.step_gflops_per_cpu_s, own_cpu),
+        pct(x.step_gflops, r.ceiling()),
+        f(x.render_rays_per_s, 0),
+        f(x.render_gflops, 1),
+        pct(x.render_gflops, own_wall),
+        pct(x.render_gflops_per_cpu_s, own_cpu),
+        f(x.faults_per_step, 0),
+        f(x.rss_mib, 0),
+    ]
 }
 
 /// The ceilings as a table, each product as GFLOP/s (summed over the shards) and GFLOP per
 /// CPU second (per core).
 fn ceiling_table(ceilings: &[Ceiling]) -> String {
-    let mut s = String::from("| ceiling: 65536×W·W×W as shards, GFLOP/s (GFLOP per CPU s, per core) | gemm 0.19, one product | gemm 0.19, cached blocks | fused kernel, one product | fused kernel, cached blocks |\n|---|---:|---:|---:|---:|\n");
+    let mut s = String::from(
+        "| ceiling: 65536×W·W×W as shards, GFLOP/s (GFLOP per CPU s, per core) \
+         | gemm 0.19, one product | gemm 0.19, cached blocks | fused kernel, one product \
+         | fused kernel, cached blocks |\n|---|---:|---:|---:|---:|\n",
+    );
+    let pair = |g: f64, c: f64| format!("{g:.1} ({c:.1})");
     for c in ceilings {
-        s.push_str(&format!(
-            "| W = {} | {:.1} ({:.1}) | {:.1} ({:.1}) | {:.1} ({:.1}) | {:.1} ({:.1}) |\n",
-            c.width,
-            c.gemm_gflops,
-            c.gemm_gflops_per_cpu_s,
-            c.gemm_blocked_gflops,
-            c.gemm_blocked_gflops_per_cpu_s,
-            c.kernel_gflops,
-            c.kernel_gflops_per_cpu_s,
-            c.kernel_blocked_gflops,
-            c.kernel_blocked_gflops_per_cpu_s
-        ));
+        s.push_str(&table_row([
+            format!("W = {}", c.width),
+            pair(c.gemm_gflops, c.gemm_gflops_per_cpu_s),
+            pair(c.gemm_blocked_gflops, c.gemm_blocked_gflops_per_cpu_s),
+            pair(c.kernel_gflops, c.kernel_gflops_per_cpu_s),
+            pair(c.kernel_blocked_gflops, c.kernel_blocked_gflops_per_cpu_s),
+        ]));
     }
     s
 }
