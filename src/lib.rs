@@ -7,7 +7,7 @@
 //!   images, training logs, run directories), matrix products;
 //! - [`data`]: cameras, datasets on disk, the multiscale pyramid, prepared ray tables;
 //! - [`metrics`]: image metrics;
-//! - [`field`]: the radiance field (encodings, the dense layer, the MLP, activations);
+//! - [`field`]: the radiance field (encodings, the MLP, activations);
 //! - [`ray`]: what happens along one ray (sample placement, volume compositing);
 //! - [`method`]: a method resolved from its config: inputs, sampler, activations, loss;
 //! - [`render`]: the coarse → fine passes and the data-parallel drivers;

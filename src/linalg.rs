@@ -1,10 +1,9 @@
 //! Matrix products on f32 slices through gemm's kernels (`gemm-f32`, AVX-512 or AVX2
-//! chosen at run time): the one place that calls them, for the dense layers and LPIPS'
-//! convolutions.
+//! chosen at run time): the one place that calls them, for the benchmark's ceilings and
+//! LPIPS' convolutions.
 
 /// `c (m×n) = a (m×k) · b (k×n)`, all row-major, with the thread count of the current
-/// rayon pool (the products of the dense layers; the benchmark's ceiling is measured with
-/// it).
+/// rayon pool (the benchmark's ceiling is measured with it).
 pub fn product(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize) {
     product_on(a, b, c, m, k, n, rayon::current_num_threads())
 }
@@ -46,7 +45,7 @@ fn product_on(a: &[f32], b: &[f32], c: &mut [f32], m: usize, k: usize, n: usize,
 /// `dst`, `lhs` and `rhs` must address every element their sizes and strides reach, and
 /// `dst` must not overlap the inputs.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn matmul(
+unsafe fn matmul(
     m: usize,
     n: usize,
     k: usize,

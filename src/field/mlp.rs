@@ -13,20 +13,21 @@
 //!
 //! dfdx owns the parameters (tensors, their ids, the [`Gradients`] they receive) and the
 //! tape: [`Mlp::forward_traced`] records the fused network as one backward operation, the
-//! raw outputs are ordinary dfdx tensors, and the upstream gradient enters through a dfdx
-//! surrogate loss, so any dfdx operation may consume the outputs.
+//! raw outputs are ordinary dfdx tensors ([`Act`]: with the read access to their elements
+//! that dfdx 0.13 lacks), and the upstream gradient enters through a dfdx surrogate loss,
+//! so any dfdx operation may consume the outputs.
 //!
 //! Widths are run-time values: one compiled network for every width (the const-generic
 //! network it replaced compiled 16 of them), any position-feature width, hidden widths
 //! that are multiples of [`crate::config::WIDTH_MULTIPLE`].
 
 use crate::config::{MAX_WIDTH, WIDTH_MULTIPLE};
-use crate::field::dense::{put_grad, take_grad, Act};
 use crate::field::fused::{self, PartGrads, Weights};
 use crate::field::kernel::COLUMN_MULTIPLE;
 use crate::field::simd;
 use anyhow::{bail, Result};
 use dfdx::prelude::*;
+use dfdx::tensor::Storage;
 use rand::{Rng, SeedableRng};
 use std::sync::{Arc, OnceLock};
 
@@ -74,11 +75,6 @@ pub fn release_cached_buffers() {
     fused::release_pooled_buffers();
 }
 
-/// Rows per forward pass when rendering (kept for callers that size batches by it): the
-/// fused network streams any number of rows through [`fused::FUSED_ROWS`]-row blocks, so this
-/// bounds nothing but the callers' own buffers.
-pub const FORWARD_BLOCK: usize = 8192;
-
 /// A parameter tensor seen as a flat f32 buffer, whatever its shape.
 pub trait Param {
     fn len(&self) -> usize;
@@ -117,6 +113,89 @@ pub type Upstream<'a> = dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + 'a;
 
 /// The raw outputs of a traced pass (density n×1, colour n×3), carrying the tape.
 pub type TracedOutputs = (Act<1, OwnedTape<f32, Cpu>>, Act<3, OwnedTape<f32, Cpu>>);
+
+type Rows<const C: usize, T = NoneTape> = Tensor<(usize, Const<C>), f32, Cpu, T>;
+
+/// An n×C dfdx tensor (the raw outputs, the upstream gradients) together with read access
+/// to its elements.
+///
+/// dfdx 0.13 gives no public read access to a tensor's buffer except by copying it
+/// (`Tensorlike::data` is crate-private), so the buffer's address is kept from the moment
+/// the Vec is handed to dfdx (`tensor_from_vec` adopts it without copying or moving the
+/// heap buffer). Nothing writes a tensor's buffer while it is shared, and the reader holds
+/// the tensor, so the buffer is alive and unchanged while read.
+pub struct Act<const C: usize, T = NoneTape> {
+    tensor: Rows<C, T>,
+    values: *const f32,
+}
+
+impl<const C: usize> Act<C> {
+    /// Activations holding `values` (n rows of C), copied into a buffer from the device's
+    /// tensor cache.
+    pub fn from_host(dev: &Cpu, values: &[f32]) -> Self {
+        assert_eq!(
+            values.len() % C,
+            0,
+            "{} values are not rows of {C}",
+            values.len()
+        );
+        let mut buffer = take_buffer(dev, values.len());
+        buffer.copy_from_slice(values);
+        let values = buffer.as_ptr();
+        let rows = buffer.len() / C;
+        let tensor = dev.tensor_from_vec(buffer, (rows, Const::<C>));
+        Self { tensor, values }
+    }
+
+    /// The same activations carrying `tape` (the fused network records its backward on a
+    /// tape of its own).
+    pub fn put_tape<T>(self, tape: T) -> Act<C, T> {
+        Act {
+            tensor: self.tensor.put_tape(tape),
+            values: self.values,
+        }
+    }
+}
+
+impl<const C: usize, T> Act<C, T> {
+    pub fn rows(&self) -> usize {
+        self.tensor.shape().0
+    }
+
+    /// The elements, row-major.
+    pub fn values(&self) -> &[f32] {
+        // SAFETY: `values` is the start of `tensor`'s buffer of rows × C floats (see the
+        // type's comment); `self` holds the tensor, so the buffer lives while borrowed.
+        unsafe { std::slice::from_raw_parts(self.values, self.rows() * C) }
+    }
+
+    /// The dfdx tensor (with its tape), for dfdx operations.
+    pub fn into_tensor(self) -> Rows<C, T> {
+        self.tensor
+    }
+
+    /// The tensor without its tape, sharing buffer and id: for looking up this
+    /// activation's gradient in [`Gradients`].
+    pub fn untaped(&self) -> Rows<C> {
+        self.tensor.retaped::<NoneTape>()
+    }
+}
+
+/// A buffer of `len` floats drawn from the device's tensor cache.
+///
+/// The buffer is handed to dfdx with `tensor_from_vec`, and when that tensor is freed its
+/// buffer goes back into the cache; drawing these buffers from the same cache closes the
+/// loop (otherwise every pass would allocate fresh, page-faulting buffers and the cache
+/// would grow by one buffer per input per pass). The cache's zero-fill is one memset.
+fn take_buffer(dev: &Cpu, len: usize) -> Vec<f32> {
+    let mut cached: <Cpu as Storage<f32>>::Vec = dev.try_alloc_len(len).expect("cpu allocation");
+    let buffer = std::mem::take(&mut *cached);
+    // The emptied wrapper would file a zero-length buffer into the cache when dropped
+    // (an entry nothing ever takes out again, one per call); forgetting it leaks nothing
+    // but one reference count of the device's cache, which lives as long as the device.
+    std::mem::forget(cached);
+    buffer
+}
 
 /// The object-safe interface of an MLP of any width.
 pub trait Field: Send {
@@ -413,6 +492,24 @@ fn add_grad<S: Shape>(
             }
         }
     }
+    Ok(())
+}
+
+/// `t`'s gradient buffer, moved out of `grads` (allocated, zeroed, if it had none).
+fn take_grad<S: Shape>(
+    grads: &mut Gradients<f32, Cpu>,
+    t: &Tensor<S, f32, Cpu>,
+) -> Result<Vec<f32>, CpuError> {
+    Ok(std::mem::take(&mut **grads.get_or_alloc_mut(t)?))
+}
+
+/// Puts a buffer taken by [`take_grad`] back.
+fn put_grad<S: Shape>(
+    grads: &mut Gradients<f32, Cpu>,
+    t: &Tensor<S, f32, Cpu>,
+    buffer: Vec<f32>,
+) -> Result<(), CpuError> {
+    **grads.get_or_alloc_mut(t)? = buffer;
     Ok(())
 }
 

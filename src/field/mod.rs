@@ -1,10 +1,9 @@
 //! The radiance field: input encodings (and the vector sine and cosine they are evaluated
-//! with), the NeRF MLP (its parameters in `mlp`, the fully fused computation in `fused`,
-//! its register-tiled products in `kernel`), the per-layer fused dense layer, and the
-//! output activations. Knows nothing of rays, methods or files.
+//! with), the NeRF MLP (its parameters and dfdx's tape in `mlp`, the fully fused
+//! computation in `fused`, its register-tiled products in `kernel`), and the output
+//! activations. Knows nothing of rays, methods or files.
 
 pub mod activations;
-pub mod dense;
 pub mod encoding;
 pub mod fused;
 pub mod kernel;
