@@ -16,24 +16,10 @@
 //! single-point functions are the same code on one row, so both give the same bits.
 
 use crate::data::camera::RayShape;
+// The guards live with the vector sine and cosine that apply them; re-exported here, with
+// the encodings that need them.
+pub use crate::field::sincos::{flush_subnormal, safe_sin_cos};
 use crate::field::sincos::{damped_sin_cos_slice, sin_cos_slice};
-
-/// `safe_sin_cos`: sine and cosine that stay finite and accurate for any f32 argument.
-///
-/// Frequencies up to 2^15 times coordinates up to 1e4 give arguments near 3e8 rad, where
-/// a naive range reduction (x mod 2π in f32) loses every digit. Two facts keep the error
-/// bounded: the argument 2^l·x is exact in f32 (scaling by a power of two), and the
-/// platform's `sinf`/`cosf` reduce the argument exactly (Payne–Hanek), so the result
-/// is within about one f32 ulp of the f64 sine of the same f32 input. Non-finite input
-/// (NaN, ±inf) gives (0, 0) instead of NaN.
-#[inline]
-pub fn safe_sin_cos(x: f32) -> (f32, f32) {
-    if x.is_finite() {
-        x.sin_cos()
-    } else {
-        (0.0, 0.0)
-    }
-}
 
 /// `safe_sin`: see [`safe_sin_cos`].
 #[inline]
@@ -51,6 +37,9 @@ pub fn safe_cos(x: f32) -> f32 {
 pub const fn pe_width(bands: usize) -> usize {
     3 + 6 * bands
 }
+
+/// View-direction features: PE with 4 bands and identity.
+pub const DIR_FEATURES: usize = pe_width(4);
 
 /// Writes the NeRF positional encoding of `x` (identity included) into `out`
 /// (length 3 + 6·bands).
@@ -283,20 +272,6 @@ pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
     [e[0] * inv, e[1] * inv, e[2] * inv]
 }
 
-/// Guard `flush_subnormal`: values below f32's normal range (|x| < 2^−126) become 0.
-///
-/// IPE's damping exp(−4^l σ²/2) of the high degrees lands in the subnormal range for a
-/// band of variances before it underflows to 0, and every multiply-add with a subnormal
-/// operand takes a microcode assist on x86: measured, the first layer's products on
-/// Mip-NeRF's features ran ~5× slower than on NeRF's (the paper step 2.16 s vs 1.79 s).
-/// The change is below 1.2e-38 in absolute value, far under any feature's resolution.
-pub fn flush_subnormal(x: f32) -> f32 {
-    if x.abs() < f32::MIN_POSITIVE {
-        0.0
-    } else {
-        x
-    }
-}
 
 /// Integrated positional encoding of a Gaussian with mean `mean` and diagonal covariance
 /// `var` (Mip-NeRF Eq. 14): E[sin(2^l x)] = sin(2^l μ)·exp(−4^l σ²/2), likewise cos.

@@ -16,7 +16,7 @@
 //! gradients are summed in part order.
 
 use crate::field::kernel::{self, Epilogue, Term};
-use crate::field::mlp::DIR_FEATURES;
+use crate::field::encoding::DIR_FEATURES;
 use crate::field::simd::Isa;
 use std::cell::RefCell;
 use std::ops::Range;

@@ -31,8 +31,7 @@ use dfdx::tensor::Storage;
 use rand::{Rng, SeedableRng};
 use std::sync::{Arc, OnceLock};
 
-/// View-direction features: PE with 4 bands and identity.
-pub const DIR_FEATURES: usize = 27;
+pub use crate::field::encoding::DIR_FEATURES;
 
 // The kernel's products have a multiple of COLUMN_MULTIPLE columns: W and the view
 // layer's W/2.

@@ -4,9 +4,42 @@
 //! polynomials, within half an ulp + 3e-14 of the exact value for |x| ≤ 2^30 (libm's exact
 //! reduction beyond), and IPE's damping e^{−v/2} in f64 too, multiplied before the one
 //! rounding to f32. Per element (thread CPU time, AVX-512): 1.1 ns against libm's 6.9 ns.
+//! The scalar guards every encoder applies, [`safe_sin_cos`] and [`flush_subnormal`], live
+//! here too (`encoding` re-exports them), so that this module depends on no encoder.
 
-use crate::field::encoding::{flush_subnormal, safe_sin_cos};
 use crate::field::simd::{self, Isa};
+
+/// `safe_sin_cos`: sine and cosine that stay finite and accurate for any f32 argument.
+///
+/// Frequencies up to 2^15 times coordinates up to 1e4 give arguments near 3e8 rad, where
+/// a naive range reduction (x mod 2π in f32) loses every digit. Two facts keep the error
+/// bounded: the argument 2^l·x is exact in f32 (scaling by a power of two), and the
+/// platform's `sinf`/`cosf` reduce the argument exactly (Payne–Hanek), so the result
+/// is within about one f32 ulp of the f64 sine of the same f32 input. Non-finite input
+/// (NaN, ±inf) gives (0, 0) instead of NaN.
+#[inline]
+pub fn safe_sin_cos(x: f32) -> (f32, f32) {
+    if x.is_finite() {
+        x.sin_cos()
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+/// Guard `flush_subnormal`: values below f32's normal range (|x| < 2^−126) become 0.
+///
+/// IPE's damping exp(−4^l σ²/2) of the high degrees lands in the subnormal range for a
+/// band of variances before it underflows to 0, and every multiply-add with a subnormal
+/// operand takes a microcode assist on x86: measured, the first layer's products on
+/// Mip-NeRF's features ran ~5× slower than on NeRF's (the paper step 2.16 s vs 1.79 s).
+/// The change is below 1.2e-38 in absolute value, far under any feature's resolution.
+pub fn flush_subnormal(x: f32) -> f32 {
+    if x.abs() < f32::MIN_POSITIVE {
+        0.0
+    } else {
+        x
+    }
+}
 
 /// |x| above which a lane is handed to libm ([`safe_sin_cos`]): up to here the two-term
 /// reduction below is exact to 1.2e-16 (PE reaches 2^15·1e4 ≈ 3.3e8 at the guards' limit).
