@@ -337,6 +337,73 @@ fn every_numeric_config_field_is_checked_at_load() {
     eprintln!("{cases} config cases, each a clear error");
 }
 
+#[test]
+fn the_weight_initialisation_is_one_of_its_names() {
+    // `model.init`, shared or a method's own: a name not in the list is an error naming the
+    // file, the field, the value and the allowed names; each allowed name is accepted (the
+    // run gets past the config and fails on the missing prep instead).
+    let dir = temp_dir("init");
+    let missing = dir.join("no-such-prep");
+    let out = dir.join("out");
+    let base = "pipelines/presets/cpu_own.toml";
+    let mut cases = 0;
+    for key in ["model.init", "methods.mipnerf.model.init"] {
+        for value in ["xavier", "Glorot", "", "pytorch", "glorot"] {
+            let file = dir.join(format!("case{cases}.toml"));
+            with_value(base, key, toml::Value::String(value.into()), &file);
+            let args = [
+                "--prep",
+                s(&missing),
+                "--out",
+                s(&out),
+                "--method",
+                "mipnerf",
+                "--preset",
+                s(&file),
+            ]
+            .map(String::from);
+            let what = format!("{base}: {key} = {value:?}");
+            let bin = env!("CARGO_BIN_EXE_train");
+            if ["pytorch", "glorot"].contains(&value) {
+                expect_failure(&what, bin, &args, &["no manifest"]);
+            } else {
+                let shown = format!("{key} = {value}:");
+                let mentions = [s(&file), shown.as_str(), "one of pytorch, glorot"];
+                expect_failure(&what, bin, &args, &mentions);
+            }
+            cases += 1;
+        }
+    }
+    // A per-method model table takes the initialisation only: the network's size is the
+    // shared budget.
+    let file = dir.join("width.toml");
+    let text = std::fs::read_to_string(base).unwrap();
+    let text = text.replace(
+        "[methods.mipnerf.model]\ninit = \"glorot\"",
+        "[methods.mipnerf.model]\ninit = \"glorot\"\nwidth = 128",
+    );
+    assert!(text.contains("width = 128"));
+    std::fs::write(&file, text).unwrap();
+    let args = [
+        "--prep",
+        s(&missing),
+        "--out",
+        s(&out),
+        "--method",
+        "mipnerf",
+    ];
+    let mut args = args.map(String::from).to_vec();
+    args.extend(["--preset".into(), s(&file).into()]);
+    let bin = env!("CARGO_BIN_EXE_train");
+    expect_failure(
+        "width in [methods.mipnerf.model]",
+        bin,
+        &args,
+        &[s(&file), "width"],
+    );
+    eprintln!("{} init cases, each a clear error or accepted", cases + 1);
+}
+
 /// (binary, arguments before the flag, flag, kind, legitimate values, what a legitimate
 /// value fails on next).
 type Flag = (

@@ -5,8 +5,10 @@
 
 use std::path::Path;
 
-use msnerf::config::{load_preset, DensityActivation};
+use msnerf::config::{load_preset, DensityActivation, Init, ModelConfig, PresetConfig};
 use msnerf::method::{Method, NetworkLayout, PositionEncoding, Sampler, ScaleInput};
+use msnerf::train::checkpoint::{self, CheckpointMeta};
+use msnerf::train::trainer::Trainer;
 
 mod common;
 use common::{ok, s, temp_dir};
@@ -257,15 +259,29 @@ fn a_preset_can_train_each_method_with_its_own_recipe() {
         (2500, 0.01)
     );
     assert_eq!(mip.train.safeguards.precrop_iters, 0);
+    // Each its authors' initialisation: nerf-pytorch keeps PyTorch's default Linear init,
+    // google/mipnerf draws Glorot-uniform weights and zero biases.
+    assert_eq!(nerf.model.init().unwrap(), Init::PyTorch);
+    assert_eq!(mip.model.init().unwrap(), Init::Glorot);
+    let biases_zero = |p: &PresetConfig, name: &str| {
+        let mut nets = method(name, "cpu_own")
+            .build_networks(&p.model, p.train.seed)
+            .unwrap();
+        let mut params = nets.coarse.params_mut();
+        let biases = params.iter_mut().filter(|(n, _)| n.ends_with(".bias"));
+        biases
+            .map(|(_, b)| b.read())
+            .all(|b| b.iter().all(|&v| v == 0.0))
+    };
+    assert!(biases_zero(&mip, "mipnerf") && !biases_zero(&nerf, "nerf"));
     // The budget is the shared one; what a checkpoint records has no override table left.
     for p in [&nerf, &mip] {
+        let model = ModelConfig {
+            init: base.model.init.clone(),
+            ..p.model.clone()
+        };
         assert_eq!(
-            (
-                &p.model,
-                &p.sampling,
-                p.train.iterations,
-                p.train.batch_rays
-            ),
+            (&model, &p.sampling, p.train.iterations, p.train.batch_rays),
             (
                 &base.model,
                 &base.sampling,
@@ -278,7 +294,53 @@ fn a_preset_can_train_each_method_with_its_own_recipe() {
     // A method the preset does not name trains with its shared settings.
     let other = own.for_method("ipe_two_networks");
     assert_eq!(
-        (other.train.lr_init, other.train.safeguards.clone()),
-        (own.train.lr_init, own.train.safeguards.clone())
+        (
+            other.train.lr_init,
+            other.train.safeguards.clone(),
+            other.model.clone()
+        ),
+        (
+            own.train.lr_init,
+            own.train.safeguards.clone(),
+            own.model.clone()
+        )
+    );
+}
+
+#[test]
+fn the_checkpoint_records_the_initialisation_and_resume_holds_to_it() {
+    // The effective preset of Mip-NeRF under cpu_own, as `train` stores it, says "glorot";
+    // rendering builds the networks from it, and resuming under another init is refused.
+    let own = load_preset("cpu_own").unwrap();
+    let m = method("mipnerf", "cpu_own");
+    let mip = own.for_method("mipnerf");
+    let mut t = Trainer::new(m.clone(), mip.clone(), Some(1.0)).unwrap();
+    let meta = CheckpointMeta {
+        format_version: checkpoint::CHECKPOINT_VERSION,
+        method: m.clone(),
+        preset: mip.clone(),
+        scene: "none".into(),
+        iteration: 0,
+        elapsed_seconds: 0.0,
+        skipped_steps: 0,
+        adam_steps: t.opts.iter().map(|o| o.step).collect(),
+        params: t.nets.param_layout(),
+    };
+    let path = temp_dir("init_ckpt").join("checkpoint.npz");
+    checkpoint::save(&path, &meta, &mut t.nets, &t.opts).unwrap();
+    let (mut nets, read) = checkpoint::load_networks(&path).unwrap();
+    assert_eq!(read.preset.model.init, "glorot");
+    assert_eq!(read, meta);
+    let weights = |n: &mut Box<dyn msnerf::field::mlp::Field>| -> Vec<Vec<f32>> {
+        n.params_mut().iter().map(|(_, p)| p.read()).collect()
+    };
+    assert_eq!(weights(&mut nets.coarse), weights(&mut t.nets.coarse));
+    checkpoint::check_compatible(&path, &read, &m, &mip).unwrap();
+    let mut pytorch = mip.clone();
+    pytorch.model.init = "pytorch".into();
+    let err = checkpoint::check_compatible(&path, &read, &m, &pytorch).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("different configuration"),
+        "{err:#}"
     );
 }

@@ -1,11 +1,13 @@
 //! Tests of `msnerf::field::mlp`: network input widths per method, parameter counts against
 //! NeRF's layer list (595,844 per MLP for the paper architecture), and the parameter
 //! gradients of `Field::forward_backward` (host-injected upstream gradient) against central
-//! finite differences of `Field::forward`. Run from the repository root (cargo does), so
-//! that `pipelines/` resolves. Fixed seeds throughout.
+//! finite differences of `Field::forward`; the initialisations (PyTorch's default, the same
+//! bits as before it was a choice; Glorot-uniform's bound, variance and zero biases). Run
+//! from the repository root (cargo does), so that `pipelines/` resolves. Fixed seeds
+//! throughout.
 
-use msnerf::config::{load_preset, METHOD_NAMES};
-use msnerf::field::mlp::{build_field, Field, DIR_FEATURES};
+use msnerf::config::{load_preset, Init, METHOD_NAMES};
+use msnerf::field::mlp::{build_field, build_field_with, Field, DIR_FEATURES};
 use msnerf::method::Method;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -144,6 +146,142 @@ fn initialisation_is_seeded_and_within_pytorch_bounds() {
             "{name} looks unscaled"
         );
     }
+}
+
+/// The fans of each parameter's layer in NeRF's layer list (the split skip and view
+/// layers count as the whole concatenated layer: Linear(W + IN, W), Linear(W + 27, H)).
+fn layer_fans(name: &str, inp: usize, w: usize, skip: usize) -> (usize, usize) {
+    let h = w / 2;
+    let layer = name.split('.').next().unwrap();
+    match layer {
+        "layer0" => (inp, w),
+        "skip_input" => (w + inp, w),
+        "sigma" => (w, 1),
+        "feature" => (w, w),
+        "view" | "view_dir" => (w + DIR_FEATURES, h),
+        "rgb" => (h, 3),
+        _ => {
+            let k: usize = layer.trim_start_matches("layer").parse().unwrap();
+            (if k == skip { w + inp } else { w }, w)
+        }
+    }
+}
+
+#[test]
+fn glorot_init_draws_weights_within_its_bound_with_its_variance_and_zero_biases() {
+    // Mip-NeRF's network at the paper size (96 IPE features, 8×256, skip into layer 5),
+    // Glorot-uniform as google/mipnerf: weights U(±√(6/(fan_in + fan_out))), biases 0.
+    let (inp, w, skip) = (96, 256, 5);
+    let mut net = build_field_with(inp, w, 8, skip, Init::Glorot, 3).unwrap();
+    let mut again = build_field_with(inp, w, 8, skip, Init::Glorot, 3).unwrap();
+    let mut large = 0;
+    for ((name, p), (_, q)) in net.params_mut().into_iter().zip(again.params_mut()) {
+        let v = p.read();
+        assert_eq!(v, q.read(), "{name}: same seed, same weights");
+        if name.ends_with(".bias") {
+            assert!(
+                v.iter().all(|&b| b == 0.0),
+                "{name}: Glorot biases are zero"
+            );
+            continue;
+        }
+        let (fan_in, fan_out) = layer_fans(&name, inp, w, skip);
+        let bound = (6.0 / (fan_in + fan_out) as f64).sqrt();
+        // One ulp of slack for the f32 rounding of the bound itself.
+        let max = v.iter().fold(0f64, |m, &x| m.max(x.abs() as f64));
+        assert!(
+            max <= bound * (1.0 + 1e-6),
+            "{name}: |w| up to {max}, beyond √(6/({fan_in} + {fan_out})) = {bound}"
+        );
+        if v.len() >= 16_384 {
+            // U(±b) has variance b²/3; the sample variance of n ≥ 16k draws is within
+            // ±0.7 % of it at 1σ (var(x²)/E(x²)² = 4/5): 3 % is 4σ.
+            let n = v.len() as f64;
+            let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
+            let var = v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            let want = bound * bound / 3.0;
+            assert!(
+                (var / want - 1.0).abs() < 0.03,
+                "{name}: sample variance {var:.3e}, U(±{bound:.4}) has {want:.3e}"
+            );
+            assert!(
+                max > 0.99 * bound,
+                "{name}: draws stop at {max}, bound {bound}"
+            );
+            large += 1;
+        }
+    }
+    // layer0..7, skip_input, feature and the view layer's W-wide half are large enough for
+    // the variance (view_dir is 128×27, the heads smaller).
+    assert_eq!(large, 11);
+}
+
+/// The weights PyTorch's default init drew before the initialisation became a choice
+/// (the seed formula of `Layer::new` then): one Pcg64 stream, layers in NeRF's order,
+/// weights then bias, each U(±1/√fan_in) in f32.
+fn pytorch_init_as_before(
+    inp: usize,
+    w: usize,
+    depth: usize,
+    skip: usize,
+    seed: u64,
+) -> Vec<Vec<f32>> {
+    let h = w / 2;
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut out = Vec::new();
+    let mut layer = |outs: usize, ins: usize, fan_in: usize, bias: bool| {
+        let b = 1.0 / (fan_in as f32).sqrt();
+        out.push((0..outs * ins).map(|_| rng.gen_range(-b..b)).collect());
+        if bias {
+            out.push((0..outs).map(|_| rng.gen_range(-b..b)).collect());
+        }
+    };
+    layer(w, inp, inp, true);
+    for k in 1..depth {
+        layer(w, w, if k == skip { w + inp } else { w }, true);
+    }
+    layer(w, inp, w + inp, false);
+    layer(1, w, w, true);
+    layer(w, w, w, true);
+    layer(h, w, w + DIR_FEATURES, true);
+    layer(h, DIR_FEATURES, w + DIR_FEATURES, false);
+    layer(3, h, h, true);
+    out
+}
+
+#[test]
+fn pytorch_init_is_the_default_and_draws_the_same_bits_as_before() {
+    let bits = |net: &mut dyn Field| -> Vec<Vec<u32>> {
+        net.params_mut()
+            .iter()
+            .map(|(_, p)| p.read().iter().map(|v| v.to_bits()).collect())
+            .collect()
+    };
+    let as_bits = |v: Vec<Vec<f32>>| -> Vec<Vec<u32>> {
+        v.iter()
+            .map(|l| l.iter().map(|x| x.to_bits()).collect())
+            .collect()
+    };
+    for (inp, w, depth, skip, seed) in [(63, 32, 4, 2, 42), (96, 64, 4, 2, 3), (71, 256, 8, 5, 7)] {
+        let want = as_bits(pytorch_init_as_before(inp, w, depth, skip, seed));
+        let mut default = build_field(inp, w, depth, skip, seed).unwrap();
+        let mut named = build_field_with(inp, w, depth, skip, Init::PyTorch, seed).unwrap();
+        assert_eq!(bits(default.as_mut()), want, "IN={inp} W={w}: default init");
+        assert_eq!(bits(named.as_mut()), want, "IN={inp} W={w}: init = pytorch");
+    }
+    // A preset without `model.init` means PyTorch's; the cpu preset's networks (through the
+    // method, whose seed formula is 2·seed + 1 for the coarse network) are those weights.
+    let cpu = load_preset("cpu").unwrap();
+    assert_eq!(cpu.model.init, "pytorch");
+    assert_eq!(cpu.model.init().unwrap(), Init::PyTorch);
+    let m = Method::load("mipnerf", &cpu).unwrap();
+    let mut nets = m.build_networks(&cpu.model, 0).unwrap();
+    let want = as_bits(pytorch_init_as_before(96, 64, 4, 2, 1));
+    assert_eq!(
+        bits(nets.coarse.as_mut()),
+        want,
+        "mipnerf / cpu: PyTorch's init"
+    );
 }
 
 // ------------------------------------------------------------------ gradients

@@ -1,7 +1,7 @@
 //! Preset configs (`pipelines/presets/*.toml`): the network size, sample counts, training
 //! budget and schedule, and the render chunk, shared by every method of a comparison.
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
 use super::check::{self, Origin};
@@ -14,6 +14,60 @@ pub struct ModelConfig {
     pub depth: usize,
     pub skip: usize,
     pub view_width: usize,
+    /// How the MLP's weights and biases are drawn: `"pytorch"` (PyTorch's default Linear
+    /// init, as nerf-pytorch; the default) or `"glorot"` (Glorot-uniform weights, zero
+    /// biases, as google/mipnerf). A name here, checked at load ([`Init::NAMES`]), so a
+    /// typo reads like every other bad value; [`ModelConfig::init`] gives the kind.
+    #[serde(default = "default_init")]
+    pub init: String,
+}
+
+fn default_init() -> String {
+    Init::PyTorch.name().to_string()
+}
+
+/// The weight initialisation of the MLP (`model.init`), for each layer of fan-in `i` and
+/// fan-out `o` (a split layer counts as the whole concatenated layer it stands for).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Init {
+    /// PyTorch's default `nn.Linear` init, which nerf-pytorch keeps: weights and biases
+    /// U(±1/√i).
+    PyTorch,
+    /// Glorot-uniform weights U(±√(6/(i + o))), zero biases: google/mipnerf's `nn.Dense`
+    /// with `kernel_init=glorot_uniform()` and flax's default zero `bias_init`
+    /// (internal/models.py, class MLP, `dense_layer`, lines 192–193 at 84c969e).
+    Glorot,
+}
+
+impl Init {
+    /// The names `model.init` takes, in the order of [`Init::ALL`].
+    pub const NAMES: [&'static str; 2] = ["pytorch", "glorot"];
+    pub const ALL: [Init; 2] = [Init::PyTorch, Init::Glorot];
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    pub fn from_name(name: &str) -> Option<Init> {
+        Self::NAMES
+            .iter()
+            .position(|n| *n == name)
+            .map(|k| Self::ALL[k])
+    }
+}
+
+impl ModelConfig {
+    /// The initialisation `init` names (an error for a name the load check would refuse).
+    pub fn init(&self) -> Result<Init> {
+        match Init::from_name(&self.init) {
+            Some(i) => Ok(i),
+            None => bail!(
+                "model.init = {}: expected one of {}",
+                self.init,
+                Init::NAMES.join(", ")
+            ),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,15 +135,27 @@ pub struct RenderConfig {
     pub chunk_rays: usize,
 }
 
-/// Per-method overrides inside a preset (`[methods.mipnerf.sampling]`,
-/// `[methods.mipnerf.train]`): how a method's authors train it, beside the shared budget.
+/// Per-method overrides inside a preset (`[methods.mipnerf.model]`,
+/// `[methods.mipnerf.sampling]`, `[methods.mipnerf.train]`): how a method's authors train
+/// it, beside the shared budget.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MethodOverride {
     #[serde(default)]
+    pub model: Option<ModelOverride>,
+    #[serde(default)]
     pub sampling: Option<SamplingConfig>,
     #[serde(default)]
     pub train: Option<TrainOverride>,
+}
+
+/// The model fields a method may set for itself in a preset: its initialisation (the
+/// network's size is the shared budget).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelOverride {
+    #[serde(default)]
+    pub init: Option<String>,
 }
 
 /// The training fields a method may set for itself in a preset.
@@ -128,6 +194,9 @@ impl PresetConfig {
     pub fn for_method(&self, method: &str) -> PresetConfig {
         let mut p = self.clone();
         if let Some(o) = self.methods.get(method) {
+            if let Some(init) = o.model.as_ref().and_then(|m| m.init.as_ref()) {
+                p.model.init = init.clone();
+            }
             if let Some(s) = &o.sampling {
                 p.sampling = s.clone();
             }
@@ -188,6 +257,7 @@ impl PresetConfig {
         check::count(origin, "model.depth", m.depth, 2, 16)?;
         check::count(origin, "model.skip", m.skip, 1, m.depth - 1)?;
         check::one_of(origin, "model.view_width", m.view_width, &[m.width / 2])?;
+        check::one_of(origin, &f("model.init"), m.init.as_str(), &Init::NAMES)?;
         // Two coarse samples at least: the fine pass resamples between them.
         let s = &self.sampling;
         check::count(

@@ -9,7 +9,8 @@
 //!
 //! Concatenations are written as sums of two products, `[h, x]·Wᵀ = h·W_hᵀ + x·W_xᵀ`, in
 //! one accumulation (no concatenated activations). Both halves are initialised as one
-//! layer of fan-in `W + IN` would be.
+//! layer of fan-in `W + IN` (and fan-out `W`) would be, by PyTorch's default or by Glorot
+//! ([`crate::config::Init`]).
 //!
 //! dfdx owns the parameters (tensors, their ids, the [`Gradients`] they receive) and the
 //! tape: [`Mlp::forward_traced`] records the fused network as one backward operation, the
@@ -21,7 +22,7 @@
 //! network it replaced compiled 16 of them), any position-feature width, hidden widths
 //! that are multiples of [`crate::config::WIDTH_MULTIPLE`].
 
-use crate::config::{MAX_WIDTH, WIDTH_MULTIPLE};
+use crate::config::{Init, MAX_WIDTH, WIDTH_MULTIPLE};
 use crate::field::fused::{self, PartGrads, Weights};
 use crate::field::kernel::COLUMN_MULTIPLE;
 use crate::field::simd;
@@ -237,17 +238,34 @@ struct Layer {
 }
 
 impl Layer {
-    /// PyTorch's default Linear init (as nerf-pytorch): U(±1/√fan_in), weight then bias.
-    fn new(outs: usize, ins: usize, fan_in: usize, bias: bool, rng: &mut rand_pcg::Pcg64) -> Self {
+    /// A layer of `outs`×`ins` weights, drawn for a layer of fan-in `fan.0` and fan-out
+    /// `fan.1` (a split half gets the whole layer's fans):
+    /// - PyTorch's default Linear init (as nerf-pytorch): U(±1/√fan_in), weight then bias;
+    /// - Glorot-uniform (as google/mipnerf): weights U(±√(6/(fan_in + fan_out))), biases
+    ///   zero (nothing drawn for them).
+    fn new(
+        outs: usize,
+        ins: usize,
+        fan: (usize, usize),
+        init: Init,
+        bias: bool,
+        rng: &mut rand_pcg::Pcg64,
+    ) -> Self {
         let dev = param_device();
-        let bound = 1.0 / (fan_in as f32).sqrt();
+        let (fan_in, fan_out) = fan;
+        let bound = match init {
+            Init::PyTorch => 1.0 / (fan_in as f32).sqrt(),
+            Init::Glorot => (6.0 / (fan_in + fan_out) as f32).sqrt(),
+        };
         let mut fill =
             |len: usize| -> Vec<f32> { (0..len).map(|_| rng.gen_range(-bound..bound)).collect() };
         let mut weight: Matrix = dev.zeros_like(&(outs, ins));
         weight.copy_from(&fill(outs * ins));
         let bias = bias.then(|| {
             let mut b: Vector = dev.zeros_like(&(outs,));
-            b.copy_from(&fill(outs));
+            if init == Init::PyTorch {
+                b.copy_from(&fill(outs));
+            }
             b
         });
         Self { weight, bias }
@@ -298,28 +316,33 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    /// Builds the network with seeded initialisation (same seed → same weights, drawn in
-    /// the order the const-generic network drew them: a checkpoint's seed means the same).
+    /// Builds the network with seeded initialisation (same seed → same weights; with
+    /// PyTorch's init drawn in the order the const-generic network drew them: a
+    /// checkpoint's seed means the same).
     pub fn new(
         inp: usize,
         width: usize,
         view: usize,
         depth: usize,
         skip: usize,
+        init: Init,
         seed: u64,
     ) -> Self {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
         let (w, h) = (width, view);
-        let first = Layer::new(w, inp, inp, true, &mut rng);
+        let mut layer = |outs: usize, ins: usize, fan_in: usize, bias: bool| {
+            Layer::new(outs, ins, (fan_in, outs), init, bias, &mut rng)
+        };
+        let first = layer(w, inp, inp, true);
         let trunk = (1..depth)
-            .map(|k| Layer::new(w, w, if k == skip { w + inp } else { w }, true, &mut rng))
+            .map(|k| layer(w, w, if k == skip { w + inp } else { w }, true))
             .collect();
-        let skip_input = Layer::new(w, inp, w + inp, false, &mut rng);
-        let sigma = Layer::new(1, w, w, true, &mut rng);
-        let feature = Layer::new(w, w, w, true, &mut rng);
-        let view_feature = Layer::new(h, w, w + DIR_FEATURES, true, &mut rng);
-        let view_dir = Layer::new(h, DIR_FEATURES, w + DIR_FEATURES, false, &mut rng);
-        let rgb = Layer::new(3, h, h, true, &mut rng);
+        let skip_input = layer(w, inp, w + inp, false);
+        let sigma = layer(1, w, w, true);
+        let feature = layer(w, w, w, true);
+        let view_feature = layer(h, w, w + DIR_FEATURES, true);
+        let view_dir = layer(h, DIR_FEATURES, w + DIR_FEATURES, false);
+        let rgb = layer(3, h, h, true);
         Self {
             inp,
             width,
@@ -608,13 +631,27 @@ impl Field for Mlp {
 }
 
 /// Builds an MLP for `in_features` position features and hidden width `width` (view
-/// width `width / 2`): any position-feature width, a hidden width that is a multiple of
-/// [`WIDTH_MULTIPLE`] up to [`MAX_WIDTH`] (what the fused kernel's products take).
+/// width `width / 2`), with PyTorch's default init: see [`build_field_with`].
 pub fn build_field(
     in_features: usize,
     width: usize,
     depth: usize,
     skip: usize,
+    seed: u64,
+) -> Result<Box<dyn Field>> {
+    build_field_with(in_features, width, depth, skip, Init::PyTorch, seed)
+}
+
+/// Builds an MLP for `in_features` position features and hidden width `width` (view
+/// width `width / 2`), initialised by `init`: any position-feature width, a hidden width
+/// that is a multiple of [`WIDTH_MULTIPLE`] up to [`MAX_WIDTH`] (what the fused kernel's
+/// products take).
+pub fn build_field_with(
+    in_features: usize,
+    width: usize,
+    depth: usize,
+    skip: usize,
+    init: Init,
     seed: u64,
 ) -> Result<Box<dyn Field>> {
     if in_features == 0 {
@@ -635,6 +672,7 @@ pub fn build_field(
         width / 2,
         depth,
         skip,
+        init,
         seed,
     )))
 }

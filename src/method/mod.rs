@@ -20,7 +20,7 @@ use crate::config::{
 use crate::data::camera::footprint_at;
 use crate::data::manifest::RayTable;
 use crate::field::activations;
-use crate::field::mlp::{build_field, DIR_FEATURES};
+use crate::field::mlp::{build_field_with, DIR_FEATURES};
 use crate::field::networks::Networks;
 use crate::ray::volume::Spacing;
 
@@ -264,15 +264,18 @@ impl Method {
         }
     }
 
-    /// The method's networks for a preset's model size, seeded (same seed → same weights).
+    /// The method's networks for a preset's model size and initialisation, seeded (same
+    /// seed → same weights).
     pub fn build_networks(&self, model: &ModelConfig, seed: u64) -> Result<Networks> {
         let in_f = self.position_features();
+        let init = model.init()?;
         let build = |k: u64| {
-            build_field(
+            build_field_with(
                 in_f,
                 model.width,
                 model.depth,
                 model.skip,
+                init,
                 seed.wrapping_mul(2).wrapping_add(k),
             )
         };
