@@ -16,10 +16,10 @@
 //! single-point functions are the same code on one row, so both give the same bits.
 
 use crate::data::camera::RayShape;
+use crate::field::sincos::{damped_sin_cos_slice, sin_cos_slice};
 // The guards live with the vector sine and cosine that apply them; re-exported here, with
 // the encodings that need them.
 pub use crate::field::sincos::{flush_subnormal, safe_sin_cos};
-use crate::field::sincos::{damped_sin_cos_slice, sin_cos_slice};
 
 /// `safe_sin`: see [`safe_sin_cos`].
 #[inline]
@@ -271,7 +271,6 @@ pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
     let inv = 1.0 / (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
     [e[0] * inv, e[1] * inv, e[2] * inv]
 }
-
 
 /// Integrated positional encoding of a Gaussian with mean `mean` and diagonal covariance
 /// `var` (Mip-NeRF Eq. 14): E[sin(2^l x)] = sin(2^l μ)·exp(−4^l σ²/2), likewise cos.

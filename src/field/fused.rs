@@ -15,8 +15,8 @@
 //! counts; outputs do not depend on the split (rows are independent), the parts' weight
 //! gradients are summed in part order.
 
-use crate::field::kernel::{self, Epilogue, Term};
 use crate::field::encoding::DIR_FEATURES;
+use crate::field::kernel::{self, Epilogue, Term};
 use crate::field::simd::Isa;
 use std::cell::RefCell;
 use std::ops::Range;
