@@ -346,24 +346,28 @@ fn the_weight_initialisation_is_one_of_its_names() {
     let missing = dir.join("no-such-prep");
     let out = dir.join("out");
     let base = "pipelines/presets/cpu_own.toml";
+    // train's arguments for Mip-NeRF under a preset file.
+    let args = |preset: &Path| -> Vec<String> {
+        let a = [
+            "--prep",
+            s(&missing),
+            "--out",
+            s(&out),
+            "--method",
+            "mipnerf",
+        ];
+        let mut a: Vec<String> = a.map(String::from).to_vec();
+        a.extend(["--preset".into(), s(preset).into()]);
+        a
+    };
+    let bin = env!("CARGO_BIN_EXE_train");
     let mut cases = 0;
     for key in ["model.init", "methods.mipnerf.model.init"] {
         for value in ["xavier", "Glorot", "", "pytorch", "glorot"] {
             let file = dir.join(format!("case{cases}.toml"));
             with_value(base, key, toml::Value::String(value.into()), &file);
-            let args = [
-                "--prep",
-                s(&missing),
-                "--out",
-                s(&out),
-                "--method",
-                "mipnerf",
-                "--preset",
-                s(&file),
-            ]
-            .map(String::from);
+            let args = args(&file);
             let what = format!("{base}: {key} = {value:?}");
-            let bin = env!("CARGO_BIN_EXE_train");
             if ["pytorch", "glorot"].contains(&value) {
                 expect_failure(&what, bin, &args, &["no manifest"]);
             } else {
@@ -384,17 +388,7 @@ fn the_weight_initialisation_is_one_of_its_names() {
     );
     assert!(text.contains("width = 128"));
     std::fs::write(&file, text).unwrap();
-    let args = [
-        "--prep",
-        s(&missing),
-        "--out",
-        s(&out),
-        "--method",
-        "mipnerf",
-    ];
-    let mut args = args.map(String::from).to_vec();
-    args.extend(["--preset".into(), s(&file).into()]);
-    let bin = env!("CARGO_BIN_EXE_train");
+    let args = args(&file);
     expect_failure(
         "width in [methods.mipnerf.model]",
         bin,
