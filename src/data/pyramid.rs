@@ -331,10 +331,20 @@ pub fn crop(img: RgbaImage, width: u32, height: u32) -> RgbaImage {
     }
 }
 
-/// 2×2 box mean of a row-major w×h image (w, h even), in f64.
-fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
+/// Each 2×2 block of a row-major w×h image (w, h even) reduced by `mean(a00, a01, a10, a11)`
+/// per channel, rows in parallel: the one walk both pyramid modes share (they differ in
+/// precision and summation order, which `mean` fixes).
+fn down2_with<T>(
+    src: &[[T; 4]],
+    w: usize,
+    h: usize,
+    mean: impl Fn(T, T, T, T) -> T + Sync,
+) -> Vec<[T; 4]>
+where
+    T: Copy + Default + Send + Sync,
+{
     let (w2, h2) = (w / 2, h / 2);
-    let mut dst = vec![[0.0; 4]; w2 * h2];
+    let mut dst = vec![[T::default(); 4]; w2 * h2];
     dst.par_chunks_mut(w2.max(1))
         .take(h2)
         .enumerate()
@@ -345,12 +355,21 @@ fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
             );
             for (x, d) in row.iter_mut().enumerate() {
                 for c in 0..4 {
-                    d[c] =
-                        0.25 * (r0[2 * x][c] + r0[2 * x + 1][c] + r1[2 * x][c] + r1[2 * x + 1][c]);
+                    d[c] = mean(
+                        r0[2 * x][c],
+                        r0[2 * x + 1][c],
+                        r1[2 * x][c],
+                        r1[2 * x + 1][c],
+                    );
                 }
             }
         });
     dst
+}
+
+/// 2×2 box mean of a row-major w×h image (w, h even), in f64.
+fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
+    down2_with(src, w, h, |a, b, c, d| 0.25 * (a + b + c + d))
 }
 
 // ------------------------------------------------------------------ mipnerf mode
@@ -358,24 +377,7 @@ fn down2_f64(src: &[[f64; 4]], w: usize, h: usize) -> Vec<[f64; 4]> {
 /// Mip-NeRF's `down2`: numpy's float32 `mean` over each 2×2 block, which accumulates
 /// ((a00 + a01) + a10) + a11 and divides by 4 (checked against numpy 2.4 on 800×800).
 pub fn down2_mipnerf(src: &[[f32; 4]], w: usize, h: usize) -> Vec<[f32; 4]> {
-    let (w2, h2) = (w / 2, h / 2);
-    let mut dst = vec![[0.0f32; 4]; w2 * h2];
-    dst.par_chunks_mut(w2.max(1))
-        .take(h2)
-        .enumerate()
-        .for_each(|(y, row)| {
-            let (r0, r1) = (
-                &src[2 * y * w..(2 * y + 1) * w],
-                &src[(2 * y + 1) * w..(2 * y + 2) * w],
-            );
-            for (x, d) in row.iter_mut().enumerate() {
-                for c in 0..4 {
-                    d[c] = (((r0[2 * x][c] + r0[2 * x + 1][c]) + r1[2 * x][c]) + r1[2 * x + 1][c])
-                        * 0.25;
-                }
-            }
-        });
-    dst
+    down2_with(src, w, h, |a, b, c, d| (((a + b) + c) + d) * 0.25)
 }
 
 /// `np.uint8(v * 255)`: truncation (v is in [0, 1]; NaN → 0).
