@@ -217,21 +217,8 @@ fn a_collapse_made_on_purpose_is_stopped_with_the_message() {
 
     // Rendered and scored, the collapsed run is exactly the background-only reference row
     // of compare.md, computed without rendering.
-    let (ckpt, test, render) = (
-        run.join("checkpoint.npz"),
-        prep.join("test"),
-        run.join("render"),
-    );
-    let args = [
-        "--checkpoint",
-        s(&ckpt),
-        "--split",
-        s(&test),
-        "--out",
-        s(&render),
-        "--no-progress",
-    ];
-    ok(env!("CARGO_BIN_EXE_render"), &args);
+    let (test, render) = (prep.join("test"), run.join("render"));
+    common::render(&run, &test, &render);
     let rendered = msnerf::stages::score::score_split(&test, &render, None, None).unwrap();
     let reference = msnerf::stages::score::score_background(&test).unwrap();
     assert_eq!(rendered.levels.len(), reference.levels.len());

@@ -27,17 +27,7 @@ fn compare_reports_methods_beside_the_background_only_row() {
         &[&t[..], &["--iterations", "100", "--no-progress"]].concat(),
     );
     let (test, render) = (prep.join("test"), run.join("render").join("test"));
-    let ckpt = run.join("checkpoint.npz");
-    let r = [
-        "--checkpoint",
-        s(&ckpt),
-        "--split",
-        s(&test),
-        "--out",
-        s(&render),
-        "--no-progress",
-    ];
-    ok(env!("CARGO_BIN_EXE_render"), &r);
+    common::render(&run, &test, &render);
     let sc = [
         "--prep",
         s(&test),

@@ -211,21 +211,8 @@ fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
     assert_eq!(nets.mlps_mut().len(), 2);
     assert_eq!(meta.method, m);
 
-    let (render, ckpt, test) = (
-        run.join("render"),
-        run.join("checkpoint.npz"),
-        prep.join("test"),
-    );
-    let args = [
-        "--checkpoint",
-        s(&ckpt),
-        "--split",
-        s(&test),
-        "--out",
-        s(&render),
-        "--no-progress",
-    ];
-    ok(env!("CARGO_BIN_EXE_render"), &args);
+    let (render, test) = (run.join("render"), prep.join("test"));
+    common::render(&run, &test, &render);
     ok(
         env!("CARGO_BIN_EXE_score"),
         &[

@@ -90,18 +90,7 @@ fn all_stages_run_and_training_learns() {
     );
 
     let render_dir = run_dir.join("render");
-    run(
-        env!("CARGO_BIN_EXE_render"),
-        &[
-            "--checkpoint",
-            s(&run_dir.join("checkpoint.npz")),
-            "--split",
-            s(&prep.join("test")),
-            "--out",
-            s(&render_dir),
-            "--no-progress",
-        ],
-    );
+    common::render(&run_dir, &prep.join("test"), &render_dir);
     for level in 0..4 {
         assert!(
             render_dir.join(format!("r_0_d{level}.exr")).is_file(),
@@ -210,18 +199,7 @@ fn forward_facing_scene_runs_every_stage_in_ndc() {
             "{method}: validation PSNR rose only from {first:.2} to {last:.2} dB"
         );
         let render_dir = run_dir.join("render");
-        run(
-            env!("CARGO_BIN_EXE_render"),
-            &[
-                "--checkpoint",
-                s(&run_dir.join("checkpoint.npz")),
-                "--split",
-                s(&prep.join("test")),
-                "--out",
-                s(&render_dir),
-                "--no-progress",
-            ],
-        );
+        common::render(&run_dir, &prep.join("test"), &render_dir);
         // Test views are every 8th capture: 000, 008, 016.
         for name in ["000", "008", "016"] {
             assert!(

@@ -53,6 +53,22 @@ pub fn ok(bin: &str, args: &[&str]) -> String {
     text
 }
 
+/// Renders `split` with the checkpoint of the run directory `run` into `out` (the render
+/// binary, which must succeed); returns its output.
+pub fn render(run: &Path, split: &Path, out: &Path) -> String {
+    let ckpt = run.join("checkpoint.npz");
+    let args = [
+        "--checkpoint",
+        s(&ckpt),
+        "--split",
+        s(split),
+        "--out",
+        s(out),
+        "--no-progress",
+    ];
+    ok(env!("CARGO_BIN_EXE_render"), &args)
+}
+
 /// The embedded scene rendered small by `synth` and prepared by `prep`, in `dir/data` and
 /// `dir/prep`: `size`² pixels, `views` = [train, val, test], `spp` samples a pixel.
 /// Returns the prep directory.
