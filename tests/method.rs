@@ -228,6 +228,18 @@ fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
 }
 
 #[test]
+fn the_study_preset_is_the_cpu_preset_trained_four_times_longer() {
+    // The README's study search changed one thing only, the iteration count: the study's
+    // effect is then measured against the quick default with nothing else moved.
+    let study = load_preset("study").unwrap();
+    let mut cpu = load_preset("cpu").unwrap();
+    assert_eq!(study.train.iterations, 4 * cpu.train.iterations);
+    cpu.name = study.name.clone();
+    cpu.train.iterations = study.train.iterations;
+    assert_eq!(study, cpu);
+}
+
+#[test]
 fn a_preset_can_train_each_method_with_its_own_recipe() {
     let own = load_preset("cpu_own").unwrap();
     let base = load_preset("cpu").unwrap();

@@ -33,7 +33,7 @@ macro_rules! embed {
 }
 
 const EMBEDDED: &[(&str, &str, &str)] = embed! {
-    "presets": ["tiny", "cpu", "cpu_own", "paper"],
+    "presets": ["tiny", "cpu", "cpu_own", "study", "paper"],
     "methods": ["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"],
     "scenes": [
         "checkers", "checkers_400", "checkers_800", "alcove",
