@@ -129,12 +129,13 @@ tradeoff: check-config
 	@for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m preset=$(preset) mode=$(mode) || exit 1; done
 	$(BIN)/tradeoff --scene-dir $(WORK) --run $(preset)$(MODE_SUFFIX) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
 
-# ---- figures: the README's trade-off plots of the embedded scene, from `make tradeoff`
+# ---- figures: the README's trade-off plots (checkers, checkers_800), from `make tradeoff`
 FIGURES := tradeoff_training_d3.png tradeoff_training_mean.png tradeoff_render.png
+FIG_DIR := $(WORK)/tradeoff/$(preset)$(MODE_SUFFIX)
 figures:
-	@for f in $(FIGURES); do test -f work/checkers/tradeoff/cpu/$$f || { echo "error: work/checkers/tradeoff/cpu/$$f missing: run 'make tradeoff scene=checkers preset=cpu' first" >&2; exit 1; }; done
-	mkdir -p pipelines/results/checkers
-	cp $(addprefix work/checkers/tradeoff/cpu/,$(FIGURES)) pipelines/results/checkers/
+	@for f in $(FIGURES); do test -f $(FIG_DIR)/$$f || { echo "error: $(FIG_DIR)/$$f missing: run 'make tradeoff scene=$(scene) preset=$(preset)' first" >&2; exit 1; }; done
+	mkdir -p pipelines/results/$(scene)
+	cp $(addprefix $(FIG_DIR)/,$(FIGURES)) pipelines/results/$(scene)/
 
 # ---- bench: training-step and render throughput (reports, asserts nothing)
 bench: $(BIN)/.built
