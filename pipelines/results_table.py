@@ -64,7 +64,7 @@ def main():
     for scene in a.scenes:
         bg = load(os.path.join(a.work, scene, "compare", a.run, "background_scores.json"))
         if bg is None:
-            print(f"| {scene} | (no compare run) | | | | | | |")
+            print(f"| {scene} | (no compare run) | | | | |" + extra_blank + " | |")
             continue
         b = psnrs(bg)
         print(f"| {scene} | *background only* | " + " | ".join(f"{v:.2f}" for v in b) + " |"
