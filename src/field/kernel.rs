@@ -46,6 +46,16 @@ impl Epilogue {
         mask_rs: 0,
         col_sums: std::ptr::null_mut(),
     };
+
+    /// This epilogue's steps as [`ADD_C`] | [`BIAS`] | [`RELU`] | [`MASK`] | [`SUMS`].
+    fn steps(&self) -> u8 {
+        let on = |b: bool, bit: u8| if b { bit } else { 0 };
+        on(self.add_c, ADD_C)
+            | on(!self.bias.is_null(), BIAS)
+            | on(self.relu, RELU)
+            | on(!self.mask.is_null(), MASK)
+            | on(!self.col_sums.is_null(), SUMS)
+    }
 }
 
 /// Columns of every product here are a multiple of this (all layer widths are).
@@ -207,9 +217,43 @@ impl Lanes for Scalar8 {
     }
 }
 
-/// The product over all panels of `NV_MAX` vectors (a narrower last one).
+/// Epilogue steps as bits of a compile-time constant, so that a tile's finish is
+/// straight-line code on its accumulator registers (with run-time switches LLVM spilled
+/// the 24 accumulators to the stack and branched per vector: ~8 % of the kernel's time
+/// on the `cpu` network). [`DYNAMIC`] reads the switches at run time (other combinations).
+const ADD_C: u8 = 1;
+const BIAS: u8 = 2;
+const RELU: u8 = 4;
+const MASK: u8 = 8;
+const SUMS: u8 = 16;
+const DYNAMIC: u8 = 255;
+
+/// The product over all panels of `NV_MAX` vectors (a narrower last one), with the
+/// epilogue compiled for the combinations the fused network uses.
 #[inline(always)]
 unsafe fn gemm_lanes<L: Lanes>(
+    m: usize,
+    n: usize,
+    terms: &[Term],
+    c: *mut f32,
+    c_rs: usize,
+    epi: &Epilogue,
+) {
+    const BIAS_RELU: u8 = BIAS | RELU;
+    const MASK_SUMS: u8 = MASK | SUMS;
+    match epi.steps() {
+        0 => panels::<L, 0>(m, n, terms, c, c_rs, epi),
+        ADD_C => panels::<L, ADD_C>(m, n, terms, c, c_rs, epi),
+        BIAS => panels::<L, BIAS>(m, n, terms, c, c_rs, epi),
+        BIAS_RELU => panels::<L, BIAS_RELU>(m, n, terms, c, c_rs, epi),
+        MASK_SUMS => panels::<L, MASK_SUMS>(m, n, terms, c, c_rs, epi),
+        SUMS => panels::<L, SUMS>(m, n, terms, c, c_rs, epi),
+        _ => panels::<L, DYNAMIC>(m, n, terms, c, c_rs, epi),
+    }
+}
+
+#[inline(always)]
+unsafe fn panels<L: Lanes, const E: u8>(
     m: usize,
     n: usize,
     terms: &[Term],
@@ -225,12 +269,12 @@ unsafe fn gemm_lanes<L: Lanes>(
         // Rows per tile: as many as the registers hold (MR·NV accumulators + NV for a
         // row of B + 1 broadcast ≤ 32 zmm / 16 ymm).
         match (L::NV_MAX, nv) {
-            (4, 4) => panel::<L, 4, 6>(m, col0, terms, c, c_rs, epi),
-            (4, 3) => panel::<L, 3, 8>(m, col0, terms, c, c_rs, epi),
-            (4, 2) => panel::<L, 2, 12>(m, col0, terms, c, c_rs, epi),
-            (4, 1) => panel::<L, 1, 12>(m, col0, terms, c, c_rs, epi),
-            (_, 2) => panel::<L, 2, 6>(m, col0, terms, c, c_rs, epi),
-            _ => panel::<L, 1, 12>(m, col0, terms, c, c_rs, epi),
+            (4, 4) => panel::<L, 4, 6, E>(m, col0, terms, c, c_rs, epi),
+            (4, 3) => panel::<L, 3, 8, E>(m, col0, terms, c, c_rs, epi),
+            (4, 2) => panel::<L, 2, 12, E>(m, col0, terms, c, c_rs, epi),
+            (4, 1) => panel::<L, 1, 12, E>(m, col0, terms, c, c_rs, epi),
+            (_, 2) => panel::<L, 2, 6, E>(m, col0, terms, c, c_rs, epi),
+            _ => panel::<L, 1, 12, E>(m, col0, terms, c, c_rs, epi),
         }
         j += nv;
     }
@@ -244,7 +288,7 @@ const KC: usize = 128;
 /// chain of multiply-adds is stored after a chunk and resumed from C by the next, which
 /// gives the same bits as one unbroken chain; the epilogue follows the last chunk.
 #[inline(always)]
-unsafe fn panel<L: Lanes, const NV: usize, const MR: usize>(
+unsafe fn panel<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     m: usize,
     col0: usize,
     terms: &[Term],
@@ -255,7 +299,7 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize>(
     let total_k: usize = terms.iter().map(|t| t.k).sum();
     // With `add_c` C holds what the products add to, so it cannot carry partial chains.
     if total_k <= KC || epi.add_c {
-        rows::<L, NV, MR>(m, col0, terms, false, c, c_rs, Some(epi));
+        rows::<L, NV, MR, E>(m, col0, terms, false, c, c_rs, Some(epi));
         return;
     }
     for (ti, t) in terms.iter().enumerate() {
@@ -269,7 +313,7 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize>(
             };
             let first = ti == 0 && k0 == 0;
             let last = ti + 1 == terms.len() && k0 + KC >= t.k;
-            rows::<L, NV, MR>(m, col0, &[chunk], !first, c, c_rs, last.then_some(epi));
+            rows::<L, NV, MR, E>(m, col0, &[chunk], !first, c, c_rs, last.then_some(epi));
             k0 += KC;
         }
     }
@@ -278,7 +322,7 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize>(
 /// Every row of a panel: full tiles of MR rows, then the rest as tiles of 8, 4, 2, 1.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn rows<L: Lanes, const NV: usize, const MR: usize>(
+unsafe fn rows<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     m: usize,
     col0: usize,
     terms: &[Term],
@@ -289,23 +333,23 @@ unsafe fn rows<L: Lanes, const NV: usize, const MR: usize>(
 ) {
     let mut i = 0;
     while i + MR <= m {
-        tile::<L, MR, NV>(i, col0, terms, resume, c, c_rs, epi);
+        tile::<L, MR, NV, E>(i, col0, terms, resume, c, c_rs, epi);
         i += MR;
     }
     if MR > 8 && i + 8 <= m {
-        tile::<L, 8, NV>(i, col0, terms, resume, c, c_rs, epi);
+        tile::<L, 8, NV, E>(i, col0, terms, resume, c, c_rs, epi);
         i += 8;
     }
     if MR > 4 && i + 4 <= m {
-        tile::<L, 4, NV>(i, col0, terms, resume, c, c_rs, epi);
+        tile::<L, 4, NV, E>(i, col0, terms, resume, c, c_rs, epi);
         i += 4;
     }
     if MR > 2 && i + 2 <= m {
-        tile::<L, 2, NV>(i, col0, terms, resume, c, c_rs, epi);
+        tile::<L, 2, NV, E>(i, col0, terms, resume, c, c_rs, epi);
         i += 2;
     }
     if i < m {
-        tile::<L, 1, NV>(i, col0, terms, resume, c, c_rs, epi);
+        tile::<L, 1, NV, E>(i, col0, terms, resume, c, c_rs, epi);
     }
 }
 
@@ -314,7 +358,7 @@ unsafe fn rows<L: Lanes, const NV: usize, const MR: usize>(
 /// epilogue (or, without one, are stored as they are, to be resumed).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn tile<L: Lanes, const MR: usize, const NV: usize>(
+unsafe fn tile<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     row0: usize,
     col0: usize,
     terms: &[Term],
@@ -336,7 +380,7 @@ unsafe fn tile<L: Lanes, const MR: usize, const NV: usize>(
         acc = accumulate::<L, MR, NV>(acc, t, row0, col0);
     }
     match epi {
-        Some(epi) => finish::<L, MR, NV>(acc, row0, col0, c, c_rs, epi),
+        Some(epi) => finish::<L, MR, NV, E>(acc, row0, col0, c, c_rs, epi),
         None => {
             for (i, row) in acc.iter().enumerate() {
                 for (j, v) in row.iter().enumerate() {
@@ -379,7 +423,7 @@ unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
 
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
-unsafe fn finish<L: Lanes, const MR: usize, const NV: usize>(
+unsafe fn finish<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     mut acc: [[L::F; NV]; MR],
     row0: usize,
     col0: usize,
@@ -387,21 +431,24 @@ unsafe fn finish<L: Lanes, const MR: usize, const NV: usize>(
     c_rs: usize,
     epi: &Epilogue,
 ) {
+    // Constant for every E but DYNAMIC, so the untaken steps compile away.
+    let steps = if E == DYNAMIC { epi.steps() } else { E };
+    let on = |bit: u8| steps & bit != 0;
     let cp = c.add(row0 * c_rs + col0);
     for i in 0..MR {
         for j in 0..NV {
             let at = cp.add(i * c_rs + j * L::V);
             let mut v = acc[i][j];
-            if epi.add_c {
+            if on(ADD_C) {
                 v = L::add(L::load(at), v);
             }
-            if !epi.bias.is_null() {
+            if on(BIAS) {
                 v = L::add(v, L::load(epi.bias.add(col0 + j * L::V)));
             }
-            if epi.relu {
+            if on(RELU) {
                 v = L::relu(v);
             }
-            if !epi.mask.is_null() {
+            if on(MASK) {
                 let y = L::load(epi.mask.add((row0 + i) * epi.mask_rs + col0 + j * L::V));
                 v = L::keep_where_positive(v, y);
             }
@@ -409,7 +456,7 @@ unsafe fn finish<L: Lanes, const MR: usize, const NV: usize>(
             acc[i][j] = v;
         }
     }
-    if !epi.col_sums.is_null() {
+    if on(SUMS) {
         for j in 0..NV {
             let sp = epi.col_sums.add(col0 + j * L::V);
             let mut s = L::load(sp);
