@@ -1,5 +1,5 @@
 //! Tests of the batched encoders' vector sine and cosine (`msnerf::field::sincos`:
-//! `sin_cos_slice`, `damped_sin_cos_slice`) against f64 references over the whole argument
+//! `sin_cos_slice`) against f64 references over the whole argument
 //! range the guards allow (and beyond, where libm takes over), of the bit-identity of every
 //! instruction set the CPU runs, and of the row layout of the batched encoders
 //! (`msnerf::field::encoding`).
@@ -11,8 +11,7 @@ use msnerf::field::encoding::{
 };
 use msnerf::field::simd;
 use msnerf::field::sincos::{
-    damped_sin_cos_slice_with, damping_f64_of, sin_cos_f64_of, sin_cos_slice, sin_cos_slice_with,
-    SIN_COS_VECTOR_LIMIT,
+    damping_f64_of, sin_cos_f64_of, sin_cos_slice, sin_cos_slice_with, SIN_COS_VECTOR_LIMIT,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -61,8 +60,8 @@ fn arguments(seed: u64) -> Vec<f32> {
 }
 
 #[test]
-fn vector_sin_cos_is_correctly_rounded_to_within_3e_14_over_the_whole_range() {
-    // The stated bound: |result − exact| ≤ ulp/2 + 3e-14 where the vector path runs
+fn vector_sin_cos_is_correctly_rounded_to_within_9e_16_over_the_whole_range() {
+    // The stated bound: |result − exact| ≤ ulp/2 + 8e-16 (+ f64's own 1.1e-16) where the vector path runs
     // (|x| ≤ 2^30); libm (safe_sin_cos, ≤ 6e-8 as its own tests assert) beyond it; (0, 0)
     // for non-finite input. f64's sin/cos of the same f32 input is the reference.
     let x = arguments(1);
@@ -79,7 +78,7 @@ fn vector_sin_cos_is_correctly_rounded_to_within_3e_14_over_the_whole_range() {
         if xi.abs() <= SIN_COS_VECTOR_LIMIT {
             for (got, want, what) in [(s[i], rs, "sin"), (c[i], rc, "cos")] {
                 let err = (got as f64 - want).abs();
-                let bound = 0.5 * ulp_f32(want) + 3e-14;
+                let bound = 0.5 * ulp_f32(want) + 9e-16;
                 assert!(
                     err <= bound,
                     "{what}({xi:e}) = {got:e}, exact {want:e}, error {err:e} > {bound:e}"
@@ -110,78 +109,12 @@ fn vector_sin_cos_is_correctly_rounded_to_within_3e_14_over_the_whole_range() {
 }
 
 #[test]
-fn damped_sin_cos_matches_the_f64_product_and_its_guards() {
-    let x = arguments(2);
-    let mut rng = Pcg64::seed_from_u64(3);
-    // Damping arguments from none to total, the subnormal band (v/2 in 87..104), and the
-    // guarded values: negative residues (undamped), +inf (0), NaN (0).
-    let v: Vec<f32> = (0..x.len())
-        .map(|i| match i % 9 {
-            0 => 0.0,
-            1 => -1e-12,
-            2 => f32::INFINITY,
-            3 => f32::NAN,
-            4 => rng.gen_range(174.0f32..208.0),
-            5 => 1e-45,
-            _ => 10f32.powf(rng.gen_range(-12.0f32..3.0)),
-        })
-        .collect();
-    for isa in simd::available() {
-        let (mut s, mut c) = (vec![0f32; x.len()], vec![0f32; x.len()]);
-        damped_sin_cos_slice_with(isa, &x, &v, &mut s, &mut c);
-        for i in 0..x.len() {
-            let (xi, vi) = (x[i], v[i]);
-            let damp = if vi.is_nan() {
-                0.0
-            } else {
-                (-0.5 * (vi.max(0.0) as f64)).exp()
-            };
-            let (bs, bc) = if !xi.is_finite() {
-                (0.0, 0.0)
-            } else if xi.abs() <= SIN_COS_VECTOR_LIMIT {
-                ((xi as f64).sin(), (xi as f64).cos())
-            } else {
-                let (a, b) = safe_sin_cos(xi);
-                (a as f64, b as f64)
-            };
-            for (got, want, what) in [(s[i], bs * damp, "sin"), (c[i], bc * damp, "cos")] {
-                assert!(
-                    got == 0.0 || got.abs() >= f32::MIN_POSITIVE,
-                    "{what}: subnormal {got:e}"
-                );
-                if want.abs() < f32::MIN_POSITIVE as f64 * (1.0 + 1e-12) {
-                    // Flushed (or rounded) to zero, or the smallest normals.
-                    assert!(got.abs() as f64 <= f32::MIN_POSITIVE as f64 * (1.0 + 1e-6));
-                    continue;
-                }
-                let err = (got as f64 - want).abs();
-                let bound = 0.5 * ulp_f32(want) + 3e-14 * want.abs().max(1e-300) + 1e-300;
-                assert!(
-                    err <= bound.max(0.5 * ulp_f32(want) + 4e-14),
-                    "{isa:?} {what}({xi:e})·e^(−{vi:e}/2) = {got:e}, exact {want:e}"
-                );
-            }
-        }
-    }
-}
-
-#[test]
 fn every_instruction_set_gives_the_same_bits() {
     let x = arguments(4);
-    let mut rng = Pcg64::seed_from_u64(5);
-    let v: Vec<f32> = (0..x.len())
-        .map(|_| 10f32.powf(rng.gen_range(-10.0f32..2.5)))
-        .collect();
     let run = |isa| {
-        let (mut s, mut c, mut ds, mut dc) = (
-            vec![0f32; x.len()],
-            vec![0f32; x.len()],
-            vec![0f32; x.len()],
-            vec![0f32; x.len()],
-        );
+        let (mut s, mut c) = (vec![0f32; x.len()], vec![0f32; x.len()]);
         sin_cos_slice_with(isa, &x, &mut s, &mut c);
-        damped_sin_cos_slice_with(isa, &x, &v, &mut ds, &mut dc);
-        [s, c, ds, dc].map(|a| a.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())
+        [s, c].map(|a| a.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())
     };
     let levels = simd::available();
     let reference = run(levels[0]);
@@ -265,7 +198,8 @@ fn batched_encoders_write_each_row_and_nothing_else() {
 #[test]
 fn the_f64_values_before_rounding_are_within_the_stated_bounds() {
     // Below what f32 results can show: the f64 sine and cosine the vector path rounds are
-    // within 3e-14 of f64's (≤ 1.1e-16 from exact) over the vector range, and the f64
+    // within 8e-16 of exact, so 9e-16 of f64's (≤ 1.1e-16 from exact), over the vector
+    // range, and the f64
     // damping within 1e-14 relative of exp(−v/2) (down to e^−200, where it is clamped).
     for (k, &x) in arguments(7).iter().enumerate() {
         // NaN and the libm range are skipped.
@@ -275,7 +209,7 @@ fn the_f64_values_before_rounding_are_within_the_stated_bounds() {
         let (s, c) = sin_cos_f64_of(x);
         let (rs, rc) = ((x as f64).sin(), (x as f64).cos());
         assert!(
-            (s - rs).abs() <= 3e-14 && (c - rc).abs() <= 3e-14,
+            (s - rs).abs() <= 9e-16 && (c - rc).abs() <= 9e-16,
             "argument {k}: sin/cos({x:e}) = {s:e}, {c:e}; f64 {rs:e}, {rc:e}"
         );
     }

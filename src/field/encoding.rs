@@ -16,7 +16,8 @@
 //! single-point functions are the same code on one row, so both give the same bits.
 
 use crate::data::camera::RayShape;
-use crate::field::sincos::{damped_sin_cos_slice, sin_cos_slice};
+use crate::field::octaves::{octave_rows, OctaveLayout};
+use crate::field::sincos::sin_cos_slice;
 // The guards live with the vector sine and cosine that apply them; re-exported here, with
 // the encodings that need them.
 pub use crate::field::sincos::{flush_subnormal, safe_sin_cos};
@@ -93,36 +94,15 @@ pub fn positional_encoding_rows(points: &[[f32; 3]], bands: usize, out: &mut [f3
         }
         return;
     }
-    let per = 3 * bands;
-    with_scratch(|sc| {
-        for (b, block) in points.chunks(ROWS_PER_BLOCK).enumerate() {
-            let len = block.len() * per;
-            // 2^l·x is exact in f32 (a power-of-two scaling), as in the one-point form.
-            for (p, a) in block.iter().zip(sc.arg.chunks_exact_mut(per)) {
-                for (l, a3) in a.chunks_exact_mut(3).enumerate() {
-                    let freq = (1u32 << l) as f32;
-                    a3.copy_from_slice(&[freq * p[0], freq * p[1], freq * p[2]]);
-                }
-            }
-            sin_cos_slice(&sc.arg[..len], &mut sc.sn[..len], &mut sc.cs[..len]);
-            for (i, p) in block.iter().enumerate() {
-                let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..w];
-                row[..3].copy_from_slice(p);
-                let (sn, cs) = (
-                    &sc.sn[i * per..(i + 1) * per],
-                    &sc.cs[i * per..(i + 1) * per],
-                );
-                for ((dst, s3), c3) in row[3..]
-                    .chunks_exact_mut(6)
-                    .zip(sn.chunks_exact(3))
-                    .zip(cs.chunks_exact(3))
-                {
-                    dst[..3].copy_from_slice(s3);
-                    dst[3..].copy_from_slice(c3);
-                }
-            }
-        }
-    })
+    for (i, p) in points.iter().enumerate() {
+        out[i * stride..][..3].copy_from_slice(p);
+    }
+    let layout = OctaveLayout {
+        first: 3,
+        step: 6,
+        cos_offset: 3,
+    };
+    octave_rows(points, None, bands, out, stride, layout);
 }
 
 /// [`footprint_encoding`] of every footprint: row i (at `out[i * stride]`) receives the
@@ -180,36 +160,12 @@ pub fn integrated_positional_encoding_rows(
     if degrees == 0 {
         return;
     }
-    let per = 3 * degrees;
-    with_scratch(|sc| {
-        for (b, (mb, vb)) in means
-            .chunks(ROWS_PER_BLOCK)
-            .zip(vars.chunks(ROWS_PER_BLOCK))
-            .enumerate()
-        {
-            for (((m, var), a), v) in mb
-                .iter()
-                .zip(vb)
-                .zip(sc.arg.chunks_exact_mut(per))
-                .zip(sc.v.chunks_exact_mut(per))
-            {
-                for (l, (a3, v3)) in a.chunks_exact_mut(3).zip(v.chunks_exact_mut(3)).enumerate() {
-                    let freq = (1u32 << l) as f32;
-                    let freq2 = freq * freq;
-                    a3.copy_from_slice(&[freq * m[0], freq * m[1], freq * m[2]]);
-                    v3.copy_from_slice(&[freq2 * var[0], freq2 * var[1], freq2 * var[2]]);
-                }
-            }
-            let len = mb.len() * per;
-            let (arg, v) = (&sc.arg[..len], &sc.v[..len]);
-            damped_sin_cos_slice(arg, v, &mut sc.sn[..len], &mut sc.cs[..len]);
-            for i in 0..mb.len() {
-                let row = &mut out[(b * ROWS_PER_BLOCK + i) * stride..][..6 * degrees];
-                row[..per].copy_from_slice(&sc.sn[i * per..(i + 1) * per]);
-                row[per..].copy_from_slice(&sc.cs[i * per..(i + 1) * per]);
-            }
-        }
-    })
+    let layout = OctaveLayout {
+        first: 0,
+        step: 3,
+        cos_offset: 3 * degrees,
+    };
+    octave_rows(means, Some(vars), degrees, out, stride, layout);
 }
 
 fn check_rows(rows: usize, width: usize, out_len: usize, stride: usize, bands: usize) {
@@ -230,10 +186,9 @@ fn check_rows(rows: usize, width: usize, out_len: usize, stride: usize, bands: u
 /// Floats per scratch array: one block's arguments or results.
 const SCRATCH_LEN: usize = ROWS_PER_BLOCK * 3 * MAX_BANDS;
 
-/// One block's arguments, damping arguments and results.
+/// One block's arguments and results.
 struct Scratch {
     arg: Vec<f32>,
-    v: Vec<f32>,
     sn: Vec<f32>,
     cs: Vec<f32>,
 }
@@ -243,7 +198,6 @@ thread_local! {
     /// points cost as much as their sines (2.8 % of the cpu step in memset).
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch {
         arg: vec![0.0; SCRATCH_LEN],
-        v: vec![0.0; SCRATCH_LEN],
         sn: vec![0.0; SCRATCH_LEN],
         cs: vec![0.0; SCRATCH_LEN],
     });

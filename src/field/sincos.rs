@@ -1,11 +1,12 @@
 //! Sine and cosine of many f32 arguments at once, evaluated in f64 vector lanes (AVX-512 or
 //! AVX2 chosen at run time, [`crate::field::simd`]; the same bits on each), for the batched
 //! encoders of [`crate::field::encoding`]: two-term Cody–Waite reduction and Taylor
-//! polynomials, within half an ulp + 3e-14 of the exact value for |x| ≤ 2^30 (libm's exact
-//! reduction beyond), and IPE's damping e^{−v/2} in f64 too, multiplied before the one
-//! rounding to f32. Per element (thread CPU time, AVX-512): 1.1 ns against libm's 6.9 ns.
-//! The scalar guards every encoder applies, [`safe_sin_cos`] and [`flush_subnormal`], live
-//! here too (`encoding` re-exports them), so that this module depends on no encoder.
+//! polynomials, within half an ulp + 8e-16 of the exact value for |x| ≤ 2^30 (libm's exact
+//! reduction beyond). Per element (thread CPU time, AVX-512): 1.1 ns against libm's 6.9 ns.
+//! The f64 pairs and IPE's f64 damping e^{−v/2} are also what the octaves of PE and IPE
+//! start from ([`crate::field::octaves`]). The scalar guards every encoder applies,
+//! [`safe_sin_cos`] and [`flush_subnormal`], live here too (`encoding` re-exports them), so
+//! that this module depends on no encoder.
 
 use crate::field::simd::{self, Isa};
 
@@ -52,24 +53,15 @@ const LANES: usize = 8;
 ///
 /// Error bound: in f64, x − kπ/2 with k = round(2x/π) is formed by two fused multiply-adds
 /// against a two-term split of π/2 (error ≤ 1.2e-16 for |x| ≤ [`SIN_COS_VECTOR_LIMIT`]),
-/// and sine and cosine of the remainder r (|r| ≤ π/4 + 2e-7) are Taylor polynomials to r¹³
-/// and r¹⁴ (truncation ≤ r¹⁵/15! < 2.1e-14 and r¹⁶/16! < 1.1e-15), evaluated by Horner's
-/// rule (≤ 6e-16). So the f64 value is within 3e-14 of the exact sine (cosine) of the f32
-/// input, and the f32 result is within half an ulp + 3e-14 of it: the correctly rounded
-/// value except where the exact value lies within 3e-14 of a rounding boundary. Beyond the
+/// and sine and cosine of the remainder r (|r| ≤ π/4 + 2e-7) are Taylor polynomials to r¹⁷
+/// and r¹⁸ (truncation ≤ r¹⁹/19! < 9e-20 and r²⁰/20! < 4e-21), evaluated by Horner's
+/// rule (≤ 6e-16). So the f64 value is within 8e-16 of the exact sine (cosine) of the f32
+/// input, and the f32 result is within half an ulp + 8e-16 of it: the correctly rounded
+/// value except where the exact value lies within 8e-16 of a rounding boundary. Beyond the
 /// limit, and for non-finite input, the element goes through [`safe_sin_cos`] (libm's
 /// exact reduction; (0, 0) for NaN and ±inf). All instruction sets give the same bits.
 pub fn sin_cos_slice(x: &[f32], s: &mut [f32], c: &mut [f32]) {
     sin_cos_slice_with(simd::detected(), x, s, c)
-}
-
-/// [`sin_cos_slice`] with the damping of IPE: `s[i] = sin(x[i])·e^{−v[i]/2}` and likewise
-/// `c[i]`, with v clamped at 0 (a negative rounding residue must not amplify), a NaN v giving
-/// 0 (the feature is averaged away), and results below f32's normal range flushed to 0
-/// ([`flush_subnormal`]). The damping is evaluated in f64 (error < 1e-14 relative, see
-/// `exp_lanes`) and multiplied before the one rounding to f32.
-pub fn damped_sin_cos_slice(x: &[f32], v: &[f32], s: &mut [f32], c: &mut [f32]) {
-    damped_sin_cos_slice_with(simd::detected(), x, v, s, c)
 }
 
 /// [`sin_cos_slice`] on a chosen instruction set (tests compare them).
@@ -82,54 +74,34 @@ pub fn sin_cos_slice_with(isa: Isa, x: &[f32], s: &mut [f32], c: &mut [f32]) {
     match isa {
         // SAFETY: the level runs on this CPU (asserted above), so its instructions exist.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { sin_cos_avx512(x, None, s, c) },
+        Isa::Avx512 => unsafe { sin_cos_avx512(x, s, c) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { sin_cos_avx2(x, None, s, c) },
-        _ => sin_cos_blocks(x, None, s, c),
-    }
-}
-
-/// [`damped_sin_cos_slice`] on a chosen instruction set.
-pub fn damped_sin_cos_slice_with(isa: Isa, x: &[f32], v: &[f32], s: &mut [f32], c: &mut [f32]) {
-    assert!(
-        v.len() == x.len() && s.len() == x.len() && c.len() == x.len(),
-        "damped_sin_cos_slice: lengths"
-    );
-    assert!(isa <= simd::best(), "{isa:?} does not run on this CPU");
-    match isa {
-        // SAFETY: as in `sin_cos_slice_with`.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { sin_cos_avx512(x, Some(v), s, c) },
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { sin_cos_avx2(x, Some(v), s, c) },
-        _ => sin_cos_blocks(x, Some(v), s, c),
+        Isa::Avx2 => unsafe { sin_cos_avx2(x, s, c) },
+        _ => sin_cos_blocks(x, s, c),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-unsafe fn sin_cos_avx512(x: &[f32], v: Option<&[f32]>, s: &mut [f32], c: &mut [f32]) {
-    sin_cos_blocks(x, v, s, c)
+unsafe fn sin_cos_avx512(x: &[f32], s: &mut [f32], c: &mut [f32]) {
+    sin_cos_blocks(x, s, c)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn sin_cos_avx2(x: &[f32], v: Option<&[f32]>, s: &mut [f32], c: &mut [f32]) {
-    sin_cos_blocks(x, v, s, c)
+unsafe fn sin_cos_avx2(x: &[f32], s: &mut [f32], c: &mut [f32]) {
+    sin_cos_blocks(x, s, c)
 }
 
 /// The lane loop, inlined into each instruction set's entry point (the compiler vectorises
 /// the straight-line lane code with that set's registers).
 #[inline(always)]
-fn sin_cos_blocks(x: &[f32], v: Option<&[f32]>, s: &mut [f32], c: &mut [f32]) {
+fn sin_cos_blocks(x: &[f32], s: &mut [f32], c: &mut [f32]) {
     let full = x.len() / LANES * LANES;
     let lanes =
         |a: &[f32], i: usize| -> [f32; LANES] { a[i..i + LANES].try_into().expect("a full block") };
     for i in (0..full).step_by(LANES) {
-        let (sl, cl) = match v {
-            None => sin_cos_lanes(&lanes(x, i)),
-            Some(v) => damped_sin_cos_lanes(&lanes(x, i), &lanes(v, i)),
-        };
+        let (sl, cl) = sin_cos_lanes(&lanes(x, i));
         s[i..i + LANES].copy_from_slice(&sl);
         c[i..i + LANES].copy_from_slice(&cl);
     }
@@ -141,19 +113,30 @@ fn sin_cos_blocks(x: &[f32], v: Option<&[f32]>, s: &mut [f32], c: &mut [f32]) {
             l[..m].copy_from_slice(&a[full..]);
             l
         };
-        let (sl, cl) = match v {
-            None => sin_cos_lanes(&pad(x)),
-            Some(v) => damped_sin_cos_lanes(&pad(x), &pad(v)),
-        };
+        let (sl, cl) = sin_cos_lanes(&pad(x));
         s[full..].copy_from_slice(&sl[..m]);
         c[full..].copy_from_slice(&cl[..m]);
+    }
+}
+
+/// IPE's damping e^{−max(v, 0)/2} in f64, 0 for a NaN v (tested before the clamp:
+/// f32::max returns the non-NaN operand, so a NaN variance would otherwise become 0 and
+/// pass the feature through undamped).
+#[inline(always)]
+pub(crate) fn damping(v: f32) -> f64 {
+    // Both evaluated, then selected: branch-free, so that the lane loops vectorise.
+    let e = exp_f64(-0.5 * (v.max(0.0) as f64));
+    if v.is_nan() {
+        0.0
+    } else {
+        e
     }
 }
 
 /// Whether `x` needs the scalar path: beyond [`SIN_COS_VECTOR_LIMIT`], ±inf or NaN (their
 /// magnitude bits all compare above the limit's), as a lane-wise integer test.
 #[inline(always)]
-fn needs_libm(x: f32) -> u32 {
+pub(crate) fn needs_libm(x: f32) -> u32 {
     ((x.to_bits() & 0x7fff_ffff) > SIN_COS_VECTOR_LIMIT.to_bits()) as u32
 }
 
@@ -177,33 +160,6 @@ fn sin_cos_lanes(x: &[f32; LANES]) -> ([f32; LANES], [f32; LANES]) {
     (s, c)
 }
 
-#[inline(always)]
-fn damped_sin_cos_lanes(x: &[f32; LANES], v: &[f32; LANES]) -> ([f32; LANES], [f32; LANES]) {
-    let (mut s, mut c) = ([0f32; LANES], [0f32; LANES]);
-    let mut damp = [0f64; LANES];
-    let mut bad = 0;
-    for i in 0..LANES {
-        // NaN is tested before the clamp: f32::max returns the non-NaN operand, so a NaN
-        // variance would otherwise become 0 and pass the feature through undamped.
-        let y = -0.5 * (v[i].max(0.0) as f64);
-        damp[i] = if v[i].is_nan() { 0.0 } else { exp_f64(y) };
-        let (sd, cd) = sin_cos_f64(x[i] as f64);
-        s[i] = flush_subnormal((sd * damp[i]) as f32);
-        c[i] = flush_subnormal((cd * damp[i]) as f32);
-        bad |= needs_libm(x[i]);
-    }
-    if bad != 0 {
-        for i in 0..LANES {
-            if needs_libm(x[i]) != 0 {
-                let (sf, cf) = safe_sin_cos(x[i]);
-                s[i] = flush_subnormal((sf as f64 * damp[i]) as f32);
-                c[i] = flush_subnormal((cf as f64 * damp[i]) as f32);
-            }
-        }
-    }
-    (s, c)
-}
-
 /// The f64 sine and cosine [`sin_cos_slice`] rounds to f32, for |x| ≤
 /// [`SIN_COS_VECTOR_LIMIT`] (the same function its lanes run): tests check the error bound on
 /// these values directly, below what f32 results can show.
@@ -211,34 +167,32 @@ pub fn sin_cos_f64_of(x: f32) -> (f64, f64) {
     sin_cos_f64(x as f64)
 }
 
-/// The f64 damping e^{−max(v, 0)/2} of [`damped_sin_cos_slice`] (0 for NaN v; e^{−200} below
-/// e^{−200}), for tests of its error bound.
+/// The f64 damping e^{−max(v, 0)/2} of IPE's features ([`crate::field::octaves`]; 0 for
+/// NaN v; e^{−200} below e^{−200}), for tests of its error bound.
 pub fn damping_f64_of(v: f32) -> f64 {
-    if v.is_nan() {
-        0.0
-    } else {
-        exp_f64(-0.5 * (v.max(0.0) as f64))
-    }
+    damping(v)
 }
 
 /// sin and cos of an f64 that is an f32 of magnitude ≤ [`SIN_COS_VECTOR_LIMIT`] (error
 /// bound at [`sin_cos_slice`]); branch-free, so that the lane loops vectorise.
 #[inline(always)]
-fn sin_cos_f64(x: f64) -> (f64, f64) {
+pub(crate) fn sin_cos_f64(x: f64) -> (f64, f64) {
     const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
     // π/2 = PIO2_HI + PIO2_LO + O(6e-33): PIO2_HI is the f64 nearest π/2.
     const PIO2_HI: f64 = std::f64::consts::FRAC_PI_2;
     const PIO2_LO: f64 = 6.123_233_995_736_766e-17;
-    // 1/n! with alternating signs: sine to r¹³, cosine to r¹⁴.
-    const S: [f64; 6] = [
+    // 1/n! with alternating signs: sine to r¹⁷, cosine to r¹⁸.
+    const S: [f64; 8] = [
         -1.0 / 6.0,
         1.0 / 120.0,
         -1.0 / 5040.0,
         1.0 / 362_880.0,
         -1.0 / 39_916_800.0,
         1.0 / 6_227_020_800.0,
+        -1.0 / 1_307_674_368_000.0,
+        1.0 / 355_687_428_096_000.0,
     ];
-    const C: [f64; 7] = [
+    const C: [f64; 9] = [
         -1.0 / 2.0,
         1.0 / 24.0,
         -1.0 / 720.0,
@@ -246,6 +200,8 @@ fn sin_cos_f64(x: f64) -> (f64, f64) {
         -1.0 / 3_628_800.0,
         1.0 / 479_001_600.0,
         -1.0 / 87_178_291_200.0,
+        1.0 / 20_922_789_888_000.0,
+        -1.0 / 6_402_373_705_728_000.0,
     ];
     // k = round(2x/π) by the 1.5·2^52 shift (exact for |2x/π| < 2^51, ties to even), which
     // also leaves k mod 2^52 in the low bits of `shifted` (no float-to-int conversion).
@@ -255,12 +211,12 @@ fn sin_cos_f64(x: f64) -> (f64, f64) {
     let r = (-k).mul_add(PIO2_HI, x);
     let r = (-k).mul_add(PIO2_LO, r);
     let r2 = r * r;
-    let mut ps = S[5];
-    for &coef in S[..5].iter().rev() {
+    let mut ps = S[7];
+    for &coef in S[..7].iter().rev() {
         ps = ps.mul_add(r2, coef);
     }
-    let mut pc = C[6];
-    for &coef in C[..6].iter().rev() {
+    let mut pc = C[8];
+    for &coef in C[..8].iter().rev() {
         pc = pc.mul_add(r2, coef);
     }
     let sin_r = (r * r2).mul_add(ps, r);

@@ -1,0 +1,358 @@
+//! The octave features of PE and IPE, sin(2^l·p) and cos(2^l·p) for l < L of 3-vectors p,
+//! written straight into the encoders' rows ([`crate::field::encoding`]).
+//!
+//! Each point's sines and cosines of its three coordinates, once, in f64 ([`sin_cos_f64`]),
+//! then every higher octave by the double-angle step in f64, (c + i·s)²: sin 2θ = 2·s·c,
+//! cos 2θ = (c − s)(c + s). A squaring doubles the relative error of the complex value
+//! c + i·s and adds at most 3.3e-16 of rounding, so with the base pair within 8e-16, octave
+//! l is within 2^l·1.2e-15 of the exact sine (cosine) of 2^l·p (4e-11 at l = 15, against
+//! an f32 half-ulp of 3e-8 near 1), and its f32 value within half an ulp + 2^l·1.2e-15.
+//! A point's three sines and three cosines of an octave sit in two vectors of f64 lanes, a
+//! sine and its cosine at the same lane, and the results go to the row as two stores of
+//! three: no scatter through a band-major buffer (whose three-value reads stalled on the
+//! vector stores before them).
+//!
+//! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
+//! lanes busy, [`damping`]), then multiplied in f64 before the one rounding to f32.
+//!
+//! A point with a coordinate beyond [`crate::field::sincos::SIN_COS_VECTOR_LIMIT`] (or not
+//! finite) takes, for
+//! that coordinate, [`safe_sin_cos`] of each 2^l·p formed in f32, as the single-argument
+//! path does. All instruction sets give the same bits (the same IEEE operations per lane).
+
+use crate::field::simd::{self, Isa};
+use crate::field::sincos::{damping, flush_subnormal, needs_libm, safe_sin_cos, sin_cos_f64};
+
+/// Where band l's three sines and three cosines go in a row: sines at `first + l·step`,
+/// cosines `cos_offset` after them.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct OctaveLayout {
+    pub first: usize,
+    pub step: usize,
+    pub cos_offset: usize,
+}
+
+impl OctaveLayout {
+    fn sines(&self, l: usize) -> usize {
+        self.first + l * self.step
+    }
+}
+
+/// Points per block: their dampings (16 bands × 3 coordinates each) fit a few KiB.
+const BLOCK: usize = 16;
+/// Bands at most.
+pub(crate) const MAX_OCTAVES: usize = 16;
+/// Points whose octaves are stepped together.
+const GROUP: usize = 4;
+
+/// Row i of `out` (at `out[i·stride]`) receives the `bands` octaves of `points[i]`, placed
+/// by `layout`, damped by `vars[i]` when given (IPE). Nothing else of a row is written.
+pub(crate) fn octave_rows(
+    points: &[[f32; 3]],
+    vars: Option<&[[f32; 3]]>,
+    bands: usize,
+    out: &mut [f32],
+    stride: usize,
+    layout: OctaveLayout,
+) {
+    assert!(
+        bands <= MAX_OCTAVES,
+        "{bands} octaves: at most {MAX_OCTAVES}"
+    );
+    assert!(
+        vars.is_none_or(|v| v.len() == points.len()),
+        "one variance per point"
+    );
+    if let (Some(last), Some(top)) = (points.len().checked_sub(1), bands.checked_sub(1)) {
+        let width = layout.sines(top) + layout.cos_offset + 3;
+        assert!(
+            out.len() >= last * stride + width,
+            "octave rows: output too short"
+        );
+    }
+    let isa = simd::detected();
+    match isa {
+        // SAFETY: `detected` returns a level this CPU runs.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { rows_avx512(points, vars, bands, out, stride, layout) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { rows_avx2(points, vars, bands, out, stride, layout) },
+        _ => rows_impl::<Portable>(points, vars, bands, out, stride, layout),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
+unsafe fn rows_avx512(
+    points: &[[f32; 3]],
+    vars: Option<&[[f32; 3]]>,
+    bands: usize,
+    out: &mut [f32],
+    stride: usize,
+    layout: OctaveLayout,
+) {
+    rows_impl::<x86::Avx512>(points, vars, bands, out, stride, layout)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rows_avx2(
+    points: &[[f32; 3]],
+    vars: Option<&[[f32; 3]]>,
+    bands: usize,
+    out: &mut [f32],
+    stride: usize,
+    layout: OctaveLayout,
+) {
+    rows_impl::<Portable>(points, vars, bands, out, stride, layout)
+}
+
+/// The bands of G points at once (independent chains of double-angle steps, so that their
+/// latencies overlap): point g has base pair `s[g][k]`, `c[g][k]` (sine, cosine of its
+/// coordinate k), dampings at `damp[l][j[g] + k]` when `damped`, and its row at `row[g]`.
+trait PointBands {
+    /// # Safety
+    /// Each row holds every position `layout` places for these bands, the rows are
+    /// disjoint, and the implementation's instruction set runs on this CPU.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn bands<const G: usize>(
+        s: [[f64; 3]; G],
+        c: [[f64; 3]; G],
+        damped: bool,
+        damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+        j: [usize; G],
+        bands: usize,
+        row: [*mut f32; G],
+        layout: OctaveLayout,
+    );
+}
+
+/// Coordinate by coordinate, the operations of the vector form.
+struct Portable;
+
+impl PointBands for Portable {
+    #[inline(always)]
+    unsafe fn bands<const G: usize>(
+        s: [[f64; 3]; G],
+        c: [[f64; 3]; G],
+        damped: bool,
+        damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+        j: [usize; G],
+        bands: usize,
+        row: [*mut f32; G],
+        layout: OctaveLayout,
+    ) {
+        for g in 0..G {
+            for k in 0..3 {
+                let (mut sk, mut ck) = (s[g][k], c[g][k]);
+                for l in 0..bands {
+                    let round = |y: f64| {
+                        if damped {
+                            flush_subnormal((y * damp[l][j[g] + k]) as f32)
+                        } else {
+                            y as f32
+                        }
+                    };
+                    let at = row[g].add(layout.sines(l) + k);
+                    *at = round(sk);
+                    *at.add(layout.cos_offset) = round(ck);
+                    (sk, ck) = double(sk, ck);
+                }
+            }
+        }
+    }
+}
+
+/// The double-angle step (c + i·s)²: (2·s·c, (c − s)(c + s)).
+#[inline(always)]
+fn double(s: f64, c: f64) -> (f64, f64) {
+    (2.0 * s * c, (c - s) * (c + s))
+}
+
+#[inline(always)]
+fn rows_impl<P: PointBands>(
+    points: &[[f32; 3]],
+    vars: Option<&[[f32; 3]]>,
+    bands: usize,
+    out: &mut [f32],
+    stride: usize,
+    layout: OctaveLayout,
+) {
+    // A block's base pairs and dampings, flattened: j = 3i + k for point i, coordinate k.
+    let (mut sd, mut cd) = ([0f64; 3 * BLOCK], [0f64; 3 * BLOCK]);
+    let mut damp = [[0f64; 3 * BLOCK]; MAX_OCTAVES];
+    for (b, block) in points.chunks(BLOCK).enumerate() {
+        let first = b * BLOCK;
+        let mut flat = [0f32; 3 * BLOCK];
+        for (f, p) in flat.chunks_exact_mut(3).zip(block) {
+            f.copy_from_slice(p);
+        }
+        base_pairs(&flat, &mut sd, &mut cd);
+        if let Some(vars) = vars {
+            block_dampings(&vars[first..first + block.len()], bands, &mut damp);
+        }
+        let damped = vars.is_some();
+        // Points on the vector path, in groups of GROUP; the others one by one.
+        let (mut vector_path, mut count) = ([0usize; BLOCK], 0);
+        for (i, p) in block.iter().enumerate() {
+            if p.iter().any(|&x| needs_libm(x) != 0) {
+                let row = &mut out[(first + i) * stride..];
+                point_with_libm(p, damped, &damp, 3 * i, bands, row, layout);
+            } else {
+                vector_path[count] = i;
+                count += 1;
+            }
+        }
+        let group = &vector_path[..count];
+        let base = out.as_mut_ptr();
+        let pair = |i: usize| {
+            let j = 3 * i;
+            (
+                [sd[j], sd[j + 1], sd[j + 2]],
+                [cd[j], cd[j + 1], cd[j + 2]],
+                j,
+            )
+        };
+        // SAFETY (both calls): `octave_rows` checked every row's extent, rows of distinct
+        // points are disjoint (stride ≥ width), and P's instruction set runs here.
+        let mut chunks = group.chunks_exact(GROUP);
+        for g in &mut chunks {
+            let parts: [_; GROUP] = std::array::from_fn(|q| pair(g[q]));
+            let rows = std::array::from_fn(|q| unsafe { base.add((first + g[q]) * stride) });
+            let (s, c, j) = (parts.map(|p| p.0), parts.map(|p| p.1), parts.map(|p| p.2));
+            unsafe { P::bands::<GROUP>(s, c, damped, &damp, j, bands, rows, layout) };
+        }
+        for &i in chunks.remainder() {
+            let (s, c, j) = pair(i);
+            let row = unsafe { base.add((first + i) * stride) };
+            unsafe { P::bands::<1>([s], [c], damped, &damp, [j], bands, [row], layout) };
+        }
+    }
+}
+
+/// The f64 sine and cosine of each of a block's coordinates (all lanes busy).
+#[inline(always)]
+fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64; 3 * BLOCK]) {
+    for j in 0..3 * BLOCK {
+        (sd[j], cd[j]) = sin_cos_f64(flat[j] as f64);
+    }
+}
+
+/// `damp[l][j]` = e^{−4^l·v_j/2} for the block's variances flattened, 4^l·v formed in f32
+/// as the one-argument path forms it.
+#[inline(always)]
+fn block_dampings(vars: &[[f32; 3]], bands: usize, damp: &mut [[f64; 3 * BLOCK]; MAX_OCTAVES]) {
+    let mut flat = [0f32; 3 * BLOCK];
+    for (f, v) in flat.chunks_exact_mut(3).zip(vars) {
+        f.copy_from_slice(v);
+    }
+    for (l, dl) in damp.iter_mut().enumerate().take(bands) {
+        let scale = (1u32 << (2 * l)) as f32;
+        for (d, &v) in dl.iter_mut().zip(&flat) {
+            *d = damping(scale * v);
+        }
+    }
+}
+
+/// One point with a coordinate beyond the vector path: that coordinate's octaves from
+/// libm, each 2^l·p formed in f32; the others as on the vector path (the same bits).
+#[inline(always)]
+fn point_with_libm(
+    p: &[f32; 3],
+    damped: bool,
+    damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+    j: usize,
+    bands: usize,
+    row: &mut [f32],
+    layout: OctaveLayout,
+) {
+    for (k, &x) in p.iter().enumerate() {
+        let (mut s, mut c) = sin_cos_f64(x as f64);
+        for l in 0..bands {
+            let (sl, cl) = if needs_libm(x) != 0 {
+                let (sf, cf) = safe_sin_cos((1u32 << l) as f32 * x);
+                (sf as f64, cf as f64)
+            } else {
+                (s, c)
+            };
+            let round = |y: f64| {
+                if damped {
+                    flush_subnormal((y * damp[l][j + k]) as f32)
+                } else {
+                    y as f32
+                }
+            };
+            let at = layout.sines(l) + k;
+            row[at] = round(sl);
+            row[at + layout.cos_offset] = round(cl);
+            (s, c) = double(s, c);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{OctaveLayout, PointBands, BLOCK, MAX_OCTAVES};
+    use std::arch::x86_64::*;
+
+    /// A point's octave as one vector of 8 f64 lanes: [s₀ s₁ s₂ c₀ c₁ c₂ – –]; the step
+    /// pairs each lane with its partner by a fixed permutation, and the six results are one
+    /// masked store (PE's layout) or two (IPE's).
+    pub(super) struct Avx512;
+
+    impl PointBands for Avx512 {
+        #[inline(always)]
+        unsafe fn bands<const G: usize>(
+            s: [[f64; 3]; G],
+            c: [[f64; 3]; G],
+            damped: bool,
+            damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+            j: [usize; G],
+            bands: usize,
+            row: [*mut f32; G],
+            layout: OctaveLayout,
+        ) {
+            let mut v: [__m512d; G] = std::array::from_fn(|g| {
+                let (s, c) = (s[g], c[g]);
+                _mm512_setr_pd(s[0], s[1], s[2], c[0], c[1], c[2], 0.0, 0.0)
+            });
+            let partner = _mm512_setr_epi64(3, 4, 5, 0, 1, 2, 6, 7);
+            // Lanes 0..2 of a vector, twice (a coordinate's damping for its sine and cosine).
+            let twice = _mm512_setr_epi64(0, 1, 2, 0, 1, 2, 6, 7);
+            // The cosines (lanes 3..5 of an f32 vector) moved to lanes 0..2.
+            let cos_down = _mm256_setr_epi32(3, 4, 5, 3, 4, 5, 6, 7);
+            let two = _mm512_set1_pd(2.0);
+            let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+            let min_normal = _mm256_set1_ps(f32::MIN_POSITIVE);
+            let contiguous = layout.cos_offset == 3;
+            for l in 0..bands {
+                for g in 0..G {
+                    let r = if damped {
+                        let d = _mm512_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[g]));
+                        let d = _mm512_permutexvar_pd(twice, d);
+                        let r = _mm512_cvtpd_ps(_mm512_mul_pd(v[g], d));
+                        // flush_subnormal: |r| below f32's normal range becomes +0 (NaN
+                        // kept, as there).
+                        let abs_r = _mm256_and_ps(r, abs);
+                        let normal = _mm256_cmp_ps_mask::<_CMP_NLT_UQ>(abs_r, min_normal);
+                        _mm256_maskz_mov_ps(normal, r)
+                    } else {
+                        _mm512_cvtpd_ps(v[g])
+                    };
+                    let at = row[g].add(layout.sines(l));
+                    if contiguous {
+                        _mm256_mask_storeu_ps(at, 0b11_1111, r);
+                    } else {
+                        _mm256_mask_storeu_ps(at, 0b111, r);
+                        let rc = _mm256_permutevar8x32_ps(r, cos_down);
+                        _mm256_mask_storeu_ps(at.add(layout.cos_offset), 0b111, rc);
+                    }
+                    let w = _mm512_permutexvar_pd(partner, v[g]);
+                    let sines = _mm512_mul_pd(_mm512_mul_pd(two, v[g]), w);
+                    let cosines = _mm512_mul_pd(_mm512_sub_pd(v[g], w), _mm512_add_pd(v[g], w));
+                    v[g] = _mm512_mask_blend_pd(0b111, cosines, sines);
+                }
+            }
+        }
+    }
+}

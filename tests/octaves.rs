@@ -1,0 +1,187 @@
+//! Tests of the octave features of PE and IPE (`msnerf::field::octaves`, through the
+//! batched encoders of `msnerf::field::encoding`): sin(2^l·p) and cos(2^l·p) by the
+//! double-angle step against f64's sine and cosine of the same octave (within half an
+//! f32 ulp + 2^l·1.2e-15, the stated bound), IPE's damped features against the f64
+//! product, the guards beyond the vector path (libm's values, (0, 0) for non-finite
+//! coordinates), and the same bits on every instruction set the CPU runs.
+
+use msnerf::field::encoding::{
+    integrated_positional_encoding_rows, positional_encoding_rows, safe_sin_cos,
+};
+use msnerf::field::simd;
+use msnerf::field::sincos::{damping_f64_of, SIN_COS_VECTOR_LIMIT};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+/// The spacing of f32 values at magnitude |v| (subnormal spacing below the normal range).
+fn ulp_f32(v: f64) -> f64 {
+    let a = v.abs();
+    if a < f32::MIN_POSITIVE as f64 {
+        2f64.powi(-149)
+    } else {
+        2f64.powi(a.log2().floor() as i32 - 23)
+    }
+}
+
+/// The stated error bound of octave l beyond f32's rounding, plus f64 libm's own error.
+fn octave_bound(l: usize) -> f64 {
+    2f64.powi(l as i32) * 1.2e-15 + 2e-16
+}
+
+/// Coordinates at every magnitude up to the vector limit and past it, the f32 values
+/// nearest multiples of π/2, and the edge cases.
+fn coordinates(seed: u64) -> Vec<f32> {
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut x = Vec::new();
+    for e in -20..=31 {
+        let hi = 2f32.powi(e);
+        x.extend((0..60).map(|_| rng.gen_range(-hi..hi)));
+    }
+    for k in 0..300u64 {
+        let m = (k * k * 7919 + k) as f64 % 6.8e8;
+        let near = (m * std::f64::consts::FRAC_PI_2) as f32;
+        x.extend([near, f32::from_bits(near.to_bits() + 1), -near]);
+    }
+    x.extend([
+        0.0,
+        -0.0,
+        1e-45,
+        SIN_COS_VECTOR_LIMIT,
+        f32::from_bits(SIN_COS_VECTOR_LIMIT.to_bits() + 1),
+        3.3e8,
+        f32::MAX,
+        f32::INFINITY,
+        f32::NAN,
+    ]);
+    x
+}
+
+/// Points of three coordinates from `x` (padded with its start), so every coordinate
+/// meets others of every kind in a point and in a block.
+fn points_of(x: &[f32]) -> Vec<[f32; 3]> {
+    (0..x.len().div_ceil(3))
+        .map(|i| [0, 1, 2].map(|k| x[(3 * i + k) % x.len()]))
+        .collect()
+}
+
+#[test]
+fn pe_octaves_are_within_the_stated_bound_of_f64_over_the_whole_range() {
+    let bands = 16;
+    let points = points_of(&coordinates(1));
+    let w = 3 + 6 * bands;
+    let mut out = vec![0f32; points.len() * w];
+    positional_encoding_rows(&points, bands, &mut out, w);
+    let mut worst = 0f64;
+    for (i, p) in points.iter().enumerate() {
+        let row = &out[i * w..(i + 1) * w];
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&row[..3]), bits(p), "identity");
+        for l in 0..bands {
+            for (k, &x) in p.iter().enumerate() {
+                let (s, c) = (row[3 + 6 * l + k], row[6 + 6 * l + k]);
+                if !x.is_finite() {
+                    assert_eq!((s, c), (0.0, 0.0), "non-finite {x}");
+                } else if x.abs() > SIN_COS_VECTOR_LIMIT {
+                    // Beyond the vector path: libm of 2^l·x formed in f32.
+                    assert_eq!(
+                        (s, c),
+                        safe_sin_cos((1u32 << l) as f32 * x),
+                        "libm at {x:e}"
+                    );
+                } else {
+                    let arg = (x as f64) * 2f64.powi(l as i32); // exact
+                    for (got, want, what) in [(s, arg.sin(), "sin"), (c, arg.cos(), "cos")] {
+                        let err = (got as f64 - want).abs();
+                        let bound = 0.5 * ulp_f32(want) + octave_bound(l);
+                        assert!(
+                            err <= bound,
+                            "{what}(2^{l}·{x:e}) = {got:e}, f64 {want:e}, error {err:e} > {bound:e}"
+                        );
+                        worst = worst.max((err - 0.5 * ulp_f32(want)) / octave_bound(l));
+                    }
+                }
+            }
+        }
+    }
+    println!("worst error beyond half an ulp: {worst:.3} of the bound");
+}
+
+#[test]
+fn ipe_octaves_match_the_damped_f64_product() {
+    let degrees = 16;
+    let mut rng = Pcg64::seed_from_u64(2);
+    let mut means = points_of(&coordinates(3));
+    means.truncate(2000);
+    let vars: Vec<[f32; 3]> = (0..means.len())
+        .map(|i| match i % 9 {
+            0 => [0.0, -1e-12, f32::NAN],
+            1 => [f32::INFINITY, 1e30, 1e-40],
+            _ => [0, 1, 2].map(|_| 10f32.powf(rng.gen_range(-12.0f32..0.0))),
+        })
+        .collect();
+    let w = 6 * degrees;
+    let mut out = vec![0f32; means.len() * w];
+    integrated_positional_encoding_rows(&means, &vars, degrees, &mut out, w);
+    for (i, (m, v)) in means.iter().zip(&vars).enumerate() {
+        let row = &out[i * w..(i + 1) * w];
+        for l in 0..degrees {
+            for k in 0..3 {
+                let (s, c) = (row[3 * l + k], row[3 * degrees + 3 * l + k]);
+                let x = m[k];
+                let damp = damping_f64_of((1u32 << (2 * l)) as f32 * v[k]);
+                let (ws, wc) = if x.abs() <= SIN_COS_VECTOR_LIMIT {
+                    let arg = (x as f64) * 2f64.powi(l as i32);
+                    (arg.sin(), arg.cos())
+                } else {
+                    let (ls, lc) = safe_sin_cos((1u32 << l) as f32 * x);
+                    (ls as f64, lc as f64)
+                };
+                for (got, want) in [(s, ws * damp), (c, wc * damp)] {
+                    assert!(
+                        got.is_finite(),
+                        "NaN or inf at mean {x:e}, variance {:e}",
+                        v[k]
+                    );
+                    if want.abs() < f32::MIN_POSITIVE as f64 * (1.0 - 1e-9) {
+                        assert_eq!(got, 0.0, "below the normal range: flushed");
+                        continue;
+                    }
+                    let err = (got as f64 - want).abs();
+                    let bound = 0.5 * ulp_f32(want) + octave_bound(l) * damp + 2e-14 * want.abs();
+                    assert!(
+                        err <= bound,
+                        "band {l} of ({x:e}, {:e}): {got:e} against {want:e}, error {err:e}",
+                        v[k]
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn every_instruction_set_gives_the_same_octave_bits() {
+    let points = points_of(&coordinates(4));
+    let mut rng = Pcg64::seed_from_u64(5);
+    let vars: Vec<[f32; 3]> = (0..points.len())
+        .map(|_| [0, 1, 2].map(|_| 10f32.powf(rng.gen_range(-10.0f32..0.0))))
+        .collect();
+    let run = || {
+        let (pw, iw) = (3 + 6 * 10, 6 * 16);
+        let mut pe = vec![0f32; points.len() * pw];
+        positional_encoding_rows(&points, 10, &mut pe, pw);
+        let mut ipe = vec![0f32; points.len() * iw];
+        integrated_positional_encoding_rows(&points, &vars, 16, &mut ipe, iw);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        (bits(&pe), bits(&ipe))
+    };
+    let levels = simd::available();
+    let reference = simd::with_isa(levels[0], run);
+    for &isa in &levels[1..] {
+        assert!(
+            simd::with_isa(isa, run) == reference,
+            "{isa:?} differs from {:?}",
+            levels[0]
+        );
+    }
+}
