@@ -80,8 +80,9 @@ thread_local! {
     static POOL: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Buffers the pool keeps at most (the oldest go first).
-const POOL_LIMIT: usize = 32;
+/// Buffers the pool keeps at most (the oldest go first): a training shard's two passes use
+/// ~30 (activations, gradient scratch, input features).
+const POOL_LIMIT: usize = 48;
 
 /// Returns this thread's pooled activation buffers to the allocator.
 pub(crate) fn release_pooled_buffers() {
@@ -91,6 +92,20 @@ pub(crate) fn release_pooled_buffers() {
 /// A buffer of `len` floats from this thread's pool (contents arbitrary: every user
 /// overwrites it), going back to the pool of the thread that drops it.
 pub(crate) struct Pooled(Vec<f32>);
+
+/// A vector of `len` floats from this thread's pool of buffers, contents arbitrary: for
+/// the network's input features, which their builder overwrites entirely (zeroing 16 MB of
+/// fresh features every step cost ~1 % of a training step and 4 % of a render in memset).
+/// Give it back with [`recycle`].
+pub fn pooled_vec(len: usize) -> Vec<f32> {
+    let mut p = Pooled::new(len);
+    std::mem::take(&mut p.0)
+}
+
+/// Returns a vector to this thread's pool (see [`pooled_vec`]).
+pub fn recycle(v: Vec<f32>) {
+    drop(Pooled(v));
+}
 
 impl Pooled {
     fn new(len: usize) -> Self {

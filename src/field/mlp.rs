@@ -436,6 +436,8 @@ impl Mlp {
             let gs = take_grad(grads, &sigma_id)?;
             let gc = take_grad(grads, &rgb_id)?;
             let g = fused::backward_all(&p, &mut acts, &x, &d, &gs, &gc);
+            fused::recycle(x);
+            fused::recycle(d);
             put_grad(grads, &sigma_id, gs)?;
             put_grad(grads, &rgb_id, gc)?;
             params.add_grads(&g, &p, grads)
@@ -599,7 +601,10 @@ impl Field for Mlp {
 
     fn forward(&self, x: Vec<f32>, d: Vec<f32>, n: usize) -> (Vec<f32>, Vec<f32>) {
         self.check_inputs(&x, &d, n);
-        fused::forward_only(&self.pack(), &x, &d, n)
+        let out = fused::forward_only(&self.pack(), &x, &d, n);
+        fused::recycle(x);
+        fused::recycle(d);
+        out
     }
 
     fn forward_backward(

@@ -10,6 +10,7 @@ use rayon::prelude::*;
 use super::{Method, PositionEncoding, ScaleInput, DIRECTION_BANDS};
 use crate::data::camera::footprint_at;
 use crate::field::encoding;
+use crate::field::fused;
 use crate::field::mlp::DIR_FEATURES;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
@@ -25,8 +26,9 @@ impl Method {
         let in_f = self.position_features();
         let evals = samples.evals_per_ray();
         let n = batch.len() * evals;
-        let mut x = vec![0f32; n * in_f];
-        let mut d = vec![0f32; n * DIR_FEATURES];
+        // Every element of both is written below (rows of exactly the encoders' widths).
+        let mut x = fused::pooled_vec(n * in_f);
+        let mut d = fused::pooled_vec(n * DIR_FEATURES);
         x.par_chunks_mut(evals * in_f)
             .zip(d.par_chunks_mut(evals * DIR_FEATURES))
             .enumerate()

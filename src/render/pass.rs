@@ -67,50 +67,72 @@ fn composite_ray(
     let evals = samples.evals_per_ray();
     let dir = batch.directions[r];
     let dir_norm = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
-    let mut sigma = vec![0f32; evals];
-    let mut dsigma = vec![0f32; evals];
-    let mut col = vec![[0f32; 3]; evals];
-    let mut dcol = vec![[0f32; 3]; evals];
-    for k in 0..evals {
-        let i = r * evals + k;
-        (sigma[k], dsigma[k]) = method.density(raw_sigma[i]);
-        for c in 0..3 {
-            (col[k][c], dcol[k][c]) = method.colour(raw_rgb[3 * i + c]);
+    RAY_SCRATCH.with(|scratch| {
+        let sc = &mut *scratch.borrow_mut();
+        let sigma = zeroed(&mut sc.sigma, evals);
+        let dsigma = zeroed(&mut sc.dsigma, evals);
+        let col = zeroed(&mut sc.col, evals);
+        let dcol = zeroed(&mut sc.dcol, evals);
+        for k in 0..evals {
+            let i = r * evals + k;
+            (sigma[k], dsigma[k]) = method.density(raw_sigma[i]);
+            for c in 0..3 {
+                (col[k][c], dcol[k][c]) = method.colour(raw_rgb[3 * i + c]);
+            }
         }
-    }
-    let mut delta = vec![0f32; evals];
-    let mut mid = vec![0f32; evals];
-    volume::deltas_and_mids(
-        samples.ray(r),
-        samples.spacing,
-        dir_norm,
-        &mut delta,
-        &mut mid,
-    );
-    let comp = volume::composite(&sigma, &col, &delta, &mid, background, o.weights);
-    *o.rgb = comp.rgb;
-    *o.depth = comp.depth;
-    *o.acc = comp.acc;
-    let Some(sup) = sup else { return };
-    let m = sup.lossmult[r];
-    let norm = 3.0 * sup.lossmult_sum;
-    let mut g = [0f32; 3];
-    let mut l = 0f64;
-    for c in 0..3 {
-        let e = comp.rgb[c] - sup.target[r][c];
-        l += (m * e * e) as f64;
-        g[c] = sup.weight * 2.0 * m * e / norm;
-    }
-    *o.loss = l / norm as f64;
-    let mut gsig = vec![0f32; evals];
-    let mut gcol = vec![[0f32; 3]; evals];
-    volume::composite_backward(&sigma, &col, &delta, background, g, &mut gsig, &mut gcol);
-    for k in 0..evals {
-        o.grad_sigma[k] = gsig[k] * dsigma[k];
+        let delta = zeroed(&mut sc.delta, evals);
+        let mid = zeroed(&mut sc.mid, evals);
+        volume::deltas_and_mids(samples.ray(r), samples.spacing, dir_norm, delta, mid);
+        let comp = volume::composite(sigma, col, delta, mid, background, o.weights);
+        *o.rgb = comp.rgb;
+        *o.depth = comp.depth;
+        *o.acc = comp.acc;
+        let Some(sup) = sup else { return };
+        let m = sup.lossmult[r];
+        let norm = 3.0 * sup.lossmult_sum;
+        let mut g = [0f32; 3];
+        let mut l = 0f64;
         for c in 0..3 {
-            o.grad_rgb[3 * k + c] = gcol[k][c] * dcol[k][c];
+            let e = comp.rgb[c] - sup.target[r][c];
+            l += (m * e * e) as f64;
+            g[c] = sup.weight * 2.0 * m * e / norm;
         }
-    }
+        *o.loss = l / norm as f64;
+        let gsig = zeroed(&mut sc.gsig, evals);
+        let gcol = zeroed(&mut sc.gcol, evals);
+        volume::composite_backward(sigma, col, delta, background, g, gsig, gcol);
+        for k in 0..evals {
+            o.grad_sigma[k] = gsig[k] * dsigma[k];
+            for c in 0..3 {
+                o.grad_rgb[3 * k + c] = gcol[k][c] * dcol[k][c];
+            }
+        }
+    })
+}
+
+/// One ray's working arrays, kept per thread: a pass composites thousands of rays, and
+/// allocating eight small vectors for each cost ~3 % of a render in malloc and free.
+#[derive(Default)]
+struct RayScratch {
+    sigma: Vec<f32>,
+    dsigma: Vec<f32>,
+    col: Vec<[f32; 3]>,
+    dcol: Vec<[f32; 3]>,
+    delta: Vec<f32>,
+    mid: Vec<f32>,
+    gsig: Vec<f32>,
+    gcol: Vec<[f32; 3]>,
+}
+
+thread_local! {
+    static RAY_SCRATCH: std::cell::RefCell<RayScratch> = std::cell::RefCell::default();
+}
+
+/// `v` as `len` zeros (its allocation reused).
+fn zeroed<T: Copy + Default>(v: &mut Vec<T>, len: usize) -> &mut [T] {
+    v.clear();
+    v.resize(len, T::default());
+    v
 }
 
 /// Composites every ray of a pass from raw network outputs; with `sup`, also the loss and
