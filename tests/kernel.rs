@@ -338,12 +338,14 @@ fn heads_follow_their_documented_order_on_every_instruction_set() {
         (37, 32, 3),
         (5, 256, 3),
         (9, 128, 2),
+        (48, 64, 1),
     ] {
         let x_rs = k + 5;
         let x = random(rows * x_rs, &mut rng);
         let w = random(outs * k, &mut rng);
         let b = random(outs, &mut rng);
-        let out_rs = outs + 2;
+        // Outputs packed (the density head) or in wider rows; 16-row blocks and the rest.
+        let out_rs = if outs == 1 && rows % 16 == 0 { 1 } else { outs + 2 };
         let mut want = vec![0f32; rows * out_rs];
         for r in 0..rows {
             for o in 0..outs {

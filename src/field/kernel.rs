@@ -591,7 +591,81 @@ mod x86 {
         out: *mut f32,
         out_rs: usize,
     ) {
-        super::head_impl(rows, k, outs, x, x_rs, w, bias, out, out_rs)
+        let full = rows / 16 * 16;
+        for r0 in (0..full).step_by(16) {
+            for o in 0..outs {
+                head16(r0, k, o, x, x_rs, w, bias, out, out_rs);
+            }
+        }
+        let rest = rows - full;
+        let (x, out) = (x.add(full * x_rs), out.add(full * out_rs));
+        super::head_impl(rest, k, outs, x, x_rs, w, bias, out, out_rs)
+    }
+
+    /// Output `o` of rows r0..r0+16: each row's 16 partial sums in one register (the same
+    /// chains as `head_impl`), then the pairwise tree of all 16 rows at once by shuffles,
+    /// each stage adding the same pairs as the scalar tree (lanes l and l+8, l and l+4, then
+    /// (0, 2) and (1, 3), then the two halves): the same bits, a fifth of the instructions.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    unsafe fn head16(
+        r0: usize,
+        k: usize,
+        o: usize,
+        x: *const f32,
+        x_rs: usize,
+        w: *const f32,
+        bias: *const f32,
+        out: *mut f32,
+        out_rs: usize,
+    ) {
+        let wo = w.add(o * k);
+        let mut p = [_mm512_setzero_ps(); 16];
+        for c in (0..k).step_by(16) {
+            let wc = _mm512_loadu_ps(wo.add(c));
+            for (r, acc) in p.iter_mut().enumerate() {
+                let xc = _mm512_loadu_ps(x.add((r0 + r) * x_rs + c));
+                *acc = _mm512_fmadd_ps(xc, wc, *acc);
+            }
+        }
+        // Stage 1, lanes l + (l + 8): rows 2t, 2t+1 → h[t] (lanes 0..8 row 2t, 8..16 2t+1).
+        let h: [__m512; 8] = std::array::from_fn(|t| {
+            let (a, b) = (p[2 * t], p[2 * t + 1]);
+            let lo = _mm512_shuffle_f32x4::<0b01_00_01_00>(a, b);
+            let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, b);
+            _mm512_add_ps(lo, hi)
+        });
+        // Stage 2, l + (l + 4): 128-bit lane i of q[m] is row 4m + i.
+        let q: [__m512; 4] = std::array::from_fn(|m| {
+            let (a, b) = (h[2 * m], h[2 * m + 1]);
+            let lo = _mm512_shuffle_f32x4::<0b10_00_10_00>(a, b);
+            let hi = _mm512_shuffle_f32x4::<0b11_01_11_01>(a, b);
+            _mm512_add_ps(lo, hi)
+        });
+        // Stage 3, (q0 + q2, q1 + q3): lane i of e[t] holds rows 8t + i, then 8t + 4 + i.
+        let e: [__m512; 2] = std::array::from_fn(|t| {
+            let (a, b) = (q[2 * t], q[2 * t + 1]);
+            let lo = _mm512_shuffle_ps::<0b01_00_01_00>(a, b);
+            let hi = _mm512_shuffle_ps::<0b11_10_11_10>(a, b);
+            _mm512_add_ps(lo, hi)
+        });
+        // Stage 4, e0 + e1: element 4i + j is row 4j + i; then the bias.
+        let lo = _mm512_shuffle_ps::<0b10_00_10_00>(e[0], e[1]);
+        let hi = _mm512_shuffle_ps::<0b11_01_11_01>(e[0], e[1]);
+        let f = _mm512_add_ps(lo, hi);
+        let rows_in_order = _mm512_setr_epi32(0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15);
+        let f = _mm512_permutexvar_ps(rows_in_order, f);
+        let f = _mm512_add_ps(f, _mm512_set1_ps(*bias.add(o)));
+        let at = out.add(r0 * out_rs + o);
+        if out_rs == 1 {
+            _mm512_storeu_ps(at, f);
+        } else {
+            let mut v = [0f32; 16];
+            _mm512_storeu_ps(v.as_mut_ptr(), f);
+            for (r, &val) in v.iter().enumerate() {
+                *at.add(r * out_rs) = val;
+            }
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
