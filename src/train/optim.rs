@@ -39,12 +39,19 @@ impl Adam {
         for (k, (_, p)) in params.into_iter().enumerate() {
             let mut w = p.read();
             let (m, v, g) = (&mut self.m[k], &mut self.v[k], &grads[k]);
-            for i in 0..w.len() {
-                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-                let mh = m[i] / bc1;
-                let vh = v[i] / bc2;
-                w[i] -= lr * mh / (vh.sqrt() + eps);
+            assert!(
+                m.len() == w.len() && v.len() == w.len() && g.len() == w.len(),
+                "Adam: state of another size"
+            );
+            // Zipped (no index bounds checks), so the loop vectorises: division and square
+            // root are correctly rounded in vector lanes too, so the bits are the same.
+            let state = m.iter_mut().zip(v.iter_mut()).zip(g);
+            for (wi, ((mi, vi), &gi)) in w.iter_mut().zip(state) {
+                *mi = b1 * *mi + (1.0 - b1) * gi;
+                *vi = b2 * *vi + (1.0 - b2) * gi * gi;
+                let mh = *mi / bc1;
+                let vh = *vi / bc2;
+                *wi -= lr * mh / (vh.sqrt() + eps);
             }
             p.write(&w);
         }
