@@ -128,6 +128,7 @@ fn ipe_octaves_match_the_damped_f64_product() {
             for k in 0..3 {
                 let (s, c) = (row[3 * l + k], row[3 * degrees + 3 * l + k]);
                 let x = m[k];
+                // The exact damping (the path's squarings are within 7e-13 relative of it).
                 let damp = damping_f64_of((1u32 << (2 * l)) as f32 * v[k]);
                 let (ws, wc) = if x.abs() <= SIN_COS_VECTOR_LIMIT {
                     let arg = (x as f64) * 2f64.powi(l as i32);
@@ -147,7 +148,7 @@ fn ipe_octaves_match_the_damped_f64_product() {
                         continue;
                     }
                     let err = (got as f64 - want).abs();
-                    let bound = 0.5 * ulp_f32(want) + octave_bound(l) * damp + 2e-14 * want.abs();
+                    let bound = 0.5 * ulp_f32(want) + octave_bound(l) * damp + 7e-13 * want.abs();
                     assert!(
                         err <= bound,
                         "band {l} of ({x:e}, {:e}): {got:e} against {want:e}, error {err:e}",

@@ -13,7 +13,8 @@
 //! vector stores before them).
 //!
 //! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
-//! lanes busy, [`damping`]), then multiplied in f64 before the one rounding to f32.
+//! lanes busy; by [`damping`] every fourth band and by squarings between, within 7e-13
+//! relative), then multiplied in f64 before the one rounding to f32.
 //!
 //! A point with a coordinate beyond [`crate::field::sincos::SIN_COS_VECTOR_LIMIT`] (or not
 //! finite) takes, for
@@ -44,6 +45,11 @@ const BLOCK: usize = 16;
 pub(crate) const MAX_OCTAVES: usize = 16;
 /// Points whose octaves are stepped together.
 const GROUP: usize = 4;
+/// IPE's damping is evaluated by `exp` every this many bands, and as the fourth power of
+/// the band below in between: a fourth power multiplies the relative error by 4 (plus two
+/// roundings), so from the exp's 1e-14 three steps stay within 7e-13 relative — far below
+/// f32's resolution — at a quarter of the exps (which were a third of IPE's time).
+const EXACT_DAMPING_EVERY: usize = 4;
 
 /// Row i of `out` (at `out[i·stride]`) receives the `bands` octaves of `points[i]`, placed
 /// by `layout`, damped by `vars[i]` when given (IPE). Nothing else of a row is written.
@@ -238,18 +244,28 @@ fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64;
     }
 }
 
-/// `damp[l][j]` = e^{−4^l·v_j/2} for the block's variances flattened, 4^l·v formed in f32
-/// as the one-argument path forms it.
+/// `damp[l][j]` = e^{−4^l·v_j/2} for the block's variances flattened: every
+/// [`EXACT_DAMPING_EVERY`]th band by [`damping`] (4^l·v formed in f32), the bands between
+/// as the fourth power of the band below (see [`EXACT_DAMPING_EVERY`]).
 #[inline(always)]
 fn block_dampings(vars: &[[f32; 3]], bands: usize, damp: &mut [[f64; 3 * BLOCK]; MAX_OCTAVES]) {
     let mut flat = [0f32; 3 * BLOCK];
     for (f, v) in flat.chunks_exact_mut(3).zip(vars) {
         f.copy_from_slice(v);
     }
-    for (l, dl) in damp.iter_mut().enumerate().take(bands) {
-        let scale = (1u32 << (2 * l)) as f32;
-        for (d, &v) in dl.iter_mut().zip(&flat) {
-            *d = damping(scale * v);
+    for l in 0..bands {
+        if l % EXACT_DAMPING_EVERY == 0 {
+            let scale = (1u32 << (2 * l)) as f32;
+            for (d, &v) in damp[l].iter_mut().zip(&flat) {
+                *d = damping(scale * v);
+            }
+        } else {
+            // e^{−4^l·v/2} = (e^{−4^{l−1}·v/2})⁴: two squarings instead of an exp.
+            let (below, this) = damp.split_at_mut(l);
+            for (d, &p) in this[0].iter_mut().zip(&below[l - 1]) {
+                let p2 = p * p;
+                *d = p2 * p2;
+            }
         }
     }
 }
