@@ -77,14 +77,17 @@ pub(crate) fn octave_rows(
         );
     }
     let isa = simd::detected();
-    match isa {
-        // SAFETY: `detected` returns a level this CPU runs.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { rows_avx512(points, vars, bands, out, stride, layout) },
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { rows_avx2(points, vars, bands, out, stride, layout) },
-        _ => rows_impl::<Portable>(points, vars, bands, out, stride, layout),
-    }
+    SCRATCH.with(|scratch| {
+        let sc = &mut **scratch.borrow_mut();
+        match isa {
+            // SAFETY: `detected` returns a level this CPU runs.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { rows_avx512(points, vars, bands, out, stride, layout, sc) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { rows_avx2(points, vars, bands, out, stride, layout, sc) },
+            _ => rows_impl::<Portable>(points, vars, bands, out, stride, layout, sc),
+        }
+    })
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -96,8 +99,9 @@ unsafe fn rows_avx512(
     out: &mut [f32],
     stride: usize,
     layout: OctaveLayout,
+    sc: &mut Scratch,
 ) {
-    rows_impl::<x86::Avx512>(points, vars, bands, out, stride, layout)
+    rows_impl::<x86::Avx512>(points, vars, bands, out, stride, layout, sc)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -109,8 +113,9 @@ unsafe fn rows_avx2(
     out: &mut [f32],
     stride: usize,
     layout: OctaveLayout,
+    sc: &mut Scratch,
 ) {
-    rows_impl::<Portable>(points, vars, bands, out, stride, layout)
+    rows_impl::<Portable>(points, vars, bands, out, stride, layout, sc)
 }
 
 /// The bands of G points at once (independent chains of double-angle steps, so that their
@@ -175,6 +180,22 @@ fn double(s: f64, c: f64) -> (f64, f64) {
     (2.0 * s * c, (c - s) * (c + s))
 }
 
+/// A block's base pairs and dampings, kept per thread: zeroing these 7 KiB on every call
+/// (one per ray's block of samples) cost as much as PE's octaves of the block.
+struct Scratch {
+    sd: [f64; 3 * BLOCK],
+    cd: [f64; 3 * BLOCK],
+    damp: [[f64; 3 * BLOCK]; MAX_OCTAVES],
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Box<Scratch>> = std::cell::RefCell::new(Box::new(Scratch {
+        sd: [0.0; 3 * BLOCK],
+        cd: [0.0; 3 * BLOCK],
+        damp: [[0.0; 3 * BLOCK]; MAX_OCTAVES],
+    }));
+}
+
 #[inline(always)]
 fn rows_impl<P: PointBands>(
     points: &[[f32; 3]],
@@ -183,19 +204,19 @@ fn rows_impl<P: PointBands>(
     out: &mut [f32],
     stride: usize,
     layout: OctaveLayout,
+    sc: &mut Scratch,
 ) {
     // A block's base pairs and dampings, flattened: j = 3i + k for point i, coordinate k.
-    let (mut sd, mut cd) = ([0f64; 3 * BLOCK], [0f64; 3 * BLOCK]);
-    let mut damp = [[0f64; 3 * BLOCK]; MAX_OCTAVES];
+    let Scratch { sd, cd, damp } = sc;
     for (b, block) in points.chunks(BLOCK).enumerate() {
         let first = b * BLOCK;
         let mut flat = [0f32; 3 * BLOCK];
         for (f, p) in flat.chunks_exact_mut(3).zip(block) {
             f.copy_from_slice(p);
         }
-        base_pairs(&flat, &mut sd, &mut cd);
+        base_pairs(&flat, sd, cd);
         if let Some(vars) = vars {
-            block_dampings(&vars[first..first + block.len()], bands, &mut damp);
+            block_dampings(&vars[first..first + block.len()], bands, damp);
         }
         let damped = vars.is_some();
         // Points on the vector path, in groups of GROUP; the others one by one.
@@ -203,7 +224,7 @@ fn rows_impl<P: PointBands>(
         for (i, p) in block.iter().enumerate() {
             if p.iter().any(|&x| needs_libm(x) != 0) {
                 let row = &mut out[(first + i) * stride..];
-                point_with_libm(p, damped, &damp, 3 * i, bands, row, layout);
+                point_with_libm(p, damped, damp, 3 * i, bands, row, layout);
             } else {
                 vector_path[count] = i;
                 count += 1;
@@ -226,12 +247,12 @@ fn rows_impl<P: PointBands>(
             let parts: [_; GROUP] = std::array::from_fn(|q| pair(g[q]));
             let rows = std::array::from_fn(|q| unsafe { base.add((first + g[q]) * stride) });
             let (s, c, j) = (parts.map(|p| p.0), parts.map(|p| p.1), parts.map(|p| p.2));
-            unsafe { P::bands::<GROUP>(s, c, damped, &damp, j, bands, rows, layout) };
+            unsafe { P::bands::<GROUP>(s, c, damped, damp, j, bands, rows, layout) };
         }
         for &i in chunks.remainder() {
             let (s, c, j) = pair(i);
             let row = unsafe { base.add((first + i) * stride) };
-            unsafe { P::bands::<1>([s], [c], damped, &damp, [j], bands, [row], layout) };
+            unsafe { P::bands::<1>([s], [c], damped, damp, [j], bands, [row], layout) };
         }
     }
 }
