@@ -88,10 +88,10 @@ impl Method {
             }
             PositionEncoding::Ipe { degrees } => {
                 let (mut mean, mut var) = ([[0f32; 3]; BLOCK], [[0f32; 3]; BLOCK]);
+                let lift = encoding::RayLift::new(o, dir);
                 for k in 0..m {
                     let (t0, t1) = (t[k], t[k + 1]);
-                    (mean[k], var[k]) =
-                        encoding::frustum_gaussian(batch.shape, o, dir, t0, t1, batch.radius[r]);
+                    (mean[k], var[k]) = lift.segment(batch.shape, t0, t1, batch.radius[r]);
                     depth[k] = 0.5 * (t0 + t1);
                 }
                 encoding::integrated_positional_encoding_rows(
