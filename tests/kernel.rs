@@ -345,7 +345,11 @@ fn heads_follow_their_documented_order_on_every_instruction_set() {
         let w = random(outs * k, &mut rng);
         let b = random(outs, &mut rng);
         // Outputs packed (the density head) or in wider rows; 16-row blocks and the rest.
-        let out_rs = if outs == 1 && rows % 16 == 0 { 1 } else { outs + 2 };
+        let out_rs = if outs == 1 && rows % 16 == 0 {
+            1
+        } else {
+            outs + 2
+        };
         let mut want = vec![0f32; rows * out_rs];
         for r in 0..rows {
             for o in 0..outs {
