@@ -5,6 +5,9 @@
 //! product, the guards beyond the vector path (libm's values, (0, 0) for non-finite
 //! coordinates), and the same bits on every instruction set the CPU runs.
 
+mod common;
+
+use common::{near_half_pi_multiples, ulp_f32};
 use msnerf::field::encoding::{
     integrated_positional_encoding_rows, positional_encoding_rows, safe_sin_cos,
 };
@@ -12,16 +15,6 @@ use msnerf::field::simd;
 use msnerf::field::sincos::{damping_f64_of, SIN_COS_VECTOR_LIMIT};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-
-/// The spacing of f32 values at magnitude |v| (subnormal spacing below the normal range).
-fn ulp_f32(v: f64) -> f64 {
-    let a = v.abs();
-    if a < f32::MIN_POSITIVE as f64 {
-        2f64.powi(-149)
-    } else {
-        2f64.powi(a.log2().floor() as i32 - 23)
-    }
-}
 
 /// The stated error bound of octave l beyond f32's rounding, plus f64 libm's own error.
 fn octave_bound(l: usize) -> f64 {
@@ -37,11 +30,7 @@ fn coordinates(seed: u64) -> Vec<f32> {
         let hi = 2f32.powi(e);
         x.extend((0..60).map(|_| rng.gen_range(-hi..hi)));
     }
-    for k in 0..300u64 {
-        let m = (k * k * 7919 + k) as f64 % 6.8e8;
-        let near = (m * std::f64::consts::FRAC_PI_2) as f32;
-        x.extend([near, f32::from_bits(near.to_bits() + 1), -near]);
-    }
+    x.extend(near_half_pi_multiples(300));
     x.extend([
         0.0,
         -0.0,

@@ -4,6 +4,9 @@
 //! instruction set the CPU runs, and of the row layout of the batched encoders
 //! (`msnerf::field::encoding`).
 
+mod common;
+
+use common::{near_half_pi_multiples, ulp_f32};
 use msnerf::field::encoding::{
     footprint_encoding, footprint_encoding_rows, integrated_positional_encoding,
     integrated_positional_encoding_rows, log_footprint_encoding, log_footprint_encoding_rows,
@@ -16,16 +19,6 @@ use msnerf::field::sincos::{
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-/// The spacing of f32 values at magnitude |v| (subnormal spacing below the normal range).
-fn ulp_f32(v: f64) -> f64 {
-    let a = v.abs();
-    if a < f32::MIN_POSITIVE as f64 {
-        2f64.powi(-149)
-    } else {
-        2f64.powi(a.log2().floor() as i32 - 23)
-    }
-}
-
 /// Arguments over the whole f32 range: random bit patterns (every exponent, both signs,
 /// subnormals, ±inf, NaN), uniform draws at every magnitude up to the vector limit and
 /// past it, and the f32 values nearest multiples of π/2 (the reduction's worst cases).
@@ -36,11 +29,7 @@ fn arguments(seed: u64) -> Vec<f32> {
         let hi = 2f32.powi(e);
         x.extend((0..400).map(|_| rng.gen_range(-hi..hi)));
     }
-    for k in 0..3000u64 {
-        let m = (k * k * 7919 + k) as f64 % 6.8e8;
-        let near = (m * std::f64::consts::FRAC_PI_2) as f32;
-        x.extend([near, f32::from_bits(near.to_bits() + 1), -near]);
-    }
+    x.extend(near_half_pi_multiples(3000));
     x.extend([
         0.0,
         -0.0,

@@ -155,22 +155,52 @@ impl PointBands for Portable {
     ) {
         for g in 0..G {
             for k in 0..3 {
-                let (mut sk, mut ck) = (s[g][k], c[g][k]);
-                for l in 0..bands {
-                    let round = |y: f64| {
-                        if damped {
-                            flush_subnormal((y * damp[l][j[g] + k]) as f32)
-                        } else {
-                            y as f32
-                        }
-                    };
-                    let at = row[g].add(layout.sines(l) + k);
-                    *at = round(sk);
-                    *at.add(layout.cos_offset) = round(ck);
-                    (sk, ck) = double(sk, ck);
-                }
+                let row_k = row[g].add(k);
+                let damp_k = |l: usize| damp[l][j[g] + k];
+                coordinate_bands(s[g][k], c[g][k], None, damped, damp_k, bands, row_k, layout);
             }
         }
+    }
+}
+
+/// One coordinate's bands from its base pair (s, c) by the double-angle step, band l's
+/// pair rounded (damped by `damp(l)` when `damped`) to `row + layout.sines(l)` and
+/// `cos_offset` after it; with `libm` (a coordinate beyond the vector path) each band's
+/// pair is libm's of 2^l·x formed in f32 instead.
+///
+/// # Safety
+/// `row` holds every position `layout` places for these bands.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn coordinate_bands(
+    mut s: f64,
+    mut c: f64,
+    libm: Option<f32>,
+    damped: bool,
+    damp: impl Fn(usize) -> f64,
+    bands: usize,
+    row: *mut f32,
+    layout: OctaveLayout,
+) {
+    for l in 0..bands {
+        let (sl, cl) = match libm {
+            Some(x) => {
+                let (sf, cf) = safe_sin_cos((1u32 << l) as f32 * x);
+                (sf as f64, cf as f64)
+            }
+            None => (s, c),
+        };
+        let round = |y: f64| {
+            if damped {
+                flush_subnormal((y * damp(l)) as f32)
+            } else {
+                y as f32
+            }
+        };
+        let at = row.add(layout.sines(l));
+        *at = round(sl);
+        *at.add(layout.cos_offset) = round(cl);
+        (s, c) = double(s, c);
     }
 }
 
@@ -304,26 +334,22 @@ fn point_with_libm(
     layout: OctaveLayout,
 ) {
     for (k, &x) in p.iter().enumerate() {
-        let (mut s, mut c) = sin_cos_f64(x as f64);
-        for l in 0..bands {
-            let (sl, cl) = if needs_libm(x) != 0 {
-                let (sf, cf) = safe_sin_cos((1u32 << l) as f32 * x);
-                (sf as f64, cf as f64)
-            } else {
-                (s, c)
-            };
-            let round = |y: f64| {
-                if damped {
-                    flush_subnormal((y * damp[l][j + k]) as f32)
-                } else {
-                    y as f32
-                }
-            };
-            let at = layout.sines(l) + k;
-            row[at] = round(sl);
-            row[at + layout.cos_offset] = round(cl);
-            (s, c) = double(s, c);
-        }
+        let (s, c) = sin_cos_f64(x as f64);
+        let libm = (needs_libm(x) != 0).then_some(x);
+        let damp_k = |l: usize| damp[l][j + k];
+        // SAFETY: `octave_rows` checked that the row holds every position of the layout.
+        unsafe {
+            coordinate_bands(
+                s,
+                c,
+                libm,
+                damped,
+                damp_k,
+                bands,
+                row.as_mut_ptr().add(k),
+                layout,
+            )
+        };
     }
 }
 

@@ -1,4 +1,5 @@
-//! Helpers shared by the integration tests: scratch directories and running stage binaries.
+//! Helpers shared by the integration tests: scratch directories, running stage binaries, and
+//! the f32 spacing and worst-case arguments of the sine and cosine tests.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -109,4 +110,26 @@ pub fn tiny_scene(dir: &Path, size: u32, views: [u32; 3], spp: u32) -> PathBuf {
     ];
     ok(env!("CARGO_BIN_EXE_prep"), &args);
     prep
+}
+
+/// The spacing of f32 values at magnitude |v| (subnormal spacing below the normal range).
+pub fn ulp_f32(v: f64) -> f64 {
+    let a = v.abs();
+    if a < f32::MIN_POSITIVE as f64 {
+        2f64.powi(-149)
+    } else {
+        2f64.powi(a.log2().floor() as i32 - 23)
+    }
+}
+
+/// `count` triples of f32 arguments at multiples m·π/2 up to 6.8e8·π/2 (the range
+/// reduction's worst cases): the nearest f32, the next one up, and the nearest's negative.
+pub fn near_half_pi_multiples(count: u64) -> Vec<f32> {
+    let mut x = Vec::new();
+    for k in 0..count {
+        let m = (k * k * 7919 + k) as f64 % 6.8e8;
+        let near = (m * std::f64::consts::FRAC_PI_2) as f32;
+        x.extend([near, f32::from_bits(near.to_bits() + 1), -near]);
+    }
+    x
 }
