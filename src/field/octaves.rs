@@ -8,9 +8,10 @@
 //! l is within 2^l·1.2e-15 of the exact sine (cosine) of 2^l·p (4e-11 at l = 15, against
 //! an f32 half-ulp of 3e-8 near 1), and its f32 value within half an ulp + 2^l·1.2e-15.
 //! A point's three sines and three cosines of an octave sit in two vectors of f64 lanes, a
-//! sine and its cosine at the same lane, and the results go to the row as two stores of
-//! three: no scatter through a band-major buffer (whose three-value reads stalled on the
-//! vector stores before them).
+//! sine and its cosine at the same lane, stepped beside three other points' (independent
+//! chains), and the results go to the row as two masked stores of three: no scatter
+//! through a band-major buffer (whose three-value reads stalled on the vector stores
+//! before them).
 //!
 //! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
 //! lanes busy; by [`damping`] every fourth band and by squarings between, within 7e-13
@@ -358,9 +359,12 @@ mod x86 {
     use super::{OctaveLayout, PointBands, BLOCK, MAX_OCTAVES};
     use std::arch::x86_64::*;
 
-    /// A point's octave as one vector of 8 f64 lanes: [s₀ s₁ s₂ c₀ c₁ c₂ – –]; the step
-    /// pairs each lane with its partner by a fixed permutation, and the six results are one
-    /// masked store (PE's layout) or two (IPE's).
+    /// A point's octave as two vectors of 4 f64 lanes, its sines [s₀ s₁ s₂ –] and its
+    /// cosines [c₀ c₁ c₂ –]: a sine's partner in the step is the same lane of the other
+    /// vector, so the step needs no permutation, and 256-bit operations issue on three
+    /// ports where 512-bit ones have two (against one 8-lane vector [s₀ s₁ s₂ c₀ c₁ c₂ – –]
+    /// with a partner permutation, one thread: IPE 77 → 63 ns a point, PE in calls of 16
+    /// points 30 → 24). AVX-512 VL's masks store the three lanes of each.
     pub(super) struct Avx512;
 
     impl PointBands for Avx512 {
@@ -375,45 +379,35 @@ mod x86 {
             row: [*mut f32; G],
             layout: OctaveLayout,
         ) {
-            let mut v: [__m512d; G] = std::array::from_fn(|g| {
-                let (s, c) = (s[g], c[g]);
-                _mm512_setr_pd(s[0], s[1], s[2], c[0], c[1], c[2], 0.0, 0.0)
-            });
-            let partner = _mm512_setr_epi64(3, 4, 5, 0, 1, 2, 6, 7);
-            // Lanes 0..2 of a vector, twice (a coordinate's damping for its sine and cosine).
-            let twice = _mm512_setr_epi64(0, 1, 2, 0, 1, 2, 6, 7);
-            // The cosines (lanes 3..5 of an f32 vector) moved to lanes 0..2.
-            let cos_down = _mm256_setr_epi32(3, 4, 5, 3, 4, 5, 6, 7);
-            let two = _mm512_set1_pd(2.0);
-            let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
-            let min_normal = _mm256_set1_ps(f32::MIN_POSITIVE);
-            let contiguous = layout.cos_offset == 3;
+            let mut sv: [__m256d; G] =
+                std::array::from_fn(|g| _mm256_setr_pd(s[g][0], s[g][1], s[g][2], 0.0));
+            let mut cv: [__m256d; G] =
+                std::array::from_fn(|g| _mm256_setr_pd(c[g][0], c[g][1], c[g][2], 0.0));
+            let two = _mm256_set1_pd(2.0);
+            let abs = _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff));
+            let min_normal = _mm_set1_ps(f32::MIN_POSITIVE);
+            // flush_subnormal: |r| below f32's normal range becomes +0 (NaN kept, as there).
+            let flush = |r: __m128| {
+                let normal = _mm_cmp_ps_mask::<_CMP_NLT_UQ>(_mm_and_ps(r, abs), min_normal);
+                _mm_maskz_mov_ps(normal, r)
+            };
             for l in 0..bands {
                 for g in 0..G {
-                    let r = if damped {
-                        let d = _mm512_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[g]));
-                        let d = _mm512_permutexvar_pd(twice, d);
-                        let r = _mm512_cvtpd_ps(_mm512_mul_pd(v[g], d));
-                        // flush_subnormal: |r| below f32's normal range becomes +0 (NaN
-                        // kept, as there).
-                        let abs_r = _mm256_and_ps(r, abs);
-                        let normal = _mm256_cmp_ps_mask::<_CMP_NLT_UQ>(abs_r, min_normal);
-                        _mm256_maskz_mov_ps(normal, r)
+                    let (rs, rc) = if damped {
+                        let d = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[g]));
+                        let rs = _mm256_cvtpd_ps(_mm256_mul_pd(sv[g], d));
+                        let rc = _mm256_cvtpd_ps(_mm256_mul_pd(cv[g], d));
+                        (flush(rs), flush(rc))
                     } else {
-                        _mm512_cvtpd_ps(v[g])
+                        (_mm256_cvtpd_ps(sv[g]), _mm256_cvtpd_ps(cv[g]))
                     };
                     let at = row[g].add(layout.sines(l));
-                    if contiguous {
-                        _mm256_mask_storeu_ps(at, 0b11_1111, r);
-                    } else {
-                        _mm256_mask_storeu_ps(at, 0b111, r);
-                        let rc = _mm256_permutevar8x32_ps(r, cos_down);
-                        _mm256_mask_storeu_ps(at.add(layout.cos_offset), 0b111, rc);
-                    }
-                    let w = _mm512_permutexvar_pd(partner, v[g]);
-                    let sines = _mm512_mul_pd(_mm512_mul_pd(two, v[g]), w);
-                    let cosines = _mm512_mul_pd(_mm512_sub_pd(v[g], w), _mm512_add_pd(v[g], w));
-                    v[g] = _mm512_mask_blend_pd(0b111, cosines, sines);
+                    _mm_mask_storeu_ps(at, 0b111, rs);
+                    _mm_mask_storeu_ps(at.add(layout.cos_offset), 0b111, rc);
+                    // Sines (2·s)·c, cosines (c − s)(c + s).
+                    let (a, b) = (sv[g], cv[g]);
+                    sv[g] = _mm256_mul_pd(_mm256_mul_pd(two, a), b);
+                    cv[g] = _mm256_mul_pd(_mm256_sub_pd(b, a), _mm256_add_pd(b, a));
                 }
             }
         }
