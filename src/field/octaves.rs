@@ -17,10 +17,9 @@
 //! lanes busy; by [`damping`] every fourth band and by squarings between, within 7e-13
 //! relative), then multiplied in f64 before the one rounding to f32.
 //!
-//! A point with a coordinate beyond [`crate::field::sincos::SIN_COS_VECTOR_LIMIT`] (or not
-//! finite) takes, for
-//! that coordinate, [`safe_sin_cos`] of each 2^l·p formed in f32, as the single-argument
-//! path does. All instruction sets give the same bits (the same IEEE operations per lane).
+//! A coordinate beyond [`crate::field::sincos::SIN_COS_VECTOR_LIMIT`] (or not finite) takes
+//! [`safe_sin_cos`] of each 2^l·p formed in f32, as the single-argument path does. All
+//! instruction sets give the same bits (the same IEEE operations per lane).
 
 use crate::field::simd::{self, Isa};
 use crate::field::sincos::{damping, flush_subnormal, needs_libm, safe_sin_cos, sin_cos_f64};
