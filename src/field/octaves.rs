@@ -1,7 +1,7 @@
 //! The octave features of PE and IPE, sin(2^l·p) and cos(2^l·p) for l < L of 3-vectors p,
 //! written straight into the encoders' rows ([`crate::field::encoding`]).
 //!
-//! Each point's sines and cosines of its three coordinates, once, in f64 ([`sin_cos_f64`]),
+//! Each point's sines and cosines of its three coordinates, once, in f64 (`sincos::sin_cos_f64`),
 //! then every higher octave by the double-angle step in f64, (c + i·s)²: sin 2θ = 2·s·c,
 //! cos 2θ = (c − s)(c + s). A squaring doubles the relative error of the complex value
 //! c + i·s and adds at most 3.3e-16 of rounding, so with the base pair within 8e-16, octave
@@ -14,7 +14,7 @@
 //! before them).
 //!
 //! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
-//! lanes busy; by [`damping`] every fourth band and by squarings between, within 7e-13
+//! lanes busy; by `sincos::damping` every fourth band and by squarings between, within 7e-13
 //! relative), then multiplied in f64 before the one rounding to f32.
 //!
 //! A coordinate beyond [`crate::field::sincos::SIN_COS_VECTOR_LIMIT`] (or not finite) takes
