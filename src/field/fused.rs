@@ -98,37 +98,38 @@ pub(crate) struct Pooled(Vec<f32>);
 /// fresh features every step cost ~1 % of a training step and 4 % of a render in memset).
 /// Give it back with [`recycle`].
 pub fn pooled_vec(len: usize) -> Vec<f32> {
-    let mut p = Pooled::new(len);
-    std::mem::take(&mut p.0)
+    let reused = POOL.with(|p| {
+        let mut p = p.borrow_mut();
+        let at = p.iter().position(|b| b.len() == len)?;
+        Some(p.swap_remove(at))
+    });
+    reused.unwrap_or_else(|| vec![0.0; len])
 }
 
-/// Returns a vector to this thread's pool (see [`pooled_vec`]).
-pub fn recycle(v: Vec<f32>) {
-    drop(Pooled(v));
+/// Returns a vector to this thread's pool (see [`pooled_vec`]); an empty one is dropped.
+pub fn recycle(buffer: Vec<f32>) {
+    if buffer.is_empty() {
+        return;
+    }
+    // A thread being torn down has no pool left: the buffer is simply freed.
+    let _ = POOL.try_with(|p| {
+        let mut p = p.borrow_mut();
+        p.push(buffer);
+        if p.len() > POOL_LIMIT {
+            p.remove(0);
+        }
+    });
 }
 
 impl Pooled {
     fn new(len: usize) -> Self {
-        let reused = POOL.with(|p| {
-            let mut p = p.borrow_mut();
-            let at = p.iter().position(|b| b.len() == len)?;
-            Some(p.swap_remove(at))
-        });
-        Pooled(reused.unwrap_or_else(|| vec![0.0; len]))
+        Pooled(pooled_vec(len))
     }
 }
 
 impl Drop for Pooled {
     fn drop(&mut self) {
-        let buffer = std::mem::take(&mut self.0);
-        // A thread being torn down has no pool left: the buffer is simply freed.
-        let _ = POOL.try_with(|p| {
-            let mut p = p.borrow_mut();
-            p.push(buffer);
-            if p.len() > POOL_LIMIT {
-                p.remove(0);
-            }
-        });
+        recycle(std::mem::take(&mut self.0));
     }
 }
 
