@@ -10,13 +10,15 @@
 //!   y = 2^l μ, v = 4^l σ², l < L, no identity term: 6L.
 //!
 //! The encoders work on many points at once ([`positional_encoding_rows`] and its
-//! siblings, one row per point): the arguments of a block of points are gathered, their
-//! sines and cosines evaluated in vector lanes ([`sin_cos_slice`], in f64, correctly
-//! rounded to f32 but for ties closer than 1e-13), and scattered into the rows. The
-//! single-point functions are the same code on one row, so both give the same bits.
+//! siblings, one row per point). PE and IPE write their bands straight into the rows
+//! by the double-angle step ([`crate::field::octaves`]); the footprint encodings gather a
+//! block's arguments, evaluate their sines and cosines in vector lanes ([`sin_cos_slice`],
+//! in f64, correctly rounded to f32 but for ties closer than 8e-16) and scatter them into
+//! the rows. The single-point functions are the same code on one row, so both give the
+//! same bits.
 
 use crate::data::camera::RayShape;
-use crate::field::octaves::{octave_rows, OctaveLayout};
+use crate::field::octaves::{octave_rows, OctaveLayout, MAX_OCTAVES};
 use crate::field::sincos::sin_cos_slice;
 // The guards live with the vector sine and cosine that apply them; re-exported here, with
 // the encodings that need them.
@@ -77,11 +79,12 @@ pub fn safe_log_footprint(s: f32, reference: f32) -> f32 {
     (s / reference).log2()
 }
 
-/// Points per block of the batched encoders: one block's arguments (up to 3·16 per point)
+/// Values per block of the footprint encoders: one block's arguments (up to 16 per value)
 /// fit a few KiB of scratch.
 const ROWS_PER_BLOCK: usize = 16;
-/// Frequency bands the batched encoders accept (the guards are tested up to 2^15).
-pub const MAX_BANDS: usize = 16;
+/// Frequency bands the batched encoders accept (the guards are tested up to 2^15): the
+/// octaves' limit.
+pub const MAX_BANDS: usize = MAX_OCTAVES;
 
 /// [`positional_encoding`] of every point: row i of `out`, starting at `out[i * stride]`,
 /// receives the 3 + 6·bands features of `points[i]`; the rest of each row is untouched.
@@ -183,10 +186,10 @@ fn check_rows(rows: usize, width: usize, out_len: usize, stride: usize, bands: u
     );
 }
 
-/// Floats per scratch array: one block's arguments or results.
-const SCRATCH_LEN: usize = ROWS_PER_BLOCK * 3 * MAX_BANDS;
+/// Floats per scratch array: one footprint block's arguments or results.
+const SCRATCH_LEN: usize = ROWS_PER_BLOCK * MAX_BANDS;
 
-/// One block's arguments and results.
+/// One footprint block's arguments and results.
 struct Scratch {
     arg: Vec<f32>,
     sn: Vec<f32>,
@@ -194,8 +197,8 @@ struct Scratch {
 }
 
 thread_local! {
-    /// Allocated (and zeroed) once per thread, not per call: zeroing 4 arrays per block of 16
-    /// points cost as much as their sines (2.8 % of the cpu step in memset).
+    /// Allocated (and zeroed) once per thread, not per call: zeroing the arrays per block of
+    /// 16 points cost as much as their sines (2.8 % of the cpu step in memset).
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch {
         arg: vec![0.0; SCRATCH_LEN],
         sn: vec![0.0; SCRATCH_LEN],

@@ -240,11 +240,7 @@ fn rows_impl<P: PointBands>(
     let Scratch { sd, cd, damp } = sc;
     for (b, block) in points.chunks(BLOCK).enumerate() {
         let first = b * BLOCK;
-        let mut flat = [0f32; 3 * BLOCK];
-        for (f, p) in flat.chunks_exact_mut(3).zip(block) {
-            f.copy_from_slice(p);
-        }
-        base_pairs(&flat, sd, cd);
+        base_pairs(&flatten(block), sd, cd);
         if let Some(vars) = vars {
             block_dampings(&vars[first..first + block.len()], bands, damp);
         }
@@ -287,6 +283,16 @@ fn rows_impl<P: PointBands>(
     }
 }
 
+/// Up to a block of 3-vectors as one array, j = 3i + k (zeros after the last).
+#[inline(always)]
+fn flatten(block: &[[f32; 3]]) -> [f32; 3 * BLOCK] {
+    let mut flat = [0f32; 3 * BLOCK];
+    for (f, p) in flat.chunks_exact_mut(3).zip(block) {
+        f.copy_from_slice(p);
+    }
+    flat
+}
+
 /// The f64 sine and cosine of each of a block's coordinates (all lanes busy).
 #[inline(always)]
 fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64; 3 * BLOCK]) {
@@ -300,10 +306,7 @@ fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64;
 /// as the fourth power of the band below (see [`EXACT_DAMPING_EVERY`]).
 #[inline(always)]
 fn block_dampings(vars: &[[f32; 3]], bands: usize, damp: &mut [[f64; 3 * BLOCK]; MAX_OCTAVES]) {
-    let mut flat = [0f32; 3 * BLOCK];
-    for (f, v) in flat.chunks_exact_mut(3).zip(vars) {
-        f.copy_from_slice(v);
-    }
+    let flat = flatten(vars);
     for l in 0..bands {
         if l % EXACT_DAMPING_EVERY == 0 {
             let scale = (1u32 << (2 * l)) as f32;
