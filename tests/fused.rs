@@ -8,7 +8,7 @@
 
 use dfdx::prelude::*;
 use msnerf::field::fused::FUSED_ROWS;
-use msnerf::field::mlp::{build_field, Field, DIR_FEATURES};
+use msnerf::field::mlp::{build_field, Field, ViewDirs, DIR_FEATURES};
 use msnerf::field::simd;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -41,13 +41,18 @@ type Outputs = (Vec<f32>, Vec<f32>, Vec<Vec<f32>>);
 
 /// The fused network's outputs and gradients.
 fn fused(net: &mut dyn Field, c: &Inputs) -> Outputs {
+    fused_with(net, c, ViewDirs::per_sample(c.d.clone()))
+}
+
+/// The fused network's outputs and gradients with the direction rows `d`.
+fn fused_with(net: &mut dyn Field, c: &Inputs, d: ViewDirs) -> Outputs {
     let lens: Vec<usize> = net.params_mut().iter().map(|(_, p)| p.len()).collect();
     let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
     let mut seen = (Vec::new(), Vec::new());
     let (gs, gc) = (c.gs.clone(), c.gc.clone());
     net.forward_backward(
         c.x.clone(),
-        c.d.clone(),
+        d,
         c.n,
         &mut |s: &[f32], col: &[f32]| {
             seen = (s.to_vec(), col.to_vec());
@@ -294,9 +299,43 @@ fn the_render_forward_equals_the_training_forward_bit_for_bit() {
         for n in [1, FUSED_ROWS - 1, FUSED_ROWS, 3 * FUSED_ROWS + 5] {
             let case = inputs(inp, n, 4);
             let (s, c, _) = fused(net.as_mut(), &case);
-            let (rs, rc) = net.forward(case.x.clone(), case.d.clone(), n);
+            let (rs, rc) = net.forward(case.x.clone(), ViewDirs::per_sample(case.d.clone()), n);
             assert!(s == rs && c == rc, "IN={inp} W={w} n={n}");
         }
+    }
+}
+
+#[test]
+fn per_ray_direction_rows_equal_their_per_sample_expansion_bit_for_bit() {
+    // One direction row per ray of `repeat` samples, expanded block by block inside the
+    // fused passes, against the same rows written out for every sample. Ray lengths that
+    // do not divide the block, so that rays straddle blocks and parts.
+    let mut net = build_field(63, 64, 4, 2, 9).unwrap();
+    for (repeat, rays) in [(7usize, 31usize), (FUSED_ROWS + 5, 3), (1, 40)] {
+        let n = repeat * rays;
+        let case = inputs(63, n, 10);
+        let per_ray: Vec<f32> = case.d[..rays * DIR_FEATURES].to_vec();
+        let expanded: Vec<f32> = (0..n)
+            .flat_map(|r| per_ray[r / repeat * DIR_FEATURES..][..DIR_FEATURES].to_vec())
+            .collect();
+        let mut with = |d: ViewDirs| {
+            let c = Inputs {
+                x: case.x.clone(),
+                d: Vec::new(),
+                n,
+                gs: case.gs.clone(),
+                gc: case.gc.clone(),
+            };
+            fused_with(net.as_mut(), &c, d)
+        };
+        let want = with(ViewDirs::per_sample(expanded.clone()));
+        let got = with(ViewDirs::per_ray(per_ray.clone(), repeat));
+        assert!(got == want, "repeat {repeat}: training pass differs");
+        let rendered = net.forward(case.x.clone(), ViewDirs::per_ray(per_ray, repeat), n);
+        assert!(
+            rendered.0 == want.0 && rendered.1 == want.1,
+            "repeat {repeat}: render pass differs"
+        );
     }
 }
 
@@ -335,6 +374,6 @@ fn results_are_fixed_for_a_fixed_thread_count() {
         close(&format!("parameter {k}"), ga, gs, 1e-5);
     }
     let (x, d) = (case.x.clone(), case.d.clone());
-    let render = pool.install(move || net.forward(x, d, case.n));
+    let render = pool.install(move || net.forward(x, ViewDirs::per_sample(d), case.n));
     assert!(render.0 == single.0 && render.1 == single.1);
 }

@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use msnerf::config::{load_preset, DensityActivation, Init, ModelConfig, PresetConfig};
+use msnerf::field::mlp::ViewDirs;
 use msnerf::method::{Method, NetworkLayout, PositionEncoding, Sampler, ScaleInput};
 use msnerf::train::checkpoint::{self, CheckpointMeta};
 use msnerf::train::trainer::Trainer;
@@ -162,9 +163,9 @@ fn any_position_feature_width_builds_a_network() {
     assert_eq!(m.position_features(), 57);
     let nets = m.build_networks(&preset.model, 1).unwrap();
     assert_eq!(nets.coarse.in_features(), 57);
-    let (sigma, rgb) = nets
-        .coarse
-        .forward(vec![0.25; 2 * 57], vec![0.5; 2 * 27], 2);
+    let (sigma, rgb) =
+        nets.coarse
+            .forward(vec![0.25; 2 * 57], ViewDirs::per_ray(vec![0.5; 27], 2), 2);
     assert!(sigma.len() == 2 && rgb.len() == 6);
     assert!(sigma.iter().chain(&rgb).all(|v| v.is_finite()));
 }

@@ -7,7 +7,7 @@
 //! throughout.
 
 use msnerf::config::{load_preset, Init, METHOD_NAMES};
-use msnerf::field::mlp::{build_field, build_field_with, Field, DIR_FEATURES};
+use msnerf::field::mlp::{build_field, build_field_with, Field, ViewDirs, DIR_FEATURES};
 use msnerf::method::Method;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -309,7 +309,7 @@ impl Case {
     }
     /// The linear upstream loss L = Σ g_σ·σ_raw + Σ g_c·c_raw, in f64.
     fn loss(&self, net: &dyn Field) -> f64 {
-        let (s, c) = net.forward(self.x.clone(), self.d.clone(), self.n);
+        let (s, c) = net.forward(self.x.clone(), ViewDirs::per_sample(self.d.clone()), self.n);
         let a: f64 = s
             .iter()
             .zip(&self.gs)
@@ -327,7 +327,7 @@ impl Case {
         let (gs, gc) = (self.gs.clone(), self.gc.clone());
         net.forward_backward(
             self.x.clone(),
-            self.d.clone(),
+            ViewDirs::per_sample(self.d.clone()),
             self.n,
             &mut |s: &[f32], c: &[f32]| {
                 seen = (s.to_vec(), c.to_vec());
@@ -366,7 +366,7 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
         let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
         let (s_seen, c_seen) = case.analytic(net.as_mut(), &mut acc);
         // The upstream sees the forward's raw outputs.
-        let (s0, c0) = net.forward(case.x.clone(), case.d.clone(), case.n);
+        let (s0, c0) = net.forward(case.x.clone(), ViewDirs::per_sample(case.d.clone()), case.n);
         for (a, b) in s_seen.iter().chain(&c_seen).zip(s0.iter().chain(&c0)) {
             assert!(
                 (a - b).abs() <= 1e-6 * (1.0 + b.abs()),
@@ -423,7 +423,7 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
             "{kinked} of {checks} entries sit on a kink"
         );
         // The parameters were restored exactly.
-        let (s1, c1) = net.forward(case.x.clone(), case.d.clone(), case.n);
+        let (s1, c1) = net.forward(case.x.clone(), ViewDirs::per_sample(case.d.clone()), case.n);
         assert_eq!((s1, c1), (s0, c0));
     }
 }

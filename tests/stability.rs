@@ -370,7 +370,7 @@ fn run_renderer(method: &Method, b: &RayBatch, seed: Option<u64>) {
             "{name} {pass}: non-finite position features"
         );
         assert!(
-            d.iter().all(|v| v.is_finite()),
+            d.rows.iter().all(|v| v.is_finite()),
             "{name} {pass}: non-finite direction features"
         );
         let (s, c) = net.forward(x, d, n);

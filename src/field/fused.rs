@@ -72,6 +72,51 @@ impl Weights {
     }
 }
 
+/// The view-direction features of a pass: rows of [`DIR_FEATURES`], row `r / repeat` for
+/// network row `r`. A ray's samples share its direction, so a pass keeps one row per ray
+/// instead of one per sample (27 floats a sample less to write, and to read in the
+/// forward and again in the backward); each block's rows are expanded in the core's cache.
+#[derive(Clone, Debug)]
+pub struct ViewDirs {
+    pub rows: Vec<f32>,
+    pub repeat: usize,
+}
+
+impl ViewDirs {
+    /// One row for every network row.
+    pub fn per_sample(rows: Vec<f32>) -> Self {
+        Self { rows, repeat: 1 }
+    }
+
+    /// One row for each run of `repeat` consecutive network rows (a ray's samples).
+    pub fn per_ray(rows: Vec<f32>, repeat: usize) -> Self {
+        Self { rows, repeat }
+    }
+
+    /// Whether these rows serve exactly `n` network rows.
+    pub fn fits(&self, n: usize) -> bool {
+        self.repeat >= 1
+            && n.is_multiple_of(self.repeat)
+            && self.rows.len() == n / self.repeat * DIR_FEATURES
+    }
+
+    /// The features of network rows r0..r0+m as m contiguous rows: in place when every
+    /// row has its own, else copied into `scratch` (at least m rows).
+    fn block(&self, r0: usize, m: usize, scratch: &mut [f32]) -> *const f32 {
+        if self.repeat == 1 {
+            return self.rows[r0 * DIR_FEATURES..(r0 + m) * DIR_FEATURES].as_ptr();
+        }
+        for (k, row) in scratch[..m * DIR_FEATURES]
+            .chunks_exact_mut(DIR_FEATURES)
+            .enumerate()
+        {
+            let at = (r0 + k) / self.repeat * DIR_FEATURES;
+            row.copy_from_slice(&self.rows[at..at + DIR_FEATURES]);
+        }
+        scratch.as_ptr()
+    }
+}
+
 // ------------------------------------------------------------------ buffers
 
 thread_local! {
@@ -245,16 +290,19 @@ fn rows_term(a: *const f32, a_rs: usize, b: *const f32, b_rs: usize, k: usize) -
 }
 
 /// The forward of all n rows, every layer output kept for the backward.
-pub(crate) fn forward_all(p: &Packed, x: &[f32], d: &[f32], n: usize) -> Activations {
+pub(crate) fn forward_all(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> Activations {
     let mut acts = Activations::new(p, n);
     let ptrs = acts.view();
     for_parts(n, |range| {
+        let mut dirs = Pooled::new(FUSED_ROWS * DIR_FEATURES);
         let mut r0 = range.start;
         while r0 < range.end {
             let m = FUSED_ROWS.min(range.end - r0);
+            let d = d.block(r0, m, &mut dirs);
             // SAFETY: the parts cover disjoint rows of every buffer, each buffer holds n
-            // rows of its width, x and d hold n rows, and the weights match the widths.
-            unsafe { forward_block(p, r0, m, x.as_ptr(), d.as_ptr(), &ptrs) };
+            // rows of its width, x holds n rows, d the block's, and the weights match the
+            // widths.
+            unsafe { forward_block(p, r0, m, x.as_ptr(), d, &ptrs) };
             r0 += m;
         }
     });
@@ -263,13 +311,14 @@ pub(crate) fn forward_all(p: &Packed, x: &[f32], d: &[f32], n: usize) -> Activat
 
 /// Forward only (rendering): each block's layer outputs live in a block-sized scratch, only
 /// the raw outputs are written.
-pub(crate) fn forward_only(p: &Packed, x: &[f32], d: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn forward_only(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
     let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
     let (sp, cp) = (SendPtr(sigma.as_mut_ptr()), SendPtr(rgb.as_mut_ptr()));
     for_parts(n, |range| {
         // Two trunk buffers used in turn (layer l reads l − 1), and the feature layer's.
         let mut scratch: Vec<Pooled> = (0..3).map(|_| Pooled::new(FUSED_ROWS * p.w)).collect();
         let mut v = Pooled::new(FUSED_ROWS * p.h);
+        let mut dirs = Pooled::new(FUSED_ROWS * DIR_FEATURES);
         let ptrs: Vec<*mut f32> = scratch.iter_mut().map(|b| b.as_mut_ptr()).collect();
         let mut r0 = range.start;
         while r0 < range.end {
@@ -283,9 +332,10 @@ pub(crate) fn forward_only(p: &Packed, x: &[f32], d: &[f32], n: usize) -> (Vec<f
                 rgb: cp.get().wrapping_add(3 * r0),
                 row_offset: r0,
             };
+            let d = d.block(r0, m, &mut dirs);
             // SAFETY: the scratch holds FUSED_ROWS ≥ m rows of each width; the outputs
-            // hold n rows and this part writes only its own; x and d hold n rows.
-            unsafe { forward_block(p, r0, m, x.as_ptr(), d.as_ptr(), &out) };
+            // hold n rows and this part writes only its own; x holds n rows, d the block's.
+            unsafe { forward_block(p, r0, m, x.as_ptr(), d, &out) };
             r0 += m;
         }
     });
@@ -308,8 +358,8 @@ unsafe impl Send for SendPtr {}
 /// One block: rows r0..r0+m through every layer.
 ///
 /// # Safety
-/// `x` and `d` hold every row up to r0+m (rows of `inp` and 27), and `out` has room for
-/// rows r0..r0+m of every layer (see [`ActPtrs`]).
+/// `x` holds every row up to r0+m (rows of `inp`), `d` the block's m rows of 27, and
+/// `out` has room for rows r0..r0+m of every layer (see [`ActPtrs`]).
 unsafe fn forward_block(
     p: &Packed,
     r0: usize,
@@ -320,7 +370,7 @@ unsafe fn forward_block(
 ) {
     let x = x.add(r0 * p.inp);
     let last = forward_trunk(p, r0, m, x, out);
-    forward_heads(p, r0, m, last, d.add(r0 * DIR_FEATURES), out);
+    forward_heads(p, r0, m, last, d, out);
 }
 
 /// The ReLU layers of a block (the position features `x` at its first row, fed again into
@@ -478,7 +528,7 @@ pub(crate) fn backward_all(
     p: &Packed,
     acts: &mut Activations,
     x: &[f32],
-    d: &[f32],
+    d: &ViewDirs,
     gs: &[f32],
     gc: &[f32],
 ) -> PartGrads {
@@ -488,20 +538,22 @@ pub(crate) fn backward_all(
     let mut parts: Vec<PartGrads> = ranges.iter().map(|_| PartGrads::zeros(p)).collect();
     let run = |range: Range<usize>, g: &mut PartGrads| {
         let mut scratch = BackScratch::new(p);
+        let mut dirs = Pooled::new(FUSED_ROWS * DIR_FEATURES);
         let mut r0 = range.start;
         while r0 < range.end {
+            let m = FUSED_ROWS.min(range.end - r0);
             let blk = BackBlock {
                 p,
                 acts: &ptrs,
                 r0,
-                m: FUSED_ROWS.min(range.end - r0),
+                m,
                 x: x.as_ptr(),
-                d: d.as_ptr(),
+                d: d.block(r0, m, &mut dirs),
                 gs: gs.as_ptr(),
                 gc: gc.as_ptr(),
             };
             // SAFETY: the activations hold n rows of each width (written by the forward);
-            // x, d, gs, gc hold n rows; the scratch holds FUSED_ROWS ≥ m rows.
+            // x, gs, gc hold n rows, d the block's; the scratch holds FUSED_ROWS ≥ m rows.
             unsafe { blk.backward(&mut scratch, g) };
             r0 += blk.m;
         }
@@ -568,8 +620,9 @@ fn masked_sums(mask: *const f32, mask_rs: usize, sums: *mut f32) -> Epilogue {
     }
 }
 
-/// One block of the backward: rows r0..r0+m of the network's inputs (`x`, `d`), of the
-/// upstream gradients (`gs`, `gc`) and of the layer outputs the forward kept.
+/// One block of the backward: rows r0..r0+m of the network's inputs (`x`; `d` at the
+/// block's first row), of the upstream gradients (`gs`, `gc`) and of the layer outputs the
+/// forward kept.
 struct BackBlock<'a> {
     p: &'a Packed,
     acts: &'a ActPtrs,
@@ -619,7 +672,7 @@ impl BackBlock<'_> {
         let gc = self.gc.add(3 * self.r0);
         let v = self.acts.v.add(self.r0 * h) as *const f32;
         let feat = self.acts.feat.add(self.r0 * w) as *const f32;
-        let d = self.d.add(self.r0 * DIR_FEATURES);
+        let d = self.d;
         let rgb_grad = [self.cols(gc, 3, v, h)];
         kernel::gemm(isa, 3, h, &rgb_grad, g.rgb_w.as_mut_ptr(), h, &ADD_INTO);
         add_rows(&mut g.rgb_b, std::slice::from_raw_parts(gc, 3 * m));

@@ -23,6 +23,7 @@
 //! that are multiples of [`crate::config::WIDTH_MULTIPLE`].
 
 use crate::config::{Init, MAX_WIDTH, WIDTH_MULTIPLE};
+pub use crate::field::fused::ViewDirs;
 use crate::field::fused::{self, PartGrads, Weights};
 use crate::field::kernel::COLUMN_MULTIPLE;
 use crate::field::simd;
@@ -211,8 +212,8 @@ pub trait Field: Send {
     /// Parameters in a fixed order with stable names (`layer0.weight`, …).
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)>;
     /// Forward without a tape: raw density (n) and raw colour (n×3) for n samples.
-    /// `x` is n×in_features, `d` is n×27, both row-major.
-    fn forward(&self, x: Vec<f32>, d: Vec<f32>, n: usize) -> (Vec<f32>, Vec<f32>);
+    /// `x` is n×in_features, row-major; `d` the view-direction rows ([`ViewDirs`]).
+    fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>);
     /// Forward with a tape, then backward. `upstream` receives the raw outputs and returns
     /// dL/d(raw density) and dL/d(raw colour); the parameter gradients are *added* to
     /// `grad_acc` (one buffer per parameter, in `params_mut` order). Returns the seconds
@@ -220,7 +221,7 @@ pub trait Field: Send {
     fn forward_backward(
         &mut self,
         x: Vec<f32>,
-        d: Vec<f32>,
+        d: ViewDirs,
         n: usize,
         upstream: &mut Upstream,
         grad_acc: &mut [Vec<f32>],
@@ -420,7 +421,7 @@ impl Mlp {
     pub fn forward_traced(
         &self,
         x: Vec<f32>,
-        d: Vec<f32>,
+        d: ViewDirs,
         n: usize,
         mut tape: OwnedTape<f32, Cpu>,
     ) -> TracedOutputs {
@@ -437,7 +438,7 @@ impl Mlp {
             let gc = take_grad(grads, &rgb_id)?;
             let g = fused::backward_all(&p, &mut acts, &x, &d, &gs, &gc);
             fused::recycle(x);
-            fused::recycle(d);
+            fused::recycle(d.rows);
             put_grad(grads, &sigma_id, gs)?;
             put_grad(grads, &rgb_id, gc)?;
             params.add_grads(&g, &p, grads)
@@ -445,11 +446,13 @@ impl Mlp {
         (sigma.put_tape(tape), rgb.put_tape(OwnedTape::default()))
     }
 
-    fn check_inputs(&self, x: &[f32], d: &[f32], n: usize) {
-        assert_eq!(
-            (x.len(), d.len()),
-            (n * self.inp, n * DIR_FEATURES),
-            "inputs of another size"
+    fn check_inputs(&self, x: &[f32], d: &ViewDirs, n: usize) {
+        assert_eq!(x.len(), n * self.inp, "position features of another size");
+        assert!(
+            d.fits(n),
+            "{} direction features repeated {}× do not serve {n} rows",
+            d.rows.len(),
+            d.repeat
         );
     }
 }
@@ -599,18 +602,18 @@ impl Field for Mlp {
         out
     }
 
-    fn forward(&self, x: Vec<f32>, d: Vec<f32>, n: usize) -> (Vec<f32>, Vec<f32>) {
+    fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
         self.check_inputs(&x, &d, n);
         let out = fused::forward_only(&self.pack(), &x, &d, n);
         fused::recycle(x);
-        fused::recycle(d);
+        fused::recycle(d.rows);
         out
     }
 
     fn forward_backward(
         &mut self,
         x: Vec<f32>,
-        d: Vec<f32>,
+        d: ViewDirs,
         n: usize,
         upstream: &mut Upstream,
         grad_acc: &mut [Vec<f32>],

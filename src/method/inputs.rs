@@ -11,7 +11,7 @@ use super::{Method, PositionEncoding, ScaleInput, DIRECTION_BANDS};
 use crate::data::camera::footprint_at;
 use crate::field::encoding;
 use crate::field::fused;
-use crate::field::mlp::DIR_FEATURES;
+use crate::field::mlp::{ViewDirs, DIR_FEATURES};
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
 
@@ -20,32 +20,27 @@ const BLOCK: usize = 16;
 
 impl Method {
     /// Network inputs for every evaluation of a pass: position features (rows of
-    /// [`Method::position_features`]), view-direction features (rows of 27), and the
-    /// number of rows.
-    pub fn features(&self, batch: &RayBatch, samples: &Samples) -> (Vec<f32>, Vec<f32>, usize) {
+    /// [`Method::position_features`]), view-direction features (one row of 27 per ray,
+    /// shared by its samples), and the number of rows.
+    pub fn features(&self, batch: &RayBatch, samples: &Samples) -> (Vec<f32>, ViewDirs, usize) {
         let in_f = self.position_features();
         let evals = samples.evals_per_ray();
         let n = batch.len() * evals;
         // Every element of both is written below (rows of exactly the encoders' widths).
         let mut x = fused::pooled_vec(n * in_f);
-        let mut d = fused::pooled_vec(n * DIR_FEATURES);
+        let mut d = fused::pooled_vec(batch.len() * DIR_FEATURES);
         x.par_chunks_mut(evals * in_f)
-            .zip(d.par_chunks_mut(evals * DIR_FEATURES))
+            .zip(d.par_chunks_mut(DIR_FEATURES))
             .enumerate()
-            .for_each(|(r, (xr, dr))| self.ray_features(batch, samples, r, xr, dr));
-        (x, d, n)
+            .for_each(|(r, (xr, dr))| {
+                self.ray_features(batch, samples, r, xr);
+                encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, dr);
+            });
+        (x, ViewDirs::per_ray(d, evals), n)
     }
 
-    /// The rows of ray `r`: its position and footprint features block by block, and its
-    /// view-direction features (the same for every sample).
-    fn ray_features(
-        &self,
-        batch: &RayBatch,
-        samples: &Samples,
-        r: usize,
-        xr: &mut [f32],
-        dr: &mut [f32],
-    ) {
+    /// The position and footprint features of ray `r`'s samples, block by block.
+    fn ray_features(&self, batch: &RayBatch, samples: &Samples, r: usize, xr: &mut [f32]) {
         let in_f = self.position_features();
         let pos_w = in_f - self.scale_features();
         let evals = samples.evals_per_ray();
@@ -55,11 +50,6 @@ impl Method {
             let rows = &mut xr[k0 * in_f..(k0 + m) * in_f];
             let depth = self.encode_positions(batch, r, &t[k0..], m, rows);
             self.encode_footprints(batch.footprint[r], &depth[..m], &mut rows[pos_w..]);
-        }
-        let mut dir_enc = [0f32; DIR_FEATURES];
-        encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, &mut dir_enc);
-        for row in dr.chunks_exact_mut(DIR_FEATURES) {
-            row.copy_from_slice(&dir_enc);
         }
     }
 
