@@ -12,6 +12,18 @@ use crate::ray::volume::Spacing;
 impl Method {
     /// Coarse samples: stratified (jittered when `seed` is given, else evenly spaced).
     pub fn coarse_samples(&self, batch: &RayBatch, seed: Option<u64>) -> Samples {
+        self.coarse_samples_from(batch, seed, 0)
+    }
+
+    /// [`Method::coarse_samples`] of a batch whose rays are rays `first_ray..` of a larger
+    /// one: ray r draws the jitter that ray `first_ray + r` of the larger batch would, so
+    /// that a batch run in parts draws what it draws whole.
+    pub fn coarse_samples_from(
+        &self,
+        batch: &RayBatch,
+        seed: Option<u64>,
+        first_ray: usize,
+    ) -> Samples {
         let spacing = self.spacing();
         let n_coarse = self.samples.n_coarse;
         let per_ray = match spacing {
@@ -23,7 +35,8 @@ impl Method {
             let (near, far) = (batch.near[r], batch.far[r]);
             match seed {
                 Some(s) => {
-                    sampling::stratified_points(near, far, per_ray, Some(&mut ray_rng(s, r)), out)
+                    let mut rng = ray_rng(s, first_ray + r);
+                    sampling::stratified_points(near, far, per_ray, Some(&mut rng), out)
                 }
                 None => sampling::stratified_points::<Pcg64>(near, far, per_ray, None, out),
             }
@@ -46,6 +59,19 @@ impl Method {
         weights: &[f32],
         seed: Option<u64>,
     ) -> Samples {
+        self.fine_samples_from(batch, coarse, weights, seed, 0)
+    }
+
+    /// [`Method::fine_samples`] of rays `first_ray..` of a larger batch (as
+    /// [`Method::coarse_samples_from`]).
+    pub fn fine_samples_from(
+        &self,
+        batch: &RayBatch,
+        coarse: &Samples,
+        weights: &[f32],
+        seed: Option<u64>,
+        first_ray: usize,
+    ) -> Samples {
         let n_c = coarse.evals_per_ray();
         let n_fine = self.samples.n_fine;
         let per_ray = match self.sampler {
@@ -57,7 +83,7 @@ impl Method {
         t.par_chunks_mut(per_ray).enumerate().for_each(|(r, out)| {
             let tc = coarse.ray(r);
             let w = &weights[r * n_c..(r + 1) * n_c];
-            let mut rng = seed.map(|s| ray_rng(s ^ 0xF1E5_F1E5, r));
+            let mut rng = seed.map(|s| ray_rng(s ^ 0xF1E5_F1E5, first_ray + r));
             match self.sampler {
                 Sampler::Points { merge, padding } => {
                     // Bins between the coarse midpoints; the end weights have no bin (NeRF).

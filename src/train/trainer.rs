@@ -2,9 +2,14 @@
 //! the coarse and fine passes forward and backward on data-parallel shards, the
 //! multiscale loss, and Adam.
 //!
+//! Each shard runs its rays in micro-batches of [`MICRO_BATCH_ROWS`], so that a pass's
+//! layer outputs are still in the caches when its backward reads them.
+//!
 //! Determinism: iteration k draws everything (ray indices, jitter) from a stream seeded by
-//! (seed, k), and shard gradients are summed in shard order, so the same seed and thread
-//! count give the same bits.
+//! (seed, k), a ray's jitter keyed by its index in its shard (the same in any split into
+//! micro-batches), micro-batches of a fixed size add their gradients in order, and shard
+//! gradients are summed in shard order, so the same seed and thread count give the same
+//! bits.
 
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
@@ -64,6 +69,8 @@ pub struct Trainer {
     pub background: Option<f32>,
     /// One single-threaded pool per shard of a batch (as many as rayon has threads).
     pools: Vec<rayon::ThreadPool>,
+    /// Network rows per micro-batch of a shard ([`MICRO_BATCH_ROWS`]).
+    micro_batch_rows: usize,
 }
 
 /// The seed of iteration k's random stream.
@@ -100,6 +107,7 @@ impl Trainer {
             opts,
             background,
             pools: Vec::new(),
+            micro_batch_rows: MICRO_BATCH_ROWS,
         };
         trainer.set_shards(rayon::current_num_threads())?;
         Ok(trainer)
@@ -110,6 +118,13 @@ impl Trainer {
     pub fn set_shards(&mut self, n: usize) -> Result<()> {
         self.pools = single_thread_pools(n).context("cannot start the training threads")?;
         Ok(())
+    }
+
+    /// Runs each shard's rays in micro-batches of about `rows` network rows (at least one
+    /// ray each; `usize::MAX`: the whole shard at once). The same draws and losses either
+    /// way; the gradients differ by their summation order only.
+    pub fn set_micro_batch_rows(&mut self, rows: usize) {
+        self.micro_batch_rows = rows.max(1);
     }
 
     /// One step at iteration `it` with learning rate `lr`, the batch drawn uniformly from
@@ -190,6 +205,7 @@ impl Trainer {
             background: self.background,
             table,
             lossmult_sum,
+            micro_batch_rows: self.micro_batch_rows,
         };
         if shards == 1 {
             return vec![shard.run(&mut self.nets, idx, seed)];
@@ -238,6 +254,16 @@ pub fn clip_global_norm(grads: &mut [Vec<Vec<f32>>], max_norm: f32) {
     }
 }
 
+/// Network rows per micro-batch of a shard (in its larger pass). A pass keeps every layer
+/// output for its backward: over a large shard (the bench's 65,536-sample step of the
+/// `cpu` network: 32k rows a shard, 1.4 KB of activations a row, 46 MB) they stream out
+/// to memory and the backward reads them back; a micro-batch's are still in the caches.
+/// The `cpu` preset's own batch (256 rays: 4096 rows a shard) is one micro-batch.
+/// Measured in one process, steps alternated (2 shards, min of 10): the 65,536-sample
+/// `cpu` step of nerf 0.124 → 0.088 CPU s, of mipnerf 0.130 → 0.113, flat from 1536 to
+/// 4096 rows; `paper` 2–8 % less at 4096 and 8192 rows, worse at 1024 (1.5 rays).
+pub const MICRO_BATCH_ROWS: usize = 4096;
+
 /// What one shard of a training batch produced.
 struct ShardResult {
     /// Parameter gradients per MLP (coarse or shared, then fine).
@@ -256,13 +282,45 @@ struct ShardJob<'a> {
     table: &'a RayTable,
     /// Σ of the rays' loss weights over the whole batch (the loss normaliser).
     lossmult_sum: f32,
+    micro_batch_rows: usize,
 }
 
 impl ShardJob<'_> {
-    /// The coarse and fine passes of rays `idx` of the table, forward and backward.
+    /// The coarse and fine passes of rays `idx` of the table, forward and backward, in
+    /// micro-batches of about `micro_batch_rows` network rows ([`MICRO_BATCH_ROWS`]).
     fn run(&self, nets: &mut Networks, idx: &[usize], seed: u64) -> ShardResult {
         let t_all = Instant::now();
         let mut times = StepTimes::default();
+        let mut grads = zero_grads(nets);
+        let (mut loss, mut sse) = (0f64, 0f64);
+        let (coarse, fine) = self.method.evals_per_ray();
+        let rays = (self.micro_batch_rows / coarse.max(fine)).max(1);
+        for (k, ids) in idx.chunks(rays).enumerate() {
+            let (l, e) = self.run_rays(nets, ids, k * rays, seed, &mut grads, &mut times);
+            loss += l;
+            sse += e;
+        }
+        times.total = t_all.elapsed().as_secs_f64();
+        ShardResult {
+            grads,
+            loss,
+            sse,
+            times,
+        }
+    }
+
+    /// The coarse and fine passes of rays `idx` (rays `first_ray..` of the shard, for
+    /// their jitter), adding their parameter gradients to `grads`; returns their loss and
+    /// the Σ squared error of their fine colours.
+    fn run_rays(
+        &self,
+        nets: &mut Networks,
+        idx: &[usize],
+        first_ray: usize,
+        seed: u64,
+        grads: &mut [Vec<Vec<f32>>],
+        times: &mut StepTimes,
+    ) -> (f64, f64) {
         let method = self.method;
         let mut t = Instant::now();
         let batch = RayBatch::gather(self.table, idx);
@@ -271,7 +329,6 @@ impl ShardJob<'_> {
             .iter()
             .map(|&i| method.ray_weight(self.table.lossmult[i]))
             .collect();
-        let mut grads = zero_grads(nets);
         let sup = |weight| Supervision {
             target: &target,
             lossmult: &lossmult,
@@ -279,7 +336,7 @@ impl ShardJob<'_> {
             weight,
         };
 
-        let coarse = method.coarse_samples(&batch, Some(seed ^ 0xC0A5));
+        let coarse = method.coarse_samples_from(&batch, Some(seed ^ 0xC0A5), first_ray);
         times.sampling += lap(&mut t);
         let (cpass, closs) = self.pass(
             nets.coarse.as_mut(),
@@ -287,12 +344,13 @@ impl ShardJob<'_> {
             &coarse,
             &sup(method.coarse_loss_weight()),
             &mut grads[0],
-            &mut times,
+            times,
             &mut t,
         );
 
         // Fine pass on resampled depths (no gradient through the resampling).
-        let fine = method.fine_samples(&batch, &coarse, &cpass.weights, Some(seed ^ 0xF1E));
+        let fine_seed = Some(seed ^ 0xF1E);
+        let fine = method.fine_samples_from(&batch, &coarse, &cpass.weights, fine_seed, first_ray);
         times.sampling += lap(&mut t);
         let fine_index = nets.fine_index();
         let fine_net = match nets.fine.as_mut() {
@@ -305,7 +363,7 @@ impl ShardJob<'_> {
             &fine,
             &sup(1.0),
             &mut grads[fine_index],
-            &mut times,
+            times,
             &mut t,
         );
         let mut sse = 0f64;
@@ -314,13 +372,7 @@ impl ShardJob<'_> {
                 sse += ((p[c] - q[c]) as f64).powi(2);
             }
         }
-        times.total = t_all.elapsed().as_secs_f64();
-        ShardResult {
-            grads,
-            loss: method.coarse_loss_weight() as f64 * closs + floss,
-            sse,
-            times,
-        }
+        (method.coarse_loss_weight() as f64 * closs + floss, sse)
     }
 
     /// One supervised pass: features, the network forward, compositing and its loss, and
