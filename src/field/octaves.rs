@@ -8,10 +8,10 @@
 //! l is within 2^l·1.2e-15 of the exact sine (cosine) of 2^l·p (4e-11 at l = 15, against
 //! an f32 half-ulp of 3e-8 near 1), and its f32 value within half an ulp + 2^l·1.2e-15.
 //! A point's three sines and three cosines of an octave sit in two vectors of f64 lanes, a
-//! sine and its cosine at the same lane, stepped beside three other points' (independent
-//! chains), and the results go to the row as two masked stores of three: no scatter
-//! through a band-major buffer (whose three-value reads stalled on the vector stores
-//! before them).
+//! sine and its cosine at the same lane (with AVX-512, two points to a vector), stepped
+//! beside other points' (independent chains), and the results go to the row as two masked
+//! stores of three: no scatter through a band-major buffer (whose three-value reads stalled
+//! on the vector stores before them).
 //!
 //! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
 //! lanes busy; by `sincos::damping` every fourth band and by squarings between, within 7e-13
@@ -381,6 +381,9 @@ mod x86 {
             row: [*mut f32; G],
             layout: OctaveLayout,
         ) {
+            if G.is_multiple_of(2) {
+                return pairs::<G>(s, c, damped, damp, j, bands, row, layout);
+            }
             let mut sv: [__m256d; G] =
                 std::array::from_fn(|g| _mm256_setr_pd(s[g][0], s[g][1], s[g][2], 0.0));
             let mut cv: [__m256d; G] =
@@ -411,6 +414,77 @@ mod x86 {
                     sv[g] = _mm256_mul_pd(_mm256_mul_pd(two, a), b);
                     cv[g] = _mm256_mul_pd(_mm256_sub_pd(b, a), _mm256_add_pd(b, a));
                 }
+            }
+        }
+    }
+
+    /// [`Avx512::bands`] for an even number of points, two to a 512-bit vector: the sines
+    /// [s₀ s₁ s₂ – s₀' s₁' s₂' –] of points g and g + 1 and their cosines alike, so each
+    /// operation steps two points (512-bit operations issue on two ports, 256-bit ones on
+    /// three: 4/3 of the work a cycle). The upper point's three lanes are stored by a mask
+    /// of lanes 4–6 at its row shifted back by four.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    unsafe fn pairs<const G: usize>(
+        s: [[f64; 3]; G],
+        c: [[f64; 3]; G],
+        damped: bool,
+        damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+        j: [usize; G],
+        bands: usize,
+        row: [*mut f32; G],
+        layout: OctaveLayout,
+    ) {
+        let two_points = |v: [[f64; 3]; G], q: usize| {
+            let (a, b) = (v[2 * q], v[2 * q + 1]);
+            _mm512_setr_pd(a[0], a[1], a[2], 0.0, b[0], b[1], b[2], 0.0)
+        };
+        // Arrays of G (≥ the pairs used), so that no const expression is needed.
+        let mut sv: [__m512d; G] = std::array::from_fn(|q| {
+            if q < G / 2 {
+                two_points(s, q)
+            } else {
+                _mm512_setzero_pd()
+            }
+        });
+        let mut cv: [__m512d; G] = std::array::from_fn(|q| {
+            if q < G / 2 {
+                two_points(c, q)
+            } else {
+                _mm512_setzero_pd()
+            }
+        });
+        let two = _mm512_set1_pd(2.0);
+        let exponent = _mm256_set1_epi32(0x7f80_0000);
+        // flush_subnormal: a zero exponent field (zeros and subnormals) becomes +0; normal,
+        // infinite and NaN lanes are kept, as there.
+        let flush = |r: __m256| {
+            let normal = _mm256_test_epi32_mask(_mm256_castps_si256(r), exponent);
+            _mm256_maskz_mov_ps(normal, r)
+        };
+        let store = |q: usize, at: usize, v: __m256| {
+            _mm256_mask_storeu_ps(row[2 * q].add(at), 0b0000_0111, v);
+            _mm256_mask_storeu_ps(row[2 * q + 1].add(at).wrapping_sub(4), 0b0111_0000, v);
+        };
+        for l in 0..bands {
+            for q in 0..G / 2 {
+                let (rs, rc) = if damped {
+                    let lo = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[2 * q]));
+                    let hi = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[2 * q + 1]));
+                    let d = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo), hi);
+                    let rs = _mm512_cvtpd_ps(_mm512_mul_pd(sv[q], d));
+                    let rc = _mm512_cvtpd_ps(_mm512_mul_pd(cv[q], d));
+                    (flush(rs), flush(rc))
+                } else {
+                    (_mm512_cvtpd_ps(sv[q]), _mm512_cvtpd_ps(cv[q]))
+                };
+                let at = layout.sines(l);
+                store(q, at, rs);
+                store(q, at + layout.cos_offset, rc);
+                // Sines (2·s)·c, cosines (c − s)(c + s).
+                let (a, b) = (sv[q], cv[q]);
+                sv[q] = _mm512_mul_pd(_mm512_mul_pd(two, a), b);
+                cv[q] = _mm512_mul_pd(_mm512_sub_pd(b, a), _mm512_add_pd(b, a));
             }
         }
     }
