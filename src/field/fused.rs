@@ -223,6 +223,13 @@ impl Activations {
     }
 }
 
+/// Floats [`Activations`] keeps per row of a network of `depth` trunk layers of width `w`
+/// and a view layer of width `h`: every trunk output, the feature and view layers', the
+/// raw density and colour.
+pub(crate) fn kept_floats_per_row(depth: usize, w: usize, h: usize) -> usize {
+    depth * w + w + h + 4
+}
+
 /// Where a pass writes each layer's output: row r of layer l at `h[l] + (r − row_offset)·W`
 /// (row_offset: the first row a block-sized scratch stands for; 0 for full buffers).
 struct ActPtrs {

@@ -209,6 +209,8 @@ pub trait Field: Send {
     fn num_params(&self) -> usize;
     /// Multiply-adds of one forward evaluation (the weights, biases excluded).
     fn macs_per_sample(&self) -> usize;
+    /// Floats a traced pass keeps per row for its backward (the layer outputs).
+    fn kept_floats_per_row(&self) -> usize;
     /// Parameters in a fixed order with stable names (`layer0.weight`, …).
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)>;
     /// Forward without a tape: raw density (n) and raw colour (n×3) for n samples.
@@ -583,6 +585,10 @@ impl Field for Mlp {
     fn macs_per_sample(&self) -> usize {
         let (i, w, h) = (self.inp, self.width, self.view);
         i * w + self.trunk.len() * w * w + i * w + w + w * w + w * h + DIR_FEATURES * h + h * 3
+    }
+
+    fn kept_floats_per_row(&self) -> usize {
+        fused::kept_floats_per_row(self.trunk.len() + 1, self.width, self.view)
     }
 
     fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {

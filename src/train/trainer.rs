@@ -2,7 +2,7 @@
 //! the coarse and fine passes forward and backward on data-parallel shards, the
 //! multiscale loss, and Adam.
 //!
-//! Each shard runs its rays in micro-batches of [`MICRO_BATCH_ROWS`], so that a pass's
+//! Each shard runs its rays in micro-batches ([`micro_batch_rows`]), so that a pass's
 //! layer outputs are still in the caches when its backward reads them.
 //!
 //! Determinism: iteration k draws everything (ray indices, jitter) from a stream seeded by
@@ -69,8 +69,8 @@ pub struct Trainer {
     pub background: Option<f32>,
     /// One single-threaded pool per shard of a batch (as many as rayon has threads).
     pools: Vec<rayon::ThreadPool>,
-    /// Network rows per micro-batch of a shard ([`MICRO_BATCH_ROWS`]).
-    micro_batch_rows: usize,
+    /// Network rows per micro-batch of a shard, when set; else [`micro_batch_rows`].
+    micro_batch_rows: Option<usize>,
 }
 
 /// The seed of iteration k's random stream.
@@ -107,7 +107,7 @@ impl Trainer {
             opts,
             background,
             pools: Vec::new(),
-            micro_batch_rows: MICRO_BATCH_ROWS,
+            micro_batch_rows: None,
         };
         trainer.set_shards(rayon::current_num_threads())?;
         Ok(trainer)
@@ -124,7 +124,7 @@ impl Trainer {
     /// ray each; `usize::MAX`: the whole shard at once). The same draws and losses either
     /// way; the gradients differ by their summation order only.
     pub fn set_micro_batch_rows(&mut self, rows: usize) {
-        self.micro_batch_rows = rows.max(1);
+        self.micro_batch_rows = Some(rows.max(1));
     }
 
     /// One step at iteration `it` with learning rate `lr`, the batch drawn uniformly from
@@ -205,7 +205,9 @@ impl Trainer {
             background: self.background,
             table,
             lossmult_sum,
-            micro_batch_rows: self.micro_batch_rows,
+            micro_batch_rows: self
+                .micro_batch_rows
+                .unwrap_or_else(|| micro_batch_rows(&self.nets)),
         };
         if shards == 1 {
             return vec![shard.run(&mut self.nets, idx, seed)];
@@ -254,15 +256,34 @@ pub fn clip_global_norm(grads: &mut [Vec<Vec<f32>>], max_norm: f32) {
     }
 }
 
-/// Network rows per micro-batch of a shard (in its larger pass). A pass keeps every layer
+/// Network rows per micro-batch of a shard (in its larger pass), for networks whose
+/// kept activations of that many rows fit [`MICRO_BATCH_BYTES`]. A pass keeps every layer
 /// output for its backward: over a large shard (the bench's 65,536-sample step of the
 /// `cpu` network: 32k rows a shard, 1.4 KB of activations a row, 46 MB) they stream out
 /// to memory and the backward reads them back; a micro-batch's are still in the caches.
 /// The `cpu` preset's own batch (256 rays: 4096 rows a shard) is one micro-batch.
 /// Measured in one process, steps alternated (2 shards, min of 10): the 65,536-sample
 /// `cpu` step of nerf 0.124 → 0.088 CPU s, of mipnerf 0.130 → 0.113, flat from 1536 to
-/// 4096 rows; `paper` 2–8 % less at 4096 and 8192 rows, worse at 1024 (1.5 rays).
+/// 4096 rows.
 pub const MICRO_BATCH_ROWS: usize = 4096;
+
+/// The most kept activations a micro-batch may have: a core's share of the caches. A
+/// wider network runs its shards whole: `paper`'s 9.7 KB a row fit only 860 rows (4.5
+/// rays), and its step was slower in micro-batches (1024 rows: +6 %, steps alternated in
+/// one process; 4096 rows, 40 MB each: bench step 1.02–1.06 → 1.13–1.19 s, separate
+/// processes alternated).
+pub const MICRO_BATCH_BYTES: usize = 8 << 20;
+
+/// The default micro-batch of a shard for these networks: [`MICRO_BATCH_ROWS`] rows when
+/// their activations fit [`MICRO_BATCH_BYTES`], else the whole shard.
+pub fn micro_batch_rows(nets: &Networks) -> usize {
+    let bytes = 4 * nets.coarse.kept_floats_per_row() * MICRO_BATCH_ROWS;
+    if bytes <= MICRO_BATCH_BYTES {
+        MICRO_BATCH_ROWS
+    } else {
+        usize::MAX
+    }
+}
 
 /// What one shard of a training batch produced.
 struct ShardResult {
@@ -287,7 +308,7 @@ struct ShardJob<'a> {
 
 impl ShardJob<'_> {
     /// The coarse and fine passes of rays `idx` of the table, forward and backward, in
-    /// micro-batches of about `micro_batch_rows` network rows ([`MICRO_BATCH_ROWS`]).
+    /// micro-batches of about `micro_batch_rows` network rows ([`micro_batch_rows`]).
     fn run(&self, nets: &mut Networks, idx: &[usize], seed: u64) -> ShardResult {
         let t_all = Instant::now();
         let mut times = StepTimes::default();
