@@ -274,8 +274,9 @@ pub const MICRO_BATCH_ROWS: usize = 4096;
 /// processes alternated).
 pub const MICRO_BATCH_BYTES: usize = 8 << 20;
 
-/// The default micro-batch of a shard for these networks: [`MICRO_BATCH_ROWS`] rows when
-/// their activations fit [`MICRO_BATCH_BYTES`], else the whole shard.
+/// The default micro-batch of a shard for these networks (coarse and fine share their
+/// shape): [`MICRO_BATCH_ROWS`] rows when their activations fit [`MICRO_BATCH_BYTES`],
+/// else the whole shard.
 pub fn micro_batch_rows(nets: &Networks) -> usize {
     let bytes = 4 * nets.coarse.kept_floats_per_row() * MICRO_BATCH_ROWS;
     if bytes <= MICRO_BATCH_BYTES {
@@ -303,6 +304,7 @@ struct ShardJob<'a> {
     table: &'a RayTable,
     /// Σ of the rays' loss weights over the whole batch (the loss normaliser).
     lossmult_sum: f32,
+    /// Network rows per micro-batch ([`micro_batch_rows`]).
     micro_batch_rows: usize,
 }
 
