@@ -361,12 +361,14 @@ mod x86 {
     use super::{OctaveLayout, PointBands, BLOCK, MAX_OCTAVES};
     use std::arch::x86_64::*;
 
-    /// A point's octave as two vectors of 4 f64 lanes, its sines [s₀ s₁ s₂ –] and its
-    /// cosines [c₀ c₁ c₂ –]: a sine's partner in the step is the same lane of the other
-    /// vector, so the step needs no permutation, and 256-bit operations issue on three
-    /// ports where 512-bit ones have two (against one 8-lane vector [s₀ s₁ s₂ c₀ c₁ c₂ – –]
-    /// with a partner permutation, one thread: IPE 77 → 63 ns a point, PE in calls of 16
-    /// points 30 → 24). AVX-512 VL's masks store the three lanes of each.
+    /// Two points' octave to a pair of 512-bit vectors, their sines [s₀ s₁ s₂ – s₀' s₁' s₂'
+    /// –] and their cosines alike: a sine's partner in the step is the same lane of the
+    /// other vector, so the step needs no permutation, and each operation steps both points
+    /// (one point's [s₀ s₁ s₂ –] in a 256-bit vector, one thread: IPE into an L1 block 54 →
+    /// 45 ns a point, PE in calls of 16 points 25 → 22; an 8-lane vector [s₀ s₁ s₂ c₀ c₁ c₂ –
+    /// –] with a partner permutation was slower still). A lone last point is paired with
+    /// itself and stored once. AVX-512 VL's masks store each point's three lanes, the upper
+    /// point's by a mask of lanes 4–6 at its row shifted back by four.
     pub(super) struct Avx512;
 
     impl PointBands for Avx512 {
@@ -381,110 +383,64 @@ mod x86 {
             row: [*mut f32; G],
             layout: OctaveLayout,
         ) {
-            if G.is_multiple_of(2) {
-                return pairs::<G>(s, c, damped, damp, j, bands, row, layout);
-            }
-            let mut sv: [__m256d; G] =
-                std::array::from_fn(|g| _mm256_setr_pd(s[g][0], s[g][1], s[g][2], 0.0));
-            let mut cv: [__m256d; G] =
-                std::array::from_fn(|g| _mm256_setr_pd(c[g][0], c[g][1], c[g][2], 0.0));
-            let two = _mm256_set1_pd(2.0);
-            let abs = _mm_castsi128_ps(_mm_set1_epi32(0x7fff_ffff));
-            let min_normal = _mm_set1_ps(f32::MIN_POSITIVE);
-            // flush_subnormal: |r| below f32's normal range becomes +0 (NaN kept, as there).
-            let flush = |r: __m128| {
-                let normal = _mm_cmp_ps_mask::<_CMP_NLT_UQ>(_mm_and_ps(r, abs), min_normal);
-                _mm_maskz_mov_ps(normal, r)
+            // Vector q holds points 2q and upper(q) (the same point when G is odd and q the
+            // last pair).
+            let pairs = G.div_ceil(2);
+            let upper = |q: usize| (2 * q + 1).min(G - 1);
+            let two_points = |v: [[f64; 3]; G], q: usize| {
+                let (a, b) = (v[2 * q], v[upper(q)]);
+                _mm512_setr_pd(a[0], a[1], a[2], 0.0, b[0], b[1], b[2], 0.0)
+            };
+            // Arrays of G (≥ the pairs used), so that no const expression is needed.
+            let mut sv: [__m512d; G] = std::array::from_fn(|q| {
+                if q < pairs {
+                    two_points(s, q)
+                } else {
+                    _mm512_setzero_pd()
+                }
+            });
+            let mut cv: [__m512d; G] = std::array::from_fn(|q| {
+                if q < pairs {
+                    two_points(c, q)
+                } else {
+                    _mm512_setzero_pd()
+                }
+            });
+            let two = _mm512_set1_pd(2.0);
+            let exponent = _mm256_set1_epi32(0x7f80_0000);
+            // flush_subnormal: a zero exponent field (zeros and subnormals) becomes +0;
+            // normal, infinite and NaN lanes are kept, as there.
+            let flush = |r: __m256| {
+                let normal = _mm256_test_epi32_mask(_mm256_castps_si256(r), exponent);
+                _mm256_maskz_mov_ps(normal, r)
+            };
+            let store = |q: usize, at: usize, v: __m256| {
+                _mm256_mask_storeu_ps(row[2 * q].add(at), 0b0000_0111, v);
+                if 2 * q + 1 < G {
+                    let shifted = row[2 * q + 1].add(at).wrapping_sub(4);
+                    _mm256_mask_storeu_ps(shifted, 0b0111_0000, v);
+                }
             };
             for l in 0..bands {
-                for g in 0..G {
+                for q in 0..pairs {
                     let (rs, rc) = if damped {
-                        let d = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[g]));
-                        let rs = _mm256_cvtpd_ps(_mm256_mul_pd(sv[g], d));
-                        let rc = _mm256_cvtpd_ps(_mm256_mul_pd(cv[g], d));
+                        let lo = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[2 * q]));
+                        let hi = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[upper(q)]));
+                        let d = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo), hi);
+                        let rs = _mm512_cvtpd_ps(_mm512_mul_pd(sv[q], d));
+                        let rc = _mm512_cvtpd_ps(_mm512_mul_pd(cv[q], d));
                         (flush(rs), flush(rc))
                     } else {
-                        (_mm256_cvtpd_ps(sv[g]), _mm256_cvtpd_ps(cv[g]))
+                        (_mm512_cvtpd_ps(sv[q]), _mm512_cvtpd_ps(cv[q]))
                     };
-                    let at = row[g].add(layout.sines(l));
-                    _mm_mask_storeu_ps(at, 0b111, rs);
-                    _mm_mask_storeu_ps(at.add(layout.cos_offset), 0b111, rc);
+                    let at = layout.sines(l);
+                    store(q, at, rs);
+                    store(q, at + layout.cos_offset, rc);
                     // Sines (2·s)·c, cosines (c − s)(c + s).
-                    let (a, b) = (sv[g], cv[g]);
-                    sv[g] = _mm256_mul_pd(_mm256_mul_pd(two, a), b);
-                    cv[g] = _mm256_mul_pd(_mm256_sub_pd(b, a), _mm256_add_pd(b, a));
+                    let (a, b) = (sv[q], cv[q]);
+                    sv[q] = _mm512_mul_pd(_mm512_mul_pd(two, a), b);
+                    cv[q] = _mm512_mul_pd(_mm512_sub_pd(b, a), _mm512_add_pd(b, a));
                 }
-            }
-        }
-    }
-
-    /// [`Avx512::bands`] for an even number of points, two to a 512-bit vector: the sines
-    /// [s₀ s₁ s₂ – s₀' s₁' s₂' –] of points g and g + 1 and their cosines alike, so each
-    /// operation steps two points (512-bit operations issue on two ports, 256-bit ones on
-    /// three: 4/3 of the work a cycle). The upper point's three lanes are stored by a mask
-    /// of lanes 4–6 at its row shifted back by four.
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    unsafe fn pairs<const G: usize>(
-        s: [[f64; 3]; G],
-        c: [[f64; 3]; G],
-        damped: bool,
-        damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
-        j: [usize; G],
-        bands: usize,
-        row: [*mut f32; G],
-        layout: OctaveLayout,
-    ) {
-        let two_points = |v: [[f64; 3]; G], q: usize| {
-            let (a, b) = (v[2 * q], v[2 * q + 1]);
-            _mm512_setr_pd(a[0], a[1], a[2], 0.0, b[0], b[1], b[2], 0.0)
-        };
-        // Arrays of G (≥ the pairs used), so that no const expression is needed.
-        let mut sv: [__m512d; G] = std::array::from_fn(|q| {
-            if q < G / 2 {
-                two_points(s, q)
-            } else {
-                _mm512_setzero_pd()
-            }
-        });
-        let mut cv: [__m512d; G] = std::array::from_fn(|q| {
-            if q < G / 2 {
-                two_points(c, q)
-            } else {
-                _mm512_setzero_pd()
-            }
-        });
-        let two = _mm512_set1_pd(2.0);
-        let exponent = _mm256_set1_epi32(0x7f80_0000);
-        // flush_subnormal: a zero exponent field (zeros and subnormals) becomes +0; normal,
-        // infinite and NaN lanes are kept, as there.
-        let flush = |r: __m256| {
-            let normal = _mm256_test_epi32_mask(_mm256_castps_si256(r), exponent);
-            _mm256_maskz_mov_ps(normal, r)
-        };
-        let store = |q: usize, at: usize, v: __m256| {
-            _mm256_mask_storeu_ps(row[2 * q].add(at), 0b0000_0111, v);
-            _mm256_mask_storeu_ps(row[2 * q + 1].add(at).wrapping_sub(4), 0b0111_0000, v);
-        };
-        for l in 0..bands {
-            for q in 0..G / 2 {
-                let (rs, rc) = if damped {
-                    let lo = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[2 * q]));
-                    let hi = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[2 * q + 1]));
-                    let d = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo), hi);
-                    let rs = _mm512_cvtpd_ps(_mm512_mul_pd(sv[q], d));
-                    let rc = _mm512_cvtpd_ps(_mm512_mul_pd(cv[q], d));
-                    (flush(rs), flush(rc))
-                } else {
-                    (_mm512_cvtpd_ps(sv[q]), _mm512_cvtpd_ps(cv[q]))
-                };
-                let at = layout.sines(l);
-                store(q, at, rs);
-                store(q, at + layout.cos_offset, rc);
-                // Sines (2·s)·c, cosines (c − s)(c + s).
-                let (a, b) = (sv[q], cv[q]);
-                sv[q] = _mm512_mul_pd(_mm512_mul_pd(two, a), b);
-                cv[q] = _mm512_mul_pd(_mm512_sub_pd(b, a), _mm512_add_pd(b, a));
             }
         }
     }
