@@ -13,6 +13,7 @@ use msnerf::field::encoding::{
 };
 use msnerf::field::simd;
 use msnerf::field::sincos::{damping_f64_of, SIN_COS_VECTOR_LIMIT};
+use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -173,5 +174,61 @@ fn every_instruction_set_gives_the_same_octave_bits() {
             "{isa:?} differs from {:?}",
             levels[0]
         );
+    }
+}
+
+#[test]
+fn every_band_count_and_call_length_gives_the_same_bits_and_leaves_the_rest_of_a_row() {
+    // Calls of every length around the vector paths' groups (8 points) and blocks (16),
+    // every band count (the last eight features of a row partial or whole), and rows
+    // padded on both sides: each level's bits equal the scalar level's, and no octave
+    // path writes outside its positions.
+    let mut all = points_of(&coordinates(6));
+    let mut rng = Pcg64::seed_from_u64(7);
+    all.shuffle(&mut rng);
+    all.truncate(41);
+    // Coordinates beyond the vector path in a whole group and in a partial one.
+    (all[3][1], all[20][0], all[38][2]) = (f32::INFINITY, 3e9, f32::NAN);
+    let vars: Vec<[f32; 3]> = (0..all.len())
+        .map(|_| [0, 1, 2].map(|_| 10f32.powf(rng.gen_range(-9.0f32..0.5))))
+        .collect();
+    const PAD: usize = 5;
+    let sentinel = f32::from_bits(0x7fc0_1234);
+    let run = |n: usize, bands: usize, ipe: bool| {
+        // The PE writer also copies the point at the row's start: 3 more features.
+        let width = 6 * bands + if ipe { 0 } else { 3 };
+        let stride = width + 2 * PAD;
+        let mut out = vec![sentinel; n * stride];
+        let (points, rows) = (&all[..n], &mut out[PAD..]);
+        if ipe {
+            integrated_positional_encoding_rows(points, &vars[..n], bands, rows, stride);
+        } else {
+            positional_encoding_rows(points, bands, rows, stride);
+        }
+        for (i, row) in out.chunks(stride).enumerate() {
+            let outside = row[..PAD].iter().chain(&row[PAD + width..]);
+            assert!(
+                outside
+                    .into_iter()
+                    .all(|v| v.to_bits() == sentinel.to_bits()),
+                "{n} points, {bands} bands (IPE {ipe}): row {i} written outside its features"
+            );
+        }
+        out.iter().map(|f| f.to_bits()).collect::<Vec<_>>()
+    };
+    let levels = simd::available();
+    for n in [1, 2, 7, 8, 9, 15, 16, 17, 24, 31, 33, 41] {
+        for bands in 0..=16 {
+            for ipe in [false, true] {
+                let reference = simd::with_isa(levels[0], || run(n, bands, ipe));
+                for &isa in &levels[1..] {
+                    assert!(
+                        simd::with_isa(isa, || run(n, bands, ipe)) == reference,
+                        "{isa:?} differs from {:?}: {n} points, {bands} bands, IPE {ipe}",
+                        levels[0]
+                    );
+                }
+            }
+        }
     }
 }

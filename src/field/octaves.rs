@@ -11,7 +11,10 @@
 //! sine and its cosine at the same lane (with AVX-512, two points to a vector), stepped
 //! beside other points' (independent chains), and the results go to the row as two masked
 //! stores of three: no scatter through a band-major buffer (whose three-value reads stalled
-//! on the vector stores before them).
+//! on the vector stores before them). With AVX2 (no masked stores of three), a vector
+//! holds one coordinate of four points, two vectors eight; a group of eight points'
+//! features goes to a feature-major buffer in the order of a row's positions, then to the
+//! rows eight features at a time by an in-register 8×8 transpose, one store a row.
 //!
 //! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
 //! lanes busy; by `sincos::damping` every fourth band and by squarings between, within 7e-13
@@ -25,7 +28,8 @@ use crate::field::simd::{self, Isa};
 use crate::field::sincos::{damping, flush_subnormal, needs_libm, safe_sin_cos, sin_cos_f64};
 
 /// Where band l's three sines and three cosines go in a row: sines at `first + l·step`,
-/// cosines `cos_offset` after them.
+/// cosines `cos_offset` after them; the 6·bands features form one run from `first`
+/// ([`OctaveLayout::is_one_run`]).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct OctaveLayout {
     pub first: usize,
@@ -36,6 +40,12 @@ pub(crate) struct OctaveLayout {
 impl OctaveLayout {
     fn sines(&self, l: usize) -> usize {
         self.first + l * self.step
+    }
+
+    /// Whether the 6·bands features form one run from `first`: PE's layout (a band's three
+    /// sines, then its three cosines) or IPE's (every band's sines, then the cosines).
+    fn is_one_run(&self, bands: usize) -> bool {
+        (self.step == 6 && self.cos_offset == 3) || (self.step == 3 && self.cos_offset == 3 * bands)
     }
 }
 
@@ -69,6 +79,10 @@ pub(crate) fn octave_rows(
         vars.is_none_or(|v| v.len() == points.len()),
         "one variance per point"
     );
+    assert!(
+        layout.is_one_run(bands),
+        "octave layout {layout:?}: the features must form one run"
+    );
     if let (Some(last), Some(top)) = (points.len().checked_sub(1), bands.checked_sub(1)) {
         let width = layout.sines(top) + layout.cos_offset + 3;
         assert!(
@@ -85,7 +99,7 @@ pub(crate) fn octave_rows(
             Isa::Avx512 => unsafe { rows_avx512(points, vars, bands, out, stride, layout, sc) },
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => unsafe { rows_avx2(points, vars, bands, out, stride, layout, sc) },
-            _ => rows_impl::<Portable>(points, vars, bands, out, stride, layout, sc),
+            _ => rows_impl::<ByPoints<Portable>>(points, vars, bands, out, stride, layout, sc),
         }
     })
 }
@@ -101,7 +115,7 @@ unsafe fn rows_avx512(
     layout: OctaveLayout,
     sc: &mut Scratch,
 ) {
-    rows_impl::<x86::Avx512>(points, vars, bands, out, stride, layout, sc)
+    rows_impl::<ByPoints<x86::Avx512>>(points, vars, bands, out, stride, layout, sc)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -115,7 +129,86 @@ unsafe fn rows_avx2(
     layout: OctaveLayout,
     sc: &mut Scratch,
 ) {
-    rows_impl::<Portable>(points, vars, bands, out, stride, layout, sc)
+    rows_impl::<x86::Avx2>(points, vars, bands, out, stride, layout, sc)
+}
+
+/// The bands of a block's points from their base pairs and dampings in the scratch (point
+/// i's row at `rows + i·stride`), as if each coordinate went through [`coordinate_bands`].
+trait BlockBands {
+    /// Whether the scratch's arrays hold a block coordinate by coordinate (`k·BLOCK + i`)
+    /// rather than point by point (`3i + k`).
+    const COORDINATE_MAJOR: bool;
+
+    /// Where coordinate k of the block's point i sits in the scratch's flattened arrays.
+    #[inline(always)]
+    fn lane(i: usize, k: usize) -> usize {
+        if Self::COORDINATE_MAJOR {
+            k * BLOCK + i
+        } else {
+            3 * i + k
+        }
+    }
+
+    /// The block's first `n` points; those not in `vector_path` (the block's indices of
+    /// the points with every coordinate on the vector path) may be written with any value,
+    /// as they are overwritten after.
+    ///
+    /// # Safety
+    /// Each of the n rows holds every position `layout` places for these bands, the rows
+    /// are disjoint, and the implementation's instruction set runs on this CPU.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn block(
+        sc: &mut Scratch,
+        damped: bool,
+        n: usize,
+        vector_path: &[usize],
+        bands: usize,
+        rows: *mut f32,
+        stride: usize,
+        layout: OctaveLayout,
+    );
+}
+
+/// A block by [`PointBands`]: the points of the vector path in groups of GROUP, the rest
+/// one by one.
+struct ByPoints<P>(std::marker::PhantomData<P>);
+
+impl<P: PointBands> BlockBands for ByPoints<P> {
+    const COORDINATE_MAJOR: bool = false;
+
+    #[inline(always)]
+    unsafe fn block(
+        sc: &mut Scratch,
+        damped: bool,
+        _n: usize,
+        vector_path: &[usize],
+        bands: usize,
+        rows: *mut f32,
+        stride: usize,
+        layout: OctaveLayout,
+    ) {
+        let Scratch { sd, cd, damp, .. } = sc;
+        let pair = |i: usize| {
+            let j = Self::lane(i, 0);
+            (
+                [sd[j], sd[j + 1], sd[j + 2]],
+                [cd[j], cd[j + 1], cd[j + 2]],
+                j,
+            )
+        };
+        let mut chunks = vector_path.chunks_exact(GROUP);
+        for g in &mut chunks {
+            let parts: [_; GROUP] = std::array::from_fn(|q| pair(g[q]));
+            let rows = std::array::from_fn(|q| rows.add(g[q] * stride));
+            let (s, c, j) = (parts.map(|p| p.0), parts.map(|p| p.1), parts.map(|p| p.2));
+            P::bands::<GROUP>(s, c, damped, damp, j, bands, rows, layout);
+        }
+        for &i in chunks.remainder() {
+            let (s, c, j) = pair(i);
+            let row = rows.add(i * stride);
+            P::bands::<1>([s], [c], damped, damp, [j], bands, [row], layout);
+        }
+    }
 }
 
 /// The bands of G points at once (independent chains of double-angle steps, so that their
@@ -210,12 +303,20 @@ fn double(s: f64, c: f64) -> (f64, f64) {
     (2.0 * s * c, (c - s) * (c + s))
 }
 
-/// A block's base pairs and dampings, kept per thread: zeroing these 7 KiB on every call
-/// (one per ray's block of samples) cost as much as PE's octaves of the block.
+/// A group's features feature-major (`[f][g]`: feature f of the group's point g) before
+/// their transpose into rows (AVX2), aligned to the 256-bit vectors that write and read it.
+#[repr(C, align(32))]
+struct Features([[f32; 8]; 6 * MAX_OCTAVES]);
+
+/// A block's base pairs and dampings (flattened by [`BlockBands::lane`]) and a group's
+/// features, kept per thread: zeroing these 10 KiB on every call (one per ray's block of
+/// samples) cost as much as PE's octaves of the block.
 struct Scratch {
     sd: [f64; 3 * BLOCK],
     cd: [f64; 3 * BLOCK],
     damp: [[f64; 3 * BLOCK]; MAX_OCTAVES],
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    features: Features,
 }
 
 thread_local! {
@@ -223,11 +324,12 @@ thread_local! {
         sd: [0.0; 3 * BLOCK],
         cd: [0.0; 3 * BLOCK],
         damp: [[0.0; 3 * BLOCK]; MAX_OCTAVES],
+        features: Features([[0.0; 8]; 6 * MAX_OCTAVES]),
     }));
 }
 
 #[inline(always)]
-fn rows_impl<P: PointBands>(
+fn rows_impl<P: BlockBands>(
     points: &[[f32; 3]],
     vars: Option<&[[f32; 3]]>,
     bands: usize,
@@ -236,59 +338,59 @@ fn rows_impl<P: PointBands>(
     layout: OctaveLayout,
     sc: &mut Scratch,
 ) {
-    // A block's base pairs and dampings, flattened: j = 3i + k for point i, coordinate k.
-    let Scratch { sd, cd, damp } = sc;
+    let damped = vars.is_some();
     for (b, block) in points.chunks(BLOCK).enumerate() {
         let first = b * BLOCK;
-        base_pairs(&flatten(block), sd, cd);
+        base_pairs(&flatten::<P>(block), &mut sc.sd, &mut sc.cd);
         if let Some(vars) = vars {
-            block_dampings(&vars[first..first + block.len()], bands, damp);
+            block_dampings(
+                &flatten::<P>(&vars[first..first + block.len()]),
+                bands,
+                &mut sc.damp,
+            );
         }
-        let damped = vars.is_some();
-        // Points on the vector path, in groups of GROUP; the others one by one.
         let (mut vector_path, mut count) = ([0usize; BLOCK], 0);
         for (i, p) in block.iter().enumerate() {
-            if p.iter().any(|&x| needs_libm(x) != 0) {
-                let row = &mut out[(first + i) * stride..];
-                point_with_libm(p, damped, damp, 3 * i, bands, row, layout);
-            } else {
+            if p.iter().all(|&x| needs_libm(x) == 0) {
                 vector_path[count] = i;
                 count += 1;
             }
         }
-        let group = &vector_path[..count];
-        let base = out.as_mut_ptr();
-        let pair = |i: usize| {
-            let j = 3 * i;
-            (
-                [sd[j], sd[j + 1], sd[j + 2]],
-                [cd[j], cd[j + 1], cd[j + 2]],
-                j,
-            )
-        };
-        // SAFETY (both calls): `octave_rows` checked every row's extent, rows of distinct
-        // points are disjoint (stride ≥ width), and P's instruction set runs here.
-        let mut chunks = group.chunks_exact(GROUP);
-        for g in &mut chunks {
-            let parts: [_; GROUP] = std::array::from_fn(|q| pair(g[q]));
-            let rows = std::array::from_fn(|q| unsafe { base.add((first + g[q]) * stride) });
-            let (s, c, j) = (parts.map(|p| p.0), parts.map(|p| p.1), parts.map(|p| p.2));
-            unsafe { P::bands::<GROUP>(s, c, damped, damp, j, bands, rows, layout) };
+        // SAFETY: `octave_rows` checked every row's extent, rows of distinct points are
+        // disjoint (stride ≥ width), and P's instruction set runs here.
+        unsafe {
+            let rows = out.as_mut_ptr().add(first * stride);
+            let vector_path = &vector_path[..count];
+            P::block(
+                sc,
+                damped,
+                block.len(),
+                vector_path,
+                bands,
+                rows,
+                stride,
+                layout,
+            );
         }
-        for &i in chunks.remainder() {
-            let (s, c, j) = pair(i);
-            let row = unsafe { base.add((first + i) * stride) };
-            unsafe { P::bands::<1>([s], [c], damped, damp, [j], bands, [row], layout) };
+        // Then the points beyond the vector path, every position of theirs.
+        for (i, p) in block.iter().enumerate() {
+            if p.iter().any(|&x| needs_libm(x) != 0) {
+                let row = &mut out[(first + i) * stride..];
+                let damp_k = |l: usize, k: usize| sc.damp[l][P::lane(i, k)];
+                point_with_libm(p, damped, damp_k, bands, row, layout);
+            }
         }
     }
 }
 
-/// Up to a block of 3-vectors as one array, j = 3i + k (zeros after the last).
+/// Up to a block of 3-vectors as one array, placed by `P::lane` (zeros after the last).
 #[inline(always)]
-fn flatten(block: &[[f32; 3]]) -> [f32; 3 * BLOCK] {
+fn flatten<P: BlockBands>(block: &[[f32; 3]]) -> [f32; 3 * BLOCK] {
     let mut flat = [0f32; 3 * BLOCK];
-    for (f, p) in flat.chunks_exact_mut(3).zip(block) {
-        f.copy_from_slice(p);
+    for (i, p) in block.iter().enumerate() {
+        for (k, &x) in p.iter().enumerate() {
+            flat[P::lane(i, k)] = x;
+        }
     }
     flat
 }
@@ -301,16 +403,19 @@ fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64;
     }
 }
 
-/// `damp[l][j]` = e^{−4^l·v_j/2} for the block's variances flattened: every
+/// `damp[l][j]` = e^{−4^l·v_j/2} for the block's variances `flat`: every
 /// [`EXACT_DAMPING_EVERY`]th band by [`damping`] (4^l·v formed in f32), the bands between
 /// as the fourth power of the band below (see [`EXACT_DAMPING_EVERY`]).
 #[inline(always)]
-fn block_dampings(vars: &[[f32; 3]], bands: usize, damp: &mut [[f64; 3 * BLOCK]; MAX_OCTAVES]) {
-    let flat = flatten(vars);
+fn block_dampings(
+    flat: &[f32; 3 * BLOCK],
+    bands: usize,
+    damp: &mut [[f64; 3 * BLOCK]; MAX_OCTAVES],
+) {
     for l in 0..bands {
         if l % EXACT_DAMPING_EVERY == 0 {
             let scale = (1u32 << (2 * l)) as f32;
-            for (d, &v) in damp[l].iter_mut().zip(&flat) {
+            for (d, &v) in damp[l].iter_mut().zip(flat) {
                 *d = damping(scale * v);
             }
         } else {
@@ -326,12 +431,12 @@ fn block_dampings(vars: &[[f32; 3]], bands: usize, damp: &mut [[f64; 3 * BLOCK];
 
 /// One point with a coordinate beyond the vector path: that coordinate's octaves from
 /// libm, each 2^l·p formed in f32; the others as on the vector path (the same bits).
+/// `damp(l, k)` is band l's damping of coordinate k.
 #[inline(always)]
 fn point_with_libm(
     p: &[f32; 3],
     damped: bool,
-    damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
-    j: usize,
+    damp: impl Fn(usize, usize) -> f64,
     bands: usize,
     row: &mut [f32],
     layout: OctaveLayout,
@@ -339,7 +444,7 @@ fn point_with_libm(
     for (k, &x) in p.iter().enumerate() {
         let (s, c) = sin_cos_f64(x as f64);
         let libm = (needs_libm(x) != 0).then_some(x);
-        let damp_k = |l: usize| damp[l][j + k];
+        let damp_k = |l: usize| damp(l, k);
         // SAFETY: `octave_rows` checked that the row holds every position of the layout.
         unsafe {
             coordinate_bands(
@@ -358,8 +463,174 @@ fn point_with_libm(
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{OctaveLayout, PointBands, BLOCK, MAX_OCTAVES};
+    use super::{BlockBands, OctaveLayout, PointBands, Scratch};
+    use super::{BLOCK, MAX_OCTAVES};
     use std::arch::x86_64::*;
+
+    /// AVX2: one coordinate of eight points in two 256-bit vectors of f64, each lane
+    /// stepped and rounded as [`super::coordinate_bands`] does. A group's features are
+    /// written to the scratch feature-major, in the order of a row's positions, and go to
+    /// the rows eight at a time by [`transpose`], one store a row (the portable form's
+    /// scalar stores and its one coordinate at a time were 3–4× slower). Every point of
+    /// the block goes this way; those beyond the vector path are overwritten after.
+    pub(super) struct Avx2;
+
+    /// Eight f64 lanes as two AVX vectors.
+    #[derive(Clone, Copy)]
+    struct F64x8(__m256d, __m256d);
+
+    impl F64x8 {
+        #[inline(always)]
+        unsafe fn load(p: *const f64) -> Self {
+            F64x8(_mm256_loadu_pd(p), _mm256_loadu_pd(p.add(4)))
+        }
+        #[inline(always)]
+        unsafe fn mul(self, b: Self) -> Self {
+            F64x8(_mm256_mul_pd(self.0, b.0), _mm256_mul_pd(self.1, b.1))
+        }
+        #[inline(always)]
+        unsafe fn add(self, b: Self) -> Self {
+            F64x8(_mm256_add_pd(self.0, b.0), _mm256_add_pd(self.1, b.1))
+        }
+        #[inline(always)]
+        unsafe fn sub(self, b: Self) -> Self {
+            F64x8(_mm256_sub_pd(self.0, b.0), _mm256_sub_pd(self.1, b.1))
+        }
+        /// Rounded to f32, to nearest even as `as f32`.
+        #[inline(always)]
+        unsafe fn to_f32(self) -> __m256 {
+            let lo = _mm256_castps128_ps256(_mm256_cvtpd_ps(self.0));
+            _mm256_insertf128_ps::<1>(lo, _mm256_cvtpd_ps(self.1))
+        }
+    }
+
+    impl BlockBands for Avx2 {
+        const COORDINATE_MAJOR: bool = true;
+
+        #[inline(always)]
+        unsafe fn block(
+            sc: &mut Scratch,
+            damped: bool,
+            n: usize,
+            _vector_path: &[usize],
+            bands: usize,
+            rows: *mut f32,
+            stride: usize,
+            layout: OctaveLayout,
+        ) {
+            let Scratch {
+                sd,
+                cd,
+                damp,
+                features,
+            } = sc;
+            let feat = &mut features.0;
+            let width = 6 * bands;
+            let two = F64x8(_mm256_set1_pd(2.0), _mm256_set1_pd(2.0));
+            let exponent = _mm256_set1_epi32(0x7f80_0000);
+            // flush_subnormal: a zero exponent field (zeros and subnormals) becomes +0;
+            // normal, infinite and NaN lanes are kept, as there.
+            let flush = |r: __m256| {
+                let field = _mm256_and_si256(_mm256_castps_si256(r), exponent);
+                let zero = _mm256_cmpeq_epi32(field, _mm256_setzero_si256());
+                _mm256_andnot_ps(_mm256_castsi256_ps(zero), r)
+            };
+            let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            for g0 in (0..n).step_by(8) {
+                let lane = |k: usize| Self::lane(g0, k);
+                let load = |a: &[f64; 3 * BLOCK], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
+                let mut s: [F64x8; 3] = std::array::from_fn(|k| load(sd, k));
+                let mut c: [F64x8; 3] = std::array::from_fn(|k| load(cd, k));
+                for l in 0..bands {
+                    let at = l * layout.step;
+                    for k in 0..3 {
+                        let (rs, rc) = if damped {
+                            let d = load(&damp[l], k);
+                            (flush(s[k].mul(d).to_f32()), flush(c[k].mul(d).to_f32()))
+                        } else {
+                            (s[k].to_f32(), c[k].to_f32())
+                        };
+                        _mm256_store_ps(feat[at + k].as_mut_ptr(), rs);
+                        _mm256_store_ps(feat[at + layout.cos_offset + k].as_mut_ptr(), rc);
+                        // Sines (2·s)·c, cosines (c − s)(c + s).
+                        let (a, b) = (s[k], c[k]);
+                        s[k] = two.mul(a).mul(b);
+                        c[k] = b.sub(a).mul(b.add(a));
+                    }
+                }
+                // Eight features of the group at a time, transposed to eight of each row;
+                // the features past the width (of the last eight) are stale, not stored.
+                let points = (n - g0).min(8);
+                let row: [*mut f32; 8] =
+                    std::array::from_fn(|g| rows.add((g0 + g) * stride + layout.first));
+                let eight = |f0: usize| {
+                    transpose(std::array::from_fn(|q| {
+                        _mm256_load_ps(feat[f0 + q].as_ptr())
+                    }))
+                };
+                let whole = if points == 8 { width / 8 * 8 } else { 0 };
+                for f0 in (0..whole).step_by(8) {
+                    let t = eight(f0);
+                    for g in 0..8 {
+                        _mm256_storeu_ps(row[g].add(f0), t[g]);
+                    }
+                }
+                for f0 in (whole..width).step_by(8) {
+                    let t = eight(f0);
+                    let kept = (width - f0).min(8) as i32;
+                    let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(kept), lanes);
+                    for g in 0..points {
+                        _mm256_maskstore_ps(row[g].add(f0), mask, t[g]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The 8×8 transpose of f32 lanes: out[g] lane f = v[f] lane g.
+    #[inline(always)]
+    unsafe fn transpose(v: [__m256; 8]) -> [__m256; 8] {
+        let lo = |a, b| _mm256_unpacklo_ps(a, b);
+        let hi = |a, b| _mm256_unpackhi_ps(a, b);
+        // t[2m], t[2m + 1]: rows 2m and 2m + 1 interleaved, lanes 0, 1, 4, 5 and 2, 3, 6, 7.
+        let t = [
+            lo(v[0], v[1]),
+            hi(v[0], v[1]),
+            lo(v[2], v[3]),
+            hi(v[2], v[3]),
+            lo(v[4], v[5]),
+            hi(v[4], v[5]),
+            lo(v[6], v[7]),
+            hi(v[6], v[7]),
+        ];
+        // u[q] (q < 4): lane q and lane q + 4 of rows 0–3; u[4 + q] the same of rows 4–7.
+        let u = [
+            _mm256_shuffle_ps::<0x44>(t[0], t[2]),
+            _mm256_shuffle_ps::<0xEE>(t[0], t[2]),
+            _mm256_shuffle_ps::<0x44>(t[1], t[3]),
+            _mm256_shuffle_ps::<0xEE>(t[1], t[3]),
+            _mm256_shuffle_ps::<0x44>(t[4], t[6]),
+            _mm256_shuffle_ps::<0xEE>(t[4], t[6]),
+            _mm256_shuffle_ps::<0x44>(t[5], t[7]),
+            _mm256_shuffle_ps::<0xEE>(t[5], t[7]),
+        ];
+        [
+            _mm256_permute2f128_ps::<0x20>(u[0], u[4]),
+            _mm256_permute2f128_ps::<0x20>(u[1], u[5]),
+            _mm256_permute2f128_ps::<0x20>(u[2], u[6]),
+            _mm256_permute2f128_ps::<0x20>(u[3], u[7]),
+            _mm256_permute2f128_ps::<0x31>(u[0], u[4]),
+            _mm256_permute2f128_ps::<0x31>(u[1], u[5]),
+            _mm256_permute2f128_ps::<0x31>(u[2], u[6]),
+            _mm256_permute2f128_ps::<0x31>(u[3], u[7]),
+        ]
+    }
+
+    // A group loads eight lanes of a block's arrays from its first point.
+    const _: () = assert!(
+        BLOCK.is_multiple_of(8),
+        "groups of eight points tile a block"
+    );
 
     /// Two points' octave to a pair of 512-bit vectors, their sines [s₀ s₁ s₂ – s₀' s₁' s₂'
     /// –] and their cosines alike: a sine's partner in the step is the same lane of the
