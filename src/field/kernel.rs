@@ -681,6 +681,69 @@ mod x86 {
         out: *mut f32,
         out_rs: usize,
     ) {
-        super::head_impl(rows, k, outs, x, x_rs, w, bias, out, out_rs)
+        let full = rows / 4 * 4;
+        for r0 in (0..full).step_by(4) {
+            for o in 0..outs {
+                head4(r0, k, o, x, x_rs, w, bias, out, out_rs);
+            }
+        }
+        let rest = rows - full;
+        let (x, out) = (x.add(full * x_rs), out.add(full * out_rs));
+        super::head_impl(rest, k, outs, x, x_rs, w, bias, out, out_rs)
+    }
+
+    /// Output `o` of rows r0..r0+4 with AVX2: each row's 16 partial sums in two registers
+    /// (the same chains as `head_impl`), then the pairwise tree of the four rows at once
+    /// by shuffles, each stage adding the same pairs as the scalar tree (lanes l and l+8,
+    /// l and l+4, then (0, 2) and (1, 3), then the two): the same bits.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    unsafe fn head4(
+        r0: usize,
+        k: usize,
+        o: usize,
+        x: *const f32,
+        x_rs: usize,
+        w: *const f32,
+        bias: *const f32,
+        out: *mut f32,
+        out_rs: usize,
+    ) {
+        let wo = w.add(o * k);
+        let mut lo = [_mm256_setzero_ps(); 4];
+        let mut hi = [_mm256_setzero_ps(); 4];
+        for c in (0..k).step_by(16) {
+            let (wl, wh) = (_mm256_loadu_ps(wo.add(c)), _mm256_loadu_ps(wo.add(c + 8)));
+            for r in 0..4 {
+                let xr = x.add((r0 + r) * x_rs + c);
+                lo[r] = _mm256_fmadd_ps(_mm256_loadu_ps(xr), wl, lo[r]);
+                hi[r] = _mm256_fmadd_ps(_mm256_loadu_ps(xr.add(8)), wh, hi[r]);
+            }
+        }
+        // Lanes l + (l + 8): h[r] lane l of row r.
+        let h: [__m256; 4] = std::array::from_fn(|r| _mm256_add_ps(lo[r], hi[r]));
+        // l + (l + 4): q[t] holds rows 2t (lanes 0..4) and 2t + 1 (lanes 4..8).
+        let q: [__m256; 2] = std::array::from_fn(|t| {
+            let (a, b) = (h[2 * t], h[2 * t + 1]);
+            let low = _mm256_permute2f128_ps::<0x20>(a, b);
+            let high = _mm256_permute2f128_ps::<0x31>(a, b);
+            _mm256_add_ps(low, high)
+        });
+        // (q0 + q2, q1 + q3): lanes [e0 e1] of rows 0, 2 in the lower half, 1, 3 upper.
+        let e = _mm256_add_ps(
+            _mm256_shuffle_ps::<0b01_00_01_00>(q[0], q[1]),
+            _mm256_shuffle_ps::<0b11_10_11_10>(q[0], q[1]),
+        );
+        // e0 + e1: lanes 0, 1, 4, 5 hold rows 0, 2, 1, 3.
+        let f = _mm256_add_ps(
+            _mm256_shuffle_ps::<0b10_00_10_00>(e, e),
+            _mm256_shuffle_ps::<0b11_01_11_01>(e, e),
+        );
+        let sums = _mm256_add_ps(f, _mm256_set1_ps(*bias.add(o)));
+        let mut lanes = [0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), sums);
+        for (r, lane) in [0, 4, 1, 5].into_iter().enumerate() {
+            *out.add((r0 + r) * out_rs + o) = lanes[lane];
+        }
     }
 }
