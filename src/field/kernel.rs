@@ -591,10 +591,30 @@ mod x86 {
         out: *mut f32,
         out_rs: usize,
     ) {
-        let full = rows / 16 * 16;
-        for r0 in (0..full).step_by(16) {
+        let group = |r0, o| head16(r0, k, o, x, x_rs, w, bias, out, out_rs);
+        row_groups::<16>(rows, k, outs, x, x_rs, w, bias, out, out_rs, group)
+    }
+
+    /// The head in groups of R rows, output by output, by `group(r0, o)`; the rows past the
+    /// last whole group by the portable form.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    unsafe fn row_groups<const R: usize>(
+        rows: usize,
+        k: usize,
+        outs: usize,
+        x: *const f32,
+        x_rs: usize,
+        w: *const f32,
+        bias: *const f32,
+        out: *mut f32,
+        out_rs: usize,
+        group: impl Fn(usize, usize),
+    ) {
+        let full = rows / R * R;
+        for r0 in (0..full).step_by(R) {
             for o in 0..outs {
-                head16(r0, k, o, x, x_rs, w, bias, out, out_rs);
+                group(r0, o);
             }
         }
         let rest = rows - full;
@@ -681,15 +701,8 @@ mod x86 {
         out: *mut f32,
         out_rs: usize,
     ) {
-        let full = rows / 4 * 4;
-        for r0 in (0..full).step_by(4) {
-            for o in 0..outs {
-                head4(r0, k, o, x, x_rs, w, bias, out, out_rs);
-            }
-        }
-        let rest = rows - full;
-        let (x, out) = (x.add(full * x_rs), out.add(full * out_rs));
-        super::head_impl(rest, k, outs, x, x_rs, w, bias, out, out_rs)
+        let group = |r0, o| head4(r0, k, o, x, x_rs, w, bias, out, out_rs);
+        row_groups::<4>(rows, k, outs, x, x_rs, w, bias, out, out_rs, group)
     }
 
     /// Output `o` of rows r0..r0+4 with AVX2: each row's 16 partial sums in two registers
