@@ -206,11 +206,9 @@ fn every_band_count_and_call_length_gives_the_same_bits_and_leaves_the_rest_of_a
             positional_encoding_rows(points, bands, rows, stride);
         }
         for (i, row) in out.chunks(stride).enumerate() {
-            let outside = row[..PAD].iter().chain(&row[PAD + width..]);
+            let mut outside = row[..PAD].iter().chain(&row[PAD + width..]);
             assert!(
-                outside
-                    .into_iter()
-                    .all(|v| v.to_bits() == sentinel.to_bits()),
+                outside.all(|v| v.to_bits() == sentinel.to_bits()),
                 "{n} points, {bands} bands (IPE {ipe}): row {i} written outside its features"
             );
         }

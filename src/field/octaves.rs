@@ -51,6 +51,10 @@ impl OctaveLayout {
 
 /// Points per block: their dampings (16 bands × 3 coordinates each) fit a few KiB.
 const BLOCK: usize = 16;
+const _: () = assert!(
+    BLOCK <= 32,
+    "a block's points beyond the vector path fit a u32"
+);
 /// Bands at most.
 pub(crate) const MAX_OCTAVES: usize = 16;
 /// Points whose octaves are stepped together.
@@ -349,9 +353,12 @@ fn rows_impl<P: BlockBands>(
                 &mut sc.damp,
             );
         }
-        let (mut vector_path, mut count) = ([0usize; BLOCK], 0);
+        // The points with every coordinate on the vector path, and (a bit each) the others.
+        let (mut vector_path, mut count, mut beyond) = ([0usize; BLOCK], 0, 0u32);
         for (i, p) in block.iter().enumerate() {
-            if p.iter().all(|&x| needs_libm(x) == 0) {
+            if p.iter().any(|&x| needs_libm(x) != 0) {
+                beyond |= 1 << i;
+            } else {
                 vector_path[count] = i;
                 count += 1;
             }
@@ -374,7 +381,7 @@ fn rows_impl<P: BlockBands>(
         }
         // Then the points beyond the vector path, every position of theirs.
         for (i, p) in block.iter().enumerate() {
-            if p.iter().any(|&x| needs_libm(x) != 0) {
+            if beyond & (1 << i) != 0 {
                 let row = &mut out[(first + i) * stride..];
                 let damp_k = |l: usize, k: usize| sc.damp[l][P::lane(i, k)];
                 point_with_libm(p, damped, damp_k, bands, row, layout);
