@@ -4,7 +4,9 @@
 //! `C + acc`, `+ bias`, ReLU, the mask, the column sums in row order) — bit for bit, on
 //! every instruction set the CPU runs — and against f64 within the chains' rounding bound.
 //! Shapes cross every tile height, the panel widths, the k chunking (k > 128), both
-//! operand layouts (rows, and the transposed access of the weight gradients).
+//! operand layouts (rows, and the transposed access of the weight gradients), and both
+//! sides of the sizes from which the kernel copies B's panels first (24 rows, B rows of
+//! 128 floats).
 
 use msnerf::field::kernel::{gemm, head, Epilogue, Term, COLUMN_MULTIPLE};
 use msnerf::field::simd::{self, Isa};
@@ -246,6 +248,9 @@ fn products_match_f64_within_the_chains_rounding_bound() {
         (29usize, 64usize, &[64usize, 63][..]),
         (8, 256, &[256][..]),
         (50, 32, &[300][..]),
+        // Rows enough, and B rows far enough apart, for B's panels to be copied first.
+        (40, 256, &[256, 63][..]),
+        (25, 128, &[129][..]),
     ] {
         let case = Case::new(m, n, ks, false, &mut rng);
         let flags = Flags {

@@ -2,8 +2,9 @@
 //! output tile of MR rows × NV vectors is accumulated in registers over every product term,
 //! then finished in one pass (bias, ReLU, a mask by another activation's sign, column sums)
 //! and stored once, so the narrow layers of the `cpu` network cost their multiply-adds and
-//! little else: no packing, no separate elementwise pass, no call overhead per layer
-//! beyond a few tiles. AVX-512 (6×64 tiles), AVX2 and portable paths ([`Isa`]).
+//! little else: no separate elementwise pass, no call overhead per layer beyond a few
+//! tiles, and no packing but of B's panels where its rows lie far apart (the 256-wide
+//! layers, on AVX2). AVX-512 (6×64 tiles), AVX2 (6×16) and portable paths ([`Isa`]).
 //!
 //! Each output is one chain of fused multiply-adds over k in order, starting from 0, then
 //! the epilogue's additions in a fixed order: every instruction set gives the same bits.
@@ -162,6 +163,8 @@ trait Lanes {
     const V: usize;
     /// Widest panel, in vectors, that leaves registers for the B row and a broadcast.
     const NV_MAX: usize;
+    /// Whether [`panel`] copies B's panel rows together first (measured where set).
+    const PACK_B: bool;
     type F: Copy;
     unsafe fn zero() -> Self::F;
     unsafe fn splat(x: f32) -> Self::F;
@@ -182,6 +185,7 @@ struct Scalar8;
 impl Lanes for Scalar8 {
     const V: usize = 8;
     const NV_MAX: usize = 2;
+    const PACK_B: bool = false;
     type F = [f32; 8];
     #[inline(always)]
     unsafe fn zero() -> Self::F {
@@ -284,9 +288,38 @@ unsafe fn panels<L: Lanes, const E: u8>(
 /// while every row tile passes over it (the 256-wide layers' B panel is 64 KiB).
 const KC: usize = 128;
 
+/// Most product terms one call takes (the fused network passes one or two).
+const MAX_TERMS: usize = 4;
+
+thread_local! {
+    /// This thread's copy of the B panel being swept ([`panel`]), reused between calls.
+    static PANEL: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// This thread's panel buffer with room for `floats` from a 64-byte boundary. Valid until
+/// the thread's next call: [`gemm`] is not re-entered on one thread.
+#[inline(never)]
+fn panel_buffer(floats: usize) -> *mut f32 {
+    PANEL.with_borrow_mut(|buf| {
+        // One spare line, so that the copy can start on a 64-byte boundary.
+        if buf.len() < floats + 16 {
+            buf.resize(floats + 16, 0.0);
+        }
+        let base = buf.as_mut_ptr();
+        // SAFETY: the offset to the next 64-byte boundary is below 16 floats.
+        unsafe { base.add(base.align_offset(64)) }
+    })
+}
+
 /// One panel of columns, the products in chunks of at most [`KC`] along k: each tile's
 /// chain of multiply-adds is stored after a chunk and resumed from C by the next, which
 /// gives the same bits as one unbroken chain; the epilogue follows the last chunk.
+///
+/// With [`Lanes::PACK_B`] the panel's rows of B are first copied next to one another,
+/// so that the row tiles read them from consecutive lines: rows of a 256-wide B lie
+/// 1 KiB apart and fall into 4 of L1's 64 sets, and a chunk of 128 of them cannot stay
+/// there (same values, same chains: the same bits).
+// No closures here: they would not inherit the caller's target features.
 #[inline(always)]
 unsafe fn panel<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     m: usize,
@@ -297,25 +330,79 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     epi: &Epilogue,
 ) {
     let total_k: usize = terms.iter().map(|t| t.k).sum();
+    let width = NV * L::V;
+    let pack = L::PACK_B && m >= PACK_MIN_ROWS && terms.iter().any(|t| t.b_rs >= PACK_MIN_STRIDE);
     // With `add_c` C holds what the products add to, so it cannot carry partial chains.
     if total_k <= KC || epi.add_c {
-        rows::<L, NV, MR, E>(m, col0, terms, false, c, c_rs, Some(epi));
+        if !pack {
+            rows::<L, NV, MR, E>(m, col0, terms, false, c, c_rs, Some(epi));
+            return;
+        }
+        assert!(
+            terms.len() <= MAX_TERMS,
+            "kernel::gemm: {} terms, at most {MAX_TERMS}",
+            terms.len()
+        );
+        let mut at = panel_buffer(total_k * width);
+        let mut packed = [terms[0]; MAX_TERMS];
+        for (p, t) in packed.iter_mut().zip(terms) {
+            *p = pack_b::<L, NV>(t, col0, at);
+            at = at.add(t.k * width);
+        }
+        let packed = &packed[..terms.len()];
+        rows::<L, NV, MR, E>(m, col0, packed, false, c, c_rs, Some(epi));
         return;
     }
+    let buffer = if pack {
+        panel_buffer(KC * width)
+    } else {
+        std::ptr::null_mut()
+    };
     for (ti, t) in terms.iter().enumerate() {
         let mut k0 = 0;
         while k0 < t.k {
-            let chunk = Term {
+            let mut chunk = Term {
                 a: t.a.add(k0 * t.a_ks),
                 b: t.b.add(k0 * t.b_rs),
                 k: KC.min(t.k - k0),
                 ..*t
             };
+            if pack {
+                chunk = pack_b::<L, NV>(&chunk, col0, buffer);
+            }
             let first = ti == 0 && k0 == 0;
             let last = ti + 1 == terms.len() && k0 + KC >= t.k;
             rows::<L, NV, MR, E>(m, col0, &[chunk], !first, c, c_rs, last.then_some(epi));
             k0 += KC;
         }
+    }
+}
+
+/// Fewest rows for which [`panel`] copies B: the copy pays for itself once a few row
+/// tiles read it.
+const PACK_MIN_ROWS: usize = 24;
+
+/// Narrowest row stride of B, in floats, that [`panel`] copies: rows 512 B or more apart
+/// share at most 8 of L1's 64 sets. At 256 B (the `cpu` network's 64-wide layers) they
+/// spread over 16, stay in L1, and the copy cost 2–5 % (one thread, AVX2, measured);
+/// at 128 and 256 floats it gained up to 25 and 30 %.
+const PACK_MIN_STRIDE: usize = 128;
+
+/// Term `t`'s B rows of the panel at `col0` copied to `at`, `NV·V` apart; the term that
+/// reads them there (its B addressed as if the panel began at column `col0`).
+#[inline(always)]
+unsafe fn pack_b<L: Lanes, const NV: usize>(t: &Term, col0: usize, at: *mut f32) -> Term {
+    let width = NV * L::V;
+    for kk in 0..t.k {
+        let (from, to) = (t.b.add(kk * t.b_rs + col0), at.add(kk * width));
+        for j in 0..NV {
+            L::store(to.add(j * L::V), L::load(from.add(j * L::V)));
+        }
+    }
+    Term {
+        b: at.wrapping_sub(col0),
+        b_rs: width,
+        ..*t
     }
 }
 
@@ -402,7 +489,7 @@ unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
     col0: usize,
 ) -> [[L::F; NV]; MR] {
     let mut a = t.a.add(row0 * t.a_rs);
-    let mut b = t.b.add(col0);
+    let mut b = t.b.wrapping_add(col0);
     let (a_rs, a_ks, b_rs) = (t.a_rs, t.a_ks, t.b_rs);
     for _ in 0..t.k {
         let mut bv = [L::zero(); NV];
@@ -479,6 +566,7 @@ mod x86 {
     impl Lanes for Avx512 {
         const V: usize = 16;
         const NV_MAX: usize = 4;
+        const PACK_B: bool = false;
         type F = __m512;
         #[inline(always)]
         unsafe fn zero() -> __m512 {
@@ -519,6 +607,7 @@ mod x86 {
     impl Lanes for Avx2 {
         const V: usize = 8;
         const NV_MAX: usize = 2;
+        const PACK_B: bool = true;
         type F = __m256;
         #[inline(always)]
         unsafe fn zero() -> __m256 {
