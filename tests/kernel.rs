@@ -6,9 +6,9 @@
 //! Shapes cross every tile height, the panel widths, the k chunking (k > 128), both
 //! operand layouts (rows, and the transposed access of the weight gradients), and both
 //! sides of the sizes from which the kernel copies B's panels first (24 rows, B rows of
-//! 128 floats).
+//! 128 floats), each with B row-major and in the grouped layout the weights are kept in.
 
-use msnerf::field::kernel::{gemm, head, Epilogue, Term, COLUMN_MULTIPLE};
+use msnerf::field::kernel::{gemm, head, to_groups, Epilogue, Term, COLUMN_MULTIPLE};
 use msnerf::field::simd::{self, Isa};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -85,18 +85,30 @@ impl Case {
 
     /// The kernel's result (C and the column sums) on `isa`.
     fn run(&self, isa: Isa, flags: Flags) -> (Vec<f32>, Vec<f32>) {
+        self.run_with(isa, flags, false)
+    }
+
+    /// [`Case::run`], with every B in the grouped layout when `grouped`.
+    fn run_with(&self, isa: Isa, flags: Flags, grouped: bool) -> (Vec<f32>, Vec<f32>) {
         let mut c = self.c0.clone();
         let mut sums = self.sums0.clone();
         let epi = self.epilogue(flags, &mut sums);
+        let groups: Vec<Vec<f32>> = self
+            .terms
+            .iter()
+            .map(|(_, _, _, b, k)| to_groups(b, *k, self.n))
+            .collect();
         let terms: Vec<Term> = self
             .terms
             .iter()
-            .map(|(a, a_rs, a_ks, b, k)| Term {
+            .zip(&groups)
+            .map(|((a, a_rs, a_ks, b, k), g)| Term {
                 a: a.as_ptr(),
                 a_rs: *a_rs,
                 a_ks: *a_ks,
-                b: b.as_ptr(),
+                b: if grouped { g.as_ptr() } else { b.as_ptr() },
                 b_rs: self.n,
+                b_grouped: grouped,
                 k: *k,
             })
             .collect();
@@ -229,12 +241,14 @@ fn products_follow_the_documented_operation_order_bit_for_bit_on_every_instructi
             for flags in all_flags() {
                 let want = case.model(flags);
                 for isa in simd::available() {
-                    let got = case.run(isa, flags);
-                    assert!(
-                        bits(&got.0) == bits(&want.0) && bits(&got.1) == bits(&want.1),
-                        "{isa:?} m={m} n={n} k={ks:?} transposed={transposed} {flags:?}: \
-                         differs from the documented order"
-                    );
+                    for grouped in [false, true] {
+                        let got = case.run_with(isa, flags, grouped);
+                        assert!(
+                            bits(&got.0) == bits(&want.0) && bits(&got.1) == bits(&want.1),
+                            "{isa:?} m={m} n={n} k={ks:?} transposed={transposed} \
+                             grouped={grouped} {flags:?}: differs from the documented order"
+                        );
+                    }
                 }
             }
         }
@@ -289,6 +303,7 @@ fn a_chain_continues_across_terms_and_k_chunks() {
                 a_ks: 1,
                 b: b.as_ptr(),
                 b_rs: n,
+                b_grouped: false,
                 k: split,
             },
             // SAFETY (pointer offsets): within a and b for split ≤ k.
@@ -298,6 +313,7 @@ fn a_chain_continues_across_terms_and_k_chunks() {
                 a_ks: 1,
                 b: unsafe { b.as_ptr().add(split * n) },
                 b_rs: n,
+                b_grouped: false,
                 k: k - split,
             },
         ];
@@ -406,6 +422,7 @@ fn columns_must_be_a_multiple_of_sixteen() {
         a_ks: 1,
         b: b.as_ptr(),
         b_rs: 24,
+        b_grouped: false,
         k: 1,
     };
     // SAFETY: never reached past the column check.

@@ -41,7 +41,10 @@ impl std::ops::Deref for Packed {
 }
 
 /// Host copies of the weights (`_t`: transposed, in×out, the forward products' B operand;
-/// `_w`: out×in as stored, for the input-gradient products and the heads).
+/// `_w`: out×in as stored, for the input-gradient products and the heads). Those only
+/// the products read (all `_t`, and `trunk_w`, `feat_w`, `view_w`) are in the kernel's
+/// grouped layout ([`kernel::to_groups`]); `sigma_w` and `rgb_w`, read by the heads too,
+/// are row-major.
 pub(crate) struct Weights {
     pub inp: usize,
     pub w: usize,
@@ -292,7 +295,16 @@ fn rows_term(a: *const f32, a_rs: usize, b: *const f32, b_rs: usize, k: usize) -
         a_ks: 1,
         b,
         b_rs,
+        b_grouped: false,
         k,
+    }
+}
+
+/// `A·W` with A as in [`rows_term`] and W one of [`Weights`]' grouped matrices (k rows).
+fn weights_term(a: *const f32, a_rs: usize, w: &[f32], k: usize) -> Term {
+    Term {
+        b_grouped: true,
+        ..rows_term(a, a_rs, w.as_ptr(), 0, k)
     }
 }
 
@@ -391,13 +403,13 @@ unsafe fn forward_trunk(
 ) -> *const f32 {
     let (inp, w, isa) = (p.inp, p.w, p.isa);
     let at = |l: usize| out.h[l].add((r0 - out.row_offset) * w);
-    let first = [rows_term(x, inp, p.first_t.as_ptr(), w, inp)];
+    let first = [weights_term(x, inp, &p.first_t, inp)];
     kernel::gemm(isa, m, w, &first, at(0), w, &bias_relu(&p.first_b, true));
     for l in 1..p.depth() {
-        let main = rows_term(at(l - 1), w, p.trunk_t[l - 1].as_ptr(), w, w);
+        let main = weights_term(at(l - 1), w, &p.trunk_t[l - 1], w);
         let epi = bias_relu(&p.trunk_b[l - 1], true);
         if l == p.skip {
-            let skip = rows_term(x, inp, p.skip_t.as_ptr(), w, inp);
+            let skip = weights_term(x, inp, &p.skip_t, inp);
             kernel::gemm(isa, m, w, &[main, skip], at(l), w, &epi);
         } else {
             kernel::gemm(isa, m, w, &[main], at(l), w, &epi);
@@ -433,7 +445,7 @@ unsafe fn forward_heads(
         1,
     );
     let feat = out.feat.add(row * w);
-    let feat_terms = [rows_term(last, w, p.feat_t.as_ptr(), w, w)];
+    let feat_terms = [weights_term(last, w, &p.feat_t, w)];
     kernel::gemm(
         isa,
         m,
@@ -445,8 +457,8 @@ unsafe fn forward_heads(
     );
     let v = out.v.add(row * h);
     let view_terms = [
-        rows_term(feat, w, p.view_t.as_ptr(), h, w),
-        rows_term(d, DIR_FEATURES, p.dir_t.as_ptr(), h, DIR_FEATURES),
+        weights_term(feat, w, &p.view_t, w),
+        weights_term(d, DIR_FEATURES, &p.dir_t, DIR_FEATURES),
     ];
     kernel::gemm(isa, m, h, &view_terms, v, h, &bias_relu(&p.view_b, true));
     let (rgb_w, rgb_b) = (p.rgb_w.as_ptr(), p.rgb_b.as_ptr());
@@ -656,6 +668,7 @@ impl BackBlock<'_> {
             a_ks: a_cols,
             b,
             b_rs,
+            b_grouped: false,
             k: self.m,
         }
     }
@@ -692,7 +705,7 @@ impl BackBlock<'_> {
         let dir_grad = [self.cols(d, DIR_FEATURES, gv, h)];
         let dir_t = g.dir_t.as_mut_ptr();
         kernel::gemm(isa, DIR_FEATURES, h, &dir_grad, dir_t, h, &ADD_INTO);
-        let to_feat = [rows_term(gv, h, p.view_w.as_ptr(), w, h)];
+        let to_feat = [weights_term(gv, h, &p.view_w, h)];
         let epi = Epilogue {
             col_sums: g.feat_b.as_mut_ptr(),
             ..Epilogue::STORE
@@ -717,7 +730,7 @@ impl BackBlock<'_> {
             .iter()
             .fold(0.0, |a, v| a + v);
         let to_last = [
-            rows_term(gf, w, p.feat_w.as_ptr(), w, w),
+            weights_term(gf, w, &p.feat_w, w),
             rows_term(gs, 1, p.sigma_w.as_ptr(), w, 1),
         ];
         let epi = masked_sums(last, w, g.trunk_bias(p.depth() - 1));
@@ -740,7 +753,7 @@ impl BackBlock<'_> {
                 let skip_grad = [self.cols(x, inp, cur, w)];
                 kernel::gemm(isa, inp, w, &skip_grad, g.skip_t.as_mut_ptr(), w, &ADD_INTO);
             }
-            let to_below = [rows_term(cur, w, p.trunk_w[l - 1].as_ptr(), w, w)];
+            let to_below = [weights_term(cur, w, &p.trunk_w[l - 1], w)];
             let epi = masked_sums(below, w, g.trunk_bias(l - 1));
             kernel::gemm(isa, m, w, &to_below, s.next.as_mut_ptr(), w, &epi);
             std::mem::swap(&mut s.cur, &mut s.next);

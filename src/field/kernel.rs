@@ -12,7 +12,8 @@
 use crate::field::simd::Isa;
 
 /// One product term `A (m×k) · B (k×n)`: `A[i][kk]` at `a + i·a_rs + kk·a_ks`,
-/// `B[kk][j]` at `b + kk·b_rs + j`. Strides are in elements.
+/// `B[kk][j]` at `b + kk·b_rs + j`, or, with `b_grouped`, in the layout of [`to_groups`]
+/// (`b_rs` unused). Strides are in elements.
 #[derive(Clone, Copy, Debug)]
 pub struct Term {
     pub a: *const f32,
@@ -20,7 +21,68 @@ pub struct Term {
     pub a_ks: usize,
     pub b: *const f32,
     pub b_rs: usize,
+    pub b_grouped: bool,
     pub k: usize,
+}
+
+/// Columns of a group of [`to_groups`]: every instruction set's panels are one group
+/// (AVX2, portable) or a row of whole groups (AVX-512, a group a vector).
+pub const GROUP: usize = COLUMN_MULTIPLE;
+
+/// A row-major `k×n` matrix (`n` a multiple of [`GROUP`]) as groups of [`GROUP`] columns,
+/// each a row-major `k×GROUP` block, group g at `g·GROUP·k`: the layout in which a panel's
+/// rows of B lie in consecutive lines, as [`panel`] would otherwise copy them each call.
+/// The fused network keeps its weights so (they change once a step).
+pub fn to_groups(b: &[f32], k: usize, n: usize) -> Vec<f32> {
+    assert!(
+        n.is_multiple_of(GROUP) && b.len() == k * n,
+        "kernel::to_groups: {} values for {k}×{n}",
+        b.len()
+    );
+    let mut out = Vec::with_capacity(k * n);
+    for g in 0..n / GROUP {
+        for row in b.chunks_exact(n) {
+            out.extend_from_slice(&row[g * GROUP..(g + 1) * GROUP]);
+        }
+    }
+    out
+}
+
+/// A term as one panel's tiles read it: B row-major (`b` addressed as if from column 0,
+/// as [`accumulate`] adds the panel's column), the vectors of a row `b_vs` apart.
+#[derive(Clone, Copy, Debug)]
+struct Op {
+    a: *const f32,
+    a_rs: usize,
+    a_ks: usize,
+    b: *const f32,
+    b_rs: usize,
+    b_vs: usize,
+    k: usize,
+}
+
+impl Op {
+    /// Term `t` for the panel at column `col0` (a multiple of [`GROUP`]) in vectors of `v`.
+    fn of(t: &Term, col0: usize, v: usize) -> Op {
+        debug_assert!(!t.b_grouped || col0.is_multiple_of(GROUP), "panel at {col0}");
+        let (b, b_rs, b_vs) = if t.b_grouped {
+            // From col0's group on, rows GROUP apart; vectors narrower than a group stay in
+            // the panel's one group, a group-wide one's next is the next group.
+            let b_vs = if v < GROUP { v } else { GROUP * t.k };
+            (t.b.wrapping_add(col0 * t.k).wrapping_sub(col0), GROUP, b_vs)
+        } else {
+            (t.b, t.b_rs, v)
+        };
+        Op {
+            a: t.a,
+            a_rs: t.a_rs,
+            a_ks: t.a_ks,
+            b,
+            b_rs,
+            b_vs,
+            k: t.k,
+        }
+    }
 }
 
 /// What is done to each output element `acc` after the products, in this order:
@@ -329,27 +391,32 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     c_rs: usize,
     epi: &Epilogue,
 ) {
-    let total_k: usize = terms.iter().map(|t| t.k).sum();
+    assert!(
+        terms.len() <= MAX_TERMS,
+        "kernel::gemm: {} terms, at most {MAX_TERMS}",
+        terms.len()
+    );
+    let mut ops = [Op::of(&terms[0], col0, L::V); MAX_TERMS];
+    for (o, t) in ops.iter_mut().zip(terms) {
+        *o = Op::of(t, col0, L::V);
+    }
+    let ops = &ops[..terms.len()];
+    let total_k: usize = ops.iter().map(|t| t.k).sum();
     let width = NV * L::V;
-    let pack = L::PACK_B && m >= PACK_MIN_ROWS && terms.iter().any(|t| t.b_rs >= PACK_MIN_STRIDE);
+    let pack = L::PACK_B && m >= PACK_MIN_ROWS && ops.iter().any(|t| t.b_rs >= PACK_MIN_STRIDE);
     // With `add_c` C holds what the products add to, so it cannot carry partial chains.
     if total_k <= KC || epi.add_c {
         if !pack {
-            rows::<L, NV, MR, E>(m, col0, terms, false, c, c_rs, Some(epi));
+            rows::<L, NV, MR, E>(m, col0, ops, false, c, c_rs, Some(epi));
             return;
         }
-        assert!(
-            terms.len() <= MAX_TERMS,
-            "kernel::gemm: {} terms, at most {MAX_TERMS}",
-            terms.len()
-        );
         let mut at = panel_buffer(total_k * width);
-        let mut packed = [terms[0]; MAX_TERMS];
-        for (p, t) in packed.iter_mut().zip(terms) {
+        let mut packed = [ops[0]; MAX_TERMS];
+        for (p, t) in packed.iter_mut().zip(ops) {
             *p = pack_b::<L, NV>(t, col0, at);
             at = at.add(t.k * width);
         }
-        let packed = &packed[..terms.len()];
+        let packed = &packed[..ops.len()];
         rows::<L, NV, MR, E>(m, col0, packed, false, c, c_rs, Some(epi));
         return;
     }
@@ -358,12 +425,12 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     } else {
         std::ptr::null_mut()
     };
-    for (ti, t) in terms.iter().enumerate() {
+    for (ti, t) in ops.iter().enumerate() {
         let mut k0 = 0;
         while k0 < t.k {
-            let mut chunk = Term {
+            let mut chunk = Op {
                 a: t.a.add(k0 * t.a_ks),
-                b: t.b.add(k0 * t.b_rs),
+                b: t.b.wrapping_add(k0 * t.b_rs),
                 k: KC.min(t.k - k0),
                 ..*t
             };
@@ -371,7 +438,7 @@ unsafe fn panel<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
                 chunk = pack_b::<L, NV>(&chunk, col0, buffer);
             }
             let first = ti == 0 && k0 == 0;
-            let last = ti + 1 == terms.len() && k0 + KC >= t.k;
+            let last = ti + 1 == ops.len() && k0 + KC >= t.k;
             rows::<L, NV, MR, E>(m, col0, &[chunk], !first, c, c_rs, last.then_some(epi));
             k0 += KC;
         }
@@ -391,17 +458,18 @@ const PACK_MIN_STRIDE: usize = 128;
 /// Term `t`'s B rows of the panel at `col0` copied to `at`, `NV·V` apart; the term that
 /// reads them there (its B addressed as if the panel began at column `col0`).
 #[inline(always)]
-unsafe fn pack_b<L: Lanes, const NV: usize>(t: &Term, col0: usize, at: *mut f32) -> Term {
+unsafe fn pack_b<L: Lanes, const NV: usize>(t: &Op, col0: usize, at: *mut f32) -> Op {
     let width = NV * L::V;
     for kk in 0..t.k {
-        let (from, to) = (t.b.add(kk * t.b_rs + col0), at.add(kk * width));
+        let (from, to) = (t.b.wrapping_add(kk * t.b_rs + col0), at.add(kk * width));
         for j in 0..NV {
-            L::store(to.add(j * L::V), L::load(from.add(j * L::V)));
+            L::store(to.add(j * L::V), L::load(from.add(j * t.b_vs)));
         }
     }
-    Term {
+    Op {
         b: at.wrapping_sub(col0),
         b_rs: width,
+        b_vs: L::V,
         ..*t
     }
 }
@@ -412,7 +480,7 @@ unsafe fn pack_b<L: Lanes, const NV: usize>(t: &Term, col0: usize, at: *mut f32)
 unsafe fn rows<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
     m: usize,
     col0: usize,
-    terms: &[Term],
+    terms: &[Op],
     resume: bool,
     c: *mut f32,
     c_rs: usize,
@@ -448,7 +516,7 @@ unsafe fn rows<L: Lanes, const NV: usize, const MR: usize, const E: u8>(
 unsafe fn tile<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     row0: usize,
     col0: usize,
-    terms: &[Term],
+    terms: &[Op],
     resume: bool,
     c: *mut f32,
     c_rs: usize,
@@ -484,17 +552,17 @@ unsafe fn tile<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
 #[inline(always)]
 unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
     mut acc: [[L::F; NV]; MR],
-    t: &Term,
+    t: &Op,
     row0: usize,
     col0: usize,
 ) -> [[L::F; NV]; MR] {
     let mut a = t.a.add(row0 * t.a_rs);
     let mut b = t.b.wrapping_add(col0);
-    let (a_rs, a_ks, b_rs) = (t.a_rs, t.a_ks, t.b_rs);
+    let (a_rs, a_ks, b_rs, b_vs) = (t.a_rs, t.a_ks, t.b_rs, t.b_vs);
     for _ in 0..t.k {
         let mut bv = [L::zero(); NV];
         for j in 0..NV {
-            bv[j] = L::load(b.add(j * L::V));
+            bv[j] = L::load(b.add(j * b_vs));
         }
         for i in 0..MR {
             let av = L::splat(*a.add(i * a_rs));

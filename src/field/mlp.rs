@@ -25,7 +25,7 @@
 use crate::config::{Init, MAX_WIDTH, WIDTH_MULTIPLE};
 pub use crate::field::fused::ViewDirs;
 use crate::field::fused::{self, PartGrads, Weights};
-use crate::field::kernel::COLUMN_MULTIPLE;
+use crate::field::kernel::{self, COLUMN_MULTIPLE};
 use crate::field::simd;
 use anyhow::{bail, Result};
 use dfdx::prelude::*;
@@ -291,6 +291,18 @@ impl Layer {
         t
     }
 
+    /// [`Self::weight_t`] in the kernel's grouped layout (in rows of out columns).
+    fn weight_t_grouped(&self) -> Vec<f32> {
+        let (o, i) = *self.weight.shape();
+        kernel::to_groups(&self.weight_t(), i, o)
+    }
+
+    /// [`Self::weight`] in the kernel's grouped layout (out rows of in columns).
+    fn weight_grouped(&self) -> Vec<f32> {
+        let (o, i) = *self.weight.shape();
+        kernel::to_groups(&self.weight(), o, i)
+    }
+
     fn bias(&self) -> Vec<f32> {
         self.bias.as_ref().map_or_else(Vec::new, |b| b.read())
     }
@@ -382,21 +394,21 @@ impl Mlp {
             w: self.width,
             h: self.view,
             skip: self.skip,
-            first_t: self.first.weight_t(),
+            first_t: self.first.weight_t_grouped(),
             first_b: self.first.bias(),
-            trunk_t: self.trunk.iter().map(Layer::weight_t).collect(),
-            trunk_w: self.trunk.iter().map(Layer::weight).collect(),
+            trunk_t: self.trunk.iter().map(Layer::weight_t_grouped).collect(),
+            trunk_w: self.trunk.iter().map(Layer::weight_grouped).collect(),
             trunk_b: self.trunk.iter().map(Layer::bias).collect(),
-            skip_t: self.skip_input.weight_t(),
+            skip_t: self.skip_input.weight_t_grouped(),
             sigma_w: self.sigma.weight(),
             sigma_b: self.sigma.bias(),
-            feat_t: self.feature.weight_t(),
-            feat_w: self.feature.weight(),
+            feat_t: self.feature.weight_t_grouped(),
+            feat_w: self.feature.weight_grouped(),
             feat_b: self.feature.bias(),
-            view_t: self.view_feature.weight_t(),
-            view_w: self.view_feature.weight(),
+            view_t: self.view_feature.weight_t_grouped(),
+            view_w: self.view_feature.weight_grouped(),
             view_b: self.view_feature.bias(),
-            dir_t: self.view_dir.weight_t(),
+            dir_t: self.view_dir.weight_t_grouped(),
             rgb_w: self.rgb.weight(),
             rgb_b: self.rgb.bias(),
         }

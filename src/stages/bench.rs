@@ -225,6 +225,7 @@ fn kernel_product(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize) {
         a_ks: 1,
         b: b.as_ptr(),
         b_rs: k,
+        b_grouped: false,
         k,
     };
     let isa = crate::field::simd::detected();
