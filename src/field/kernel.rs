@@ -64,7 +64,10 @@ struct Op {
 impl Op {
     /// Term `t` for the panel at column `col0` (a multiple of [`GROUP`]) in vectors of `v`.
     fn of(t: &Term, col0: usize, v: usize) -> Op {
-        debug_assert!(!t.b_grouped || col0.is_multiple_of(GROUP), "panel at {col0}");
+        debug_assert!(
+            !t.b_grouped || col0.is_multiple_of(GROUP),
+            "panel at {col0}"
+        );
         let (b, b_rs, b_vs) = if t.b_grouped {
             // From col0's group on, rows GROUP apart; vectors narrower than a group stay in
             // the panel's one group, a group-wide one's next is the next group.
