@@ -9,8 +9,9 @@
 //! an f32 half-ulp of 3e-8 near 1), and its f32 value within half an ulp + 2^l·1.2e-15.
 //! A point's three sines and three cosines of an octave sit in two vectors of f64 lanes, a
 //! sine and its cosine at the same lane (with AVX-512, two points to a vector), stepped
-//! beside other points' (independent chains), and the results go to the row as two masked
-//! stores of three: no scatter through a band-major buffer (whose three-value reads stalled
+//! beside other points' (independent chains), and the results go to the row as two stores
+//! of four, whose fourth lane lands on a position written later (masked to three in the
+//! top band only): no scatter through a band-major buffer (whose three-value reads stalled
 //! on the vector stores before them). With AVX2 (no masked stores of three), a vector
 //! holds one coordinate of four points, two vectors eight; a group of eight points'
 //! features goes to a feature-major buffer in the order of a row's positions, then to the
@@ -55,6 +56,9 @@ const _: () = assert!(
     BLOCK <= 32,
     "a block's points beyond the vector path fit a u32"
 );
+/// A band's dampings of a block, one spare lane at the end: a point's three are read as
+/// four (the fourth multiplies a lane that is never kept).
+const DAMP_ROW: usize = 3 * BLOCK + 1;
 /// Bands at most.
 pub(crate) const MAX_OCTAVES: usize = 16;
 /// Points whose octaves are stepped together.
@@ -227,7 +231,7 @@ trait PointBands {
         s: [[f64; 3]; G],
         c: [[f64; 3]; G],
         damped: bool,
-        damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+        damp: &[[f64; DAMP_ROW]; MAX_OCTAVES],
         j: [usize; G],
         bands: usize,
         row: [*mut f32; G],
@@ -244,7 +248,7 @@ impl PointBands for Portable {
         s: [[f64; 3]; G],
         c: [[f64; 3]; G],
         damped: bool,
-        damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+        damp: &[[f64; DAMP_ROW]; MAX_OCTAVES],
         j: [usize; G],
         bands: usize,
         row: [*mut f32; G],
@@ -318,7 +322,7 @@ struct Features([[f32; 8]; 6 * MAX_OCTAVES]);
 struct Scratch {
     sd: [f64; 3 * BLOCK],
     cd: [f64; 3 * BLOCK],
-    damp: [[f64; 3 * BLOCK]; MAX_OCTAVES],
+    damp: [[f64; DAMP_ROW]; MAX_OCTAVES],
     #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     features: Features,
 }
@@ -327,7 +331,7 @@ thread_local! {
     static SCRATCH: std::cell::RefCell<Box<Scratch>> = std::cell::RefCell::new(Box::new(Scratch {
         sd: [0.0; 3 * BLOCK],
         cd: [0.0; 3 * BLOCK],
-        damp: [[0.0; 3 * BLOCK]; MAX_OCTAVES],
+        damp: [[0.0; DAMP_ROW]; MAX_OCTAVES],
         features: Features([[0.0; 8]; 6 * MAX_OCTAVES]),
     }));
 }
@@ -417,7 +421,7 @@ fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64;
 fn block_dampings(
     flat: &[f32; 3 * BLOCK],
     bands: usize,
-    damp: &mut [[f64; 3 * BLOCK]; MAX_OCTAVES],
+    damp: &mut [[f64; DAMP_ROW]; MAX_OCTAVES],
 ) {
     for l in 0..bands {
         if l % EXACT_DAMPING_EVERY == 0 {
@@ -471,7 +475,7 @@ fn point_with_libm(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{BlockBands, OctaveLayout, PointBands, Scratch};
-    use super::{BLOCK, MAX_OCTAVES};
+    use super::{BLOCK, DAMP_ROW, MAX_OCTAVES};
     use std::arch::x86_64::*;
 
     /// AVX2: one coordinate of eight points in two 256-bit vectors of f64, each lane
@@ -545,9 +549,9 @@ mod x86 {
             let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
             for g0 in (0..n).step_by(8) {
                 let lane = |k: usize| Self::lane(g0, k);
-                let load = |a: &[f64; 3 * BLOCK], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
-                let mut s: [F64x8; 3] = std::array::from_fn(|k| load(sd, k));
-                let mut c: [F64x8; 3] = std::array::from_fn(|k| load(cd, k));
+                let load = |a: &[f64], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
+                let mut s: [F64x8; 3] = std::array::from_fn(|k| load(&sd[..], k));
+                let mut c: [F64x8; 3] = std::array::from_fn(|k| load(&cd[..], k));
                 for l in 0..bands {
                     let at = l * layout.step;
                     for k in 0..3 {
@@ -655,7 +659,7 @@ mod x86 {
             s: [[f64; 3]; G],
             c: [[f64; 3]; G],
             damped: bool,
-            damp: &[[f64; 3 * BLOCK]; MAX_OCTAVES],
+            damp: &[[f64; DAMP_ROW]; MAX_OCTAVES],
             j: [usize; G],
             bands: usize,
             row: [*mut f32; G],
@@ -692,18 +696,30 @@ mod x86 {
                 let normal = _mm256_test_epi32_mask(_mm256_castps_si256(r), exponent);
                 _mm256_maskz_mov_ps(normal, r)
             };
-            let store = |q: usize, at: usize, v: __m256| {
-                _mm256_mask_storeu_ps(row[2 * q].add(at), 0b0000_0111, v);
+            // Below the top band a point's three lanes go out as four: the fourth lands on
+            // a position of the run that a later store of this loop writes (the next
+            // band's, or this band's cosine), so only the top band needs the masks.
+            let store = |q: usize, at: usize, v: __m256, top: bool| {
+                if top {
+                    _mm256_mask_storeu_ps(row[2 * q].add(at), 0b0000_0111, v);
+                } else {
+                    _mm_storeu_ps(row[2 * q].add(at), _mm256_castps256_ps128(v));
+                }
                 if 2 * q + 1 < G {
-                    let shifted = row[2 * q + 1].add(at).wrapping_sub(4);
-                    _mm256_mask_storeu_ps(shifted, 0b0111_0000, v);
+                    if top {
+                        let shifted = row[2 * q + 1].add(at).wrapping_sub(4);
+                        _mm256_mask_storeu_ps(shifted, 0b0111_0000, v);
+                    } else {
+                        _mm_storeu_ps(row[2 * q + 1].add(at), _mm256_extractf128_ps::<1>(v));
+                    }
                 }
             };
             for l in 0..bands {
+                let top = l + 1 == bands;
                 for q in 0..pairs {
                     let (rs, rc) = if damped {
-                        let lo = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[2 * q]));
-                        let hi = _mm256_maskz_loadu_pd(0b111, damp[l].as_ptr().add(j[upper(q)]));
+                        let lo = _mm256_loadu_pd(damp[l].as_ptr().add(j[2 * q]));
+                        let hi = _mm256_loadu_pd(damp[l].as_ptr().add(j[upper(q)]));
                         let d = _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo), hi);
                         let rs = _mm512_cvtpd_ps(_mm512_mul_pd(sv[q], d));
                         let rc = _mm512_cvtpd_ps(_mm512_mul_pd(cv[q], d));
@@ -712,8 +728,8 @@ mod x86 {
                         (_mm512_cvtpd_ps(sv[q]), _mm512_cvtpd_ps(cv[q]))
                     };
                     let at = layout.sines(l);
-                    store(q, at, rs);
-                    store(q, at + layout.cos_offset, rc);
+                    store(q, at, rs, top);
+                    store(q, at + layout.cos_offset, rc, top);
                     // Sines (2·s)·c, cosines (c − s)(c + s).
                     let (a, b) = (sv[q], cv[q]);
                     sv[q] = _mm512_mul_pd(_mm512_mul_pd(two, a), b);
