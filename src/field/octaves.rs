@@ -17,16 +17,17 @@
 //! features goes to a feature-major buffer in the order of a row's positions, then to the
 //! rows eight features at a time by an in-register 8×8 transpose, one store a row.
 //!
-//! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (all 8
-//! lanes busy; by `sincos::damping` every fourth band and by squarings between, within 7e-13
-//! relative), then multiplied in f64 before the one rounding to f32.
+//! IPE's damping e^{−4^l·σ²/2} is evaluated for a whole block of points first (its 48
+//! lanes stepped together, so that their exps' chains overlap; by `sincos::damping_lanes`
+//! every fourth band and by squarings between, within 7e-13 relative), then multiplied in
+//! f64 before the one rounding to f32.
 //!
 //! A coordinate beyond [`crate::field::sincos::SIN_COS_VECTOR_LIMIT`] (or not finite) takes
 //! [`safe_sin_cos`] of each 2^l·p formed in f32, as the single-argument path does. All
 //! instruction sets give the same bits (the same IEEE operations per lane).
 
 use crate::field::simd::{self, Isa};
-use crate::field::sincos::{damping, flush_subnormal, needs_libm, safe_sin_cos, sin_cos_f64};
+use crate::field::sincos::{damping_lanes, flush_subnormal, needs_libm, safe_sin_cos, sin_cos_f64};
 
 /// Where band l's three sines and three cosines go in a row: sines at `first + l·step`,
 /// cosines `cos_offset` after them; the 6·bands features form one run from `first`
@@ -426,9 +427,8 @@ fn block_dampings(
     for l in 0..bands {
         if l % EXACT_DAMPING_EVERY == 0 {
             let scale = (1u32 << (2 * l)) as f32;
-            for (d, &v) in damp[l].iter_mut().zip(flat) {
-                *d = damping(scale * v);
-            }
+            let exact = damping_lanes(&flat.map(|v| scale * v));
+            damp[l][..3 * BLOCK].copy_from_slice(&exact);
         } else {
             // e^{−4^l·v/2} = (e^{−4^{l−1}·v/2})⁴: two squarings instead of an exp.
             let (below, this) = damp.split_at_mut(l);

@@ -124,13 +124,17 @@ fn sin_cos_blocks(x: &[f32], s: &mut [f32], c: &mut [f32]) {
 /// pass the feature through undamped).
 #[inline(always)]
 pub(crate) fn damping(v: f32) -> f64 {
+    damping_lanes(&[v])[0]
+}
+
+/// [`damping`] of N lanes, each by the same operations (the same bits), every step taken
+/// across all lanes before the next: the lanes' chains of dependent multiply-adds then
+/// overlap, where one vector's chain at a time waited on their latency (a third of IPE).
+#[inline(always)]
+pub(crate) fn damping_lanes<const N: usize>(v: &[f32; N]) -> [f64; N] {
     // Both evaluated, then selected: branch-free, so that the lane loops vectorise.
-    let e = exp_f64(-0.5 * (v.max(0.0) as f64));
-    if v.is_nan() {
-        0.0
-    } else {
-        e
-    }
+    let e = exp_lanes::<N>(&std::array::from_fn(|i| -0.5 * (v[i].max(0.0) as f64)));
+    std::array::from_fn(|i| if v[i].is_nan() { 0.0 } else { e[i] })
 }
 
 /// Whether `x` needs the scalar path: beyond [`SIN_COS_VECTOR_LIMIT`], ±inf or NaN (their
@@ -233,31 +237,37 @@ pub(crate) fn sin_cos_f64(x: f64) -> (f64, f64) {
     (sin_x, cos_x)
 }
 
-/// e^y for y ≤ 0 (y = −inf included), to 1e-14 relative; below −200 the result is e^−200,
-/// which every caller rounds to 0 in f32 (it multiplies a sine, and 1.4e-87 < 2^−150).
+/// e^y for each lane y ≤ 0 (y = −inf included), to 1e-14 relative; below −200 the result
+/// is e^−200, which every caller rounds to 0 in f32 (it multiplies a sine, and 1.4e-87 <
+/// 2^−150).
 ///
 /// y = n·ln 2 + r with n = round(y/ln 2), r by two fused multiply-adds against a two-term
 /// ln 2 (|r| ≤ 0.347); e^r by its Taylor polynomial to r¹¹ (truncation ≤ 1.42·r¹²/12! <
 /// 9e-15); 2^n (n ≥ −289, a normal f64) from its exponent bits.
 #[inline(always)]
-fn exp_f64(y: f64) -> f64 {
+fn exp_lanes<const N: usize>(y: &[f64; N]) -> [f64; N] {
     const LOG2_E: f64 = std::f64::consts::LOG2_E;
     const LN2_HI: f64 = std::f64::consts::LN_2;
     const LN2_LO: f64 = 2.319_046_813_846_299_6e-17;
-    let y = y.max(-200.0);
-    let shifted = y.mul_add(LOG2_E, ROUNDING_SHIFT);
-    let n = shifted - ROUNDING_SHIFT;
-    let r = (-n).mul_add(LN2_HI, y);
-    let r = (-n).mul_add(LN2_LO, r);
-    let mut p: f64 = 1.0 / 39_916_800.0; // 1/11!
+    let y: [f64; N] = std::array::from_fn(|i| y[i].max(-200.0));
+    let shifted: [f64; N] = std::array::from_fn(|i| y[i].mul_add(LOG2_E, ROUNDING_SHIFT));
+    let r: [f64; N] = std::array::from_fn(|i| {
+        let n = shifted[i] - ROUNDING_SHIFT;
+        let r = (-n).mul_add(LN2_HI, y[i]);
+        (-n).mul_add(LN2_LO, r)
+    });
+    let mut p = [1.0f64 / 39_916_800.0; N]; // 1/11!
     for d in (1..=10).rev() {
-        p = p.mul_add(r, INV_FACT[d]);
+        for i in 0..N {
+            p[i] = p[i].mul_add(r[i], INV_FACT[d]);
+        }
     }
-    let p = p.mul_add(r, 1.0);
-    // n exactly, from the bits of the shifted value (same exponent as the shift).
-    let n_int = shifted.to_bits().wrapping_sub(ROUNDING_SHIFT.to_bits());
-    let scale = f64::from_bits(n_int.wrapping_add(1023) << 52);
-    p * scale
+    std::array::from_fn(|i| {
+        let p = p[i].mul_add(r[i], 1.0);
+        // n exactly, from the bits of the shifted value (same exponent as the shift).
+        let n_int = shifted[i].to_bits().wrapping_sub(ROUNDING_SHIFT.to_bits());
+        p * f64::from_bits(n_int.wrapping_add(1023) << 52)
+    })
 }
 
 /// 1.5·2^52: adding it rounds an f64 below 2^51 in magnitude to an integer.
