@@ -230,3 +230,63 @@ fn every_band_count_and_call_length_gives_the_same_bits_and_leaves_the_rest_of_a
         }
     }
 }
+
+#[test]
+fn ipe_bands_damped_to_nothing_keep_the_bits_of_every_level() {
+    // Runs of eight points sharing a variance, as a ray's samples do, so that a whole
+    // group's top bands are damped below f32's normal range: the vector paths may write
+    // those as +0 without stepping them, and must give the scalar level's bits. The
+    // variances put some band's damping anywhere in 2^-150..2^-90, where a product with
+    // |sin| near 1 is a small normal f32, a subnormal (flushed) or zero; some runs have
+    // one point of tiny variance (its bands all live), a coordinate beyond the vector
+    // path, or a NaN variance.
+    let mut rng = Pcg64::seed_from_u64(8);
+    let bands = 16;
+    let (mut means, mut vars) = (Vec::new(), Vec::new());
+    for run in 0..400 {
+        let band = rng.gen_range(0..bands) as i32;
+        let bits: f32 = rng.gen_range(90.0..150.0);
+        // e^{−4^l·v/2} = 2^−bits at l = band.
+        let v = 2.0 * std::f32::consts::LN_2 * bits / 4f32.powi(band);
+        for i in 0..8 {
+            let mut m = [0, 1, 2].map(|_| rng.gen_range(-100.0f32..100.0));
+            let mut var = [0, 1, 2].map(|_| v * rng.gen_range(0.999..1.001));
+            match (run % 7, i) {
+                (1, 5) => var[1] = 1e-12,
+                (2, 2) => m[0] = 3e9,
+                (3, 7) => var[2] = f32::NAN,
+                _ => {}
+            }
+            means.push(m);
+            vars.push(var);
+        }
+    }
+    let w = 6 * bands;
+    let run = || {
+        let mut out = vec![0f32; means.len() * w];
+        integrated_positional_encoding_rows(&means, &vars, bands, &mut out, w);
+        out
+    };
+    let levels = simd::available();
+    let reference = simd::with_isa(levels[0], run);
+    // The runs reach the interesting range: small normal features and flushed ones.
+    let small = reference
+        .iter()
+        .filter(|f| f.abs() >= f32::MIN_POSITIVE && f.abs() < 2f32.powi(-100))
+        .count();
+    assert!(small > 100, "only {small} features below 2^-100");
+    for &isa in &levels[1..] {
+        let got = simd::with_isa(isa, run);
+        let first = (0..got.len()).find(|&j| got[j].to_bits() != reference[j].to_bits());
+        if let Some(j) = first {
+            panic!(
+                "{isa:?} differs from {:?} at point {}, feature {}: {:e} against {:e}",
+                levels[0],
+                j / w,
+                j % w,
+                got[j],
+                reference[j]
+            );
+        }
+    }
+}

@@ -60,6 +60,11 @@ const _: () = assert!(
 /// A band's dampings of a block, one spare lane at the end: a point's three are read as
 /// four (the fourth multiplies a lane that is never kept).
 const DAMP_ROW: usize = 3 * BLOCK + 1;
+/// A damping below 2^-128 leaves nothing of a band: the double-angle values stay within
+/// 2^15·1.2e-15 of the unit circle, so the damped product is below 2^-127 and rounds
+/// to a subnormal f32 or zero, which the flush makes +0. Bands whose dampings are all
+/// below it (IPE's top bands at coarse footprints) are written as +0 without their steps.
+const NEGLIGIBLE_DAMPING: f64 = f64::from_bits((1023 - 128) << 52);
 /// Bands at most.
 pub(crate) const MAX_OCTAVES: usize = 16;
 /// Points whose octaves are stepped together.
@@ -475,7 +480,7 @@ fn point_with_libm(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{BlockBands, OctaveLayout, PointBands, Scratch};
-    use super::{BLOCK, DAMP_ROW, MAX_OCTAVES};
+    use super::{BLOCK, DAMP_ROW, MAX_OCTAVES, NEGLIGIBLE_DAMPING};
     use std::arch::x86_64::*;
 
     /// AVX2: one coordinate of eight points in two 256-bit vectors of f64, each lane
@@ -547,14 +552,36 @@ mod x86 {
                 _mm256_andnot_ps(_mm256_castsi256_ps(zero), r)
             };
             let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            let tiny = _mm256_set1_pd(NEGLIGIBLE_DAMPING);
             for g0 in (0..n).step_by(8) {
                 let lane = |k: usize| Self::lane(g0, k);
                 let load = |a: &[f64], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
                 let mut s: [F64x8; 3] = std::array::from_fn(|k| load(&sd[..], k));
                 let mut c: [F64x8; 3] = std::array::from_fn(|k| load(&cd[..], k));
+                // Coordinate k's bands from live[k] on are +0 in all eight points
+                // (NEGLIGIBLE_DAMPING); the dampings of points past n are 1, never below.
+                let live: [usize; 3] = std::array::from_fn(|k| {
+                    let mut l = bands;
+                    while damped && l > 0 {
+                        let d = load(&damp[l - 1], k);
+                        let lo = _mm256_cmp_pd::<_CMP_LT_OQ>(d.0, tiny);
+                        let hi = _mm256_cmp_pd::<_CMP_LT_OQ>(d.1, tiny);
+                        if _mm256_movemask_pd(_mm256_and_pd(lo, hi)) != 0b1111 {
+                            break;
+                        }
+                        l -= 1;
+                    }
+                    l
+                });
                 for l in 0..bands {
                     let at = l * layout.step;
                     for k in 0..3 {
+                        if l >= live[k] {
+                            let zero = _mm256_setzero_ps();
+                            _mm256_store_ps(feat[at + k].as_mut_ptr(), zero);
+                            _mm256_store_ps(feat[at + layout.cos_offset + k].as_mut_ptr(), zero);
+                            continue;
+                        }
                         let (rs, rc) = if damped {
                             let d = load(&damp[l], k);
                             (flush(s[k].mul(d).to_f32()), flush(c[k].mul(d).to_f32()))
