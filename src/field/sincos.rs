@@ -119,17 +119,12 @@ fn sin_cos_blocks(x: &[f32], s: &mut [f32], c: &mut [f32]) {
     }
 }
 
-/// IPE's damping e^{−max(v, 0)/2} in f64, 0 for a NaN v (tested before the clamp:
-/// f32::max returns the non-NaN operand, so a NaN variance would otherwise become 0 and
-/// pass the feature through undamped).
-#[inline(always)]
-pub(crate) fn damping(v: f32) -> f64 {
-    damping_lanes(&[v])[0]
-}
-
-/// [`damping`] of N lanes, each by the same operations (the same bits), every step taken
-/// across all lanes before the next: the lanes' chains of dependent multiply-adds then
-/// overlap, where one vector's chain at a time waited on their latency (a third of IPE).
+/// IPE's damping e^{−max(v, 0)/2} in f64 of each of N lanes, 0 for a NaN v (tested before
+/// the clamp: f32::max returns the non-NaN operand, so a NaN variance would otherwise
+/// become 0 and pass the feature through undamped). Each lane takes the same operations
+/// (the same bits for any N), every step across all lanes before the next: the lanes'
+/// chains of dependent multiply-adds then overlap, where one vector's chain at a time
+/// waited on their latency (a third of IPE).
 #[inline(always)]
 pub(crate) fn damping_lanes<const N: usize>(v: &[f32; N]) -> [f64; N] {
     // Both evaluated, then selected: branch-free, so that the lane loops vectorise.
@@ -174,7 +169,7 @@ pub fn sin_cos_f64_of(x: f32) -> (f64, f64) {
 /// The f64 damping e^{−max(v, 0)/2} of IPE's features ([`crate::field::octaves`]; 0 for
 /// NaN v; e^{−200} below e^{−200}), for tests of its error bound.
 pub fn damping_f64_of(v: f32) -> f64 {
-    damping(v)
+    damping_lanes(&[v])[0]
 }
 
 /// sin and cos of an f64 that is an f32 of magnitude ≤ [`SIN_COS_VECTOR_LIMIT`] (error
