@@ -301,6 +301,17 @@ fn the_render_forward_equals_the_training_forward_bit_for_bit() {
             let (s, c, _) = fused(net.as_mut(), &case);
             let (rs, rc) = net.forward(case.x.clone(), ViewDirs::per_sample(case.d.clone()), n);
             assert!(s == rs && c == rc, "IN={inp} W={w} n={n}");
+            // The same rows handed over a block at a time, as rendering encodes them.
+            let fill = |rows: std::ops::Range<usize>, out: &mut [f32]| {
+                assert!(
+                    rows.len() <= FUSED_ROWS && rows.end <= n,
+                    "rows {rows:?} of {n}"
+                );
+                out.copy_from_slice(&case.x[rows.start * inp..rows.end * inp]);
+            };
+            let d = ViewDirs::per_sample(case.d.clone());
+            let (bs, bc) = net.forward_blocks(&fill, d, n);
+            assert!(s == bs && c == bc, "IN={inp} W={w} n={n}: block by block");
         }
     }
 }

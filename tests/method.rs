@@ -344,3 +344,46 @@ fn the_checkpoint_records_the_initialisation_and_resume_holds_to_it() {
         "{err:#}"
     );
 }
+
+#[test]
+fn position_rows_of_any_range_are_the_bits_of_the_whole_pass() {
+    // Rendering encodes the network's rows block by block (`Method::position_rows`) instead
+    // of the whole pass at once (`Method::features`): every range, whether it starts
+    // mid-ray, mid-encoder-block or straddles rays, must give the same bits as those rows of
+    // the whole pass. The paper preset's rays (64, 192 and 128 samples) straddle ranges of
+    // 96 rows; 5 and 37 start mid-block.
+    use msnerf::ray::batch::RayBatch;
+    use msnerf::stages::bench::synthetic_rays;
+    for preset in ["cpu", "paper"] {
+        for name in ["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"] {
+            let m = method(name, preset);
+            let table = synthetic_rays(7, 3);
+            let batch = RayBatch::slice(&table, 0..7);
+            let coarse = m.coarse_samples(&batch, Some(1));
+            let weights: Vec<f32> = (0..7 * coarse.evals_per_ray())
+                .map(|i| 0.1 + (i % 5) as f32)
+                .collect();
+            let fine = m.fine_samples(&batch, &coarse, &weights, Some(2));
+            for samples in [&coarse, &fine] {
+                let (x, d, n) = m.features(&batch, samples);
+                let in_f = m.position_features();
+                let views = m.view_features(&batch, samples);
+                assert!(views.rows == d.rows && views.repeat == d.repeat);
+                for step in [96, 5, 37, n] {
+                    let mut got = vec![f32::NAN; n * in_f];
+                    for r0 in (0..n).step_by(step) {
+                        let rows = r0..(r0 + step).min(n);
+                        m.position_rows(
+                            &batch,
+                            samples,
+                            rows.clone(),
+                            &mut got[r0 * in_f..rows.end * in_f],
+                        );
+                    }
+                    let same = got.iter().zip(&x).all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "{name} / {preset}: ranges of {step} rows differ");
+                }
+            }
+        }
+    }
+}

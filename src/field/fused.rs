@@ -321,16 +321,29 @@ pub(crate) fn forward_all(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> Acti
             // SAFETY: the parts cover disjoint rows of every buffer, each buffer holds n
             // rows of its width, x holds n rows, d the block's, and the weights match the
             // widths.
-            unsafe { forward_block(p, r0, m, x.as_ptr(), d, &ptrs) };
+            unsafe { forward_block(p, r0, m, x[r0 * p.inp..].as_ptr(), d, &ptrs) };
             r0 += m;
         }
     });
     acts
 }
 
+/// Writes the position features of network rows `rows` into a block of rows of the
+/// network's input width (see [`Inputs::Blocks`]).
+pub type FillRows<'a> = dyn Fn(Range<usize>, &mut [f32]) + Sync + 'a;
+
+/// The position features of a forward-only pass.
+pub enum Inputs<'a> {
+    /// All n rows, materialised.
+    Rows(&'a [f32]),
+    /// Encoded block by block just before the block runs (in the core's cache, never
+    /// written out and read back).
+    Blocks(&'a FillRows<'a>),
+}
+
 /// Forward only (rendering): each block's layer outputs live in a block-sized scratch, only
 /// the raw outputs are written.
-pub(crate) fn forward_only(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn forward_only(p: &Packed, x: Inputs, d: &ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
     let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
     let (sp, cp) = (SendPtr(sigma.as_mut_ptr()), SendPtr(rgb.as_mut_ptr()));
     for_parts(n, |range| {
@@ -338,6 +351,10 @@ pub(crate) fn forward_only(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> (Ve
         let mut scratch: Vec<Pooled> = (0..3).map(|_| Pooled::new(FUSED_ROWS * p.w)).collect();
         let mut v = Pooled::new(FUSED_ROWS * p.h);
         let mut dirs = Pooled::new(FUSED_ROWS * DIR_FEATURES);
+        let mut block_x = match x {
+            Inputs::Rows(_) => None,
+            Inputs::Blocks(_) => Some(Pooled::new(FUSED_ROWS * p.inp)),
+        };
         let ptrs: Vec<*mut f32> = scratch.iter_mut().map(|b| b.as_mut_ptr()).collect();
         let mut r0 = range.start;
         while r0 < range.end {
@@ -352,9 +369,18 @@ pub(crate) fn forward_only(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> (Ve
                 row_offset: r0,
             };
             let d = d.block(r0, m, &mut dirs);
+            let xb = match (&x, &mut block_x) {
+                (Inputs::Blocks(fill), Some(b)) => {
+                    fill(r0..r0 + m, &mut b[..m * p.inp]);
+                    b.as_ptr()
+                }
+                (Inputs::Rows(x), _) => x[r0 * p.inp..(r0 + m) * p.inp].as_ptr(),
+                (Inputs::Blocks(_), None) => unreachable!("a block buffer for encoded blocks"),
+            };
             // SAFETY: the scratch holds FUSED_ROWS ≥ m rows of each width; the outputs
-            // hold n rows and this part writes only its own; x holds n rows, d the block's.
-            unsafe { forward_block(p, r0, m, x.as_ptr(), d, &out) };
+            // hold n rows and this part writes only its own; xb holds the block's m rows,
+            // d the block's.
+            unsafe { forward_block(p, r0, m, xb, d, &out) };
             r0 += m;
         }
     });
@@ -377,8 +403,8 @@ unsafe impl Send for SendPtr {}
 /// One block: rows r0..r0+m through every layer.
 ///
 /// # Safety
-/// `x` holds every row up to r0+m (rows of `inp`), `d` the block's m rows of 27, and
-/// `out` has room for rows r0..r0+m of every layer (see [`ActPtrs`]).
+/// `x` holds the block's m rows (of `inp`), `d` its m rows of 27, and `out` has room for
+/// rows r0..r0+m of every layer (see [`ActPtrs`]).
 unsafe fn forward_block(
     p: &Packed,
     r0: usize,
@@ -387,7 +413,6 @@ unsafe fn forward_block(
     d: *const f32,
     out: &ActPtrs,
 ) {
-    let x = x.add(r0 * p.inp);
     let last = forward_trunk(p, r0, m, x, out);
     forward_heads(p, r0, m, last, d, out);
 }

@@ -24,7 +24,7 @@
 
 use crate::config::{Init, MAX_WIDTH, WIDTH_MULTIPLE};
 pub use crate::field::fused::ViewDirs;
-use crate::field::fused::{self, PartGrads, Weights};
+use crate::field::fused::{self, FillRows, Inputs, PartGrads, Weights};
 use crate::field::kernel::{self, COLUMN_MULTIPLE};
 use crate::field::simd;
 use anyhow::{bail, Result};
@@ -216,6 +216,9 @@ pub trait Field: Send {
     /// Forward without a tape: raw density (n) and raw colour (n×3) for n samples.
     /// `x` is n×in_features, row-major; `d` the view-direction rows ([`ViewDirs`]).
     fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>);
+    /// [`Field::forward`] with the position features written by `fill` one block of rows
+    /// at a time, just before the block runs (rows of in_features; the same outputs).
+    fn forward_blocks(&self, fill: &FillRows, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>);
     /// Forward with a tape, then backward. `upstream` receives the raw outputs and returns
     /// dL/d(raw density) and dL/d(raw colour); the parameter gradients are *added* to
     /// `grad_acc` (one buffer per parameter, in `params_mut` order). Returns the seconds
@@ -462,6 +465,10 @@ impl Mlp {
 
     fn check_inputs(&self, x: &[f32], d: &ViewDirs, n: usize) {
         assert_eq!(x.len(), n * self.inp, "position features of another size");
+        self.check_dirs(d, n);
+    }
+
+    fn check_dirs(&self, d: &ViewDirs, n: usize) {
         assert!(
             d.fits(n),
             "{} direction features repeated {}× do not serve {n} rows",
@@ -622,8 +629,15 @@ impl Field for Mlp {
 
     fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
         self.check_inputs(&x, &d, n);
-        let out = fused::forward_only(&self.pack(), &x, &d, n);
+        let out = fused::forward_only(&self.pack(), Inputs::Rows(&x), &d, n);
         fused::recycle(x);
+        fused::recycle(d.rows);
+        out
+    }
+
+    fn forward_blocks(&self, fill: &FillRows, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
+        self.check_dirs(&d, n);
+        let out = fused::forward_only(&self.pack(), Inputs::Blocks(fill), &d, n);
         fused::recycle(d.rows);
         out
     }

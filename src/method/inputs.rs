@@ -5,6 +5,8 @@
 //! encoders ([`encoding::positional_encoding_rows`] and its siblings), whose sines and
 //! cosines run in vector lanes.
 
+use std::ops::Range;
+
 use rayon::prelude::*;
 
 use super::{Method, PositionEncoding, ScaleInput, DIRECTION_BANDS};
@@ -33,21 +35,66 @@ impl Method {
             .zip(d.par_chunks_mut(DIR_FEATURES))
             .enumerate()
             .for_each(|(r, (xr, dr))| {
-                self.ray_features(batch, samples, r, xr);
+                self.ray_features(batch, samples, r, 0..evals, xr);
                 encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, dr);
             });
         (x, ViewDirs::per_ray(d, evals), n)
     }
 
-    /// The position and footprint features of ray `r`'s samples, block by block.
-    fn ray_features(&self, batch: &RayBatch, samples: &Samples, r: usize, xr: &mut [f32]) {
+    /// The position features of network rows `rows` of a pass (row `r·evals + k` is ray
+    /// r's sample k, as in [`Method::features`]) into `out` (rows of
+    /// [`Method::position_features`]); the same bits as those rows of `features`.
+    /// Rendering encodes each block of the fused network's rows just before it runs, so the
+    /// features never leave the core's cache.
+    pub fn position_rows(
+        &self,
+        batch: &RayBatch,
+        samples: &Samples,
+        rows: Range<usize>,
+        out: &mut [f32],
+    ) {
+        let in_f = self.position_features();
+        let evals = samples.evals_per_ray();
+        assert_eq!(out.len(), rows.len() * in_f, "feature rows of another size");
+        let mut i = rows.start;
+        while i < rows.end {
+            let (r, k) = (i / evals, i % evals);
+            let k_end = evals.min(k + rows.end - i);
+            let at = (i - rows.start) * in_f;
+            let xr = &mut out[at..at + (k_end - k) * in_f];
+            self.ray_features(batch, samples, r, k..k_end, xr);
+            i += k_end - k;
+        }
+    }
+
+    /// The view-direction features of a pass (one row of 27 per ray, shared by its
+    /// samples), for rows encoded by [`Method::position_rows`].
+    pub fn view_features(&self, batch: &RayBatch, samples: &Samples) -> ViewDirs {
+        let mut d = fused::pooled_vec(batch.len() * DIR_FEATURES);
+        d.par_chunks_mut(DIR_FEATURES)
+            .enumerate()
+            .for_each(|(r, dr)| {
+                encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, dr)
+            });
+        ViewDirs::per_ray(d, samples.evals_per_ray())
+    }
+
+    /// The position and footprint features of samples `ks` of ray `r` into `xr` (its rows
+    /// from sample `ks.start` on), block by block.
+    fn ray_features(
+        &self,
+        batch: &RayBatch,
+        samples: &Samples,
+        r: usize,
+        ks: Range<usize>,
+        xr: &mut [f32],
+    ) {
         let in_f = self.position_features();
         let pos_w = in_f - self.scale_features();
-        let evals = samples.evals_per_ray();
         let t = samples.ray(r);
-        for k0 in (0..evals).step_by(BLOCK) {
-            let m = BLOCK.min(evals - k0);
-            let rows = &mut xr[k0 * in_f..(k0 + m) * in_f];
+        for k0 in ks.clone().step_by(BLOCK) {
+            let m = BLOCK.min(ks.end - k0);
+            let rows = &mut xr[(k0 - ks.start) * in_f..(k0 - ks.start + m) * in_f];
             let depth = self.encode_positions(batch, r, &t[k0..], m, rows);
             self.encode_footprints(batch.footprint[r], &depth[..m], &mut rows[pos_w..]);
         }

@@ -35,9 +35,10 @@ pub fn release_cached_buffers() {
     }
 }
 
-/// Network evaluations per render sub-batch: the batch's inputs (≈ 4 MiB of features for
-/// NeRF's 63) stay reusable heap memory instead of fresh pages for every chunk (a shard of
-/// a paper chunk is 786k evaluations, 200 MB of features) and in the caches between stages.
+/// Network evaluations per render sub-batch: a sub-batch's samples, raw outputs and
+/// weights stay reusable heap memory instead of fresh pages for every chunk (a shard of a
+/// paper chunk is 786k evaluations) and in the caches between stages. The position features
+/// are never materialised: each block of network rows is encoded just before it runs.
 pub const RENDER_ROWS: usize = 16_384;
 
 /// The fine pass of rays `range` of a table, in sub-batches of about [`RENDER_ROWS`]

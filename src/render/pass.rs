@@ -4,6 +4,9 @@
 
 use rayon::prelude::*;
 
+use std::ops::Range;
+
+use crate::field::mlp::Field;
 use crate::field::networks::Networks;
 use crate::method::Method;
 use crate::ray::batch::RayBatch;
@@ -224,13 +227,17 @@ pub fn render_batch(
     background: Option<f32>,
     batch: &RayBatch,
 ) -> (PassOutput, PassOutput, Samples, Samples) {
+    let forward = |net: &dyn Field, samples: &Samples| {
+        let fill =
+            |rows: Range<usize>, out: &mut [f32]| method.position_rows(batch, samples, rows, out);
+        let n = batch.len() * samples.evals_per_ray();
+        net.forward_blocks(&fill, method.view_features(batch, samples), n)
+    };
     let coarse = method.coarse_samples(batch, None);
-    let (x, d, n) = method.features(batch, &coarse);
-    let (s, c) = nets.coarse.forward(x, d, n);
+    let (s, c) = forward(nets.coarse.as_ref(), &coarse);
     let cpass = composite_pass(batch, &coarse, &s, &c, method, background, None).out;
     let fine = method.fine_samples(batch, &coarse, &cpass.weights, None);
-    let (x, d, n) = method.features(batch, &fine);
-    let (s, c) = nets.fine().forward(x, d, n);
+    let (s, c) = forward(nets.fine(), &fine);
     let fpass = composite_pass(batch, &fine, &s, &c, method, background, None).out;
     (cpass, fpass, coarse, fine)
 }
