@@ -127,9 +127,21 @@ fn sin_cos_blocks(x: &[f32], s: &mut [f32], c: &mut [f32]) {
 /// waited on their latency (a third of IPE).
 #[inline(always)]
 pub(crate) fn damping_lanes<const N: usize>(v: &[f32; N]) -> [f64; N] {
+    // Plain loops, not `std::array::from_fn`: this runs inside the instruction sets' entry
+    // points, and a `from_fn` the compiler chose not to inline there was compiled for the
+    // baseline x86-64, its multiply-adds calls of libm's `fma` (IPE 2x slower).
+    let mut y = [0f64; N];
+    for i in 0..N {
+        y[i] = -0.5 * (v[i].max(0.0) as f64);
+    }
+    let mut e = exp_lanes::<N>(&y);
     // Both evaluated, then selected: branch-free, so that the lane loops vectorise.
-    let e = exp_lanes::<N>(&std::array::from_fn(|i| -0.5 * (v[i].max(0.0) as f64)));
-    std::array::from_fn(|i| if v[i].is_nan() { 0.0 } else { e[i] })
+    for i in 0..N {
+        if v[i].is_nan() {
+            e[i] = 0.0;
+        }
+    }
+    e
 }
 
 /// Whether `x` needs the scalar path: beyond [`SIN_COS_VECTOR_LIMIT`], ±inf or NaN (their
@@ -244,25 +256,28 @@ fn exp_lanes<const N: usize>(y: &[f64; N]) -> [f64; N] {
     const LOG2_E: f64 = std::f64::consts::LOG2_E;
     const LN2_HI: f64 = std::f64::consts::LN_2;
     const LN2_LO: f64 = 2.319_046_813_846_299_6e-17;
-    let y: [f64; N] = std::array::from_fn(|i| y[i].max(-200.0));
-    let shifted: [f64; N] = std::array::from_fn(|i| y[i].mul_add(LOG2_E, ROUNDING_SHIFT));
-    let r: [f64; N] = std::array::from_fn(|i| {
+    // Plain loops for the reason given at `damping_lanes`.
+    let (mut shifted, mut r) = ([0f64; N], [0f64; N]);
+    for i in 0..N {
+        let y = y[i].max(-200.0);
+        shifted[i] = y.mul_add(LOG2_E, ROUNDING_SHIFT);
         let n = shifted[i] - ROUNDING_SHIFT;
-        let r = (-n).mul_add(LN2_HI, y[i]);
-        (-n).mul_add(LN2_LO, r)
-    });
+        r[i] = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, y));
+    }
     let mut p = [1.0f64 / 39_916_800.0; N]; // 1/11!
     for d in (1..=10).rev() {
         for i in 0..N {
             p[i] = p[i].mul_add(r[i], INV_FACT[d]);
         }
     }
-    std::array::from_fn(|i| {
+    let mut e = [0f64; N];
+    for i in 0..N {
         let p = p[i].mul_add(r[i], 1.0);
         // n exactly, from the bits of the shifted value (same exponent as the shift).
         let n_int = shifted[i].to_bits().wrapping_sub(ROUNDING_SHIFT.to_bits());
-        p * f64::from_bits(n_int.wrapping_add(1023) << 52)
-    })
+        e[i] = p * f64::from_bits(n_int.wrapping_add(1023) << 52);
+    }
+    e
 }
 
 /// 1.5·2^52: adding it rounds an f64 below 2^51 in magnitude to an integer.
