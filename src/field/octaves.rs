@@ -212,9 +212,13 @@ impl<P: PointBands> BlockBands for ByPoints<P> {
         };
         let mut chunks = vector_path.chunks_exact(GROUP);
         for g in &mut chunks {
-            let parts: [_; GROUP] = std::array::from_fn(|q| pair(g[q]));
-            let rows = std::array::from_fn(|q| rows.add(g[q] * stride));
-            let (s, c, j) = (parts.map(|p| p.0), parts.map(|p| p.1), parts.map(|p| p.2));
+            let parts: [_; GROUP] = crate::field::simd::lanes(|q| pair(g[q]));
+            let rows = crate::field::simd::lanes(|q| rows.add(g[q] * stride));
+            let (s, c, j) = (
+                crate::field::simd::lanes(|q| parts[q].0),
+                crate::field::simd::lanes(|q| parts[q].1),
+                crate::field::simd::lanes(|q| parts[q].2),
+            );
             P::bands::<GROUP>(s, c, damped, damp, j, bands, rows, layout);
         }
         for &i in chunks.remainder() {
@@ -432,7 +436,8 @@ fn block_dampings(
     for l in 0..bands {
         if l % EXACT_DAMPING_EVERY == 0 {
             let scale = (1u32 << (2 * l)) as f32;
-            let exact = damping_lanes(&flat.map(|v| scale * v));
+            let scaled: [f32; 3 * BLOCK] = crate::field::simd::lanes(|i| scale * flat[i]);
+            let exact = damping_lanes(&scaled);
             damp[l][..3 * BLOCK].copy_from_slice(&exact);
         } else {
             // e^{−4^l·v/2} = (e^{−4^{l−1}·v/2})⁴: two squarings instead of an exp.
@@ -556,11 +561,11 @@ mod x86 {
             for g0 in (0..n).step_by(8) {
                 let lane = |k: usize| Self::lane(g0, k);
                 let load = |a: &[f64], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
-                let mut s: [F64x8; 3] = std::array::from_fn(|k| load(&sd[..], k));
-                let mut c: [F64x8; 3] = std::array::from_fn(|k| load(&cd[..], k));
+                let mut s: [F64x8; 3] = crate::field::simd::lanes(|k| load(&sd[..], k));
+                let mut c: [F64x8; 3] = crate::field::simd::lanes(|k| load(&cd[..], k));
                 // Coordinate k's bands from live[k] on are +0 in all eight points
                 // (NEGLIGIBLE_DAMPING); the dampings of points past n are 1, never below.
-                let live: [usize; 3] = std::array::from_fn(|k| {
+                let live: [usize; 3] = crate::field::simd::lanes(|k| {
                     let mut l = bands;
                     while damped && l > 0 {
                         let d = load(&damp[l - 1], k);
@@ -600,9 +605,9 @@ mod x86 {
                 // the features past the width (of the last eight) are stale, not stored.
                 let points = (n - g0).min(8);
                 let row: [*mut f32; 8] =
-                    std::array::from_fn(|g| rows.add((g0 + g) * stride + layout.first));
+                    crate::field::simd::lanes(|g| rows.add((g0 + g) * stride + layout.first));
                 let eight = |f0: usize| {
-                    transpose(std::array::from_fn(|q| {
+                    transpose(crate::field::simd::lanes(|q| {
                         _mm256_load_ps(feat[f0 + q].as_ptr())
                     }))
                 };
@@ -701,14 +706,14 @@ mod x86 {
                 _mm512_setr_pd(a[0], a[1], a[2], 0.0, b[0], b[1], b[2], 0.0)
             };
             // Arrays of G (≥ the pairs used), so that no const expression is needed.
-            let mut sv: [__m512d; G] = std::array::from_fn(|q| {
+            let mut sv: [__m512d; G] = crate::field::simd::lanes(|q| {
                 if q < pairs {
                     two_points(s, q)
                 } else {
                     _mm512_setzero_pd()
                 }
             });
-            let mut cv: [__m512d; G] = std::array::from_fn(|q| {
+            let mut cv: [__m512d; G] = crate::field::simd::lanes(|q| {
                 if q < pairs {
                     two_points(c, q)
                 } else {

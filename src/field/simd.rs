@@ -79,3 +79,18 @@ fn probe() -> Isa {
 fn probe() -> Isa {
     Isa::Scalar
 }
+
+/// `std::array::from_fn` for the lane code of the instruction sets' entry points, always
+/// inlined (the closure with it: small, called from one place). A `from_fn` the compiler
+/// leaves out of line is compiled for the baseline x86-64, outside the entry point's target
+/// features, so its intrinsics and multiply-adds become calls (seen once, in IPE's
+/// dampings: the encoding 2× slower).
+#[inline(always)]
+pub(crate) fn lanes<T: Copy, const N: usize>(mut f: impl FnMut(usize) -> T) -> [T; N] {
+    let mut out = [std::mem::MaybeUninit::<T>::uninit(); N];
+    for (i, o) in out.iter_mut().enumerate() {
+        o.write(f(i));
+    }
+    // SAFETY: every element was written above, and MaybeUninit<T> has T's layout.
+    unsafe { std::mem::transmute_copy(&out) }
+}
