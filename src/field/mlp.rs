@@ -15,8 +15,8 @@
 //! dfdx owns the parameters (tensors, their ids, the [`Gradients`] they receive) and the
 //! tape: [`Mlp::forward_traced`] records the fused network as one backward operation, the
 //! raw outputs are ordinary dfdx tensors ([`Act`]: with the read access to their elements
-//! that dfdx 0.13 lacks), and the upstream gradient enters through a dfdx surrogate loss,
-//! so any dfdx operation may consume the outputs.
+//! that dfdx 0.13 lacks), so any dfdx operation may consume the outputs; in training the
+//! upstream gradient enters as the outputs' gradient, by one op on the same tape.
 //!
 //! Widths are run-time values: one compiled network for every width (the const-generic
 //! network it replaced compiled 16 of them), any position-feature width, hidden widths
@@ -654,14 +654,24 @@ impl Field for Mlp {
         let dev = device();
         let (s, c) = self.forward_traced(x, d, n, OwnedTape::default());
         let forward = t0.elapsed().as_secs_f64();
-        let (gs, gc) = upstream(s.values(), c.values());
+        let (mut gs, mut gc) = upstream(s.values(), c.values());
         let t1 = std::time::Instant::now();
-        // Injects the host-computed upstream gradient: d/dθ Σ raw·g = Σ g·d raw/dθ.
-        let gs = Act::<1>::from_host(&dev, &gs).into_tensor();
-        let gc = Act::<3>::from_host(&dev, &gc).into_tensor();
-        let surrogate =
-            (s.into_tensor() * gs).sum::<Rank0, _>() + (c.into_tensor() * gc).sum::<Rank0, _>();
-        let mut grads = surrogate.backward();
+        // Injects the host-computed upstream gradient g as the outputs' gradient, by one op
+        // on the tape (run first by the backward of a zero loss) that the fused network's
+        // op then reads: the gradient of the surrogate Σ raw·g, without dfdx's element-wise
+        // passes over every output. dfdx formed it as 0 + 1·g, so `+ 0.0` (which makes −0
+        // +0) keeps its bits.
+        for v in gs.iter_mut().chain(gc.iter_mut()) {
+            *v += 0.0;
+        }
+        let (sigma, mut tape) = s.into_tensor().split_tape();
+        let rgb = c.untaped();
+        tape.add_backward_op(move |grads| {
+            put_grad(grads, &sigma, gs)?;
+            put_grad(grads, &rgb, gc)
+        });
+        let loss: Tensor<Rank0, f32, Cpu, _> = dev.zeros().put_tape(tape);
+        let mut grads = loss.backward();
         let params = self.params_mut();
         for ((_, p), acc) in params.into_iter().zip(grad_acc.iter_mut()) {
             p.add_grad_into(&mut grads, acc);
