@@ -351,10 +351,10 @@ pub(crate) fn forward_only(p: &Packed, x: Inputs, d: &ViewDirs, n: usize) -> (Ve
         let mut scratch: Vec<Pooled> = (0..3).map(|_| Pooled::new(FUSED_ROWS * p.w)).collect();
         let mut v = Pooled::new(FUSED_ROWS * p.h);
         let mut dirs = Pooled::new(FUSED_ROWS * DIR_FEATURES);
-        let mut block_x = match x {
-            Inputs::Rows(_) => None,
-            Inputs::Blocks(_) => Some(Pooled::new(FUSED_ROWS * p.inp)),
-        };
+        let mut block_x = Pooled::new(match x {
+            Inputs::Rows(_) => 0,
+            Inputs::Blocks(_) => FUSED_ROWS * p.inp,
+        });
         let ptrs: Vec<*mut f32> = scratch.iter_mut().map(|b| b.as_mut_ptr()).collect();
         let mut r0 = range.start;
         while r0 < range.end {
@@ -369,13 +369,12 @@ pub(crate) fn forward_only(p: &Packed, x: Inputs, d: &ViewDirs, n: usize) -> (Ve
                 row_offset: r0,
             };
             let d = d.block(r0, m, &mut dirs);
-            let xb = match (&x, &mut block_x) {
-                (Inputs::Blocks(fill), Some(b)) => {
-                    fill(r0..r0 + m, &mut b[..m * p.inp]);
-                    b.as_ptr()
+            let xb = match &x {
+                Inputs::Blocks(fill) => {
+                    fill(r0..r0 + m, &mut block_x[..m * p.inp]);
+                    block_x.as_ptr()
                 }
-                (Inputs::Rows(x), _) => x[r0 * p.inp..(r0 + m) * p.inp].as_ptr(),
-                (Inputs::Blocks(_), None) => unreachable!("a block buffer for encoded blocks"),
+                Inputs::Rows(x) => x[r0 * p.inp..(r0 + m) * p.inp].as_ptr(),
             };
             // SAFETY: the scratch holds FUSED_ROWS ≥ m rows of each width; the outputs
             // hold n rows and this part writes only its own; xb holds the block's m rows,

@@ -629,6 +629,7 @@ unsafe fn finish<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{Epilogue, Lanes, Term};
+    use crate::field::simd;
     use std::arch::x86_64::*;
 
     pub(super) struct Avx512;
@@ -809,21 +810,21 @@ mod x86 {
             }
         }
         // Stage 1, lanes l + (l + 8): rows 2t, 2t+1 → h[t] (lanes 0..8 row 2t, 8..16 2t+1).
-        let h: [__m512; 8] = crate::field::simd::lanes(|t| {
+        let h: [__m512; 8] = simd::lanes(|t| {
             let (a, b) = (p[2 * t], p[2 * t + 1]);
             let lo = _mm512_shuffle_f32x4::<0b01_00_01_00>(a, b);
             let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, b);
             _mm512_add_ps(lo, hi)
         });
         // Stage 2, l + (l + 4): 128-bit lane i of q[m] is row 4m + i.
-        let q: [__m512; 4] = crate::field::simd::lanes(|m| {
+        let q: [__m512; 4] = simd::lanes(|m| {
             let (a, b) = (h[2 * m], h[2 * m + 1]);
             let lo = _mm512_shuffle_f32x4::<0b10_00_10_00>(a, b);
             let hi = _mm512_shuffle_f32x4::<0b11_01_11_01>(a, b);
             _mm512_add_ps(lo, hi)
         });
         // Stage 3, (q0 + q2, q1 + q3): lane i of e[t] holds rows 8t + i, then 8t + 4 + i.
-        let e: [__m512; 2] = crate::field::simd::lanes(|t| {
+        let e: [__m512; 2] = simd::lanes(|t| {
             let (a, b) = (q[2 * t], q[2 * t + 1]);
             let lo = _mm512_shuffle_ps::<0b01_00_01_00>(a, b);
             let hi = _mm512_shuffle_ps::<0b11_10_11_10>(a, b);
@@ -894,9 +895,9 @@ mod x86 {
             }
         }
         // Lanes l + (l + 8): h[r] lane l of row r.
-        let h: [__m256; 4] = crate::field::simd::lanes(|r| _mm256_add_ps(lo[r], hi[r]));
+        let h: [__m256; 4] = simd::lanes(|r| _mm256_add_ps(lo[r], hi[r]));
         // l + (l + 4): q[t] holds rows 2t (lanes 0..4) and 2t + 1 (lanes 4..8).
-        let q: [__m256; 2] = crate::field::simd::lanes(|t| {
+        let q: [__m256; 2] = simd::lanes(|t| {
             let (a, b) = (h[2 * t], h[2 * t + 1]);
             let low = _mm256_permute2f128_ps::<0x20>(a, b);
             let high = _mm256_permute2f128_ps::<0x31>(a, b);

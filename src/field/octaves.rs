@@ -212,12 +212,12 @@ impl<P: PointBands> BlockBands for ByPoints<P> {
         };
         let mut chunks = vector_path.chunks_exact(GROUP);
         for g in &mut chunks {
-            let parts: [_; GROUP] = crate::field::simd::lanes(|q| pair(g[q]));
-            let rows = crate::field::simd::lanes(|q| rows.add(g[q] * stride));
+            let parts: [_; GROUP] = simd::lanes(|q| pair(g[q]));
+            let rows = simd::lanes(|q| rows.add(g[q] * stride));
             let (s, c, j) = (
-                crate::field::simd::lanes(|q| parts[q].0),
-                crate::field::simd::lanes(|q| parts[q].1),
-                crate::field::simd::lanes(|q| parts[q].2),
+                simd::lanes(|q| parts[q].0),
+                simd::lanes(|q| parts[q].1),
+                simd::lanes(|q| parts[q].2),
             );
             P::bands::<GROUP>(s, c, damped, damp, j, bands, rows, layout);
         }
@@ -436,7 +436,7 @@ fn block_dampings(
     for l in 0..bands {
         if l % EXACT_DAMPING_EVERY == 0 {
             let scale = (1u32 << (2 * l)) as f32;
-            let scaled: [f32; 3 * BLOCK] = crate::field::simd::lanes(|i| scale * flat[i]);
+            let scaled: [f32; 3 * BLOCK] = simd::lanes(|i| scale * flat[i]);
             let exact = damping_lanes(&scaled);
             damp[l][..3 * BLOCK].copy_from_slice(&exact);
         } else {
@@ -486,6 +486,7 @@ fn point_with_libm(
 mod x86 {
     use super::{BlockBands, OctaveLayout, PointBands, Scratch};
     use super::{BLOCK, DAMP_ROW, MAX_OCTAVES, NEGLIGIBLE_DAMPING};
+    use crate::field::simd;
     use std::arch::x86_64::*;
 
     /// AVX2: one coordinate of eight points in two 256-bit vectors of f64, each lane
@@ -561,11 +562,11 @@ mod x86 {
             for g0 in (0..n).step_by(8) {
                 let lane = |k: usize| Self::lane(g0, k);
                 let load = |a: &[f64], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
-                let mut s: [F64x8; 3] = crate::field::simd::lanes(|k| load(&sd[..], k));
-                let mut c: [F64x8; 3] = crate::field::simd::lanes(|k| load(&cd[..], k));
+                let mut s: [F64x8; 3] = simd::lanes(|k| load(&sd[..], k));
+                let mut c: [F64x8; 3] = simd::lanes(|k| load(&cd[..], k));
                 // Coordinate k's bands from live[k] on are +0 in all eight points
                 // (NEGLIGIBLE_DAMPING); the dampings of points past n are 1, never below.
-                let live: [usize; 3] = crate::field::simd::lanes(|k| {
+                let live: [usize; 3] = simd::lanes(|k| {
                     let mut l = bands;
                     while damped && l > 0 {
                         let d = load(&damp[l - 1], k);
@@ -605,12 +606,9 @@ mod x86 {
                 // the features past the width (of the last eight) are stale, not stored.
                 let points = (n - g0).min(8);
                 let row: [*mut f32; 8] =
-                    crate::field::simd::lanes(|g| rows.add((g0 + g) * stride + layout.first));
-                let eight = |f0: usize| {
-                    transpose(crate::field::simd::lanes(|q| {
-                        _mm256_load_ps(feat[f0 + q].as_ptr())
-                    }))
-                };
+                    simd::lanes(|g| rows.add((g0 + g) * stride + layout.first));
+                let eight =
+                    |f0: usize| transpose(simd::lanes(|q| _mm256_load_ps(feat[f0 + q].as_ptr())));
                 let whole = if points == 8 { width / 8 * 8 } else { 0 };
                 for f0 in (0..whole).step_by(8) {
                     let t = eight(f0);
@@ -706,14 +704,14 @@ mod x86 {
                 _mm512_setr_pd(a[0], a[1], a[2], 0.0, b[0], b[1], b[2], 0.0)
             };
             // Arrays of G (≥ the pairs used), so that no const expression is needed.
-            let mut sv: [__m512d; G] = crate::field::simd::lanes(|q| {
+            let mut sv: [__m512d; G] = simd::lanes(|q| {
                 if q < pairs {
                     two_points(s, q)
                 } else {
                     _mm512_setzero_pd()
                 }
             });
-            let mut cv: [__m512d; G] = crate::field::simd::lanes(|q| {
+            let mut cv: [__m512d; G] = simd::lanes(|q| {
                 if q < pairs {
                     two_points(c, q)
                 } else {

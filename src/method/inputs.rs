@@ -28,17 +28,12 @@ impl Method {
         let in_f = self.position_features();
         let evals = samples.evals_per_ray();
         let n = batch.len() * evals;
-        // Every element of both is written below (rows of exactly the encoders' widths).
+        // Every element is written below (rows of exactly the encoders' widths).
         let mut x = fused::pooled_vec(n * in_f);
-        let mut d = fused::pooled_vec(batch.len() * DIR_FEATURES);
         x.par_chunks_mut(evals * in_f)
-            .zip(d.par_chunks_mut(DIR_FEATURES))
             .enumerate()
-            .for_each(|(r, (xr, dr))| {
-                self.ray_features(batch, samples, r, 0..evals, xr);
-                encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, dr);
-            });
-        (x, ViewDirs::per_ray(d, evals), n)
+            .for_each(|(r, xr)| self.ray_features(batch, samples, r, 0..evals, xr));
+        (x, self.view_features(batch, samples), n)
     }
 
     /// The position features of network rows `rows` of a pass (row `r·evals + k` is ray
@@ -67,8 +62,8 @@ impl Method {
         }
     }
 
-    /// The view-direction features of a pass (one row of 27 per ray, shared by its
-    /// samples), for rows encoded by [`Method::position_rows`].
+    /// The view-direction features of a pass: one row of 27 per ray, shared by its samples
+    /// (every element written).
     pub fn view_features(&self, batch: &RayBatch, samples: &Samples) -> ViewDirs {
         let mut d = fused::pooled_vec(batch.len() * DIR_FEATURES);
         d.par_chunks_mut(DIR_FEATURES)
