@@ -11,7 +11,7 @@
 
 use msnerf::config::load_preset;
 use msnerf::data::camera::{cone_radius, footprint};
-use msnerf::field::activations::{sigmoid, softplus};
+use msnerf::field::activations::{sigmoid, softplus, softplus_and_sigmoid};
 use msnerf::field::encoding::{
     conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding,
     positional_encoding, safe_cos, safe_sin,
@@ -912,6 +912,33 @@ fn footprint_limits() {
 }
 
 // ------------------------------------------------------------------ activations
+
+#[test]
+fn softplus_and_sigmoid_from_one_exponential_are_the_two_definitions_bit_for_bit() {
+    // Every 2^-10 of [−120, 120], then each sign of zero, the smallest subnormals, the
+    // f32 range's ends, infinities and NaN.
+    let grid = (-122_880..=122_880).map(|i| i as f32 / 1024.0);
+    let special = [
+        0.0,
+        -0.0,
+        1e-45,
+        -1e-45,
+        f32::MIN_POSITIVE,
+        f32::MAX,
+        f32::MIN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::NAN,
+    ];
+    for x in grid.chain(special) {
+        let (sp, s) = softplus_and_sigmoid(x);
+        assert_eq!(
+            (sp.to_bits(), s.to_bits()),
+            (softplus(x).to_bits(), sigmoid(x).to_bits()),
+            "x = {x:e}"
+        );
+    }
+}
 
 #[test]
 fn activations_at_extremes_and_against_f64() {

@@ -12,7 +12,8 @@
 )]
 
 use msnerf::ray::volume::{
-    composite, composite_backward, deltas_and_mids, Composite, Spacing, LAST_DELTA,
+    composite, composite_backward, composite_keeping, deltas_and_mids, Composite, Spacing,
+    LAST_DELTA,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -351,6 +352,44 @@ fn composite_backward_matches_central_differences() {
         "only {checked_rel} gradients were large enough for the relative test"
     );
     assert!(worst_rel <= 1e-4, "worst relative error {worst_rel}");
+}
+
+#[test]
+fn kept_transmittances_are_the_closed_form_and_weights_their_differences() {
+    // T_i = exp(−Σ_{k<i} σ_k δ_k) for i ≤ n (T_0 = 1), summed here independently; the
+    // weights are composite's, bit for bit, and w_i = T_i − T_{i+1} (rel 1e-12 where the
+    // difference is not a cancellation: w_i ≥ 1e-6·T_i).
+    let mut rng = Pcg64::seed_from_u64(31);
+    for case in 0..200 {
+        let (sigma, rgb, delta, mid, _) = random_ray(&mut rng, case % 3 == 0);
+        let n = sigma.len();
+        let bg = (case % 2 == 0).then_some(0.5);
+        let (plain, w_plain) = comp(&sigma, &rgb, &delta, &mid, bg);
+        let (mut w, mut t) = (vec![0.0; n], vec![f64::NAN; n + 1]);
+        let kept = composite_keeping(&sigma, &rgb, &delta, &mid, bg, &mut w, &mut t);
+        assert_eq!(kept, plain, "case {case}: the same pixel");
+        assert_eq!(w, w_plain, "case {case}: the same weights");
+        let mut depth = 0f64;
+        for i in 0..=n {
+            let exact = (-depth).exp();
+            assert!(
+                rel(t[i], exact) <= 1e-12,
+                "case {case} T[{i}] {} vs {exact}",
+                t[i]
+            );
+            if i < n {
+                depth += sigma[i] * delta[i];
+                if w[i] >= 1e-6 * t[i] {
+                    let diff = t[i] - (-depth).exp();
+                    assert!(
+                        rel(w[i], diff) <= 1e-9,
+                        "case {case} w[{i}] {} vs {diff}",
+                        w[i]
+                    );
+                }
+            }
+        }
+    }
 }
 
 #[test]

@@ -31,6 +31,22 @@ pub fn softplus(x: f32) -> f32 {
     }
 }
 
+/// `softplus(x)` and its derivative `sigmoid(x)`, the same bits as those two, from one
+/// exponential: both take e^{−|x|} (sigmoid's e^{−x} for x ≥ 0, e^{x} below).
+#[inline]
+pub fn softplus_and_sigmoid(x: f32) -> (f32, f32) {
+    if x.is_nan() {
+        return (0.0, 0.5);
+    }
+    let e = (-x.abs()).exp();
+    let s = if x >= 0.0 {
+        1.0 / (1.0 + e)
+    } else {
+        e / (1.0 + e)
+    };
+    (x.max(0.0) + e.ln_1p(), s)
+}
+
 /// Density and dσ/dx at `x` (the raw network output plus the method's density bias).
 #[inline]
 pub fn density(x: f32, activation: DensityActivation) -> (f32, f32) {
@@ -42,7 +58,7 @@ pub fn density(x: f32, activation: DensityActivation) -> (f32, f32) {
                 (0.0, 0.0)
             }
         }
-        DensityActivation::Softplus => (softplus(x), sigmoid(x)),
+        DensityActivation::Softplus => softplus_and_sigmoid(x),
     }
 }
 

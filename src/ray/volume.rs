@@ -89,6 +89,45 @@ pub fn composite<F: Float>(
     background: Option<F>,
     weights: &mut [F],
 ) -> Composite<F> {
+    composite_impl(sigma, rgb, delta, mid, background, weights, None)
+}
+
+/// [`composite`], also keeping the transmittances T_0..T_n (`transmittance`, length n + 1)
+/// for [`composite_backward_from`]: a training pass then evaluates no exponential twice.
+pub fn composite_keeping<F: Float>(
+    sigma: &[F],
+    rgb: &[[F; 3]],
+    delta: &[F],
+    mid: &[F],
+    background: Option<F>,
+    weights: &mut [F],
+    transmittance: &mut [F],
+) -> Composite<F> {
+    assert_eq!(
+        transmittance.len(),
+        sigma.len() + 1,
+        "T_0..T_n: n + 1 of them"
+    );
+    composite_impl(
+        sigma,
+        rgb,
+        delta,
+        mid,
+        background,
+        weights,
+        Some(transmittance),
+    )
+}
+
+fn composite_impl<F: Float>(
+    sigma: &[F],
+    rgb: &[[F; 3]],
+    delta: &[F],
+    mid: &[F],
+    background: Option<F>,
+    weights: &mut [F],
+    mut transmittance: Option<&mut [F]>,
+) -> Composite<F> {
     let n = sigma.len();
     let mut out_rgb = [F::zero(); 3];
     let mut acc = F::zero();
@@ -97,6 +136,9 @@ pub fn composite<F: Float>(
     for i in 0..n {
         let x = safe_optical_depth(sigma[i], delta[i]);
         let t_i = (-cum).exp();
+        if let Some(t) = transmittance.as_deref_mut() {
+            t[i] = t_i;
+        }
         let w = t_i * (-(-x).exp_m1());
         let w = if w.is_finite() {
             w.max(F::zero())
@@ -115,10 +157,15 @@ pub fn composite<F: Float>(
         cum = cum + x;
     }
     let acc = acc.min(F::one());
-    if let Some(bg) = background {
+    if background.is_some() || transmittance.is_some() {
         let t_end = (-cum).exp();
-        for c in out_rgb.iter_mut() {
-            *c = *c + bg * t_end;
+        if let Some(t) = transmittance {
+            t[n] = t_end;
+        }
+        if let Some(bg) = background {
+            for c in out_rgb.iter_mut() {
+                *c = *c + bg * t_end;
+            }
         }
     }
     let (lo, hi) = if n > 0 {
@@ -139,9 +186,8 @@ pub fn composite<F: Float>(
 }
 
 /// Backward pass of [`composite`]: given dL/dC (`grad_rgb`), writes dL/dσ_i and dL/dc_i.
-///
-/// dC/dc_i = w_i, and dC/dx_j = T_{j+1} c_j − (Σ_{i>j} w_i c_i + bg·T_n), so one reverse
-/// scan suffices; dL/dσ_j = δ_j · dL/dx_j (0 where the optical-depth guard applied).
+/// Composites the ray again for its weights and transmittances (see
+/// [`composite_backward_from`], which takes those of the forward).
 #[allow(clippy::too_many_arguments)]
 pub fn composite_backward<F: Float>(
     sigma: &[F],
@@ -153,34 +199,58 @@ pub fn composite_backward<F: Float>(
     grad_colour: &mut [[F; 3]],
 ) {
     let n = sigma.len();
-    // Forward quantities: X_i (inclusive cumulative optical depth) and w_i.
-    let mut xs = vec![F::zero(); n];
-    let mut cum_incl = vec![F::zero(); n];
-    let mut cum = F::zero();
-    for i in 0..n {
-        xs[i] = safe_optical_depth(sigma[i], delta[i]);
-        cum = cum + xs[i];
-        cum_incl[i] = cum;
-    }
-    let t_end = (-cum).exp();
+    let (mut weights, mut trans) = (vec![F::zero(); n], vec![F::zero(); n + 1]);
+    let mid = vec![F::zero(); n];
+    composite_keeping(
+        sigma,
+        rgb,
+        delta,
+        &mid,
+        background,
+        &mut weights,
+        &mut trans,
+    );
+    composite_backward_from(
+        sigma,
+        rgb,
+        delta,
+        &weights,
+        &trans,
+        background,
+        grad_rgb,
+        grad_sigma,
+        grad_colour,
+    );
+}
+
+/// Backward pass of [`composite_keeping`], from its weights and transmittances T_0..T_n:
+/// given dL/dC (`grad_rgb`), writes dL/dσ_i and dL/dc_i.
+///
+/// dC/dc_i = w_i, and dC/dx_j = T_{j+1} c_j − (Σ_{i>j} w_i c_i + bg·T_n), so one reverse
+/// scan suffices; dL/dσ_j = δ_j · dL/dx_j (0 where the optical-depth guard applied).
+#[allow(clippy::too_many_arguments)]
+pub fn composite_backward_from<F: Float>(
+    sigma: &[F],
+    rgb: &[[F; 3]],
+    delta: &[F],
+    weights: &[F],
+    transmittance: &[F],
+    background: Option<F>,
+    grad_rgb: [F; 3],
+    grad_sigma: &mut [F],
+    grad_colour: &mut [[F; 3]],
+) {
+    let n = sigma.len();
+    assert_eq!(weights.len(), n, "one weight per sample");
+    assert_eq!(transmittance.len(), n + 1, "T_0..T_n: n + 1 of them");
     // Suffix S_j = Σ_{i>j} w_i c_i + bg·T_n, accumulated from the back.
     let mut suffix = [F::zero(); 3];
     if let Some(bg) = background {
-        suffix = [bg * t_end; 3];
+        suffix = [bg * transmittance[n]; 3];
     }
     for j in (0..n).rev() {
-        let t_j = if j == 0 {
-            F::one()
-        } else {
-            (-cum_incl[j - 1]).exp()
-        };
-        let t_next = (-cum_incl[j]).exp();
-        let w = t_j * (-(-xs[j]).exp_m1());
-        let w = if w.is_finite() {
-            w.max(F::zero())
-        } else {
-            F::zero()
-        };
+        let t_next = transmittance[j + 1];
+        let w = weights[j];
         let mut g_x = F::zero();
         for c in 0..3 {
             let col = if rgb[j][c].is_finite() {
@@ -196,7 +266,8 @@ pub fn composite_backward<F: Float>(
             g_x = g_x + grad_rgb[c] * (t_next * col - suffix[c]);
             suffix[c] = suffix[c] + w * col;
         }
-        let guarded = xs[j] == F::zero() && !(sigma[j] > F::zero() && delta[j] > F::zero());
+        let x = safe_optical_depth(sigma[j], delta[j]);
+        let guarded = x == F::zero() && !(sigma[j] > F::zero() && delta[j] > F::zero());
         let g = if guarded || !delta[j].is_finite() {
             F::zero()
         } else {

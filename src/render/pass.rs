@@ -86,7 +86,13 @@ fn composite_ray(
         let delta = zeroed(&mut sc.delta, evals);
         let mid = zeroed(&mut sc.mid, evals);
         volume::deltas_and_mids(samples.ray(r), samples.spacing, dir_norm, delta, mid);
-        let comp = volume::composite(sigma, col, delta, mid, background, o.weights);
+        // Supervised, the transmittances are kept for the backward.
+        let trans = zeroed(&mut sc.trans, if sup.is_some() { evals + 1 } else { 0 });
+        let comp = if sup.is_some() {
+            volume::composite_keeping(sigma, col, delta, mid, background, o.weights, trans)
+        } else {
+            volume::composite(sigma, col, delta, mid, background, o.weights)
+        };
         *o.rgb = comp.rgb;
         *o.depth = comp.depth;
         *o.acc = comp.acc;
@@ -103,7 +109,10 @@ fn composite_ray(
         *o.loss = l / norm as f64;
         let gsig = zeroed(&mut sc.gsig, evals);
         let gcol = zeroed(&mut sc.gcol, evals);
-        volume::composite_backward(sigma, col, delta, background, g, gsig, gcol);
+        let weights = &*o.weights;
+        volume::composite_backward_from(
+            sigma, col, delta, weights, trans, background, g, gsig, gcol,
+        );
         for k in 0..evals {
             o.grad_sigma[k] = gsig[k] * dsigma[k];
             for c in 0..3 {
@@ -114,7 +123,7 @@ fn composite_ray(
 }
 
 /// One ray's working arrays, kept per thread: a pass composites thousands of rays, and
-/// allocating eight small vectors for each cost ~3 % of a render in malloc and free.
+/// allocating its small vectors for each ray cost ~3 % of a render in malloc and free.
 #[derive(Default)]
 struct RayScratch {
     sigma: Vec<f32>,
@@ -123,6 +132,7 @@ struct RayScratch {
     dcol: Vec<[f32; 3]>,
     delta: Vec<f32>,
     mid: Vec<f32>,
+    trans: Vec<f32>,
     gsig: Vec<f32>,
     gcol: Vec<[f32; 3]>,
 }
