@@ -12,10 +12,10 @@
 )]
 
 use glam::Vec3;
-use msnerf::data::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera};
+use msnerf::data::camera::{cone_radius, focal_from_fov_x, footprint, look_at, Camera, RayShape};
 use msnerf::field::encoding::{
     conical_frustum_gaussian, flush_subnormal, footprint_encoding, frustum_moments,
-    integrated_positional_encoding, pe_width, positional_encoding,
+    integrated_positional_encoding, pe_width, positional_encoding, RayLift,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -471,6 +471,50 @@ const FRUSTA: &[(f32, f32)] = &[
     (100.0, 100.5), // narrow and far: the naive form's failure region
     (5.9, 6.0),
 ];
+
+#[test]
+fn a_block_of_segments_is_each_segment_bit_for_bit() {
+    // RayLift::segments runs the moments lane by lane over a block; every lane must be
+    // RayLift::segment of its own interval, for both shapes, for intervals from 1e-30 to
+    // 1e30 long and far, empty, reversed and not finite, and radii from 0 to 1e10.
+    let mut rng = Pcg64::seed_from_u64(41);
+    let special = [0.0, -0.0, 1e-30, 1e30, f32::MAX, f32::INFINITY, f32::NAN];
+    for case in 0..400 {
+        let pick = |rng: &mut Pcg64| {
+            if rng.gen_bool(0.1) {
+                special[rng.gen_range(0..special.len())]
+            } else {
+                10f32.powf(rng.gen_range(-30.0..30.0))
+            }
+        };
+        let t0: [f32; 16] = std::array::from_fn(|_| pick(&mut rng));
+        let t1: [f32; 16] = std::array::from_fn(|i| {
+            if rng.gen_bool(0.9) {
+                t0[i] * (1.0 + rng.gen_range(0.0..2.0f32))
+            } else {
+                pick(&mut rng)
+            }
+        });
+        let o: [f32; 3] = std::array::from_fn(|_| rng.gen_range(-4.0..4.0));
+        let d: [f32; 3] = std::array::from_fn(|_| rng.gen_range(-1.0..1.0));
+        let radius = [0.0, 1e-4, 0.3, 1e10][case % 4];
+        let lift = RayLift::new(o, d);
+        for shape in [RayShape::Cone, RayShape::Cylinder] {
+            let (mean, var) = lift.segments(shape, &t0, &t1, radius);
+            for i in 0..16 {
+                let (m1, v1) = lift.segment(shape, t0[i], t1[i], radius);
+                let bits = |a: [f32; 3]| a.map(f32::to_bits);
+                assert_eq!(
+                    (bits(mean[i]), bits(var[i])),
+                    (bits(m1), bits(v1)),
+                    "case {case} {shape:?} lane {i}: [{}, {}] r {radius}",
+                    t0[i],
+                    t1[i]
+                );
+            }
+        }
+    }
+}
 
 #[test]
 fn frustum_moments_match_exact_quadrature() {

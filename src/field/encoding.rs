@@ -298,30 +298,67 @@ impl RayLift {
 
     /// [`frustum_gaussian`] of the segment [t0, t1] of this ray.
     pub fn segment(&self, shape: RayShape, t0: f32, t1: f32, radius: f32) -> ([f32; 3], [f32; 3]) {
-        match shape {
-            RayShape::Cone => self.lift(frustum_moments(t0, t1, radius)),
-            RayShape::Cylinder => self.lift(cylinder_moments(t0, t1, radius)),
-        }
+        let (mean, var) = self.segments(shape, &[t0], &[t1], radius);
+        (mean[0], var[0])
+    }
+
+    /// [`RayLift::segment`] of N segments [t0[i], t1[i]] at once, the same bits lane by
+    /// lane: the moments in loops over the lanes, which the compiler vectorises (their
+    /// two divisions a segment were scalar).
+    #[inline(always)]
+    pub fn segments<const N: usize>(
+        &self,
+        shape: RayShape,
+        t0: &[f32; N],
+        t1: &[f32; N],
+        radius: f32,
+    ) -> ([[f32; 3]; N], [[f32; 3]; N]) {
+        let moments = match shape {
+            RayShape::Cone => frustum_moment_lanes(t0, t1, radius),
+            RayShape::Cylinder => cylinder_moment_lanes(t0, t1, radius),
+        };
+        self.lift(moments)
     }
 
     /// Lifts (t mean, t variance, radial variance) along the ray to a world-space Gaussian
     /// with diagonal covariance: mean o + t̄·d, variance σ_t²·d_i² + σ_r²(1 − d_i²/‖d‖²).
-    fn lift(&self, (t_mean, t_var, r_var): (f32, f32, f32)) -> ([f32; 3], [f32; 3]) {
-        let mut mean = [0f32; 3];
-        let mut var = [0f32; 3];
-        for c in 0..3 {
-            mean[c] = self.origin[c] + t_mean * self.d[c];
-            var[c] = t_var * self.d2[c] + r_var * self.perp[c];
+    #[inline(always)]
+    fn lift<const N: usize>(
+        &self,
+        (t_mean, t_var, r_var): Lanes3<N>,
+    ) -> ([[f32; 3]; N], [[f32; 3]; N]) {
+        let mut mean = [[0f32; 3]; N];
+        let mut var = [[0f32; 3]; N];
+        for i in 0..N {
+            for c in 0..3 {
+                mean[i][c] = self.origin[c] + t_mean[i] * self.d[c];
+                var[i][c] = t_var[i] * self.d2[c] + r_var[i] * self.perp[c];
+            }
         }
         (mean, var)
     }
 }
 
+/// Three quantities of N segments, lane by lane.
+type Lanes3<const N: usize> = ([f32; N], [f32; N], [f32; N]);
+
 /// Moments of a cylinder segment [t0, t1] of radius r, uniform in its volume: mean t at
 /// the midpoint, variance (t1 − t0)²/12 along the ray, r²/4 across it.
 pub fn cylinder_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
-    let hw = 0.5 * (t1 - t0);
-    (0.5 * (t0 + t1), hw * hw / 3.0, radius * radius / 4.0)
+    let (m, vt, vr) = cylinder_moment_lanes(&[t0], &[t1], radius);
+    (m[0], vt[0], vr[0])
+}
+
+/// [`cylinder_moments`] lane by lane.
+#[inline(always)]
+fn cylinder_moment_lanes<const N: usize>(t0: &[f32; N], t1: &[f32; N], radius: f32) -> Lanes3<N> {
+    let mut out = ([0f32; N], [0f32; N], [radius * radius / 4.0; N]);
+    for i in 0..N {
+        let hw = 0.5 * (t1[i] - t0[i]);
+        out.0[i] = 0.5 * (t0[i] + t1[i]);
+        out.1[i] = hw * hw / 3.0;
+    }
+    out
 }
 
 /// Moments of a conical frustum along t (stable form): (mean t, variance of t along the
@@ -334,20 +371,33 @@ pub fn cylinder_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
 /// Written with h⁴ and (3μ² + h²)² as in the paper, f32 intermediates underflow already at
 /// t ≈ 1e-9 (and overflow at t ≈ 1e10), silently turning t_var into h²/3 or 0.
 pub fn frustum_moments(t0: f32, t1: f32, radius: f32) -> (f32, f32, f32) {
-    let mu = 0.5 * (t0 + t1);
-    let hw = 0.5 * (t1 - t0);
-    let scale = mu.abs().max(hw.abs());
-    let (m, h) = if scale > 0.0 && scale.is_finite() {
-        (mu / scale, hw / scale)
-    } else {
-        (mu, hw)
-    };
-    let denom = (3.0 * m * m + h * h).max(f32::MIN_POSITIVE);
-    let q = h * h / denom;
-    let p = (12.0 * m * m - h * h) / denom;
-    let t_mean = mu + 2.0 * mu * q;
-    let t_var = (hw * hw * (1.0 / 3.0 - (4.0 / 15.0) * q * p)).max(0.0);
-    let (rm, rh) = (radius * mu, radius * hw);
-    let r_var = rm * rm / 4.0 + rh * rh * (5.0 / 12.0 - (4.0 / 15.0) * q);
-    (t_mean, t_var, r_var.max(0.0))
+    let (m, vt, vr) = frustum_moment_lanes(&[t0], &[t1], radius);
+    (m[0], vt[0], vr[0])
+}
+
+/// [`frustum_moments`] lane by lane (both branches of the rescaling evaluated, then
+/// selected, so that the loop vectorises).
+#[inline(always)]
+fn frustum_moment_lanes<const N: usize>(t0: &[f32; N], t1: &[f32; N], radius: f32) -> Lanes3<N> {
+    let mut out = ([0f32; N], [0f32; N], [0f32; N]);
+    for i in 0..N {
+        let mu = 0.5 * (t0[i] + t1[i]);
+        let hw = 0.5 * (t1[i] - t0[i]);
+        let scale = mu.abs().max(hw.abs());
+        let rescale = scale > 0.0 && scale.is_finite();
+        let (m, h) = if rescale {
+            (mu / scale, hw / scale)
+        } else {
+            (mu, hw)
+        };
+        let denom = (3.0 * m * m + h * h).max(f32::MIN_POSITIVE);
+        let q = h * h / denom;
+        let p = (12.0 * m * m - h * h) / denom;
+        out.0[i] = mu + 2.0 * mu * q;
+        out.1[i] = (hw * hw * (1.0 / 3.0 - (4.0 / 15.0) * q * p)).max(0.0);
+        let (rm, rh) = (radius * mu, radius * hw);
+        let r_var = rm * rm / 4.0 + rh * rh * (5.0 / 12.0 - (4.0 / 15.0) * q);
+        out.2[i] = r_var.max(0.0);
+    }
+    out
 }

@@ -119,12 +119,14 @@ impl Method {
                 encoding::positional_encoding_rows(&p[..m], bands, rows, stride);
             }
             PositionEncoding::Ipe { degrees } => {
-                let (mut mean, mut var) = ([[0f32; 3]; BLOCK], [[0f32; 3]; BLOCK]);
+                // The whole block's segments at once (lanes past m are [0, 0], never read).
+                let (mut t0, mut t1) = ([0f32; BLOCK], [0f32; BLOCK]);
+                t0[..m].copy_from_slice(&t[..m]);
+                t1[..m].copy_from_slice(&t[1..=m]);
                 let lift = encoding::RayLift::new(o, dir);
+                let (mean, var) = lift.segments(batch.shape, &t0, &t1, batch.radius[r]);
                 for k in 0..m {
-                    let (t0, t1) = (t[k], t[k + 1]);
-                    (mean[k], var[k]) = lift.segment(batch.shape, t0, t1, batch.radius[r]);
-                    depth[k] = 0.5 * (t0 + t1);
+                    depth[k] = 0.5 * (t0[k] + t1[k]);
                 }
                 encoding::integrated_positional_encoding_rows(
                     &mean[..m],
