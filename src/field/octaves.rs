@@ -153,6 +153,11 @@ trait BlockBands {
     /// rather than point by point (`3i + k`).
     const COORDINATE_MAJOR: bool;
 
+    /// Whether the implementation takes the dampings between the exact bands as fourth
+    /// powers itself, in registers as it steps the bands (the scratch then holds only the
+    /// exact bands'): the table's band-by-band squarings were a chain of stores and loads.
+    const CHAINS_DAMPINGS: bool = false;
+
     /// Where coordinate k of the block's point i sits in the scratch's flattened arrays.
     #[inline(always)]
     fn lane(i: usize, k: usize) -> usize {
@@ -364,6 +369,7 @@ fn rows_impl<P: BlockBands>(
             block_dampings(
                 &flatten::<P>(&vars[first..first + block.len()]),
                 bands,
+                P::CHAINS_DAMPINGS,
                 &mut sc.damp,
             );
         }
@@ -397,7 +403,9 @@ fn rows_impl<P: BlockBands>(
         for (i, p) in block.iter().enumerate() {
             if beyond & (1 << i) != 0 {
                 let row = &mut out[(first + i) * stride..];
-                let damp_k = |l: usize, k: usize| sc.damp[l][P::lane(i, k)];
+                let damp_k = |l: usize, k: usize| {
+                    damping_of_band(&sc.damp, l, P::lane(i, k), P::CHAINS_DAMPINGS)
+                };
                 point_with_libm(p, damped, damp_k, bands, row, layout);
             }
         }
@@ -426,11 +434,13 @@ fn base_pairs(flat: &[f32; 3 * BLOCK], sd: &mut [f64; 3 * BLOCK], cd: &mut [f64;
 
 /// `damp[l][j]` = e^{−4^l·v_j/2} for the block's variances `flat`: every
 /// [`EXACT_DAMPING_EVERY`]th band by [`damping`] (4^l·v formed in f32), the bands between
-/// as the fourth power of the band below (see [`EXACT_DAMPING_EVERY`]).
+/// as the fourth power of the band below (see [`EXACT_DAMPING_EVERY`]), or with
+/// `exact_only` only the exact bands.
 #[inline(always)]
 fn block_dampings(
     flat: &[f32; 3 * BLOCK],
     bands: usize,
+    exact_only: bool,
     damp: &mut [[f64; DAMP_ROW]; MAX_OCTAVES],
 ) {
     for l in 0..bands {
@@ -439,7 +449,7 @@ fn block_dampings(
             let scaled: [f32; 3 * BLOCK] = simd::lanes(|i| scale * flat[i]);
             let exact = damping_lanes(&scaled);
             damp[l][..3 * BLOCK].copy_from_slice(&exact);
-        } else {
+        } else if !exact_only {
             // e^{−4^l·v/2} = (e^{−4^{l−1}·v/2})⁴: two squarings instead of an exp.
             let (below, this) = damp.split_at_mut(l);
             for (d, &p) in this[0].iter_mut().zip(&below[l - 1]) {
@@ -448,6 +458,27 @@ fn block_dampings(
             }
         }
     }
+}
+
+/// Band l's damping at lane j of a block's table, filled by [`block_dampings`] for every
+/// band, or with `exact_only` for the exact ones: then the fourth power of the band below,
+/// as there, from the exact band under it.
+#[inline(always)]
+fn damping_of_band(
+    damp: &[[f64; DAMP_ROW]; MAX_OCTAVES],
+    l: usize,
+    j: usize,
+    exact_only: bool,
+) -> f64 {
+    if !exact_only {
+        return damp[l][j];
+    }
+    let mut d = damp[l - l % EXACT_DAMPING_EVERY][j];
+    for _ in 0..l % EXACT_DAMPING_EVERY {
+        let p2 = d * d;
+        d = p2 * p2;
+    }
+    d
 }
 
 /// One point with a coordinate beyond the vector path: that coordinate's octaves from
@@ -485,7 +516,7 @@ fn point_with_libm(
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::{BlockBands, OctaveLayout, PointBands, Scratch};
-    use super::{BLOCK, DAMP_ROW, MAX_OCTAVES, NEGLIGIBLE_DAMPING};
+    use super::{BLOCK, DAMP_ROW, EXACT_DAMPING_EVERY, MAX_OCTAVES, NEGLIGIBLE_DAMPING};
     use crate::field::simd;
     use std::arch::x86_64::*;
 
@@ -528,6 +559,7 @@ mod x86 {
 
     impl BlockBands for Avx2 {
         const COORDINATE_MAJOR: bool = true;
+        const CHAINS_DAMPINGS: bool = true;
 
         #[inline(always)]
         unsafe fn block(
@@ -564,33 +596,39 @@ mod x86 {
                 let load = |a: &[f64], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
                 let mut s: [F64x8; 3] = simd::lanes(|k| load(&sd[..], k));
                 let mut c: [F64x8; 3] = simd::lanes(|k| load(&cd[..], k));
-                // Coordinate k's bands from live[k] on are +0 in all eight points
-                // (NEGLIGIBLE_DAMPING); the dampings of points past n are 1, never below.
-                let live: [usize; 3] = simd::lanes(|k| {
-                    let mut l = bands;
-                    while damped && l > 0 {
-                        let d = load(&damp[l - 1], k);
-                        let lo = _mm256_cmp_pd::<_CMP_LT_OQ>(d.0, tiny);
-                        let hi = _mm256_cmp_pd::<_CMP_LT_OQ>(d.1, tiny);
-                        if _mm256_movemask_pd(_mm256_and_pd(lo, hi)) != 0b1111 {
-                            break;
-                        }
-                        l -= 1;
-                    }
-                    l
-                });
+                // Coordinate k's damping of the current band: the table's at the exact
+                // bands, the fourth power of the band below's between (as in
+                // `block_dampings`). Once all eight are below NEGLIGIBLE_DAMPING, the
+                // coordinate's bands are +0 in all eight points from there on: the
+                // dampings only fall (within 1e-12 relative), so every later product would
+                // flush to +0 as well. The dampings of points past n are 1, never below.
+                let mut d = [two; 3];
+                let mut dead = [false; 3];
                 for l in 0..bands {
                     let at = l * layout.step;
                     for k in 0..3 {
-                        if l >= live[k] {
+                        if damped && !dead[k] {
+                            d[k] = if l % EXACT_DAMPING_EVERY == 0 {
+                                load(&damp[l], k)
+                            } else {
+                                let p2 = d[k].mul(d[k]);
+                                p2.mul(p2)
+                            };
+                            let lo = _mm256_cmp_pd::<_CMP_LT_OQ>(d[k].0, tiny);
+                            let hi = _mm256_cmp_pd::<_CMP_LT_OQ>(d[k].1, tiny);
+                            dead[k] = _mm256_movemask_pd(_mm256_and_pd(lo, hi)) == 0b1111;
+                        }
+                        if dead[k] {
                             let zero = _mm256_setzero_ps();
                             _mm256_store_ps(feat[at + k].as_mut_ptr(), zero);
                             _mm256_store_ps(feat[at + layout.cos_offset + k].as_mut_ptr(), zero);
                             continue;
                         }
                         let (rs, rc) = if damped {
-                            let d = load(&damp[l], k);
-                            (flush(s[k].mul(d).to_f32()), flush(c[k].mul(d).to_f32()))
+                            (
+                                flush(s[k].mul(d[k]).to_f32()),
+                                flush(c[k].mul(d[k]).to_f32()),
+                            )
                         } else {
                             (s[k].to_f32(), c[k].to_f32())
                         };
