@@ -130,14 +130,17 @@ pub(crate) fn damping_lanes<const N: usize>(v: &[f32; N]) -> [f64; N] {
     // Plain loops, not `std::array::from_fn`: this runs inside the instruction sets' entry
     // points, and a `from_fn` the compiler chose not to inline there was compiled for the
     // baseline x86-64, its multiply-adds calls of libm's `fma` (IPE 2x slower).
-    let mut y = [0f64; N];
+    // The variances widened once, and the NaN test on the wide lanes: a test of the f32
+    // lanes had its masks widened to select f64 lanes.
+    let (mut wide, mut y) = ([0f64; N], [0f64; N]);
     for i in 0..N {
-        y[i] = -0.5 * (v[i].max(0.0) as f64);
+        wide[i] = v[i] as f64;
+        y[i] = -0.5 * wide[i].max(0.0);
     }
     let mut e = exp_lanes::<N>(&y);
     // Both evaluated, then selected: branch-free, so that the lane loops vectorise.
     for i in 0..N {
-        if v[i].is_nan() {
+        if wide[i].is_nan() {
             e[i] = 0.0;
         }
     }
