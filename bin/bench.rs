@@ -8,7 +8,10 @@ use std::path::PathBuf;
 /// samples/s and GFLOP/s, render rays/s, and peak memory, against matrix-product ceilings
 /// measured in the same run with the same thread count (RAYON_NUM_THREADS): at each
 /// architecture's own layer width and at 256, through gemm 0.19 and through the fused
-/// network's kernel. Times are wall clock and CPU seconds (robust to other jobs' load).
+/// network's kernel. The own-width ceiling is measured again just before and just after
+/// each configuration, and its percentages compare with the mean of those two, so that a
+/// machine whose speed drifts (a shared host) is compared with itself at the time. Times
+/// are wall clock and CPU seconds (robust to other jobs' load).
 /// Prints a Markdown table and writes JSON. It reports; it asserts nothing.
 #[derive(Parser, Debug)]
 #[command(name = "bench", version)]

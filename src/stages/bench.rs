@@ -105,6 +105,23 @@ pub struct BenchRow {
     /// resident set after the configuration ran.
     pub faults_per_step: f64,
     pub rss_mib: f64,
+    /// The architecture's own-width ceiling ([`ceiling_at`]) measured just before this
+    /// configuration's steps and just after its render: the "% own" columns compare with
+    /// their mean, so that a machine whose speed drifts during a run (a shared host) is
+    /// compared with what it could do at the time.
+    pub own_ceiling_before: Ceiling,
+    pub own_ceiling_after: Ceiling,
+}
+
+impl BenchRow {
+    /// The mean of the bracketing ceilings: (wall GFLOP/s, GFLOP per CPU second).
+    pub fn own_ceiling(&self) -> (f64, f64) {
+        let (a, b) = (&self.own_ceiling_before, &self.own_ceiling_after);
+        (
+            0.5 * (a.gflops() + b.gflops()),
+            0.5 * (a.gflops_per_cpu_s() + b.gflops_per_cpu_s()),
+        )
+    }
 }
 
 /// A matrix-product ceiling at one layer shape: (65,536 × W)·(W × W) as one single-threaded
@@ -373,9 +390,12 @@ pub fn rss_mib() -> f64 {
     status_mib("VmRSS:")
 }
 
+/// Repetitions of each product in a configuration's bracketing ceilings.
+const BRACKET_REPS: usize = 5;
+
 /// Benchmarks one method (resolved for `preset`) on one architecture: `steps` timed
 /// training steps of about `samples` MLP evaluations each (after one warm-up step), then
-/// rendering.
+/// rendering, between two measurements of the architecture's own-width ceiling.
 pub fn bench_one(
     method: &Method,
     preset: &PresetConfig,
@@ -390,6 +410,9 @@ pub fn bench_one(
     let table = synthetic_rays(100_000, 7);
     let mut trainer = Trainer::new(method.clone(), p.clone(), Some(1.0))?;
     trainer.set_shards(shards)?;
+    let threads = rayon::current_num_threads();
+    let width = preset.model.width;
+    let own_ceiling_before = ceiling_at(width, 65536, BRACKET_REPS, threads);
     let timed = time_steps(&mut trainer, &table, steps);
     let macs = trainer.nets.coarse.macs_per_sample();
     let samples_per_step = p.train.batch_rays * evals;
@@ -398,6 +421,7 @@ pub fn bench_one(
     // or a part of one: a paper chunk of 8192 rays is 2.5 TFLOP).
     let rays = (4 * p.train.batch_rays).min(table.len());
     let (render_s, render_cpu_s) = time_render(&trainer, &table, rays);
+    let own_ceiling_after = ceiling_at(width, 65536, BRACKET_REPS, threads);
     let rss = rss_mib();
     // Each configuration has its own tensor shapes: drop the cached buffers of this one.
     release_cached_buffers();
@@ -406,9 +430,9 @@ pub fn bench_one(
     Ok(BenchRow {
         arch: preset.name.clone(),
         method: method.name.clone(),
-        width: preset.model.width,
+        width,
         shards,
-        threads: rayon::current_num_threads(),
+        threads,
         batch_rays: p.train.batch_rays,
         samples_per_step,
         macs_per_sample: macs,
@@ -426,6 +450,8 @@ pub fn bench_one(
         render_cpu_s,
         faults_per_step: timed.faults,
         rss_mib: rss,
+        own_ceiling_before,
+        own_ceiling_after,
     })
 }
 
@@ -506,7 +532,7 @@ fn pct(x: f64, of: f64) -> String {
 }
 
 /// The columns of a configuration's row in [`markdown`].
-const ROW_HEADER: [&str; 24] = [
+const ROW_HEADER: [&str; 25] = [
     "arch",
     "method",
     "shards",
@@ -522,6 +548,7 @@ const ROW_HEADER: [&str; 24] = [
     "optimizer",
     "MLP GFLOP/s",
     "step GFLOP/s",
+    "own ceiling before → after",
     "% own (wall)",
     "% own (CPU)",
     "% 256 (wall)",
@@ -549,9 +576,11 @@ pub fn markdown(r: &BenchReport) -> String {
     );
     s.push_str(&ceiling_table(&r.ceilings));
     s.push_str(
-        "\nPercentages: of the fastest ceiling at the architecture's own width (\"own\") and \
-         of gemm's one product at 256 (\"256\"); \"wall\" compares GFLOP/s, \"CPU\" GFLOP per \
-         CPU second (robust to other load).\n\n",
+        "\nPercentages: of the fastest ceiling at the architecture's own width (\"own\": the \
+         mean of its measurements just before and just after each configuration, GFLOP/s in \
+         the \"own ceiling\" column; the table above is the run's start) and of gemm's one \
+         product at 256 (\"256\"); \"wall\" compares GFLOP/s, \"CPU\" GFLOP per CPU second \
+         (robust to other load).\n\n",
     );
     s.push_str(&table_row(ROW_HEADER.map(String::from)));
     s.push_str(&format!(
@@ -574,9 +603,7 @@ fn table_row(cells: impl IntoIterator<Item = String>) -> String {
 /// One configuration's cells, in [`ROW_HEADER`] order.
 fn row_cells(r: &BenchReport, x: &BenchRow) -> Vec<String> {
     let t = &x.step;
-    let (own_wall, own_cpu) = r
-        .ceiling_at(x.width)
-        .map_or((f64::NAN, f64::NAN), |c| (c.gflops(), c.gflops_per_cpu_s()));
+    let (own_wall, own_cpu) = x.own_ceiling();
     let f = |v: f64, digits: usize| format!("{v:.digits$}");
     vec![
         x.arch.clone(),
@@ -594,6 +621,11 @@ fn row_cells(r: &BenchReport, x: &BenchRow) -> Vec<String> {
         f(t.optimizer, 3),
         f(x.mlp_gflops, 1),
         f(x.step_gflops, 1),
+        format!(
+            "{:.1} → {:.1}",
+            x.own_ceiling_before.gflops(),
+            x.own_ceiling_after.gflops()
+        ),
         pct(x.step_gflops, own_wall),
         pct(x.step_gflops_per_cpu_s, own_cpu),
         pct(x.step_gflops, r.ceiling()),
