@@ -602,6 +602,7 @@ mod x86 {
                 // coordinate's bands are +0 in all eight points from there on: the
                 // dampings only fall (within 1e-12 relative), so every later product would
                 // flush to +0 as well. The dampings of points past n are 1, never below.
+                // (Band 0 is an exact band: its load replaces this placeholder.)
                 let mut d = [two; 3];
                 let mut dead = [false; 3];
                 for l in 0..bands {
