@@ -516,11 +516,6 @@ impl BenchReport {
     pub fn ceiling(&self) -> f64 {
         self.sgemm_gflops.max(self.sgemm_sharded_gflops)
     }
-
-    /// The ceiling measured at `width` (the architecture's own layer shape).
-    pub fn ceiling_at(&self, width: usize) -> Option<&Ceiling> {
-        self.ceilings.iter().find(|c| c.width == width)
-    }
 }
 
 fn pct(x: f64, of: f64) -> String {
