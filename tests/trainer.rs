@@ -1,6 +1,7 @@
 //! Tests of `msnerf::train::trainer`'s micro-batches: a batch run in parts draws the
-//! samples it draws whole (bit for bit), and a step in micro-batches gives the whole
-//! batch's loss and update up to the order of the gradient sums.
+//! samples it draws whole (bit for bit), a step in micro-batches gives the whole
+//! batch's loss and update up to the order of the gradient sums, and the bits of a step
+//! do not depend on how many threads run its micro-batches.
 
 use msnerf::config::load_preset;
 use msnerf::method::Method;
@@ -26,6 +27,17 @@ fn in_parts(m: &Method, whole: &RayBatch, cuts: &[usize], seed: u64) -> (Vec<f32
         first = end;
     }
     (coarse_t, fine_t)
+}
+
+/// Every parameter of every network, in order.
+fn params(t: &mut Trainer) -> Vec<f32> {
+    let mut all = Vec::new();
+    for net in t.nets.mlps_mut() {
+        for (_, p) in net.params_mut() {
+            all.extend(p.read());
+        }
+    }
+    all
 }
 
 /// Positive, uneven weights: `len` of them, the k-th of the whole batch's at `offset + k`.
@@ -59,15 +71,6 @@ fn a_step_in_micro_batches_matches_the_whole_batch_up_to_summation_order() {
     preset.train.batch_rays = 96;
     for name in ["nerf", "mipnerf"] {
         let m = Method::load(name, &preset).unwrap();
-        let params = |t: &mut Trainer| -> Vec<f32> {
-            let mut all = Vec::new();
-            for net in t.nets.mlps_mut() {
-                for (_, p) in net.params_mut() {
-                    all.extend(p.read());
-                }
-            }
-            all
-        };
         let mut whole = Trainer::new(m.clone(), preset.clone(), Some(1.0)).unwrap();
         whole.set_micro_batch_rows(usize::MAX);
         let mut parts = Trainer::new(m.clone(), preset.clone(), Some(1.0)).unwrap();
@@ -103,5 +106,43 @@ fn a_step_in_micro_batches_matches_the_whole_batch_up_to_summation_order() {
             worst <= 0.05 * lr,
             "{name}: parameters differ by {worst:e} after one step"
         );
+    }
+}
+
+#[test]
+fn a_step_has_the_same_bits_on_any_number_of_threads() {
+    let table = synthetic_rays(2000, 5);
+    let mut preset = load_preset("cpu").unwrap();
+    preset.train.batch_rays = 96;
+    for name in ["nerf", "mipnerf"] {
+        let m = Method::load(name, &preset).unwrap();
+        // Two shards of three micro-batches each: six tasks for the threads to share.
+        let (c, f) = m.evals_per_ray();
+        let run = |threads: usize| {
+            let mut t = Trainer::new(m.clone(), preset.clone(), Some(1.0)).unwrap();
+            t.set_shards(2).unwrap();
+            t.set_threads(threads).unwrap();
+            t.set_micro_batch_rows(17 * c.max(f));
+            let start = params(&mut t);
+            let losses: Vec<u64> = (0..3)
+                .map(|it| t.step(&table, None, it, 5e-4).loss.to_bits())
+                .collect();
+            let end = params(&mut t);
+            assert!(start != end, "{name}: the steps moved nothing");
+            (losses, end.iter().map(|p| p.to_bits()).collect::<Vec<_>>())
+        };
+        let one = run(1);
+        for threads in [2, 3] {
+            let other = run(threads);
+            assert!(
+                other.0 == one.0,
+                "{name}: losses on {threads} threads differ from one thread's"
+            );
+            let differ = one.1.iter().zip(&other.1).filter(|(a, b)| a != b).count();
+            assert!(
+                differ == 0,
+                "{name}: {differ} parameters on {threads} threads differ from one thread's"
+            );
+        }
     }
 }

@@ -7,9 +7,9 @@
 //!
 //! Determinism: iteration k draws everything (ray indices, jitter) from a stream seeded by
 //! (seed, k), a ray's jitter keyed by its index in its shard (the same in any split into
-//! micro-batches), micro-batches of a fixed size add their gradients in order, and shard
-//! gradients are summed in shard order, so the same seed and thread count give the same
-//! bits.
+//! micro-batches), micro-batches of a fixed size add their gradients in order, whichever
+//! thread ran them, and shard gradients are summed in shard order, so the same seed and
+//! shard count (by default the thread count) give the same bits.
 
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
@@ -67,7 +67,10 @@ pub struct Trainer {
     pub nets: Networks,
     pub opts: Vec<Adam>,
     pub background: Option<f32>,
-    /// One single-threaded pool per shard of a batch (as many as rayon has threads).
+    /// Shards of a batch (as many as rayon has threads, unless set).
+    shards: usize,
+    /// The single-threaded pools that run the shards' micro-batches (one per shard, unless
+    /// set).
     pools: Vec<rayon::ThreadPool>,
     /// Network rows per micro-batch of a shard, when set; else [`micro_batch_rows`].
     micro_batch_rows: Option<usize>,
@@ -84,12 +87,17 @@ pub fn iteration_seed(seed: u64, iteration: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// A zeroed gradient buffer per parameter of every MLP.
-fn zero_grads(nets: &mut Networks) -> Vec<Vec<Vec<f32>>> {
+/// The sizes of every MLP's parameters (coarse or shared, then fine).
+fn param_sizes(nets: &mut Networks) -> Vec<Vec<usize>> {
     nets.param_layout()
         .iter()
-        .map(|l| l.iter().map(|(_, n)| vec![0f32; *n]).collect())
+        .map(|l| l.iter().map(|(_, n)| *n).collect())
         .collect()
+}
+
+/// A zeroed gradient buffer per parameter of one MLP of these `sizes`.
+fn zero_grads(sizes: &[usize]) -> Vec<Vec<f32>> {
+    sizes.iter().map(|&n| vec![0f32; n]).collect()
 }
 
 impl Trainer {
@@ -106,6 +114,7 @@ impl Trainer {
             nets,
             opts,
             background,
+            shards: 1,
             pools: Vec::new(),
             micro_batch_rows: None,
         };
@@ -116,6 +125,14 @@ impl Trainer {
     /// Uses `n` data-parallel shards per step (default: rayon's thread count; 1 = the
     /// whole batch through one pass, whose matrix products still use every thread).
     pub fn set_shards(&mut self, n: usize) -> Result<()> {
+        self.set_threads(n)?;
+        self.shards = n.max(1);
+        Ok(())
+    }
+
+    /// Runs the shards' micro-batches on `n` threads (default: one per shard). The shards
+    /// fix the draws and the order of every sum, so any `n` gives the same bits.
+    pub fn set_threads(&mut self, n: usize) -> Result<()> {
         self.pools = single_thread_pools(n).context("cannot start the training threads")?;
         Ok(())
     }
@@ -150,8 +167,7 @@ impl Trainer {
             .iter()
             .map(|&i| self.method.ray_weight(table.lossmult[i]))
             .sum();
-        let results = self.run_shards(table, &idx, lossmult_sum, seed);
-        let mut times = StepTimes::default();
+        let (results, mut times) = self.run_shards(table, &idx, lossmult_sum, seed);
         let mut grads = results[0].grads.clone();
         let (mut loss, mut sse) = (0f64, 0f64);
         for (k, r) in results.iter().enumerate() {
@@ -162,10 +178,6 @@ impl Trainer {
             }
             loss += r.loss;
             sse += r.sse;
-            // Shards run concurrently: report the slowest shard's breakdown.
-            if r.times.total > times.total {
-                times = r.times;
-            }
         }
         let train_psnr = mse_to_psnr(sse / (3 * b) as f64);
         let finite = loss.is_finite() && grads.iter().flatten().flatten().all(|g| g.is_finite());
@@ -188,49 +200,125 @@ impl Trainer {
         }
     }
 
-    /// Data parallel over the cores: each shard of rays runs the whole pass (encoding,
-    /// MLP, compositing) on one thread, so the single-threaded parts of dfdx (bias,
-    /// activation and reduction kernels) do not leave the other core idle.
+    /// Data parallel over the cores: the batch is split into one shard of rays per thread
+    /// and each shard into micro-batches, and every micro-batch (its coarse and fine
+    /// passes, on one thread, so that dfdx's single-threaded parts leave no core idle) is a
+    /// task that whichever thread is free takes next, each thread with its own copy of the
+    /// networks. A static split of shards to threads waited on the core the host slowed
+    /// (one shard 5–25 % behind the other in most of a bench's steps). Returns each
+    /// shard's sums, as if its micro-batches had run in turn ([`fold_shard`]), and the
+    /// breakdown of the thread that finished last.
     fn run_shards(
         &mut self,
         table: &RayTable,
         idx: &[usize],
         lossmult_sum: f32,
         seed: u64,
-    ) -> Vec<ShardResult> {
-        let shards = self.pools.len().clamp(1, idx.len());
+    ) -> (Vec<ShardResult>, StepTimes) {
+        let shards = self.shards.clamp(1, idx.len());
         let per = idx.len().div_ceil(shards);
-        let shard = ShardJob {
+        let job = StepJob {
             method: &self.method,
             background: self.background,
             table,
             lossmult_sum,
-            micro_batch_rows: self
-                .micro_batch_rows
-                .unwrap_or_else(|| micro_batch_rows(&self.nets)),
         };
-        if shards == 1 {
-            return vec![shard.run(&mut self.nets, idx, seed)];
-        }
-        let mut clones: Vec<Networks> = (0..shards).map(|_| self.nets.clone_networks()).collect();
-        let shard = &shard;
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = clones
-                .iter_mut()
-                .zip(idx.chunks(per))
-                .zip(&self.pools)
-                .enumerate()
-                .map(|(k, ((nets, ids), pool))| {
-                    let shard_seed = iteration_seed(seed, k);
-                    scope.spawn(move || pool.install(|| shard.run(nets, ids, shard_seed)))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("shard thread"))
-                .collect()
-        })
+        let (coarse, fine) = self.method.evals_per_ray();
+        let rows = self
+            .micro_batch_rows
+            .unwrap_or_else(|| micro_batch_rows(&self.nets));
+        let rays = (rows / coarse.max(fine)).max(1);
+        let tasks: Vec<MicroBatch> = idx
+            .chunks(per)
+            .enumerate()
+            .flat_map(|(shard, ids)| {
+                let seed = iteration_seed(seed, shard);
+                ids.chunks(rays)
+                    .enumerate()
+                    .map(move |(j, ids)| MicroBatch {
+                        shard,
+                        ids,
+                        first_ray: j * rays,
+                        seed,
+                    })
+            })
+            .collect();
+        let sizes = param_sizes(&mut self.nets);
+        let workers = self.pools.len().clamp(1, tasks.len());
+        let done: Vec<std::sync::OnceLock<MicroBatchResult>> =
+            tasks.iter().map(|_| std::sync::OnceLock::new()).collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        // Takes the next task until none is left; the thread's time breakdown.
+        let work = |nets: &mut Networks| {
+            let t_all = Instant::now();
+            let mut times = StepTimes::default();
+            loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(task) = tasks.get(i) else { break };
+                let result = job.run_rays(nets, task, &sizes, &mut times);
+                assert!(done[i].set(result).is_ok(), "micro-batch {i} ran twice");
+            }
+            times.total = t_all.elapsed().as_secs_f64();
+            times
+        };
+        // One shard runs on the caller, whose pool's threads share its passes' rows.
+        let times = if shards == 1 {
+            vec![work(&mut self.nets)]
+        } else {
+            let mut clones: Vec<Networks> =
+                (0..workers).map(|_| self.nets.clone_networks()).collect();
+            let work = &work;
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = clones
+                    .iter_mut()
+                    .zip(&self.pools)
+                    .map(|(nets, pool)| scope.spawn(move || pool.install(|| work(nets))))
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("training thread"))
+                    .collect()
+            })
+        };
+        let results: Vec<MicroBatchResult> = done
+            .into_iter()
+            .map(|r| r.into_inner().expect("every micro-batch ran"))
+            .collect();
+        let sums = (0..idx.chunks(per).len())
+            .map(|k| {
+                let of_shard = tasks.iter().zip(&results).filter(|(t, _)| t.shard == k);
+                fold_shard(&sizes, of_shard.map(|(_, r)| r))
+            })
+            .collect();
+        // Threads run concurrently: report the breakdown of the one that finished last.
+        let slowest = times
+            .into_iter()
+            .max_by(|a, b| a.total.total_cmp(&b.total))
+            .unwrap_or_default();
+        (sums, slowest)
     }
+}
+
+/// A shard's sums from its micro-batches' results in order: each pass's gradients added
+/// to a zeroed accumulator of its network, pass after pass, the losses and squared errors
+/// likewise. A pass's gradients were formed from zero (0 + g, which is g), so these are
+/// the bits of the passes adding into the accumulator in turn.
+fn fold_shard<'a>(
+    sizes: &[Vec<usize>],
+    micro_batches: impl Iterator<Item = &'a MicroBatchResult>,
+) -> ShardResult {
+    let mut grads: Vec<Vec<Vec<f32>>> = sizes.iter().map(|l| zero_grads(l)).collect();
+    let (mut loss, mut sse) = (0f64, 0f64);
+    for r in micro_batches {
+        for (net, g) in &r.passes {
+            for (acc, v) in grads[*net].iter_mut().zip(g) {
+                acc.iter_mut().zip(v).for_each(|(a, v)| *a += v);
+            }
+        }
+        loss += r.loss;
+        sse += r.sse;
+    }
+    ShardResult { grads, loss, sse }
 }
 
 /// Guard `clip_global_norm`: scales every gradient by `max_norm / ‖g‖` when the global
@@ -294,56 +382,51 @@ struct ShardResult {
     loss: f64,
     /// Σ squared error of the fine colours (for the train PSNR).
     sse: f64,
-    times: StepTimes,
 }
 
-/// What every shard of a step shares.
-struct ShardJob<'a> {
+/// A micro-batch of a shard: rays `ids`, the shard's rays `first_ray..` (for their
+/// jitter), drawn from the shard's `seed`.
+struct MicroBatch<'a> {
+    shard: usize,
+    ids: &'a [usize],
+    first_ray: usize,
+    seed: u64,
+}
+
+/// What a micro-batch produced: each pass's parameter gradients, formed from zero, with
+/// the index of its network (coarse or shared 0, fine 1), in pass order; its loss and the
+/// Σ squared error of its fine colours.
+struct MicroBatchResult {
+    passes: Vec<(usize, Vec<Vec<f32>>)>,
+    loss: f64,
+    sse: f64,
+}
+
+/// What every micro-batch of a step shares.
+struct StepJob<'a> {
     method: &'a Method,
     background: Option<f32>,
     table: &'a RayTable,
     /// Σ of the rays' loss weights over the whole batch (the loss normaliser).
     lossmult_sum: f32,
-    /// Network rows per micro-batch ([`micro_batch_rows`]).
-    micro_batch_rows: usize,
 }
 
-impl ShardJob<'_> {
-    /// The coarse and fine passes of rays `idx` of the table, forward and backward, in
-    /// micro-batches of about `micro_batch_rows` network rows ([`micro_batch_rows`]).
-    fn run(&self, nets: &mut Networks, idx: &[usize], seed: u64) -> ShardResult {
-        let t_all = Instant::now();
-        let mut times = StepTimes::default();
-        let mut grads = zero_grads(nets);
-        let (mut loss, mut sse) = (0f64, 0f64);
-        let (coarse, fine) = self.method.evals_per_ray();
-        let rays = (self.micro_batch_rows / coarse.max(fine)).max(1);
-        for (k, ids) in idx.chunks(rays).enumerate() {
-            let (l, e) = self.run_rays(nets, ids, k * rays, seed, &mut grads, &mut times);
-            loss += l;
-            sse += e;
-        }
-        times.total = t_all.elapsed().as_secs_f64();
-        ShardResult {
-            grads,
-            loss,
-            sse,
-            times,
-        }
-    }
-
-    /// The coarse and fine passes of rays `idx` (rays `first_ray..` of the shard, for
-    /// their jitter), adding their parameter gradients to `grads`; returns their loss and
-    /// the Σ squared error of their fine colours.
+impl StepJob<'_> {
+    /// The coarse and fine passes of a micro-batch, each pass's parameter gradients into
+    /// a zeroed buffer of its network's parameter sizes (`sizes`).
     fn run_rays(
         &self,
         nets: &mut Networks,
-        idx: &[usize],
-        first_ray: usize,
-        seed: u64,
-        grads: &mut [Vec<Vec<f32>>],
+        task: &MicroBatch,
+        sizes: &[Vec<usize>],
         times: &mut StepTimes,
-    ) -> (f64, f64) {
+    ) -> MicroBatchResult {
+        let MicroBatch {
+            ids: idx,
+            first_ray,
+            seed,
+            ..
+        } = *task;
         let method = self.method;
         let mut t = Instant::now();
         let batch = RayBatch::gather(self.table, idx);
@@ -361,12 +444,13 @@ impl ShardJob<'_> {
 
         let coarse = method.coarse_samples_from(&batch, Some(seed ^ 0xC0A5), first_ray);
         times.sampling += lap(&mut t);
+        let mut coarse_grads = zero_grads(&sizes[0]);
         let (cpass, closs) = self.pass(
             nets.coarse.as_mut(),
             &batch,
             &coarse,
             &sup(method.coarse_loss_weight()),
-            &mut grads[0],
+            &mut coarse_grads,
             times,
             &mut t,
         );
@@ -380,12 +464,13 @@ impl ShardJob<'_> {
             Some(f) => f.as_mut(),
             None => nets.coarse.as_mut(),
         };
+        let mut fine_grads = zero_grads(&sizes[fine_index]);
         let (fpass, floss) = self.pass(
             fine_net,
             &batch,
             &fine,
             &sup(1.0),
-            &mut grads[fine_index],
+            &mut fine_grads,
             times,
             &mut t,
         );
@@ -395,7 +480,11 @@ impl ShardJob<'_> {
                 sse += ((p[c] - q[c]) as f64).powi(2);
             }
         }
-        (method.coarse_loss_weight() as f64 * closs + floss, sse)
+        MicroBatchResult {
+            passes: vec![(0, coarse_grads), (fine_index, fine_grads)],
+            loss: method.coarse_loss_weight() as f64 * closs + floss,
+            sse,
+        }
     }
 
     /// One supervised pass: features, the network forward, compositing and its loss, and
