@@ -1,6 +1,6 @@
 //! Tests of `msnerf::render::chunked`: rendering many rays gives the same bits whatever
-//! the chunk size, the shards a chunk is split into and the sub-batches of a shard (rays
-//! are independent), for a method with two networks and one with a shared network.
+//! the chunk size, the sub-batches a chunk is split into and the threads that take them
+//! (rays are independent), for a method with two networks and one with a shared network.
 
 use msnerf::config::load_preset;
 use msnerf::method::Method;
@@ -9,7 +9,7 @@ use msnerf::render::pass::render_batch;
 use msnerf::stages::bench::synthetic_rays;
 
 #[test]
-fn chunks_shards_and_sub_batches_do_not_change_the_bits() {
+fn chunks_sub_batches_and_threads_do_not_change_the_bits() {
     let preset = load_preset("tiny").unwrap();
     for name in ["nerf", "mipnerf"] {
         let method = Method::load(name, &preset).unwrap();

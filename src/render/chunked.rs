@@ -1,7 +1,7 @@
-//! Rendering many rays with bounded memory: chunks of rays, each split into one shard per
-//! core on single-threaded pools (dfdx's own kernels are single-threaded, so shards keep
-//! both cores busy), each shard's rays rendered in sub-batches of about [`RENDER_ROWS`]
-//! network evaluations, and the pools and tensor caches that go with them.
+//! Rendering many rays with bounded memory: chunks of rays, each split into sub-batches of
+//! about [`RENDER_ROWS`] network evaluations that single-threaded pools, one per core,
+//! take in turn (dfdx's own kernels are single-threaded, so shards keep both cores busy),
+//! and the pools and tensor caches that go with them.
 
 use crate::data::manifest::RayTable;
 use crate::field::networks::Networks;
@@ -41,33 +41,11 @@ pub fn release_cached_buffers() {
 /// are never materialised: each block of network rows is encoded just before it runs.
 pub const RENDER_ROWS: usize = 16_384;
 
-/// The fine pass of rays `range` of a table, in sub-batches of about [`RENDER_ROWS`]
-/// evaluations (rays are independent: the result does not depend on the split).
-fn render_range(
-    nets: &Networks,
-    method: &Method,
-    background: Option<f32>,
-    table: &RayTable,
-    range: std::ops::Range<usize>,
-) -> PassOutput {
-    let (coarse, fine) = method.evals_per_ray();
-    let rays = (RENDER_ROWS / (coarse + fine)).max(1);
-    let mut out = PassOutput::default();
-    let mut start = range.start;
-    while start < range.end {
-        let end = (start + rays).min(range.end);
-        let batch = RayBatch::slice(table, start..end);
-        let fine = render_batch(nets, method, background, &batch).1;
-        out.rgb.extend(fine.rgb);
-        out.depth.extend(fine.depth);
-        out.acc.extend(fine.acc);
-        start = end;
-    }
-    out
-}
-
-/// Renders many rays in chunks of `chunk` rays (bounded memory), each chunk split into one
-/// shard per core; returns the fine pass, in ray order.
+/// Renders many rays in chunks of `chunk` rays (bounded memory); returns the fine pass, in
+/// ray order. A chunk's sub-batches of about [`RENDER_ROWS`] evaluations go to whichever
+/// shard thread is free next, each thread with its own copy of the networks: a fixed
+/// split of a chunk into one shard per thread waited on the core the host slowed. Rays are
+/// independent, so the pixels do not depend on the split nor on which thread ran what.
 pub fn render_chunked(
     nets: &Networks,
     method: &Method,
@@ -78,35 +56,41 @@ pub fn render_chunked(
     mut on_chunk: impl FnMut(usize),
 ) -> PassOutput {
     let pools = shard_pools();
+    let (coarse, fine) = method.evals_per_ray();
+    let rays = (RENDER_ROWS / (coarse + fine)).max(1);
     let mut out = PassOutput::default();
     let mut start = range.start;
     while start < range.end {
         let end = (start + chunk.max(1)).min(range.end);
-        let n = end - start;
-        let shards = pools.len().clamp(1, n);
-        let parts: Vec<PassOutput> = if shards == 1 {
-            vec![render_range(nets, method, background, table, start..end)]
-        } else {
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = (0..shards)
-                    .map(|k| {
-                        let (a, b) = (start + k * n / shards, start + (k + 1) * n / shards);
-                        let nets = nets.clone_networks();
-                        let pool = &pools[k];
-                        scope.spawn(move || {
-                            pool.install(move || {
-                                render_range(&nets, method, background, table, a..b)
-                            })
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().expect("render shard"))
-                    .collect()
-            })
+        let subs: Vec<std::ops::Range<usize>> = (start..end)
+            .step_by(rays)
+            .map(|a| a..(a + rays).min(end))
+            .collect();
+        let done: Vec<std::sync::OnceLock<PassOutput>> =
+            subs.iter().map(|_| std::sync::OnceLock::new()).collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let work = |nets: &Networks| loop {
+            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let Some(rays) = subs.get(i) else { break };
+            let batch = RayBatch::slice(table, rays.clone());
+            let fine = render_batch(nets, method, background, &batch).1;
+            assert!(done[i].set(fine).is_ok(), "sub-batch {i} rendered twice");
         };
-        for fine in parts {
+        let threads = pools.len().min(subs.len());
+        if threads <= 1 {
+            // On the caller, whose pool's threads share each sub-batch's rows.
+            work(nets);
+        } else {
+            let work = &work;
+            std::thread::scope(|scope| {
+                for pool in &pools[..threads] {
+                    let nets = nets.clone_networks();
+                    scope.spawn(move || pool.install(move || work(&nets)));
+                }
+            });
+        }
+        for fine in done {
+            let fine = fine.into_inner().expect("every sub-batch rendered");
             out.rgb.extend(fine.rgb);
             out.depth.extend(fine.depth);
             out.acc.extend(fine.acc);
