@@ -14,6 +14,7 @@
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use crate::config::PresetConfig;
@@ -74,6 +75,7 @@ pub struct Trainer {
     pools: Vec<rayon::ThreadPool>,
     /// Network rows per micro-batch of a shard, when set; else [`micro_batch_rows`].
     micro_batch_rows: Option<usize>,
+    spare: SpareGrads,
 }
 
 /// The seed of iteration k's random stream.
@@ -87,17 +89,41 @@ pub fn iteration_seed(seed: u64, iteration: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The sizes of every MLP's parameters (coarse or shared, then fine).
-fn param_sizes(nets: &mut Networks) -> Vec<Vec<usize>> {
-    nets.param_layout()
-        .iter()
-        .map(|l| l.iter().map(|(_, n)| *n).collect())
-        .collect()
+/// Zeroed gradient buffers for the passes and the shards' sums, each MLP's (coarse or
+/// shared, then fine) given back once added and reused from step to step: a fresh buffer
+/// for every pass cost the paper step thousands of page faults more (2.4 MB a buffer).
+struct SpareGrads {
+    /// Every MLP's parameter sizes.
+    sizes: Vec<Vec<usize>>,
+    /// The buffers given back, per MLP.
+    free: Vec<Mutex<Vec<Vec<Vec<f32>>>>>,
 }
 
-/// A zeroed gradient buffer per parameter of one MLP of these `sizes`.
-fn zero_grads(sizes: &[usize]) -> Vec<Vec<f32>> {
-    sizes.iter().map(|&n| vec![0f32; n]).collect()
+impl SpareGrads {
+    fn new(nets: &mut Networks) -> Self {
+        let sizes: Vec<Vec<usize>> = nets
+            .param_layout()
+            .iter()
+            .map(|l| l.iter().map(|(_, n)| *n).collect())
+            .collect();
+        let free = sizes.iter().map(|_| Mutex::new(Vec::new())).collect();
+        Self { sizes, free }
+    }
+
+    /// A zeroed buffer per parameter of MLP `net`.
+    fn take(&self, net: usize) -> Vec<Vec<f32>> {
+        match self.free[net].lock().expect("spare gradients").pop() {
+            Some(mut g) => {
+                g.iter_mut().for_each(|p| p.fill(0.0));
+                g
+            }
+            None => self.sizes[net].iter().map(|&n| vec![0f32; n]).collect(),
+        }
+    }
+
+    fn give(&self, net: usize, g: Vec<Vec<f32>>) {
+        self.free[net].lock().expect("spare gradients").push(g);
+    }
 }
 
 impl Trainer {
@@ -108,6 +134,7 @@ impl Trainer {
             .iter()
             .map(|l| Adam::new(&l.iter().map(|(_, n)| *n).collect::<Vec<_>>()))
             .collect();
+        let spare = SpareGrads::new(&mut nets);
         let mut trainer = Self {
             method,
             preset,
@@ -117,6 +144,7 @@ impl Trainer {
             shards: 1,
             pools: Vec::new(),
             micro_batch_rows: None,
+            spare,
         };
         trainer.set_shards(rayon::current_num_threads())?;
         Ok(trainer)
@@ -168,13 +196,13 @@ impl Trainer {
             .map(|&i| self.method.ray_weight(table.lossmult[i]))
             .sum();
         let (results, mut times) = self.run_shards(table, &idx, lossmult_sum, seed);
-        let mut grads = results[0].grads.clone();
-        let (mut loss, mut sse) = (0f64, 0f64);
-        for (k, r) in results.iter().enumerate() {
-            if k > 0 {
-                for (acc, g) in grads.iter_mut().flatten().zip(r.grads.iter().flatten()) {
-                    acc.iter_mut().zip(g).for_each(|(a, v)| *a += v);
-                }
+        let mut results = results.into_iter();
+        let first = results.next().expect("at least one shard");
+        let (mut grads, mut loss, mut sse) = (first.grads, first.loss, first.sse);
+        for r in results {
+            for (k, shard_grads) in r.grads.into_iter().enumerate() {
+                add_into(&mut grads[k], &shard_grads);
+                self.spare.give(k, shard_grads);
             }
             loss += r.loss;
             sse += r.sse;
@@ -191,6 +219,9 @@ impl Trainer {
             }
         }
         times.optimizer = t_opt.elapsed().as_secs_f64();
+        for (k, g) in grads.into_iter().enumerate() {
+            self.spare.give(k, g);
+        }
         times.total = t_step.elapsed().as_secs_f64();
         StepStats {
             loss,
@@ -206,7 +237,7 @@ impl Trainer {
     /// task that whichever thread is free takes next, each thread with its own copy of the
     /// networks. A static split of shards to threads waited on the core the host slowed
     /// (one shard 5–25 % behind the other in most of a bench's steps). Returns each
-    /// shard's sums, as if its micro-batches had run in turn ([`fold_shard`]), and the
+    /// shard's sums, as if its micro-batches had run in turn ([`ShardSums`]), and the
     /// breakdown of the thread that finished last.
     fn run_shards(
         &mut self,
@@ -243,7 +274,7 @@ impl Trainer {
                     })
             })
             .collect();
-        let sizes = param_sizes(&mut self.nets);
+        let spare = &self.spare;
         let workers = self.pools.len().clamp(1, tasks.len());
         let done: Vec<std::sync::OnceLock<MicroBatchResult>> =
             tasks.iter().map(|_| std::sync::OnceLock::new()).collect();
@@ -255,7 +286,7 @@ impl Trainer {
             loop {
                 let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 let Some(task) = tasks.get(i) else { break };
-                let result = job.run_rays(nets, task, &sizes, &mut times);
+                let result = job.run_rays(nets, task, spare, &mut times);
                 assert!(done[i].set(result).is_ok(), "micro-batch {i} ran twice");
             }
             times.total = t_all.elapsed().as_secs_f64();
@@ -280,16 +311,15 @@ impl Trainer {
                     .collect()
             })
         };
-        let results: Vec<MicroBatchResult> = done
-            .into_iter()
-            .map(|r| r.into_inner().expect("every micro-batch ran"))
+        // Each shard's micro-batches in order (the tasks list them shard by shard).
+        let mut sums: Vec<ShardSums> = (0..idx.chunks(per).len())
+            .map(|_| ShardSums::new(spare.sizes.len()))
             .collect();
-        let sums = (0..idx.chunks(per).len())
-            .map(|k| {
-                let of_shard = tasks.iter().zip(&results).filter(|(t, _)| t.shard == k);
-                fold_shard(&sizes, of_shard.map(|(_, r)| r))
-            })
-            .collect();
+        for (task, result) in tasks.iter().zip(done) {
+            let result = result.into_inner().expect("every micro-batch ran");
+            sums[task.shard].add(result, spare);
+        }
+        let sums = sums.into_iter().map(|s| s.finish(spare)).collect();
         // Threads run concurrently: report the breakdown of the one that finished last.
         let slowest = times
             .into_iter()
@@ -299,26 +329,61 @@ impl Trainer {
     }
 }
 
-/// A shard's sums from its micro-batches' results in order: each pass's gradients added
-/// to a zeroed accumulator of its network, pass after pass, the losses and squared errors
-/// likewise. A pass's gradients were formed from zero (0 + g, which is g), so these are
-/// the bits of the passes adding into the accumulator in turn.
-fn fold_shard<'a>(
-    sizes: &[Vec<usize>],
-    micro_batches: impl Iterator<Item = &'a MicroBatchResult>,
-) -> ShardResult {
-    let mut grads: Vec<Vec<Vec<f32>>> = sizes.iter().map(|l| zero_grads(l)).collect();
-    let (mut loss, mut sse) = (0f64, 0f64);
-    for r in micro_batches {
-        for (net, g) in &r.passes {
-            for (acc, v) in grads[*net].iter_mut().zip(g) {
-                acc.iter_mut().zip(v).for_each(|(a, v)| *a += v);
+/// `acc += g`, parameter by parameter.
+fn add_into(acc: &mut [Vec<f32>], g: &[Vec<f32>]) {
+    for (a, v) in acc.iter_mut().zip(g) {
+        a.iter_mut().zip(v).for_each(|(a, v)| *a += v);
+    }
+}
+
+/// A shard's sums, from its micro-batches' results in order: each MLP's gradients pass
+/// after pass, the losses and squared errors likewise, as if the passes had added into
+/// one zeroed accumulator in turn. A pass's gradients were formed from zero (0 + g, never
+/// −0), so its first pass's buffer stands for that accumulator after it, bit for bit.
+struct ShardSums {
+    grads: Vec<Option<Vec<Vec<f32>>>>,
+    loss: f64,
+    sse: f64,
+}
+
+impl ShardSums {
+    fn new(mlps: usize) -> Self {
+        Self {
+            grads: (0..mlps).map(|_| None).collect(),
+            loss: 0.0,
+            sse: 0.0,
+        }
+    }
+
+    /// Adds the shard's next micro-batch.
+    fn add(&mut self, r: MicroBatchResult, spare: &SpareGrads) {
+        for (net, g) in r.passes {
+            match &mut self.grads[net] {
+                None => self.grads[net] = Some(g),
+                Some(acc) => {
+                    add_into(acc, &g);
+                    spare.give(net, g);
+                }
             }
         }
-        loss += r.loss;
-        sse += r.sse;
+        self.loss += r.loss;
+        self.sse += r.sse;
     }
-    ShardResult { grads, loss, sse }
+
+    /// The sums (zeros for an MLP no pass used).
+    fn finish(self, spare: &SpareGrads) -> ShardResult {
+        let grads = self
+            .grads
+            .into_iter()
+            .enumerate()
+            .map(|(net, g)| g.unwrap_or_else(|| spare.take(net)))
+            .collect();
+        ShardResult {
+            grads,
+            loss: self.loss,
+            sse: self.sse,
+        }
+    }
 }
 
 /// Guard `clip_global_norm`: scales every gradient by `max_norm / ‖g‖` when the global
@@ -413,12 +478,12 @@ struct StepJob<'a> {
 
 impl StepJob<'_> {
     /// The coarse and fine passes of a micro-batch, each pass's parameter gradients into
-    /// a zeroed buffer of its network's parameter sizes (`sizes`).
+    /// a zeroed buffer of its network's from `spare`.
     fn run_rays(
         &self,
         nets: &mut Networks,
         task: &MicroBatch,
-        sizes: &[Vec<usize>],
+        spare: &SpareGrads,
         times: &mut StepTimes,
     ) -> MicroBatchResult {
         let MicroBatch {
@@ -444,7 +509,7 @@ impl StepJob<'_> {
 
         let coarse = method.coarse_samples_from(&batch, Some(seed ^ 0xC0A5), first_ray);
         times.sampling += lap(&mut t);
-        let mut coarse_grads = zero_grads(&sizes[0]);
+        let mut coarse_grads = spare.take(0);
         let (cpass, closs) = self.pass(
             nets.coarse.as_mut(),
             &batch,
@@ -464,7 +529,7 @@ impl StepJob<'_> {
             Some(f) => f.as_mut(),
             None => nets.coarse.as_mut(),
         };
-        let mut fine_grads = zero_grads(&sizes[fine_index]);
+        let mut fine_grads = spare.take(fine_index);
         let (fpass, floss) = self.pass(
             fine_net,
             &batch,
