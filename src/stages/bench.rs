@@ -82,7 +82,8 @@ pub struct BenchRow {
     pub batch_rays: usize,
     pub samples_per_step: usize,
     pub macs_per_sample: usize,
-    /// Mean seconds per step, and its breakdown (wall clock; the slowest shard's).
+    /// Mean seconds per step, and its breakdown (wall clock; of the thread that finished
+    /// last).
     pub step: StepTimes,
     /// Mean CPU seconds per step, every thread of the process.
     pub step_cpu_s: f64,
@@ -95,7 +96,8 @@ pub struct BenchRow {
     /// The step's MLP FLOPs per CPU second (per core-second).
     pub step_gflops_per_cpu_s: f64,
     /// The render stage's path (`render_chunked`: chunks of the preset's `chunk_rays`,
-    /// each split into one shard per thread), forward only.
+    /// each chunk's sub-batches taken by one single-threaded pool per thread), forward
+    /// only.
     pub render_rays_per_s: f64,
     pub render_gflops: f64,
     pub render_gflops_per_cpu_s: f64,
@@ -490,8 +492,8 @@ fn time_steps(trainer: &mut Trainer, table: &RayTable, steps: usize) -> TimedSte
 }
 
 /// Wall and CPU seconds of rendering the first `rays` rays of `table` through the render
-/// stage's path (chunks of `chunk_rays`, each split into one shard per thread), forward
-/// only, deterministic; a first pass warms the shards' buffers.
+/// stage's path (chunks of `chunk_rays`, their sub-batches taken by one single-threaded
+/// pool per thread), forward only, deterministic; a first pass warms the threads' buffers.
 fn time_render(trainer: &Trainer, table: &RayTable, rays: usize) -> (f64, f64) {
     let render = || {
         render_chunked(
