@@ -18,6 +18,38 @@ pub fn single_thread_pools(
         .collect()
 }
 
+/// The results of `task(state, i)` for every i < n, in task order: thread k runs on
+/// `pools[k]` with `states[k]` (as many threads as states, at most one per pool) and takes
+/// the next task whenever it is free, so a core the host slows holds up no other's work.
+/// Which thread ran which task changes nothing but the timing.
+pub fn tasks_in_turn<S: Send, R: Send + Sync>(
+    pools: &[rayon::ThreadPool],
+    states: &mut [S],
+    n: usize,
+    task: impl Fn(&mut S, usize) -> R + Sync,
+) -> Vec<R> {
+    let done: Vec<std::sync::OnceLock<R>> = (0..n).map(|_| std::sync::OnceLock::new()).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let (done_ref, next, task) = (&done, &next, &task);
+    std::thread::scope(|scope| {
+        for (state, pool) in states.iter_mut().zip(pools) {
+            scope.spawn(move || {
+                pool.install(|| loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= n {
+                        break;
+                    }
+                    let result = task(state, i);
+                    assert!(done_ref[i].set(result).is_ok(), "task {i} ran twice");
+                })
+            });
+        }
+    });
+    done.into_iter()
+        .map(|r| r.into_inner().expect("every task ran"))
+        .collect()
+}
+
 /// One single-threaded pool per core, for data-parallel rendering (see
 /// `Trainer::step` for why shards beat one multi-threaded pass on dfdx). If the pools
 /// cannot be started, rendering falls back to one pass.
@@ -66,31 +98,19 @@ pub fn render_chunked(
             .step_by(rays)
             .map(|a| a..(a + rays).min(end))
             .collect();
-        let done: Vec<std::sync::OnceLock<PassOutput>> =
-            subs.iter().map(|_| std::sync::OnceLock::new()).collect();
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let work = |nets: &Networks| loop {
-            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-            let Some(rays) = subs.get(i) else { break };
-            let batch = RayBatch::slice(table, rays.clone());
-            let fine = render_batch(nets, method, background, &batch).1;
-            assert!(done[i].set(fine).is_ok(), "sub-batch {i} rendered twice");
+        let render = |nets: &Networks, i: usize| {
+            let batch = RayBatch::slice(table, subs[i].clone());
+            render_batch(nets, method, background, &batch).1
         };
         let threads = pools.len().min(subs.len());
-        if threads <= 1 {
+        let parts: Vec<PassOutput> = if threads <= 1 {
             // On the caller, whose pool's threads share each sub-batch's rows.
-            work(nets);
+            (0..subs.len()).map(|i| render(nets, i)).collect()
         } else {
-            let work = &work;
-            std::thread::scope(|scope| {
-                for pool in &pools[..threads] {
-                    let nets = nets.clone_networks();
-                    scope.spawn(move || pool.install(move || work(&nets)));
-                }
-            });
-        }
-        for fine in done {
-            let fine = fine.into_inner().expect("every sub-batch rendered");
+            let mut clones: Vec<Networks> = (0..threads).map(|_| nets.clone_networks()).collect();
+            tasks_in_turn(pools, &mut clones, subs.len(), |nets, i| render(nets, i))
+        };
+        for fine in parts {
             out.rgb.extend(fine.rgb);
             out.depth.extend(fine.depth);
             out.acc.extend(fine.acc);

@@ -82,8 +82,7 @@ pub struct BenchRow {
     pub batch_rays: usize,
     pub samples_per_step: usize,
     pub macs_per_sample: usize,
-    /// Mean seconds per step, and its breakdown (wall clock; of the thread that finished
-    /// last).
+    /// Mean seconds per step, and its breakdown (wall clock; of the busiest thread).
     pub step: StepTimes,
     /// Mean CPU seconds per step, every thread of the process.
     pub step_cpu_s: f64,

@@ -25,7 +25,7 @@ use crate::method::Method;
 use crate::metrics::mse_to_psnr;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
-use crate::render::chunked::single_thread_pools;
+use crate::render::chunked::{single_thread_pools, tasks_in_turn};
 use crate::render::pass::{composite_pass, PassOutput, Supervision};
 use crate::train::optim::Adam;
 
@@ -238,7 +238,7 @@ impl Trainer {
     /// networks. A static split of shards to threads waited on the core the host slowed
     /// (one shard 5–25 % behind the other in most of a bench's steps). Returns each
     /// shard's sums, as if its micro-batches had run in turn ([`ShardSums`]), and the
-    /// breakdown of the thread that finished last.
+    /// breakdown of the busiest thread.
     fn run_shards(
         &mut self,
         table: &RayTable,
@@ -275,52 +275,38 @@ impl Trainer {
             })
             .collect();
         let spare = &self.spare;
-        let workers = self.pools.len().clamp(1, tasks.len());
-        let done: Vec<std::sync::OnceLock<MicroBatchResult>> =
-            tasks.iter().map(|_| std::sync::OnceLock::new()).collect();
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        // Takes the next task until none is left; the thread's time breakdown.
-        let work = |nets: &mut Networks| {
-            let t_all = Instant::now();
-            let mut times = StepTimes::default();
-            loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some(task) = tasks.get(i) else { break };
-                let result = job.run_rays(nets, task, spare, &mut times);
-                assert!(done[i].set(result).is_ok(), "micro-batch {i} ran twice");
-            }
-            times.total = t_all.elapsed().as_secs_f64();
-            times
+        // A thread's time breakdown, its total the sum of its tasks' wall time.
+        let run = |(nets, times): &mut (&mut Networks, StepTimes), i: usize| {
+            let t = Instant::now();
+            let result = job.run_rays(nets, &tasks[i], spare, times);
+            times.total += t.elapsed().as_secs_f64();
+            result
         };
-        // One shard runs on the caller, whose pool's threads share its passes' rows.
-        let times = if shards == 1 {
-            vec![work(&mut self.nets)]
+        let (results, times): (Vec<MicroBatchResult>, Vec<StepTimes>) = if shards == 1 {
+            // On the caller, whose pool's threads share its passes' rows.
+            let mut state = (&mut self.nets, StepTimes::default());
+            let results = (0..tasks.len()).map(|i| run(&mut state, i)).collect();
+            (results, vec![state.1])
         } else {
+            let workers = self.pools.len().clamp(1, tasks.len());
             let mut clones: Vec<Networks> =
                 (0..workers).map(|_| self.nets.clone_networks()).collect();
-            let work = &work;
-            std::thread::scope(|scope| {
-                let handles: Vec<_> = clones
-                    .iter_mut()
-                    .zip(&self.pools)
-                    .map(|(nets, pool)| scope.spawn(move || pool.install(|| work(nets))))
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().expect("training thread"))
-                    .collect()
-            })
+            let mut states: Vec<(&mut Networks, StepTimes)> = clones
+                .iter_mut()
+                .map(|nets| (nets, StepTimes::default()))
+                .collect();
+            let results = tasks_in_turn(&self.pools, &mut states, tasks.len(), run);
+            (results, states.into_iter().map(|(_, t)| t).collect())
         };
         // Each shard's micro-batches in order (the tasks list them shard by shard).
         let mut sums: Vec<ShardSums> = (0..idx.chunks(per).len())
             .map(|_| ShardSums::new(spare.sizes.len()))
             .collect();
-        for (task, result) in tasks.iter().zip(done) {
-            let result = result.into_inner().expect("every micro-batch ran");
+        for (task, result) in tasks.iter().zip(results) {
             sums[task.shard].add(result, spare);
         }
         let sums = sums.into_iter().map(|s| s.finish(spare)).collect();
-        // Threads run concurrently: report the breakdown of the one that finished last.
+        // Threads run concurrently: report the busiest one's breakdown.
         let slowest = times
             .into_iter()
             .max_by(|a, b| a.total.total_cmp(&b.total))
