@@ -453,8 +453,7 @@ fn block_dampings(
             // e^{−4^l·v/2} = (e^{−4^{l−1}·v/2})⁴: two squarings instead of an exp.
             let (below, this) = damp.split_at_mut(l);
             for (d, &p) in this[0].iter_mut().zip(&below[l - 1]) {
-                let p2 = p * p;
-                *d = p2 * p2;
+                *d = fourth_power(p);
             }
         }
     }
@@ -475,10 +474,17 @@ fn damping_of_band(
     }
     let mut d = damp[l - l % EXACT_DAMPING_EVERY][j];
     for _ in 0..l % EXACT_DAMPING_EVERY {
-        let p2 = d * d;
-        d = p2 * p2;
+        d = fourth_power(d);
     }
     d
+}
+
+/// The next band's damping from this one's: (p²)², the two squarings every path takes in
+/// this order (the AVX2 path in its registers), so that all give the same bits.
+#[inline(always)]
+fn fourth_power(p: f64) -> f64 {
+    let p2 = p * p;
+    p2 * p2
 }
 
 /// One point with a coordinate beyond the vector path: that coordinate's octaves from
