@@ -600,51 +600,61 @@ mod x86 {
             for g0 in (0..n).step_by(8) {
                 let lane = |k: usize| Self::lane(g0, k);
                 let load = |a: &[f64], k: usize| F64x8::load(a.as_ptr().add(lane(k)));
-                let mut s: [F64x8; 3] = simd::lanes(|k| load(&sd[..], k));
-                let mut c: [F64x8; 3] = simd::lanes(|k| load(&cd[..], k));
-                // Coordinate k's damping of the current band: the table's at the exact
-                // bands, the fourth power of the band below's between (as in
-                // `block_dampings`). Once all eight are below NEGLIGIBLE_DAMPING, the
-                // coordinate's bands are +0 in all eight points from there on: the
-                // dampings only fall (within 1e-12 relative), so every later product would
-                // flush to +0 as well. The dampings of points past n are 1, never below.
-                // (Band 0 is an exact band: its load replaces this placeholder.)
-                let mut d = [two; 3];
-                let mut dead = [false; 3];
-                for l in 0..bands {
-                    let at = l * layout.step;
-                    for k in 0..3 {
-                        if damped && !dead[k] {
-                            d[k] = if l % EXACT_DAMPING_EVERY == 0 {
+                // Feature f's row of the group, unchecked: a one-run layout's positions
+                // are below 6·bands ≤ the buffer's rows (`octave_rows` checked the layout).
+                let feat_rows = feat.as_mut_ptr();
+                let row_of = |f: usize| {
+                    debug_assert!(f < 6 * bands);
+                    (*feat_rows.add(f)).as_mut_ptr()
+                };
+                // Coordinate by coordinate: one chain's sines, cosines and dampings stay in
+                // registers (all three coordinates' spilled to the stack).
+                for k in 0..3 {
+                    let mut s = load(&sd[..], k);
+                    let mut c = load(&cd[..], k);
+                    // The coordinate's damping of the current band: the table's at the
+                    // exact bands, the fourth power of the band below's between (as in
+                    // `block_dampings`). Once all eight are below NEGLIGIBLE_DAMPING, the
+                    // coordinate's bands are +0 in all eight points from there on: the
+                    // dampings only fall (within 1e-12 relative), so every later product
+                    // would flush to +0 as well. The dampings of points past n are 1, never
+                    // below. (Band 0 is an exact band: its load replaces this placeholder.)
+                    let mut d = two;
+                    let mut live = bands;
+                    for l in 0..bands {
+                        let at = l * layout.step + k;
+                        if damped {
+                            d = if l % EXACT_DAMPING_EVERY == 0 {
                                 load(&damp[l], k)
                             } else {
-                                let p2 = d[k].mul(d[k]);
+                                let p2 = d.mul(d);
                                 p2.mul(p2)
                             };
-                            let lo = _mm256_cmp_pd::<_CMP_LT_OQ>(d[k].0, tiny);
-                            let hi = _mm256_cmp_pd::<_CMP_LT_OQ>(d[k].1, tiny);
-                            dead[k] = _mm256_movemask_pd(_mm256_and_pd(lo, hi)) == 0b1111;
-                        }
-                        if dead[k] {
-                            let zero = _mm256_setzero_ps();
-                            _mm256_store_ps(feat[at + k].as_mut_ptr(), zero);
-                            _mm256_store_ps(feat[at + layout.cos_offset + k].as_mut_ptr(), zero);
-                            continue;
+                            let lo = _mm256_cmp_pd::<_CMP_LT_OQ>(d.0, tiny);
+                            let hi = _mm256_cmp_pd::<_CMP_LT_OQ>(d.1, tiny);
+                            if _mm256_movemask_pd(_mm256_and_pd(lo, hi)) == 0b1111 {
+                                live = l;
+                                break;
+                            }
                         }
                         let (rs, rc) = if damped {
-                            (
-                                flush(s[k].mul(d[k]).to_f32()),
-                                flush(c[k].mul(d[k]).to_f32()),
-                            )
+                            (flush(s.mul(d).to_f32()), flush(c.mul(d).to_f32()))
                         } else {
-                            (s[k].to_f32(), c[k].to_f32())
+                            (s.to_f32(), c.to_f32())
                         };
-                        _mm256_store_ps(feat[at + k].as_mut_ptr(), rs);
-                        _mm256_store_ps(feat[at + layout.cos_offset + k].as_mut_ptr(), rc);
-                        // Sines (2·s)·c, cosines (c − s)(c + s).
-                        let (a, b) = (s[k], c[k]);
-                        s[k] = two.mul(a).mul(b);
-                        c[k] = b.sub(a).mul(b.add(a));
+                        _mm256_store_ps(row_of(at), rs);
+                        _mm256_store_ps(row_of(at + layout.cos_offset), rc);
+                        // Sines (s + s)·c (2·s exactly, off the multipliers), cosines
+                        // (c − s)(c + s).
+                        let (a, b) = (s, c);
+                        s = a.add(a).mul(b);
+                        c = b.sub(a).mul(b.add(a));
+                    }
+                    let zero = _mm256_setzero_ps();
+                    for l in live..bands {
+                        let at = l * layout.step + k;
+                        _mm256_store_ps(row_of(at), zero);
+                        _mm256_store_ps(row_of(at + layout.cos_offset), zero);
                     }
                 }
                 // Eight features of the group at a time, transposed to eight of each row;
@@ -652,8 +662,12 @@ mod x86 {
                 let points = (n - g0).min(8);
                 let row: [*mut f32; 8] =
                     simd::lanes(|g| rows.add((g0 + g) * stride + layout.first));
-                let eight =
-                    |f0: usize| transpose(simd::lanes(|q| _mm256_load_ps(feat[f0 + q].as_ptr())));
+                // Unchecked as `row_of`: f0 + q < 6·bands rounded up to eight, ≤ the rows.
+                let eight = |f0: usize| {
+                    transpose(simd::lanes(|q| {
+                        _mm256_load_ps((*feat_rows.add(f0 + q)).as_ptr())
+                    }))
+                };
                 let whole = if points == 8 { width / 8 * 8 } else { 0 };
                 for f0 in (0..whole).step_by(8) {
                     let t = eight(f0);
