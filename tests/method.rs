@@ -387,3 +387,34 @@ fn position_rows_of_any_range_are_the_bits_of_the_whole_pass() {
         }
     }
 }
+
+#[test]
+fn view_features_are_each_rays_own_encoding_in_batches_of_any_length() {
+    // The view directions go to the batched encoder many rays a call; each ray's row must
+    // be the positional encoding of that ray's own direction, in every call (150 rays: two
+    // whole calls and a partial one; 1 ray: a partial call alone).
+    use msnerf::field::encoding::{pe_width, positional_encoding};
+    use msnerf::method::DIRECTION_BANDS;
+    use msnerf::ray::batch::RayBatch;
+    use msnerf::stages::bench::synthetic_rays;
+    let m = method("nerf", "cpu");
+    for rays in [150, 1] {
+        let table = synthetic_rays(rays, 5);
+        let batch = RayBatch::slice(&table, 0..rays);
+        let samples = m.coarse_samples(&batch, Some(3));
+        let views = m.view_features(&batch, &samples);
+        let w = pe_width(DIRECTION_BANDS);
+        assert_eq!(views.rows.len(), rays * w);
+        assert_eq!(views.repeat, samples.evals_per_ray());
+        for r in 0..rays {
+            let mut want = vec![0f32; w];
+            positional_encoding(batch.viewdir(r), DIRECTION_BANDS, &mut want);
+            let got = &views.rows[r * w..(r + 1) * w];
+            let same = got
+                .iter()
+                .zip(&want)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "ray {r} of {rays}: {got:?} != {want:?}");
+        }
+    }
+}

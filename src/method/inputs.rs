@@ -19,6 +19,8 @@ use crate::ray::sampling::Samples;
 
 /// Samples per call of the batched encoders.
 const BLOCK: usize = 16;
+/// Rays per call of the batched encoder of the view directions.
+const VIEW_RAYS: usize = 64;
 
 impl Method {
     /// Network inputs for every evaluation of a pass: position features (rows of
@@ -63,13 +65,20 @@ impl Method {
     }
 
     /// The view-direction features of a pass: one row of 27 per ray, shared by its samples
-    /// (every element written).
+    /// (every element written). Rays go to the batched encoder [`VIEW_RAYS`] at a time: one
+    /// call a ray filled one of a vector block's sixteen points and cost a Mip-NeRF `cpu`
+    /// pass (16 samples a ray) about a tenth of its encoding time.
     pub fn view_features(&self, batch: &RayBatch, samples: &Samples) -> ViewDirs {
         let mut d = fused::pooled_vec(batch.len() * DIR_FEATURES);
-        d.par_chunks_mut(DIR_FEATURES)
+        d.par_chunks_mut(VIEW_RAYS * DIR_FEATURES)
             .enumerate()
-            .for_each(|(r, dr)| {
-                encoding::positional_encoding(batch.viewdir(r), DIRECTION_BANDS, dr)
+            .for_each(|(c, dc)| {
+                let mut dirs = [[0f32; 3]; VIEW_RAYS];
+                let dirs = &mut dirs[..dc.len() / DIR_FEATURES];
+                for (i, v) in dirs.iter_mut().enumerate() {
+                    *v = batch.viewdir(c * VIEW_RAYS + i);
+                }
+                encoding::positional_encoding_rows(dirs, DIRECTION_BANDS, dc, DIR_FEATURES);
             });
         ViewDirs::per_ray(d, samples.evals_per_ray())
     }
