@@ -608,7 +608,8 @@ mod x86 {
                     (*feat_rows.add(f)).as_mut_ptr()
                 };
                 // Coordinate by coordinate: one chain's sines, cosines and dampings stay in
-                // registers (all three coordinates' spilled to the stack).
+                // registers (all three coordinates' at once, 18 vectors, were spilled to the
+                // stack every band).
                 for k in 0..3 {
                     let mut s = load(&sd[..], k);
                     let mut c = load(&cd[..], k);
