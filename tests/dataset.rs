@@ -450,6 +450,27 @@ fn nonfinite_transform_matrix() {
 }
 
 #[test]
+fn nan_and_infinity_inside_strings_are_kept() {
+    // The loader turns Python's bare NaN/Infinity tokens into null before parsing; inside a
+    // string they are text, also after an escaped quote. A file_path that spells them must
+    // still name its image.
+    let (_tmp, data) = good_split("nan_in_string");
+    let name = r#"q"NaN" -Infinity"#;
+    std::fs::rename(
+        data.join("train/r_1.png"),
+        data.join(format!("train/{name}.png")),
+    )
+    .unwrap();
+    let mut v = transforms(&data);
+    v["frames"][1]["file_path"] = json!(format!("./train/{name}"));
+    set_transforms(&data, &v);
+    let text = std::fs::read_to_string(data.join("transforms_train.json")).unwrap();
+    assert!(text.contains(r#"q\"NaN\" -Infinity"#), "{text}");
+    let split = DatasetSplit::open_blender(&data, "train", 4);
+    assert!(split.is_ok(), "{:#}", split.err().unwrap());
+}
+
+#[test]
 fn non_rigid_transform_matrix() {
     let cases: [(&str, fn(&mut Value)); 3] = [
         ("orthonormal", |m| {

@@ -474,34 +474,3 @@ fn nonfinite_to_null(text: &str) -> std::borrow::Cow<'_, str> {
     out.push_str(&text[start..]);
     std::borrow::Cow::Owned(out)
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn nonfinite_tokens_become_null_outside_strings_only() {
-        let s = r#"{"a": [NaN, -Infinity, Infinity, 1], "b": "NaN \" Infinity"}"#;
-        let v: Value = serde_json::from_str(&nonfinite_to_null(s)).unwrap();
-        assert_eq!(v["a"], serde_json::json!([null, null, null, 1]));
-        assert_eq!(v["b"], "NaN \" Infinity");
-    }
-
-    #[test]
-    fn rigid_check() {
-        let mut m = [
-            [1.0, 0.0, 0.0, 3.0],
-            [0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
-        assert!(check_rigid(&m).is_ok());
-        m[0][0] = 1.01;
-        assert!(check_rigid(&m).unwrap_err().contains("orthonormal"));
-        m[0][0] = -1.0;
-        assert!(check_rigid(&m).unwrap_err().contains("reflection"));
-        m[0][0] = 1.0;
-        m[3][0] = 0.5;
-        assert!(check_rigid(&m).unwrap_err().contains("last row"));
-    }
-}
