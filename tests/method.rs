@@ -18,6 +18,11 @@ fn method(name: &str, preset: &str) -> Method {
     Method::load(name, &load_preset(preset).unwrap()).unwrap()
 }
 
+/// The same length and the same bits, element by element (−0 ≠ +0, NaN = NaN of its bits).
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
+}
+
 #[test]
 fn shipped_methods_resolve_to_their_references_parts() {
     let nerf = method("nerf", "cpu");
@@ -380,8 +385,10 @@ fn position_rows_of_any_range_are_the_bits_of_the_whole_pass() {
                             &mut got[r0 * in_f..rows.end * in_f],
                         );
                     }
-                    let same = got.iter().zip(&x).all(|(a, b)| a.to_bits() == b.to_bits());
-                    assert!(same, "{name} / {preset}: ranges of {step} rows differ");
+                    assert!(
+                        same_bits(&got, &x),
+                        "{name} / {preset}: ranges of {step} rows differ"
+                    );
                 }
             }
         }
@@ -410,11 +417,10 @@ fn view_features_are_each_rays_own_encoding_in_batches_of_any_length() {
             let mut want = vec![0f32; w];
             positional_encoding(batch.viewdir(r), DIRECTION_BANDS, &mut want);
             let got = &views.rows[r * w..(r + 1) * w];
-            let same = got
-                .iter()
-                .zip(&want)
-                .all(|(a, b)| a.to_bits() == b.to_bits());
-            assert!(same, "ray {r} of {rays}: {got:?} != {want:?}");
+            assert!(
+                same_bits(got, &want),
+                "ray {r} of {rays}: {got:?} != {want:?}"
+            );
         }
     }
 }
