@@ -86,6 +86,8 @@ pub struct BenchRow {
     pub step: StepTimes,
     /// Mean CPU seconds per step, every thread of the process.
     pub step_cpu_s: f64,
+    /// The fastest step's wall seconds (for comparisons with another program's fastest).
+    pub step_best_s: f64,
     pub train_rays_per_s: f64,
     pub train_samples_per_s: f64,
     /// MLP FLOPs (6 × MACs × samples: forward + backward) over the MLP's forward+backward
@@ -100,6 +102,8 @@ pub struct BenchRow {
     pub render_rays_per_s: f64,
     pub render_gflops: f64,
     pub render_gflops_per_cpu_s: f64,
+    /// Mean seconds of a render pass (four times a step's rays; up to three passes, as
+    /// many as start within a second), wall and CPU.
     pub render_s: f64,
     pub render_cpu_s: f64,
     /// Minor page faults per timed training step (fresh, untouched memory), and the
@@ -439,6 +443,7 @@ pub fn bench_one(
         macs_per_sample: macs,
         step,
         step_cpu_s: timed.cpu_s,
+        step_best_s: timed.best_s,
         train_rays_per_s: p.train.batch_rays as f64 / step.total,
         train_samples_per_s: samples_per_step as f64 / step.total,
         mlp_gflops: flops / (step.mlp_forward + step.mlp_backward) / 1e9,
@@ -462,6 +467,8 @@ struct TimedSteps {
     step: StepTimes,
     /// CPU seconds of the whole process per step.
     cpu_s: f64,
+    /// The fastest step's wall seconds.
+    best_s: f64,
     /// Minor page faults per step.
     faults: f64,
 }
@@ -471,8 +478,11 @@ fn time_steps(trainer: &mut Trainer, table: &RayTable, steps: usize) -> TimedSte
     trainer.step(table, None, 0, 1e-4);
     let mut acc = StepTimes::default();
     let (faults0, cpu0) = (minor_faults(), process_cpu_seconds());
+    let mut best_s = f64::INFINITY;
     for it in 1..=steps {
-        acc += trainer.step(table, None, it, 1e-4).times;
+        let times = trainer.step(table, None, it, 1e-4).times;
+        best_s = best_s.min(times.total);
+        acc += times;
     }
     let k = steps as f64;
     TimedSteps {
@@ -486,13 +496,24 @@ fn time_steps(trainer: &mut Trainer, table: &RayTable, steps: usize) -> TimedSte
             total: acc.total / k,
         },
         cpu_s: (process_cpu_seconds() - cpu0) / k,
+        best_s,
         faults: (minor_faults() - faults0) / k,
     }
 }
 
-/// Wall and CPU seconds of rendering the first `rays` rays of `table` through the render
-/// stage's path (chunks of `chunk_rays`, their sub-batches taken by one single-threaded
-/// pool per thread), forward only, deterministic; a first pass warms the threads' buffers.
+/// Most timed passes of a configuration's render (after a warm-up pass): one pass of a
+/// `cpu` configuration lasts ~0.1 s, short enough for a moment of the shared host's to
+/// move it.
+const RENDER_PASSES: usize = 3;
+
+/// Seconds after which no further render pass starts (a `paper` pass lasts ~3 s).
+const RENDER_SECONDS: f64 = 1.0;
+
+/// Mean wall and CPU seconds of a pass rendering the first `rays` rays of `table` through
+/// the render stage's path (chunks of `chunk_rays`, their sub-batches taken by one
+/// single-threaded pool per thread), forward only, deterministic; a first pass warms the
+/// threads' buffers, then passes are timed until [`RENDER_PASSES`] have run or
+/// [`RENDER_SECONDS`] have passed.
 fn time_render(trainer: &Trainer, table: &RayTable, rays: usize) -> (f64, f64) {
     let render = || {
         render_chunked(
@@ -507,8 +528,16 @@ fn time_render(trainer: &Trainer, table: &RayTable, rays: usize) -> (f64, f64) {
     };
     render();
     let (t, cpu0) = (Instant::now(), process_cpu_seconds());
-    render();
-    (t.elapsed().as_secs_f64(), process_cpu_seconds() - cpu0)
+    let mut passes = 0;
+    while passes == 0 || (passes < RENDER_PASSES && t.elapsed().as_secs_f64() < RENDER_SECONDS) {
+        render();
+        passes += 1;
+    }
+    let k = passes as f64;
+    (
+        t.elapsed().as_secs_f64() / k,
+        (process_cpu_seconds() - cpu0) / k,
+    )
 }
 
 impl BenchReport {
@@ -528,12 +557,13 @@ fn pct(x: f64, of: f64) -> String {
 }
 
 /// The columns of a configuration's row in [`markdown`].
-const ROW_HEADER: [&str; 25] = [
+const ROW_HEADER: [&str; 26] = [
     "arch",
     "method",
     "shards",
     "samples/step",
     "step s",
+    "best step s",
     "step CPU s",
     "sampling",
     "encoding",
@@ -607,6 +637,7 @@ fn row_cells(r: &BenchReport, x: &BenchRow) -> Vec<String> {
         x.shards.to_string(),
         x.samples_per_step.to_string(),
         f(t.total, 3),
+        f(x.step_best_s, 3),
         f(x.step_cpu_s, 3),
         f(t.sampling, 3),
         f(t.encoding, 3),
