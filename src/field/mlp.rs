@@ -672,10 +672,14 @@ impl Field for Mlp {
         });
         let loss: Tensor<Rank0, f32, Cpu, _> = dev.zeros().put_tape(tape);
         let mut grads = loss.backward();
-        let params = self.params_mut();
-        for ((_, p), acc) in params.into_iter().zip(grad_acc.iter_mut()) {
+        // The parameters are only read here: their host copies stay valid for the next
+        // pass (a shard's micro-batches, Mip-NeRF's fine pass), which would otherwise pack
+        // the weights again (~0.1 ms for the `cpu` network, ~3 ms for the paper's).
+        let packed = std::mem::take(&mut self.weights);
+        for ((_, p), acc) in self.params_mut().into_iter().zip(grad_acc.iter_mut()) {
             p.add_grad_into(&mut grads, acc);
         }
+        self.weights = packed;
         (forward, t1.elapsed().as_secs_f64())
     }
 }
