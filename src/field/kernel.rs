@@ -571,11 +571,33 @@ unsafe fn tile<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     }
 }
 
+/// Steps along k by which a product reading A down its columns asks for A's lines ahead.
+const A_AHEAD: usize = 8;
+
+/// Term `t`'s chains over k for one tile. A product that reads A down its columns (a
+/// weight gradient, `Xᵀ·G` over a block's rows) takes one line of A a step, rows `a_ks`
+/// apart; at 256 wide they fall into 4 of L1's 64 sets, do not stay there from one tile
+/// to the next, and are asked for [`A_AHEAD`] steps early. Measured (paper network, steps
+/// alternated in one process, with C's prefetch on): backward −4 to −6 %.
+#[inline(always)]
+unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
+    acc: [[L::F; NV]; MR],
+    t: &Op,
+    row0: usize,
+    col0: usize,
+) -> [[L::F; NV]; MR] {
+    if t.a_rs == 1 && t.a_ks >= PACK_MIN_STRIDE {
+        chains::<L, MR, NV, true>(acc, t, row0, col0)
+    } else {
+        chains::<L, MR, NV, false>(acc, t, row0, col0)
+    }
+}
+
 // Indexed loops on purpose: with constant indices after unrolling, the accumulators stay
 // in registers (iterator forms here left them in a stack array, stored every step).
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
-unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
+unsafe fn chains<L: Lanes, const MR: usize, const NV: usize, const PREFETCH_A: bool>(
     mut acc: [[L::F; NV]; MR],
     t: &Op,
     row0: usize,
@@ -585,6 +607,10 @@ unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
     let mut b = t.b.wrapping_add(col0);
     let (a_rs, a_ks, b_rs, b_vs) = (t.a_rs, t.a_ks, t.b_rs, t.b_vs);
     for _ in 0..t.k {
+        if PREFETCH_A {
+            // Past A's last row for the last steps: a hint, never read (wrapping, no UB).
+            L::prefetch(a.wrapping_add(A_AHEAD * a_ks));
+        }
         let mut bv = [L::zero(); NV];
         for j in 0..NV {
             bv[j] = L::load(b.add(j * b_vs));
