@@ -534,15 +534,10 @@ unsafe fn tile<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     // reading its tile of C, which for the 256-wide layers (256 KiB a layer) has left the
     // core's caches since the last block: its lines are requested before the chains run.
     // Measured (paper network, steps alternated in one process): backward −13 %.
-    let reads_c = match epi {
-        Some(e) if E == DYNAMIC => e.add_c,
-        Some(_) => E & ADD_C != 0,
-        None => false,
-    };
-    if reads_c {
+    if epi.is_some_and(|e| steps_of::<E>(e) & ADD_C != 0) {
         for i in 0..MR {
             let row = cp.add(i * c_rs);
-            for j in (0..NV * L::V).step_by(16) {
+            for j in (0..NV * L::V).step_by(LINE_FLOATS) {
                 L::prefetch(row.add(j));
             }
             L::prefetch(row.add(NV * L::V - 1));
@@ -571,13 +566,28 @@ unsafe fn tile<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     }
 }
 
+/// The epilogue steps a tile compiled for `E` runs: `E` itself, a constant for every `E`
+/// but [`DYNAMIC`] (so the untaken steps compile away), else `epi`'s own.
+#[inline(always)]
+fn steps_of<const E: u8>(epi: &Epilogue) -> u8 {
+    if E == DYNAMIC {
+        epi.steps()
+    } else {
+        E
+    }
+}
+
+/// Floats in a 64-byte cache line.
+const LINE_FLOATS: usize = 16;
+
 /// Steps along k by which a product reading A down its columns asks for A's lines ahead.
 const A_AHEAD: usize = 8;
 
 /// Term `t`'s chains over k for one tile. A product that reads A down its columns (a
 /// weight gradient, `Xᵀ·G` over a block's rows) takes one line of A a step, rows `a_ks`
 /// apart; at 256 wide they fall into 4 of L1's 64 sets, do not stay there from one tile
-/// to the next, and are asked for [`A_AHEAD`] steps early. Measured (paper network, steps
+/// to the next, and are asked for [`A_AHEAD`] steps early. The threshold is B's for its
+/// panel copy ([`PACK_MIN_STRIDE`]), for the same reason. Measured (paper network, steps
 /// alternated in one process, with C's prefetch on): backward −4 to −6 %.
 #[inline(always)]
 unsafe fn accumulate<L: Lanes, const MR: usize, const NV: usize>(
@@ -637,8 +647,7 @@ unsafe fn finish<L: Lanes, const MR: usize, const NV: usize, const E: u8>(
     c_rs: usize,
     epi: &Epilogue,
 ) {
-    // Constant for every E but DYNAMIC, so the untaken steps compile away.
-    let steps = if E == DYNAMIC { epi.steps() } else { E };
+    let steps = steps_of::<E>(epi);
     let on = |bit: u8| steps & bit != 0;
     let cp = c.add(row0 * c_rs + col0);
     for i in 0..MR {
