@@ -127,6 +127,7 @@ fn split(
     method: Option<&str>,
     lpips: Option<&LpipsNet>,
 ) -> Result<()> {
+    msnerf::io::ensure_writable_dir(out, "--out")?;
     let scores = score::score_split(prep, render, method, lpips)?;
     let (json, md) = score::write_scores(out, &scores)?;
     print!(

@@ -39,6 +39,24 @@ pub fn ensure_parent(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Creates the output directory `dir` (given by `flag`, e.g. `--out`) and proves it
+/// writable by creating and removing a probe file, so that a stage refuses a read-only
+/// or full destination before any work rather than after it (permission bits alone do
+/// not tell: root ignores them, a read-only mount does not).
+pub fn ensure_writable_dir(dir: &Path, flag: &str) -> Result<()> {
+    fs::create_dir_all(dir)
+        .with_context(|| format!("{flag} {}: cannot create the directory", dir.display()))?;
+    let probe = dir.join(format!(".msnerf-write-probe-{}", std::process::id()));
+    let written = File::create(&probe).and_then(|mut f| f.write_all(b"probe"));
+    let _ = fs::remove_file(&probe);
+    written.with_context(|| {
+        format!(
+            "{flag} {}: the directory is not writable; choose another {flag}",
+            dir.display()
+        )
+    })
+}
+
 /// Writes a file atomically: `write` fills `<path>.tmp`, which is then renamed to `path`.
 /// On error the temporary file is removed and `path` is left untouched.
 pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
@@ -52,7 +70,12 @@ where
             .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display())),
         Err(e) => {
             let _ = fs::remove_file(&tmp);
-            Err(e)
+            let kept = if path.exists() {
+                "the previous file is kept"
+            } else {
+                "nothing was written"
+            };
+            Err(e.context(format!("cannot write {} ({kept})", path.display())))
         }
     }
 }

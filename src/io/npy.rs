@@ -173,11 +173,20 @@ impl<T: NpyElement> NpyStreamWriter<T> {
             );
         }
         let mut out = self.out.take().expect("finish called twice");
-        out.flush()
-            .with_context(|| format!("cannot write {}", self.tmp.display()))?;
-        drop(out);
-        fs::rename(&self.tmp, &self.path)
-            .with_context(|| format!("cannot rename {}", self.tmp.display()))
+        // The last buffered block is written here: on a full disk this is where it fails,
+        // and the partial file goes with the error (Drop no longer sees a writer).
+        let done = out
+            .flush()
+            .with_context(|| format!("cannot write {}", self.tmp.display()))
+            .and_then(|()| {
+                drop(out);
+                fs::rename(&self.tmp, &self.path)
+                    .with_context(|| format!("cannot rename {}", self.tmp.display()))
+            });
+        if done.is_err() {
+            let _ = fs::remove_file(&self.tmp);
+        }
+        done
     }
 }
 

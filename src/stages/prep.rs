@@ -420,6 +420,7 @@ fn open_all_views(opts: &PrepOptions) -> Result<Vec<DatasetSplit>> {
 /// Prepares every split in `opts.splits`. All splits are validated before anything is written.
 pub fn run(opts: &PrepOptions) -> Result<PrepSummary> {
     let start = Instant::now();
+    crate::io::ensure_writable_dir(&opts.out, "--out")?;
     let splits = open_splits(opts)?;
     let mut out = Vec::new();
     for split in &splits {

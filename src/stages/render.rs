@@ -148,13 +148,12 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     if let Some(c) = opts.chunk_rays {
         check::count(Origin::Flag, "chunk", c, 1, check::MAX_RAYS)?;
     }
+    crate::io::ensure_writable_dir(&opts.out_dir, "--out")?;
     let (nets, meta) = load_networks(&opts.checkpoint)?;
     let manifest = SplitManifest::load(&opts.split_dir)?;
     let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
     check_images_exist(opts, &manifest)?;
     let background = manifest.background.colour();
-    std::fs::create_dir_all(&opts.out_dir)
-        .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
 
     let entries: Vec<_> = manifest
         .images

@@ -350,6 +350,7 @@ impl<'a> Run<'a> {
 /// Trains a method on a prepared dataset. Checkpoints every `checkpoint_every`
 /// iterations, at the end, and on SIGINT/SIGTERM (then returns with `interrupted`).
 pub fn train(opts: &TrainOptions) -> Result<TrainSummary> {
+    crate::io::ensure_writable_dir(&opts.out_dir, "--out")?;
     let data = TrainingData::open(opts)?;
     let mut run = Run::new(opts, &data)?;
     run.start(&data)?;

@@ -169,8 +169,7 @@ pub fn render_dataset(
         return render_llff(scene, out, progress);
     }
     let start = Instant::now();
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create output directory {}", out.display()))?;
+    crate::io::ensure_writable_dir(out, "--out")?;
     for split in Split::ALL {
         let p = transforms_path(out, split);
         if p.exists() {
@@ -247,8 +246,7 @@ pub fn render_llff(
     let cameras = scene
         .forward_cameras()
         .context("render_llff needs a forward-facing rig")?;
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create output directory {}", out.display()))?;
+    crate::io::ensure_writable_dir(out, "--out")?;
     let pb = crate::data::llff::poses_bounds_path(out);
     if pb.exists() {
         std::fs::remove_file(&pb).with_context(|| format!("cannot remove old {}", pb.display()))?;

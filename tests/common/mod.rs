@@ -54,6 +54,62 @@ pub fn ok(bin: &str, args: &[&str]) -> String {
     text
 }
 
+/// Runs a stage binary that must fail: checks the exit code, that it did not panic, and
+/// that its stderr mentions each of `must_mention`; returns the stderr.
+pub fn fails(bin: &str, args: &[&str], must_mention: &[&str]) -> String {
+    let out = Command::new(bin)
+        .args(args)
+        .output()
+        .expect("stage binary runs");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{bin} {args:?} should fail");
+    assert!(!err.contains("panicked"), "{bin} panicked: {err}");
+    for m in must_mention {
+        assert!(err.contains(m), "error should mention {m:?}: {err}");
+    }
+    err
+}
+
+/// Copies a directory tree (a prepared dataset, a run) so that a test can corrupt the copy.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(e.file_name()));
+        } else {
+            std::fs::copy(&p, to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+/// Trains `method` with the `tiny` preset for `iterations` on `prep` into `out` (the train
+/// binary, which must succeed); `extra` flags are appended. Returns its output.
+pub fn train_tiny(
+    prep: &Path,
+    out: &Path,
+    method: &str,
+    iterations: usize,
+    extra: &[&str],
+) -> String {
+    let iterations = iterations.to_string();
+    let mut args = vec![
+        "--prep",
+        s(prep),
+        "--out",
+        s(out),
+        "--method",
+        method,
+        "--preset",
+        "tiny",
+        "--iterations",
+        &iterations,
+        "--no-progress",
+    ];
+    args.extend_from_slice(extra);
+    ok(env!("CARGO_BIN_EXE_train"), &args)
+}
+
 /// Renders `split` with the checkpoint of the run directory `run` into `out` (the render
 /// binary, which must succeed); returns its output.
 pub fn render(run: &Path, split: &Path, out: &Path) -> String {
