@@ -108,6 +108,7 @@ impl SplitManifest {
                 MANIFEST_VERSION
             );
         }
+        crate::data::table_check::check_manifest(&path, &m)?;
         let mut offset = 0;
         for e in &m.images {
             if e.ray_offset != offset || e.ray_count != (e.width * e.height) as usize {
@@ -229,7 +230,8 @@ impl RayTable {
         Self::load_range(split_dir, m, 0..m.num_rays)
     }
 
-    /// Loads rows `range` of the tables (e.g. one image block for rendering).
+    /// Loads rows `range` of the tables (e.g. one image block for rendering), their values
+    /// checked ([`crate::data::table_check`]).
     pub fn load_range(
         split_dir: &Path,
         m: &SplitManifest,
@@ -260,47 +262,7 @@ impl RayTable {
             lossmult: f1("lossmult")?,
             shape: m.ray_shape,
         };
-        for (name, bad) in [
-            (
-                "origins",
-                t.origins.iter().flatten().any(|x| !x.is_finite()),
-            ),
-            (
-                "directions",
-                t.directions.iter().flatten().any(|x| !x.is_finite()),
-            ),
-            (
-                "viewdirs",
-                t.viewdirs.iter().flatten().any(|x| !x.is_finite()),
-            ),
-            (
-                "focal",
-                t.focal.iter().any(|x| !(x.is_finite() && *x > 0.0)),
-            ),
-            // s(t) = s0 + s1·t must be a size (>= 0) over the ray's whole [near, far].
-            (
-                "footprint",
-                t.footprint.iter().zip(&t.far).any(|(&[s0, s1], &far)| {
-                    !(s0.is_finite() && s1.is_finite() && s0 >= 0.0 && s0 + s1 * far >= 0.0)
-                }),
-            ),
-            (
-                "near",
-                t.near
-                    .iter()
-                    .zip(&t.far)
-                    .any(|(a, b)| !(a.is_finite() && b.is_finite() && a <= b)),
-            ),
-        ] {
-            if bad {
-                bail!(
-                    "{}: array '{}' holds invalid values \
-                     (non-finite, non-positive focal, negative footprint, or near > far)",
-                    split_dir.display(),
-                    name
-                );
-            }
-        }
+        crate::data::table_check::check_table(split_dir, m, &t, off)?;
         Ok(t)
     }
 

@@ -8,6 +8,7 @@
 //!   opened into the same split type.
 //! - [`fixture`]: writes small (or lego-sized) synthetic datasets in that layout, for tests
 //!   and benchmarks that must not depend on a download.
+//! - [`table_check`]: the values of the ray tables and the manifest, checked on load.
 
 pub mod blender;
 pub mod camera;
@@ -15,5 +16,6 @@ pub mod fixture;
 pub mod llff;
 pub mod manifest;
 pub mod pyramid;
+pub mod table_check;
 
 pub use blender::{DatasetSplit, Frame};

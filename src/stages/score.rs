@@ -212,11 +212,16 @@ impl GroundTruth {
     fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
         let v = crate::io::npy::read_rows::<f32>(&self.path, 3, offset, count)?;
         let px: Vec<[f32; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        if px.iter().flatten().any(|v| !v.is_finite()) {
+        if let Some(i) = px
+            .iter()
+            .position(|p| !p.iter().all(|c| (0.0..=1.0).contains(c)))
+        {
             bail!(
-                "{}: non-finite ground-truth colours in rows {offset}..{}",
+                "{}: array 'rgb' row {}: {:?}, expected finite colours in [0, 1] \
+                 (a corrupt table: rerun `prep` for this split)",
                 self.path.display(),
-                offset + count
+                offset + i,
+                px[i]
             );
         }
         Ok(px)

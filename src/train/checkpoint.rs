@@ -161,7 +161,7 @@ pub fn load_into(
         );
     }
     let mut npz = open(path)?;
-    let mut read = |name: String, len: usize| -> Result<Vec<f32>> {
+    let mut read = |name: String, len: usize, value: Value| -> Result<Vec<f32>> {
         let a: Array1<f32> = npz
             .by_name(&format!("{name}.npy"))
             .with_context(|| format!("{}: entry '{name}' missing or truncated", path.display()))?;
@@ -172,19 +172,53 @@ pub fn load_into(
                 a.len()
             );
         }
-        Ok(a.into_raw_vec())
+        let a = a.into_raw_vec();
+        check_values(path, &name, &a, value)?;
+        Ok(a)
     };
     let mut opts = opts;
     for (k, m) in nets.mlps_mut().into_iter().enumerate() {
         for (i, (name, p)) in m.params_mut().into_iter().enumerate() {
-            let w = read(format!("mlp{k}.{name}"), p.len())?;
+            let w = read(format!("mlp{k}.{name}"), p.len(), Value::Finite)?;
             p.write(&w);
             if let Some(o) = opts.as_deref_mut() {
-                o[k].m[i] = read(format!("adam.mlp{k}.m.{name}"), p.len())?;
-                o[k].v[i] = read(format!("adam.mlp{k}.v.{name}"), p.len())?;
+                o[k].m[i] = read(format!("adam.mlp{k}.m.{name}"), p.len(), Value::Finite)?;
+                o[k].v[i] = read(format!("adam.mlp{k}.v.{name}"), p.len(), Value::NonNegative)?;
                 o[k].step = meta.adam_steps[k];
             }
         }
+    }
+    Ok(())
+}
+
+/// What an entry's values must be: weights and first moments finite, Adam's second
+/// moments (running means of squared gradients) finite and >= 0.
+#[derive(Clone, Copy)]
+enum Value {
+    Finite,
+    NonNegative,
+}
+
+/// Guard `checkpoint_values`: a checkpoint whose weights hold a NaN renders NaN or
+/// garbage without a word, so it is refused on load, naming the entry and the first bad
+/// value.
+fn check_values(path: &Path, name: &str, values: &[f32], want: Value) -> Result<()> {
+    let ok = |v: f32| match want {
+        Value::Finite => v.is_finite(),
+        Value::NonNegative => v.is_finite() && v >= 0.0,
+    };
+    if let Some(i) = values.iter().position(|&v| !ok(v)) {
+        bail!(
+            "{}: entry '{name}' value {i} of {} is {}, expected {} \
+             (a corrupt checkpoint or a diverged run: retrain, or resume from an earlier copy)",
+            path.display(),
+            values.len(),
+            values[i],
+            match want {
+                Value::Finite => "a finite number",
+                Value::NonNegative => "a finite number >= 0",
+            }
+        );
     }
     Ok(())
 }
