@@ -21,6 +21,7 @@ use crate::method::Method;
 use crate::train::checkpoint::{self, CheckpointMeta};
 use crate::train::collapse::{Collapse, CollapseGuard};
 use crate::train::optim::{learning_rate, warmup_multiplier};
+use crate::train::skip_guard::SkipGuard;
 use crate::train::trainer::Trainer;
 use crate::train::validation::{Validation, ValidationSet};
 
@@ -49,6 +50,8 @@ pub struct TrainSummary {
     pub iterations: usize,
     pub elapsed_seconds: f64,
     pub skipped_steps: usize,
+    /// Steps the run could have skipped before the guard stopped it ([`SkipGuard::allowed`]).
+    pub skipped_steps_allowed: usize,
     pub interrupted: bool,
     pub final_train_psnr: f64,
     /// Last validation PSNR per level.
@@ -59,9 +62,6 @@ pub struct TrainSummary {
     pub collapsed: bool,
     pub num_params: usize,
 }
-
-/// Consecutive non-finite steps after which a run is declared diverged.
-pub const MAX_CONSECUTIVE_BAD_STEPS: usize = 20;
 
 /// The prepared rays a run trains and validates on.
 struct TrainingData {
@@ -113,9 +113,9 @@ struct Run<'a> {
     iteration: usize,
     elapsed_before: f64,
     started: Instant,
-    skipped: usize,
-    /// Non-finite steps in a row (the divergence guard).
-    consecutive_bad: usize,
+    /// Steps skipped for a non-finite loss or gradient, and the guard that stops a run
+    /// skipping too many.
+    skips: SkipGuard,
     /// The last validation PSNR per level, and the last step's train PSNR.
     last_val: Vec<f64>,
     last_train_psnr: f64,
@@ -149,7 +149,7 @@ impl Run<'_> {
             scene: self.scene.clone(),
             iteration: self.iteration,
             elapsed_seconds: self.elapsed(),
-            skipped_steps: self.skipped,
+            skipped_steps: self.skips.skipped(),
             adam_steps: self.trainer.opts.iter().map(|o| o.step).collect(),
             params: self.trainer.nets.param_layout(),
         };
@@ -168,7 +168,7 @@ impl Run<'_> {
             checkpoint::load_into(&ckpt, &meta, &mut t.nets, Some(&mut t.opts))?;
             self.iteration = meta.iteration;
             self.elapsed_before = meta.elapsed_seconds;
-            self.skipped = meta.skipped_steps;
+            self.skips = SkipGuard::new(self.opts.preset.train.iterations, meta.skipped_steps);
             if let Ok(mut log) = TrainLog::read(&self.dir.train_log()) {
                 log.truncate_after(self.iteration);
                 self.log.rows = log.rows;
@@ -217,28 +217,25 @@ impl Run<'_> {
             val_psnr: None,
             note: String::new(),
         };
-        if st.applied {
-            self.consecutive_bad = 0;
-        } else {
-            self.skipped += 1;
-            self.consecutive_bad += 1;
+        let failure = self.skips.observe(it, st.applied);
+        if !st.applied {
             row.note = format!(
                 "skipped step: non-finite loss or gradient (loss = {})",
                 st.loss
             );
             progress::say(pb, format!("iteration {it}: {}", row.note));
-            if self.consecutive_bad >= MAX_CONSECUTIVE_BAD_STEPS {
-                row.note =
-                    format!("stopped: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite steps");
-                self.log.rows.push(row);
-                self.log.write(&self.dir.train_log())?;
-                bail!(
-                    "training diverged: {MAX_CONSECUTIVE_BAD_STEPS} consecutive non-finite \
-                     steps up to iteration {it}; \
-                     the last good checkpoint is {} (lower the learning rate)",
-                    self.dir.checkpoint().display()
-                );
-            }
+        }
+        if let Some(failure) = failure {
+            row.note = format!("stopped: {} skipped steps", self.skips.skipped());
+            self.log.rows.push(row);
+            self.log.write(&self.dir.train_log())?;
+            let ckpt = self.dir.checkpoint();
+            let last = if ckpt.is_file() {
+                format!("the last checkpoint, {}, is kept", ckpt.display())
+            } else {
+                "no checkpoint was written".to_string()
+            };
+            bail!("{failure}. {last}; log {}", self.dir.train_log().display());
         }
         let t = &self.opts.preset.train;
         let last = it == t.iterations;
@@ -320,8 +317,7 @@ impl<'a> Run<'a> {
             iteration: 0,
             elapsed_before: 0.0,
             started: Instant::now(),
-            skipped: 0,
-            consecutive_bad: 0,
+            skips: SkipGuard::new(opts.preset.train.iterations, 0),
             last_val: Vec::new(),
             last_train_psnr: f64::NAN,
             guard: CollapseGuard::new(data.validation.background_psnr(), warmup),
@@ -336,7 +332,8 @@ impl<'a> Run<'a> {
             log: self.dir.train_log(),
             iterations: self.iteration,
             elapsed_seconds: self.elapsed(),
-            skipped_steps: self.skipped,
+            skipped_steps: self.skips.skipped(),
+            skipped_steps_allowed: SkipGuard::allowed(self.opts.preset.train.iterations),
             interrupted,
             final_train_psnr: self.last_train_psnr,
             val_psnr: self.last_val.clone(),
