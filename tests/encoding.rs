@@ -74,7 +74,8 @@ fn frustum_quadrature(t0: f64, t1: f64) -> (f64, f64, f64) {
     (mean, var, et2)
 }
 
-/// The naive (un-factored) frustum moments of REFERENCE §5, in a float type of choice.
+/// The naive (un-factored) frustum moments (docs/methods.md, "Mip-NeRF's frustums and
+/// IPE"), in a float type of choice.
 fn naive_moments_f64(t0: f64, t1: f64, r: f64) -> (f64, f64, f64) {
     let d3 = t1.powi(3) - t0.powi(3);
     let t_mean = 3.0 * (t1.powi(4) - t0.powi(4)) / (4.0 * d3);
@@ -118,7 +119,7 @@ fn perp_basis(d: [f64; 3]) -> ([f64; 3], [f64; 3]) {
 /// disc area at t grows as t²), inverted as t = (t0³ + u(t1³ − t0³))^{1/3}; the point is
 /// uniform in the disc of radius r·t (ρ = r t √u₂). The disc radius is r·t in world units:
 /// `radius` is the spread of neighbouring *unnormalised* directions, so it is not rescaled
-/// by ‖d‖ (REFERENCE §5).
+/// by ‖d‖ (docs/methods.md, "Mip-NeRF's frustums and IPE").
 struct Frustum {
     o: [f64; 3],
     d: [f64; 3],
@@ -182,7 +183,8 @@ fn pe_layout_and_values_match_f64_formula() {
 fn footprint_encoding_matches_f64_formula() {
     // The study's footprint PE [sin(2^l π s), cos(2^l π s)], l < 4: 8 dims.
     let mut out = [0f32; 8];
-    // Blender's s range at the four scales (REFERENCE §3) plus larger values.
+    // Blender's s range at the four scales (docs/conventions.md, "Pixel footprint") plus
+    // larger values.
     for &s in &[
         0.0f32, 0.0018, 0.0054, 0.0108, 0.0216, 0.0432, 0.1, 0.37, 1.0, 1.7,
     ] {
@@ -772,7 +774,8 @@ fn cone_radius_is_one_over_sqrt3_f() {
             assert!((s - 3f64.sqrt() * z as f64 * r).abs() <= 1e-6 * s);
         }
     }
-    // Blender's values (REFERENCE §3): 5.196e-4 at 800 px and 4.157e-3 at 100 px.
+    // Blender's values (docs/conventions.md, "Pixel footprint"): 5.196e-4 at 800 px and
+    // 4.157e-3 at 100 px.
     assert!((cone_radius(cam0.focal) - 5.196e-4).abs() < 1e-7);
     assert!((cone_radius(cam0.downscaled(3).focal) - 4.157e-3).abs() < 1e-6);
 }

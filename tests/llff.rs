@@ -1,8 +1,8 @@
 //! Tests of LLFF forward-facing captures end to end: `synth` writes the small `alcove`
 //! scene (128×96, 1 spp) in the LLFF layout, `msnerf::data::llff` reads it, `prep` turns
 //! it into NDC ray tables. The truths are independent of the code under test:
-//! - the pose processing of REFERENCE.md §9 (axis reorder, rescale, recentre on the
-//!   average pose) redone here in plain f64 from the `.npy` read with `ndarray_npy`;
+//! - the pose processing of docs/conventions.md, "LLFF captures" (axis reorder, rescale, recentre
+//!   on the average pose) redone here in plain f64 from the `.npy` read with `ndarray_npy`;
 //! - the synth cameras (`forward_cameras`) and scene geometry (`trace`): a surface point
 //!   seen through a pixel must project back to that pixel and lie on its NDC ray;
 //! - the PNGs on disk, read with the `image` crate;
@@ -75,7 +75,8 @@ impl Pose {
     }
 }
 
-/// The poses of a capture processed as REFERENCE.md §9 prescribes, from the raw table.
+/// The poses of a capture processed as docs/conventions.md ("LLFF captures") prescribes,
+/// from the raw table.
 struct Expected {
     /// Rescaled (not recentred) OpenGL poses.
     rescaled: Vec<Pose>,

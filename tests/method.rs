@@ -1,5 +1,5 @@
 //! The method layer: every shipped method file resolves to the parts its reference
-//! defines (REFERENCE.md §4, §5; the study for the footprint inputs), fields that do not
+//! defines (docs/methods.md; the study for the footprint inputs), fields that do not
 //! apply to a method are errors, and a new method made of existing parts needs one
 //! `.toml` and nothing else — trained, rendered and scored here through the binaries.
 

@@ -12,11 +12,11 @@ use msnerf::method::Method;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-/// NeRF's parameter count from nerf-pytorch's layer list (REFERENCE §4): Linear(in, W),
-/// then D − 1 Linear(W, W) of which the one after the skip takes W + in, the density head
-/// Linear(W, 1), the feature layer Linear(W, W), the view layer Linear(W + 27, H) and the
-/// RGB head Linear(H, 3). `skip` is the index of the layer that takes the concatenation
-/// (nerf-pytorch's skips = [4] concatenates after layer 4, so layer 5 takes it).
+/// NeRF's parameter count from nerf-pytorch's layer list (docs/methods.md, "Networks"): Linear(in,
+/// W), then D − 1 Linear(W, W) of which the one after the skip takes W + in, the density head
+/// Linear(W, 1), the feature layer Linear(W, W), the view layer Linear(W + 27, H) and the RGB head
+/// Linear(H, 3). `skip` is the index of the layer that takes the concatenation (nerf-pytorch's
+/// skips = [4] concatenates after layer 4, so layer 5 takes it).
 fn nerf_reference_count(inp: usize, w: usize, depth: usize, skip: usize, h: usize) -> usize {
     let lin = |i: usize, o: usize| i * o + o;
     let mut total = lin(inp, w);
@@ -88,16 +88,16 @@ fn position_features_per_method_and_network_input_widths() {
 #[test]
 fn paper_architecture_has_nerfs_parameter_count() {
     // 8×256, skip into layer 5, 63 inputs: 595,844 per MLP, 1,191,688 for coarse + fine
-    // (REFERENCE §4). The skip layer is split here into Linear(256, 256) + UnbiasedLinear(63,
-    // 256): 256·256 + 256 + 63·256 = 319·256 + 256, exactly nerf-pytorch's Linear(319, 256),
-    // and the view layer likewise (256·128 + 128 + 27·128 = Linear(283, 128)). So the split
-    // layout changes no count.
+    // (docs/methods.md, "Networks"). The skip layer is split here into Linear(256, 256) +
+    // UnbiasedLinear(63, 256): 256·256 + 256 + 63·256 = 319·256 + 256, exactly nerf-pytorch's
+    // Linear(319, 256), and the view layer likewise (256·128 + 128 + 27·128 = Linear(283, 128)). So
+    // the split layout changes no count.
     let mut net = build_field(63, 256, 8, 5, 0).unwrap();
     assert_eq!(nerf_reference_count(63, 256, 8, 5, 128), 595_844);
     assert_eq!(net.num_params(), 595_844);
     assert_eq!(param_lens(net.as_mut()).iter().sum::<usize>(), 595_844);
     assert_eq!(2 * net.num_params(), 1_191_688);
-    // Mip-NeRF's single MLP on 96 IPE features: 612,740 (REFERENCE §5).
+    // Mip-NeRF's single MLP on 96 IPE features: 612,740 (ibid.).
     let mip = build_field(96, 256, 8, 5, 0).unwrap();
     assert_eq!(mip.num_params(), 612_740);
     // Names are unique and ordered as documented.

@@ -3,8 +3,8 @@
 //! cylinder moments Mip-NeRF uses for NDC rays (`msnerf::field::encoding::cylinder_moments`,
 //! `frustum_gaussian(RayShape::Cylinder, …)`).
 //!
-//! Every expected value is computed here: the NDC formulas of REFERENCE.md §9 written out
-//! in f64, closed forms (near plane → −1, infinity → +1, one pixel = 2/W of NDC x), the
+//! Every expected value is computed here: the NDC formulas of docs/conventions.md ("NDC")
+//! written out in f64, closed forms (near plane → −1, infinity → +1, one pixel = 2/W of NDC x), the
 //! distance between neighbouring pixels' NDC rays measured directly, and Monte Carlo over
 //! points drawn uniformly inside a cylinder. Fixed seeds throughout.
 
@@ -38,12 +38,12 @@ fn line_distance(p: V3, o: V3, d: V3) -> (f64, f64) {
     (norm(sub(p, add_scaled(o, s, d))), s)
 }
 
-/// The NDC image of a world point, from REFERENCE.md §9 (sx = 2f/W, sy = 2f/H, near n).
+/// The NDC image of a world point, from docs/conventions.md, "NDC" (sx = 2f/W, sy = 2f/H, near n).
 fn ndc_point_ref(sx: f64, sy: f64, n: f64, p: V3) -> V3 {
     [-sx * p[0] / p[2], -sy * p[1] / p[2], 1.0 + 2.0 * n / p[2]]
 }
 
-/// The NDC ray of o + t·d from REFERENCE.md §9: shift to the near plane, then project.
+/// The NDC ray of o + t·d from docs/conventions.md, "NDC": shift to the near plane, then project.
 fn ndc_ray_ref(sx: f64, sy: f64, n: f64, o: V3, d: V3) -> (V3, V3) {
     let tn = -(n + o[2]) / d[2];
     let o = add_scaled(o, tn, d);

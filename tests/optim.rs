@@ -174,8 +174,8 @@ fn learning_rate_endpoints_midpoint_and_clamping() {
         assert!(lr < prev, "not decreasing at {it}");
         prev = lr;
     }
-    // NeRF's 5e-4·0.1^(step/500k) with lrate_decay = 500 (REFERENCE §4), and Mip-NeRF's
-    // 5e-4 → 5e-6 over 1M steps, at a few steps.
+    // NeRF's 5e-4·0.1^(step/500k) with lrate_decay = 500 (docs/methods.md, "Training"), and
+    // Mip-NeRF's 5e-4 → 5e-6 over 1M steps, at a few steps.
     for &step in &[0usize, 1, 12_345, 250_000, 499_999, 500_000] {
         let nerf = 5e-4 * 0.1f64.powf(step as f64 / 500_000.0);
         assert!(

@@ -1,6 +1,6 @@
 //! The pyramid against independent truths: brute-force f64 block means (exact mode), the
-//! REFERENCE.md §2 recipe written out here and numpy's own output (mipnerf mode), level
-//! alignment of the baked rays, and the loss multipliers.
+//! recipe of docs/conventions.md ("Multiscale pyramid") written out here and numpy's own
+//! output (mipnerf mode), level alignment of the baked rays, and the loss multipliers.
 
 // Test code: reference values are printed to full precision, parallel arrays share one
 // index, and table-driven cases are tuples.
@@ -134,9 +134,9 @@ fn exact_mode_level0_of_opaque_images_round_trips_every_code() {
     }
 }
 
-/// The REFERENCE §2 recipe, written out: f32 RGBA/255, each level the 2×2 mean of the
-/// previous float level (numpy's order: ((a00 + a01) + a10) + a11, / 4), saved as uint8 by
-/// truncation; the loader composites the quantised level: rgb·a + bg·(1 − a).
+/// Mip-NeRF's recipe (docs/conventions.md, "Multiscale pyramid"), written out: f32 RGBA/255, each
+/// level the 2×2 mean of the previous float level (numpy's order: ((a00 + a01) + a10) + a11, / 4),
+/// saved as uint8 by truncation; the loader composites the quantised level: rgb·a + bg·(1 − a).
 fn recipe_mipnerf(
     w: usize,
     h: usize,

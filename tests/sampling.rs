@@ -304,8 +304,9 @@ fn zero_weight_bins_receive_no_samples() {
 
 #[test]
 fn all_zero_weights_give_a_uniform_density() {
-    // Mip-NeRF's guard (REFERENCE §8): a total below 1e-5 is topped up uniformly, so zero
-    // weights over equal bins give a uniform density: deterministic samples are linspace.
+    // Mip-NeRF's guard (docs/methods.md, "Sampling"): a total below 1e-5 is topped up
+    // uniformly, so zero weights over equal bins give a uniform density: deterministic
+    // samples are linspace.
     let edges: Vec<f32> = (0..=16).map(|i| 2.0 + 0.25 * i as f32).collect();
     let n = 33;
     let mut out = vec![0f32; n];

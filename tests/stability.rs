@@ -1,9 +1,9 @@
-//! Numerical hard cases (REFERENCE §8) across the core modules: compositing with extreme,
-//! infinite and NaN densities, zero-length and coincident samples; degenerate rays through
-//! the renderer (near == far, zero direction components, direction lengths 1e-6 and 1e6);
-//! hierarchical sampling with degenerate weights; PE/IPE at huge arguments and variances;
-//! footprint limits; activations at ±100 and NaN; and rendering-loss gradients against
-//! central finite differences in f64, saturated cases included.
+//! Numerical hard cases (docs/methods.md, "Numerical guards") across the core modules: compositing
+//! with extreme, infinite and NaN densities, zero-length and coincident samples; degenerate rays
+//! through the renderer (near == far, zero direction components, direction lengths 1e-6 and 1e6);
+//! hierarchical sampling with degenerate weights; PE/IPE at huge arguments and variances; footprint
+//! limits; activations at ±100 and NaN; and rendering-loss gradients against central finite
+//! differences in f64, saturated cases included.
 //!
 //! General properties are checked on many random cases drawn from fixed seeds (a failing
 //! case reports its index and inputs; rerunning reproduces it); the named extreme values
@@ -615,8 +615,9 @@ fn fine_samples_with_degenerate_coarse_weights() {
 
 // ------------------------------------------------------------------ encodings at extremes
 
-/// Mip-NeRF's safe_sin in f32: x mod 100π once |x| ≥ 100π (REFERENCE §8), with 100π rounded
-/// to f32 as JAX does when it meets an f32 array; the remainder itself is exact (fmod).
+/// Mip-NeRF's safe_sin in f32: x mod 100π once |x| ≥ 100π (docs/methods.md, "Numerical guards"),
+/// with 100π rounded to f32 as JAX does when it meets an f32 array; the remainder itself is exact
+/// (fmod).
 fn mipnerf_style_safe_sin(x: f32) -> f64 {
     let y = (100.0 * std::f64::consts::PI) as f32;
     let r = if x.abs() < y { x } else { x % y };
@@ -820,7 +821,8 @@ fn frustum_quadrature(t0: f64, t1: f64) -> (f64, f64, f64) {
 
 #[test]
 fn frustum_moments_across_scale_sweeps() {
-    // multinerf's sweep (REFERENCE §8): t scaled by e^{−100…10} and radii by e^{−100…10}.
+    // multinerf's sweep (docs/methods.md, "Numerical guards"): t scaled by e^{−100…10} and
+    // radii by e^{−100…10}.
     // Everything must be finite with t_mean in [t0, t1] and variances ≥ 0; and wherever the
     // exact value is comfortably representable in f32 (≥ 1e-30) it must match the f64
     // quadrature to 2e-5 relative — including very small and very large t, where the f32

@@ -103,7 +103,8 @@ fn nerf_points_with_an_empty_last_sample_are_the_slab() {
 #[test]
 fn nerf_last_delta_makes_any_density_on_the_last_sample_opaque() {
     // NeRF's δ_last = 1e10 (×‖d‖): the last sample absorbs everything that reaches it unless
-    // its density is exactly 0, so the background never shows (REFERENCE §8).
+    // its density is exactly 0, so the background never shows (docs/methods.md, "Volume
+    // rendering").
     let n = 16;
     let t = linspace(2.0, 6.0, n);
     for &dir_norm in &[1.0f64, 2.0, 1e-3] {

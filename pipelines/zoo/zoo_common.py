@@ -1,7 +1,8 @@
 """Shared pieces of the zoo: Mitsuba set-up, the camera rig, the OpenGL -> Mitsuba camera
 conversion, rendering one view to straight-alpha sRGB RGBA, PNG and JSON writing.
 
-Conventions (nerf_synthetic, REFERENCE.md section 1 and 3):
+Conventions (nerf_synthetic; docs/conventions.md, "Blender layout" and
+"Cameras and rays"):
   * transform_matrix is camera-to-world with OpenGL camera axes: +x right, +y up, the
     camera looks down -z. World up is +z (Blender's).
   * pixel (i, j) (column i, row j, row 0 at the top) has its centre at (i + 0.5, j + 0.5);

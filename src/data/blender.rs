@@ -1,4 +1,5 @@
-//! One split of a Blender-format (nerf_synthetic) dataset (REFERENCE.md §1).
+//! One split of a Blender-format (nerf_synthetic) dataset (docs/conventions.md,
+//! "Blender layout").
 //!
 //! `<dir>/transforms_{split}.json` holds `camera_angle_x` (horizontal field of view, radians)
 //! and `frames[]`, each with `file_path` (relative to `<dir>`, without extension: `.png` is

@@ -1,4 +1,5 @@
-//! Pinhole cameras in the Blender / OpenGL convention (REFERENCE.md §1, §3).
+//! Pinhole cameras in the Blender / OpenGL convention (docs/conventions.md,
+//! "Cameras and rays").
 //!
 //! Camera space: +x right, +y up, the camera looks down −z. `c2w` is camera-to-world.
 //! Pixel (i, j) — column i, row j, row 0 at the top — has its centre at (i + 0.5, j + 0.5)
@@ -129,7 +130,7 @@ pub fn footprint(depth: f32, focal: f32) -> f32 {
 }
 
 /// Mip-NeRF's cone base radius at t = 1 for focal f: the distance between neighbouring
-/// pixel directions (exactly 1/f, REFERENCE.md §3) times 2/√12.
+/// pixel directions (exactly 1/f, docs/conventions.md, "Pixel footprint") times 2/√12.
 pub fn cone_radius(focal: f32) -> f32 {
     (1.0 / focal.max(f32::MIN_POSITIVE)) * (2.0 / 12f32.sqrt())
 }
@@ -148,8 +149,8 @@ pub fn footprint_at(s0: f32, s1: f32, t: f32) -> f32 {
     }
 }
 
-/// The normalised device coordinates of forward-facing scenes (REFERENCE.md §9): the
-/// perspective projection of the reference camera (the recentred world frame: camera at
+/// The normalised device coordinates of forward-facing scenes (docs/conventions.md, "NDC"):
+/// the perspective projection of the reference camera (the recentred world frame: camera at
 /// the origin looking down −z) that maps its near plane z = −`near` to NDC z = −1 and
 /// z = −∞ to +1, and its field of view to x, y ∈ [−1, 1]. Straight lines stay straight, so
 /// a ray maps to a ray, and the NDC ray parameter t ∈ [0, 1] is linear in disparity.

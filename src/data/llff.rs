@@ -1,4 +1,5 @@
-//! LLFF forward-facing captures (the layout COLMAP-based tools write; REFERENCE.md §9).
+//! LLFF forward-facing captures (the layout COLMAP-based tools write;
+//! docs/conventions.md, "LLFF captures").
 //!
 //! `<dir>/poses_bounds.npy` is N×17 (float64 or float32): per image a 3×5 matrix, row-major,
 //! `[R | t | hwf]` whose last column is (height, width, focal) of the original images, then

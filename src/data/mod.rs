@@ -3,9 +3,10 @@
 //! Knows nothing of networks or methods.
 //!
 //! - [`blender`]: the Blender / nerf_synthetic layout (`transforms_{split}.json` + RGBA PNGs,
-//!   REFERENCE.md §1), validated up front, images decoded one at a time.
-//! - [`llff`]: LLFF forward-facing captures (`poses_bounds.npy` + images, REFERENCE.md §9),
-//!   opened into the same split type.
+//!   docs/conventions.md, "Blender layout"), validated up front, images decoded one at a
+//!   time.
+//! - [`llff`]: LLFF forward-facing captures (`poses_bounds.npy` + images,
+//!   docs/conventions.md, "LLFF captures"), opened into the same split type.
 //! - [`fixture`]: writes small (or lego-sized) synthetic datasets in that layout, for tests
 //!   and benchmarks that must not depend on a download.
 

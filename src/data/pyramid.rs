@@ -2,8 +2,9 @@
 //!
 //! Level j has size W/2^j × H/2^j, focal f/2^j and principal point (W/2^j)/2, so its pixel
 //! i covers full-resolution pixels 2^j·i .. 2^j·(i+1) and its centre 2^j(i+0.5) is the
-//! centre of that block (REFERENCE.md §3: the levels are aligned). Its rays carry the loss
-//! multiplier 4^j, so that each scale has the same total weight (REFERENCE.md §2).
+//! centre of that block: the levels are aligned. Its rays carry the loss multiplier 4^j, so
+//! that each scale has the same total weight (both: docs/conventions.md, "Multiscale
+//! pyramid").
 //!
 //! Two ways of making the levels ([`Mode`]):
 //! - **exact** (default): each level is the true area average of the full image as a

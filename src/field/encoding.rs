@@ -2,7 +2,8 @@
 //! NeRF), integrated positional encoding over Gaussians (Mip-NeRF), and the guards
 //! they need.
 //!
-//! Layouts follow the references (REFERENCE.md §4, §5):
+//! Layouts follow the references (docs/methods.md, "Positional encoding", "Mip-NeRF's
+//! frustums and IPE"):
 //! - PE, NeRF layout: `[x, sin(2^0 x), cos(2^0 x), …, sin(2^{L−1} x), cos(2^{L−1} x)]`,
 //!   each sin/cos over the 3 coordinates, frequencies without π (as in the code): 3 + 6L.
 //! - Footprint PE (the study's Eq. 4, with π): `[sin(2^l π s), cos(2^l π s)]`, l < L.

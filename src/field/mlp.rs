@@ -40,7 +40,8 @@ pub use crate::field::encoding::DIR_FEATURES;
 const _: () = assert!((WIDTH_MULTIPLE / 2).is_multiple_of(COLUMN_MULTIPLE));
 
 /// This thread's CPU device, with dfdx's tensor cache on (without it every intermediate
-/// is a fresh zeroed buffer and page faults dominate the step: NOTES-dfdx).
+/// is a fresh zeroed buffer and page faults dominate the step:
+/// docs/dfdx.md, "The tensor cache").
 ///
 /// One device per thread, not per process: dfdx 0.13's cache checks for a free buffer
 /// under a read lock and pops it under a separate write lock (`TensorCache::try_pop`),

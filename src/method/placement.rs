@@ -1,5 +1,5 @@
 //! Where a method puts its samples: stratified coarse samples, and fine samples by
-//! inverse-CDF resampling of the coarse weights (REFERENCE.md §4, §5).
+//! inverse-CDF resampling of the coarse weights (docs/methods.md, "Sampling").
 
 use rand_pcg::Pcg64;
 use rayon::prelude::*;

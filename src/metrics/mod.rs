@@ -1,4 +1,4 @@
-//! Image metrics of the study: PSNR and SSIM, as mipnerf computes them (REFERENCE.md §6).
+//! Image metrics of the study: PSNR and SSIM, as mipnerf computes them (docs/metrics.md).
 //!
 //! Images are row-major `&[[f32; 3]]` slices of sRGB-encoded values in [0, 1] (max value 1).
 //! Everything is accumulated in f64. Both metrics are symmetric in their two arguments.

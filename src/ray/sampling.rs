@@ -1,5 +1,5 @@
 //! Sample placement along rays: stratified samples and hierarchical (inverse-CDF)
-//! resampling (REFERENCE.md §4, §5).
+//! resampling (docs/methods.md, "Sampling").
 //!
 //! Notation: `t` are ray parameters (camera depth, since directions have z = −1).
 //! NeRF uses *points* t_0..t_{n−1}; Mip-NeRF uses *fenceposts* t_0..t_n bounding n

@@ -8,7 +8,8 @@
 
 use num_traits::Float;
 
-/// NeRF's length of the last, unbounded interval (REFERENCE.md §4: δ_last = 1e10).
+/// NeRF's length of the last, unbounded interval (δ_last = 1e10: docs/methods.md, "Volume
+/// rendering").
 pub const LAST_DELTA: f32 = 1e10;
 
 /// How sample positions bound the intervals.

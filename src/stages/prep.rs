@@ -156,7 +156,7 @@ pub fn array_infos(n: usize, ndc: bool) -> BTreeMap<String, ArrayInfo> {
                 "NDC",
                 "ray origin in normalised device coordinates of the reference (average) \
                  camera: the world ray moved onto the near plane z = -1 (world) and projected, \
-                 so origins have NDC z = -1 (REFERENCE.md §9)",
+                 so origins have NDC z = -1 (docs/conventions.md, \"NDC\")",
             ),
             a(
                 "directions",

@@ -5,7 +5,7 @@
 //! sRGB-encoded values clamped to [0, 1] and compared with the ground truth of that block in
 //! the split's `rgb.npy` (sRGB-encoded, already composited on the background). Per-level
 //! means are taken over images and "Avg" is the mean of the per-level means, as mipnerf's
-//! evaluation does (REFERENCE.md §2, §6). Results go to `scores.json` ([`Scores`]) and
+//! evaluation does (docs/metrics.md, "Averages"). Results go to `scores.json` ([`Scores`]) and
 //! `scores.md` ([`markdown_table`]), written atomically.
 //!
 //! A PSNR of identical images is +∞; it is stored in JSON as the string `"inf"` (JSON has no

@@ -1,5 +1,5 @@
 //! `synth`: renders a procedural scene into the nerf_synthetic (Blender) layout
-//! (REFERENCE.md §1).
+//! (docs/conventions.md, "Blender layout").
 //!
 //! Output, in one directory: `transforms_{train,val,test}.json` (`camera_angle_x` in
 //! radians; `frames` of `file_path` "./train/r_0" without extension, `rotation` 0, and
@@ -219,7 +219,8 @@ pub fn render_dataset(
     ))
 }
 
-/// The 3×5 + 2 row LLFF stores for a camera with bounds (near, far) (REFERENCE.md §9).
+/// The 3×5 + 2 row LLFF stores for a camera with bounds (near, far) (docs/conventions.md,
+/// "LLFF captures").
 pub fn llff_pose(camera: &Camera, bounds: (f32, f32)) -> crate::data::llff::LlffPose {
     crate::data::llff::LlffPose::from_opengl(
         camera.c2w.as_dmat4(),

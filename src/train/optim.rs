@@ -4,7 +4,7 @@
 use crate::field::mlp::Param;
 
 /// Adam (Kingma & Ba) with PyTorch's bias correction. β = (0.9, 0.999), ε = 1e-8 as in
-/// nerf-pytorch and Mip-NeRF (REFERENCE.md §4, §5).
+/// nerf-pytorch and Mip-NeRF (docs/methods.md, "Training").
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam {
     pub beta1: f32,

@@ -10,7 +10,7 @@ so numpy and Rust agree exactly), then prints
     skimage.metrics.peak_signal_noise_ratio(a, b, data_range=1)
 
 as Rust tuples to paste into tests/metrics.rs. Those settings equal mipnerf's compute_ssim
-(11-tap Gaussian, sigma 1.5, 'valid' map; REFERENCE.md section 6). The images are made in
+(11-tap Gaussian, sigma 1.5, 'valid' map; docs/metrics.md, SSIM). The images are made in
 float32 (as the Rust [f32; 3] images) and cast to float64 before calling skimage: skimage
 keeps float32 input in float32, which would add ~1e-7 of its own rounding to the reference.
 
