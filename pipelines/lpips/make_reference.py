@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Makes the LPIPS test fixtures and their reference values (tests/lpips.rs).
 
-    python3 -m venv /work/venv-lpips && /work/venv-lpips/bin/pip install torch torchvision lpips
-    /work/venv-lpips/bin/python pipelines/lpips/make_reference.py
+    python3 -m venv /tmp/venv-lpips && /tmp/venv-lpips/bin/pip install torch torchvision lpips
+    /tmp/venv-lpips/bin/python pipelines/lpips/make_reference.py
 
 Writes tests/fixtures/lpips/<pair>_{a,b}.png (small procedural RGB images, drawn with numpy
 from a fixed seed) and tests/reference/lpips_reference.json. Nothing is downloaded: for
