@@ -1,6 +1,6 @@
 //! Bad input downstream of prep: each case exits non-zero with one message naming the
 //! file (or the name) and what is wrong, without a panic and without partial output.
-//! (Dataset-level bad inputs are covered in tests/dataset.rs.)
+//! (Dataset-level bad inputs are covered in tests/blender.rs.)
 
 // Test code: reference values are printed to full precision, parallel arrays share one
 // index, and table-driven cases are tuples.

@@ -1,6 +1,6 @@
-//! Loading Blender-format splits: geometry of the baked rays against an independent
-//! projection, the pixel formats read_png normalises, and every kind of bad input — each
-//! must be one error naming the file and the field or frame; through the binary also a
+//! Tests of `msnerf::data::blender`, loading Blender-format splits: geometry of the baked rays
+//! against an independent projection, the pixel formats read_png normalises, and every kind of bad
+//! input — each must be one error naming the file and the field or frame; through the binary also a
 //! non-zero exit, no panic and no partial output.
 
 // Test code: reference values are printed to full precision, parallel arrays share one

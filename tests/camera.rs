@@ -1,4 +1,4 @@
-//! Tests of the forward-facing geometry: the NDC projection and NDC rays
+//! Tests of `msnerf::data::camera`'s forward-facing geometry: the NDC projection and NDC rays
 //! (`msnerf::data::camera::NdcProjection`), the NDC pixel footprint (`ndc_footprint`) and the
 //! cylinder moments Mip-NeRF uses for NDC rays (`msnerf::field::encoding::cylinder_moments`,
 //! `frustum_gaussian(RayShape::Cylinder, …)`).

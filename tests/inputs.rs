@@ -1,6 +1,7 @@
-//! `scale_log`: the footprint input log₂(s / s_ref) moves by exactly one unit per pyramid
-//! level for a fixed 3-D point, and is the same at two image sizes for the same relative
-//! footprint (where the study's s = t/f differs by the ratio of the focal lengths).
+//! Tests of `msnerf::method::inputs` for `scale_log`: the footprint input log₂(s / s_ref) moves by
+//! exactly one unit per pyramid level for a fixed 3-D point, and is the same at two image sizes for
+//! the same relative footprint (where the study's s = t/f differs by the ratio of the focal
+//! lengths).
 
 use msnerf::config::load_preset;
 use msnerf::data::manifest::RayTable;
