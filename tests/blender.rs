@@ -12,7 +12,6 @@
 )]
 
 use msnerf::config::load_scene;
-use msnerf::data::fixture::{write_split, FixtureSpec};
 use msnerf::data::manifest::{RayTable, SplitManifest};
 use msnerf::data::DatasetSplit;
 use msnerf::stages::prep::{run, PrepOptions};
@@ -21,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
+use common::fixture::{write_split, FixtureSpec};
 use common::{temp_dir, TempDir};
 
 /// A valid 16×16, 3-image train split in `<tmp>/<tag>/data`.

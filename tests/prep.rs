@@ -3,7 +3,6 @@
 //! claim, and the binary works. `lego_scale_benchmark` (ignored) measures a lego-sized run.
 
 use msnerf::config::{load_scene, Background};
-use msnerf::data::fixture::{write_split, FixtureSpec};
 use msnerf::data::manifest::{RayTable, SplitManifest};
 use msnerf::data::pyramid::Mode;
 use msnerf::stages::prep::{run, PrepOptions};
@@ -11,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
+use common::fixture::{write_split, FixtureSpec};
 use common::{temp_dir, TempDir};
 
 fn tiny_dataset(tag: &str, size: u32, images: usize, splits: &[&str]) -> (TempDir, PathBuf) {

@@ -11,13 +11,13 @@
 )]
 
 use msnerf::config::{load_scene, Background};
-use msnerf::data::fixture::{write_split, FixtureSpec};
 use msnerf::data::manifest::{RayTable, SplitManifest};
 use msnerf::data::pyramid::{self, build, Mode};
 use msnerf::io::image::RgbaImage;
 use rand::{Rng, SeedableRng};
 
 mod common;
+use common::fixture::{write_split, FixtureSpec};
 use common::temp_dir;
 
 /// An 8-bit image from codes, as `read_png` would return it.

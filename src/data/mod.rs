@@ -7,12 +7,9 @@
 //!   time.
 //! - [`llff`]: LLFF forward-facing captures (`poses_bounds.npy` + images,
 //!   docs/conventions.md, "LLFF captures"), opened into the same split type.
-//! - [`fixture`]: writes small (or lego-sized) synthetic datasets in that layout, for tests
-//!   and benchmarks that must not depend on a download.
 
 pub mod blender;
 pub mod camera;
-pub mod fixture;
 pub mod llff;
 pub mod manifest;
 pub mod pyramid;

@@ -45,7 +45,8 @@ fn cpu_clock(clock: libc::clockid_t) -> f64 {
 }
 
 /// Rays through a unit-ish scene from cameras on a sphere of radius 4, random targets:
-/// the work per ray is what matters here, not what is learnt.
+/// the work per ray is what matters here, not what is learnt. Several tests draw their rays
+/// here too; it stays in the library because `bench` runs on it.
 pub fn synthetic_rays(n: usize, seed: u64) -> RayTable {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
     let mut t = RayTable::default();

@@ -1,6 +1,9 @@
-//! Helpers shared by the integration tests: scratch directories, running stage binaries, and
-//! the f32 spacing and worst-case arguments of the sine and cosine tests.
+//! Helpers shared by the integration tests: scratch directories, running stage binaries,
+//! the f32 spacing and worst-case arguments of the sine and cosine tests, and synthetic
+//! Blender-layout datasets ([`fixture`]).
 #![allow(dead_code)]
+
+pub mod fixture;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

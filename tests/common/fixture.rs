@@ -1,4 +1,5 @@
-//! Synthetic datasets in the Blender layout, for tests and benchmarks.
+//! Synthetic datasets in the Blender layout, for the tests (and the ignored lego-sized
+//! benchmark of `tests/prep.rs`).
 //!
 //! [`write_split`] writes `transforms_{split}.json` and `{split}/r_{i}.png`: RGBA 8-bit
 //! images of a textured, anti-aliased blob (a few discs, analytic edge coverage) on a
@@ -14,8 +15,8 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 use std::path::Path;
 
-use crate::data::camera::look_at;
-use crate::io::image::write_png_rgba8;
+use msnerf::data::camera::look_at;
+use msnerf::io::image::write_png_rgba8;
 
 /// What to generate.
 #[derive(Clone, Debug)]
@@ -140,5 +141,5 @@ pub fn write_split(dir: &Path, split: &str, spec: &FixtureSpec) -> Result<()> {
         }));
     }
     let json = serde_json::json!({ "camera_angle_x": spec.camera_angle_x, "frames": frames });
-    crate::io::write_json(&crate::data::blender::transforms_path(dir, split), &json)
+    msnerf::io::write_json(&msnerf::data::blender::transforms_path(dir, split), &json)
 }
