@@ -1,6 +1,6 @@
-//! Loading Blender-format splits: geometry of the baked rays against an independent
-//! projection, the pixel formats read_png normalises, and every kind of bad input — each
-//! must be one error naming the file and the field or frame; through the binary also a
+//! Tests of `msnerf::data::blender`, loading Blender-format splits: geometry of the baked rays
+//! against an independent projection, the pixel formats read_png normalises, and every kind of bad
+//! input — each must be one error naming the file and the field or frame; through the binary also a
 //! non-zero exit, no panic and no partial output.
 
 // Test code: reference values are printed to full precision, parallel arrays share one
@@ -12,7 +12,6 @@
 )]
 
 use msnerf::config::load_scene;
-use msnerf::data::fixture::{write_split, FixtureSpec};
 use msnerf::data::manifest::{RayTable, SplitManifest};
 use msnerf::data::DatasetSplit;
 use msnerf::stages::prep::{run, PrepOptions};
@@ -21,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
+use common::fixture::{write_split, FixtureSpec};
 use common::{temp_dir, TempDir};
 
 /// A valid 16×16, 3-image train split in `<tmp>/<tag>/data`.
