@@ -9,6 +9,7 @@
 //! training run.
 
 use anyhow::{bail, Result};
+use rayon::prelude::*;
 use std::path::Path;
 
 use super::manifest::{ImageEntry, RayTable, SplitManifest};
@@ -17,26 +18,61 @@ use super::manifest::{ImageEntry, RayTable, SplitManifest};
 /// normalised in f32: ~1e-7 off).
 pub const VIEWDIR_NORM_TOLERANCE: f32 = 1e-3;
 
-/// The first row of `rows` (row `first_row + i` of the file) for which `ok` is false, as
-/// an error naming `file`, `array`, the row, its value and `expected`.
-fn first_bad<T: std::fmt::Debug>(
+/// Rows checked per task: large enough that a task's cost dwarfs rayon's, small enough
+/// that both cores share a block's rows.
+const ROWS_PER_TASK: usize = 1 << 16;
+
+/// The first row `i` of `0..n` (row `first_row + i` of the file) for which `ok` is false,
+/// as an error naming `file`, `array`, the row, its value (`show`) and `expected`. Blocks
+/// of rows are scanned on every core, without copying them; the first bad row is found
+/// whatever the split of the work.
+fn first_bad(
+    file: &Path,
+    array: &str,
+    first_row: usize,
+    n: usize,
+    expected: &str,
+    ok: impl Fn(usize) -> bool + Sync,
+    show: impl Fn(usize) -> String,
+) -> Result<()> {
+    let block = |k: usize| k * ROWS_PER_TASK..((k + 1) * ROWS_PER_TASK).min(n);
+    let bad_block = (0..n.div_ceil(ROWS_PER_TASK))
+        .into_par_iter()
+        .position_first(|k| !block(k).all(&ok));
+    let Some(k) = bad_block else {
+        return Ok(());
+    };
+    let i = block(k)
+        .find(|&i| !ok(i))
+        .expect("the block holds a bad row");
+    bail!(
+        "{}: array '{array}' row {}: {}, expected {expected} \
+         (a corrupt table: rerun `prep` for this split)",
+        file.display(),
+        first_row + i,
+        show(i)
+    )
+}
+
+/// [`first_bad`] over the rows of one table.
+fn check_rows<T: std::fmt::Debug + Sync>(
     file: &Path,
     array: &str,
     first_row: usize,
     rows: &[T],
     expected: &str,
-    ok: impl Fn(&T) -> bool,
+    ok: impl Fn(&T) -> bool + Sync,
 ) -> Result<()> {
-    match rows.iter().position(|r| !ok(r)) {
-        None => Ok(()),
-        Some(i) => bail!(
-            "{}: array '{array}' row {}: {:?}, expected {expected} \
-             (a corrupt table: rerun `prep` for this split)",
-            file.display(),
-            first_row + i,
-            rows[i]
-        ),
-    }
+    let show = |i: usize| format!("{:?}", rows[i]);
+    first_bad(
+        file,
+        array,
+        first_row,
+        rows.len(),
+        expected,
+        |i| ok(&rows[i]),
+        show,
+    )
 }
 
 fn finite3(v: &[f32; 3]) -> bool {
@@ -56,64 +92,67 @@ pub fn check_table(
     first_row: usize,
 ) -> Result<()> {
     let file = |name: &str| split_dir.join(m.arrays.get(name).map_or(name, |a| a.file.as_str()));
-    let check3 = |name: &str, rows: &[[f32; 3]], expected: &str, ok: &dyn Fn(&[f32; 3]) -> bool| {
-        first_bad(&file(name), name, first_row, rows, expected, ok)
-    };
-    let check1 = |name: &str, rows: &[f32], expected: &str, ok: &dyn Fn(&f32) -> bool| {
-        first_bad(&file(name), name, first_row, rows, expected, ok)
-    };
-    check3("origins", &t.origins, "finite coordinates", &finite3)?;
-    check3(
-        "directions",
+    let rows = |name: &str| (file(name), name.to_string());
+    let (f, n) = rows("origins");
+    check_rows(&f, &n, first_row, &t.origins, "finite coordinates", finite3)?;
+    let (f, n) = rows("directions");
+    check_rows(
+        &f,
+        &n,
+        first_row,
         &t.directions,
         "a finite, non-zero direction",
-        &|d| finite3(d) && d.iter().any(|x| *x != 0.0),
+        |d| finite3(d) && d.iter().any(|x| *x != 0.0),
     )?;
-    check3("viewdirs", &t.viewdirs, "a finite unit vector", &|d| {
-        finite3(d)
-            && ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() - 1.0).abs()
-                <= VIEWDIR_NORM_TOLERANCE
-    })?;
-    check3("rgb", &t.rgb, "finite colours in [0, 1]", &|c| {
+    let (f, n) = rows("viewdirs");
+    check_rows(
+        &f,
+        &n,
+        first_row,
+        &t.viewdirs,
+        "a finite unit vector",
+        |d| {
+            let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            finite3(d) && (norm - 1.0).abs() <= VIEWDIR_NORM_TOLERANCE
+        },
+    )?;
+    let (f, n) = rows("rgb");
+    check_rows(&f, &n, first_row, &t.rgb, "finite colours in [0, 1]", |c| {
         c.iter().all(|x| (0.0..=1.0).contains(x))
     })?;
-    check1(
-        "focal",
-        &t.focal,
-        "a finite focal length > 0 (pixels)",
-        &|f| positive(*f),
-    )?;
-    check1("radius", &t.radius, "a finite radius > 0", &|r| {
-        positive(*r)
+    let (f, n) = rows("focal");
+    let expected = "a finite focal length > 0 (pixels)";
+    check_rows(&f, &n, first_row, &t.focal, expected, |&x| positive(x))?;
+    let (f, n) = rows("radius");
+    check_rows(&f, &n, first_row, &t.radius, "a finite radius > 0", |&x| {
+        positive(x)
     })?;
-    check1("lossmult", &t.lossmult, "a finite loss weight > 0", &|w| {
-        positive(*w)
-    })?;
-    let bounds: Vec<[f32; 2]> = t.near.iter().zip(&t.far).map(|(&n, &f)| [n, f]).collect();
+    let (f, n) = rows("lossmult");
+    let expected = "a finite loss weight > 0";
+    check_rows(&f, &n, first_row, &t.lossmult, expected, |&x| positive(x))?;
+    let (near, far) = (&t.near, &t.far);
     first_bad(
         &file("near"),
         "near, far",
         first_row,
-        &bounds,
+        near.len(),
         "finite 0 <= near < far",
-        |&[n, f]| n.is_finite() && f.is_finite() && n >= 0.0 && n < f,
+        |i| near[i].is_finite() && far[i].is_finite() && near[i] >= 0.0 && near[i] < far[i],
+        |i| format!("[{:?}, {:?}]", near[i], far[i]),
     )?;
     // s(t) = s0 + s1·t is linear in t: positive at both ends, positive on the whole ray.
-    let footprint: Vec<[f32; 4]> = t
-        .footprint
-        .iter()
-        .zip(&bounds)
-        .map(|(&[s0, s1], &[n, f])| [s0, s1, n, f])
-        .collect();
+    let fp = &t.footprint;
     first_bad(
         &file("footprint"),
-        "footprint (s0, s1, near, far)",
+        "footprint (s0, s1) at (near, far)",
         first_row,
-        &footprint,
+        fp.len(),
         "finite s0, s1 with s0 + s1·t > 0 at t = near and t = far",
-        |&[s0, s1, n, f]| {
-            s0.is_finite() && s1.is_finite() && s0 + s1 * n > 0.0 && s0 + s1 * f > 0.0
+        |i| {
+            let [s0, s1] = fp[i];
+            s0.is_finite() && s1.is_finite() && s0 + s1 * near[i] > 0.0 && s0 + s1 * far[i] > 0.0
         },
+        |i| format!("{:?} at [{:?}, {:?}]", fp[i], near[i], far[i]),
     )?;
     check_levels(&file("level"), m, &t.level, first_row)
 }
@@ -138,7 +177,11 @@ fn check_levels(file: &Path, m: &SplitManifest, level: &[u8], first_row: usize) 
             e.name,
             m.levels.len()
         );
-        first_bad(file, "level", a, rows, &expected, |&l| l as u32 == e.level)?;
+        let (ok, show) = (
+            |i: usize| rows[i] as u32 == e.level,
+            |i: usize| rows[i].to_string(),
+        );
+        first_bad(file, "level", a, rows.len(), &expected, ok, show)?;
     }
     Ok(())
 }
