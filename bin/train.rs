@@ -36,6 +36,11 @@ struct Args {
     /// Override how often (iterations) a checkpoint is written.
     #[arg(long)]
     checkpoint_every: Option<usize>,
+    /// Override the preset's seed (`train.seed`): initial weights, ray batches and the
+    /// validation subset all follow from it. `make compare SEEDS="0 1 2"` trains one run per
+    /// seed.
+    #[arg(long)]
+    seed: Option<u64>,
     /// Multiply the learning rate (for stress tests of the non-finite-step guard).
     #[arg(long)]
     lr_scale: Option<f32>,
@@ -59,6 +64,7 @@ fn main() {
             iterations: args.iterations,
             checkpoint_every: args.checkpoint_every,
             lr_scale: args.lr_scale,
+            seed: args.seed,
         };
         let preset = msnerf::config::load_preset(&args.preset)?.with_overrides(&overrides)?;
         let mut method = msnerf::method::Method::load(&args.method, &preset)?;

@@ -180,6 +180,32 @@ pub struct PresetConfig {
     pub render: RenderConfig,
     #[serde(default)]
     pub methods: std::collections::BTreeMap<String, MethodOverride>,
+    /// What one run of this preset asks a scheduler for (`make sweep`, Slurm); a preset
+    /// without a `[resources]` table gets [`Resources::default`].
+    #[serde(default)]
+    pub resources: Resources,
+}
+
+/// The resources of one run (`[resources]`): `make sweep` runs each with `cpus` threads
+/// (`RAYON_NUM_THREADS`), and on Slurm asks for `cpus` CPUs, `mem_gb` GiB and `minutes`
+/// of wall time per job. Training, not these, decides the results: the same seed and
+/// thread count give the same bits wherever a run is.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resources {
+    pub cpus: usize,
+    pub mem_gb: usize,
+    pub minutes: usize,
+}
+
+impl Default for Resources {
+    fn default() -> Self {
+        Self {
+            cpus: 1,
+            mem_gb: 2,
+            minutes: 30,
+        }
+    }
 }
 
 /// Hidden widths are multiples of this: the fused MLP's kernel takes products of a multiple
@@ -235,6 +261,9 @@ pub struct PresetOverrides {
     pub checkpoint_every: Option<usize>,
     /// Multiplies both learning rates.
     pub lr_scale: Option<f32>,
+    /// Replaces `train.seed`: every random draw of the run (initial weights, ray batches,
+    /// the validation subset) follows from it.
+    pub seed: Option<u64>,
 }
 
 impl PresetConfig {
@@ -258,6 +287,15 @@ impl PresetConfig {
         check::count(origin, "model.skip", m.skip, 1, m.depth - 1)?;
         check::one_of(origin, "model.view_width", m.view_width, &[m.width / 2])?;
         check::one_of(origin, &f("model.init"), m.init.as_str(), &Init::NAMES)?;
+        check::count(origin, "resources.cpus", self.resources.cpus, 1, 1024)?;
+        check::count(origin, "resources.mem_gb", self.resources.mem_gb, 1, 4096)?;
+        check::count(
+            origin,
+            "resources.minutes",
+            self.resources.minutes,
+            1,
+            43200,
+        )?;
         // Two coarse samples at least: the fine pass resamples between them.
         let s = &self.sampling;
         check::count(
@@ -338,6 +376,9 @@ impl PresetConfig {
             let s = check::positive(Origin::Flag, "lr-scale", s, 1e6)?;
             p.train.lr_init *= s;
             p.train.lr_final *= s;
+        }
+        if let Some(seed) = o.seed {
+            p.train.seed = seed;
         }
         Ok(p)
     }

@@ -58,6 +58,8 @@ pub struct TrainSummary {
     /// The collapse guard fired (the run went on because `--allow-collapse` was given).
     pub collapsed: bool,
     pub num_params: usize,
+    /// The seed every random draw followed (`train.seed`, or `--seed`).
+    pub seed: u64,
 }
 
 /// Consecutive non-finite steps after which a run is declared diverged.
@@ -343,6 +345,7 @@ impl<'a> Run<'a> {
             background_psnr: self.guard.background_psnr().to_vec(),
             collapsed: self.collapsed,
             num_params: self.trainer.nets.num_params(),
+            seed: self.opts.preset.train.seed,
         }
     }
 }
