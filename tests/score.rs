@@ -611,6 +611,7 @@ fn scores_json_round_trips_infinite_psnr() {
             psnr: f64::INFINITY,
             ssim: Some(1.0),
             lpips: None,
+            background_off_fraction: Some(0.25),
         }],
         avg: MetricPair {
             psnr: f64::INFINITY,
@@ -628,7 +629,10 @@ fn scores_json_round_trips_infinite_psnr() {
             psnr: f64::INFINITY,
             ssim: Some(1.0),
             lpips: Some(0.0),
+            background_pixels: Some(8),
+            background_off: Some(2),
         }],
+        background_threshold: Some(0.1),
     };
     let dir = scratch("inf");
     let (json, md) = score::write_scores(&dir, &s).unwrap();
@@ -651,6 +655,7 @@ fn markdown_table_has_the_study_layout() {
         psnr,
         ssim: Some(ssim),
         lpips: (l < 3).then_some(0.25 + l as f64 / 8.0),
+        background_off_fraction: None,
     };
     let mk = |levels: Vec<LevelScore>, lpips: Option<score::LpipsInfo>| {
         let n = levels.len() as f64;
@@ -673,6 +678,7 @@ fn markdown_table_has_the_study_layout() {
             levels,
             lpips,
             images: vec![],
+            background_threshold: None,
         }
     };
     let alex = score::LpipsInfo {

@@ -172,3 +172,63 @@ pub fn ssim(a: &[[f32; 3]], b: &[[f32; 3]], width: usize, height: usize) -> Resu
     }
     Ok(total / (3 * wv * hv) as f64)
 }
+
+/// The threshold of [`background_errors`]: a background pixel is *off* when some channel of
+/// the render differs from the ground truth by more than this, in sRGB-encoded [0, 1].
+/// 0.1 is 25 of 255 levels: far above 8-bit quantisation (1/255) and the residue a
+/// converged background leaves (a few levels), and below the faintest grey speck that
+/// reads as one against white (a pixel at 0.9 or darker).
+pub const BACKGROUND_THRESHOLD: f32 = 0.1;
+
+/// What [`background_errors`] makes of one pixel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackgroundPixel {
+    /// Ground-truth coverage above 0: part of the object, not counted.
+    Object,
+    /// Ground-truth background (coverage 0), rendered within the threshold.
+    Clear,
+    /// Ground-truth background rendered off by more than the threshold: a spurious pixel.
+    Off,
+}
+
+/// Classifies every pixel of `pred` against `gt` (sRGB-encoded, [0, 1]) and the ground
+/// truth's coverage `alpha`: background where `alpha` is exactly 0, and among those *off*
+/// where max over channels |pred − gt| > `threshold`.
+pub fn background_errors(
+    pred: &[[f32; 3]],
+    gt: &[[f32; 3]],
+    alpha: &[f32],
+    threshold: f32,
+) -> Result<Vec<BackgroundPixel>> {
+    check_pair(pred, gt)?;
+    if alpha.len() != gt.len() {
+        bail!(
+            "coverage has {} pixels, the images {}",
+            alpha.len(),
+            gt.len()
+        );
+    }
+    Ok(pred
+        .iter()
+        .zip(gt)
+        .zip(alpha)
+        .map(|((p, g), &a)| {
+            if a != 0.0 {
+                BackgroundPixel::Object
+            } else if (0..3).any(|c| (p[c] - g[c]).abs() > threshold) {
+                BackgroundPixel::Off
+            } else {
+                BackgroundPixel::Clear
+            }
+        })
+        .collect())
+}
+
+/// (background pixels, off background pixels) of a classification.
+pub fn background_counts(px: &[BackgroundPixel]) -> (u64, u64) {
+    px.iter().fold((0, 0), |(n, off), p| match p {
+        BackgroundPixel::Object => (n, off),
+        BackgroundPixel::Clear => (n + 1, off),
+        BackgroundPixel::Off => (n + 1, off + 1),
+    })
+}

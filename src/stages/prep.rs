@@ -308,6 +308,14 @@ pub fn array_infos(n: usize, ndc: bool) -> BTreeMap<String, ArrayInfo> {
              (see config.ground_truth)",
         ),
         a(
+            "alpha",
+            1,
+            "float32",
+            "coverage, [0, 1]",
+            "ground-truth coverage of the ray's pixel at its level (exact: area-mean alpha; \
+             mipnerf: quantised alpha / 255; 1 for images without alpha): 0 = background only",
+        ),
+        a(
             "lossmult",
             1,
             "float32",
@@ -455,6 +463,7 @@ struct Tables {
     pixel_x: NpyStreamWriter<u16>,
     pixel_y: NpyStreamWriter<u16>,
     rgb: NpyStreamWriter<f32>,
+    alpha: NpyStreamWriter<f32>,
     lossmult: NpyStreamWriter<f32>,
 }
 
@@ -486,6 +495,7 @@ impl Tables {
             pixel_x: w(dir, infos, "pixel_x")?,
             pixel_y: w(dir, infos, "pixel_y")?,
             rgb: w(dir, infos, "rgb")?,
+            alpha: w(dir, infos, "alpha")?,
             lossmult: w(dir, infos, "lossmult")?,
         })
     }
@@ -508,6 +518,7 @@ impl Tables {
         self.pixel_x.write(&b.pixel_x)?;
         self.pixel_y.write(&b.pixel_y)?;
         self.rgb.write(&b.rgb)?;
+        self.alpha.write(&b.alpha)?;
         self.lossmult.write(&vec![pyramid::lossmult(b.level); n])
     }
 
@@ -528,6 +539,7 @@ impl Tables {
         self.pixel_x.finish()?;
         self.pixel_y.finish()?;
         self.rgb.finish()?;
+        self.alpha.finish()?;
         self.lossmult.finish()
     }
 }
@@ -551,6 +563,8 @@ struct RayBlock {
     pixel_y: Vec<u16>,
     /// (n·3) flattened.
     rgb: Vec<f32>,
+    /// (n): ground-truth coverage.
+    alpha: Vec<f32>,
 }
 
 /// One pixel's ray as the tables store it (see [`array_infos`]).
@@ -618,6 +632,7 @@ impl RayBlock {
                 .flat_map(|y| std::iter::repeat_n(y, w))
                 .collect(),
             rgb: level.rgb.iter().flatten().copied().collect(),
+            alpha: level.alpha.clone(),
         })
     }
 }

@@ -50,6 +50,13 @@ pub struct ImageScore {
     /// LPIPS; `None` without weights or below the network's smallest input.
     #[serde(default)]
     pub lpips: Option<f64>,
+    /// Ground-truth background pixels (coverage 0) and how many of them the render gets
+    /// wrong by more than [`Scores::background_threshold`] ([`metrics::background_errors`]);
+    /// `None` for a split prepared without coverage (`alpha.npy`).
+    #[serde(default)]
+    pub background_pixels: Option<u64>,
+    #[serde(default)]
+    pub background_off: Option<u64>,
 }
 
 /// Means over the images of one pyramid level.
@@ -66,6 +73,10 @@ pub struct LevelScore {
     pub ssim: Option<f64>,
     #[serde(default)]
     pub lpips: Option<f64>,
+    /// Off background pixels over background pixels, pooled over the level's images;
+    /// `None` where the level has no background pixels or the split no coverage.
+    #[serde(default)]
+    pub background_off_fraction: Option<f64>,
 }
 
 /// The metric values averaged over levels.
@@ -123,6 +134,10 @@ pub struct Scores {
     pub lpips: Option<LpipsInfo>,
     /// Per (image, level), in manifest order (image-major).
     pub images: Vec<ImageScore>,
+    /// The threshold of the background error (sRGB, max over channels); `None` when the
+    /// split has no coverage.
+    #[serde(default)]
+    pub background_threshold: Option<f64>,
 }
 
 impl Scores {
@@ -197,19 +212,34 @@ pub fn read_image_srgb(path: &Path, background: f32) -> Result<(usize, usize, Ve
 
 /// The ground-truth colours of a split, read block by block from `rgb.npy` (a whole test
 /// split at full resolution is gigabytes; one block is one image).
-struct GroundTruth {
+pub struct GroundTruth {
     path: PathBuf,
+    /// `alpha.npy`, if the split was prepared with coverage.
+    alpha: Option<PathBuf>,
 }
 
 impl GroundTruth {
-    fn open(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
+    pub fn open(split_dir: &Path, m: &SplitManifest) -> Result<Self> {
         Ok(Self {
             path: m.array_path(split_dir, "rgb")?,
+            alpha: if m.arrays.contains_key("alpha") {
+                Some(m.array_path(split_dir, "alpha")?)
+            } else {
+                None
+            },
         })
     }
 
+    /// The coverage of rows `offset..offset + count`, if the split has it.
+    pub fn alpha(&self, offset: usize, count: usize) -> Result<Option<Vec<f32>>> {
+        match &self.alpha {
+            Some(p) => Ok(Some(crate::io::npy::read_rows::<f32>(p, 1, offset, count)?)),
+            None => Ok(None),
+        }
+    }
+
     /// Rows `offset..offset + count` of the (N, 3) float32 table.
-    fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
+    pub fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
         let v = crate::io::npy::read_rows::<f32>(&self.path, 3, offset, count)?;
         let px: Vec<[f32; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         if px.iter().flatten().any(|v| !v.is_finite()) {
@@ -281,6 +311,7 @@ fn score_entry(
     let truth = gt.block(e.ray_offset, e.ray_count)?;
     let (psnr, ssim, lpips) = psnr_ssim(&pred, &truth, w, h, lpips)
         .with_context(|| format!("scoring {}", path.display()))?;
+    let (background_pixels, background_off) = background_of(gt, e, &pred, &truth)?;
     Ok(ImageScore {
         image: e.image,
         name: e.name.clone(),
@@ -293,7 +324,25 @@ fn score_entry(
         psnr,
         ssim,
         lpips,
+        background_pixels,
+        background_off,
     })
+}
+
+/// The background error counts of one block ([`metrics::background_errors`] at
+/// [`metrics::BACKGROUND_THRESHOLD`]); `None` without coverage.
+fn background_of(
+    gt: &GroundTruth,
+    e: &ImageEntry,
+    pred: &[[f32; 3]],
+    truth: &[[f32; 3]],
+) -> Result<(Option<u64>, Option<u64>)> {
+    let Some(alpha) = gt.alpha(e.ray_offset, e.ray_count)? else {
+        return Ok((None, None));
+    };
+    let px = metrics::background_errors(pred, truth, &alpha, metrics::BACKGROUND_THRESHOLD)?;
+    let (n, off) = metrics::background_counts(&px);
+    Ok((Some(n), Some(off)))
 }
 
 /// Scores every (image, level) render of `render_dir` against the prepared split in
@@ -362,6 +411,7 @@ pub fn score_background(split_dir: &Path) -> Result<Scores> {
             let pred = vec![[bg; 3]; truth.len()];
             let (w, h) = (e.width as usize, e.height as usize);
             let (psnr, ssim, lpips) = psnr_ssim(&pred, &truth, w, h, None)?;
+            let (background_pixels, background_off) = background_of(&gt, e, &pred, &truth)?;
             Ok(ImageScore {
                 image: e.image,
                 name: e.name.clone(),
@@ -372,6 +422,8 @@ pub fn score_background(split_dir: &Path) -> Result<Scores> {
                 psnr,
                 ssim,
                 lpips,
+                background_pixels,
+                background_off,
             })
         })
         .collect();
@@ -416,6 +468,7 @@ fn summarize(
                 psnr: mean(of_level().map(|s| s.psnr)),
                 ssim: mean_opt(of_level().map(|s| s.ssim)),
                 lpips: mean_opt(of_level().map(|s| s.lpips)),
+                background_off_fraction: pooled_fraction(of_level()),
             }
         })
         .collect();
@@ -434,8 +487,23 @@ fn summarize(
         levels,
         avg,
         lpips: lpips.map(LpipsInfo::of),
+        background_threshold: images
+            .iter()
+            .any(|s| s.background_pixels.is_some())
+            .then_some(metrics::BACKGROUND_THRESHOLD as f64),
         images,
     }
+}
+
+/// Σ off / Σ background pixels over `images`; `None` if any image lacks the counts or
+/// there are no background pixels.
+fn pooled_fraction<'a>(images: impl Iterator<Item = &'a ImageScore>) -> Option<f64> {
+    let (mut n, mut off) = (0u64, 0u64);
+    for s in images {
+        n += s.background_pixels?;
+        off += s.background_off?;
+    }
+    (n > 0).then(|| off as f64 / n as f64)
 }
 
 /// Writes `scores.json` and `scores.md` into `out_dir` (atomically); returns their paths.
