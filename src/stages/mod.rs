@@ -8,5 +8,6 @@ pub mod font;
 pub mod prep;
 pub mod render;
 pub mod score;
+pub mod seeds;
 pub mod tradeoff;
 pub mod train;
