@@ -5,6 +5,7 @@
 //! Markdown summary naming the Pareto front, and PNG plots.
 
 use anyhow::{Context, Result};
+use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -161,9 +162,83 @@ pub fn line_plot(
     std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {}", tmp.display()))
 }
 
-/// The chart of a [`LinePlot`]: f64 axes on a bitmap.
-type Chart<'a, 'b> =
-    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+/// The chart of a [`LinePlot`]: f64 axes on a bitmap, x ticks where [`x_ticks`] puts them.
+type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<Ticked, RangedCoordf64>>;
+
+/// A linear f64 axis whose ticks are given ([`log_ticks`], [`linear_ticks`]) instead of
+/// picked by plotters (which spaces them evenly, e.g. 25.119, 31.623 on a log axis).
+pub struct Ticked {
+    inner: RangedCoordf64,
+    ticks: Vec<f64>,
+}
+
+impl Ranged for Ticked {
+    type FormatOption = DefaultFormatting;
+    type ValueType = f64;
+    fn map(&self, v: &f64, limit: (i32, i32)) -> i32 {
+        self.inner.map(v, limit)
+    }
+    fn key_points<H: KeyPointHint>(&self, _hint: H) -> Vec<f64> {
+        self.ticks.clone()
+    }
+    fn range(&self) -> std::ops::Range<f64> {
+        self.inner.range()
+    }
+}
+
+/// Round tick values in [lo, hi] for a log axis: the 1-2-5 steps of every decade, thinned
+/// to the decades when that leaves at least 3 ticks, widened to every integer multiple
+/// when fewer than 3 fall inside.
+pub fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
+        return Vec::new();
+    }
+    let inside = |mults: &[f64]| -> Vec<f64> {
+        let (k0, k1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+        (k0..=k1)
+            .flat_map(|k| mults.iter().map(move |m| round_tick(m * 10f64.powi(k))))
+            .filter(|v| *v >= lo * (1.0 - 1e-9) && *v <= hi * (1.0 + 1e-9))
+            .collect()
+    };
+    let decades = inside(&[1.0]);
+    if decades.len() >= 3 {
+        return decades;
+    }
+    let steps = inside(&[1.0, 2.0, 5.0]);
+    if steps.len() >= 3 {
+        return steps;
+    }
+    inside(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+}
+
+/// Round tick values in [lo, hi] for a linear axis: multiples of a 1-2-5 step, about 5 to 10.
+pub fn linear_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    if !(hi > lo && lo.is_finite() && hi.is_finite()) {
+        return vec![lo];
+    }
+    let raw = (hi - lo) / 8.0;
+    let p = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * p)
+        .find(|st| *st >= raw)
+        .unwrap_or(10.0 * p);
+    let first = (lo / step).ceil() as i64;
+    let last = (hi / step).floor() as i64;
+    (first..=last)
+        .map(|i| round_tick(i as f64 * step))
+        .collect()
+}
+
+/// `v` without binary noise (0.30000000000000004 → 0.3), to 12 significant digits.
+fn round_tick(v: f64) -> f64 {
+    format!("{v:.12e}").parse().unwrap_or(v)
+}
+
+/// A tick's label: the shortest decimal of a round value (`0.2`, `5`, `20`, `1000`).
+pub fn tick_label(v: f64) -> String {
+    format!("{}", round_tick(v))
+}
 
 /// plotters' errors carry no message of ours; they are reported as they print.
 fn plot_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
@@ -226,7 +301,24 @@ impl LinePlot<'_> {
         if self.text {
             builder.caption(self.title, ("sans-serif", 22));
         }
-        let mut chart = builder.build_cartesian_2d(x, y).map_err(plot_error)?;
+        // On a log axis x is log10 of the value; the ticks are round values either way.
+        let ticks: Vec<f64> = if self.log_x {
+            log_ticks(10f64.powf(x.start), 10f64.powf(x.end))
+                .into_iter()
+                .map(f64::log10)
+                .collect()
+        } else {
+            linear_ticks(x.start, x.end)
+        };
+        let mut chart = builder
+            .build_cartesian_2d(
+                Ticked {
+                    inner: x.into(),
+                    ticks,
+                },
+                y,
+            )
+            .map_err(plot_error)?;
         self.draw_mesh(&mut chart)?;
         self.draw_series(&mut chart)?;
         if self.text {
@@ -248,9 +340,9 @@ impl LinePlot<'_> {
         let log_x = self.log_x;
         let xfmt = move |v: &f64| {
             if log_x {
-                format!("{:.3}", 10f64.powf(*v))
+                tick_label(10f64.powf(*v))
             } else {
-                format!("{v:.0}")
+                tick_label(*v)
             }
         };
         let mut mesh = chart.configure_mesh();
