@@ -19,6 +19,8 @@ method ?= scale_pe
 preset ?= cpu
 mode   ?= exact
 split  ?= test
+# A seed other than the preset's (`train --seed`): the run goes to <preset>-seed<seed>.
+seed   ?=
 # LPIPS backbone for score: alex or vgg. Its weights, data/lpips/<lpips>.npz (make
 # lpips-weights), are used when the file exists; otherwise LPIPS is n/a.
 lpips  ?= alex
@@ -28,11 +30,22 @@ LPIPS_FLAG    := $(if $(wildcard $(LPIPS_WEIGHTS)),--lpips-weights $(LPIPS_WEIGH
 
 CARGO ?= cargo
 BIN   := target/release
-WORK  := work/$(scene)
-# Runs are kept apart by preset (and by pyramid mode when it is not the default).
+WORKDIR ?= work
+WORK  := $(WORKDIR)/$(scene)
+# Runs are kept apart by preset (and by pyramid mode when it is not the default, and by
+# seed when one is given).
 MODE_SUFFIX := $(if $(filter-out exact,$(mode)),-$(mode))
+SEED_SUFFIX  = $(if $(strip $(1)),-seed$(strip $(1)))
 PREP  := $(WORK)/prep$(MODE_SUFFIX)
-RUN   := $(WORK)/$(method)/$(preset)$(MODE_SUFFIX)
+RUN   := $(WORK)/$(method)/$(preset)$(MODE_SUFFIX)$(call SEED_SUFFIX,$(seed))
+SEED_FLAG := $(if $(strip $(seed)),--seed $(strip $(seed)))
+
+# Several makes on one scene at once (`make -j`, a sweep, two terminals): the data, prep and
+# each run's stages are made under a lock (flock), and a make that waited for it first
+# checks whether another one made the target meanwhile ($(1): lock, $(2): target,
+# $(3): its prerequisites, $(4): the command). Readers never see a half-written prep.
+locked = @mkdir -p $(dir $(1)) && flock $(1) sh -c 'if [ -f $(2) ] && [ -z "$$(find $(3) -newer $(2) 2>/dev/null)" ]; then echo "$(2): made meanwhile by another make"; else echo "$(4)" && $(4); fi'
+DATA_LOCK := $(WORK)/.data.lock
 
 SCENE_TOML  := $(firstword $(wildcard pipelines/scenes/$(scene).toml))
 METHOD_TOML := $(firstword $(wildcard pipelines/methods/$(method).toml))
@@ -85,7 +98,7 @@ $(BINS): $(BIN)/.built
 synth: check-config $(DATA_MARK)
 ifeq ($(SCENE_KIND),synthetic)
 $(DATA_MARK): $(SCENE_TOML) | $(BIN)/.built
-	$(BIN)/synth --scene $(scene) --out $(DATA)
+	$(call locked,$(DATA_LOCK),$@,$^,$(BIN)/synth --scene $(scene) --out $(DATA))
 else
 $(DATA_MARK):
 	@echo "error: $(DATA_MARK) not found. $(DATA_HELP) (see README.md, 'Real data')." >&2; exit 1
@@ -94,35 +107,92 @@ endif
 # ---- prep: pyramid and per-ray tables for every split
 prep: check-config $(PREP)/$(split)/manifest.json
 $(PREP)/test/manifest.json: $(DATA_MARK) $(SCENE_TOML) | $(BIN)/.built
-	$(BIN)/prep --data $(DATA) --out $(PREP) --scene $(scene) --mode $(mode)
+	$(call locked,$(DATA_LOCK),$@,$^,$(BIN)/prep --data $(DATA) --out $(PREP) --scene $(scene) --mode $(mode))
 $(PREP)/train/manifest.json $(PREP)/val/manifest.json: $(PREP)/test/manifest.json
 
 # ---- train (resumes an interrupted run; a checkpoint older than its inputs is stale)
 train: check-config $(RUN)/train_summary.json
 $(RUN)/train_summary.json: $(PREP)/train/manifest.json $(PREP)/val/manifest.json $(METHOD_TOML) $(PRESET_TOML) | $(BIN)/.built
-	@if [ -f $(RUN)/checkpoint.npz ] && [ -n "$$(find $^ -newer $(RUN)/checkpoint.npz)" ]; then \
-		echo "inputs changed since $(RUN)/checkpoint.npz: training from scratch"; rm -f $(RUN)/checkpoint.npz; fi
-	$(BIN)/train --prep $(PREP) --out $(RUN) --method $(method) --preset $(preset) --resume
+	@mkdir -p $(RUN) && flock $(RUN)/.lock sh -c '\
+	  if [ -f $@ ] && [ -z "$$(find $^ -newer $@)" ]; then echo "$@: made meanwhile by another make"; exit 0; fi; \
+	  if [ -f $(RUN)/checkpoint.npz ] && [ -n "$$(find $^ -newer $(RUN)/checkpoint.npz)" ]; then \
+	    echo "inputs changed since $(RUN)/checkpoint.npz: training from scratch"; rm -f $(RUN)/checkpoint.npz; fi; \
+	  echo "$(BIN)/train --prep $(PREP) --out $(RUN) --method $(method) --preset $(preset) $(SEED_FLAG) --resume"; \
+	  $(BIN)/train --prep $(PREP) --out $(RUN) --method $(method) --preset $(preset) $(SEED_FLAG) --resume'
 
 # ---- render the chosen split (default: test)
 render: check-config $(RUN)/render/$(split)/render_summary.json
 $(RUN)/render/$(split)/render_summary.json: $(RUN)/train_summary.json $(PREP)/$(split)/manifest.json | $(BIN)/.built
-	$(BIN)/render --checkpoint $(RUN)/checkpoint.npz --split $(PREP)/$(split) --out $(RUN)/render/$(split)
+	$(call locked,$(RUN)/.lock,$@,$^,$(BIN)/render --checkpoint $(RUN)/checkpoint.npz --split $(PREP)/$(split) --out $(RUN)/render/$(split))
 
 # ---- score: PSNR / SSIM / LPIPS per image and scale, the study's table layout (rescored when
 # the LPIPS weights file is newer; `make -B score lpips=vgg` to switch backbones)
 score: check-config $(RUN)/scores.json
 $(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json $(wildcard $(LPIPS_WEIGHTS)) | $(BIN)/.built
-	$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method) $(LPIPS_FLAG)
+	$(call locked,$(RUN)/.lock,$@,$^,$(BIN)/score --prep $(PREP)/$(split) --render $(RUN)/render/$(split) --out $(RUN) --method $(method) $(LPIPS_FLAG))
 
-# ---- compare: every method on the same prepared data, same seed and budget
+# ---- compare: every method on the same prepared data, same budget; SEEDS="0 1 2" trains
+# each method once per seed (runs <preset>-seed<k>) and reports mean ± std over seeds.
+# The runs are make targets, so `make -j2 compare` trains two at once.
 METHODS ?= nerf scale_raw scale_pe mipnerf
+SEEDS   ?=
 comma := ,
 empty :=
 space := $(empty) $(empty)
-compare: check-config
-	@for m in $(METHODS); do $(MAKE) --no-print-directory score scene=$(scene) method=$$m preset=$(preset) mode=$(mode) split=$(split) lpips=$(lpips) LPIPS_WEIGHTS=$(LPIPS_WEIGHTS) || exit 1; done
-	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(preset)$(MODE_SUFFIX) --prep $(PREP)
+# A run as a make target: run/<scene>/<method>/<seed>, seed "-" for the preset's own.
+SEED_LIST := $(or $(strip $(SEEDS)),-)
+seed_of    = $(filter-out -,$(1))
+RUN_NAMES := $(foreach k,$(SEED_LIST),$(preset)$(MODE_SUFFIX)$(call SEED_SUFFIX,$(call seed_of,$(k))))
+STAGE_VARS = preset=$(preset) mode=$(mode) split=$(split) lpips=$(lpips) LPIPS_WEIGHTS=$(LPIPS_WEIGHTS) WORKDIR=$(WORKDIR)
+COMPARE_RUNS := $(foreach m,$(METHODS),$(foreach k,$(SEED_LIST),run/$(scene)/$(m)/$(k)))
+compare: check-config $(COMPARE_RUNS)
+	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(subst $(space),$(comma),$(strip $(RUN_NAMES))) --prep $(PREP)
+run/%: | $(BIN)/.built
+	@set -- $(subst /, ,$*); $(MAKE) --no-print-directory score scene=$$1 method=$$2 seed=$$(echo $$3 | sed 's/^-$$//') $(STAGE_VARS)
+$(COMPARE_RUNS): run/$(scene)/prep
+run/$(scene)/prep: | $(BIN)/.built
+	@$(MAKE) --no-print-directory prep scene=$(scene) $(STAGE_VARS)
+
+# ---- sweep: SCENES × METHODS × SEEDS at one preset. Locally every run is a make target
+# (`make -j4 sweep`), each scene prepared once before its runs; a run's output goes to
+# <run>/sweep.log, a failed run leaves <run>/sweep.failed and the others go on; the sweep
+# ends with a list of every run and its state (non-zero exit if any failed) and a
+# compare.md per scene whose runs all succeeded. Every run uses the preset's
+# [resources] cpus as its thread count, so a sweep is bitwise repeatable anywhere.
+# `make sweep-slurm` submits the same runs to Slurm (pipelines/slurm/sweep.sh).
+SCENES ?= $(scene)
+PRESET_CPUS := $(or $(shell sed -n '/^\[resources\]/,/^\[/s/^cpus *= *\([0-9]*\).*/\1/p' $(PRESET_TOML) 2>/dev/null),1)
+SWEEP_RUNS := $(foreach s,$(SCENES),$(foreach m,$(METHODS),$(foreach k,$(SEED_LIST),sweep-run/$(s)/$(m)/$(k))))
+.PHONY: sweep sweep-check sweep-runs sweep-slurm test-slurm
+sweep-check:
+	@for s in $(SCENES); do for m in $(METHODS); do \
+	  $(MAKE) --no-print-directory -s check-config scene=$$s method=$$m preset=$(preset) || exit 2; done; done
+sweep: sweep-check
+	@$(MAKE) --no-print-directory -k sweep-runs; \
+	pipelines/slurm/sweep_report.sh --workdir $(WORKDIR) --scenes "$(SCENES)" --methods "$(METHODS)" \
+	  --runs "$(RUN_NAMES)" --split $(split) --prep-suffix "$(MODE_SUFFIX)"
+sweep-runs: $(SWEEP_RUNS)
+sweep-run/%: | $(BIN)/.built
+	@set -- $(subst /, ,$*); k=$$(echo $$3 | sed 's/^-$$//'); \
+	run=$(WORKDIR)/$$1/$$2/$(preset)$(MODE_SUFFIX)$${k:+-seed$$k}; mkdir -p $$run; rm -f $$run/sweep.failed; \
+	if RAYON_NUM_THREADS=$(PRESET_CPUS) $(MAKE) --no-print-directory score scene=$$1 method=$$2 seed=$$k $(STAGE_VARS) > $$run/sweep.log 2>&1; \
+	then echo "done   $$run"; else echo "failed: see $$run/sweep.log" > $$run/sweep.failed; echo "FAILED $$run (log: $$run/sweep.log)"; fi
+sweep-prep/%: | $(BIN)/.built
+	@mkdir -p $(WORKDIR)/$*; if $(MAKE) --no-print-directory prep scene=$* $(STAGE_VARS) > $(WORKDIR)/$*/prep.log 2>&1; \
+	then echo "ready  $(WORKDIR)/$*/prep$(MODE_SUFFIX)"; else echo "FAILED prep of $* (log: $(WORKDIR)/$*/prep.log)"; exit 1; fi
+define SWEEP_DEP
+sweep-run/$(1)/$(2)/$(3): sweep-prep/$(1)
+endef
+$(foreach s,$(SCENES),$(foreach m,$(METHODS),$(foreach k,$(SEED_LIST),$(eval $(call SWEEP_DEP,$(s),$(m),$(k))))))
+sweep-slurm: sweep-check $(BIN)/.built
+	pipelines/slurm/sweep.sh --workdir $(WORKDIR) --scenes "$(SCENES)" --methods "$(METHODS)" \
+	  --seeds "$(SEED_LIST)" --preset $(preset) --mode $(mode) --split $(split) $(SLURM_FLAGS)
+
+# ---- test-slurm: a single-node Slurm cluster on localhost (Debian's slurm-wlm, munge,
+# slurmdbd on MariaDB for sacct), a tiny sweep on it and the same sweep locally; checks
+# that every job ran and that both give the same scores bit for bit. Minutes; not in CI.
+test-slurm: $(BIN)/.built
+	pipelines/slurm/test_slurm.sh
 
 # ---- tradeoff: accuracy vs training time and vs samples per ray, for every method
 tradeoff: check-config
