@@ -5,7 +5,11 @@
 #   make scene=alcove                      the embedded forward-facing scene (LLFF layout, NDC rays)
 #   make scene=fern                        a real LLFF capture in data/nerf_llff_data/fern
 #   make prep|train|render|score scene=… method=… preset=…   one stage (and what it needs)
+#   make compare SEEDS="0 1 2"             every method once per seed; compare.md with spreads
+#   make -j2 sweep SCENES=… METHODS=… SEEDS=… preset=…   a whole study, two runs at a time
+#   make sweep-slurm …                     the same as Slurm jobs (pipelines/slurm/sweep.sh)
 #   make test                              the test suite
+#   make test-slurm                        the Slurm sweep on a local single-node cluster
 #   make lpips-weights                     LPIPS weights for score (python3 + torch, torchvision,
 #                                          lpips, and the internet once): data/lpips/{alex,vgg}.npz
 #   make clean                             remove work/ (outputs); `make distclean` also target/
@@ -194,10 +198,11 @@ sweep-slurm: sweep-check $(BIN)/.built
 test-slurm: $(BIN)/.built
 	pipelines/slurm/test_slurm.sh
 
-# ---- tradeoff: accuracy vs training time and vs samples per ray, for every method
+# ---- tradeoff: accuracy vs training time and vs samples per ray, for every method (with
+# SEEDS, the mean over seeds and their range as a band)
 tradeoff: check-config
-	@for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m preset=$(preset) mode=$(mode) || exit 1; done
-	$(BIN)/tradeoff --scene-dir $(WORK) --run $(preset)$(MODE_SUFFIX) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
+	@for k in $(SEED_LIST); do for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m seed=$$(echo $$k | sed 's/^-$$//') $(STAGE_VARS) || exit 1; done; done
+	$(BIN)/tradeoff --scene-dir $(WORK) --run $(subst $(space),$(comma),$(strip $(RUN_NAMES))) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
 
 # ---- figures: the README's trade-off plots (checkers, checkers_800), from `make tradeoff`
 FIGURES := tradeoff_training_d3.png tradeoff_training_mean.png tradeoff_render.png

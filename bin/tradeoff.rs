@@ -14,9 +14,10 @@ struct Args {
     /// The scene's work directory (work/<scene>), with one directory per method.
     #[arg(long)]
     scene_dir: PathBuf,
-    /// The run inside each method's directory (the preset name).
-    #[arg(long, default_value = "cpu")]
-    run: String,
+    /// The run(s) inside each method's directory: the preset name, or one run per seed
+    /// (`cpu-seed0,cpu-seed1,cpu-seed2`: lines are means over seeds, bands their range).
+    #[arg(long, value_delimiter = ',', default_value = "cpu")]
+    run: Vec<String>,
     /// Methods.
     #[arg(
         long,
@@ -41,10 +42,10 @@ fn main() {
         .split
         .clone()
         .unwrap_or_else(|| a.scene_dir.join("prep").join("test"));
-    let out = a
-        .out
-        .clone()
-        .unwrap_or_else(|| a.scene_dir.join("tradeoff").join(&a.run));
+    let out = a.out.clone().unwrap_or_else(|| {
+        let name = a.run.first().cloned().unwrap_or_default();
+        a.scene_dir.join("tradeoff").join(name)
+    });
     match msnerf::stages::tradeoff::run(&a.scene_dir, &a.run, &a.methods, &split, &a.samples, &out)
     {
         Ok(o) => {

@@ -141,6 +141,7 @@ pub fn line_plot(
     x_label: &str,
     y_label: &str,
     series: &[(String, Vec<(f64, f64)>)],
+    bands: &[Band],
     log_x: bool,
 ) -> Result<()> {
     let plot = LinePlot {
@@ -148,6 +149,7 @@ pub fn line_plot(
         x_label,
         y_label,
         series,
+        bands,
         log_x,
         text: crate::stages::font::register_font(),
     };
@@ -251,18 +253,29 @@ struct LinePlot<'a> {
     x_label: &'a str,
     y_label: &'a str,
     series: &'a [(String, Vec<(f64, f64)>)],
+    /// Per series (same index), the spread over seeds drawn as a shaded band; empty: none.
+    bands: &'a [Band],
     log_x: bool,
     text: bool,
 }
+
+/// A band around a series: (x, lowest y, highest y) per point, e.g. the range over seeds.
+pub type Band = Vec<(f64, f64, f64)>;
 
 impl LinePlot<'_> {
     /// The x and y ranges of the finite points (x as log10 on a log axis), padded; `None`
     /// when there is no finite point.
     fn axis_ranges(&self) -> Option<(std::ops::Range<f64>, std::ops::Range<f64>)> {
+        let band_points = self
+            .bands
+            .iter()
+            .flatten()
+            .flat_map(|b| [(b.0, b.1), (b.0, b.2)]);
         let all: Vec<(f64, f64)> = self
             .series
             .iter()
             .flat_map(|s| s.1.iter().copied())
+            .chain(band_points)
             .filter(|p| p.0.is_finite() && p.1.is_finite())
             .collect();
         if all.is_empty() {
@@ -364,6 +377,19 @@ impl LinePlot<'_> {
     /// One line with point markers per series, each with its legend entry.
     fn draw_series(&self, chart: &mut Chart) -> Result<()> {
         let log_x = self.log_x;
+        let x_of = |x: f64| if log_x { x.max(1e-3).log10() } else { x };
+        // Bands first, under every line.
+        for (k, band) in self.bands.iter().enumerate() {
+            if band.len() < 2 {
+                continue;
+            }
+            let c = COLOURS[k % COLOURS.len()];
+            let mut poly: Vec<(f64, f64)> = band.iter().map(|b| (x_of(b.0), b.2)).collect();
+            poly.extend(band.iter().rev().map(|b| (x_of(b.0), b.1)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled())))
+                .map_err(plot_error)?;
+        }
         for (k, (label, pts)) in self.series.iter().enumerate() {
             let c = COLOURS[k % COLOURS.len()];
             let pts: Vec<(f64, f64)> = pts
@@ -393,10 +419,13 @@ pub struct TradeoffOutputs {
 }
 
 /// Runs the whole trade-off study for `methods` whose runs live in
-/// `<scene_dir>/<method>/<run>/`, re-rendering `split_dir` at each of `samples`.
+/// `<scene_dir>/<method>/<run>/`, re-rendering `split_dir` at each of `samples`. With
+/// several `runs` (one per seed) the tables, CSVs and lines are the means over seeds
+/// (training curves point by point, at the same validation iterations) and the plots
+/// draw the range over seeds as a band around each line.
 pub fn run(
     scene_dir: &Path,
-    run: &str,
+    runs: &[String],
     methods: &[String],
     split_dir: &Path,
     samples: &[usize],
@@ -405,16 +434,32 @@ pub fn run(
     for &k in samples {
         check::count(Origin::Flag, "samples", k, 2, check::MAX_SAMPLES)?;
     }
-    let mut curves = Vec::new();
-    let mut renders = Vec::new();
-    for m in methods {
-        let dir = RunDir::of(scene_dir, m, run);
-        curves.push(read_training_curve(&dir.train_log(), m)?);
-        for &k in samples {
-            eprintln!("tradeoff: {m}, {k} + {k} samples …");
-            renders.push(render_point(&dir.checkpoint(), split_dir, k, k)?);
-        }
+    if runs.is_empty() {
+        anyhow::bail!("--run: expected one or more run names");
     }
+    // [method][seed]: a curve, and a render point per sample count.
+    let mut seed_curves = Vec::new();
+    let mut seed_renders = Vec::new();
+    for m in methods {
+        let (mut cs, mut rs) = (Vec::new(), Vec::new());
+        for run in runs {
+            let dir = RunDir::of(scene_dir, m, run);
+            cs.push(read_training_curve(&dir.train_log(), m)?);
+            let mut points = Vec::new();
+            for &k in samples {
+                eprintln!("tradeoff: {m} ({run}), {k} + {k} samples …");
+                points.push(render_point(&dir.checkpoint(), split_dir, k, k)?);
+            }
+            rs.push(points);
+        }
+        seed_curves.push(cs);
+        seed_renders.push(rs);
+    }
+    let curves: Vec<Vec<TrainPoint>> = seed_curves.iter().map(|c| mean_curve(c)).collect();
+    let renders: Vec<RenderPoint> = seed_renders
+        .iter()
+        .flat_map(|per_seed| (0..samples.len()).map(|i| mean_render(per_seed, i)))
+        .collect();
     let levels = curves
         .iter()
         .flatten()
@@ -432,9 +477,9 @@ pub fn run(
     }
     // Plots: validation PSNR vs training seconds, one panel per scale plus the mean.
     for j in 0..=levels {
-        files.push(plot_training(out_dir, &curves, levels, j)?);
+        files.push(plot_training(out_dir, &curves, &seed_curves, levels, j)?);
     }
-    files.push(plot_render(out_dir, methods, &renders)?);
+    files.push(plot_render(out_dir, methods, &renders, &seed_renders)?);
     let md = markdown(&curves, &renders, levels);
     let f = out_dir.join("tradeoff.md");
     crate::io::write_bytes_atomic(&f, md.as_bytes())?;
@@ -443,6 +488,56 @@ pub fn run(
         files,
         markdown: md,
     })
+}
+
+/// The point-by-point mean of several seeds' curves (as long as the shortest): seconds
+/// and PSNR per level averaged at each validation iteration.
+pub fn mean_curve(seeds: &[Vec<TrainPoint>]) -> Vec<TrainPoint> {
+    let n = seeds.iter().map(Vec::len).min().unwrap_or(0);
+    (0..n)
+        .map(|i| {
+            let at: Vec<&TrainPoint> = seeds.iter().map(|c| &c[i]).collect();
+            let levels = at.iter().map(|p| p.psnr.len()).min().unwrap_or(0);
+            TrainPoint {
+                method: at[0].method.clone(),
+                iteration: at[0].iteration,
+                seconds: mean(&at.iter().map(|p| p.seconds).collect::<Vec<_>>()),
+                psnr: (0..levels)
+                    .map(|j| mean(&at.iter().map(|p| p.psnr[j]).collect::<Vec<_>>()))
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
+/// The mean over seeds of the `i`-th render point of each.
+fn mean_render(seeds: &[Vec<RenderPoint>], i: usize) -> RenderPoint {
+    let at: Vec<&RenderPoint> = seeds.iter().map(|r| &r[i]).collect();
+    let levels = at.iter().map(|p| p.psnr.len()).min().unwrap_or(0);
+    RenderPoint {
+        method: at[0].method.clone(),
+        n_coarse: at[0].n_coarse,
+        n_fine: at[0].n_fine,
+        seconds: mean(&at.iter().map(|p| p.seconds).collect::<Vec<_>>()),
+        psnr: (0..levels)
+            .map(|j| mean(&at.iter().map(|p| p.psnr[j]).collect::<Vec<_>>()))
+            .collect(),
+    }
+}
+
+/// (x, min, max) of `values` per point: the range over seeds; empty for a single seed.
+fn band(xs: &[f64], values: &[Vec<f64>]) -> Band {
+    if values.len() < 2 {
+        return Vec::new();
+    }
+    xs.iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let v = values.iter().map(|s| s[i]);
+            let lo = v.clone().fold(f64::INFINITY, f64::min);
+            (x, lo, v.fold(f64::NEG_INFINITY, f64::max))
+        })
+        .collect()
 }
 
 /// The label of scale `j` (Full, 1/2, ...).
@@ -488,9 +583,30 @@ fn render_csv(renders: &[RenderPoint], levels: usize) -> String {
 fn plot_training(
     out_dir: &Path,
     curves: &[Vec<TrainPoint>],
+    seed_curves: &[Vec<Vec<TrainPoint>>],
     levels: usize,
     j: usize,
 ) -> Result<PathBuf> {
+    let value = |p: &TrainPoint| {
+        if j == levels {
+            mean(&p.psnr)
+        } else {
+            p.psnr[j]
+        }
+    };
+    let bands: Vec<Band> = curves
+        .iter()
+        .zip(seed_curves)
+        .filter(|(c, _)| !c.is_empty())
+        .map(|(c, seeds)| {
+            let xs: Vec<f64> = c.iter().map(|p| p.seconds).collect();
+            let v: Vec<Vec<f64>> = seeds
+                .iter()
+                .map(|s| s[..c.len()].iter().map(value).collect())
+                .collect();
+            band(&xs, &v)
+        })
+        .collect();
     let series: Vec<(String, Vec<(f64, f64)>)> = curves
         .iter()
         .filter(|c| !c.is_empty())
@@ -523,6 +639,7 @@ fn plot_training(
         "training wall-clock seconds",
         "PSNR (dB)",
         &series,
+        &bands,
         false,
     )?;
     Ok(f)
@@ -530,7 +647,28 @@ fn plot_training(
 
 /// Plots render PSNR (mean over scales) against render seconds, one line per method;
 /// returns the PNG's path.
-fn plot_render(out_dir: &Path, methods: &[String], renders: &[RenderPoint]) -> Result<PathBuf> {
+fn plot_render(
+    out_dir: &Path,
+    methods: &[String],
+    renders: &[RenderPoint],
+    seed_renders: &[Vec<Vec<RenderPoint>>],
+) -> Result<PathBuf> {
+    let bands: Vec<Band> = methods
+        .iter()
+        .zip(seed_renders)
+        .map(|(m, seeds)| {
+            let xs: Vec<f64> = renders
+                .iter()
+                .filter(|r| &r.method == m)
+                .map(|r| r.seconds)
+                .collect();
+            let v: Vec<Vec<f64>> = seeds
+                .iter()
+                .map(|s| s.iter().map(|r| mean(&r.psnr)).collect())
+                .collect();
+            band(&xs, &v)
+        })
+        .collect();
     let series: Vec<(String, Vec<(f64, f64)>)> = methods
         .iter()
         .map(|m| {
@@ -551,6 +689,7 @@ fn plot_render(out_dir: &Path, methods: &[String], renders: &[RenderPoint]) -> R
         "render seconds (split, log scale)",
         "PSNR (dB)",
         &series,
+        &bands,
         true,
     )?;
     Ok(f)
