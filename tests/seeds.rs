@@ -143,7 +143,9 @@ fn the_seed_report_gives_spreads_paired_differences_and_the_background_table() {
     let bg = scores("background only", [10.0, 11.0], [Some(0.0), Some(0.0)]);
     let md = compare::markdown_seeds("s", "p", &names, &methods, "nerf", &bg, &[], "".as_ref());
     let row = |section: &str, name: &str| -> Vec<String> {
-        let at = md.find(section).unwrap_or_else(|| panic!("{section}: {md}"));
+        let at = md
+            .find(section)
+            .unwrap_or_else(|| panic!("{section}: {md}"));
         let line = md[at..]
             .lines()
             .find(|l| l.starts_with(&format!("| {name} |")))
@@ -160,12 +162,18 @@ fn the_seed_report_gives_spreads_paired_differences_and_the_background_table() {
     let p = row("## Paired", "other");
     assert_eq!(p[2], "+1.00, +0.50, +1.00 → **+0.83 ± 0.29 (3/3)**", "{md}");
     assert_eq!(p[3], "-1.00, +0.50, +0.00 → -0.17 ± 0.76 (1/3)", "{md}");
-    assert!(!md.contains("| nerf | +"), "no paired row for the baseline: {md}");
+    assert!(
+        !md.contains("| nerf | +"),
+        "no paired row for the baseline: {md}"
+    );
     // Background: nerf full 1, 3, 2 % → 2.00 ± 1.00; other has no half-scale value.
     let b = row("## Spurious", "nerf");
     assert_eq!(b[2], "2.00 ± 1.00 (1.00–3.00)", "{md}");
     let b = row("## Spurious", "other");
-    assert_eq!((b[2].as_str(), b[3].as_str()), ("0.00 ± 0.00 (0.00–0.00)", "—"));
+    assert_eq!(
+        (b[2].as_str(), b[3].as_str()),
+        ("0.00 ± 0.00 (0.00–0.00)", "—")
+    );
 }
 
 #[test]
