@@ -703,10 +703,10 @@ pub fn markdown_seeds(
         }
     }
     s.push_str(&background_table(&seeds));
-    s.push_str(&format!(
+    s.push_str(
         "\n## Cost (mean over seeds)\n\n\
-         | Method | Train (s) | Render (s) | Parameters |\n|---|---:|---:|---:|\n"
-    ));
+         | Method | Train (s) | Render (s) | Parameters |\n|---|---:|---:|---:|\n",
+    );
     let mean_of = |v: Vec<Option<f64>>| -> Option<f64> {
         let v: Option<Vec<f64>> = v.into_iter().collect();
         v.and_then(|v| Spread::of(&v)).map(|sp| sp.mean)
