@@ -84,8 +84,9 @@ fn tiny_split_satisfies_the_manifest_contract() {
         assert_eq!(m.scene, "checkers");
         assert_eq!(m.background, Background::White);
         assert_eq!((m.near, m.far), (2.0, 6.0));
-        // Blender scenes: world rays, cones, no viewdirs table; 13 tables.
-        assert_eq!(m.arrays.len(), 13);
+        // Blender scenes: world rays, cones, no viewdirs table; 14 tables (alpha among them).
+        assert_eq!(m.arrays.len(), 14);
+        assert!(m.arrays.contains_key("alpha"));
         assert!(!m.arrays.contains_key("viewdirs") && m.ndc.is_none());
         assert_eq!(m.ray_shape, msnerf::data::camera::RayShape::Cone);
         // The footprint is s = t/f: (s0, s1) = (0, 1/f) at the ray's level.
