@@ -61,6 +61,8 @@ pub struct TrainSummary {
     /// The collapse guard fired (the run went on because `--allow-collapse` was given).
     pub collapsed: bool,
     pub num_params: usize,
+    /// The seed every random draw followed (`train.seed`, or `--seed`).
+    pub seed: u64,
 }
 
 /// The prepared rays a run trains and validates on.
@@ -340,6 +342,7 @@ impl<'a> Run<'a> {
             background_psnr: self.guard.background_psnr().to_vec(),
             collapsed: self.collapsed,
             num_params: self.trainer.nets.num_params(),
+            seed: self.opts.preset.train.seed,
         }
     }
 }
