@@ -116,10 +116,7 @@ pub fn check_table(
             finite3(d) && (norm - 1.0).abs() <= VIEWDIR_NORM_TOLERANCE
         },
     )?;
-    let (f, n) = rows("rgb");
-    check_rows(&f, &n, first_row, &t.rgb, "finite colours in [0, 1]", |c| {
-        c.iter().all(|x| (0.0..=1.0).contains(x))
-    })?;
+    check_colours(&file("rgb"), "rgb", first_row, &t.rgb)?;
     let (f, n) = rows("focal");
     let expected = "a finite focal length > 0 (pixels)";
     check_rows(&f, &n, first_row, &t.focal, expected, |&x| positive(x))?;
@@ -155,6 +152,27 @@ pub fn check_table(
         |i| format!("{:?} at [{:?}, {:?}]", fp[i], near[i], far[i]),
     )?;
     check_levels(&file("level"), m, &t.level, first_row)
+}
+
+/// Checks colours read outside a [`RayTable`] (`score` reads `rgb.npy` block by block):
+/// rows `first_row..` of `file`'s array `array`, each channel finite in [0, 1].
+pub fn check_colours(file: &Path, array: &str, first_row: usize, rows: &[[f32; 3]]) -> Result<()> {
+    check_rows(
+        file,
+        array,
+        first_row,
+        rows,
+        "finite colours in [0, 1]",
+        |c| c.iter().all(|x| (0.0..=1.0).contains(x)),
+    )
+}
+
+/// Checks a coverage table (`alpha.npy`): rows `first_row..` of `file`, each in [0, 1].
+pub fn check_coverage(file: &Path, first_row: usize, rows: &[f32]) -> Result<()> {
+    let expected = "a finite coverage in [0, 1]";
+    check_rows(file, "alpha", first_row, rows, expected, |x| {
+        (0.0..=1.0).contains(x)
+    })
 }
 
 /// Every ray's pyramid level is its image block's (and so one of the manifest's levels).

@@ -233,7 +233,11 @@ impl GroundTruth {
     /// The coverage of rows `offset..offset + count`, if the split has it.
     pub fn alpha(&self, offset: usize, count: usize) -> Result<Option<Vec<f32>>> {
         match &self.alpha {
-            Some(p) => Ok(Some(crate::io::npy::read_rows::<f32>(p, 1, offset, count)?)),
+            Some(p) => {
+                let alpha = crate::io::npy::read_rows::<f32>(p, 1, offset, count)?;
+                crate::data::table_check::check_coverage(p, offset, &alpha)?;
+                Ok(Some(alpha))
+            }
             None => Ok(None),
         }
     }
@@ -242,18 +246,7 @@ impl GroundTruth {
     pub fn block(&self, offset: usize, count: usize) -> Result<Vec<[f32; 3]>> {
         let v = crate::io::npy::read_rows::<f32>(&self.path, 3, offset, count)?;
         let px: Vec<[f32; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        if let Some(i) = px
-            .iter()
-            .position(|p| !p.iter().all(|c| (0.0..=1.0).contains(c)))
-        {
-            bail!(
-                "{}: array 'rgb' row {}: {:?}, expected finite colours in [0, 1] \
-                 (a corrupt table: rerun `prep` for this split)",
-                self.path.display(),
-                offset + i,
-                px[i]
-            );
-        }
+        crate::data::table_check::check_colours(&self.path, "rgb", offset, &px)?;
         Ok(px)
     }
 }
