@@ -328,7 +328,8 @@ fn a_ray_table_with_bad_values_is_refused_naming_the_array_row_and_value() {
         &args,
         &["level.npy", &row, "7"],
     );
-    assert!(!out.join("render_summary.json").exists());
+    // The bad row is in image 0's second level: not even its first level is written.
+    assert!(!out.exists(), "nothing rendered");
 }
 
 #[test]

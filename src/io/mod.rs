@@ -39,14 +39,37 @@ pub fn ensure_parent(path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Creates the output directory `dir` (given by `flag`, e.g. `--out`) and proves it
-/// writable by creating and removing a probe file, so that a stage refuses a read-only
-/// or full destination before any work rather than after it (permission bits alone do
-/// not tell: root ignores them, a read-only mount does not).
+/// Proves the output directory `dir` (given by `flag`, e.g. `--out`) writable, so that a
+/// stage refuses a read-only or full destination before any work rather than after it:
+/// a probe file is created and removed in `dir`, or, where `dir` does not exist yet, in
+/// its nearest existing ancestor (then nothing is created: a stage whose input is bad
+/// leaves no empty directory). Permission bits alone would not tell: root ignores them,
+/// a read-only mount does not.
 pub fn ensure_writable_dir(dir: &Path, flag: &str) -> Result<()> {
-    fs::create_dir_all(dir)
-        .with_context(|| format!("{flag} {}: cannot create the directory", dir.display()))?;
-    let probe = dir.join(format!(".msnerf-write-probe-{}", std::process::id()));
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let existing = dir
+        .ancestors()
+        .find(|a| a.exists() || a.as_os_str().is_empty())
+        .map(|a| {
+            if a.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                a
+            }
+        })
+        .unwrap_or(dir);
+    if !existing.is_dir() {
+        anyhow::bail!(
+            "{flag} {}: {} is not a directory; choose another {flag}",
+            dir.display(),
+            existing.display()
+        );
+    }
+    let probe = existing.join(format!(".msnerf-write-probe-{}", std::process::id()));
     let written = File::create(&probe).and_then(|mut f| f.write_all(b"probe"));
     let _ = fs::remove_file(&probe);
     written.with_context(|| {

@@ -154,12 +154,23 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let chunk = opts.chunk_rays.unwrap_or(meta.preset.render.chunk_rays);
     check_images_exist(opts, &manifest)?;
     let background = manifest.background.colour();
-
     let entries: Vec<_> = manifest
         .images
         .iter()
         .filter(|e| opts.images.as_ref().is_none_or(|s| s.contains(&e.image)))
         .collect();
+    // Every block's rays are checked before the first image is written: a corrupt row in
+    // the last block must not leave a directory of renders that looks half done. One
+    // block in memory at a time; reading a split twice costs little next to rendering it.
+    for e in &entries {
+        RayTable::load_range(
+            &opts.split_dir,
+            &manifest,
+            e.ray_offset..e.ray_offset + e.ray_count,
+        )?;
+    }
+    std::fs::create_dir_all(&opts.out_dir)
+        .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
     let total_rays: usize = entries.iter().map(|e| e.ray_count).sum();
     let pb = crate::io::progress::bar(opts.progress, total_rays as u64, "render");
     let t0 = Instant::now();

@@ -170,6 +170,8 @@ pub fn render_dataset(
     }
     let start = Instant::now();
     crate::io::ensure_writable_dir(out, "--out")?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
     for split in Split::ALL {
         let p = transforms_path(out, split);
         if p.exists() {
@@ -248,6 +250,8 @@ pub fn render_llff(
         .forward_cameras()
         .context("render_llff needs a forward-facing rig")?;
     crate::io::ensure_writable_dir(out, "--out")?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let pb = crate::data::llff::poses_bounds_path(out);
     if pb.exists() {
         std::fs::remove_file(&pb).with_context(|| format!("cannot remove old {}", pb.display()))?;
