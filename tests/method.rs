@@ -242,6 +242,10 @@ fn the_study_preset_is_the_cpu_preset_trained_four_times_longer() {
     assert_eq!(study.train.iterations, 4 * cpu.train.iterations);
     cpu.name = study.name.clone();
     cpu.train.iterations = study.train.iterations;
+    // What a sweep asks a scheduler for is not how it trains: the longer run asks for more
+    // minutes.
+    assert!(study.resources.minutes > cpu.resources.minutes);
+    cpu.resources = study.resources.clone();
     assert_eq!(study, cpu);
 }
 

@@ -113,8 +113,14 @@ fn write_split(dir: &Path) {
     )
     .unwrap();
     add("footprint", vec![n, 2], "float32");
-    for name in ["focal", "radius", "near", "far", "lossmult"] {
-        write_npy(&dir.join(format!("{name}.npy")), &v1(1.0)).unwrap();
+    for (name, value) in [
+        ("focal", 1.0),
+        ("radius", 1.0),
+        ("near", 1.0),
+        ("far", 2.0),
+        ("lossmult", 1.0),
+    ] {
+        write_npy(&dir.join(format!("{name}.npy")), &v1(value)).unwrap();
         add(name, vec![n], "float32");
     }
     write_npy(&dir.join("level.npy"), &ndarray::Array1::from_vec(level)).unwrap();

@@ -67,10 +67,11 @@ fn a_run_may_skip_one_percent_of_its_steps_and_fewer_than_ten_in_a_row() {
     ));
 }
 
-/// Directions scaled by 10^37 pass the load checks (finite, non-zero) but overflow the
-/// sample positions: every batch that draws one of them has a non-finite gradient. One
-/// ray in 50 is one in most 256-ray batches, far over the 3 skips a 300-step run may
-/// have; the run must stop, say why, and leave no summary for `make` to take as done.
+/// Directions of 3·10^38 (f32's largest is 3.4·10^38) pass the load checks (finite,
+/// non-zero) but make every sample distance along them infinite: every batch that draws
+/// one has a non-finite gradient. One ray in 10 is one in every 256-ray batch, far over
+/// the 3 skips a 300-step run may have; the run must stop at its 4th step, say why, and
+/// leave no summary for `make` to take as done.
 #[test]
 fn a_run_whose_steps_keep_overflowing_fails_and_says_why() {
     let dir = temp_dir("skips");
@@ -79,8 +80,8 @@ fn a_run_whose_steps_keep_overflowing_fails_and_says_why() {
     copy_dir(&prep, &bad);
     let path = bad.join("train").join("directions.npy");
     let mut d: ndarray::Array2<f32> = ndarray_npy::read_npy(&path).unwrap();
-    for mut row in d.rows_mut().into_iter().step_by(50) {
-        row.mapv_inplace(|x| x * 1e37);
+    for mut row in d.rows_mut().into_iter().step_by(10) {
+        row.fill(3e38);
     }
     ndarray_npy::write_npy(&path, &d).unwrap();
     let out = dir.join("run");
