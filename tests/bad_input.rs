@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 
 mod common;
-use common::{copy_dir, fails, s, temp_dir, tiny_scene, train_tiny};
+use common::{copy_dir, fails, s, temp_dir, tiny_scene, train_tiny, train_tiny_fails};
 
 /// A tiny prepared dataset and a trained tiny checkpoint, shared by the cases below.
 fn fixture(dir: &Path) -> (PathBuf, PathBuf) {
@@ -215,7 +215,6 @@ fn edit_f32(split: &Path, name: &str, edit: impl Fn(&mut ndarray::Array2<f32>)) 
 fn a_ray_table_with_bad_values_is_refused_naming_the_array_row_and_value() {
     let dir = temp_dir("bad-values");
     let (prep, _) = fixture(&dir);
-    let train = env!("CARGO_BIN_EXE_train");
     // (case, table, edit, what the message names). Each plants its bad value at a known
     // row, the first bad row (a second one later must not be the one reported).
     type Edit = Box<dyn Fn(&mut ndarray::Array2<f32>)>;
@@ -283,18 +282,7 @@ fn a_ray_table_with_bad_values_is_refused_naming_the_array_row_and_value() {
         copy_dir(&prep, &bad);
         edit_f32(&bad.join("train"), table, edit);
         let out = dir.join(format!("out-{case}"));
-        let args = [
-            "--prep",
-            s(&bad),
-            "--out",
-            s(&out),
-            "--method",
-            "nerf",
-            "--preset",
-            "tiny",
-            "--no-progress",
-        ];
-        fails(train, &args, mention);
+        train_tiny_fails(&bad, &out, &[], mention);
         assert!(
             !out.join("checkpoint.npz").exists(),
             "{case}: no checkpoint"
@@ -348,22 +336,7 @@ fn a_manifest_whose_own_numbers_are_wrong_is_refused() {
         assert!(text.contains(from), "{case}: the manifest holds {from}");
         std::fs::write(&mpath, text.replacen(from, to, 1)).unwrap();
         let out = dir.join(format!("out-{case}"));
-        let args = [
-            "--prep",
-            s(&bad),
-            "--out",
-            s(&out),
-            "--method",
-            "nerf",
-            "--preset",
-            "tiny",
-            "--no-progress",
-        ];
-        fails(
-            env!("CARGO_BIN_EXE_train"),
-            &args,
-            &["manifest.json", mention],
-        );
+        train_tiny_fails(&bad, &out, &[], &["manifest.json", mention]);
         assert!(
             !out.join("checkpoint.npz").exists(),
             "{case}: no checkpoint"
@@ -437,24 +410,7 @@ fn a_checkpoint_with_non_finite_or_missized_entries_is_refused() {
     std::fs::create_dir_all(&run).unwrap();
     let moment = format!("adam.mlp1.v.{}", weight.trim_start_matches("mlp0."));
     edit_checkpoint(&ckpt, &run.join("checkpoint.npz"), &moment, |v| v[3] = -1.0);
-    let args = [
-        "--prep",
-        s(&prep),
-        "--out",
-        s(&run),
-        "--method",
-        "nerf",
-        "--preset",
-        "tiny",
-        "--iterations",
-        "10",
-        "--resume",
-        "--no-progress",
-    ];
-    fails(
-        env!("CARGO_BIN_EXE_train"),
-        &args,
-        &[&moment, "value 3", ">= 0"],
-    );
+    let extra = ["--iterations", "10", "--resume"];
+    train_tiny_fails(&prep, &run, &extra, &[&moment, "value 3", ">= 0"]);
     assert!(!run.join("train_summary.json").exists());
 }

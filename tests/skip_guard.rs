@@ -4,7 +4,7 @@
 use msnerf::train::skip_guard::{SkipFailure, SkipGuard, MAX_SKIPS_IN_A_ROW};
 
 mod common;
-use common::{copy_dir, fails, s, temp_dir, tiny_scene};
+use common::{copy_dir, temp_dir, tiny_scene, train_tiny_fails};
 
 #[test]
 fn a_run_may_skip_one_percent_of_its_steps_and_fewer_than_ten_in_a_row() {
@@ -85,27 +85,13 @@ fn a_run_whose_steps_keep_overflowing_fails_and_says_why() {
     }
     ndarray_npy::write_npy(&path, &d).unwrap();
     let out = dir.join("run");
-    let args = [
-        "--prep",
-        s(&bad),
-        "--out",
-        s(&out),
-        "--method",
-        "nerf",
-        "--preset",
-        "tiny",
-        "--no-progress",
+    let mention = [
+        "training failed",
+        "non-finite",
+        "more than the 3",
+        "train_log.csv",
     ];
-    fails(
-        env!("CARGO_BIN_EXE_train"),
-        &args,
-        &[
-            "training failed",
-            "non-finite",
-            "more than the 3",
-            "train_log.csv",
-        ],
-    );
+    train_tiny_fails(&bad, &out, &[], &mention);
     assert!(!out.join("train_summary.json").exists());
     let log = msnerf::io::train_log::TrainLog::read(&out.join("train_log.csv")).unwrap();
     let last = log.rows.last().unwrap();

@@ -86,6 +86,29 @@ pub fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// The train binary's arguments for `method` with the `tiny` preset on `prep` into `out`,
+/// without a progress bar, `extra` flags appended.
+fn tiny_train_args<'a>(
+    prep: &'a Path,
+    out: &'a Path,
+    method: &'a str,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "--prep",
+        s(prep),
+        "--out",
+        s(out),
+        "--method",
+        method,
+        "--preset",
+        "tiny",
+        "--no-progress",
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
 /// Trains `method` with the `tiny` preset for `iterations` on `prep` into `out` (the train
 /// binary, which must succeed); `extra` flags are appended. Returns its output.
 pub fn train_tiny(
@@ -96,21 +119,19 @@ pub fn train_tiny(
     extra: &[&str],
 ) -> String {
     let iterations = iterations.to_string();
-    let mut args = vec![
-        "--prep",
-        s(prep),
-        "--out",
-        s(out),
-        "--method",
-        method,
-        "--preset",
-        "tiny",
-        "--iterations",
-        &iterations,
-        "--no-progress",
-    ];
-    args.extend_from_slice(extra);
-    ok(env!("CARGO_BIN_EXE_train"), &args)
+    let mut flags = vec!["--iterations", iterations.as_str()];
+    flags.extend_from_slice(extra);
+    ok(
+        env!("CARGO_BIN_EXE_train"),
+        &tiny_train_args(prep, out, method, &flags),
+    )
+}
+
+/// Trains NeRF with the `tiny` preset on `prep` into `out`, `extra` flags appended: the
+/// train binary must fail, mentioning each of `must_mention` ([`fails`]).
+pub fn train_tiny_fails(prep: &Path, out: &Path, extra: &[&str], must_mention: &[&str]) -> String {
+    let args = tiny_train_args(prep, out, "nerf", extra);
+    fails(env!("CARGO_BIN_EXE_train"), &args, must_mention)
 }
 
 /// Renders `split` with the checkpoint of the run directory `run` into `out` (the render
