@@ -8,8 +8,9 @@
 //! batches), and a learning rate too high diverges for good; such a run used to end with
 //! exit 0 and half its steps silently thrown away.
 //!
-//! Healthy runs skip nothing: every method on both embedded scenes at the `tiny` and
-//! `cpu` presets skipped 0 steps (README, "Bad input"). So the budget is small: a run
+//! Healthy runs skip nothing: the 114 of 120 runs of `tiny` variants that completed (5
+//! methods × both embedded scenes × seeds 0, 1, 2) skipped 0 steps (README, "Bad input,
+//! faults and runs that fail"). So the budget is small: a run
 //! fails when more than [`MAX_SKIPPED_PERCENT`] % of its planned iterations have been
 //! skipped, or [`MAX_SKIPS_IN_A_ROW`] in a row (a diverged network: no step after it is
 //! finite either), whichever comes first.
