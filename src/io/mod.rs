@@ -46,22 +46,11 @@ pub fn ensure_parent(path: &Path) -> Result<()> {
 /// leaves no empty directory). Permission bits alone would not tell: root ignores them,
 /// a read-only mount does not.
 pub fn ensure_writable_dir(dir: &Path, flag: &str) -> Result<()> {
-    let dir = if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    };
+    // A relative path's last ancestor is "", which does not exist: that is ".".
     let existing = dir
         .ancestors()
-        .find(|a| a.exists() || a.as_os_str().is_empty())
-        .map(|a| {
-            if a.as_os_str().is_empty() {
-                Path::new(".")
-            } else {
-                a
-            }
-        })
-        .unwrap_or(dir);
+        .find(|a| a.exists())
+        .unwrap_or(Path::new("."));
     if !existing.is_dir() {
         anyhow::bail!(
             "{flag} {}: {} is not a directory; choose another {flag}",
