@@ -9,6 +9,7 @@
 #   make -j2 sweep SCENES=… METHODS=… SEEDS=… preset=…   a whole study, two runs at a time
 #   make sweep-slurm …                     the same as Slurm jobs (pipelines/slurm/sweep.sh)
 #   make test                              the test suite
+#   make tables                            every result table in README.md and docs/, from pipelines/results/
 #   make test-slurm                        the Slurm sweep on a local single-node cluster
 #   make lpips-weights                     LPIPS weights for score (python3 + torch, torchvision,
 #                                          lpips, and the internet once): data/lpips/{alex,vgg}.npz
@@ -226,6 +227,15 @@ lpips-weights:
 
 test:
 	$(CARGO) test --release
+
+# ---- tables: every result table of README.md and docs/ from the score files committed under
+# pipelines/results/<scene>/<preset>.json (`python3 pipelines/tables.py collect` writes one
+# from a study's runs); `make tables-check` fails when a committed table is stale.
+.PHONY: tables tables-check
+tables:
+	$(PYTHON) pipelines/tables.py write
+tables-check:
+	$(PYTHON) pipelines/tables.py write --check
 
 clean:
 	rm -rf work
