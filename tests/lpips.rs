@@ -464,7 +464,7 @@ fn python_exported_random_files_equal_the_formula() {
     }
 }
 
-/// Not a test but the cost measurement of the README: the time of one distance between two
+/// Not a test but the cost measurement of docs/lpips.md: the time of one distance between two
 /// 800×800 images per backbone (seeded weights; the cost does not depend on them), on the
 /// rayon pool of this process (RAYON_NUM_THREADS). Run by hand:
 ///   cargo test --release --test lpips -- --ignored --nocapture cost_of_800x800

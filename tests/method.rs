@@ -235,7 +235,7 @@ fn a_fifth_method_from_one_toml_trains_renders_and_scores() {
 
 #[test]
 fn the_study_preset_is_the_cpu_preset_trained_four_times_longer() {
-    // The README's study search changed one thing only, the iteration count: the study's
+    // The study preset's search (docs/zoo.md) changed one thing only, the iteration count: the study's
     // effect is then measured against the quick default with nothing else moved.
     let study = load_preset("study").unwrap();
     let mut cpu = load_preset("cpu").unwrap();

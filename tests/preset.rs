@@ -2,8 +2,8 @@
 //! embedded scene without collapsing: each run ends with the collapse guard silent, no
 //! step skipped, and a validation PSNR 3 dB above the background-only one at every scale.
 //! Seeds 0 and 1 are the two that collapsed with the old preset (`scale_raw` and NeRF);
-//! seed 2 and the forward-facing scene were measured too (README, "Bad input, faults and
-//! runs that fail"), not run here for time.
+//! seed 2 and the forward-facing scene were measured too (docs/robustness.md, "Every
+//! preset trains every method"), not run here for time.
 
 mod common;
 use common::{ok, s, temp_dir};

@@ -89,7 +89,7 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     pub log_every: usize,
     pub seed: u64,
-    /// Safeguards of the references against early collapse (0 = off; README "Training").
+    /// Safeguards of the references against early collapse (0 = off; docs/presets.md, "Safeguards").
     #[serde(default)]
     pub safeguards: Safeguards,
 }

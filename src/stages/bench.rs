@@ -281,7 +281,7 @@ fn blocked_rates(n: usize, k: usize, block: usize, reps: usize, product: Product
 
 /// The same product through dfdx's own `matmul` (gemm 0.15, AVX2 at most on stable
 /// Rust): what the network's products ran at before the per-layer fused dense layer
-/// (README, "Speed"), for comparison.
+/// (docs/speed.md), for comparison.
 pub fn dfdx_matmul_gflops(n: usize, k: usize, reps: usize) -> f64 {
     use dfdx::prelude::*;
     let dev = crate::field::mlp::device();

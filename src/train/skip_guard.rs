@@ -9,8 +9,8 @@
 //! exit 0 and half its steps silently thrown away.
 //!
 //! Healthy runs skip nothing: the 114 of 120 runs of `tiny` variants that completed (5
-//! methods × both embedded scenes × seeds 0, 1, 2) skipped 0 steps (README, "Bad input,
-//! faults and runs that fail"). So the budget is small: a run
+//! methods × both embedded scenes × seeds 0, 1, 2) skipped 0 steps (docs/robustness.md,
+//! "Every preset trains every method"). So the budget is small: a run
 //! fails when more than [`MAX_SKIPPED_PERCENT`] % of its planned iterations have been
 //! skipped, or [`MAX_SKIPS_IN_A_ROW`] in a row (a diverged network: no step after it is
 //! finite either), whichever comes first.
