@@ -35,6 +35,9 @@ KIND is one of
              one row per scene (and method): method − baseline per scale as in `paired`
     cost     scene= preset= [methods=a,b]
              training and test-render seconds (mean over seeds) and parameters
+    speed    (no keys) `make bench`'s training step and render per network and method,
+             against the peer's step of the same network (pipelines/results/speed.json,
+             written by `collect-speed`)
 Only the Python standard library is used.
 """
 import argparse
@@ -173,6 +176,44 @@ def collect(a):
           f"commit {commit}")
 
 
+def collect_speed(a):
+    """`make bench`'s report and peer steps (lines `RESULT framework=… config=… ms_step_median=…`
+    as the JAX peer prints them) → pipelines/results/speed.json."""
+    bench = read_json(a.bench, "run `make bench` first")
+    peers = []
+    for path in a.peer or []:
+        with open(path) as f:
+            for line in f:
+                if not line.startswith("RESULT "):
+                    continue
+                kv = dict(x.split("=", 1) for x in line.split()[1:] if "=" in x)
+                peers.append({"framework": kv["framework"], "config": kv["config"],
+                              "step_s": float(kv["ms_step_median"]) / 1e3,
+                              "gflops": float(kv["gflops"])})
+    commit, dirty = (a.commit, False) if a.commit else git_commit(ROOT)
+    if dirty:
+        raise Error(f"the sources differ from commit {commit}: commit them (or pass --commit)")
+    rows = []
+    for x in bench["rows"]:
+        def best(c, suffix=""):
+            return max(c[f"{k}_gflops{suffix}"] for k in ("gemm", "gemm_blocked", "kernel",
+                                                          "kernel_blocked"))
+        own = 0.5 * (best(x["own_ceiling_before"]) + best(x["own_ceiling_after"]))
+        rows.append({k: x[k] for k in ("arch", "method", "shards", "threads", "samples_per_step",
+                                       "step_best_s", "step_gflops", "render_rays_per_s")}
+                    | {"step_s": x["step"]["total"], "own_ceiling_gflops": own})
+    out = {"format": FORMAT, "commit": commit, "date": datetime.date.today().isoformat(),
+           "machine": f"{os.cpu_count()} cores, {cpu_model()}", "threads": bench["threads"],
+           "sgemm_gflops": bench["sgemm_gflops"], "rows": rows, "peers": peers}
+    path = a.out or os.path.join(ROOT, "pipelines", "results", "speed.json")
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(out, f, indent=1)
+        f.write("\n")
+    os.replace(tmp, path)
+    print(f"wrote {os.path.relpath(path)}: {len(rows)} configurations, {len(peers)} peer steps")
+
+
 # ---------------------------------------------------------------------------- statistics
 
 
@@ -205,11 +246,15 @@ def paired(a, b):
 
 
 def load_result(scene, preset, root):
-    path = os.path.join(root, "pipelines", "results", scene, f"{preset}.json")
-    r = read_json(path, f"`python3 pipelines/tables.py collect --scene {scene} --preset {preset}`")
+    rel = os.path.join("pipelines", "results", scene, f"{preset}.json")
+    try:
+        r = read_json(os.path.join(root, rel), "")
+    except Error:
+        raise Error(f"{rel}: not found or not JSON (`python3 pipelines/tables.py collect "
+                    f"--scene {scene} --preset {preset}` writes it)")
     if r.get("format") != FORMAT:
-        raise Error(f"{path}: format {r.get('format')}, expected {FORMAT}")
-    r["_path"] = os.path.relpath(path, root)
+        raise Error(f"{rel}: format {r.get('format')}, expected {FORMAT}")
+    r["_path"] = rel
     return r
 
 
@@ -334,7 +379,37 @@ def table_cost(opts, root):
     return lines, [r]
 
 
-KINDS = {"methods": (table_methods, {"scene", "preset"}),
+# The peer configuration of the same network as an architecture's NeRF MLP.
+PEER_CONFIG = {"paper": "nerf-mlp", "cpu": "nerf-mlp-cpu"}
+
+
+def table_speed(opts, root):
+    path = os.path.join(root, "pipelines", "results", "speed.json")
+    r = read_json(path, "`python3 pipelines/tables.py collect-speed`")
+    r["_path"] = os.path.relpath(path, root)
+    shards = max(x["shards"] for x in r["rows"])
+    lines = ["| network | method | step (s) | fastest step (s) | GFLOP/s | % of ceiling | "
+             "render rays/s | peer step (s) | peer / msnerf |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for x in r["rows"]:
+        if x["shards"] != shards:
+            continue
+        peer = next((p for p in r["peers"] if x["method"] == "nerf"
+                     and p["config"] == PEER_CONFIG.get(x["arch"])), None)
+        peer_cells = (f"{peer['step_s']:.3f} ({peer['framework']})",
+                      f"{peer['step_s'] / x['step_s']:.2f}×") if peer else ("—", "—")
+        lines.append(f"| `{x['arch']}` | {x['method']} | {x['step_s']:.3f} | "
+                     f"{x['step_best_s']:.3f} | {x['step_gflops']:.1f} | "
+                     f"{100 * x['step_gflops'] / x['own_ceiling_gflops']:.0f} % | "
+                     f"{x['render_rays_per_s']:,.0f} | {peer_cells[0]} | {peer_cells[1]} |")
+    stamp_line = (f"*Generated by `make tables` from `{r['_path']}` (commit {r['commit']}, "
+                  f"{r['date']}, {r['machine']}, {r['threads']} threads, {shards} shards; "
+                  f"{r['rows'][0]['samples_per_step']:,} samples a step).*")
+    return lines, stamp_line
+
+
+KINDS = {"speed": (table_speed, set()),
+         "methods": (table_methods, {"scene", "preset"}),
          "paired": (table_paired, {"scene", "preset"}),
          "spurious": (table_spurious, {"scene", "preset"}),
          "cross": (table_cross, {"preset", "scenes"}),
@@ -362,7 +437,8 @@ def render_block(spec, where, root):
         lines, results = fn(opts, root)
     except Error as e:
         raise Error(f"{where}: {e}")
-    return "\n".join(lines) + "\n\n" + stamp(results) + "\n"
+    note = results if isinstance(results, str) else stamp(results)
+    return "\n".join(lines) + "\n\n" + note + "\n"
 
 
 def markdown_files(root):
@@ -423,12 +499,19 @@ def main():
     c.add_argument("--commit", help="the commit the binaries were built from (default: "
                    "the repository's HEAD, refused if its sources differ)")
     c.add_argument("--out", help="default pipelines/results/<scene>/<preset>.json")
+    b = sub.add_parser("collect-speed", help="make bench's report and peer steps → "
+                       "pipelines/results/speed.json")
+    b.add_argument("--bench", default="work/bench.json")
+    b.add_argument("--peer", action="append", help="a file of the peer's RESULT lines")
+    b.add_argument("--commit")
+    b.add_argument("--out")
     w = sub.add_parser("write", help="rewrite every generated table of README.md and docs/")
     w.add_argument("--check", action="store_true", help="write nothing; exit 1 if any is stale")
     w.add_argument("--root", default=ROOT, help="the repository root (default: this one)")
     a = p.parse_args()
     try:
-        sys.exit(collect(a) if a.cmd == "collect" else write(a))
+        run = {"collect": collect, "collect-speed": collect_speed, "write": write}[a.cmd]
+        sys.exit(run(a))
     except Error as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(1)
