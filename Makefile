@@ -205,13 +205,18 @@ tradeoff: check-config
 	@for k in $(SEED_LIST); do for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m seed=$$(echo $$k | sed 's/^-$$//') $(STAGE_VARS) || exit 1; done; done
 	$(BIN)/tradeoff --scene-dir $(WORK) --run $(subst $(space),$(comma),$(strip $(RUN_NAMES))) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
 
-# ---- figures: the README's trade-off plots (checkers, checkers_800), from `make tradeoff`
-FIGURES := tradeoff_training_d3.png tradeoff_training_mean.png tradeoff_render.png
-FIG_DIR := $(WORK)/tradeoff/$(preset)$(MODE_SUFFIX)
+# ---- figures: the figures kept in git (pipelines/results/<scene>/): the comparison panels
+# of one test image at every scale from `make compare` (of the first seed's run), and the
+# trade-off plots from `make tradeoff` where they exist.
+FIGURES    := tradeoff_training_d3.png tradeoff_training_mean.png tradeoff_render.png
+FIG_DIR    := $(WORK)/tradeoff/$(preset)$(MODE_SUFFIX)
+FIG_IMAGE  ?= r_0
+PANEL_DIR  := $(WORK)/compare/$(firstword $(RUN_NAMES))
 figures:
-	@for f in $(FIGURES); do test -f $(FIG_DIR)/$$f || { echo "error: $(FIG_DIR)/$$f missing: run 'make tradeoff scene=$(scene) preset=$(preset)' first" >&2; exit 1; }; done
+	@ls $(PANEL_DIR)/$(FIG_IMAGE)_d*.png >/dev/null 2>&1 || { echo "error: no comparison panels $(PANEL_DIR)/$(FIG_IMAGE)_d*.png: run 'make compare scene=$(scene) preset=$(preset)$(if $(SEEDS), SEEDS=\"$(SEEDS)\")' first" >&2; exit 1; }
 	mkdir -p pipelines/results/$(scene)
-	cp $(addprefix $(FIG_DIR)/,$(FIGURES)) pipelines/results/$(scene)/
+	for f in $(PANEL_DIR)/$(FIG_IMAGE)_d*.png; do cp $$f pipelines/results/$(scene)/compare_$$(basename $$f); done
+	for f in $(FIGURES); do if [ -f $(FIG_DIR)/$$f ]; then cp $(FIG_DIR)/$$f pipelines/results/$(scene)/; fi; done
 
 # ---- bench: training-step and render throughput (reports, asserts nothing)
 bench: $(BIN)/.built
