@@ -209,7 +209,7 @@ tradeoff: check-config
 # of one test image at every scale from `make compare` (of the first seed's run), and the
 # trade-off plots from `make tradeoff` where they exist.
 FIGURES    := tradeoff_training_d3.png tradeoff_training_mean.png tradeoff_render.png
-FIG_DIR    := $(WORK)/tradeoff/$(preset)$(MODE_SUFFIX)
+FIG_DIR    := $(WORK)/tradeoff/$(firstword $(RUN_NAMES))
 FIG_IMAGE  ?= r_0
 PANEL_DIR  := $(WORK)/compare/$(firstword $(RUN_NAMES))
 figures:
