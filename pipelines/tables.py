@@ -32,7 +32,8 @@ KIND is one of
              per scale, % of ground-truth background pixels rendered off by more than the
              threshold that `score` states (the study's grey pixels), mean ± std
     cross    preset= scenes=a,b [method=scale_pe | methods=a,b] [baseline=nerf]
-             one row per scene (and method): method − baseline per scale as in `paired`
+             one row per scene (and method): method − baseline per scale as in `paired`;
+             with several methods, a scene's rows are the methods its file has
     cost     scene= preset= [methods=a,b]
              training and test-render seconds (mean over seeds) and parameters
     speed    (no keys) `make bench`'s training step and render per network and method,
@@ -349,7 +350,7 @@ def table_cross(opts, root):
     results, lines = [], None
     for scene in opts["scenes"].split(","):
         r = load_result(scene, opts["preset"], root)
-        for m in methods + [base]:
+        for m in [base] + (methods if len(methods) == 1 else []):
             if m not in r["runs"]:
                 raise Error(f"{r['_path']}: no method '{m}'")
         if lines is None:
@@ -359,12 +360,15 @@ def table_cross(opts, root):
                 lines = header("Scene", [f"Method − {base} (dB)"] + r["levels"])
                 lines[1] = "|---|---|" + "---:|" * (len(r["levels"]) + 1)
         idx = list(range(len(r["levels"]))) + [None]
-        for m in methods:
+        for m in (m for m in methods if m in r["runs"]):  # rows of the methods it has
             cells = [paired([metric_of(x, "psnr", i) for x in r["runs"][m]],
                             [metric_of(x, "psnr", i) for x in r["runs"][base]]) for i in idx]
             lead = f"`{scene}`" if len(methods) == 1 else f"`{scene}` | {m}"
             lines.append(f"| {lead} | {' | '.join(cells)} |")
         results.append(r)
+    for m in methods:
+        if not any(m in r["runs"] for r in results):
+            raise Error(f"no scene of {opts['scenes']} has method '{m}'")
     return lines, results
 
 
