@@ -6,7 +6,7 @@
 //! preset trains every method"), not run here for time.
 
 mod common;
-use common::{ok, s, temp_dir};
+use common::{ok, prep_embedded, s, temp_dir, tiny_train_args};
 
 #[test]
 fn tiny_trains_every_method_on_checkers_with_seeds_0_and_1() {
@@ -16,35 +16,12 @@ fn tiny_trains_every_method_on_checkers_with_seeds_0_and_1() {
         env!("CARGO_BIN_EXE_synth"),
         &["--scene", "checkers", "--out", s(&data)],
     );
-    ok(
-        env!("CARGO_BIN_EXE_prep"),
-        &[
-            "--data",
-            s(&data),
-            "--out",
-            s(&prep),
-            "--scene",
-            "checkers",
-            "--no-progress",
-        ],
-    );
+    prep_embedded(&data, &prep);
     let methods = ["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"];
     for method in methods {
         for seed in ["0", "1"] {
             let out = dir.join(format!("{method}-{seed}"));
-            let args = [
-                "--prep",
-                s(&prep),
-                "--out",
-                s(&out),
-                "--method",
-                method,
-                "--preset",
-                "tiny",
-                "--seed",
-                seed,
-                "--no-progress",
-            ];
+            let args = tiny_train_args(&prep, &out, method, &["--seed", seed]);
             ok(env!("CARGO_BIN_EXE_train"), &args);
             let text = std::fs::read_to_string(out.join("train_summary.json")).unwrap();
             let v: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -88,7 +88,7 @@ pub fn copy_dir(from: &Path, to: &Path) {
 
 /// The train binary's arguments for `method` with the `tiny` preset on `prep` into `out`,
 /// without a progress bar, `extra` flags appended.
-fn tiny_train_args<'a>(
+pub fn tiny_train_args<'a>(
     prep: &'a Path,
     out: &'a Path,
     method: &'a str,
@@ -179,17 +179,22 @@ pub fn tiny_scene(dir: &Path, size: u32, views: [u32; 3], spp: u32) -> PathBuf {
         &spp,
     ];
     ok(env!("CARGO_BIN_EXE_synth"), &synth);
+    prep_embedded(&data, &prep);
+    prep
+}
+
+/// `prep` of the embedded scene's dataset `data` into `prep` (which must succeed).
+pub fn prep_embedded(data: &Path, prep: &Path) -> String {
     let args = [
         "--data",
-        s(&data),
+        s(data),
         "--out",
-        s(&prep),
+        s(prep),
         "--scene",
         "checkers",
         "--no-progress",
     ];
-    ok(env!("CARGO_BIN_EXE_prep"), &args);
-    prep
+    ok(env!("CARGO_BIN_EXE_prep"), &args)
 }
 
 /// The spacing of f32 values at magnitude |v| (subnormal spacing below the normal range).
