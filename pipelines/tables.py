@@ -74,6 +74,14 @@ def read_json(path, what):
         raise Error(f"{path}: not valid JSON ({e})")
 
 
+def write_atomic(path, text):
+    """Writes `text` to `path` through a temporary file renamed into place."""
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
 def git_commit(repo):
     """The short commit of `repo` and whether its tracked sources differ from it."""
     try:
@@ -168,11 +176,7 @@ def collect(a):
     }
     path = a.out or os.path.join(ROOT, "pipelines", "results", a.scene, f"{a.preset}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=1)
-        f.write("\n")
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(out, indent=1) + "\n")
     print(f"wrote {os.path.relpath(path)}: {len(methods)} methods × {len(seeds)} seeds, "
           f"commit {commit}")
 
@@ -207,11 +211,7 @@ def collect_speed(a):
            "machine": f"{os.cpu_count()} cores, {cpu_model()}", "threads": bench["threads"],
            "sgemm_gflops": bench["sgemm_gflops"], "rows": rows, "peers": peers}
     path = a.out or os.path.join(ROOT, "pipelines", "results", "speed.json")
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=1)
-        f.write("\n")
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(out, indent=1) + "\n")
     print(f"wrote {os.path.relpath(path)}: {len(rows)} configurations, {len(peers)} peer steps")
 
 
@@ -470,10 +470,7 @@ def write(a):
 
         new = BLOCK.sub(replace, text)
         if new != text and not a.check:
-            tmp = path + ".tmp"
-            with open(tmp, "w") as f:
-                f.write(new)
-            os.replace(tmp, path)
+            write_atomic(path, new)
     if a.check:
         if stale:
             for s in stale:
