@@ -106,7 +106,8 @@ fn ceilings(
     presets: &[msnerf::config::PresetConfig],
     threads: usize,
 ) -> Vec<msnerf::stages::bench::Ceiling> {
-    let mut widths: Vec<usize> = presets.iter().map(|p| p.model.width).collect();
+    // The MLP presets' widths (other backbones have no layer width).
+    let mut widths: Vec<usize> = presets.iter().filter_map(|p| p.model.width).collect();
     widths.push(256);
     widths.sort_unstable();
     widths.dedup();

@@ -8,7 +8,7 @@
 
 use dfdx::prelude::*;
 use msnerf::field::fused::FUSED_ROWS;
-use msnerf::field::mlp::{build_field, Field, ViewDirs, DIR_FEATURES};
+use msnerf::field::mlp::{build_mlp, Mlp, ViewDirs, DIR_FEATURES};
 use msnerf::field::simd;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -40,12 +40,12 @@ fn inputs(inp: usize, n: usize, seed: u64) -> Inputs {
 type Outputs = (Vec<f32>, Vec<f32>, Vec<Vec<f32>>);
 
 /// The fused network's outputs and gradients.
-fn fused(net: &mut dyn Field, c: &Inputs) -> Outputs {
+fn fused(net: &mut Mlp, c: &Inputs) -> Outputs {
     fused_with(net, c, ViewDirs::per_sample(c.d.clone()))
 }
 
 /// The fused network's outputs and gradients with the direction rows `d`.
-fn fused_with(net: &mut dyn Field, c: &Inputs, d: ViewDirs) -> Outputs {
+fn fused_with(net: &mut Mlp, c: &Inputs, d: ViewDirs) -> Outputs {
     let lens: Vec<usize> = net.params_mut().iter().map(|(_, p)| p.len()).collect();
     let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
     let mut seen = (Vec::new(), Vec::new());
@@ -218,7 +218,7 @@ impl Reference {
 
 /// The same network in dfdx operations; returns (σ, rgb, gradients in params_mut order).
 fn reference(
-    net: &mut dyn Field,
+    net: &mut Mlp,
     c: &Inputs,
     depth: usize,
     skip: usize,
@@ -274,10 +274,10 @@ fn outputs_and_every_gradient_match_dfdx_autodiff_of_the_same_network() {
         (71, 32, 8, 5),
         (64, 128, 3, 1),
     ] {
-        let mut net = build_field(inp, w, depth, skip, 11).unwrap();
+        let mut net = build_mlp(inp, w, depth, skip, 11).unwrap();
         let case = inputs(inp, n, 12);
-        let (s, c, g) = fused(net.as_mut(), &case);
-        let (rs, rc, rg) = reference(net.as_mut(), &case, depth, skip);
+        let (s, c, g) = fused(&mut net, &case);
+        let (rs, rc, rg) = reference(&mut net, &case, depth, skip);
         let what = format!("IN={inp} W={w} depth {depth} skip {skip}");
         close(&format!("{what}: σ"), &s, &rs, 1e-5);
         close(&format!("{what}: rgb"), &c, &rc, 1e-5);
@@ -295,10 +295,10 @@ fn outputs_and_every_gradient_match_dfdx_autodiff_of_the_same_network() {
 #[test]
 fn the_render_forward_equals_the_training_forward_bit_for_bit() {
     for &(inp, w) in &[(63usize, 64usize), (96, 32)] {
-        let mut net = build_field(inp, w, 4, 2, 3).unwrap();
+        let mut net = build_mlp(inp, w, 4, 2, 3).unwrap();
         for n in [1, FUSED_ROWS - 1, FUSED_ROWS, 3 * FUSED_ROWS + 5] {
             let case = inputs(inp, n, 4);
-            let (s, c, _) = fused(net.as_mut(), &case);
+            let (s, c, _) = fused(&mut net, &case);
             let (rs, rc) = net.forward(case.x.clone(), ViewDirs::per_sample(case.d.clone()), n);
             assert!(s == rs && c == rc, "IN={inp} W={w} n={n}");
             // The same rows handed over a block at a time, as rendering encodes them.
@@ -321,7 +321,7 @@ fn per_ray_direction_rows_equal_their_per_sample_expansion_bit_for_bit() {
     // One direction row per ray of `repeat` samples, expanded block by block inside the
     // fused passes, against the same rows written out for every sample. Ray lengths that
     // do not divide the block, so that rays straddle blocks and parts.
-    let mut net = build_field(63, 64, 4, 2, 9).unwrap();
+    let mut net = build_mlp(63, 64, 4, 2, 9).unwrap();
     for (repeat, rays) in [(7usize, 31usize), (FUSED_ROWS + 5, 3), (1, 40)] {
         let n = repeat * rays;
         let case = inputs(63, n, 10);
@@ -337,7 +337,7 @@ fn per_ray_direction_rows_equal_their_per_sample_expansion_bit_for_bit() {
                 gs: case.gs.clone(),
                 gc: case.gc.clone(),
             };
-            fused_with(net.as_mut(), &c, d)
+            fused_with(&mut net, &c, d)
         };
         let want = with(ViewDirs::per_sample(expanded.clone()));
         let got = with(ViewDirs::per_ray(per_ray.clone(), repeat));
@@ -352,12 +352,12 @@ fn per_ray_direction_rows_equal_their_per_sample_expansion_bit_for_bit() {
 
 #[test]
 fn every_instruction_set_gives_the_same_network_bits() {
-    let mut net = build_field(71, 64, 4, 2, 5).unwrap();
+    let mut net = build_mlp(71, 64, 4, 2, 5).unwrap();
     let case = inputs(71, 3 * FUSED_ROWS + 11, 6);
     let levels = simd::available();
-    let reference = simd::with_isa(levels[0], || fused(net.as_mut(), &case));
+    let reference = simd::with_isa(levels[0], || fused(&mut net, &case));
     for &isa in &levels[1..] {
-        let got = simd::with_isa(isa, || fused(net.as_mut(), &case));
+        let got = simd::with_isa(isa, || fused(&mut net, &case));
         assert!(got == reference, "{isa:?} differs from {:?}", levels[0]);
     }
 }
@@ -367,15 +367,15 @@ fn results_are_fixed_for_a_fixed_thread_count() {
     // Inside a pool of 3 threads the rows are split into 3 fixed parts: two runs give the
     // same bits, the outputs equal the single-threaded ones exactly (rows are independent)
     // and the gradients differ from them only by the parts' summation order.
-    let mut net = build_field(63, 64, 4, 2, 7).unwrap();
+    let mut net = build_mlp(63, 64, 4, 2, 7).unwrap();
     let case = inputs(63, 5 * FUSED_ROWS + 17, 8);
-    let single = fused(net.as_mut(), &case);
+    let single = fused(&mut net, &case);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(3)
         .build()
         .unwrap();
-    let a = pool.install(|| fused(net.as_mut(), &case));
-    let b = pool.install(|| fused(net.as_mut(), &case));
+    let a = pool.install(|| fused(&mut net, &case));
+    let b = pool.install(|| fused(&mut net, &case));
     assert!(a == b, "two runs on 3 threads differ");
     assert!(
         a.0 == single.0 && a.1 == single.1,

@@ -41,7 +41,9 @@ fn footprint_features(m: &Method, table: &RayTable, r: usize, t: f32) -> Vec<f32
         t: vec![t],
         spacing: Spacing::Points,
     };
-    let (x, _, n) = m.features(&batch, &samples);
+    let (x, _, n) = m
+        .encoding()
+        .features(msnerf::field::SampleGeometry::new(&batch, &samples));
     assert_eq!(n, 1);
     let w = m.position_features();
     x[w - m.scale_features()..w].to_vec()

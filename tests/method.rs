@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use msnerf::config::{load_preset, DensityActivation, Init, ModelConfig, PresetConfig};
-use msnerf::field::mlp::ViewDirs;
+use msnerf::field::SampleGeometry;
 use msnerf::method::{Method, NetworkLayout, PositionEncoding, Sampler, ScaleInput};
 use msnerf::train::checkpoint::{self, CheckpointMeta};
 use msnerf::train::trainer::Trainer;
@@ -167,11 +167,13 @@ fn any_position_feature_width_builds_a_network() {
     let m = Method::load(s(&path), &preset).unwrap();
     assert_eq!(m.position_features(), 57);
     let nets = m.build_networks(&preset.model, 1).unwrap();
-    assert_eq!(nets.coarse.in_features(), 57);
-    let (sigma, rgb) =
-        nets.coarse
-            .forward(vec![0.25; 2 * 57], ViewDirs::per_ray(vec![0.5; 27], 2), 2);
-    assert!(sigma.len() == 2 && rgb.len() == 6);
+    // The field encodes 57 features a sample and its network takes them.
+    let table = msnerf::stages::bench::synthetic_rays(2, 1);
+    let batch = msnerf::ray::batch::RayBatch::slice(&table, 0..2);
+    let samples = m.coarse_samples(&batch, Some(1));
+    let n = 2 * samples.evals_per_ray();
+    let (sigma, rgb) = nets.coarse.forward(SampleGeometry::new(&batch, &samples));
+    assert!(sigma.len() == n && rgb.len() == 3 * n);
     assert!(sigma.iter().chain(&rgb).all(|v| v.is_finite()));
 }
 
@@ -340,7 +342,7 @@ fn the_checkpoint_records_the_initialisation_and_resume_holds_to_it() {
     let (mut nets, read) = checkpoint::load_networks(&path).unwrap();
     assert_eq!(read.preset.model.init, "glorot");
     assert_eq!(read, meta);
-    let weights = |n: &mut Box<dyn msnerf::field::mlp::Field>| -> Vec<Vec<f32>> {
+    let weights = |n: &mut Box<dyn msnerf::field::Field>| -> Vec<Vec<f32>> {
         n.params_mut().iter().map(|(_, p)| p.read()).collect()
     };
     assert_eq!(weights(&mut nets.coarse), weights(&mut t.nets.coarse));
@@ -356,8 +358,8 @@ fn the_checkpoint_records_the_initialisation_and_resume_holds_to_it() {
 
 #[test]
 fn position_rows_of_any_range_are_the_bits_of_the_whole_pass() {
-    // Rendering encodes the network's rows block by block (`Method::position_rows`) instead
-    // of the whole pass at once (`Method::features`): every range, whether it starts
+    // Rendering encodes the network's rows block by block (`Encoding::position_rows`) instead
+    // of the whole pass at once (`Encoding::features`): every range, whether it starts
     // mid-ray, mid-encoder-block or straddles rays, must give the same bits as those rows of
     // the whole pass. The paper preset's rays (64, 192 and 128 samples) straddle ranges of
     // 96 rows; 5 and 37 start mid-block.
@@ -374,17 +376,17 @@ fn position_rows_of_any_range_are_the_bits_of_the_whole_pass() {
                 .collect();
             let fine = m.fine_samples(&batch, &coarse, &weights, Some(2));
             for samples in [&coarse, &fine] {
-                let (x, d, n) = m.features(&batch, samples);
+                let at = SampleGeometry::new(&batch, samples);
+                let (x, d, n) = m.encoding().features(at);
                 let in_f = m.position_features();
-                let views = m.view_features(&batch, samples);
+                let views = m.encoding().view_features(at);
                 assert!(views.rows == d.rows && views.repeat == d.repeat);
                 for step in [96, 5, 37, n] {
                     let mut got = vec![f32::NAN; n * in_f];
                     for r0 in (0..n).step_by(step) {
                         let rows = r0..(r0 + step).min(n);
-                        m.position_rows(
-                            &batch,
-                            samples,
+                        m.encoding().position_rows(
+                            at,
                             rows.clone(),
                             &mut got[r0 * in_f..rows.end * in_f],
                         );
@@ -413,7 +415,9 @@ fn view_features_are_each_rays_own_encoding_in_batches_of_any_length() {
         let table = synthetic_rays(rays, 5);
         let batch = RayBatch::slice(&table, 0..rays);
         let samples = m.coarse_samples(&batch, Some(3));
-        let views = m.view_features(&batch, &samples);
+        let views = m
+            .encoding()
+            .view_features(SampleGeometry::new(&batch, &samples));
         let w = pe_width(DIRECTION_BANDS);
         assert_eq!(views.rows.len(), rays * w);
         assert_eq!(views.repeat, samples.evals_per_ray());

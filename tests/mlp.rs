@@ -1,13 +1,13 @@
 //! Tests of `msnerf::field::mlp`: network input widths per method, parameter counts against
 //! NeRF's layer list (595,844 per MLP for the paper architecture), and the parameter
-//! gradients of `Field::forward_backward` (host-injected upstream gradient) against central
-//! finite differences of `Field::forward`; the initialisations (PyTorch's default, the same
+//! gradients of `Mlp::forward_backward` (host-injected upstream gradient) against central
+//! finite differences of `Mlp::forward`; the initialisations (PyTorch's default, the same
 //! bits as before it was a choice; Glorot-uniform's bound, variance and zero biases). Run
 //! from the repository root (cargo does), so that `pipelines/` resolves. Fixed seeds
 //! throughout.
 
 use msnerf::config::{load_preset, Init, METHOD_NAMES};
-use msnerf::field::mlp::{build_field, build_field_with, Field, ViewDirs, DIR_FEATURES};
+use msnerf::field::mlp::{build_mlp, build_mlp_with, Mlp, ViewDirs, DIR_FEATURES};
 use msnerf::method::Method;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -26,7 +26,7 @@ fn nerf_reference_count(inp: usize, w: usize, depth: usize, skip: usize, h: usiz
     total + lin(w, 1) + lin(w, w) + lin(w + DIR_FEATURES, h) + lin(h, 3)
 }
 
-fn param_lens(net: &mut dyn Field) -> Vec<usize> {
+fn param_lens(net: &mut Mlp) -> Vec<usize> {
     net.params_mut().iter().map(|(_, p)| p.len()).collect()
 }
 
@@ -51,24 +51,24 @@ fn position_features_per_method_and_network_input_widths() {
         // Every preset's architecture builds for every method, with that input width.
         for preset in ["tiny", "cpu", "paper"] {
             let p = load_preset(preset).unwrap();
-            let mut net =
-                build_field(width, p.model.width, p.model.depth, p.model.skip, 0).unwrap();
-            assert_eq!(net.in_features(), width, "{name}/{preset}: in_features");
-            assert_eq!((net.width(), net.depth()), (p.model.width, p.model.depth));
-            let counted = nerf_reference_count(
-                width,
+            let [w, depth, skip, view] = [
                 p.model.width,
                 p.model.depth,
                 p.model.skip,
                 p.model.view_width,
-            );
+            ]
+            .map(|v| v.expect("an MLP preset"));
+            let mut net = build_mlp(width, w, depth, skip, 0).unwrap();
+            assert_eq!(net.in_features(), width, "{name}/{preset}: in_features");
+            assert_eq!((net.width(), net.depth()), (w, depth));
+            let counted = nerf_reference_count(width, w, depth, skip, view);
             assert_eq!(
                 net.num_params(),
                 counted,
                 "{name}/{preset}: num_params vs NeRF's layer list"
             );
             assert_eq!(
-                param_lens(net.as_mut()).iter().sum::<usize>(),
+                param_lens(&mut net).iter().sum::<usize>(),
                 counted,
                 "{name}/{preset}: Σ params_mut lengths"
             );
@@ -77,12 +77,12 @@ fn position_features_per_method_and_network_input_widths() {
     // Any position-feature width builds; a hidden width that is not a multiple of 32 (the
     // view layer's W/2 must be a multiple of the kernel's 16 columns), zero inputs or zero
     // layers are errors, not panics.
-    assert_eq!(build_field(65, 32, 4, 2, 0).unwrap().in_features(), 65);
-    assert!(build_field(63, 48, 4, 2, 0).is_err());
-    assert!(build_field(63, 0, 4, 2, 0).is_err());
-    assert!(build_field(63, 2048, 4, 2, 0).is_err());
-    assert!(build_field(0, 32, 4, 2, 0).is_err());
-    assert!(build_field(63, 32, 0, 0, 0).is_err());
+    assert_eq!(build_mlp(65, 32, 4, 2, 0).unwrap().in_features(), 65);
+    assert!(build_mlp(63, 48, 4, 2, 0).is_err());
+    assert!(build_mlp(63, 0, 4, 2, 0).is_err());
+    assert!(build_mlp(63, 2048, 4, 2, 0).is_err());
+    assert!(build_mlp(0, 32, 4, 2, 0).is_err());
+    assert!(build_mlp(63, 32, 0, 0, 0).is_err());
 }
 
 #[test]
@@ -92,13 +92,13 @@ fn paper_architecture_has_nerfs_parameter_count() {
     // UnbiasedLinear(63, 256): 256·256 + 256 + 63·256 = 319·256 + 256, exactly nerf-pytorch's
     // Linear(319, 256), and the view layer likewise (256·128 + 128 + 27·128 = Linear(283, 128)). So
     // the split layout changes no count.
-    let mut net = build_field(63, 256, 8, 5, 0).unwrap();
+    let mut net = build_mlp(63, 256, 8, 5, 0).unwrap();
     assert_eq!(nerf_reference_count(63, 256, 8, 5, 128), 595_844);
     assert_eq!(net.num_params(), 595_844);
-    assert_eq!(param_lens(net.as_mut()).iter().sum::<usize>(), 595_844);
+    assert_eq!(param_lens(&mut net).iter().sum::<usize>(), 595_844);
     assert_eq!(2 * net.num_params(), 1_191_688);
     // Mip-NeRF's single MLP on 96 IPE features: 612,740 (ibid.).
-    let mip = build_field(96, 256, 8, 5, 0).unwrap();
+    let mip = build_mlp(96, 256, 8, 5, 0).unwrap();
     assert_eq!(mip.num_params(), 612_740);
     // Names are unique and ordered as documented.
     let names: Vec<String> = net.params_mut().into_iter().map(|(n, _)| n).collect();
@@ -115,17 +115,13 @@ fn paper_architecture_has_nerfs_parameter_count() {
 
 #[test]
 fn initialisation_is_seeded_and_within_pytorch_bounds() {
-    let read_all = |net: &mut dyn Field| -> Vec<Vec<f32>> {
+    let read_all = |net: &mut Mlp| -> Vec<Vec<f32>> {
         net.params_mut().iter().map(|(_, p)| p.read()).collect()
     };
-    let mut a = build_field(63, 32, 4, 2, 42).unwrap();
-    let mut b = build_field(63, 32, 4, 2, 42).unwrap();
-    let mut c = build_field(63, 32, 4, 2, 43).unwrap();
-    let (pa, pb, pc) = (
-        read_all(a.as_mut()),
-        read_all(b.as_mut()),
-        read_all(c.as_mut()),
-    );
+    let mut a = build_mlp(63, 32, 4, 2, 42).unwrap();
+    let mut b = build_mlp(63, 32, 4, 2, 42).unwrap();
+    let mut c = build_mlp(63, 32, 4, 2, 43).unwrap();
+    let (pa, pb, pc) = (read_all(&mut a), read_all(&mut b), read_all(&mut c));
     assert_eq!(pa, pb, "same seed, same weights");
     assert_ne!(pa, pc, "different seed, different weights");
     // PyTorch's default Linear init: U(±1/√fan_in); the skip layer's fan-in is W + IN.
@@ -172,8 +168,8 @@ fn glorot_init_draws_weights_within_its_bound_with_its_variance_and_zero_biases(
     // Mip-NeRF's network at the paper size (96 IPE features, 8×256, skip into layer 5),
     // Glorot-uniform as google/mipnerf: weights U(±√(6/(fan_in + fan_out))), biases 0.
     let (inp, w, skip) = (96, 256, 5);
-    let mut net = build_field_with(inp, w, 8, skip, Init::Glorot, 3).unwrap();
-    let mut again = build_field_with(inp, w, 8, skip, Init::Glorot, 3).unwrap();
+    let mut net = build_mlp_with(inp, w, 8, skip, Init::Glorot, 3).unwrap();
+    let mut again = build_mlp_with(inp, w, 8, skip, Init::Glorot, 3).unwrap();
     let mut large = 0;
     for ((name, p), (_, q)) in net.params_mut().into_iter().zip(again.params_mut()) {
         let v = p.read();
@@ -251,7 +247,7 @@ fn pytorch_init_as_before(
 
 #[test]
 fn pytorch_init_is_the_default_and_draws_the_same_bits_as_before() {
-    let bits = |net: &mut dyn Field| -> Vec<Vec<u32>> {
+    let bits = |net: &mut Mlp| -> Vec<Vec<u32>> {
         net.params_mut()
             .iter()
             .map(|(_, p)| p.read().iter().map(|v| v.to_bits()).collect())
@@ -264,10 +260,10 @@ fn pytorch_init_is_the_default_and_draws_the_same_bits_as_before() {
     };
     for (inp, w, depth, skip, seed) in [(63, 32, 4, 2, 42), (96, 64, 4, 2, 3), (71, 256, 8, 5, 7)] {
         let want = as_bits(pytorch_init_as_before(inp, w, depth, skip, seed));
-        let mut default = build_field(inp, w, depth, skip, seed).unwrap();
-        let mut named = build_field_with(inp, w, depth, skip, Init::PyTorch, seed).unwrap();
-        assert_eq!(bits(default.as_mut()), want, "IN={inp} W={w}: default init");
-        assert_eq!(bits(named.as_mut()), want, "IN={inp} W={w}: init = pytorch");
+        let mut default = build_mlp(inp, w, depth, skip, seed).unwrap();
+        let mut named = build_mlp_with(inp, w, depth, skip, Init::PyTorch, seed).unwrap();
+        assert_eq!(bits(&mut default), want, "IN={inp} W={w}: default init");
+        assert_eq!(bits(&mut named), want, "IN={inp} W={w}: init = pytorch");
     }
     // A preset without `model.init` means PyTorch's; the cpu preset's networks (through the
     // method, whose seed formula is 2·seed + 1 for the coarse network) are those weights.
@@ -277,11 +273,13 @@ fn pytorch_init_is_the_default_and_draws_the_same_bits_as_before() {
     let m = Method::load("mipnerf", &cpu).unwrap();
     let mut nets = m.build_networks(&cpu.model, 0).unwrap();
     let want = as_bits(pytorch_init_as_before(96, 64, 4, 2, 1));
-    assert_eq!(
-        bits(nets.coarse.as_mut()),
-        want,
-        "mipnerf / cpu: PyTorch's init"
-    );
+    let coarse: Vec<Vec<f32>> = nets
+        .coarse
+        .params_mut()
+        .iter()
+        .map(|(_, p)| p.read())
+        .collect();
+    assert_eq!(as_bits(coarse), want, "mipnerf / cpu: PyTorch's init");
 }
 
 // ------------------------------------------------------------------ gradients
@@ -308,7 +306,7 @@ impl Case {
         }
     }
     /// The linear upstream loss L = Σ g_σ·σ_raw + Σ g_c·c_raw, in f64.
-    fn loss(&self, net: &dyn Field) -> f64 {
+    fn loss(&self, net: &Mlp) -> f64 {
         let (s, c) = net.forward(self.x.clone(), ViewDirs::per_sample(self.d.clone()), self.n);
         let a: f64 = s
             .iter()
@@ -322,7 +320,7 @@ impl Case {
             .sum();
         a + b
     }
-    fn analytic(&self, net: &mut dyn Field, acc: &mut [Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+    fn analytic(&self, net: &mut Mlp, acc: &mut [Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
         let mut seen = (Vec::new(), Vec::new());
         let (gs, gc) = (self.gs.clone(), self.gc.clone());
         net.forward_backward(
@@ -339,7 +337,7 @@ impl Case {
     }
 }
 
-fn set_param(net: &mut dyn Field, k: usize, i: usize, value: f32) {
+fn set_param(net: &mut Mlp, k: usize, i: usize, value: f32) {
     let mut ps = net.params_mut();
     let p = &mut ps[k].1;
     let mut v = p.read();
@@ -360,11 +358,11 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
     // There the central difference must match: |analytic − FD| ≤ 1e-2·|analytic| + 1e-6/ε.
     // At most 5% of the entries may have a kink within 1e-4 (then they are not checked).
     for &inp in &[63usize, 96] {
-        let mut net = build_field(inp, 32, 4, 2, 5).unwrap();
+        let mut net = build_mlp(inp, 32, 4, 2, 5).unwrap();
         let case = Case::new(inp, 6, 6);
-        let lens = param_lens(net.as_mut());
+        let lens = param_lens(&mut net);
         let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
-        let (s_seen, c_seen) = case.analytic(net.as_mut(), &mut acc);
+        let (s_seen, c_seen) = case.analytic(&mut net, &mut acc);
         // The upstream sees the forward's raw outputs.
         let (s0, c0) = net.forward(case.x.clone(), ViewDirs::per_sample(case.d.clone()), case.n);
         for (a, b) in s_seen.iter().chain(&c_seen).zip(s0.iter().chain(&c0)) {
@@ -373,7 +371,7 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
                 "upstream saw {a}, forward gives {b}"
             );
         }
-        let l0 = case.loss(net.as_ref());
+        let l0 = case.loss(&net);
         let names: Vec<String> = net.params_mut().into_iter().map(|(n, _)| n).collect();
         let mut rng = Pcg64::seed_from_u64(7);
         let (mut checks, mut kinked) = (0usize, 0usize);
@@ -391,11 +389,11 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
                 checks += 1;
                 let mut verified = false;
                 for eps in [1e-2f32, 1e-3, 1e-4] {
-                    set_param(net.as_mut(), k, i, orig + eps);
-                    let lp = case.loss(net.as_ref());
-                    set_param(net.as_mut(), k, i, orig - eps);
-                    let lm = case.loss(net.as_ref());
-                    set_param(net.as_mut(), k, i, orig);
+                    set_param(&mut net, k, i, orig + eps);
+                    let lp = case.loss(&net);
+                    set_param(&mut net, k, i, orig - eps);
+                    let lm = case.loss(&net);
+                    set_param(&mut net, k, i, orig);
                     // The actual f32 steps, not the nominal ones.
                     let (hp, hm) = (
                         (orig + eps) as f64 - orig as f64,
@@ -430,14 +428,14 @@ fn forward_backward_parameter_gradients_match_finite_differences() {
 
 #[test]
 fn forward_backward_adds_to_the_gradient_buffers() {
-    let mut net = build_field(71, 32, 4, 2, 8).unwrap();
+    let mut net = build_mlp(71, 32, 4, 2, 8).unwrap();
     let case = Case::new(71, 4, 9);
-    let lens = param_lens(net.as_mut());
+    let lens = param_lens(&mut net);
     let mut once: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
-    case.analytic(net.as_mut(), &mut once);
+    case.analytic(&mut net, &mut once);
     let mut twice: Vec<Vec<f32>> = lens.iter().map(|&k| vec![1.0; k]).collect();
-    case.analytic(net.as_mut(), &mut twice);
-    case.analytic(net.as_mut(), &mut twice);
+    case.analytic(&mut net, &mut twice);
+    case.analytic(&mut net, &mut twice);
     for (a, b) in once.iter().flatten().zip(twice.iter().flatten()) {
         assert!(
             (b - (1.0 + 2.0 * a)).abs() <= 1e-5 * (1.0 + a.abs()),
@@ -451,6 +449,6 @@ fn forward_backward_adds_to_the_gradient_buffers() {
         ..Case::new(71, 4, 9)
     };
     let mut acc: Vec<Vec<f32>> = lens.iter().map(|&k| vec![0.0; k]).collect();
-    zero.analytic(net.as_mut(), &mut acc);
+    zero.analytic(&mut net, &mut acc);
     assert!(acc.iter().flatten().all(|&g| g == 0.0));
 }

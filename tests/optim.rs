@@ -4,7 +4,8 @@
 //! formula, clamping).
 
 use dfdx::prelude::*;
-use msnerf::field::mlp::{device, Param};
+use msnerf::field::mlp::device;
+use msnerf::field::Param;
 use msnerf::train::optim::{learning_rate, Adam};
 
 /// Adam in f64, one parameter vector: returns the new (w, m, v). The hyper-parameters are

@@ -16,7 +16,7 @@ use msnerf::field::encoding::{
     conical_frustum_gaussian, footprint_encoding, frustum_moments, integrated_positional_encoding,
     positional_encoding, safe_cos, safe_sin,
 };
-use msnerf::field::mlp::build_field;
+use msnerf::field::mlp::build_mlp;
 use msnerf::method::Method;
 use msnerf::ray::batch::RayBatch;
 use msnerf::ray::sampling::Samples;
@@ -349,7 +349,7 @@ fn check_samples(b: &RayBatch, s: &Samples, what: &str) {
 /// Runs the coarse and fine passes of `method` on `b` through a tiny real network, with a
 /// supervised (gradient-producing) compositing pass, and checks that everything is finite.
 fn run_renderer(method: &Method, b: &RayBatch, seed: Option<u64>) {
-    let net = build_field(method.position_features(), 32, 4, 2, 3).unwrap();
+    let net = build_mlp(method.position_features(), 32, 4, 2, 3).unwrap();
     let target = vec![[0.5f32, 0.25, 1.0]; b.len()];
     let lossmult = vec![1.0f32; b.len()];
     let sup = Supervision {
@@ -363,7 +363,9 @@ fn run_renderer(method: &Method, b: &RayBatch, seed: Option<u64>) {
     check_samples(b, &coarse, &format!("{name} coarse"));
     let mut samples = coarse.clone();
     for pass in ["coarse", "fine"] {
-        let (x, d, n) = method.features(b, &samples);
+        let (x, d, n) = method
+            .encoding()
+            .features(msnerf::field::SampleGeometry::new(b, &samples));
         assert_eq!(n, b.len() * samples.evals_per_ray());
         assert!(
             x.iter().all(|v| v.is_finite()),

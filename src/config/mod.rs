@@ -12,10 +12,12 @@
 
 pub mod check;
 pub mod method;
+pub mod model;
 pub mod preset;
 pub mod scene;
 
 pub use method::*;
+pub use model::*;
 pub use preset::*;
 pub use scene::*;
 

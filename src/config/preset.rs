@@ -1,74 +1,12 @@
 //! Preset configs (`pipelines/presets/*.toml`): the network size, sample counts, training
 //! budget and schedule, and the render chunk, shared by every method of a comparison.
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use super::check::{self, Origin};
 use super::parse;
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ModelConfig {
-    pub width: usize,
-    pub depth: usize,
-    pub skip: usize,
-    pub view_width: usize,
-    /// How the MLP's weights and biases are drawn: `"pytorch"` (PyTorch's default Linear
-    /// init, as nerf-pytorch; the default) or `"glorot"` (Glorot-uniform weights, zero
-    /// biases, as google/mipnerf). A name here, checked at load ([`Init::NAMES`]), so a
-    /// typo reads like every other bad value; [`ModelConfig::init`] gives the kind.
-    #[serde(default = "default_init")]
-    pub init: String,
-}
-
-fn default_init() -> String {
-    Init::PyTorch.name().to_string()
-}
-
-/// The weight initialisation of the MLP (`model.init`), for each layer of fan-in `i` and
-/// fan-out `o` (a split layer counts as the whole concatenated layer it stands for).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Init {
-    /// PyTorch's default `nn.Linear` init, which nerf-pytorch keeps: weights and biases
-    /// U(±1/√i).
-    PyTorch,
-    /// Glorot-uniform weights U(±√(6/(i + o))), zero biases: google/mipnerf's `nn.Dense`
-    /// with `kernel_init=glorot_uniform()` and flax's default zero `bias_init`
-    /// (internal/models.py, class MLP, `dense_layer`, lines 192–193 at 84c969e).
-    Glorot,
-}
-
-impl Init {
-    /// The names `model.init` takes, in the order of [`Init::ALL`].
-    pub const NAMES: [&'static str; 2] = ["pytorch", "glorot"];
-    pub const ALL: [Init; 2] = [Init::PyTorch, Init::Glorot];
-
-    pub fn name(self) -> &'static str {
-        Self::NAMES[self as usize]
-    }
-
-    pub fn from_name(name: &str) -> Option<Init> {
-        Self::NAMES
-            .iter()
-            .position(|n| *n == name)
-            .map(|k| Self::ALL[k])
-    }
-}
-
-impl ModelConfig {
-    /// The initialisation `init` names (an error for a name the load check would refuse).
-    pub fn init(&self) -> Result<Init> {
-        match Init::from_name(&self.init) {
-            Some(i) => Ok(i),
-            None => bail!(
-                "model.init = {}: expected one of {}",
-                self.init,
-                Init::NAMES.join(", ")
-            ),
-        }
-    }
-}
+use super::ModelConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -208,12 +146,6 @@ impl Default for Resources {
     }
 }
 
-/// Hidden widths are multiples of this: the fused MLP's kernel takes products of a multiple
-/// of 16 columns, and the view layer is W/2 wide.
-pub const WIDTH_MULTIPLE: usize = 32;
-/// Widest hidden layer accepted (the paper's is 256): a generous bound, as every other.
-pub const MAX_WIDTH: usize = 1024;
-
 impl PresetConfig {
     /// The preset as `method` trains with it: its per-method overrides applied (and the
     /// override table dropped, so a checkpoint records what was used).
@@ -281,12 +213,7 @@ impl PresetConfig {
     /// Checks the fields of one resolved preset; `prefix` names a per-method table.
     fn check_fields(&self, origin: Origin, prefix: &str) -> Result<()> {
         let f = |field: &str| format!("{prefix}{field}");
-        let m = &self.model;
-        check::multiple_of(origin, "model.width", m.width, WIDTH_MULTIPLE, MAX_WIDTH)?;
-        check::count(origin, "model.depth", m.depth, 2, 16)?;
-        check::count(origin, "model.skip", m.skip, 1, m.depth - 1)?;
-        check::one_of(origin, "model.view_width", m.view_width, &[m.width / 2])?;
-        check::one_of(origin, &f("model.init"), m.init.as_str(), &Init::NAMES)?;
+        self.model.backbone(origin, prefix)?;
         check::count(origin, "resources.cpus", self.resources.cpus, 1, 1024)?;
         check::count(origin, "resources.mem_gb", self.resources.mem_gb, 1, 4096)?;
         check::count(

@@ -261,3 +261,22 @@ pub enum RayShape {
     /// rays are (nearly) parallel and a pixel keeps its size along the ray.
     Cylinder,
 }
+
+/// `safe_normalize`: unit vector of `d`. When ‖d‖² is not a normal f32 (lengths below
+/// ~1e-19 or above ~1e19) `d` is first divided by its largest component, so the result is
+/// still a unit vector; a zero or non-finite direction gives a finite (zero) vector rather
+/// than NaN.
+pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
+    let n2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    if n2 >= f32::MIN_POSITIVE && n2.is_finite() {
+        let inv = 1.0 / n2.sqrt();
+        return [d[0] * inv, d[1] * inv, d[2] * inv];
+    }
+    let s = d[0].abs().max(d[1].abs()).max(d[2].abs());
+    if !(s > 0.0 && s.is_finite() && d.iter().all(|v| v.is_finite())) {
+        return [0.0; 3];
+    }
+    let e = [d[0] / s, d[1] / s, d[2] / s];
+    let inv = 1.0 / (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+    [e[0] * inv, e[1] * inv, e[2] * inv]
+}

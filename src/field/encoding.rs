@@ -23,6 +23,7 @@ use crate::field::octaves::{octave_rows, OctaveLayout, MAX_OCTAVES};
 use crate::field::sincos::sin_cos_slice;
 // The guards live with the vector sine and cosine that apply them; re-exported here, with
 // the encodings that need them.
+pub use crate::data::camera::safe_normalize;
 pub use crate::field::sincos::{flush_subnormal, safe_sin_cos};
 
 /// `safe_sin`: see [`safe_sin_cos`].
@@ -209,25 +210,6 @@ thread_local! {
 
 fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     SCRATCH.with(|s| f(&mut s.borrow_mut()))
-}
-
-/// `safe_normalize`: unit vector of `d`. When ‖d‖² is not a normal f32 (lengths below
-/// ~1e-19 or above ~1e19) `d` is first divided by its largest component, so the result is
-/// still a unit vector; a zero or non-finite direction gives a finite (zero) vector rather
-/// than NaN.
-pub fn safe_normalize(d: [f32; 3]) -> [f32; 3] {
-    let n2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-    if n2 >= f32::MIN_POSITIVE && n2.is_finite() {
-        let inv = 1.0 / n2.sqrt();
-        return [d[0] * inv, d[1] * inv, d[2] * inv];
-    }
-    let s = d[0].abs().max(d[1].abs()).max(d[2].abs());
-    if !(s > 0.0 && s.is_finite() && d.iter().all(|v| v.is_finite())) {
-        return [0.0; 3];
-    }
-    let e = [d[0] / s, d[1] / s, d[2] / s];
-    let inv = 1.0 / (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-    [e[0] * inv, e[1] * inv, e[2] * inv]
 }
 
 /// Integrated positional encoding of a Gaussian with mean `mean` and diagonal covariance

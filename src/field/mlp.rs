@@ -27,6 +27,7 @@ pub use crate::field::fused::ViewDirs;
 use crate::field::fused::{self, FillRows, Inputs, PartGrads, Weights};
 use crate::field::kernel::{self, COLUMN_MULTIPLE};
 use crate::field::simd;
+use crate::field::{Param, Upstream};
 use anyhow::{bail, Result};
 use dfdx::prelude::*;
 use dfdx::tensor::Storage;
@@ -77,18 +78,6 @@ pub fn release_cached_buffers() {
     fused::release_pooled_buffers();
 }
 
-/// A parameter tensor seen as a flat f32 buffer, whatever its shape.
-pub trait Param {
-    fn len(&self) -> usize;
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    fn read(&self) -> Vec<f32>;
-    fn write(&mut self, values: &[f32]);
-    /// Adds this parameter's gradient in `grads` (none: zeros) to `acc`, in place.
-    fn add_grad_into(&self, grads: &mut Gradients<f32, Cpu>, acc: &mut [f32]);
-}
-
 impl<S: Shape> Param for Tensor<S, f32, Cpu> {
     fn len(&self) -> usize {
         self.shape().num_elements()
@@ -101,6 +90,15 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
     fn write(&mut self, values: &[f32]) {
         self.copy_from(values);
     }
+}
+
+/// A parameter on dfdx's tape: its gradient is looked up in dfdx's [`Gradients`].
+trait TapedParam: Param {
+    /// Adds this parameter's gradient in `grads` (none: zeros) to `acc`, in place.
+    fn add_grad_into(&self, grads: &mut Gradients<f32, Cpu>, acc: &mut [f32]);
+}
+
+impl<S: Shape> TapedParam for Tensor<S, f32, Cpu> {
     fn add_grad_into(&self, grads: &mut Gradients<f32, Cpu>, acc: &mut [f32]) {
         // Parameters are dense row-major tensors: the gradient buffer is in element order.
         let g = grads.get_or_alloc_mut(self).expect("cpu allocation");
@@ -108,10 +106,6 @@ impl<S: Shape> Param for Tensor<S, f32, Cpu> {
         acc.iter_mut().zip(g.iter()).for_each(|(a, v)| *a += v);
     }
 }
-
-/// The upstream gradient of a pass: given the raw density (n) and raw colour (n×3), the
-/// loss's gradients with respect to them.
-pub type Upstream<'a> = dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + 'a;
 
 /// The raw outputs of a traced pass (density n×1, colour n×3), carrying the tape.
 pub type TracedOutputs = (Act<1, OwnedTape<f32, Cpu>>, Act<3, OwnedTape<f32, Cpu>>);
@@ -197,41 +191,6 @@ fn take_buffer(dev: &Cpu, len: usize) -> Vec<f32> {
     // but one reference count of the device's cache, which lives as long as the device.
     std::mem::forget(cached);
     buffer
-}
-
-/// The object-safe interface of an MLP of any width.
-pub trait Field: Send {
-    /// Position-feature width the network was built for.
-    fn in_features(&self) -> usize;
-    /// A copy of the network (for a shard running on another thread).
-    fn clone_box(&self) -> Box<dyn Field>;
-    fn width(&self) -> usize;
-    fn depth(&self) -> usize;
-    fn num_params(&self) -> usize;
-    /// Multiply-adds of one forward evaluation (the weights, biases excluded).
-    fn macs_per_sample(&self) -> usize;
-    /// Floats a traced pass keeps per row for its backward (the layer outputs).
-    fn kept_floats_per_row(&self) -> usize;
-    /// Parameters in a fixed order with stable names (`layer0.weight`, …).
-    fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)>;
-    /// Forward without a tape: raw density (n) and raw colour (n×3) for n samples.
-    /// `x` is n×in_features, row-major; `d` the view-direction rows ([`ViewDirs`]).
-    fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>);
-    /// [`Field::forward`] with the position features written by `fill` one block of rows
-    /// at a time, just before the block runs (rows of in_features; the same outputs).
-    fn forward_blocks(&self, fill: &FillRows, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>);
-    /// Forward with a tape, then backward. `upstream` receives the raw outputs and returns
-    /// dL/d(raw density) and dL/d(raw colour); the parameter gradients are *added* to
-    /// `grad_acc` (one buffer per parameter, in `params_mut` order). Returns the seconds
-    /// spent in the forward and in the backward pass (excluding `upstream`).
-    fn forward_backward(
-        &mut self,
-        x: Vec<f32>,
-        d: ViewDirs,
-        n: usize,
-        upstream: &mut Upstream,
-        grad_acc: &mut [Vec<f32>],
-    ) -> (f64, f64);
 }
 
 type Matrix = Tensor<(usize, usize), f32, Cpu>;
@@ -566,30 +525,33 @@ macro_rules! visit_layer {
     ($out:ident, $name:expr, $l:expr) => {
         $out.push((
             format!("{}.weight", $name),
-            &mut $l.weight as &mut dyn Param,
+            &mut $l.weight as &mut dyn TapedParam,
         ));
         if let Some(b) = $l.bias.as_mut() {
-            $out.push((format!("{}.bias", $name), b as &mut dyn Param));
+            $out.push((format!("{}.bias", $name), b as &mut dyn TapedParam));
         }
     };
 }
 
-impl Field for Mlp {
-    fn in_features(&self) -> usize {
+/// The network on rows of position features: what [`crate::field::mlp_field::MlpField`]
+/// runs, and what the tests check against finite differences.
+impl Mlp {
+    /// Position-feature width the network was built for.
+    pub fn in_features(&self) -> usize {
         self.inp
     }
-    fn clone_box(&self) -> Box<dyn Field> {
-        // The copy shares the host weights (made now if they were not).
+    /// A copy for another thread, sharing the host weights (made now if they were not).
+    pub fn clone_shared(&self) -> Mlp {
         let _ = self.pack();
-        Box::new(self.clone())
+        self.clone()
     }
-    fn width(&self) -> usize {
+    pub fn width(&self) -> usize {
         self.width
     }
-    fn depth(&self) -> usize {
+    pub fn depth(&self) -> usize {
         self.trunk.len() + 1
     }
-    fn num_params(&self) -> usize {
+    pub fn num_params(&self) -> usize {
         let (i, w, h) = (self.inp, self.width, self.view);
         let lin = |i: usize, o: usize| i * o + o;
         lin(i, w)
@@ -602,19 +564,30 @@ impl Field for Mlp {
             + lin(h, 3)
     }
 
-    fn macs_per_sample(&self) -> usize {
+    /// Multiply-adds of one forward evaluation (the weights, biases excluded).
+    pub fn macs_per_sample(&self) -> usize {
         let (i, w, h) = (self.inp, self.width, self.view);
         i * w + self.trunk.len() * w * w + i * w + w + w * w + w * h + DIR_FEATURES * h + h * 3
     }
 
-    fn kept_floats_per_row(&self) -> usize {
+    /// Floats a traced pass keeps per row for its backward (the layer outputs).
+    pub fn kept_floats_per_row(&self) -> usize {
         fused::kept_floats_per_row(self.trunk.len() + 1, self.width, self.view)
     }
 
-    fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {
+    /// Parameters in a fixed order with stable names (`layer0.weight`, …).
+    pub fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {
+        let params = self.taped_params_mut();
+        params
+            .into_iter()
+            .map(|(name, p)| (name, p as &mut dyn Param))
+            .collect()
+    }
+
+    fn taped_params_mut(&mut self) -> Vec<(String, &mut dyn TapedParam)> {
         // The weights may change through these references: the host copies are stale.
         self.weights = OnceLock::new();
-        let mut out: Vec<(String, &mut dyn Param)> = Vec::new();
+        let mut out: Vec<(String, &mut dyn TapedParam)> = Vec::new();
         visit_layer!(out, "layer0", self.first);
         for (k, l) in self.trunk.iter_mut().enumerate() {
             visit_layer!(out, format!("layer{}", k + 1), l);
@@ -628,7 +601,9 @@ impl Field for Mlp {
         out
     }
 
-    fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
+    /// Forward without a tape: raw density (n) and raw colour (n×3) for n rows. `x` is
+    /// n×in_features, row-major; `d` the view-direction rows ([`ViewDirs`]).
+    pub fn forward(&self, x: Vec<f32>, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
         self.check_inputs(&x, &d, n);
         let out = fused::forward_only(&self.pack(), Inputs::Rows(&x), &d, n);
         fused::recycle(x);
@@ -636,14 +611,20 @@ impl Field for Mlp {
         out
     }
 
-    fn forward_blocks(&self, fill: &FillRows, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
+    /// [`Mlp::forward`] with the position features written by `fill` one block of rows at
+    /// a time, just before the block runs (rows of in_features; the same outputs).
+    pub fn forward_blocks(&self, fill: &FillRows, d: ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
         self.check_dirs(&d, n);
         let out = fused::forward_only(&self.pack(), Inputs::Blocks(fill), &d, n);
         fused::recycle(d.rows);
         out
     }
 
-    fn forward_backward(
+    /// Forward with a tape, then backward. `upstream` receives the raw outputs and returns
+    /// dL/d(raw density) and dL/d(raw colour); the parameter gradients are *added* to
+    /// `grad_acc` (one buffer per parameter, in `params_mut` order). Returns the seconds
+    /// spent in the forward and in the backward pass (excluding `upstream`).
+    pub fn forward_backward(
         &mut self,
         x: Vec<f32>,
         d: ViewDirs,
@@ -677,7 +658,7 @@ impl Field for Mlp {
         // pass (a shard's micro-batches, Mip-NeRF's fine pass), which would otherwise pack
         // the weights again (~0.1 ms for the `cpu` network, ~3 ms for the paper's).
         let packed = std::mem::take(&mut self.weights);
-        for ((_, p), acc) in self.params_mut().into_iter().zip(grad_acc.iter_mut()) {
+        for ((_, p), acc) in self.taped_params_mut().into_iter().zip(grad_acc.iter_mut()) {
             p.add_grad_into(&mut grads, acc);
         }
         self.weights = packed;
@@ -686,29 +667,29 @@ impl Field for Mlp {
 }
 
 /// Builds an MLP for `in_features` position features and hidden width `width` (view
-/// width `width / 2`), with PyTorch's default init: see [`build_field_with`].
-pub fn build_field(
+/// width `width / 2`), with PyTorch's default init: see [`build_mlp_with`].
+pub fn build_mlp(
     in_features: usize,
     width: usize,
     depth: usize,
     skip: usize,
     seed: u64,
-) -> Result<Box<dyn Field>> {
-    build_field_with(in_features, width, depth, skip, Init::PyTorch, seed)
+) -> Result<Mlp> {
+    build_mlp_with(in_features, width, depth, skip, Init::PyTorch, seed)
 }
 
 /// Builds an MLP for `in_features` position features and hidden width `width` (view
 /// width `width / 2`), initialised by `init`: any position-feature width, a hidden width
 /// that is a multiple of [`WIDTH_MULTIPLE`] up to [`MAX_WIDTH`] (what the fused kernel's
 /// products take).
-pub fn build_field_with(
+pub fn build_mlp_with(
     in_features: usize,
     width: usize,
     depth: usize,
     skip: usize,
     init: Init,
     seed: u64,
-) -> Result<Box<dyn Field>> {
+) -> Result<Mlp> {
     if in_features == 0 {
         bail!("a network needs at least one position feature");
     }
@@ -721,7 +702,7 @@ pub fn build_field_with(
     if depth == 0 {
         bail!("a network needs at least one layer");
     }
-    Ok(Box::new(Mlp::new(
+    Ok(Mlp::new(
         in_features,
         width,
         width / 2,
@@ -729,5 +710,5 @@ pub fn build_field_with(
         skip,
         init,
         seed,
-    )))
+    ))
 }

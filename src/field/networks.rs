@@ -1,8 +1,8 @@
-//! The networks of a method: a coarse and a fine MLP (NeRF), or one MLP shared by both
-//! passes (Mip-NeRF). Which it is, and how they are built, is the method's decision
+//! The fields of a method: a coarse and a fine one (NeRF), or one shared by both passes
+//! (Mip-NeRF). Which it is, and how they are built, is the method's decision
 //! ([`crate::method::Method::build_networks`]).
 
-use crate::field::mlp::Field;
+use crate::field::Field;
 
 pub struct Networks {
     pub coarse: Box<dyn Field>,

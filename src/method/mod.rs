@@ -2,11 +2,10 @@
 //! vanilla NeRF, the scale-conditioned variants, Mip-NeRF, or any recombination of their
 //! parts. A method file (`pipelines/methods/*.toml`) is resolved once, at load, against
 //! the preset's sample counts into a [`Method`] of enums; combinations that do not make
-//! sense are errors there. The render and train layers ask the method (input widths,
-//! evaluations per ray, sample placement in [`placement`], network inputs in [`inputs`],
+//! sense are errors there. The render and train layers ask the method (evaluations per
+//! ray, sample placement in [`placement`], the fields and their input encodings,
 //! activations, loss weights) and never read a method's name or flags themselves.
 
-pub mod inputs;
 pub mod placement;
 
 use anyhow::{bail, Result};
@@ -19,46 +18,11 @@ use crate::config::{
 };
 use crate::data::camera::footprint_at;
 use crate::data::manifest::RayTable;
-use crate::field::activations;
-use crate::field::mlp::{build_field_with, DIR_FEATURES};
 use crate::field::networks::Networks;
+use crate::field::{self, activations, Encoding};
 use crate::ray::volume::Spacing;
 
-/// How a sample's position is encoded.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub enum PositionEncoding {
-    /// NeRF: PE of the sample point, bands 0..bands−1, identity included (3 + 6·bands).
-    Pe { bands: usize },
-    /// Mip-NeRF: IPE of the frustum's Gaussian, degrees 0..degrees−1, no identity (6·degrees).
-    Ipe { degrees: usize },
-}
-
-/// What of the pixel footprint s(t) (`footprint.npy`) the network is fed, after
-/// multiplying it by `multiplier`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub enum ScaleInput {
-    None,
-    /// s as one raw number (the study's `scale_raw`).
-    Raw {
-        multiplier: f32,
-    },
-    /// [sin(2^l π s), cos(2^l π s)], l < bands (the study's `scale_pe`).
-    Pe {
-        bands: usize,
-        multiplier: f32,
-    },
-    /// `scale_log`: x = log₂(s / s_ref) encoded by [`encoding::log_footprint_encoding`],
-    /// with s_ref the footprint of a full-resolution pixel at the near bound, taken from
-    /// the training rays (0 until [`Method::with_footprint_reference`]). Each pyramid level
-    /// is exactly one unit of x, at any image size: the input means the same at 128 and at
-    /// 800 px, where s itself differs by the ratio of the focal lengths.
-    ///
-    /// [`encoding::log_footprint_encoding`]: crate::field::encoding::log_footprint_encoding
-    Log {
-        bands: usize,
-        reference: f32,
-    },
-}
+pub use crate::field::inputs::{PositionEncoding, ScaleInput, DIRECTION_BANDS};
 
 /// Which MLP evaluates which pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -111,9 +75,6 @@ pub struct Method {
     pub colour_padding: f32,
     pub loss: LossWeights,
 }
-
-/// View-direction bands the MLP is built for (27 direction features).
-pub const DIRECTION_BANDS: usize = 4;
 
 impl Method {
     /// Loads a method file by name or path and resolves it for `preset`.
@@ -202,23 +163,23 @@ impl Method {
         Ok(self)
     }
 
-    /// Width of the position features fed to the MLP (the scale features included): 63
-    /// (nerf), 64 (scale_raw), 71 (scale_pe), 96 (mipnerf) with the default bands.
+    /// The encodings of the fields' inputs.
+    pub fn encoding(&self) -> Encoding {
+        Encoding {
+            position: self.position,
+            scale: self.scale,
+        }
+    }
+
+    /// Width of the position features (the footprint features included): 63 (nerf), 64
+    /// (scale_raw), 71 (scale_pe), 96 (mipnerf) with the default bands.
     pub fn position_features(&self) -> usize {
-        let pos = match self.position {
-            PositionEncoding::Pe { bands } => 3 + 6 * bands,
-            PositionEncoding::Ipe { degrees } => 6 * degrees,
-        };
-        pos + self.scale_features()
+        self.encoding().position_features()
     }
 
     /// Width of the footprint features, the last columns of the position features.
     pub fn scale_features(&self) -> usize {
-        match self.scale {
-            ScaleInput::None => 0,
-            ScaleInput::Raw { .. } => 1,
-            ScaleInput::Pe { bands, .. } | ScaleInput::Log { bands, .. } => 2 * bands,
-        }
+        self.encoding().scale_features()
     }
 
     /// Samples are points or the fenceposts of intervals.
@@ -264,22 +225,17 @@ impl Method {
         }
     }
 
-    /// The method's networks for a preset's model size and initialisation, seeded (same
-    /// seed → same weights).
+    /// The method's fields for a preset's `[model]` (the backbone and its size), seeded
+    /// (same seed → same parameters).
     pub fn build_networks(&self, model: &ModelConfig, seed: u64) -> Result<Networks> {
-        let in_f = self.position_features();
-        let init = model.init()?;
+        let backbone = model.backbone(Origin::Flag, "")?;
         let build = |k: u64| {
-            build_field_with(
-                in_f,
-                model.width,
-                model.depth,
-                model.skip,
-                init,
+            field::build(
+                &backbone,
+                self.encoding(),
                 seed.wrapping_mul(2).wrapping_add(k),
             )
         };
-        debug_assert_eq!(3 + 6 * DIRECTION_BANDS, DIR_FEATURES);
         Ok(Networks {
             coarse: build(1)?,
             fine: match self.networks {

@@ -1,9 +1,9 @@
 //! A batch of rays gathered from a prepared ray table, in the struct-of-arrays layout the
 //! passes read.
 
+use crate::data::camera::safe_normalize;
 use crate::data::camera::RayShape;
 use crate::data::manifest::RayTable;
-use crate::field::encoding::safe_normalize;
 
 /// A batch of rays, gathered from a ray table (struct of arrays). See
 /// [`crate::data::manifest::RayTable`] for what each column means.

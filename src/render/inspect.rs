@@ -3,8 +3,8 @@
 
 use crate::data::camera::footprint_at;
 use crate::field::encoding;
-use crate::field::mlp::Field;
 use crate::field::networks::Networks;
+use crate::field::{Field, SampleGeometry};
 use crate::method::Method;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
@@ -36,8 +36,7 @@ pub fn inspect_ray(
 ) -> (PassSamples, PassSamples) {
     let (cpass, fpass, cs, fs) = render_batch(nets, method, background, ray);
     let describe = |samples: &Samples, pass: &PassOutput, net: &dyn Field| {
-        let (x, d, n) = method.features(ray, samples);
-        let (raw_sigma, _) = net.forward(x, d, n);
+        let (raw_sigma, _) = net.forward(SampleGeometry::new(ray, samples));
         let t = samples.ray(0);
         let evals = samples.evals_per_ray();
         let mut out = PassSamples::default();

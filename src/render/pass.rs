@@ -4,10 +4,8 @@
 
 use rayon::prelude::*;
 
-use std::ops::Range;
-
-use crate::field::mlp::Field;
 use crate::field::networks::Networks;
+use crate::field::{Field, SampleGeometry};
 use crate::method::Method;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
@@ -237,12 +235,8 @@ pub fn render_batch(
     background: Option<f32>,
     batch: &RayBatch,
 ) -> (PassOutput, PassOutput, Samples, Samples) {
-    let forward = |net: &dyn Field, samples: &Samples| {
-        let fill =
-            |rows: Range<usize>, out: &mut [f32]| method.position_rows(batch, samples, rows, out);
-        let n = batch.len() * samples.evals_per_ray();
-        net.forward_blocks(&fill, method.view_features(batch, samples), n)
-    };
+    let forward =
+        |net: &dyn Field, samples: &Samples| net.forward(SampleGeometry::new(batch, samples));
     let coarse = method.coarse_samples(batch, None);
     let (s, c) = forward(nets.coarse.as_ref(), &coarse);
     let cpass = composite_pass(batch, &coarse, &s, &c, method, background, None).out;

@@ -417,10 +417,12 @@ pub fn bench_one(
     let mut trainer = Trainer::new(method.clone(), p.clone(), Some(1.0))?;
     trainer.set_shards(shards)?;
     let threads = rayon::current_num_threads();
-    let width = preset.model.width;
+    // The ceilings are products at the MLP's own layer width (the paper's for a backbone
+    // without one).
+    let width = preset.model.width.unwrap_or(256);
     let own_ceiling_before = ceiling_at(width, 65536, BRACKET_REPS, threads);
     let timed = time_steps(&mut trainer, &table, steps);
-    let macs = trainer.nets.coarse.macs_per_sample();
+    let macs = trainer.nets.coarse.cost().map_or(0, |c| c.macs_per_sample);
     let samples_per_step = p.train.batch_rays * evals;
     let flops = 6.0 * macs as f64 * samples_per_step as f64;
     // Rendering through the render stage's path, four times the rays of a step (one chunk,

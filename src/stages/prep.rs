@@ -602,7 +602,7 @@ fn pixel_ray(cam: &Camera, ndc: Option<&NdcProjection>, x: u32, y: u32) -> Resul
     Ok(PixelRay {
         origin: on.map(|c| c as f32),
         direction: dn.map(|c| c as f32),
-        viewdir: crate::field::encoding::safe_normalize(d.to_array()),
+        viewdir: crate::data::camera::safe_normalize(d.to_array()),
         footprint: [s0, s1],
         radius: s0 * (2.0 / 12f32.sqrt()),
     })

@@ -1,7 +1,7 @@
 //! Adam with state we own (dfdx's `Adam` keeps its moments private, so it could not be
 //! checkpointed, and exact resume needs them), and the learning-rate schedule.
 
-use crate::field::mlp::Param;
+use crate::field::Param;
 
 /// Adam (Kingma & Ba) with PyTorch's bias correction. β = (0.9, 0.999), ε = 1e-8 as in
 /// nerf-pytorch and Mip-NeRF (docs/methods.md, "Training").

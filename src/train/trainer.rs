@@ -19,8 +19,8 @@ use std::time::Instant;
 
 use crate::config::PresetConfig;
 use crate::data::manifest::RayTable;
-use crate::field::mlp::Field;
 use crate::field::networks::Networks;
+use crate::field::{Field, SampleGeometry};
 use crate::method::Method;
 use crate::metrics::mse_to_psnr;
 use crate::ray::batch::RayBatch;
@@ -417,7 +417,8 @@ pub const MICRO_BATCH_BYTES: usize = 8 << 20;
 /// shape): [`MICRO_BATCH_ROWS`] rows when their activations fit [`MICRO_BATCH_BYTES`],
 /// else the whole shard.
 pub fn micro_batch_rows(nets: &Networks) -> usize {
-    let bytes = 4 * nets.coarse.kept_floats_per_row() * MICRO_BATCH_ROWS;
+    let kept = nets.coarse.cost().map_or(0, |c| c.kept_floats_per_row);
+    let bytes = 4 * kept * MICRO_BATCH_ROWS;
     if bytes <= MICRO_BATCH_BYTES {
         MICRO_BATCH_ROWS
     } else {
@@ -551,14 +552,10 @@ impl StepJob<'_> {
         times: &mut StepTimes,
         t: &mut Instant,
     ) -> (PassOutput, f64) {
-        let (x, d, n) = self.method.features(batch, samples);
-        times.encoding += lap(t);
         let mut result = None;
         let mut comp_s = 0.0;
-        let (f_s, b_s) = net.forward_backward(
-            x,
-            d,
-            n,
+        let pass_times = net.forward_backward(
+            SampleGeometry::new(batch, samples),
             &mut |s, c| {
                 let tc = Instant::now();
                 let pg = composite_pass(
@@ -576,8 +573,9 @@ impl StepJob<'_> {
             },
             grads,
         );
-        times.mlp_forward += f_s;
-        times.mlp_backward += b_s;
+        times.encoding += pass_times.encoding;
+        times.mlp_forward += pass_times.forward;
+        times.mlp_backward += pass_times.backward;
         times.compositing += comp_s;
         lap(t);
         result.expect("upstream called")

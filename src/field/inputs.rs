@@ -1,5 +1,6 @@
-//! A method's network inputs: the position features of every sample (PE of the point, or
-//! IPE of the frustum's Gaussian, then the footprint input) and the view-direction features.
+//! The inputs of a field on positional encodings: the position features of every sample
+//! (PE of the point, or IPE of the frustum's Gaussian, then the footprint input) and the
+//! view-direction features. Which encodings, is the method's choice ([`Encoding`]).
 //!
 //! A ray's samples are encoded in blocks of [`BLOCK`], each block one call of the batched
 //! encoders ([`encoding::positional_encoding_rows`] and its siblings), whose sines and
@@ -9,24 +10,89 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Method, PositionEncoding, ScaleInput, DIRECTION_BANDS};
+use serde::{Deserialize, Serialize};
+
 use crate::data::camera::footprint_at;
-use crate::field::encoding;
-use crate::field::fused;
-use crate::field::mlp::{ViewDirs, DIR_FEATURES};
+use crate::field::encoding::{self, DIR_FEATURES};
+use crate::field::fused::{self, ViewDirs};
+use crate::field::SampleGeometry;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
+
+/// View-direction bands of the encoding (27 direction features).
+pub const DIRECTION_BANDS: usize = 4;
+
+/// How a sample's position is encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PositionEncoding {
+    /// NeRF: PE of the sample point, bands 0..bands−1, identity included (3 + 6·bands).
+    Pe { bands: usize },
+    /// Mip-NeRF: IPE of the frustum's Gaussian, degrees 0..degrees−1, no identity (6·degrees).
+    Ipe { degrees: usize },
+}
+
+/// What of the pixel footprint s(t) (`footprint.npy`) the network is fed, after
+/// multiplying it by `multiplier`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum ScaleInput {
+    None,
+    /// s as one raw number (the study's `scale_raw`).
+    Raw {
+        multiplier: f32,
+    },
+    /// [sin(2^l π s), cos(2^l π s)], l < bands (the study's `scale_pe`).
+    Pe {
+        bands: usize,
+        multiplier: f32,
+    },
+    /// `scale_log`: x = log₂(s / s_ref) encoded by [`encoding::log_footprint_encoding`],
+    /// with s_ref the footprint of a full-resolution pixel at the near bound, taken from
+    /// the training rays (0 until `Method::with_footprint_reference`). Each pyramid level
+    /// is exactly one unit of x, at any image size: the input means the same at 128 and at
+    /// 800 px, where s itself differs by the ratio of the focal lengths.
+    Log {
+        bands: usize,
+        reference: f32,
+    },
+}
+
+/// The encodings of a field's inputs: the position's and the footprint's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Encoding {
+    pub position: PositionEncoding,
+    pub scale: ScaleInput,
+}
 
 /// Samples per call of the batched encoders.
 const BLOCK: usize = 16;
 /// Rays per call of the batched encoder of the view directions.
 const VIEW_RAYS: usize = 64;
 
-impl Method {
+impl Encoding {
+    /// Width of the position features (the footprint features included): 63 (nerf), 64
+    /// (scale_raw), 71 (scale_pe), 96 (mipnerf) with the default bands.
+    pub fn position_features(&self) -> usize {
+        let pos = match self.position {
+            PositionEncoding::Pe { bands } => 3 + 6 * bands,
+            PositionEncoding::Ipe { degrees } => 6 * degrees,
+        };
+        pos + self.scale_features()
+    }
+
+    /// Width of the footprint features, the last columns of the position features.
+    pub fn scale_features(&self) -> usize {
+        match self.scale {
+            ScaleInput::None => 0,
+            ScaleInput::Raw { .. } => 1,
+            ScaleInput::Pe { bands, .. } | ScaleInput::Log { bands, .. } => 2 * bands,
+        }
+    }
+
     /// Network inputs for every evaluation of a pass: position features (rows of
-    /// [`Method::position_features`]), view-direction features (one row of 27 per ray,
+    /// [`Encoding::position_features`]), view-direction features (one row of 27 per ray,
     /// shared by its samples), and the number of rows.
-    pub fn features(&self, batch: &RayBatch, samples: &Samples) -> (Vec<f32>, ViewDirs, usize) {
+    pub fn features(&self, at: SampleGeometry) -> (Vec<f32>, ViewDirs, usize) {
+        let (batch, samples) = (at.rays, at.samples);
         let in_f = self.position_features();
         let evals = samples.evals_per_ray();
         let n = batch.len() * evals;
@@ -35,21 +101,16 @@ impl Method {
         x.par_chunks_mut(evals * in_f)
             .enumerate()
             .for_each(|(r, xr)| self.ray_features(batch, samples, r, 0..evals, xr));
-        (x, self.view_features(batch, samples), n)
+        (x, self.view_features(at), n)
     }
 
     /// The position features of network rows `rows` of a pass (row `r·evals + k` is ray
-    /// r's sample k, as in [`Method::features`]) into `out` (rows of
-    /// [`Method::position_features`]); the same bits as those rows of `features`.
+    /// r's sample k, as in [`Encoding::features`]) into `out` (rows of
+    /// [`Encoding::position_features`]); the same bits as those rows of `features`.
     /// Rendering encodes each block of the fused network's rows just before it runs, so the
     /// features never leave the core's cache.
-    pub fn position_rows(
-        &self,
-        batch: &RayBatch,
-        samples: &Samples,
-        rows: Range<usize>,
-        out: &mut [f32],
-    ) {
+    pub fn position_rows(&self, at: SampleGeometry, rows: Range<usize>, out: &mut [f32]) {
+        let (batch, samples) = (at.rays, at.samples);
         let in_f = self.position_features();
         let evals = samples.evals_per_ray();
         assert_eq!(out.len(), rows.len() * in_f, "feature rows of another size");
@@ -68,7 +129,8 @@ impl Method {
     /// (every element written). Rays go to the batched encoder [`VIEW_RAYS`] at a time: one
     /// call a ray filled one of a vector block's sixteen points and cost a Mip-NeRF `cpu`
     /// pass (16 samples a ray) about a tenth of its encoding time.
-    pub fn view_features(&self, batch: &RayBatch, samples: &Samples) -> ViewDirs {
+    pub fn view_features(&self, at: SampleGeometry) -> ViewDirs {
+        let (batch, samples) = (at.rays, at.samples);
         let mut d = fused::pooled_vec(batch.len() * DIR_FEATURES);
         d.par_chunks_mut(VIEW_RAYS * DIR_FEATURES)
             .enumerate()
@@ -105,7 +167,7 @@ impl Method {
     }
 
     /// The position features of `m` samples of ray `r` (`t` from the first sample on) into
-    /// `rows` (rows of [`Method::position_features`]); returns each sample's depth for its
+    /// `rows` (rows of [`Encoding::position_features`]); returns each sample's depth for its
     /// footprint: the point's t, or the midpoint of the interval.
     fn encode_positions(
         &self,
@@ -151,7 +213,7 @@ impl Method {
 
     /// The footprint features of samples at `depth` along a ray of footprint (s0, s1) into
     /// `rows` (starting at a row's first footprint column, rows of
-    /// [`Method::position_features`]). The footprint at a sample: s = t/f for perspective
+    /// [`Encoding::position_features`]). The footprint at a sample: s = t/f for perspective
     /// rays (t is camera depth, directions have z = −1), the NDC pixel size for NDC rays.
     fn encode_footprints(&self, [s0, s1]: [f32; 2], depth: &[f32], rows: &mut [f32]) {
         let stride = self.position_features();
