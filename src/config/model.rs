@@ -18,6 +18,7 @@ pub const MAX_WIDTH: usize = 1024;
 pub enum ModelKind {
     #[default]
     Mlp,
+    Voxel,
 }
 
 impl ModelKind {
@@ -31,6 +32,16 @@ impl ModelKind {
 pub enum Backbone {
     /// NeRF's MLP (`kind = "mlp"`).
     Mlp(MlpShape),
+    /// A dense grid of raw density and colour, trilinearly interpolated (`kind = "voxel"`):
+    /// the smallest second backbone, which proves the seam.
+    Voxel(VoxelShape),
+}
+
+/// The voxel grid's size: `resolution`³ vertices spanning the cube [−bound, bound]³.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VoxelShape {
+    pub resolution: usize,
+    pub bound: f32,
 }
 
 /// The MLP's shape and initialisation.
@@ -60,6 +71,12 @@ pub struct ModelConfig {
     pub skip: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub view_width: Option<usize>,
+    /// Voxel grid: vertices along each axis, and the half-size of the cube it spans (world
+    /// units).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bound: Option<f32>,
     /// How the MLP's weights and biases are drawn: `"pytorch"` (PyTorch's default Linear
     /// init, as nerf-pytorch; the default) or `"glorot"` (Glorot-uniform weights, zero
     /// biases, as google/mipnerf). A name here, checked at load ([`Init::NAMES`]), so a
@@ -123,7 +140,30 @@ impl ModelConfig {
     pub fn backbone(&self, origin: Origin, prefix: &str) -> Result<Backbone> {
         match self.kind {
             ModelKind::Mlp => Ok(Backbone::Mlp(self.mlp_shape(origin, prefix)?)),
+            ModelKind::Voxel => Ok(Backbone::Voxel(self.voxel_shape(origin)?)),
         }
+    }
+
+    /// The voxel grid's fields, checked; the MLP's are errors here.
+    fn voxel_shape(&self, origin: Origin) -> Result<VoxelShape> {
+        let mlp_fields = [self.width, self.depth, self.skip, self.view_width];
+        if mlp_fields.iter().any(Option::is_some) {
+            bail!(
+                "{}: model.width / depth / skip / view_width do not apply to kind = \"voxel\": \
+                 remove them",
+                origin.source()
+            );
+        }
+        let (Some(resolution), Some(bound)) = (self.resolution, self.bound) else {
+            bail!(
+                "{}: kind = \"voxel\" needs model.resolution and model.bound",
+                origin.source()
+            );
+        };
+        Ok(VoxelShape {
+            resolution: check::count(origin, "model.resolution", resolution, 2, 256)?,
+            bound: check::positive(origin, "model.bound", bound, 1e4)?,
+        })
     }
 
     /// The MLP fields, checked: widths multiples of [`WIDTH_MULTIPLE`] up to [`MAX_WIDTH`]
@@ -138,6 +178,12 @@ impl ModelConfig {
                 origin.source()
             ),
         };
+        if self.resolution.is_some() || self.bound.is_some() {
+            bail!(
+                "{}: model.resolution / bound do not apply to kind = \"mlp\": remove them",
+                origin.source()
+            );
+        }
         let width = need("width", self.width)?;
         let depth = need("depth", self.depth)?;
         let skip = need("skip", self.skip)?;

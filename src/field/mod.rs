@@ -7,8 +7,8 @@
 //! the one interface the renderer, the trainer, Adam and the checkpoint see; every backbone
 //! is built in one place, [`build`].
 //!
-//! The backbone: NeRF's MLP on positional encodings ([`mlp_field`], over the fused network
-//! of [`mlp`], [`fused`] and [`kernel`]). The modules
+//! The backbones: NeRF's MLP on positional encodings ([`mlp_field`], over the fused network
+//! of [`mlp`], [`fused`] and [`kernel`]), and a dense voxel grid ([`voxel`]). The modules
 //! below them: the input encodings and their guards ([`encoding`], [`inputs`]), the vector
 //! sine and cosine ([`sincos`]) and the octaves by the double-angle step ([`octaves`]) they
 //! run on, the instruction set ([`simd`]), the output activations ([`activations`]), and a
@@ -26,6 +26,7 @@ pub mod networks;
 pub mod octaves;
 pub mod simd;
 pub mod sincos;
+pub mod voxel;
 
 use anyhow::Result;
 
@@ -124,5 +125,6 @@ pub trait Field: Send {
 pub fn build(backbone: &Backbone, encoding: Encoding, seed: u64) -> Result<Box<dyn Field>> {
     Ok(match backbone {
         Backbone::Mlp(shape) => Box::new(mlp_field::MlpField::new(encoding, shape, seed)?),
+        Backbone::Voxel(shape) => Box::new(voxel::VoxelGrid::new(shape, seed)),
     })
 }
