@@ -406,7 +406,7 @@ fn march_keeps_exactly_the_occupied_samples_and_matches_dense_sampling() {
             for k in 0.. {
                 let t0 = start + k as f32 * dt;
                 let t1 = start + (k + 1) as f32 * dt;
-                if !(t1 <= far) {
+                if t1 > far {
                     break;
                 }
                 let tm = 0.5 * (t0 + t1);
@@ -503,7 +503,7 @@ fn ema_follows_its_closed_form() {
     // Per-cell constants, by the cell ids the update names.
     let first = |id: usize| 5.0 + id as f64 * 0.25;
     let later = |id: usize| {
-        if id % 3 == 0 {
+        if id.is_multiple_of(3) {
             0.0
         } else {
             0.5 + 0.01 * id as f64

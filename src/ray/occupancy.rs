@@ -222,7 +222,7 @@ impl OccupancyGrid {
 
     /// Steps at which training should call [`update`](Self::update).
     pub fn wants_update(&self, step: usize) -> bool {
-        step % self.cfg.update_every == 0
+        step.is_multiple_of(self.cfg.update_every)
     }
 
     /// The cells one update at `step` measures, in increasing id, and one point for each,
@@ -583,7 +583,7 @@ impl OccupancyGrid {
         }
         let w0 = v0 + 4 * n;
         let bits: Vec<u64> = (0..words).map(|i| u64_at(w0 + 8 * i)).collect();
-        if n % 64 != 0 {
+        if !n.is_multiple_of(64) {
             ensure!(
                 bits[words - 1] >> (n % 64) == 0,
                 "{what}: bits set past the last cell"
