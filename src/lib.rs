@@ -7,8 +7,9 @@
 //!   images, training logs, run directories), matrix products;
 //! - [`data`]: cameras, datasets on disk, the multiscale pyramid, prepared ray tables;
 //! - [`metrics`]: image metrics;
-//! - [`field`]: the radiance field (encodings, the MLP, activations);
 //! - [`ray`]: what happens along one ray (sample placement, volume compositing);
+//! - [`field`]: the radiance field at a pass's samples: its backbones (the MLP, a voxel
+//!   grid) behind one trait, their input encodings, activations;
 //! - [`method`]: a method resolved from its config: inputs, sampler, activations, loss;
 //! - [`render`]: the coarse → fine passes and the data-parallel drivers;
 //! - [`train`]: the optimiser and the training step;
@@ -26,8 +27,9 @@ pub mod linalg;
 pub mod data;
 pub mod metrics;
 
-pub mod field;
 pub mod ray;
+
+pub mod field;
 
 pub mod method;
 pub mod render;
