@@ -131,9 +131,7 @@ impl ModelConfig {
             ),
         }
     }
-}
 
-impl ModelConfig {
     /// The backbone this table describes, every field checked for its kind (`origin` names
     /// the file, `prefix` a per-method table in messages). A field of another kind is an
     /// error.

@@ -29,11 +29,6 @@ impl MlpField {
         )?;
         Ok(Self { encoding, mlp })
     }
-
-    /// The network itself (rows of position features).
-    pub fn mlp(&self) -> &Mlp {
-        &self.mlp
-    }
 }
 
 impl Field for MlpField {

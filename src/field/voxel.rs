@@ -111,6 +111,22 @@ impl VoxelGrid {
         }
         out
     }
+
+    /// Raw density and colour of each evaluation from its corners.
+    fn interpolate(&self, corners: &[Option<Corners>]) -> (Vec<f32>, Vec<f32>) {
+        let (mut sigma, mut rgb) = (vec![0f32; corners.len()], vec![0f32; 3 * corners.len()]);
+        let v = &self.values.0;
+        for (i, cs) in corners.iter().enumerate() {
+            for &(vertex, w) in cs.iter().flatten() {
+                let at = vertex * CHANNELS;
+                sigma[i] += w * v[at];
+                for c in 0..3 {
+                    rgb[3 * i + c] += w * v[at + 1 + c];
+                }
+            }
+        }
+        (sigma, rgb)
+    }
 }
 
 impl Field for VoxelGrid {
@@ -127,19 +143,7 @@ impl Field for VoxelGrid {
     }
 
     fn forward(&self, at: SampleGeometry) -> (Vec<f32>, Vec<f32>) {
-        let corners = self.pass_corners(at);
-        let (mut sigma, mut rgb) = (vec![0f32; corners.len()], vec![0f32; 3 * corners.len()]);
-        let v = &self.values.0;
-        for (i, cs) in corners.iter().enumerate() {
-            for &(vertex, w) in cs.iter().flatten() {
-                let at = vertex * CHANNELS;
-                sigma[i] += w * v[at];
-                for c in 0..3 {
-                    rgb[3 * i + c] += w * v[at + 1 + c];
-                }
-            }
-        }
-        (sigma, rgb)
+        self.interpolate(&self.pass_corners(at))
     }
 
     fn forward_backward(
@@ -149,14 +153,15 @@ impl Field for VoxelGrid {
         grad_acc: &mut [Vec<f32>],
     ) -> PassTimes {
         let t0 = Instant::now();
-        let (sigma, rgb) = self.forward(at);
+        let corners = self.pass_corners(at);
+        let (sigma, rgb) = self.interpolate(&corners);
         let forward = t0.elapsed().as_secs_f64();
         let (gs, gc) = upstream(&sigma, &rgb);
         let t1 = Instant::now();
         // The interpolation is linear in the values: each sample's output gradient goes to
         // its eight vertices by the same weights, added in row order (deterministic).
         let g = &mut grad_acc[0];
-        for (i, cs) in self.pass_corners(at).iter().enumerate() {
+        for (i, cs) in corners.iter().enumerate() {
             for &(vertex, w) in cs.iter().flatten() {
                 let at = vertex * CHANNELS;
                 g[at] += w * gs[i];
