@@ -1054,3 +1054,94 @@ fn bad_configs_and_boxes_are_errors_naming_the_field() {
         assert!(OccupancyGrid::new(c, lo, hi).is_ok(), "{c:?}");
     }
 }
+
+// ------------------------------------------------------------------ batches
+
+#[test]
+fn tighten_narrows_each_ray_to_its_exact_occupied_span_or_leaves_it() {
+    use msnerf::ray::batch::RayBatch;
+    let mut rng = Pcg64::seed_from_u64(41);
+    let (lo, hi) = ([-1.0f32, -1.0, -1.0], [1.0f32, 1.0, 1.0]);
+    let g = grid_with(8, lo, hi, &[3 + 8 * (4 + 8 * 4), 5 + 8 * (2 + 8 * 3)]);
+    let n = 400;
+    let mut rays = RayBatch::default();
+    for _ in 0..n {
+        let o: [f32; 3] = [0, 1, 2].map(|_| rng.gen_range(-3.0..3.0));
+        // Half aimed at an occupied cell's centre, half anywhere.
+        let target = if rng.gen_bool(0.5) {
+            [-0.125, 0.125, 0.125]
+        } else {
+            [0.0; 3].map(|_: f32| rng.gen_range(-1.0..1.0))
+        };
+        rays.origins.push(o);
+        rays.directions.push([0, 1, 2].map(|c| target[c] - o[c]));
+        rays.near.push(0.0);
+        rays.far.push(2.0);
+    }
+    let before = rays.clone();
+    g.tighten(&mut rays);
+    let (mut narrowed, mut kept) = (0, 0);
+    for r in 0..n {
+        let (o, d) = (before.origins[r], before.directions[r]);
+        match span_by_slabs(&g, o, d, before.near[r], before.far[r]) {
+            Some((a, b)) if b - a > 1e-5 => {
+                let tol = 1e-4 * (1.0 + b.abs());
+                assert!(
+                    (rays.near[r] as f64 - a).abs() < tol && (rays.far[r] as f64 - b).abs() < tol,
+                    "ray {r}: [{}, {}] vs exact [{a}, {b}]",
+                    rays.near[r],
+                    rays.far[r]
+                );
+                narrowed += 1;
+            }
+            Some(_) => {}
+            None => {
+                assert_eq!((rays.near[r], rays.far[r]), (before.near[r], before.far[r]));
+                kept += 1;
+            }
+        }
+    }
+    assert!(
+        narrowed > 100 && kept > 50,
+        "{narrowed} narrowed, {kept} kept"
+    );
+}
+
+#[test]
+fn rays_box_holds_every_point_of_every_segment() {
+    use msnerf::data::manifest::RayTable;
+    use msnerf::ray::occupancy::rays_box;
+    let mut rng = Pcg64::seed_from_u64(43);
+    let mut t = RayTable::default();
+    for _ in 0..200 {
+        t.origins.push([0, 1, 2].map(|_| rng.gen_range(-4.0..4.0)));
+        t.directions
+            .push([0, 1, 2].map(|_| rng.gen_range(-1.0..1.0)));
+        let near = rng.gen_range(0.0..2.0);
+        t.near.push(near);
+        t.far.push(near + rng.gen_range(0.1..4.0));
+    }
+    let (lo, hi) = rays_box(&t, 0.0).unwrap();
+    for i in 0..t.origins.len() {
+        for k in 0..=20 {
+            let s = t.near[i] + (t.far[i] - t.near[i]) * k as f32 / 20.0;
+            for c in 0..3 {
+                let p = t.origins[i][c] as f64 + s as f64 * t.directions[i][c] as f64;
+                assert!(
+                    p >= lo[c] as f64 - 1e-4 && p <= hi[c] as f64 + 1e-4,
+                    "ray {i}"
+                );
+            }
+        }
+    }
+    // The padding adds the stated share of the size on each side.
+    let (lo2, hi2) = rays_box(&t, 0.1).unwrap();
+    for c in 0..3 {
+        let size = hi[c] - lo[c];
+        assert!(
+            ((lo[c] - lo2[c]) - 0.1 * size).abs() < 1e-4
+                && ((hi2[c] - hi[c]) - 0.1 * size).abs() < 1e-4
+        );
+    }
+    assert!(rays_box(&RayTable::default(), 0.0).is_none());
+}

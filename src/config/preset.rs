@@ -122,6 +122,50 @@ pub struct PresetConfig {
     /// without a `[resources]` table gets [`Resources::default`].
     #[serde(default)]
     pub resources: Resources,
+    /// `[occupancy]`: an occupancy grid learned from the field's density narrows each ray's
+    /// bounds to where the scene is (off without the table; not written when off, so the
+    /// files of a run without it are what they were).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub occupancy: Option<OccupancyTable>,
+}
+
+/// The occupancy grid's schedule (`[occupancy]`), the published recipe by default
+/// (instant-NGP's appendix E, nerfacc's `OccGridEstimator`): 128³ cells over the box of
+/// the training rays, an update every 16 steps, every cell during the first 256, then a
+/// quarter of them and the occupied ones; EMA decay 0.95; a cell is occupied when its
+/// density exceeds min(mean, threshold / h): `threshold` is an opacity σ·h over one cell of
+/// size h (nerfacc's σ·step with the step one cell), 0.01 by default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OccupancyTable {
+    #[serde(default = "occupancy_defaults::resolution")]
+    pub resolution: usize,
+    #[serde(default = "occupancy_defaults::update_every")]
+    pub update_every: usize,
+    #[serde(default = "occupancy_defaults::warmup_steps")]
+    pub warmup_steps: usize,
+    #[serde(default = "occupancy_defaults::decay")]
+    pub decay: f32,
+    #[serde(default = "occupancy_defaults::threshold")]
+    pub threshold: f32,
+}
+
+mod occupancy_defaults {
+    pub fn resolution() -> usize {
+        128
+    }
+    pub fn update_every() -> usize {
+        16
+    }
+    pub fn warmup_steps() -> usize {
+        256
+    }
+    pub fn decay() -> f32 {
+        0.95
+    }
+    pub fn threshold() -> f32 {
+        0.01
+    }
 }
 
 /// The resources of one run (`[resources]`): `make sweep` runs each with `cpus` threads
@@ -214,6 +258,25 @@ impl PresetConfig {
     fn check_fields(&self, origin: Origin, prefix: &str) -> Result<()> {
         let f = |field: &str| format!("{prefix}{field}");
         self.model.backbone(origin, prefix)?;
+        if let Some(o) = &self.occupancy {
+            check::count(origin, "occupancy.resolution", o.resolution, 2, 512)?;
+            check::count(
+                origin,
+                "occupancy.update_every",
+                o.update_every,
+                1,
+                check::MAX_ITERATIONS,
+            )?;
+            check::count(
+                origin,
+                "occupancy.warmup_steps",
+                o.warmup_steps,
+                0,
+                check::MAX_ITERATIONS,
+            )?;
+            check::real(origin, "occupancy.decay", o.decay, 0.01, 0.999)?;
+            check::real(origin, "occupancy.threshold", o.threshold, 0.0, 1e6)?;
+        }
         check::count(origin, "resources.cpus", self.resources.cpus, 1, 1024)?;
         check::count(origin, "resources.mem_gb", self.resources.mem_gb, 1, 4096)?;
         check::count(

@@ -2,12 +2,18 @@
 //! (Mip-NeRF). Which it is, and how they are built, is the method's decision
 //! ([`crate::method::Method::build_networks`]).
 
+use std::sync::Arc;
+
 use crate::field::Field;
+use crate::ray::occupancy::OccupancyGrid;
 
 pub struct Networks {
     pub coarse: Box<dyn Field>,
     /// `None` when the method shares one MLP between the coarse and fine levels.
     pub fine: Option<Box<dyn Field>>,
+    /// Where the fields' density is (a preset's `[occupancy]`): every pass narrows its
+    /// rays' bounds to the occupied cells. Learned with the fields and saved with them.
+    pub occupancy: Option<Arc<OccupancyGrid>>,
 }
 
 impl Networks {
@@ -16,6 +22,7 @@ impl Networks {
         Networks {
             coarse: self.coarse.clone_box(),
             fine: self.fine.as_ref().map(|f| f.clone_box()),
+            occupancy: self.occupancy.clone(),
         }
     }
 

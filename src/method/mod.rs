@@ -242,6 +242,7 @@ impl Method {
                 NetworkLayout::CoarseFine => Some(build(2)?),
                 NetworkLayout::Shared => None,
             },
+            occupancy: None,
         })
     }
 }

@@ -30,6 +30,9 @@
 use anyhow::{bail, ensure, Result};
 use rand::Rng;
 
+use crate::config::OccupancyTable;
+use crate::data::manifest::RayTable;
+use crate::ray::batch::RayBatch;
 use crate::ray::sampling::ray_rng;
 
 /// The largest resolution accepted: cell ids are u32, and 1024³ cells already take 4 GiB.
@@ -649,4 +652,62 @@ pub fn keep_until_transmittance(sigma: &[f32], delta: &[f32], eps: f32) -> usize
         depth += clean(sigma[i]) * clean(delta[i]);
     }
     n
+}
+
+impl From<&OccupancyTable> for OccupancyConfig {
+    fn from(t: &OccupancyTable) -> Self {
+        OccupancyConfig {
+            resolution: t.resolution,
+            update_every: t.update_every,
+            warmup_steps: t.warmup_steps,
+            decay: t.decay,
+            threshold: t.threshold,
+        }
+    }
+}
+
+impl OccupancyGrid {
+    /// Narrows each ray's [near, far] to the stretch between the first and the last occupied
+    /// cell it crosses ([`OccupancyGrid::occupied_span`]), so that a fixed number of samples
+    /// a ray lands where the scene is. A ray that meets no occupied cell keeps its bounds:
+    /// collapsing them would put NeRF's last, unbounded interval on one point.
+    pub fn tighten(&self, rays: &mut RayBatch) {
+        for r in 0..rays.len() {
+            let (near, far) = (rays.near[r], rays.far[r]);
+            if let Some((a, b)) = self.occupied_span(rays.origins[r], rays.directions[r], near, far)
+            {
+                if b > a {
+                    rays.near[r] = a;
+                    rays.far[r] = b;
+                }
+            }
+        }
+    }
+}
+
+/// The box of every sample a ray table can place: the bounds of each ray's segment from
+/// `near` to `far` (a segment lies in the box of its two ends), padded by `pad` of its size
+/// on each side. `None` for a table without a finite ray.
+pub fn rays_box(table: &RayTable, pad: f32) -> Option<([f32; 3], [f32; 3])> {
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for i in 0..table.len() {
+        let (o, d) = (table.origins[i], table.directions[i]);
+        for t in [table.near[i], table.far[i]] {
+            let p = [0, 1, 2].map(|c| o[c] + t * d[c]);
+            if p.iter().all(|v| v.is_finite()) {
+                for c in 0..3 {
+                    lo[c] = lo[c].min(p[c]);
+                    hi[c] = hi[c].max(p[c]);
+                }
+            }
+        }
+    }
+    if !(0..3).all(|c| hi[c] > lo[c]) {
+        return None;
+    }
+    let size = [0, 1, 2].map(|c| hi[c] - lo[c]);
+    Some((
+        [0, 1, 2].map(|c| lo[c] - pad * size[c]),
+        [0, 1, 2].map(|c| hi[c] + pad * size[c]),
+    ))
 }

@@ -4,5 +4,6 @@
 //! [`crate::method::Method`]; nothing here reads a method's name or fields, or any file.
 
 pub mod chunked;
+pub mod density;
 pub mod inspect;
 pub mod pass;

@@ -235,6 +235,16 @@ pub fn render_batch(
     background: Option<f32>,
     batch: &RayBatch,
 ) -> (PassOutput, PassOutput, Samples, Samples) {
+    let tightened;
+    let batch = match &nets.occupancy {
+        Some(grid) => {
+            let mut b = batch.clone();
+            grid.tighten(&mut b);
+            tightened = b;
+            &tightened
+        }
+        None => batch,
+    };
     let forward =
         |net: &dyn Field, samples: &Samples| net.forward(SampleGeometry::new(batch, samples));
     let coarse = method.coarse_samples(batch, None);

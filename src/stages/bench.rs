@@ -496,6 +496,7 @@ fn time_steps(trainer: &mut Trainer, table: &RayTable, steps: usize) -> TimedSte
             mlp_backward: acc.mlp_backward / k,
             compositing: acc.compositing / k,
             optimizer: acc.optimizer / k,
+            occupancy: acc.occupancy / k,
             total: acc.total / k,
         },
         cpu_s: (process_cpu_seconds() - cpu0) / k,

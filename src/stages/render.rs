@@ -16,6 +16,7 @@ use crate::data::manifest::{ImageEntry, RayTable, SplitManifest};
 use crate::field::networks::Networks;
 use crate::io::image::{self, ExrChannel};
 use crate::ray::batch::RayBatch;
+use crate::ray::occupancy::OccupancyGrid;
 use crate::render::chunked::{release_cached_buffers, render_chunked};
 use crate::render::inspect::inspect_ray;
 use crate::render::pass::PassOutput;
@@ -142,6 +143,24 @@ pub struct RenderSummary {
     pub rays: usize,
     pub seconds: f64,
     pub rays_per_second: f64,
+    /// With an occupancy grid: the share of its cells that are occupied, and the mean share
+    /// of each ray's [near, far] the grid kept (the samples a ray are that much denser).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub occupied_fraction: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kept_span: Option<f64>,
+}
+
+/// Σ over the rays of a table of the share of [near, far] the grid keeps.
+fn kept_span_sum(grid: &OccupancyGrid, table: &RayTable) -> f64 {
+    let all: Vec<usize> = (0..table.len()).collect();
+    let before = RayBatch::gather(table, &all);
+    let mut after = before.clone();
+    grid.tighten(&mut after);
+    (0..before.len())
+        .map(|r| ((after.far[r] - after.near[r]) / (before.far[r] - before.near[r])) as f64)
+        .filter(|v| v.is_finite())
+        .sum()
 }
 
 pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
@@ -175,6 +194,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let pb = crate::io::progress::bar(opts.progress, total_rays as u64, "render");
     let t0 = Instant::now();
     let mut files = Vec::new();
+    let mut kept_sum = 0f64;
     for e in entries {
         // One image block at a time: memory stays bounded whatever the split size.
         let table = RayTable::load_range(
@@ -192,6 +212,9 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
             |n| pb.inc(n as u64),
         );
         files.extend(write_image(&opts.out_dir, e, &out)?);
+        if let Some(grid) = &nets.occupancy {
+            kept_sum += kept_span_sum(grid, &table);
+        }
         // Image blocks differ in size; keep the tensor cache from holding one set each.
         release_cached_buffers();
     }
@@ -214,6 +237,11 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         rays: total_rays,
         seconds,
         rays_per_second: total_rays as f64 / seconds.max(1e-9),
+        occupied_fraction: nets.occupancy.as_ref().map(|g| g.occupied_fraction()),
+        kept_span: nets
+            .occupancy
+            .as_ref()
+            .map(|_| kept_sum / total_rays.max(1) as f64),
     };
     crate::io::write_json(&crate::io::run_dir::render_summary(&opts.out_dir), &summary)?;
     Ok(summary)

@@ -18,6 +18,7 @@ use crate::io::progress;
 use crate::io::run_dir::RunDir;
 use crate::io::train_log::{LogRow, TrainLog};
 use crate::method::Method;
+use crate::ray::occupancy::{rays_box, OccupancyConfig, OccupancyGrid};
 use crate::train::checkpoint::{self, CheckpointMeta};
 use crate::train::collapse::{Collapse, CollapseGuard};
 use crate::train::optim::{learning_rate, warmup_multiplier};
@@ -310,11 +311,26 @@ impl<'a> Run<'a> {
         // The method as trained: its data-dependent parts (scale_log's s_ref) from these rays.
         let method = opts.method.clone().with_footprint_reference(&data.table)?;
         let warmup = opts.preset.train.safeguards.warmup();
+        let mut trainer = Trainer::new(method, opts.preset.clone(), background)?;
+        if let Some(table) = &opts.preset.occupancy {
+            // Over the box of every training sample (1 % margin): nothing a training ray
+            // can place falls outside it.
+            let (lo, hi) = rays_box(&data.table, 0.01)
+                .context("the training rays span no box for the occupancy grid")?;
+            // The threshold is an opacity: σ·h over one cell of size h (nerfacc's σ·step,
+            // with the step a cell).
+            let h = (0..3)
+                .map(|c| (hi[c] - lo[c]) / table.resolution as f32)
+                .fold(0f32, f32::max);
+            let cfg = OccupancyConfig::from(table).with_step_threshold(table.threshold, h);
+            let grid = OccupancyGrid::new(cfg, lo, hi)?;
+            trainer.nets.occupancy = Some(Arc::new(grid));
+        }
         Ok(Run {
             opts,
             dir,
             scene: data.manifest.scene.clone(),
-            trainer: Trainer::new(method, opts.preset.clone(), background)?,
+            trainer,
             log: TrainLog::new(data.manifest.num_levels()),
             iteration: 0,
             elapsed_before: 0.0,

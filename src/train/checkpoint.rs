@@ -12,10 +12,12 @@ use ndarray_npy::{NpzReader, NpzWriter};
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::path::Path;
+use std::sync::Arc;
 
 use crate::config::PresetConfig;
 use crate::field::networks::Networks;
 use crate::method::Method;
+use crate::ray::occupancy::OccupancyGrid;
 use crate::train::optim::Adam;
 
 /// 2: the method is stored resolved (a [`Method`]), and method and preset as trained
@@ -74,6 +76,9 @@ pub fn save(path: &Path, meta: &CheckpointMeta, nets: &mut Networks, opts: &[Ada
                 )?;
             }
         }
+        if let Some(grid) = &nets.occupancy {
+            npz.add_array(OCCUPANCY_ENTRY, &Array1::from(grid.to_bytes()))?;
+        }
         npz.finish()
             .with_context(|| format!("cannot write {}", tmp.display()))?;
         Ok(())
@@ -131,7 +136,10 @@ pub fn check_compatible(
             preset.name
         );
     }
-    if meta.method != *method || meta.preset.model != preset.model {
+    if meta.method != *method
+        || meta.preset.model != preset.model
+        || meta.preset.occupancy != preset.occupancy
+    {
         bail!(
             "{}: checkpoint of method '{}' / preset '{}' \
              was made with a different configuration of them (edited pipelines/ file?)",
@@ -188,8 +196,23 @@ pub fn load_into(
             }
         }
     }
+    if meta.preset.occupancy.is_some() {
+        let bytes: Array1<u8> = npz.by_name(OCCUPANCY_ENTRY).with_context(|| {
+            format!(
+                "{}: entry '{OCCUPANCY_ENTRY}' missing or truncated (the preset has an \
+                 [occupancy] table)",
+                path.display()
+            )
+        })?;
+        let grid = OccupancyGrid::from_bytes(bytes.as_slice().unwrap_or(&[]))
+            .with_context(|| format!("{}: entry '{OCCUPANCY_ENTRY}'", path.display()))?;
+        nets.occupancy = Some(Arc::new(grid));
+    }
     Ok(())
 }
+
+/// The occupancy grid's entry (`OccupancyGrid::to_bytes`, uint8), when the preset has one.
+const OCCUPANCY_ENTRY: &str = "occupancy.npy";
 
 /// What an entry's values must be: weights and first moments finite, Adam's second
 /// moments (running means of squared gradients) finite and >= 0.

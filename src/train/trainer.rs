@@ -14,7 +14,7 @@
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use crate::config::PresetConfig;
@@ -46,6 +46,8 @@ pub struct StepTimes {
     pub mlp_backward: f64,
     pub compositing: f64,
     pub optimizer: f64,
+    /// Updating the occupancy grid (0 without one).
+    pub occupancy: f64,
     pub total: f64,
 }
 
@@ -57,6 +59,7 @@ impl std::ops::AddAssign for StepTimes {
         self.mlp_backward += o.mlp_backward;
         self.compositing += o.compositing;
         self.optimizer += o.optimizer;
+        self.occupancy += o.occupancy;
         self.total += o.total;
     }
 }
@@ -219,6 +222,9 @@ impl Trainer {
             }
         }
         times.optimizer = t_opt.elapsed().as_secs_f64();
+        let t_occ = Instant::now();
+        self.update_occupancy(it);
+        times.occupancy = t_occ.elapsed().as_secs_f64();
         for (k, g) in grads.into_iter().enumerate() {
             self.spare.give(k, g);
         }
@@ -229,6 +235,24 @@ impl Trainer {
             applied: finite,
             times,
         }
+    }
+
+    /// Updates the occupancy grid from the fields' density when its schedule asks for it
+    /// at iteration `it` (the draws seeded by the run's seed and `it`).
+    fn update_occupancy(&mut self, it: usize) {
+        let Some(mut grid) = self.nets.occupancy.take() else {
+            return;
+        };
+        if grid.wants_update(it) {
+            let cell = grid.cell_size();
+            let h = cell[0].max(cell[1]).max(cell[2]);
+            let (nets, method) = (&self.nets, &self.method);
+            let seed = self.preset.train.seed;
+            Arc::make_mut(&mut grid).update(it, seed, |p| {
+                crate::render::density::density_at(nets, method, p, h)
+            });
+        }
+        self.nets.occupancy = Some(grid);
     }
 
     /// Data parallel over the cores: the batch is split into one shard of rays per thread
@@ -481,7 +505,10 @@ impl StepJob<'_> {
         } = *task;
         let method = self.method;
         let mut t = Instant::now();
-        let batch = RayBatch::gather(self.table, idx);
+        let mut batch = RayBatch::gather(self.table, idx);
+        if let Some(grid) = &nets.occupancy {
+            grid.tighten(&mut batch);
+        }
         let target: Vec<[f32; 3]> = idx.iter().map(|&i| self.table.rgb[i]).collect();
         let lossmult: Vec<f32> = idx
             .iter()
