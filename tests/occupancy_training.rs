@@ -7,11 +7,7 @@
 //! - the probe's density does not depend on how many points are asked at once;
 //! - bad `[occupancy]` values are errors naming the field and the file.
 
-use ndarray::Array1;
-use ndarray_npy::NpzReader;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::time::{Duration, Instant};
 
 mod common;
 use common::{ok, s, temp_dir};
@@ -48,57 +44,22 @@ fn train_args<'a>(prep: &'a Path, out: &'a Path) -> Vec<&'a str> {
     ]
 }
 
-/// Every entry of a checkpoint but the metadata (it holds wall-clock seconds), as bits:
-/// the weights and moments (f32) and the grid (bytes).
-fn entries(ckpt: &Path) -> Vec<(String, Vec<u32>)> {
-    let mut npz = NpzReader::new(std::fs::File::open(ckpt).unwrap()).unwrap();
-    let mut names = npz.names().unwrap();
-    names.sort();
-    let mut out = Vec::new();
-    for n in names.into_iter().filter(|n| n != "meta.npy") {
-        let bits = if n == "occupancy.npy" {
-            let a: Array1<u8> = npz.by_name(&n).unwrap();
-            a.iter().map(|&v| v as u32).collect()
-        } else {
-            let a: Array1<f32> = npz.by_name(&n).unwrap();
-            a.iter().map(|v| v.to_bits()).collect()
-        };
-        out.push((n, bits));
-    }
-    out
-}
-
 #[test]
 fn a_run_with_the_grid_killed_and_resumed_is_bitwise_identical() {
     let dir = temp_dir("occupancy-resume");
     let prep = prepared(&dir);
-    let (full, killed) = (dir.join("full"), dir.join("killed"));
-    let t0 = Instant::now();
-    ok(env!("CARGO_BIN_EXE_train"), &train_args(&prep, &full));
-    let run_time = t0.elapsed();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(train_args(&prep, &killed))
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs_f64(run_time.as_secs_f64() * 0.5));
-    child.kill().unwrap(); // SIGKILL: no handler runs
-    child.wait().unwrap();
-    let mut resume = train_args(&prep, &killed);
-    resume.push("--resume");
-    ok(env!("CARGO_BIN_EXE_train"), &resume);
-    let (a, b) = (
-        entries(&full.join("checkpoint.npz")),
-        entries(&killed.join("checkpoint.npz")),
-    );
+    let args = |out: &Path| {
+        train_args(&prep, out)
+            .iter()
+            .map(|a| a.to_string())
+            .collect()
+    };
+    let (full, _) = common::assert_kill_and_resume_bitwise(&dir, args, 0.5);
+    let entries = common::checkpoint_bits(&full);
     assert!(
-        a.iter().any(|(n, _)| n == "occupancy.npy"),
+        entries.iter().any(|(n, _)| n == "occupancy.npy"),
         "the grid is saved"
     );
-    assert_eq!(a.len(), b.len());
-    for ((na, va), (nb, vb)) in a.iter().zip(&b) {
-        assert_eq!(na, nb);
-        assert!(va == vb, "{na} differs after kill and resume");
-    }
 }
 
 #[test]

@@ -5,8 +5,6 @@
 //!   its non-finite steps and says so, or stops with a clear message, and every
 //!   checkpoint it leaves holds finite weights.
 
-use ndarray::Array1;
-use ndarray_npy::NpzReader;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -17,22 +15,6 @@ use common::{ok, s, temp_dir};
 /// A tiny prepared dataset (16 views of 32×32).
 fn prepared(dir: &Path) -> PathBuf {
     common::tiny_scene(dir, 32, [16, 2, 1], 4)
-}
-
-/// Every weight and optimiser array of a checkpoint, by name (the metadata excluded: it
-/// holds wall-clock seconds).
-fn arrays(ckpt: &Path) -> Vec<(String, Vec<u32>)> {
-    let mut npz = NpzReader::new(std::fs::File::open(ckpt).unwrap()).unwrap();
-    let mut names = npz.names().unwrap();
-    names.sort();
-    names
-        .into_iter()
-        .filter(|n| n != "meta.npy")
-        .map(|n| {
-            let a: Array1<f32> = npz.by_name(&n).unwrap();
-            (n, a.iter().map(|v| v.to_bits()).collect())
-        })
-        .collect()
 }
 
 fn train_args<'a>(prep: &'a Path, out: &'a Path) -> Vec<&'a str> {
@@ -55,39 +37,19 @@ fn train_args<'a>(prep: &'a Path, out: &'a Path) -> Vec<&'a str> {
 fn killed_and_resumed_run_is_bitwise_identical() {
     let dir = temp_dir("resume");
     let prep = prepared(&dir);
-    let (full, killed) = (dir.join("full"), dir.join("killed"));
-    let t0 = Instant::now();
-    ok(env!("CARGO_BIN_EXE_train"), &train_args(&prep, &full));
-    let run_time = t0.elapsed();
-
     // Kill at a random moment inside the run (not a fixed one: every moment must be safe).
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()
         .subsec_nanos() as u64;
     let frac = 0.15 + 0.7 * (nanos % 1000) as f64 / 1000.0;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(train_args(&prep, &killed))
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs_f64(run_time.as_secs_f64() * frac));
-    child.kill().unwrap(); // SIGKILL: no handler runs
-    child.wait().unwrap();
-    println!("killed after {:.0}% of the run's time", frac * 100.0);
-    assert!(!killed.join("train_summary.json").exists() || killed.join("checkpoint.npz").exists());
-
-    let mut resume = train_args(&prep, &killed);
-    resume.push("--resume");
-    ok(env!("CARGO_BIN_EXE_train"), &resume);
-    let (a, b) = (
-        arrays(&full.join("checkpoint.npz")),
-        arrays(&killed.join("checkpoint.npz")),
-    );
-    assert_eq!(a.len(), b.len());
-    for ((na, va), (nb, vb)) in a.iter().zip(&b) {
-        assert_eq!(na, nb);
-        assert!(va == vb, "{na} differs after kill and resume");
-    }
+    let args = |out: &Path| {
+        train_args(&prep, out)
+            .iter()
+            .map(|a| a.to_string())
+            .collect()
+    };
+    common::assert_kill_and_resume_bitwise(&dir, args, frac);
 }
 
 #[test]
@@ -132,7 +94,7 @@ fn unstable_run_never_writes_nan() {
     }
     let ckpt = out_dir.join("checkpoint.npz");
     if ckpt.exists() {
-        for (name, bits) in arrays(&ckpt) {
+        for (name, bits) in common::checkpoint_bits(&ckpt) {
             assert!(
                 bits.iter().all(|b| f32::from_bits(*b).is_finite()),
                 "{name} holds a non-finite value"
@@ -174,7 +136,7 @@ fn sigterm_writes_a_checkpoint_and_resume_finishes_identically() {
     resume.push("--resume");
     ok(env!("CARGO_BIN_EXE_train"), &resume);
     assert_eq!(
-        arrays(&full.join("checkpoint.npz")),
-        arrays(&stopped.join("checkpoint.npz"))
+        common::checkpoint_bits(&full.join("checkpoint.npz")),
+        common::checkpoint_bits(&stopped.join("checkpoint.npz"))
     );
 }

@@ -218,3 +218,64 @@ pub fn near_half_pi_multiples(count: u64) -> Vec<f32> {
     }
     x
 }
+
+/// Every entry of a checkpoint but its metadata (which holds wall-clock seconds), as bits:
+/// the float32 weights and moments, and the occupancy grid's bytes.
+pub fn checkpoint_bits(ckpt: &Path) -> Vec<(String, Vec<u32>)> {
+    use ndarray::Array1;
+    let mut npz = ndarray_npy::NpzReader::new(std::fs::File::open(ckpt).unwrap()).unwrap();
+    let mut names = npz.names().unwrap();
+    names.sort();
+    let mut out = Vec::new();
+    for n in names.into_iter().filter(|n| n != "meta.npy") {
+        let bits = if n == "occupancy.npy" {
+            let a: Array1<u8> = npz.by_name(&n).unwrap();
+            a.iter().map(|&v| v as u32).collect()
+        } else {
+            let a: Array1<f32> = npz.by_name(&n).unwrap();
+            a.iter().map(|v| v.to_bits()).collect()
+        };
+        out.push((n, bits));
+    }
+    out
+}
+
+fn as_strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// Trains with the train binary's arguments `args(out)` into `dir/full`, and again into
+/// `dir/killed`, killed with SIGKILL (no handler runs) after `frac` of the first run's
+/// time and resumed; both checkpoints must hold the same bits. Returns the checkpoints.
+pub fn assert_kill_and_resume_bitwise(
+    dir: &Path,
+    args: impl Fn(&Path) -> Vec<String>,
+    frac: f64,
+) -> (PathBuf, PathBuf) {
+    let (full, killed) = (dir.join("full"), dir.join("killed"));
+    let bin = env!("CARGO_BIN_EXE_train");
+    let t0 = std::time::Instant::now();
+    ok(bin, &as_strs(&args(&full)));
+    let run_time = t0.elapsed();
+    let mut child = Command::new(bin).args(args(&killed)).spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_secs_f64(
+        run_time.as_secs_f64() * frac,
+    ));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    println!("killed after {:.0}% of the run's time", frac * 100.0);
+    assert!(!killed.join("train_summary.json").exists() || killed.join("checkpoint.npz").exists());
+    let mut resume = args(&killed);
+    resume.push("--resume".into());
+    ok(bin, &as_strs(&resume));
+    let (a, b) = (
+        checkpoint_bits(&full.join("checkpoint.npz")),
+        checkpoint_bits(&killed.join("checkpoint.npz")),
+    );
+    assert_eq!(a.len(), b.len());
+    for ((na, va), (nb, vb)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        assert!(va == vb, "{na} differs after kill and resume");
+    }
+    (full.join("checkpoint.npz"), killed.join("checkpoint.npz"))
+}
