@@ -135,7 +135,20 @@ fn fields_that_do_not_apply_or_combinations_that_cannot_work_are_errors() {
         (
             "nerf",
             Box::new(|t: String| t.replace("merge_coarse_samples = true", "")),
-            "need merge_coarse_samples",
+            "needs merge_coarse_samples",
+        ),
+        (
+            "mipnerf",
+            Box::new(|t: String| {
+                t.replace("sampler = \"intervals\"", "sampler = \"points\"")
+                    .replace("resample_blur = true", "merge_coarse_samples = true")
+            }),
+            "the integrated encoding needs intervals",
+        ),
+        (
+            "nerf",
+            Box::new(|t: String| t.replace("sampler = \"points\"", "")),
+            "sampler",
         ),
     ];
     for (base, edit, expect) in cases {
@@ -429,6 +442,75 @@ fn view_features_are_each_rays_own_encoding_in_batches_of_any_length() {
                 same_bits(got, &want),
                 "ray {r} of {rays}: {got:?} != {want:?}"
             );
+        }
+    }
+}
+
+#[test]
+fn the_sampler_is_chosen_apart_from_the_encoding_pe_of_intervals_encodes_midpoints() {
+    // scale_pe with Mip-NeRF's sampler: its PE and footprint features of interval k are
+    // those of a point at the interval's midpoint, and the identity columns are that
+    // point, o + t·d, computed here in f64.
+    let dir = temp_dir("pe_intervals");
+    let text = std::fs::read_to_string("pipelines/methods/scale_pe.toml").unwrap();
+    let path = dir.join("scale_pe_intervals.toml");
+    let edited = text
+        .replace("sampler = \"points\"", "sampler = \"intervals\"")
+        .replace("merge_coarse_samples = true", "resample_blur = true");
+    std::fs::write(&path, edited).unwrap();
+    let preset = load_preset("cpu").unwrap();
+    let m = Method::load(s(&path), &preset).unwrap();
+    assert!(matches!(m.sampler, Sampler::Intervals { blur: true, .. }));
+    assert_eq!(m.position, PositionEncoding::Pe { bands: 10 });
+
+    let mut table = msnerf::data::manifest::RayTable::default();
+    for r in 0..3 {
+        let d = [0.1 * r as f32 - 0.1, 0.05 * r as f32, -1.0];
+        table.origins.push([0.3, -0.2 + 0.1 * r as f32, 4.0]);
+        table.directions.push(d);
+        table.footprint.push([0.0, 1.0 / (100.0 * (1 + r) as f32)]);
+        table
+            .radius
+            .push(1.0 / (3f32.sqrt() * 100.0 * (1 + r) as f32));
+        table.near.push(2.0);
+        table.far.push(6.0);
+        table.level.push(r as u8);
+    }
+    let batch = msnerf::ray::batch::RayBatch::slice(&table, 0..3);
+    let fenceposts = [2.0f32, 2.37, 3.1, 4.55, 5.9];
+    let intervals = msnerf::ray::sampling::Samples {
+        per_ray: fenceposts.len(),
+        t: fenceposts.repeat(3),
+        spacing: msnerf::ray::volume::Spacing::Intervals,
+    };
+    let mids: Vec<f32> = fenceposts.windows(2).map(|w| 0.5 * (w[0] + w[1])).collect();
+    let points = msnerf::ray::sampling::Samples {
+        per_ray: mids.len(),
+        t: mids.repeat(3),
+        spacing: msnerf::ray::volume::Spacing::Points,
+    };
+    let enc = m.encoding();
+    let (xi, _, ni) = enc.features(SampleGeometry::new(&batch, &intervals));
+    let (xp, _, np) = enc.features(SampleGeometry::new(&batch, &points));
+    assert_eq!((ni, np), (3 * mids.len(), 3 * mids.len()));
+    assert!(
+        same_bits(&xi, &xp),
+        "interval features differ from midpoint features"
+    );
+    let w = m.position_features();
+    for r in 0..3 {
+        let (o, d) = (table.origins[r], table.directions[r]);
+        for (k, &t) in mids.iter().enumerate() {
+            let row = &xi[(r * mids.len() + k) * w..][..3];
+            for c in 0..3 {
+                let want = o[c] as f64
+                    + 0.5 * (fenceposts[k] as f64 + fenceposts[k + 1] as f64) * d[c] as f64;
+                assert!(
+                    (row[c] as f64 - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                    "ray {r} interval {k} (midpoint {t}): identity {} vs {want}",
+                    row[c]
+                );
+            }
         }
     }
 }

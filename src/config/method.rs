@@ -18,6 +18,17 @@ pub enum PositionKind {
     Ipe,
 }
 
+/// `sampler`: where a ray's samples go, chosen independently of the position encoding
+/// (except that IPE integrates over intervals, so it needs `"intervals"`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SamplerKind {
+    /// Points (NeRF); a PE field is fed the point.
+    Points,
+    /// Fenceposts bounding intervals (Mip-NeRF); a PE field is fed each interval's midpoint.
+    Intervals,
+}
+
 /// `scale_input`: what of the pixel footprint s is appended to the position features.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -47,6 +58,7 @@ pub struct MethodConfig {
     pub position_encoding: PositionKind,
     /// PE: bands 0..L−1; IPE: degrees 0..L−1.
     pub position_bands: usize,
+    pub sampler: SamplerKind,
     pub direction_bands: usize,
     pub scale_input: ScaleKind,
     /// `scale_input = "pe"` only: frequency bands of the footprint encoding.
@@ -58,7 +70,7 @@ pub struct MethodConfig {
     pub scale_multiplier: Option<f32>,
     /// One MLP for coarse and fine (Mip-NeRF) instead of two.
     pub shared_mlp: bool,
-    /// Points (`position_encoding = "pe"`) only: the fine pass evaluates coarse ∪ fine
+    /// Points (`sampler = "points"`) only: the fine pass evaluates coarse ∪ fine
     /// samples (NeRF) or only the resampled ones.
     #[serde(default)]
     pub merge_coarse_samples: Option<bool>,
@@ -68,7 +80,7 @@ pub struct MethodConfig {
     pub density_activation: DensityActivation,
     pub density_bias: f32,
     pub rgb_padding: f32,
-    /// Intervals (`position_encoding = "ipe"`) only: blur the coarse weights (max of
+    /// Intervals (`sampler = "intervals"`) only: blur the coarse weights (max of
     /// neighbours, then mean) before resampling.
     #[serde(default)]
     pub resample_blur: Option<bool>,

@@ -18,6 +18,7 @@ use crate::field::fused::{self, ViewDirs};
 use crate::field::SampleGeometry;
 use crate::ray::batch::RayBatch;
 use crate::ray::sampling::Samples;
+use crate::ray::volume::Spacing;
 
 /// View-direction bands of the encoding (27 direction features).
 pub const DIRECTION_BANDS: usize = 4;
@@ -161,17 +162,19 @@ impl Encoding {
         for k0 in ks.clone().step_by(BLOCK) {
             let m = BLOCK.min(ks.end - k0);
             let rows = &mut xr[(k0 - ks.start) * in_f..(k0 - ks.start + m) * in_f];
-            let depth = self.encode_positions(batch, r, &t[k0..], m, rows);
+            let depth = self.encode_positions(batch, samples.spacing, r, &t[k0..], m, rows);
             self.encode_footprints(batch.footprint[r], &depth[..m], &mut rows[pos_w..]);
         }
     }
 
     /// The position features of `m` samples of ray `r` (`t` from the first sample on) into
     /// `rows` (rows of [`Encoding::position_features`]); returns each sample's depth for its
-    /// footprint: the point's t, or the midpoint of the interval.
+    /// footprint: the point's t, or the midpoint of the interval. PE of intervals encodes
+    /// their midpoints; IPE needs intervals (the method's resolution refuses points).
     fn encode_positions(
         &self,
         batch: &RayBatch,
+        spacing: Spacing,
         r: usize,
         t: &[f32],
         m: usize,
@@ -184,12 +187,16 @@ impl Encoding {
             PositionEncoding::Pe { bands } => {
                 let mut p = [[0f32; 3]; BLOCK];
                 for k in 0..m {
-                    p[k] = [0, 1, 2].map(|c| o[c] + t[k] * dir[c]);
-                    depth[k] = t[k];
+                    depth[k] = match spacing {
+                        Spacing::Points => t[k],
+                        Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
+                    };
+                    p[k] = [0, 1, 2].map(|c| o[c] + depth[k] * dir[c]);
                 }
                 encoding::positional_encoding_rows(&p[..m], bands, rows, stride);
             }
             PositionEncoding::Ipe { degrees } => {
+                assert_eq!(spacing, Spacing::Intervals, "IPE of points");
                 // The whole block's segments at once (lanes past m are [0, 0], never read).
                 let (mut t0, mut t1) = ([0f32; BLOCK], [0f32; BLOCK]);
                 t0[..m].copy_from_slice(&t[..m]);

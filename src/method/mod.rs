@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::check::{self, Origin};
 use crate::config::{
     load_method, DensityActivation, MethodConfig, ModelConfig, PositionKind, PresetConfig,
-    SamplingConfig, ScaleKind,
+    SamplerKind, SamplingConfig, ScaleKind,
 };
 use crate::data::camera::footprint_at;
 use crate::data::manifest::RayTable;
@@ -324,29 +324,32 @@ fn resolve_scale(cfg: &MethodConfig, origin: Origin) -> Result<ScaleInput> {
 
 fn resolve_sampler(cfg: &MethodConfig, origin: Origin) -> Result<Sampler> {
     let padding = check::real(origin, "resample_padding", cfg.resample_padding, 0.0, 1.0)?;
-    Ok(match cfg.position_encoding {
-        PositionKind::Pe => {
+    Ok(match cfg.sampler {
+        SamplerKind::Points => {
+            if cfg.position_encoding == PositionKind::Ipe {
+                bail!(
+                    "{}: sampler = \"points\" with position_encoding = \"ipe\": the integrated \
+                     encoding needs intervals (sampler = \"intervals\")",
+                    origin.source()
+                );
+            }
             if cfg.resample_blur.is_some() {
-                not_for(
-                    origin,
-                    "resample_blur",
-                    "point samples (position_encoding = \"pe\")",
-                )?;
+                not_for(origin, "resample_blur", "points (sampler = \"points\")")?;
             }
             let Some(merge) = cfg.merge_coarse_samples else {
                 bail!(
-                    "{}: point samples need merge_coarse_samples",
+                    "{}: sampler = \"points\" needs merge_coarse_samples",
                     origin.source()
                 );
             };
             Sampler::Points { merge, padding }
         }
-        PositionKind::Ipe => {
+        SamplerKind::Intervals => {
             if cfg.merge_coarse_samples.is_some() {
                 not_for(
                     origin,
                     "merge_coarse_samples",
-                    "intervals (position_encoding = \"ipe\")",
+                    "intervals (sampler = \"intervals\")",
                 )?;
             }
             Sampler::Intervals {
