@@ -5,6 +5,9 @@
 //!
 //! - [`config`], [`io`], [`linalg`]: the configs in `pipelines/`, every file format (npy,
 //!   images, training logs, run directories), matrix products;
+//! - [`cpu`]: the hand-written vector kernels (the fused MLP's products, sine and cosine,
+//!   the octaves of PE and IPE) behind a safe slice-based front, and the instruction set
+//!   they run on;
 //! - [`data`]: cameras, datasets on disk, the multiscale pyramid, prepared ray tables;
 //! - [`metrics`]: image metrics;
 //! - [`ray`]: what happens along one ray (sample placement, volume compositing);
@@ -23,6 +26,8 @@
 pub mod config;
 pub mod io;
 pub mod linalg;
+
+pub mod cpu;
 
 pub mod data;
 pub mod metrics;

@@ -7,9 +7,9 @@
 //! count.
 
 use dfdx::prelude::*;
+use msnerf::cpu;
 use msnerf::field::fused::FUSED_ROWS;
 use msnerf::field::mlp::{build_mlp, Mlp, ViewDirs, DIR_FEATURES};
-use msnerf::field::simd;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -354,10 +354,10 @@ fn per_ray_direction_rows_equal_their_per_sample_expansion_bit_for_bit() {
 fn every_instruction_set_gives_the_same_network_bits() {
     let mut net = build_mlp(71, 64, 4, 2, 5).unwrap();
     let case = inputs(71, 3 * FUSED_ROWS + 11, 6);
-    let levels = simd::available();
-    let reference = simd::with_isa(levels[0], || fused(&mut net, &case));
+    let levels = cpu::available();
+    let reference = cpu::with_isa(levels[0], || fused(&mut net, &case));
     for &isa in &levels[1..] {
-        let got = simd::with_isa(isa, || fused(&mut net, &case));
+        let got = cpu::with_isa(isa, || fused(&mut net, &case));
         assert!(got == reference, "{isa:?} differs from {:?}", levels[0]);
     }
 }

@@ -1,4 +1,4 @@
-//! Tests of `msnerf::field::kernel`, the register-tiled products of the fully fused MLP:
+//! Tests of `msnerf::cpu::gemm` and `head`, the register-tiled products of the fully fused MLP:
 //! every epilogue step against an independent scalar model of the documented operation
 //! order (one fused multiply-add chain per output over the terms' k in order, then
 //! `C + acc`, `+ bias`, ReLU, the mask, the column sums in row order) — bit for bit, on
@@ -8,8 +8,7 @@
 //! sides of the sizes from which the kernel copies B's panels first (24 rows, B rows of
 //! 128 floats), each with B row-major and in the grouped layout the weights are kept in.
 
-use msnerf::field::kernel::{gemm, head, to_groups, Epilogue, Term, COLUMN_MULTIPLE};
-use msnerf::field::simd::{self, Isa};
+use msnerf::cpu::{self, gemm, head, to_groups, Epilogue, Isa, Term, COLUMN_MULTIPLE};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -60,26 +59,14 @@ impl Case {
         }
     }
 
-    fn epilogue(&self, flags: Flags, sums: &mut [f32]) -> Epilogue {
+    fn epilogue<'a>(&'a self, flags: Flags, sums: &'a mut [f32]) -> Epilogue<'a> {
         Epilogue {
             add_c: flags.add_c,
-            bias: if flags.bias {
-                self.bias.as_ptr()
-            } else {
-                std::ptr::null()
-            },
+            bias: flags.bias.then_some(&self.bias[..]),
             relu: flags.relu,
-            mask: if flags.mask {
-                self.mask.as_ptr()
-            } else {
-                std::ptr::null()
-            },
+            mask: flags.mask.then_some(&self.mask[..]),
             mask_rs: self.n,
-            col_sums: if flags.sums {
-                sums.as_mut_ptr()
-            } else {
-                std::ptr::null_mut()
-            },
+            col_sums: flags.sums.then_some(sums),
         }
     }
 
@@ -103,17 +90,16 @@ impl Case {
             .iter()
             .zip(&groups)
             .map(|((a, a_rs, a_ks, b, k), g)| Term {
-                a: a.as_ptr(),
+                a,
                 a_rs: *a_rs,
                 a_ks: *a_ks,
-                b: if grouped { g.as_ptr() } else { b.as_ptr() },
+                b: if grouped { g } else { b },
                 b_rs: self.n,
                 b_grouped: grouped,
                 k: *k,
             })
             .collect();
-        // SAFETY: every buffer has the sizes its strides reach (built above); C is its own.
-        unsafe { gemm(isa, self.m, self.n, &terms, c.as_mut_ptr(), self.n, &epi) };
+        gemm(isa, self.m, self.n, &terms, &mut c, self.n, epi);
         (c, sums)
     }
 
@@ -240,7 +226,7 @@ fn products_follow_the_documented_operation_order_bit_for_bit_on_every_instructi
             let case = Case::new(m, n, ks, transposed, &mut rng);
             for flags in all_flags() {
                 let want = case.model(flags);
-                for isa in simd::available() {
+                for isa in cpu::available() {
                     for grouped in [false, true] {
                         let got = case.run_with(isa, flags, grouped);
                         assert!(
@@ -273,7 +259,7 @@ fn products_match_f64_within_the_chains_rounding_bound() {
             ..Flags::default()
         };
         let (exact, bound) = case.f64_bound(flags);
-        let (c, _) = case.run(simd::best(), flags);
+        let (c, _) = case.run(cpu::best(), flags);
         for e in 0..m * n {
             assert!(
                 (c[e] as f64 - exact[e]).abs() <= bound[e],
@@ -298,38 +284,26 @@ fn a_chain_continues_across_terms_and_k_chunks() {
         let mut c = vec![0f32; m * n];
         let terms = [
             Term {
-                a: a.as_ptr(),
+                a: &a,
                 a_rs: k,
                 a_ks: 1,
-                b: b.as_ptr(),
+                b: &b,
                 b_rs: n,
                 b_grouped: false,
                 k: split,
             },
-            // SAFETY (pointer offsets): within a and b for split ≤ k.
             Term {
-                a: unsafe { a.as_ptr().add(split) },
+                a: &a[split..],
                 a_rs: k,
                 a_ks: 1,
-                b: unsafe { b.as_ptr().add(split * n) },
+                b: &b[split * n..],
                 b_rs: n,
                 b_grouped: false,
                 k: k - split,
             },
         ];
         let used = if split == k { &terms[..1] } else { &terms[..] };
-        // SAFETY: the sizes match the strides.
-        unsafe {
-            gemm(
-                simd::best(),
-                m,
-                n,
-                used,
-                c.as_mut_ptr(),
-                n,
-                &Epilogue::STORE,
-            )
-        };
+        gemm(cpu::best(), m, n, used, &mut c, n, Epilogue::STORE);
         bits(&c)
     };
     let whole = run(k);
@@ -386,23 +360,9 @@ fn heads_follow_their_documented_order_on_every_instruction_set() {
                 );
             }
         }
-        for isa in simd::available() {
+        for isa in cpu::available() {
             let mut out = vec![0f32; rows * out_rs];
-            // SAFETY: x holds rows of x_rs ≥ k, w outs×k, out rows of out_rs ≥ outs.
-            unsafe {
-                head(
-                    isa,
-                    rows,
-                    k,
-                    outs,
-                    x.as_ptr(),
-                    x_rs,
-                    w.as_ptr(),
-                    b.as_ptr(),
-                    out.as_mut_ptr(),
-                    out_rs,
-                )
-            };
+            head(isa, rows, k, outs, &x, x_rs, &w, &b, &mut out, out_rs);
             assert_eq!(
                 bits(&out),
                 bits(&want),
@@ -417,24 +377,13 @@ fn heads_follow_their_documented_order_on_every_instruction_set() {
 fn columns_must_be_a_multiple_of_sixteen() {
     let (a, b, mut c) = (vec![0f32; 24], vec![0f32; 24], vec![0f32; 24]);
     let t = Term {
-        a: a.as_ptr(),
+        a: &a,
         a_rs: 1,
         a_ks: 1,
-        b: b.as_ptr(),
+        b: &b,
         b_rs: 24,
         b_grouped: false,
         k: 1,
     };
-    // SAFETY: never reached past the column check.
-    unsafe {
-        gemm(
-            simd::best(),
-            1,
-            24,
-            &[t],
-            c.as_mut_ptr(),
-            24,
-            &Epilogue::STORE,
-        )
-    };
+    gemm(cpu::best(), 1, 24, &[t], &mut c, 24, Epilogue::STORE);
 }

@@ -1,4 +1,4 @@
-//! Tests of the octave features of PE and IPE (`msnerf::field::octaves`, through the
+//! Tests of the octave features of PE and IPE (`msnerf::cpu::octave_rows`, through the
 //! batched encoders of `msnerf::field::encoding`): sin(2^l·p) and cos(2^l·p) by the
 //! double-angle step against f64's sine and cosine of the same octave (within half an
 //! f32 ulp + 2^l·1.2e-15, the stated bound), IPE's damped features against the f64
@@ -8,11 +8,10 @@
 mod common;
 
 use common::{near_half_pi_multiples, ulp_f32};
+use msnerf::cpu::{self, damping_f64_of, SIN_COS_VECTOR_LIMIT};
 use msnerf::field::encoding::{
     integrated_positional_encoding_rows, positional_encoding_rows, safe_sin_cos,
 };
-use msnerf::field::simd;
-use msnerf::field::sincos::{damping_f64_of, SIN_COS_VECTOR_LIMIT};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -166,11 +165,11 @@ fn every_instruction_set_gives_the_same_octave_bits() {
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
         (bits(&pe), bits(&ipe))
     };
-    let levels = simd::available();
-    let reference = simd::with_isa(levels[0], run);
+    let levels = cpu::available();
+    let reference = cpu::with_isa(levels[0], run);
     for &isa in &levels[1..] {
         assert!(
-            simd::with_isa(isa, run) == reference,
+            cpu::with_isa(isa, run) == reference,
             "{isa:?} differs from {:?}",
             levels[0]
         );
@@ -214,14 +213,14 @@ fn every_band_count_and_call_length_gives_the_same_bits_and_leaves_the_rest_of_a
         }
         out.iter().map(|f| f.to_bits()).collect::<Vec<_>>()
     };
-    let levels = simd::available();
+    let levels = cpu::available();
     for n in [1, 2, 7, 8, 9, 15, 16, 17, 24, 31, 33, 41] {
         for bands in 0..=16 {
             for ipe in [false, true] {
-                let reference = simd::with_isa(levels[0], || run(n, bands, ipe));
+                let reference = cpu::with_isa(levels[0], || run(n, bands, ipe));
                 for &isa in &levels[1..] {
                     assert!(
-                        simd::with_isa(isa, || run(n, bands, ipe)) == reference,
+                        cpu::with_isa(isa, || run(n, bands, ipe)) == reference,
                         "{isa:?} differs from {:?}: {n} points, {bands} bands, IPE {ipe}",
                         levels[0]
                     );
@@ -267,8 +266,8 @@ fn ipe_bands_damped_to_nothing_keep_the_bits_of_every_level() {
         integrated_positional_encoding_rows(&means, &vars, bands, &mut out, w);
         out
     };
-    let levels = simd::available();
-    let reference = simd::with_isa(levels[0], run);
+    let levels = cpu::available();
+    let reference = cpu::with_isa(levels[0], run);
     // The runs reach the interesting range: small normal features and flushed ones.
     let small = reference
         .iter()
@@ -276,7 +275,7 @@ fn ipe_bands_damped_to_nothing_keep_the_bits_of_every_level() {
         .count();
     assert!(small > 100, "only {small} features below 2^-100");
     for &isa in &levels[1..] {
-        let got = simd::with_isa(isa, run);
+        let got = cpu::with_isa(isa, run);
         let first = (0..got.len()).find(|&j| got[j].to_bits() != reference[j].to_bits());
         if let Some(j) = first {
             panic!(

@@ -1,4 +1,4 @@
-//! Tests of the batched encoders' vector sine and cosine (`msnerf::field::sincos`:
+//! Tests of the batched encoders' vector sine and cosine (`msnerf::cpu`:
 //! `sin_cos_slice`) against f64 references over the whole argument
 //! range the guards allow (and beyond, where libm takes over), of the bit-identity of every
 //! instruction set the CPU runs, and of the row layout of the batched encoders
@@ -7,14 +7,13 @@
 mod common;
 
 use common::{near_half_pi_multiples, ulp_f32};
+use msnerf::cpu::{
+    self, damping_f64_of, sin_cos_f64_of, sin_cos_slice, sin_cos_slice_with, SIN_COS_VECTOR_LIMIT,
+};
 use msnerf::field::encoding::{
     footprint_encoding, footprint_encoding_rows, integrated_positional_encoding,
     integrated_positional_encoding_rows, log_footprint_encoding, log_footprint_encoding_rows,
     positional_encoding, positional_encoding_rows, safe_sin_cos,
-};
-use msnerf::field::simd;
-use msnerf::field::sincos::{
-    damping_f64_of, sin_cos_f64_of, sin_cos_slice, sin_cos_slice_with, SIN_COS_VECTOR_LIMIT,
 };
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -105,7 +104,7 @@ fn every_instruction_set_gives_the_same_bits() {
         sin_cos_slice_with(isa, &x, &mut s, &mut c);
         [s, c].map(|a| a.iter().map(|f| f.to_bits()).collect::<Vec<u32>>())
     };
-    let levels = simd::available();
+    let levels = cpu::available();
     let reference = run(levels[0]);
     for &isa in &levels[1..] {
         assert!(

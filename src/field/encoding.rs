@@ -12,19 +12,18 @@
 //!
 //! The encoders work on many points at once ([`positional_encoding_rows`] and its
 //! siblings, one row per point). PE and IPE write their bands straight into the rows
-//! by the double-angle step ([`crate::field::octaves`]); the footprint encodings gather a
+//! by the double-angle step ([`crate::cpu::octave_rows`]); the footprint encodings gather a
 //! block's arguments, evaluate their sines and cosines in vector lanes ([`sin_cos_slice`],
 //! in f64, correctly rounded to f32 but for ties closer than 8e-16) and scatter them into
 //! the rows. The single-point functions are the same code on one row, so both give the
 //! same bits.
 
+use crate::cpu::{octave_rows, sin_cos_slice, OctaveLayout, MAX_OCTAVES};
 use crate::data::camera::RayShape;
-use crate::field::octaves::{octave_rows, OctaveLayout, MAX_OCTAVES};
-use crate::field::sincos::sin_cos_slice;
 // The guards live with the vector sine and cosine that apply them; re-exported here, with
 // the encodings that need them.
+pub use crate::cpu::{flush_subnormal, safe_sin_cos};
 pub use crate::data::camera::safe_normalize;
-pub use crate::field::sincos::{flush_subnormal, safe_sin_cos};
 
 /// `safe_sin`: see [`safe_sin_cos`].
 #[inline]

@@ -5,7 +5,7 @@
 //! through *every* layer while its activations sit in the core's L1/L2 cache — forward,
 //! and in training the backward in reverse — instead of one layer over all rows at a time
 //! (tiny-cuda-nn's fully fused MLP, on a CPU core). Every layer is one call of the
-//! register-tiled kernel ([`crate::field::kernel`]) whose epilogue applies bias and ReLU
+//! register-tiled kernel ([`crate::cpu::gemm`]) whose epilogue applies bias and ReLU
 //! (forward) or the ReLU mask and the bias-gradient column sums (backward), so no
 //! activation is touched by a separate pass. In training the layer outputs are kept for
 //! the backward (written once, read once); rendering keeps only a block's.
@@ -15,9 +15,8 @@
 //! counts; outputs do not depend on the split (rows are independent), the parts' weight
 //! gradients are summed in part order.
 
+use crate::cpu::{self, Epilogue, Isa, Term};
 use crate::field::encoding::DIR_FEATURES;
-use crate::field::kernel::{self, Epilogue, Term};
-use crate::field::simd::Isa;
 use std::cell::RefCell;
 use std::ops::Range;
 use std::sync::Arc;
@@ -43,7 +42,7 @@ impl std::ops::Deref for Packed {
 /// Host copies of the weights (`_t`: transposed, in×out, the forward products' B operand;
 /// `_w`: out×in as stored, for the input-gradient products and the heads). Those only
 /// the products read (all `_t`, and `trunk_w`, `feat_w`, `view_w`) are in the kernel's
-/// grouped layout ([`kernel::to_groups`]); `sigma_w` and `rgb_w`, read by the heads too,
+/// grouped layout ([`cpu::to_groups`]); `sigma_w` and `rgb_w`, read by the heads too,
 /// are row-major.
 pub(crate) struct Weights {
     pub inp: usize,
@@ -105,9 +104,9 @@ impl ViewDirs {
 
     /// The features of network rows r0..r0+m as m contiguous rows: in place when every
     /// row has its own, else copied into `scratch` (at least m rows).
-    fn block(&self, r0: usize, m: usize, scratch: &mut [f32]) -> *const f32 {
+    fn block<'s>(&'s self, r0: usize, m: usize, scratch: &'s mut [f32]) -> &'s [f32] {
         if self.repeat == 1 {
-            return self.rows[r0 * DIR_FEATURES..(r0 + m) * DIR_FEATURES].as_ptr();
+            return &self.rows[r0 * DIR_FEATURES..(r0 + m) * DIR_FEATURES];
         }
         for (k, row) in scratch[..m * DIR_FEATURES]
             .chunks_exact_mut(DIR_FEATURES)
@@ -116,7 +115,7 @@ impl ViewDirs {
             let at = (r0 + k) / self.repeat * DIR_FEATURES;
             row.copy_from_slice(&self.rows[at..at + DIR_FEATURES]);
         }
-        scratch.as_ptr()
+        &scratch[..m * DIR_FEATURES]
     }
 }
 
@@ -214,15 +213,32 @@ impl Activations {
         }
     }
 
-    fn view(&mut self) -> ActPtrs {
-        ActPtrs {
-            h: self.h.iter_mut().map(|b| b.as_mut_ptr()).collect(),
-            feat: self.feat.as_mut_ptr(),
-            v: self.v.as_mut_ptr(),
-            sigma: self.sigma.as_mut_ptr(),
-            rgb: self.rgb.as_mut_ptr(),
-            row_offset: 0,
+    /// Every buffer cut into the rows of `ranges` (consecutive from row 0, as
+    /// [`part_ranges`] gives them): what each part of the forward writes.
+    fn parts(&mut self, p: &Packed, ranges: &[Range<usize>]) -> Vec<PartOut<'_>> {
+        let (w, h) = (p.w, p.h);
+        let mut trunk: Vec<_> = self
+            .h
+            .iter_mut()
+            .map(|b| split_rows(b, w, ranges).into_iter())
+            .collect();
+        let mut feat = split_rows(&mut self.feat, w, ranges).into_iter();
+        let mut v = split_rows(&mut self.v, h, ranges).into_iter();
+        let mut sigma = split_rows(&mut self.sigma, 1, ranges).into_iter();
+        let mut rgb = split_rows(&mut self.rgb, 3, ranges).into_iter();
+        fn next<'a>(it: &mut std::vec::IntoIter<&'a mut [f32]>) -> &'a mut [f32] {
+            it.next().expect("one slice per range")
         }
+        ranges
+            .iter()
+            .map(|_| PartOut {
+                h: trunk.iter_mut().map(next).collect(),
+                feat: next(&mut feat),
+                v: next(&mut v),
+                sigma: next(&mut sigma),
+                rgb: next(&mut rgb),
+            })
+            .collect()
     }
 }
 
@@ -233,33 +249,72 @@ pub(crate) fn kept_floats_per_row(depth: usize, w: usize, h: usize) -> usize {
     depth * w + w + h + 4
 }
 
-/// Where a pass writes each layer's output: row r of layer l at `h[l] + (r − row_offset)·W`
-/// (row_offset: the first row a block-sized scratch stands for; 0 for full buffers).
-struct ActPtrs {
-    h: Vec<*mut f32>,
-    feat: *mut f32,
-    v: *mut f32,
-    sigma: *mut f32,
-    rgb: *mut f32,
-    row_offset: usize,
+/// `buf` (rows of `width`) cut at the rows of `ranges`, consecutive from row 0: one slice
+/// per range.
+fn split_rows<'a>(
+    mut buf: &'a mut [f32],
+    width: usize,
+    ranges: &[Range<usize>],
+) -> Vec<&'a mut [f32]> {
+    let mut out = Vec::with_capacity(ranges.len());
+    for r in ranges {
+        let (part, rest) = std::mem::take(&mut buf).split_at_mut(r.len() * width);
+        out.push(part);
+        buf = rest;
+    }
+    out
 }
 
-// SAFETY: the pointers address buffers that outlive the parallel parts using them, and the
-// parts write disjoint rows (see `for_parts`).
-unsafe impl Sync for ActPtrs {}
+/// What one part of [`forward_all`] writes: its rows of every kept layer output.
+struct PartOut<'a> {
+    h: Vec<&'a mut [f32]>,
+    feat: &'a mut [f32],
+    v: &'a mut [f32],
+    sigma: &'a mut [f32],
+    rgb: &'a mut [f32],
+}
 
-/// Runs `f` on contiguous row ranges, one per thread of the current rayon pool (one inside
-/// a training or rendering shard), in parallel; the ranges are fixed by n and the thread
-/// count, so results do not depend on scheduling.
-fn for_parts(n: usize, f: impl Fn(Range<usize>) + Sync) {
-    let ranges = part_ranges(n);
-    if ranges.len() == 1 {
-        f(0..n);
+/// Where a block's layer outputs go: trunk layer l's m rows from row `h_row` of
+/// `h[l % h.len()]` (every layer its own buffer, or two block-sized ones used in turn, as
+/// layer l reads only l − 1), the others' from the start of their slices.
+struct BlockOut<'s, 'a> {
+    h: &'s mut [&'a mut [f32]],
+    h_row: usize,
+    feat: &'s mut [f32],
+    v: &'s mut [f32],
+    sigma: &'s mut [f32],
+    rgb: &'s mut [f32],
+}
+
+/// `bufs[read]` to read and `bufs[write]` to write (two different buffers).
+fn read_write<'s>(
+    bufs: &'s mut [&mut [f32]],
+    read: usize,
+    write: usize,
+) -> (&'s [f32], &'s mut [f32]) {
+    assert_ne!(read, write, "a layer reads the buffer it writes");
+    if read < write {
+        let (lo, hi) = bufs.split_at_mut(write);
+        (&*lo[read], &mut *hi[0])
+    } else {
+        let (lo, hi) = bufs.split_at_mut(read);
+        (&*hi[0], &mut *lo[write])
+    }
+}
+
+/// Runs `f` on each part (its row range and what it alone writes), one per thread of the
+/// current rayon pool (one inside a training or rendering shard), in parallel; the ranges
+/// are [`part_ranges`]', fixed by n and the thread count, so results do not depend on
+/// scheduling.
+fn for_parts<T: Send>(parts: Vec<(Range<usize>, T)>, f: impl Fn(Range<usize>, T) + Sync) {
+    if parts.len() == 1 {
+        let (range, part) = parts.into_iter().next().expect("one part");
+        f(range, part);
     } else {
         rayon::scope(|s| {
-            for r in ranges {
+            for (range, part) in parts {
                 let f = &f;
-                s.spawn(move |_| f(r));
+                s.spawn(move |_| f(range, part));
             }
         });
     }
@@ -279,16 +334,16 @@ fn part_ranges(n: usize) -> Vec<Range<usize>> {
 
 // ------------------------------------------------------------------ forward
 
-fn bias_relu(bias: &[f32], relu: bool) -> Epilogue {
+fn bias_relu(bias: &[f32], relu: bool) -> Epilogue<'_> {
     Epilogue {
-        bias: bias.as_ptr(),
+        bias: Some(bias),
         relu,
         ..Epilogue::STORE
     }
 }
 
 /// `A·B` with A = `k` columns of rows `a_rs` apart, B row-major with rows `b_rs` apart.
-fn rows_term(a: *const f32, a_rs: usize, b: *const f32, b_rs: usize, k: usize) -> Term {
+fn rows_term<'a>(a: &'a [f32], a_rs: usize, b: &'a [f32], b_rs: usize, k: usize) -> Term<'a> {
     Term {
         a,
         a_rs,
@@ -301,27 +356,35 @@ fn rows_term(a: *const f32, a_rs: usize, b: *const f32, b_rs: usize, k: usize) -
 }
 
 /// `A·W` with A as in [`rows_term`] and W one of [`Weights`]' grouped matrices (k rows).
-fn weights_term(a: *const f32, a_rs: usize, w: &[f32], k: usize) -> Term {
+fn weights_term<'a>(a: &'a [f32], a_rs: usize, w: &'a [f32], k: usize) -> Term<'a> {
     Term {
         b_grouped: true,
-        ..rows_term(a, a_rs, w.as_ptr(), 0, k)
+        ..rows_term(a, a_rs, w, 0, k)
     }
 }
 
 /// The forward of all n rows, every layer output kept for the backward.
 pub(crate) fn forward_all(p: &Packed, x: &[f32], d: &ViewDirs, n: usize) -> Activations {
     let mut acts = Activations::new(p, n);
-    let ptrs = acts.view();
-    for_parts(n, |range| {
+    let ranges = part_ranges(n);
+    let parts = ranges.iter().cloned().zip(acts.parts(p, &ranges)).collect();
+    let (inp, w, h) = (p.inp, p.w, p.h);
+    for_parts(parts, |range, mut part| {
         let mut dirs = Pooled::new(FUSED_ROWS * DIR_FEATURES);
         let mut r0 = range.start;
         while r0 < range.end {
             let m = FUSED_ROWS.min(range.end - r0);
             let d = d.block(r0, m, &mut dirs);
-            // SAFETY: the parts cover disjoint rows of every buffer, each buffer holds n
-            // rows of its width, x holds n rows, d the block's, and the weights match the
-            // widths.
-            unsafe { forward_block(p, r0, m, x[r0 * p.inp..].as_ptr(), d, &ptrs) };
+            let row = r0 - range.start;
+            let out = BlockOut {
+                h: &mut part.h,
+                h_row: row,
+                feat: &mut part.feat[row * w..(row + m) * w],
+                v: &mut part.v[row * h..(row + m) * h],
+                sigma: &mut part.sigma[row..row + m],
+                rgb: &mut part.rgb[3 * row..3 * (row + m)],
+            };
+            forward_block(p, m, &x[r0 * inp..(r0 + m) * inp], d, out);
             r0 += m;
         }
     });
@@ -345,8 +408,12 @@ pub enum Inputs<'a> {
 /// the raw outputs are written.
 pub(crate) fn forward_only(p: &Packed, x: Inputs, d: &ViewDirs, n: usize) -> (Vec<f32>, Vec<f32>) {
     let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
-    let (sp, cp) = (SendPtr(sigma.as_mut_ptr()), SendPtr(rgb.as_mut_ptr()));
-    for_parts(n, |range| {
+    let ranges = part_ranges(n);
+    let outs = split_rows(&mut sigma, 1, &ranges)
+        .into_iter()
+        .zip(split_rows(&mut rgb, 3, &ranges));
+    let parts = ranges.iter().cloned().zip(outs).collect();
+    for_parts(parts, |range, (sigma, rgb)| {
         // Two trunk buffers used in turn (layer l reads l − 1), and the feature layer's.
         let mut scratch: Vec<Pooled> = (0..3).map(|_| Pooled::new(FUSED_ROWS * p.w)).collect();
         let mut v = Pooled::new(FUSED_ROWS * p.h);
@@ -355,138 +422,90 @@ pub(crate) fn forward_only(p: &Packed, x: Inputs, d: &ViewDirs, n: usize) -> (Ve
             Inputs::Rows(_) => 0,
             Inputs::Blocks(_) => FUSED_ROWS * p.inp,
         });
-        let ptrs: Vec<*mut f32> = scratch.iter_mut().map(|b| b.as_mut_ptr()).collect();
+        let [t0, t1, feat] = &mut scratch[..] else {
+            unreachable!("three scratch buffers")
+        };
+        let mut trunk: [&mut [f32]; 2] = [&mut t0[..], &mut t1[..]];
         let mut r0 = range.start;
         while r0 < range.end {
             let m = FUSED_ROWS.min(range.end - r0);
-            let out = ActPtrs {
-                h: (0..p.depth()).map(|l| ptrs[l % 2]).collect(),
-                feat: ptrs[2],
-                v: v.as_mut_ptr(),
-                // The outputs are full-size: offset them back so that row r lands at r.
-                sigma: sp.get().wrapping_add(r0),
-                rgb: cp.get().wrapping_add(3 * r0),
-                row_offset: r0,
-            };
+            let row = r0 - range.start;
             let d = d.block(r0, m, &mut dirs);
-            let xb = match &x {
+            let xb: &[f32] = match &x {
                 Inputs::Blocks(fill) => {
                     fill(r0..r0 + m, &mut block_x[..m * p.inp]);
-                    block_x.as_ptr()
+                    &block_x[..m * p.inp]
                 }
-                Inputs::Rows(x) => x[r0 * p.inp..(r0 + m) * p.inp].as_ptr(),
+                Inputs::Rows(x) => &x[r0 * p.inp..(r0 + m) * p.inp],
             };
-            // SAFETY: the scratch holds FUSED_ROWS ≥ m rows of each width; the outputs
-            // hold n rows and this part writes only its own; xb holds the block's m rows,
-            // d the block's.
-            unsafe { forward_block(p, r0, m, xb, d, &out) };
+            let out = BlockOut {
+                h: &mut trunk,
+                h_row: 0,
+                feat: &mut feat[..],
+                v: &mut v[..],
+                sigma: &mut sigma[row..row + m],
+                rgb: &mut rgb[3 * row..3 * (row + m)],
+            };
+            forward_block(p, m, xb, d, out);
             r0 += m;
         }
     });
     (sigma, rgb)
 }
 
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-
-impl SendPtr {
-    /// The pointer (a method, so that closures capture the whole wrapper, not the field).
-    fn get(self) -> *mut f32 {
-        self.0
-    }
-}
-// SAFETY: used only to write disjoint rows from the parts of `for_parts`.
-unsafe impl Sync for SendPtr {}
-unsafe impl Send for SendPtr {}
-
-/// One block: rows r0..r0+m through every layer.
-///
-/// # Safety
-/// `x` holds the block's m rows (of `inp`), `d` its m rows of 27, and `out` has room for
-/// rows r0..r0+m of every layer (see [`ActPtrs`]).
-unsafe fn forward_block(
-    p: &Packed,
-    r0: usize,
-    m: usize,
-    x: *const f32,
-    d: *const f32,
-    out: &ActPtrs,
-) {
-    let last = forward_trunk(p, r0, m, x, out);
-    forward_heads(p, r0, m, last, d, out);
+/// One block of m rows through every layer: `x` its m rows of position features (of
+/// `inp`), `d` its m rows of direction features (27).
+fn forward_block(p: &Packed, m: usize, x: &[f32], d: &[f32], mut out: BlockOut) {
+    forward_trunk(p, m, x, &mut out);
+    forward_heads(p, m, d, &mut out);
 }
 
-/// The ReLU layers of a block (the position features `x` at its first row, fed again into
-/// layer `skip`); returns the last one's output.
-unsafe fn forward_trunk(
-    p: &Packed,
-    r0: usize,
-    m: usize,
-    x: *const f32,
-    out: &ActPtrs,
-) -> *const f32 {
+/// The ReLU layers of a block (the position features `x`, fed again into layer `skip`).
+fn forward_trunk(p: &Packed, m: usize, x: &[f32], out: &mut BlockOut) {
     let (inp, w, isa) = (p.inp, p.w, p.isa);
-    let at = |l: usize| out.h[l].add((r0 - out.row_offset) * w);
+    let rows = out.h_row * w..(out.h_row + m) * w;
+    let buffers = out.h.len();
     let first = [weights_term(x, inp, &p.first_t, inp)];
-    kernel::gemm(isa, m, w, &first, at(0), w, &bias_relu(&p.first_b, true));
+    let at = &mut out.h[0][rows.clone()];
+    cpu::gemm(isa, m, w, &first, at, w, bias_relu(&p.first_b, true));
     for l in 1..p.depth() {
-        let main = weights_term(at(l - 1), w, &p.trunk_t[l - 1], w);
+        let (below, at) = read_write(out.h, (l - 1) % buffers, l % buffers);
+        let (below, at) = (&below[rows.clone()], &mut at[rows.clone()]);
+        let main = weights_term(below, w, &p.trunk_t[l - 1], w);
         let epi = bias_relu(&p.trunk_b[l - 1], true);
         if l == p.skip {
             let skip = weights_term(x, inp, &p.skip_t, inp);
-            kernel::gemm(isa, m, w, &[main, skip], at(l), w, &epi);
+            cpu::gemm(isa, m, w, &[main, skip], at, w, epi);
         } else {
-            kernel::gemm(isa, m, w, &[main], at(l), w, &epi);
+            cpu::gemm(isa, m, w, &[main], at, w, epi);
         }
     }
-    at(p.depth() - 1)
 }
 
 /// The heads of a block: density from the last trunk output, the linear feature layer,
-/// the view layer (features and the direction features `d` at the block's first row) and
-/// the colour head.
-unsafe fn forward_heads(
-    p: &Packed,
-    r0: usize,
-    m: usize,
-    last: *const f32,
-    d: *const f32,
-    out: &ActPtrs,
-) {
+/// the view layer (features and the direction features `d`) and the colour head.
+fn forward_heads(p: &Packed, m: usize, d: &[f32], out: &mut BlockOut) {
     let (w, h, isa) = (p.w, p.h, p.isa);
-    let row = r0 - out.row_offset;
-    let (sigma_w, sigma_b) = (p.sigma_w.as_ptr(), p.sigma_b.as_ptr());
-    kernel::head(
-        isa,
-        m,
-        w,
-        1,
-        last,
-        w,
-        sigma_w,
-        sigma_b,
-        out.sigma.add(row),
-        1,
-    );
-    let feat = out.feat.add(row * w);
+    let last = &out.h[(p.depth() - 1) % out.h.len()][out.h_row * w..(out.h_row + m) * w];
+    let (sigma_w, sigma_b) = (&p.sigma_w, &p.sigma_b);
+    cpu::head(isa, m, w, 1, last, w, sigma_w, sigma_b, out.sigma, 1);
     let feat_terms = [weights_term(last, w, &p.feat_t, w)];
-    kernel::gemm(
+    cpu::gemm(
         isa,
         m,
         w,
         &feat_terms,
-        feat,
+        out.feat,
         w,
-        &bias_relu(&p.feat_b, false),
+        bias_relu(&p.feat_b, false),
     );
-    let v = out.v.add(row * h);
     let view_terms = [
-        weights_term(feat, w, &p.view_t, w),
+        weights_term(out.feat, w, &p.view_t, w),
         weights_term(d, DIR_FEATURES, &p.dir_t, DIR_FEATURES),
     ];
-    kernel::gemm(isa, m, h, &view_terms, v, h, &bias_relu(&p.view_b, true));
-    let (rgb_w, rgb_b) = (p.rgb_w.as_ptr(), p.rgb_b.as_ptr());
-    kernel::head(isa, m, h, 3, v, h, rgb_w, rgb_b, out.rgb.add(3 * row), 3);
+    cpu::gemm(isa, m, h, &view_terms, out.v, h, bias_relu(&p.view_b, true));
+    let (rgb_w, rgb_b) = (&p.rgb_w, &p.rgb_b);
+    cpu::head(isa, m, h, 3, out.v, h, rgb_w, rgb_b, out.rgb, 3);
 }
 
 // ------------------------------------------------------------------ backward
@@ -555,11 +574,11 @@ impl PartGrads {
     }
 
     /// The bias gradient of trunk layer l.
-    fn trunk_bias(&mut self, l: usize) -> *mut f32 {
+    fn trunk_bias(&mut self, l: usize) -> &mut [f32] {
         if l == 0 {
-            self.first_b.as_mut_ptr()
+            &mut self.first_b
         } else {
-            self.trunk_b[l - 1].as_mut_ptr()
+            &mut self.trunk_b[l - 1]
         }
     }
 }
@@ -576,7 +595,7 @@ pub(crate) fn backward_all(
     gc: &[f32],
 ) -> PartGrads {
     let n = gs.len();
-    let ptrs = acts.view();
+    let acts = &*acts;
     let ranges = part_ranges(n);
     let mut parts: Vec<PartGrads> = ranges.iter().map(|_| PartGrads::zeros(p)).collect();
     let run = |range: Range<usize>, g: &mut PartGrads| {
@@ -587,17 +606,15 @@ pub(crate) fn backward_all(
             let m = FUSED_ROWS.min(range.end - r0);
             let blk = BackBlock {
                 p,
-                acts: &ptrs,
+                acts,
                 r0,
                 m,
-                x: x.as_ptr(),
+                x,
                 d: d.block(r0, m, &mut dirs),
-                gs: gs.as_ptr(),
-                gc: gc.as_ptr(),
+                gs,
+                gc,
             };
-            // SAFETY: the activations hold n rows of each width (written by the forward);
-            // x, gs, gc hold n rows, d the block's; the scratch holds FUSED_ROWS ≥ m rows.
-            unsafe { blk.backward(&mut scratch, g) };
+            blk.backward(&mut scratch, g);
             r0 += blk.m;
         }
     };
@@ -647,45 +664,50 @@ fn add_rows(acc: &mut [f32], rows: &[f32]) {
 }
 
 /// `C += product`: the weight-gradient products accumulate over the blocks.
-const ADD_INTO: Epilogue = Epilogue {
+const ADD_INTO: Epilogue<'static> = Epilogue {
     add_c: true,
     ..Epilogue::STORE
 };
 
 /// `product`, then 0 where `mask` (the layer's output) is not positive, with its column
 /// sums (the bias gradient) added to `sums`.
-fn masked_sums(mask: *const f32, mask_rs: usize, sums: *mut f32) -> Epilogue {
+fn masked_sums<'a>(mask: &'a [f32], mask_rs: usize, sums: &'a mut [f32]) -> Epilogue<'a> {
     Epilogue {
-        mask,
+        mask: Some(mask),
         mask_rs,
-        col_sums: sums,
+        col_sums: Some(sums),
         ..Epilogue::STORE
     }
 }
 
-/// One block of the backward: rows r0..r0+m of the network's inputs (`x`; `d` at the
-/// block's first row), of the upstream gradients (`gs`, `gc`) and of the layer outputs the
-/// forward kept.
+/// One block of the backward: rows r0..r0+m of the network's inputs (`x`, all n rows;
+/// `d`, the block's), of the upstream gradients (`gs`, `gc`, all n rows) and of the layer
+/// outputs the forward kept.
 struct BackBlock<'a> {
     p: &'a Packed,
-    acts: &'a ActPtrs,
+    acts: &'a Activations,
     r0: usize,
     m: usize,
-    x: *const f32,
-    d: *const f32,
-    gs: *const f32,
-    gc: *const f32,
+    x: &'a [f32],
+    d: &'a [f32],
+    gs: &'a [f32],
+    gc: &'a [f32],
 }
 
 impl BackBlock<'_> {
+    /// This block's rows of a kept layer output of width `width`.
+    fn rows<'b>(&self, buf: &'b [f32], width: usize) -> &'b [f32] {
+        &buf[self.r0 * width..(self.r0 + self.m) * width]
+    }
+
     /// Trunk layer l's output rows of this block.
-    unsafe fn h(&self, l: usize) -> *const f32 {
-        self.acts.h[l].add(self.r0 * self.p.w)
+    fn h(&self, l: usize) -> &[f32] {
+        self.rows(&self.acts.h[l], self.p.w)
     }
 
     /// `Aᵀ·B` over this block's rows, the weight-gradient products: A is m rows of
     /// `a_cols`, B is m rows of `b_rs`.
-    fn cols(&self, a: *const f32, a_cols: usize, b: *const f32, b_rs: usize) -> Term {
+    fn cols<'b>(&self, a: &'b [f32], a_cols: usize, b: &'b [f32], b_rs: usize) -> Term<'b> {
         Term {
             a,
             a_rs: 1,
@@ -698,10 +720,7 @@ impl BackBlock<'_> {
     }
 
     /// The whole backward of the block, layers in reverse, gradients added to `g`.
-    ///
-    /// # Safety
-    /// As [`backward_all`] calls it: every pointer holds the block's rows.
-    unsafe fn backward(&self, s: &mut BackScratch, g: &mut PartGrads) {
+    fn backward(&self, s: &mut BackScratch, g: &mut PartGrads) {
         self.colour_head_and_view(s, g);
         self.feature_and_density(s, g);
         self.trunk(s, g);
@@ -710,87 +729,75 @@ impl BackBlock<'_> {
     /// RGB head (linear): dW (3×H) += gcᵀ·v, db += Σ gc; gv = gc·W_rgb masked by v > 0
     /// (with the view bias gradient). View layer: dWᵀ (W×H) += featᵀ·gv, dW_dirᵀ (27×H) +=
     /// dᵀ·gv; gf = gv·W_view (with the feature bias gradient).
-    unsafe fn colour_head_and_view(&self, s: &mut BackScratch, g: &mut PartGrads) {
+    fn colour_head_and_view(&self, s: &mut BackScratch, g: &mut PartGrads) {
         let (p, m, isa) = (self.p, self.m, self.p.isa);
         let (w, h) = (p.w, p.h);
-        let gc = self.gc.add(3 * self.r0);
-        let v = self.acts.v.add(self.r0 * h) as *const f32;
-        let feat = self.acts.feat.add(self.r0 * w) as *const f32;
+        let gc = self.rows(self.gc, 3);
+        let v = self.rows(&self.acts.v, h);
+        let feat = self.rows(&self.acts.feat, w);
         let d = self.d;
         let rgb_grad = [self.cols(gc, 3, v, h)];
-        kernel::gemm(isa, 3, h, &rgb_grad, g.rgb_w.as_mut_ptr(), h, &ADD_INTO);
-        add_rows(&mut g.rgb_b, std::slice::from_raw_parts(gc, 3 * m));
-        let gv = s.gv.as_mut_ptr();
-        let to_view = [rows_term(gc, 3, p.rgb_w.as_ptr(), h, 3)];
-        let epi = masked_sums(v, h, g.view_b.as_mut_ptr());
-        kernel::gemm(isa, m, h, &to_view, gv, h, &epi);
+        cpu::gemm(isa, 3, h, &rgb_grad, &mut g.rgb_w, h, ADD_INTO);
+        add_rows(&mut g.rgb_b, gc);
+        let to_view = [rows_term(gc, 3, &p.rgb_w, h, 3)];
+        let epi = masked_sums(v, h, &mut g.view_b);
+        cpu::gemm(isa, m, h, &to_view, &mut s.gv, h, epi);
+        let gv = &s.gv[..];
         let view_grad = [self.cols(feat, w, gv, h)];
-        kernel::gemm(isa, w, h, &view_grad, g.view_t.as_mut_ptr(), h, &ADD_INTO);
+        cpu::gemm(isa, w, h, &view_grad, &mut g.view_t, h, ADD_INTO);
         let dir_grad = [self.cols(d, DIR_FEATURES, gv, h)];
-        let dir_t = g.dir_t.as_mut_ptr();
-        kernel::gemm(isa, DIR_FEATURES, h, &dir_grad, dir_t, h, &ADD_INTO);
+        cpu::gemm(isa, DIR_FEATURES, h, &dir_grad, &mut g.dir_t, h, ADD_INTO);
         let to_feat = [weights_term(gv, h, &p.view_w, h)];
         let epi = Epilogue {
-            col_sums: g.feat_b.as_mut_ptr(),
+            col_sums: Some(&mut g.feat_b),
             ..Epilogue::STORE
         };
-        kernel::gemm(isa, m, w, &to_feat, s.gf.as_mut_ptr(), w, &epi);
+        cpu::gemm(isa, m, w, &to_feat, &mut s.gf, w, epi);
     }
 
     /// Feature layer (linear) and density head: dWᵀ += lastᵀ·gf, dW_σ += gsᵀ·last; then
     /// the last trunk output's gradient gf·W_feat + gs·w_σ, masked by its ReLU, into
     /// `s.cur`.
-    unsafe fn feature_and_density(&self, s: &mut BackScratch, g: &mut PartGrads) {
+    fn feature_and_density(&self, s: &mut BackScratch, g: &mut PartGrads) {
         let (p, m, isa) = (self.p, self.m, self.p.isa);
         let w = p.w;
-        let gs = self.gs.add(self.r0);
+        let gs = self.rows(self.gs, 1);
         let last = self.h(p.depth() - 1);
-        let gf = s.gf.as_ptr();
+        let gf = &s.gf[..];
         let feat_grad = [self.cols(last, w, gf, w)];
-        kernel::gemm(isa, w, w, &feat_grad, g.feat_t.as_mut_ptr(), w, &ADD_INTO);
+        cpu::gemm(isa, w, w, &feat_grad, &mut g.feat_t, w, ADD_INTO);
         let sigma_grad = [self.cols(gs, 1, last, w)];
-        kernel::gemm(isa, 1, w, &sigma_grad, g.sigma_w.as_mut_ptr(), w, &ADD_INTO);
-        g.sigma_b += std::slice::from_raw_parts(gs, m)
-            .iter()
-            .fold(0.0, |a, v| a + v);
+        cpu::gemm(isa, 1, w, &sigma_grad, &mut g.sigma_w, w, ADD_INTO);
+        g.sigma_b += gs.iter().fold(0.0, |a, v| a + v);
         let to_last = [
             weights_term(gf, w, &p.feat_w, w),
-            rows_term(gs, 1, p.sigma_w.as_ptr(), w, 1),
+            rows_term(gs, 1, &p.sigma_w, w, 1),
         ];
         let epi = masked_sums(last, w, g.trunk_bias(p.depth() - 1));
-        kernel::gemm(isa, m, w, &to_last, s.cur.as_mut_ptr(), w, &epi);
+        cpu::gemm(isa, m, w, &to_last, &mut s.cur, w, epi);
     }
 
     /// The trunk in reverse from the last layer's output gradient in `s.cur`: each layer's
     /// weight gradient (and the skip input's), then the gradient of the layer below,
     /// masked by its ReLU; last the first layer's weight gradient.
-    unsafe fn trunk(&self, s: &mut BackScratch, g: &mut PartGrads) {
+    fn trunk(&self, s: &mut BackScratch, g: &mut PartGrads) {
         let (p, m, isa) = (self.p, self.m, self.p.isa);
         let (inp, w) = (p.inp, p.w);
-        let x = self.x.add(self.r0 * inp);
+        let x = self.rows(self.x, inp);
         for l in (1..p.depth()).rev() {
-            let (cur, below) = (s.cur.as_ptr(), self.h(l - 1));
+            let (cur, below) = (&s.cur[..], self.h(l - 1));
             let weight_grad = [self.cols(below, w, cur, w)];
-            let trunk_t = g.trunk_t[l - 1].as_mut_ptr();
-            kernel::gemm(isa, w, w, &weight_grad, trunk_t, w, &ADD_INTO);
+            cpu::gemm(isa, w, w, &weight_grad, &mut g.trunk_t[l - 1], w, ADD_INTO);
             if l == p.skip {
                 let skip_grad = [self.cols(x, inp, cur, w)];
-                kernel::gemm(isa, inp, w, &skip_grad, g.skip_t.as_mut_ptr(), w, &ADD_INTO);
+                cpu::gemm(isa, inp, w, &skip_grad, &mut g.skip_t, w, ADD_INTO);
             }
             let to_below = [weights_term(cur, w, &p.trunk_w[l - 1], w)];
             let epi = masked_sums(below, w, g.trunk_bias(l - 1));
-            kernel::gemm(isa, m, w, &to_below, s.next.as_mut_ptr(), w, &epi);
+            cpu::gemm(isa, m, w, &to_below, &mut s.next, w, epi);
             std::mem::swap(&mut s.cur, &mut s.next);
         }
-        let first_grad = [self.cols(x, inp, s.cur.as_ptr(), w)];
-        kernel::gemm(
-            isa,
-            inp,
-            w,
-            &first_grad,
-            g.first_t.as_mut_ptr(),
-            w,
-            &ADD_INTO,
-        );
+        let first_grad = [self.cols(x, inp, &s.cur, w)];
+        cpu::gemm(isa, inp, w, &first_grad, &mut g.first_t, w, ADD_INTO);
     }
 }

@@ -23,10 +23,9 @@
 //! that are multiples of [`crate::config::WIDTH_MULTIPLE`].
 
 use crate::config::{Init, MAX_WIDTH, WIDTH_MULTIPLE};
+use crate::cpu::{self, COLUMN_MULTIPLE};
 pub use crate::field::fused::ViewDirs;
 use crate::field::fused::{self, FillRows, Inputs, PartGrads, Weights};
-use crate::field::kernel::{self, COLUMN_MULTIPLE};
-use crate::field::simd;
 use crate::field::{Param, Upstream};
 use anyhow::{bail, Result};
 use dfdx::prelude::*;
@@ -257,13 +256,13 @@ impl Layer {
     /// [`Self::weight_t`] in the kernel's grouped layout (in rows of out columns).
     fn weight_t_grouped(&self) -> Vec<f32> {
         let (o, i) = *self.weight.shape();
-        kernel::to_groups(&self.weight_t(), i, o)
+        cpu::to_groups(&self.weight_t(), i, o)
     }
 
     /// [`Self::weight`] in the kernel's grouped layout (out rows of in columns).
     fn weight_grouped(&self) -> Vec<f32> {
         let (o, i) = *self.weight.shape();
-        kernel::to_groups(&self.weight(), o, i)
+        cpu::to_groups(&self.weight(), o, i)
     }
 
     fn bias(&self) -> Vec<f32> {
@@ -343,7 +342,7 @@ impl Mlp {
     /// other threads; `params_mut` drops them).
     fn pack(&self) -> fused::Packed {
         fused::Packed {
-            isa: simd::detected(),
+            isa: cpu::detected(),
             weights: self
                 .weights
                 .get_or_init(|| Arc::new(self.host_weights()))

@@ -8,24 +8,20 @@
 //! is built in one place, [`build`].
 //!
 //! The backbones: NeRF's MLP on positional encodings ([`mlp_field`], over the fused network
-//! of [`mlp`], [`fused`] and [`kernel`]), and a dense voxel grid ([`voxel`]). The modules
-//! below them: the input encodings and their guards ([`encoding`], [`inputs`]), the vector
-//! sine and cosine ([`sincos`]) and the octaves by the double-angle step ([`octaves`]) they
-//! run on, the instruction set ([`simd`]), the output activations ([`activations`]), and a
-//! method's coarse and fine fields ([`networks`]). Knows nothing of methods or files; rays
-//! only as the geometry of their samples.
+//! of [`mlp`] and [`fused`]), and a dense voxel grid ([`voxel`]). The modules below them:
+//! the input encodings and their guards ([`encoding`], [`inputs`]), the output activations
+//! ([`activations`]), and a method's coarse and fine fields ([`networks`]). The vector code
+//! they run on (the products, the sine and cosine, the octaves, the instruction set) is
+//! the layer below, [`crate::cpu`]. Knows nothing of methods or files; rays only as the
+//! geometry of their samples.
 
 pub mod activations;
 pub mod encoding;
 pub mod fused;
 pub mod inputs;
-pub mod kernel;
 pub mod mlp;
 pub mod mlp_field;
 pub mod networks;
-pub mod octaves;
-pub mod simd;
-pub mod sincos;
 pub mod voxel;
 
 use anyhow::Result;

@@ -145,7 +145,7 @@ pub struct Ceiling {
     /// The same in cache-resident blocks.
     pub gemm_blocked_gflops: f64,
     pub gemm_blocked_gflops_per_cpu_s: f64,
-    /// Through the fused network's register-tiled kernel ([`crate::field::kernel`]).
+    /// Through the fused network's register-tiled kernel ([`crate::cpu::gemm`]).
     pub kernel_gflops: f64,
     pub kernel_gflops_per_cpu_s: f64,
     pub kernel_blocked_gflops: f64,
@@ -240,21 +240,17 @@ fn kernel_rates(n: usize, k: usize, reps: usize) -> (f64, f64) {
 
 /// `c (n×k) = a (n×k) · b (k×k)` through the fused network's kernel.
 fn kernel_product(a: &[f32], b: &[f32], c: &mut [f32], n: usize, k: usize) {
-    use crate::field::kernel::{gemm, Epilogue, Term};
-    assert!(a.len() >= n * k && b.len() >= k * k && c.len() >= n * k);
+    use crate::cpu::{gemm, Epilogue, Term};
     let term = Term {
-        a: a.as_ptr(),
+        a,
         a_rs: k,
         a_ks: 1,
-        b: b.as_ptr(),
+        b,
         b_rs: k,
         b_grouped: false,
         k,
     };
-    let isa = crate::field::simd::detected();
-    // SAFETY: a is n×k, b is k×k, c is n×k (checked above), row-major with these strides;
-    // the level was detected on this CPU.
-    unsafe { gemm(isa, n, k, &[term], c.as_mut_ptr(), k, &Epilogue::STORE) }
+    gemm(crate::cpu::detected(), n, k, &[term], c, k, Epilogue::STORE)
 }
 
 /// Which kernel a blocked ceiling runs.

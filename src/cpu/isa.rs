@@ -1,6 +1,6 @@
-//! The instruction sets the vector kernels of this crate are compiled for (the encodings'
-//! sine and cosine in [`crate::field::sincos`], the fused MLP's products in
-//! [`crate::field::kernel`]), detected once at run time.
+//! The instruction sets the kernels of [`crate::cpu`] are compiled for (the products, the
+//! heads, the sine and cosine, the octaves), detected once at run time: the one choice
+//! every kernel family dispatches on (`dispatch!` in [`crate::cpu`]).
 //!
 //! Every kernel computes each output with the same sequence of IEEE operations (fused
 //! multiply-adds in a fixed order) whatever the vector width, so the three levels give
@@ -8,6 +8,8 @@
 
 use std::sync::atomic::{AtomicU8, Ordering};
 
+/// An instruction set, in the order of [`best`]'s preference (a level runs where every
+/// level above it runs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Isa {
     /// Portable code (fused multiply-adds through libm's `fma` where the CPU lacks them).
@@ -78,19 +80,4 @@ fn probe() -> Isa {
 #[cfg(not(target_arch = "x86_64"))]
 fn probe() -> Isa {
     Isa::Scalar
-}
-
-/// `std::array::from_fn` for the lane code of the instruction sets' entry points, always
-/// inlined (the closure with it: small, called from one place). A `from_fn` the compiler
-/// leaves out of line is compiled for the baseline x86-64, outside the entry point's target
-/// features, so its intrinsics and multiply-adds become calls (seen once, in IPE's
-/// dampings: the encoding 2× slower).
-#[inline(always)]
-pub(crate) fn lanes<T: Copy, const N: usize>(mut f: impl FnMut(usize) -> T) -> [T; N] {
-    let mut out = [std::mem::MaybeUninit::<T>::uninit(); N];
-    for (i, o) in out.iter_mut().enumerate() {
-        o.write(f(i));
-    }
-    // SAFETY: every element was written above, and MaybeUninit<T> has T's layout.
-    unsafe { std::mem::transmute_copy(&out) }
 }

@@ -1,14 +1,15 @@
-//! Sine and cosine of many f32 arguments at once, evaluated in f64 vector lanes (AVX-512 or
-//! AVX2 chosen at run time, [`crate::field::simd`]; the same bits on each), for the batched
-//! encoders of [`crate::field::encoding`]: two-term Cody–Waite reduction and Taylor
-//! polynomials, within half an ulp + 8e-16 of the exact value for |x| ≤ 2^30 (libm's exact
-//! reduction beyond). Per element (thread CPU time, AVX-512): 1.1 ns against libm's 6.9 ns.
-//! The f64 pairs and IPE's f64 damping e^{−v/2} are also what the octaves of PE and IPE
-//! start from ([`crate::field::octaves`]). The scalar guards every encoder applies,
-//! [`safe_sin_cos`] and [`flush_subnormal`], live here too (`encoding` re-exports them), so
-//! that this module depends on no encoder.
-
-use crate::field::simd::{self, Isa};
+//! Sine and cosine of many f32 arguments at once, evaluated in f64 lanes, for the batched
+//! encoders of `crate::field::encoding` (front: [`crate::cpu::sin_cos_slice`], compiled
+//! for each instruction set in its file; the same bits on each): two-term Cody–Waite
+//! reduction and Taylor polynomials, within half an ulp + 8e-16 of the exact value for
+//! |x| ≤ 2^30 (libm's exact reduction beyond). Per element (thread CPU time, AVX-512):
+//! 1.1 ns against libm's 6.9 ns. The f64 pairs and IPE's f64 damping e^{−v/2} are also
+//! what the octaves of PE and IPE start from ([`super::octaves`]). The scalar guards every
+//! encoder applies, [`safe_sin_cos`] and [`flush_subnormal`], live here too (`encoding`
+//! re-exports them), as the lane code falls back on them.
+//!
+//! The lane code is plain Rust on arrays, always inlined into each instruction set's entry
+//! point, where the compiler vectorises it with that set's registers: no intrinsics.
 
 /// `safe_sin_cos`: sine and cosine that stay finite and accurate for any f32 argument.
 ///
@@ -49,54 +50,10 @@ pub const SIN_COS_VECTOR_LIMIT: f32 = 1073741824.0; // 2^30
 /// Lanes per step: one AVX-512 register of f64.
 const LANES: usize = 8;
 
-/// `s[i], c[i] = sin(x[i]), cos(x[i])` for every element, vectorised.
-///
-/// Error bound: in f64, x − kπ/2 with k = round(2x/π) is formed by two fused multiply-adds
-/// against a two-term split of π/2 (error ≤ 1.2e-16 for |x| ≤ [`SIN_COS_VECTOR_LIMIT`]),
-/// and sine and cosine of the remainder r (|r| ≤ π/4 + 2e-7) are Taylor polynomials to r¹⁷
-/// and r¹⁸ (truncation ≤ r¹⁹/19! < 9e-20 and r²⁰/20! < 4e-21), evaluated by Horner's
-/// rule (≤ 6e-16). So the f64 value is within 8e-16 of the exact sine (cosine) of the f32
-/// input, and the f32 result is within half an ulp + 8e-16 of it: the correctly rounded
-/// value except where the exact value lies within 8e-16 of a rounding boundary. Beyond the
-/// limit, and for non-finite input, the element goes through [`safe_sin_cos`] (libm's
-/// exact reduction; (0, 0) for NaN and ±inf). All instruction sets give the same bits.
-pub fn sin_cos_slice(x: &[f32], s: &mut [f32], c: &mut [f32]) {
-    sin_cos_slice_with(simd::detected(), x, s, c)
-}
-
-/// [`sin_cos_slice`] on a chosen instruction set (tests compare them).
-pub fn sin_cos_slice_with(isa: Isa, x: &[f32], s: &mut [f32], c: &mut [f32]) {
-    assert!(
-        s.len() == x.len() && c.len() == x.len(),
-        "sin_cos_slice: lengths"
-    );
-    assert!(isa <= simd::best(), "{isa:?} does not run on this CPU");
-    match isa {
-        // SAFETY: the level runs on this CPU (asserted above), so its instructions exist.
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe { sin_cos_avx512(x, s, c) },
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe { sin_cos_avx2(x, s, c) },
-        _ => sin_cos_blocks(x, s, c),
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq,avx512vl,fma")]
-unsafe fn sin_cos_avx512(x: &[f32], s: &mut [f32], c: &mut [f32]) {
-    sin_cos_blocks(x, s, c)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn sin_cos_avx2(x: &[f32], s: &mut [f32], c: &mut [f32]) {
-    sin_cos_blocks(x, s, c)
-}
-
 /// The lane loop, inlined into each instruction set's entry point (the compiler vectorises
 /// the straight-line lane code with that set's registers).
 #[inline(always)]
-fn sin_cos_blocks(x: &[f32], s: &mut [f32], c: &mut [f32]) {
+pub(super) fn sin_cos_blocks(x: &[f32], s: &mut [f32], c: &mut [f32]) {
     let full = x.len() / LANES * LANES;
     let lanes =
         |a: &[f32], i: usize| -> [f32; LANES] { a[i..i + LANES].try_into().expect("a full block") };
@@ -174,21 +131,21 @@ fn sin_cos_lanes(x: &[f32; LANES]) -> ([f32; LANES], [f32; LANES]) {
     (s, c)
 }
 
-/// The f64 sine and cosine [`sin_cos_slice`] rounds to f32, for |x| ≤
+/// The f64 sine and cosine [`crate::cpu::sin_cos_slice`] rounds to f32, for |x| ≤
 /// [`SIN_COS_VECTOR_LIMIT`] (the same function its lanes run): tests check the error bound on
 /// these values directly, below what f32 results can show.
 pub fn sin_cos_f64_of(x: f32) -> (f64, f64) {
     sin_cos_f64(x as f64)
 }
 
-/// The f64 damping e^{−max(v, 0)/2} of IPE's features ([`crate::field::octaves`]; 0 for
+/// The f64 damping e^{−max(v, 0)/2} of IPE's features ([`super::octaves`]; 0 for
 /// NaN v; e^{−200} below e^{−200}), for tests of its error bound.
 pub fn damping_f64_of(v: f32) -> f64 {
     damping_lanes(&[v])[0]
 }
 
 /// sin and cos of an f64 that is an f32 of magnitude ≤ [`SIN_COS_VECTOR_LIMIT`] (error
-/// bound at [`sin_cos_slice`]); branch-free, so that the lane loops vectorise.
+/// bound at [`crate::cpu::sin_cos_slice`]); branch-free, so that the lane loops vectorise.
 #[inline(always)]
 pub(crate) fn sin_cos_f64(x: f64) -> (f64, f64) {
     const TWO_OVER_PI: f64 = std::f64::consts::FRAC_2_PI;
