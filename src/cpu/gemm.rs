@@ -541,8 +541,11 @@ unsafe fn chains<L: Lanes, const MR: usize, const NV: usize, const PREFETCH_A: b
                 acc[i][j] = L::fma(av, bv[j], acc[i][j]);
             }
         }
-        a = a.add(a_ks);
-        b = b.add(b_rs);
+        // Wrapping: after the last step these point one step past the term, which can lie
+        // beyond A's or B's allocation (a column of A, a slice of B's rows), where `add`
+        // would be undefined behaviour. They are never read there.
+        a = a.wrapping_add(a_ks);
+        b = b.wrapping_add(b_rs);
     }
     acc
 }
