@@ -15,6 +15,7 @@ use common::{ok, s, temp_dir};
 use msnerf::config::load_preset;
 use msnerf::method::Method;
 use msnerf::ray::batch::RayBatch;
+use msnerf::ray::volume::Spacing;
 use msnerf::render::density::density_at;
 use msnerf::train::checkpoint::load_networks;
 
@@ -98,10 +99,58 @@ fn the_checkpoint_carries_the_learned_grid_and_rendering_reads_it() {
         assert!(after.near[r] >= before.near[r] && after.far[r] <= before.far[r]);
         assert!(after.near[r] < after.far[r]);
     }
-    // The render stage reads the grid from the checkpoint.
+    // The render stage reads the grid from the checkpoint, and its summary reports what
+    // the grid did to these rays: recomputed here from the grid alone, with nerf's evenly
+    // spaced coarse points placed in f64.
     let out = dir.join("render");
     common::render(&run, &prep.join("test"), &out);
     assert!(meta.preset.occupancy.is_some());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("render_summary.json")).unwrap())
+            .unwrap();
+    let n = meta.method.samples.n_coarse;
+    let occupied = |b: &RayBatch| -> f64 {
+        let mut count = 0usize;
+        for r in 0..b.len() {
+            let (near, far) = (b.near[r] as f64, b.far[r] as f64);
+            for k in 0..n {
+                let t = near + (far - near) * k as f64 / (n - 1) as f64;
+                let p = [0, 1, 2]
+                    .map(|c| (b.origins[r][c] as f64 + t * b.directions[r][c] as f64) as f32);
+                count += usize::from(grid.is_occupied_at(p));
+            }
+        }
+        count as f64 / b.len() as f64
+    };
+    let kept = (0..before.len())
+        .map(|r| ((after.far[r] - after.near[r]) / (before.far[r] - before.near[r])) as f64)
+        .sum::<f64>()
+        / before.len() as f64;
+    let (untightened, tightened) = (occupied(&before), occupied(&after));
+    let reported = &summary["coarse_samples_occupied"];
+    assert_eq!(reported["n_coarse"].as_u64(), Some(n as u64));
+    for (name, got, want) in [
+        ("kept_span", summary["kept_span"].as_f64().unwrap(), kept),
+        (
+            "untightened",
+            reported["untightened"].as_f64().unwrap(),
+            untightened,
+        ),
+        (
+            "tightened",
+            reported["tightened"].as_f64().unwrap(),
+            tightened,
+        ),
+    ] {
+        assert!(
+            (got - want).abs() <= 2e-3 * (1.0 + want),
+            "{name}: summary {got} vs {want} recomputed"
+        );
+    }
+    assert!(
+        tightened >= untightened && tightened <= n as f64,
+        "narrowed rays keep their samples in occupied cells: {tightened} vs {untightened}"
+    );
 }
 
 #[test]
@@ -154,5 +203,91 @@ fn bad_occupancy_values_name_the_field_and_the_file() {
         std::fs::write(&file, bad).unwrap();
         let err = format!("{:#}", load_preset(s(&file)).unwrap_err());
         assert!(err.contains(field), "expected '{field}' in: {err}");
+    }
+}
+
+#[test]
+fn the_render_summary_counts_coarse_samples_in_occupied_cells_before_and_after_narrowing() {
+    use msnerf::data::manifest::RayTable;
+    use msnerf::ray::occupancy::{OccupancyConfig, OccupancyGrid};
+    use msnerf::stages::render::grid_effect;
+    // An 8³ grid over [-1, 1]³ (cells of 0.25) whose occupied cells are the slab of
+    // z-index 4, z ∈ [0, 0.25). Rays straight down from z = 2 over t ∈ [0.5, 3.5] meet it
+    // for t ∈ (1.75, 2]; rays beside the box meet nothing and keep their bounds.
+    let cfg = OccupancyConfig {
+        resolution: 8,
+        ..OccupancyConfig::default()
+    };
+    let mut grid = OccupancyGrid::new(cfg, [-1.0; 3], [1.0; 3]).unwrap();
+    let ids: Vec<u32> = (0..512).collect();
+    let values: Vec<f32> = (0..512)
+        .map(|i| if i / 64 == 4 { 1.0 } else { 0.0 })
+        .collect();
+    grid.apply_update(&ids, &values);
+    let mut table = RayTable::default();
+    let (hits, misses) = (40, 10);
+    for r in 0..hits + misses {
+        let x = if r < hits {
+            -0.9 + 1.8 * r as f32 / hits as f32
+        } else {
+            1.5
+        };
+        table.origins.push([x, 0.3, 2.0]);
+        table.directions.push([0.0, 0.0, -1.0]);
+        table.near.push(0.5);
+        table.far.push(3.5);
+        table.footprint.push([0.0, 0.01]);
+        table.radius.push(0.005);
+        table.level.push(0);
+    }
+    let in_slab = |t: f64| {
+        let z = 2.0 - t;
+        ((z + 1.0) / 0.25).floor() == 4.0
+    };
+    let preset = load_preset(PRESET).unwrap();
+    for name in ["nerf", "mipnerf"] {
+        let m = Method::load(name, &preset).unwrap();
+        let n = m.samples.n_coarse;
+        // The evaluation depths of the render's evenly spaced placement over [a, b].
+        let depths = |a: f64, b: f64| -> Vec<f64> {
+            match m.spacing() {
+                Spacing::Points => (0..n)
+                    .map(|k| a + (b - a) * k as f64 / (n - 1) as f64)
+                    .collect(),
+                Spacing::Intervals => (0..n)
+                    .map(|k| a + (b - a) * (k as f64 + 0.5) / n as f64)
+                    .collect(),
+            }
+        };
+        let count = |a: f64, b: f64| depths(a, b).into_iter().filter(|&t| in_slab(t)).count();
+        let e = grid_effect(&grid, &m, &table);
+        let want_kept = hits as f64 * (0.25 / 3.0) + misses as f64;
+        assert!(
+            (e.kept_span - want_kept).abs() < 1e-3,
+            "{name}: kept {}",
+            e.kept_span
+        );
+        let want_before = (hits * count(0.5, 3.5)) as f64;
+        assert_eq!(
+            e.occupied_untightened, want_before,
+            "{name}: before narrowing"
+        );
+        let want_after = (hits * count(1.75, 2.0)) as f64;
+        // Nerf's first point sits on the slab's upper face, z = 0.25, whose cell the f32
+        // span may put on either side: one sample a ray of slack for points.
+        let slack = if m.spacing() == Spacing::Points {
+            hits as f64
+        } else {
+            0.0
+        };
+        assert!(
+            (e.occupied_tightened - want_after).abs() <= slack,
+            "{name}: after narrowing {} vs {want_after}",
+            e.occupied_tightened
+        );
+        assert!(
+            e.occupied_tightened > 3.0 * e.occupied_untightened,
+            "{name}: {e:?}"
+        );
     }
 }

@@ -15,8 +15,10 @@ use crate::config::check::{self, Origin};
 use crate::data::manifest::{ImageEntry, RayTable, SplitManifest};
 use crate::field::networks::Networks;
 use crate::io::image::{self, ExrChannel};
+use crate::method::Method;
 use crate::ray::batch::RayBatch;
 use crate::ray::occupancy::OccupancyGrid;
+use crate::ray::volume::Spacing;
 use crate::render::chunked::{release_cached_buffers, render_chunked};
 use crate::render::inspect::inspect_ray;
 use crate::render::pass::PassOutput;
@@ -149,18 +151,63 @@ pub struct RenderSummary {
     pub occupied_fraction: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kept_span: Option<f64>,
+    /// With an occupancy grid: the mean number of a ray's coarse evaluations (the render's
+    /// evenly spaced placement: points, or interval midpoints) in occupied cells, with the
+    /// ray's bounds as the split gives them and as the grid narrows them; out of
+    /// `n_coarse` each.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub coarse_samples_occupied: Option<OccupiedSamples>,
 }
 
-/// Σ over the rays of a table of the share of [near, far] the grid keeps.
-fn kept_span_sum(grid: &OccupancyGrid, table: &RayTable) -> f64 {
+/// Coarse evaluations a ray in occupied cells, before and after the grid narrows it.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct OccupiedSamples {
+    pub n_coarse: usize,
+    pub untightened: f64,
+    pub tightened: f64,
+}
+
+/// What an occupancy grid does to a table's rays, summed over them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GridEffect {
+    /// Σ of the share of [near, far] the grid keeps (a ray it leaves alone: 1).
+    pub kept_span: f64,
+    /// Σ of the coarse evaluations (the render's evenly spaced placement: points, or
+    /// interval midpoints) in occupied cells, with the split's bounds and the narrowed ones.
+    pub occupied_untightened: f64,
+    pub occupied_tightened: f64,
+}
+
+/// [`GridEffect`] of `grid` on `table`'s rays for `method`'s coarse placement.
+pub fn grid_effect(grid: &OccupancyGrid, method: &Method, table: &RayTable) -> GridEffect {
     let all: Vec<usize> = (0..table.len()).collect();
     let before = RayBatch::gather(table, &all);
     let mut after = before.clone();
     grid.tighten(&mut after);
-    (0..before.len())
+    let kept_span = (0..before.len())
         .map(|r| ((after.far[r] - after.near[r]) / (before.far[r] - before.near[r])) as f64)
         .filter(|v| v.is_finite())
-        .sum()
+        .sum();
+    let occupied = |batch: &RayBatch| -> f64 {
+        let samples = method.coarse_samples(batch, None);
+        let mut count = 0usize;
+        for r in 0..batch.len() {
+            let (o, d, t) = (batch.origins[r], batch.directions[r], samples.ray(r));
+            for k in 0..samples.evals_per_ray() {
+                let tk = match samples.spacing {
+                    Spacing::Points => t[k],
+                    Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
+                };
+                count += usize::from(grid.is_occupied_at([0, 1, 2].map(|c| o[c] + tk * d[c])));
+            }
+        }
+        count as f64
+    };
+    GridEffect {
+        kept_span,
+        occupied_untightened: occupied(&before),
+        occupied_tightened: occupied(&after),
+    }
 }
 
 pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
@@ -194,7 +241,7 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
     let pb = crate::io::progress::bar(opts.progress, total_rays as u64, "render");
     let t0 = Instant::now();
     let mut files = Vec::new();
-    let mut kept_sum = 0f64;
+    let mut effect = GridEffect::default();
     for e in entries {
         // One image block at a time: memory stays bounded whatever the split size.
         let table = RayTable::load_range(
@@ -213,7 +260,10 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         );
         files.extend(write_image(&opts.out_dir, e, &out)?);
         if let Some(grid) = &nets.occupancy {
-            kept_sum += kept_span_sum(grid, &table);
+            let e = grid_effect(grid, &meta.method, &table);
+            effect.kept_span += e.kept_span;
+            effect.occupied_untightened += e.occupied_untightened;
+            effect.occupied_tightened += e.occupied_tightened;
         }
         // Image blocks differ in size; keep the tensor cache from holding one set each.
         release_cached_buffers();
@@ -241,7 +291,12 @@ pub fn render(opts: &RenderOptions) -> Result<RenderSummary> {
         kept_span: nets
             .occupancy
             .as_ref()
-            .map(|_| kept_sum / total_rays.max(1) as f64),
+            .map(|_| effect.kept_span / total_rays.max(1) as f64),
+        coarse_samples_occupied: nets.occupancy.as_ref().map(|_| OccupiedSamples {
+            n_coarse: meta.method.samples.n_coarse,
+            untightened: effect.occupied_untightened / total_rays.max(1) as f64,
+            tightened: effect.occupied_tightened / total_rays.max(1) as f64,
+        }),
     };
     crate::io::write_json(&crate::io::run_dir::render_summary(&opts.out_dir), &summary)?;
     Ok(summary)
