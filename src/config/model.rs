@@ -19,6 +19,7 @@ pub enum ModelKind {
     #[default]
     Mlp,
     Voxel,
+    Hashgrid,
 }
 
 impl ModelKind {
@@ -35,6 +36,37 @@ pub enum Backbone {
     /// A dense grid of raw density and colour, trilinearly interpolated (`kind = "voxel"`):
     /// the smallest second backbone, which proves the seam.
     Voxel(VoxelShape),
+    /// A multiresolution hash encoding with two small MLPs (`kind = "hashgrid"`; Müller et
+    /// al. 2022, instant-NGP).
+    Hashgrid(HashgridShape),
+}
+
+/// The hash grid's shape: `levels` grids from `min_res` to `max_res` cells along each axis
+/// over the cube [−bound, bound]³, each level a table of 2^`log2_table` entries (fewer
+/// where the level's vertices fit one-to-one) of `features` floats.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HashgridShape {
+    pub levels: usize,
+    pub features: usize,
+    pub log2_table: u32,
+    pub min_res: usize,
+    pub max_res: usize,
+    pub bound: f32,
+}
+
+impl HashgridShape {
+    /// The defaults of the optional fields (instant-NGP's L = 16, F = 2, T = 2^19,
+    /// N_min = 16; N_max = 1024 for a scene of bound 1.5), with `bound`, which is required.
+    pub fn with_bound(bound: f32) -> Self {
+        Self {
+            levels: 16,
+            features: 2,
+            log2_table: 19,
+            min_res: 16,
+            max_res: 1024,
+            bound,
+        }
+    }
 }
 
 /// The voxel grid's size: `resolution`³ vertices spanning the cube [−bound, bound]³.
@@ -77,6 +109,20 @@ pub struct ModelConfig {
     pub resolution: Option<usize>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bound: Option<f32>,
+    /// Hash grid (with `bound`, which it shares with the voxel grid): levels, features per
+    /// entry (1, 2, 4 or 8), log2 of each level's table size (10 to 22), coarsest and
+    /// finest resolution (cells along each axis). All optional ([`HashgridShape::with_bound`]
+    /// gives the defaults); not written when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub levels: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log2_table: Option<u32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_res: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_res: Option<usize>,
     /// How the MLP's weights and biases are drawn: `"pytorch"` (PyTorch's default Linear
     /// init, as nerf-pytorch; the default) or `"glorot"` (Glorot-uniform weights, zero
     /// biases, as google/mipnerf). A name here, checked at load ([`Init::NAMES`]), so a
@@ -139,7 +185,93 @@ impl ModelConfig {
         match self.kind {
             ModelKind::Mlp => Ok(Backbone::Mlp(self.mlp_shape(origin, prefix)?)),
             ModelKind::Voxel => Ok(Backbone::Voxel(self.voxel_shape(origin)?)),
+            ModelKind::Hashgrid => Ok(Backbone::Hashgrid(self.hashgrid_shape(origin)?)),
         }
+    }
+
+    /// The hash grid's fields that are set (for the other kinds' refusals), by name.
+    fn hashgrid_fields_set(&self) -> Vec<&'static str> {
+        [
+            ("model.levels", self.levels.is_some()),
+            ("model.features", self.features.is_some()),
+            ("model.log2_table", self.log2_table.is_some()),
+            ("model.min_res", self.min_res.is_some()),
+            ("model.max_res", self.max_res.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(n, set)| set.then_some(n))
+        .collect()
+    }
+
+    /// The hash grid's fields, checked; the MLP's and the voxel grid's `resolution` are
+    /// errors here, each named.
+    fn hashgrid_shape(&self, origin: Origin) -> Result<HashgridShape> {
+        let others: Vec<&str> = [
+            ("model.width", self.width.is_some()),
+            ("model.depth", self.depth.is_some()),
+            ("model.skip", self.skip.is_some()),
+            ("model.view_width", self.view_width.is_some()),
+            ("model.resolution", self.resolution.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(n, set)| set.then_some(n))
+        .collect();
+        if !others.is_empty() {
+            bail!(
+                "{}: {} do(es) not apply to kind = \"hashgrid\": remove them",
+                origin.source(),
+                others.join(", ")
+            );
+        }
+        let Some(bound) = self.bound else {
+            bail!(
+                "{}: kind = \"hashgrid\" needs model.bound (the half-size of the cube it spans)",
+                origin.source()
+            );
+        };
+        let d = HashgridShape::with_bound(bound);
+        let levels = check::count(
+            origin,
+            "model.levels",
+            self.levels.unwrap_or(d.levels),
+            1,
+            32,
+        )?;
+        let features = check::one_of(
+            origin,
+            "model.features",
+            self.features.unwrap_or(d.features),
+            &[1, 2, 4, 8],
+        )?;
+        let log2_table = check::count(
+            origin,
+            "model.log2_table",
+            self.log2_table.unwrap_or(d.log2_table) as usize,
+            10,
+            22,
+        )? as u32;
+        let min_res = check::count(
+            origin,
+            "model.min_res",
+            self.min_res.unwrap_or(d.min_res),
+            2,
+            1 << 16,
+        )?;
+        let max_res = check::count(
+            origin,
+            "model.max_res",
+            self.max_res.unwrap_or(d.max_res),
+            min_res,
+            1 << 19,
+        )?;
+        Ok(HashgridShape {
+            levels,
+            features,
+            log2_table,
+            min_res,
+            max_res,
+            bound: check::positive(origin, "model.bound", bound, 1e4)?,
+        })
     }
 
     /// The voxel grid's fields, checked; the MLP's are errors here.
@@ -150,6 +282,14 @@ impl ModelConfig {
                 "{}: model.width / depth / skip / view_width do not apply to kind = \"voxel\": \
                  remove them",
                 origin.source()
+            );
+        }
+        let hashgrid = self.hashgrid_fields_set();
+        if !hashgrid.is_empty() {
+            bail!(
+                "{}: {} (hash grid) do(es) not apply to kind = \"voxel\": remove them",
+                origin.source(),
+                hashgrid.join(", ")
             );
         }
         let (Some(resolution), Some(bound)) = (self.resolution, self.bound) else {
@@ -176,10 +316,16 @@ impl ModelConfig {
                 origin.source()
             ),
         };
+        let mut others = Vec::new();
         if self.resolution.is_some() || self.bound.is_some() {
+            others.push("model.resolution / bound");
+        }
+        others.extend(self.hashgrid_fields_set());
+        if !others.is_empty() {
             bail!(
-                "{}: model.resolution / bound do not apply to kind = \"mlp\": remove them",
-                origin.source()
+                "{}: {} do(es) not apply to kind = \"mlp\": remove them",
+                origin.source(),
+                others.join(", ")
             );
         }
         let width = need("width", self.width)?;

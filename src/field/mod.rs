@@ -8,7 +8,8 @@
 //! is built in one place, [`build`].
 //!
 //! The backbones: NeRF's MLP on positional encodings ([`mlp_field`], over the fused network
-//! of [`mlp`] and [`fused`]), and a dense voxel grid ([`voxel`]). The modules below them:
+//! of [`mlp`] and [`fused`]), a dense voxel grid ([`voxel`]), and a multiresolution hash
+//! grid with two small MLPs ([`hashgrid`], instant-NGP's). The modules below them:
 //! the input encodings and their guards ([`encoding`], [`inputs`]), the output activations
 //! ([`activations`]), and a method's coarse and fine fields ([`networks`]). The vector code
 //! they run on (the products, the sine and cosine, the octaves, the instruction set) is
@@ -18,6 +19,7 @@
 pub mod activations;
 pub mod encoding;
 pub mod fused;
+pub mod hashgrid;
 pub mod inputs;
 pub mod mlp;
 pub mod mlp_field;
@@ -122,5 +124,6 @@ pub fn build(backbone: &Backbone, encoding: Encoding, seed: u64) -> Result<Box<d
     Ok(match backbone {
         Backbone::Mlp(shape) => Box::new(mlp_field::MlpField::new(encoding, shape, seed)?),
         Backbone::Voxel(shape) => Box::new(voxel::VoxelGrid::new(shape, seed)),
+        Backbone::Hashgrid(shape) => Box::new(hashgrid::HashGrid::new(shape, seed)),
     })
 }

@@ -1,0 +1,566 @@
+//! A multiresolution hash-grid backbone (`[model] kind = "hashgrid"`), after Müller et al.
+//! 2022 ("Instant Neural Graphics Primitives with a Multiresolution Hash Encoding").
+//!
+//! The encoding: `L` grids over the cube [−bound, bound]³ (mapped to [0, 1]³), level l of
+//! N_l = ⌊N_min·b^l⌋ cells along each axis with b = exp((ln N_max − ln N_min)/(L − 1)). Each
+//! level keeps a table of F floats per entry: one entry per vertex where the level's
+//! (N_l + 1)³ vertices fit in the table size T (dense, x fastest), otherwise T entries
+//! indexed by the paper's spatial hash (x₀·1 ⊕ x₁·2654435761 ⊕ x₂·805459861) mod T in
+//! wrapping u32 arithmetic. A position's features at a level are the trilinear
+//! interpolation of its cell's eight corners; the L·F features of all levels are the
+//! density MLP's input. Outside the cube the encoding is zero, with zero gradient.
+//!
+//! The two MLPs (the paper's NeRF network, smaller than NeRF's): density L·F → 64 (ReLU)
+//! → 16, whose output 0 is the raw density; colour [those 16, the real spherical harmonics
+//! of the view direction up to band 3 (16 coefficients)] → 64 (ReLU) → 64 (ReLU) → 3 raw
+//! colour. The method's activations are applied outside, as for every backbone.
+//!
+//! Plain f32 row loops, rows in fixed chunks of [`CHUNK`] spread over rayon; the backward
+//! sums each chunk's weight gradients in chunk order and scatters the table gradients row
+//! by row in row order, so the bits do not depend on the thread count.
+
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+use crate::config::HashgridShape;
+use crate::field::{Field, FieldCost, Param, PassTimes, SampleGeometry, Upstream};
+use crate::ray::volume::Spacing;
+
+/// Rows per unit of parallel work (fixed: the chunks, not the threads, set the order of
+/// the sums).
+pub const CHUNK: usize = 128;
+/// Hidden width of both MLPs.
+const HIDDEN: usize = 64;
+/// Outputs of the density MLP (output 0 is the raw density) and inputs of the colour MLP
+/// taken from it.
+const GEO: usize = 16;
+/// Spherical-harmonic coefficients of the view direction (bands 0 to 3).
+pub const SH: usize = 16;
+/// Range of the table entries' initial values, U(−INIT_TABLE, INIT_TABLE) (the paper's).
+const INIT_TABLE: f32 = 1e-4;
+/// Initial bias of the raw-density output: positive, so that NeRF's ReLU passes gradient
+/// at the start.
+const INIT_DENSITY_BIAS: f32 = 0.1;
+
+/// The paper's hash primes (the first is 1).
+pub const PRIMES: [u32; 3] = [1, 2_654_435_761, 805_459_861];
+
+/// The stable names of the parameters, in `params_mut` order.
+pub const NAMES: [&str; 11] = [
+    "hashgrid.table",
+    "hashgrid.density.w0",
+    "hashgrid.density.b0",
+    "hashgrid.density.w1",
+    "hashgrid.density.b1",
+    "hashgrid.colour.w0",
+    "hashgrid.colour.b0",
+    "hashgrid.colour.w1",
+    "hashgrid.colour.b1",
+    "hashgrid.colour.w2",
+    "hashgrid.colour.b2",
+];
+
+/// The layers (fan-in, fan-out, ReLU after) for `inputs` encoding features.
+fn layers(inputs: usize) -> [(usize, usize, bool); 5] {
+    [
+        (inputs, HIDDEN, true),
+        (HIDDEN, GEO, false),
+        (GEO + SH, HIDDEN, true),
+        (HIDDEN, HIDDEN, true),
+        (HIDDEN, 3, false),
+    ]
+}
+
+/// The spatial hash of a vertex's integer coordinates into a table of 2^`log2_table`.
+#[inline]
+pub fn spatial_hash(v: [u32; 3], log2_table: u32) -> u32 {
+    let h =
+        v[0].wrapping_mul(PRIMES[0]) ^ v[1].wrapping_mul(PRIMES[1]) ^ v[2].wrapping_mul(PRIMES[2]);
+    h & ((1u32 << log2_table) - 1)
+}
+
+/// The cells along each axis of every level: N_l = ⌊N_min·b^l⌋ computed in f64, with a
+/// relative guard of 1e−9 so that the finest level is N_max and not N_max − 1 by rounding.
+pub fn level_resolutions(shape: &HashgridShape) -> Vec<usize> {
+    let (lo, hi) = ((shape.min_res as f64).ln(), (shape.max_res as f64).ln());
+    let growth = if shape.levels > 1 {
+        (hi - lo) / (shape.levels - 1) as f64
+    } else {
+        0.0
+    };
+    (0..shape.levels)
+        .map(|l| ((lo + growth * l as f64).exp() * (1.0 + 1e-9)).floor() as usize)
+        .collect()
+}
+
+/// One level of the grid: its resolution, entries, where its entries start in the table
+/// (floats), and whether it is indexed one-to-one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Level {
+    pub res: usize,
+    pub entries: usize,
+    pub offset: usize,
+    pub dense: bool,
+}
+
+/// The levels of `shape`: a level whose (N + 1)³ vertices fit in 2^`log2_table` entries
+/// keeps exactly that many, the others the full table.
+pub fn level_layout(shape: &HashgridShape) -> Vec<Level> {
+    let table = 1usize << shape.log2_table;
+    let mut offset = 0;
+    level_resolutions(shape)
+        .into_iter()
+        .map(|res| {
+            let vertices = (res as u64 + 1).pow(3);
+            let dense = vertices <= table as u64;
+            let entries = if dense { vertices as usize } else { table };
+            let level = Level {
+                res,
+                entries,
+                offset,
+                dense,
+            };
+            offset += entries * shape.features;
+            level
+        })
+        .collect()
+}
+
+/// The real spherical harmonics of a unit direction, bands 0 to 3, index l² + l + m (the
+/// Condon–Shortley phase, the convention of the paper's implementation).
+pub fn sh_basis(d: [f32; 3]) -> [f32; SH] {
+    let [x, y, z] = d;
+    let (xx, yy, zz) = (x * x, y * y, z * z);
+    [
+        0.282_094_8,
+        -0.488_602_52 * y,
+        0.488_602_52 * z,
+        -0.488_602_52 * x,
+        1.092_548_4 * x * y,
+        -1.092_548_4 * y * z,
+        0.946_174_7 * zz - 0.315_391_57,
+        -1.092_548_4 * x * z,
+        0.546_274_2 * (xx - yy),
+        0.590_043_6 * y * (yy - 3.0 * xx),
+        2.890_611_4 * x * y * z,
+        0.457_045_8 * y * (1.0 - 5.0 * zz),
+        0.373_176_33 * z * (5.0 * zz - 3.0),
+        0.457_045_8 * x * (1.0 - 5.0 * zz),
+        1.445_305_7 * z * (xx - yy),
+        0.590_043_6 * x * (3.0 * yy - xx),
+    ]
+}
+
+/// One flat parameter buffer.
+#[derive(Clone)]
+struct Buf(Vec<f32>);
+
+impl Param for Buf {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn read(&self) -> Vec<f32> {
+        self.0.clone()
+    }
+    fn write(&mut self, values: &[f32]) {
+        self.0.copy_from_slice(values);
+    }
+}
+
+/// The eight table offsets (floats) and trilinear weights of a position at one level.
+type Corners = [(usize, f32); 8];
+
+/// The hash grid and its two MLPs. Parameters in [`NAMES`] order: the table, then each
+/// layer's weights (fan-in × fan-out, fan-out fastest) and biases.
+#[derive(Clone)]
+pub struct HashGrid {
+    shape: HashgridShape,
+    levels: Vec<Level>,
+    params: Vec<Buf>,
+}
+
+/// What one chunk's forward keeps for its backward: per row the encoding, the SH basis, and
+/// every layer's output (after its ReLU).
+struct Kept {
+    enc: Vec<f32>,
+    sh: Vec<f32>,
+    acts: [Vec<f32>; 5],
+}
+
+impl HashGrid {
+    /// A seeded hash grid: table entries U(±1e−4) (the paper's), weights He-uniform
+    /// U(±√(6/fan_in)), biases zero except the raw density's ([`INIT_DENSITY_BIAS`]).
+    pub fn new(shape: &HashgridShape, seed: u64) -> Self {
+        let levels = level_layout(shape);
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+        let entries: usize = levels.iter().map(|l| l.entries * shape.features).sum();
+        let table: Vec<f32> = (0..entries)
+            .map(|_| rng.gen_range(-INIT_TABLE..INIT_TABLE))
+            .collect();
+        let mut params = vec![Buf(table)];
+        for (k, (fan_in, fan_out, _)) in layers(levels.len() * shape.features)
+            .into_iter()
+            .enumerate()
+        {
+            let a = (6.0 / fan_in as f32).sqrt();
+            params.push(Buf((0..fan_in * fan_out)
+                .map(|_| rng.gen_range(-a..a))
+                .collect()));
+            let mut bias = vec![0f32; fan_out];
+            if k == 1 {
+                bias[0] = INIT_DENSITY_BIAS;
+            }
+            params.push(Buf(bias));
+        }
+        Self {
+            shape: *shape,
+            levels,
+            params,
+        }
+    }
+
+    /// Features of the encoding per row (L·F).
+    pub fn encoding_width(&self) -> usize {
+        self.levels.len() * self.shape.features
+    }
+
+    /// The levels (resolution, entries, offset, dense).
+    pub fn levels(&self) -> &[Level] {
+        &self.levels
+    }
+
+    /// Corners of `p` at every level into `out` (L entries); false outside the cube (or for
+    /// a non-finite position).
+    fn corners(&self, p: [f32; 3], out: &mut [Corners]) -> bool {
+        let mut unit = [0f32; 3];
+        for c in 0..3 {
+            let u = (p[c] + self.shape.bound) / (2.0 * self.shape.bound);
+            if !(0.0..=1.0).contains(&u) {
+                return false;
+            }
+            unit[c] = u;
+        }
+        let f = self.shape.features;
+        for (level, o) in self.levels.iter().zip(out.iter_mut()) {
+            let n = level.res;
+            let mut base = [0u32; 3];
+            let mut frac = [0f32; 3];
+            for c in 0..3 {
+                let g = unit[c] * n as f32;
+                let i = (g.floor() as usize).min(n - 1);
+                base[c] = i as u32;
+                frac[c] = g - i as f32;
+            }
+            for (k, slot) in o.iter_mut().enumerate() {
+                let bit = |c: usize| ((k >> c) & 1) as u32;
+                let v = [base[0] + bit(0), base[1] + bit(1), base[2] + bit(2)];
+                let w: f32 = (0..3)
+                    .map(|c| if bit(c) == 1 { frac[c] } else { 1.0 - frac[c] })
+                    .product();
+                let entry = if level.dense {
+                    let s = n + 1;
+                    (v[2] as usize * s + v[1] as usize) * s + v[0] as usize
+                } else {
+                    spatial_hash(v, self.shape.log2_table) as usize
+                };
+                *slot = (level.offset + entry * f, w);
+            }
+        }
+        true
+    }
+
+    /// The encoding of one position (L·F features, level-major): zero outside the cube.
+    pub fn encode(&self, p: [f32; 3]) -> Vec<f32> {
+        let mut out = vec![0f32; self.encoding_width()];
+        let mut cs = vec![[(0usize, 0f32); 8]; self.levels.len()];
+        self.encode_into(p, &mut cs, &mut out);
+        out
+    }
+
+    fn encode_into(&self, p: [f32; 3], cs: &mut [Corners], out: &mut [f32]) {
+        out.fill(0.0);
+        if !self.corners(p, cs) {
+            return;
+        }
+        let f = self.shape.features;
+        let table = &self.params[0].0;
+        for (l, corners) in cs.iter().enumerate() {
+            let o = &mut out[l * f..(l + 1) * f];
+            for &(at, w) in corners {
+                for (j, v) in o.iter_mut().enumerate() {
+                    *v += w * table[at + j];
+                }
+            }
+        }
+    }
+
+    /// Each evaluation's position and unit view direction, in row order.
+    fn rows(at: SampleGeometry) -> Vec<([f32; 3], [f32; 3])> {
+        let (rays, samples) = (at.rays, at.samples);
+        let evals = samples.evals_per_ray();
+        let mut out = Vec::with_capacity(at.len());
+        for r in 0..rays.len() {
+            let (o, d, v) = (rays.origins[r], rays.directions[r], rays.viewdir(r));
+            let t = samples.ray(r);
+            for k in 0..evals {
+                let tk = match samples.spacing {
+                    Spacing::Points => t[k],
+                    Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
+                };
+                out.push(([0, 1, 2].map(|c| o[c] + tk * d[c]), v));
+            }
+        }
+        out
+    }
+
+    /// One layer over `rows` rows: y = x·W + b, ReLU'd when `relu`.
+    fn layer(&self, k: usize, x: &[f32], rows: usize, y: &mut Vec<f32>) {
+        let (fan_in, fan_out, relu) = layers(self.encoding_width())[k];
+        let (w, b) = (&self.params[1 + 2 * k].0, &self.params[2 + 2 * k].0);
+        y.clear();
+        y.resize(rows * fan_out, 0.0);
+        for (xr, yr) in x.chunks_exact(fan_in).zip(y.chunks_exact_mut(fan_out)) {
+            yr.copy_from_slice(b);
+            for (&xi, wr) in xr.iter().zip(w.chunks_exact(fan_out)) {
+                if xi != 0.0 {
+                    for (o, &wv) in yr.iter_mut().zip(wr) {
+                        *o += xi * wv;
+                    }
+                }
+            }
+            if relu {
+                for o in yr.iter_mut() {
+                    *o = o.max(0.0);
+                }
+            }
+        }
+    }
+
+    /// The forward of one chunk of rows, keeping what the backward needs.
+    fn forward_chunk(&self, rows: &[([f32; 3], [f32; 3])]) -> Kept {
+        let (n, width) = (rows.len(), self.encoding_width());
+        let mut enc = vec![0f32; n * width];
+        let mut sh = vec![0f32; n * SH];
+        let mut cs = vec![[(0usize, 0f32); 8]; self.levels.len()];
+        for (i, &(p, d)) in rows.iter().enumerate() {
+            self.encode_into(p, &mut cs, &mut enc[i * width..(i + 1) * width]);
+            sh[i * SH..(i + 1) * SH].copy_from_slice(&sh_basis(d));
+        }
+        let mut acts: [Vec<f32>; 5] = Default::default();
+        self.layer(0, &enc, n, &mut acts[0]);
+        let (a0, rest) = acts.split_at_mut(1);
+        self.layer(1, &a0[0], n, &mut rest[0]);
+        let mut colour_in = Vec::with_capacity(n * (GEO + SH));
+        for i in 0..n {
+            colour_in.extend_from_slice(&rest[0][i * GEO..(i + 1) * GEO]);
+            colour_in.extend_from_slice(&sh[i * SH..(i + 1) * SH]);
+        }
+        self.layer(2, &colour_in, n, &mut rest[1]);
+        let (a2, rest) = rest.split_at_mut(2);
+        self.layer(3, &a2[1], n, &mut rest[0]);
+        let (a3, rest) = rest.split_at_mut(1);
+        self.layer(4, &a3[0], n, &mut rest[0]);
+        Kept { enc, sh, acts }
+    }
+
+    /// Raw density and colour of a chunk's forward.
+    fn outputs(kept: &Kept, sigma: &mut [f32], rgb: &mut [f32]) {
+        for (i, s) in sigma.iter_mut().enumerate() {
+            *s = kept.acts[1][i * GEO];
+        }
+        rgb.copy_from_slice(&kept.acts[4]);
+    }
+
+    /// The backward of one layer over a chunk: `gy` (rows × fan-out, already through the
+    /// ReLU's mask) adds x ⊗ gy to the weight gradient and gy to the bias's; returns the
+    /// gradient of the layer's input.
+    fn layer_backward(
+        &self,
+        k: usize,
+        x: &[f32],
+        gy: &[f32],
+        gw: &mut [f32],
+        gb: &mut [f32],
+    ) -> Vec<f32> {
+        let (fan_in, fan_out, _) = layers(self.encoding_width())[k];
+        let w = &self.params[1 + 2 * k].0;
+        let rows = gy.len() / fan_out;
+        let mut gx = vec![0f32; rows * fan_in];
+        for ((xr, gyr), gxr) in x
+            .chunks_exact(fan_in)
+            .zip(gy.chunks_exact(fan_out))
+            .zip(gx.chunks_exact_mut(fan_in))
+        {
+            for (b, &g) in gb.iter_mut().zip(gyr) {
+                *b += g;
+            }
+            for ((&xi, wr), (gwr, gxi)) in xr
+                .iter()
+                .zip(w.chunks_exact(fan_out))
+                .zip(gw.chunks_exact_mut(fan_out).zip(gxr.iter_mut()))
+            {
+                let mut acc = 0f32;
+                for ((gwv, &wv), &g) in gwr.iter_mut().zip(wr).zip(gyr) {
+                    *gwv += xi * g;
+                    acc += wv * g;
+                }
+                *gxi = acc;
+            }
+        }
+        gx
+    }
+
+    /// Zeroes `g` where the layer's (ReLU'd) output `y` is not positive.
+    fn relu_mask(g: &mut [f32], y: &[f32]) {
+        for (g, &y) in g.iter_mut().zip(y) {
+            if y <= 0.0 {
+                *g = 0.0;
+            }
+        }
+    }
+
+    /// The backward of one chunk: the MLP gradients (one buffer per MLP parameter, in
+    /// [`NAMES`] order after the table) and the gradient of each row's encoding.
+    fn backward_chunk(&self, kept: &Kept, gs: &[f32], gc: &[f32]) -> (Vec<Vec<f32>>, Vec<f32>) {
+        let n = gs.len();
+        let mut grads: Vec<Vec<f32>> = self.params[1..]
+            .iter()
+            .map(|p| vec![0f32; p.0.len()])
+            .collect();
+        let mut colour_in = Vec::with_capacity(n * (GEO + SH));
+        for i in 0..n {
+            colour_in.extend_from_slice(&kept.acts[1][i * GEO..(i + 1) * GEO]);
+            colour_in.extend_from_slice(&kept.sh[i * SH..(i + 1) * SH]);
+        }
+        let back = |k: usize, x: &[f32], gy: &[f32], grads: &mut Vec<Vec<f32>>| {
+            let (w, b) = grads.split_at_mut(2 * k + 1);
+            self.layer_backward(k, x, gy, &mut w[2 * k], &mut b[0])
+        };
+        let mut g = back(4, &kept.acts[3], gc, &mut grads);
+        Self::relu_mask(&mut g, &kept.acts[3]);
+        let mut g = back(3, &kept.acts[2], &g, &mut grads);
+        Self::relu_mask(&mut g, &kept.acts[2]);
+        let g_in = back(2, &colour_in, &g, &mut grads);
+        // The density MLP's outputs feed the colour MLP; output 0 is also the raw density.
+        let mut g_geo = vec![0f32; n * GEO];
+        for i in 0..n {
+            g_geo[i * GEO..(i + 1) * GEO]
+                .copy_from_slice(&g_in[i * (GEO + SH)..i * (GEO + SH) + GEO]);
+            g_geo[i * GEO] += gs[i];
+        }
+        let mut g = back(1, &kept.acts[0], &g_geo, &mut grads);
+        Self::relu_mask(&mut g, &kept.acts[0]);
+        let g_enc = back(0, &kept.enc, &g, &mut grads);
+        (grads, g_enc)
+    }
+}
+
+impl Field for HashGrid {
+    fn clone_box(&self) -> Box<dyn Field> {
+        Box::new(self.clone())
+    }
+
+    fn num_params(&self) -> usize {
+        self.params.iter().map(|p| p.0.len()).sum()
+    }
+
+    fn params_mut(&mut self) -> Vec<(String, &mut dyn Param)> {
+        NAMES
+            .iter()
+            .zip(self.params.iter_mut())
+            .map(|(n, p)| (n.to_string(), p as &mut dyn Param))
+            .collect()
+    }
+
+    fn forward(&self, at: SampleGeometry) -> (Vec<f32>, Vec<f32>) {
+        let rows = Self::rows(at);
+        let (mut sigma, mut rgb) = (vec![0f32; rows.len()], vec![0f32; 3 * rows.len()]);
+        rows.par_chunks(CHUNK)
+            .zip(
+                sigma
+                    .par_chunks_mut(CHUNK)
+                    .zip(rgb.par_chunks_mut(3 * CHUNK)),
+            )
+            .for_each(|(r, (s, c))| Self::outputs(&self.forward_chunk(r), s, c));
+        (sigma, rgb)
+    }
+
+    fn forward_backward(
+        &mut self,
+        at: SampleGeometry,
+        upstream: &mut Upstream,
+        grad_acc: &mut [Vec<f32>],
+    ) -> PassTimes {
+        let t0 = Instant::now();
+        let rows = Self::rows(at);
+        let n = rows.len();
+        let this = &*self;
+        let kept: Vec<Kept> = rows
+            .par_chunks(CHUNK)
+            .map(|r| this.forward_chunk(r))
+            .collect();
+        let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
+        for (i, k) in kept.iter().enumerate() {
+            let m = k.sh.len() / SH;
+            Self::outputs(
+                k,
+                &mut sigma[i * CHUNK..i * CHUNK + m],
+                &mut rgb[3 * i * CHUNK..3 * (i * CHUNK + m)],
+            );
+        }
+        let forward = t0.elapsed().as_secs_f64();
+        let (gs, gc) = upstream(&sigma, &rgb);
+        let t1 = Instant::now();
+        let parts: Vec<(Vec<Vec<f32>>, Vec<f32>)> = kept
+            .par_iter()
+            .zip(gs.par_chunks(CHUNK).zip(gc.par_chunks(3 * CHUNK)))
+            .map(|(k, (s, c))| this.backward_chunk(k, s, c))
+            .collect();
+        // The weight gradients, chunk by chunk in chunk order.
+        for (grads, _) in &parts {
+            for (acc, g) in grad_acc[1..].iter_mut().zip(grads) {
+                for (a, &v) in acc.iter_mut().zip(g) {
+                    *a += v;
+                }
+            }
+        }
+        // The table: each row's encoding gradient to its corners by the same weights, row
+        // by row in row order.
+        let (width, f) = (this.encoding_width(), this.shape.features);
+        let table = &mut grad_acc[0];
+        let mut cs = vec![[(0usize, 0f32); 8]; this.levels.len()];
+        for (chunk, (_, g_enc)) in rows.chunks(CHUNK).zip(&parts) {
+            for (&(p, _), g) in chunk.iter().zip(g_enc.chunks_exact(width)) {
+                if !this.corners(p, &mut cs) {
+                    continue;
+                }
+                for (l, corners) in cs.iter().enumerate() {
+                    let gl = &g[l * f..(l + 1) * f];
+                    for &(at, w) in corners {
+                        for (j, &v) in gl.iter().enumerate() {
+                            table[at + j] += w * v;
+                        }
+                    }
+                }
+            }
+        }
+        PassTimes {
+            encoding: 0.0,
+            forward,
+            backward: t1.elapsed().as_secs_f64(),
+        }
+    }
+
+    fn cost(&self) -> Option<FieldCost> {
+        let macs: usize = layers(self.encoding_width())
+            .iter()
+            .map(|(i, o, _)| i * o)
+            .sum();
+        Some(FieldCost {
+            macs_per_sample: macs + 8 * self.encoding_width(),
+            kept_floats_per_row: self.encoding_width() + SH + 2 * HIDDEN + GEO + HIDDEN + 3,
+        })
+    }
+}
