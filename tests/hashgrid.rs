@@ -1,0 +1,666 @@
+//! The hash-grid backbone (Müller et al. 2022): its level resolutions and spatial hash
+//! against u64/f64 references of the paper's formulas; its encoding against an f64
+//! reference that recomputes the corners, the table indices and the trilinear weights (and
+//! is zero outside the cube); the degree-4 real spherical harmonics against their
+//! definition from associated Legendre functions, and their orthonormality by quadrature
+//! on a Fibonacci sphere; the gradients of every parameter against central finite
+//! differences of an f64 reference of the whole field (itself held to the field's forward
+//! at the same rows; in f64 a step of 1e−6 is free of the f32 forward's rounding and of
+//! ReLU kinks, which spoil differences of the f32 forward at any step); the same bits
+//! from the same pass twice and on 1 and 3 threads; the preset fields checked per kind;
+//! and a run of the train binary on the embedded scene that beats the background-only
+//! PSNR at every scale by 8 dB (measured 12.4 to 13.9 dB), then renders.
+//!
+//! Swapped hash primes fail the hash, encoding and gradient tests; a corner dropped from
+//! the table's backward, or a ReLU mask left out, fails the gradient test.
+
+mod common;
+use common::{ok, prep_embedded, s, temp_dir};
+
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+
+use msnerf::config::{load_preset, Backbone, HashgridShape};
+use msnerf::data::manifest::RayTable;
+use msnerf::field::hashgrid::{level_layout, level_resolutions, sh_basis, spatial_hash, HashGrid};
+use msnerf::field::{Field, SampleGeometry};
+use msnerf::method::Method;
+use msnerf::ray::batch::RayBatch;
+use msnerf::ray::sampling::Samples;
+use msnerf::stages::bench::synthetic_rays;
+
+/// A small grid with dense and hashed levels: resolutions 4 … 64 in 6 levels, 2^10 entries.
+const SHAPE: HashgridShape = HashgridShape {
+    levels: 6,
+    features: 2,
+    log2_table: 10,
+    min_res: 4,
+    max_res: 64,
+    bound: 1.5,
+};
+
+fn rng(seed: u64) -> rand_pcg::Pcg64 {
+    rand_pcg::Pcg64::seed_from_u64(seed)
+}
+
+/// Rays towards the origin from radius 4 with their coarse samples, for `method`.
+fn geometry(method: &str, rays: usize, seed: u64) -> (RayBatch, Samples) {
+    let m = Method::load(method, &load_preset("cpu").unwrap()).unwrap();
+    let table: RayTable = synthetic_rays(rays, seed);
+    let batch = RayBatch::slice(&table, 0..rays);
+    let samples = m.coarse_samples(&batch, Some(seed));
+    (batch, samples)
+}
+
+/// The reference resolutions: ⌊N_min·b^l⌋ with b = (N_max/N_min)^(1/(L−1)) (a relative
+/// 1e−9 so that b^(L−1) rounding below N_max/N_min does not floor to N_max − 1).
+fn reference_resolutions(sh: &HashgridShape) -> Vec<u64> {
+    let b = if sh.levels > 1 {
+        (sh.max_res as f64 / sh.min_res as f64).powf(1.0 / (sh.levels - 1) as f64)
+    } else {
+        1.0
+    };
+    (0..sh.levels)
+        .map(|l| (sh.min_res as f64 * b.powi(l as i32) * (1.0 + 1e-9)).floor() as u64)
+        .collect()
+}
+
+/// The reference hash, in u64: (x·1 ⊕ y·2654435761 ⊕ z·805459861) mod 2^32 mod T.
+fn reference_hash(v: [u64; 3], log2_table: u32) -> u64 {
+    let m = 1u64 << 32;
+    let h = ((v[0] % m) ^ ((v[1] * 2_654_435_761) % m) ^ ((v[2] * 805_459_861) % m)) % m;
+    h % (1u64 << log2_table)
+}
+
+#[test]
+fn level_resolutions_and_the_hash_follow_the_paper() {
+    let default = HashgridShape::with_bound(1.5);
+    for sh in [SHAPE, default, HashgridShape { levels: 1, ..SHAPE }] {
+        let want = reference_resolutions(&sh);
+        let got: Vec<u64> = level_resolutions(&sh).iter().map(|&r| r as u64).collect();
+        assert_eq!(got, want, "{sh:?}");
+        assert_eq!(got[0], sh.min_res as u64);
+        if sh.levels > 1 {
+            assert_eq!(*got.last().unwrap(), sh.max_res as u64);
+        }
+        // Dense where the level's vertices fit the table, else the full table.
+        let t = 1u64 << sh.log2_table;
+        let mut offset = 0u64;
+        for (level, &n) in level_layout(&sh).iter().zip(&want) {
+            let v = (n + 1).pow(3);
+            assert_eq!(level.dense, v <= t, "{sh:?} level {n}");
+            assert_eq!(level.entries as u64, v.min(t));
+            assert_eq!(level.offset as u64, offset);
+            offset += v.min(t) * sh.features as u64;
+        }
+    }
+    // The default grid: 16 levels from 16 to 1024, of which the first six (up to 64³ cells,
+    // 65³ ≤ 2^19 vertices) are dense.
+    let l = level_layout(&default);
+    assert_eq!(l.iter().filter(|l| l.dense).count(), 6, "{l:?}");
+    assert!(l[5].dense && l[5].res == 64 && !l[6].dense);
+    let mut r = rng(1);
+    for _ in 0..10_000 {
+        let v: [u32; 3] = [r.gen(), r.gen(), r.gen()].map(|x: u32| x >> r.gen_range(0..32));
+        for log2 in [10, 14, 19, 22] {
+            let want = reference_hash(v.map(u64::from), log2);
+            assert_eq!(spatial_hash(v, log2) as u64, want, "{v:?} into 2^{log2}");
+        }
+    }
+}
+
+/// The f64 reference encoding of `p` on a grid of `shape` with table `table`.
+fn reference_encoding(sh: &HashgridShape, table: &[f64], p: [f64; 3]) -> Vec<f64> {
+    let f = sh.features;
+    let mut out = vec![0f64; sh.levels * f];
+    let b = sh.bound as f64;
+    let u = p.map(|v| (v + b) / (2.0 * b));
+    if u.iter().any(|u| !(0.0..=1.0).contains(u)) {
+        return out;
+    }
+    let t = 1u64 << sh.log2_table;
+    let mut offset = 0u64;
+    for (l, n) in reference_resolutions(sh).into_iter().enumerate() {
+        let dense = (n + 1).pow(3) <= t;
+        for dx in 0..2u64 {
+            for dy in 0..2u64 {
+                for dz in 0..2u64 {
+                    let mut w = 1.0;
+                    let mut v = [0u64; 3];
+                    for (c, d) in [dx, dy, dz].into_iter().enumerate() {
+                        let g = u[c] * n as f64;
+                        let i = (g.floor() as u64).min(n - 1);
+                        let frac = g - i as f64;
+                        v[c] = i + d;
+                        w *= if d == 1 { frac } else { 1.0 - frac };
+                    }
+                    let entry = if dense {
+                        v[0] + (n + 1) * (v[1] + (n + 1) * v[2])
+                    } else {
+                        reference_hash(v, sh.log2_table)
+                    };
+                    for j in 0..f {
+                        let at = (offset + entry * f as u64) as usize + j;
+                        out[l * f + j] += w * table[at];
+                    }
+                }
+            }
+        }
+        offset += (n + 1).pow(3).min(t) * f as u64;
+    }
+    out
+}
+
+/// Writes U(−a, a) into every parameter of `grid` (so that the table's entries matter).
+fn randomise(grid: &mut HashGrid, a: f32, seed: u64) {
+    let mut r = rng(seed);
+    for (_, p) in grid.params_mut() {
+        let v: Vec<f32> = (0..p.len()).map(|_| r.gen_range(-a..a)).collect();
+        p.write(&v);
+    }
+}
+
+#[test]
+fn the_encoding_matches_an_f64_reference_and_is_zero_outside() {
+    for sh in [
+        SHAPE,
+        HashgridShape {
+            features: 4,
+            log2_table: 12,
+            ..SHAPE
+        },
+    ] {
+        let mut grid = HashGrid::new(&sh, 3);
+        randomise(&mut grid, 1.0, 4);
+        let table = grid.params_mut()[0].1.read();
+        let mut r = rng(5);
+        let mut worst = 0f64;
+        for k in 0..4000 {
+            // Inside, outside, and on the cube's faces and corners.
+            let p: [f32; 3] = match k % 4 {
+                0 | 1 => [0; 3].map(|_| r.gen_range(-1.5f32..1.5)),
+                2 => [0; 3].map(|_| r.gen_range(-3f32..3.0)),
+                _ => [0; 3].map(|_| [-1.5f32, 1.5, r.gen_range(-1.5f32..1.5)][r.gen_range(0..3)]),
+            };
+            let got = grid.encode(p);
+            let table64: Vec<f64> = table.iter().map(|&v| v as f64).collect();
+            let want = reference_encoding(&sh, &table64, p.map(f64::from));
+            let outside = p.iter().any(|v| v.abs() > 1.5);
+            for (j, (&g, &w)) in got.iter().zip(&want).enumerate() {
+                if outside {
+                    assert_eq!(g, 0.0, "{p:?} outside: feature {j}");
+                }
+                let err = (g as f64 - w).abs();
+                worst = worst.max(err);
+                assert!(err < 1e-4, "{sh:?} at {p:?} feature {j}: {g} vs {w}");
+            }
+        }
+        eprintln!("{sh:?}: worst encoding error {worst:.2e}");
+    }
+    // Non-finite positions encode to zero.
+    let grid = HashGrid::new(&SHAPE, 0);
+    for p in [[f32::NAN, 0.0, 0.0], [0.0, f32::INFINITY, 0.0]] {
+        assert!(grid.encode(p).iter().all(|&v| v == 0.0));
+    }
+}
+
+/// Real spherical harmonics from their definition, in f64: associated Legendre functions
+/// with the Condon–Shortley phase, √2·K·cos(mφ)·P_l^m for m > 0, √2·K·sin(|m|φ)·P_l^|m|
+/// for m < 0, index l² + l + m.
+fn reference_sh(d: [f64; 3]) -> Vec<f64> {
+    let (x, y, z) = (d[0], d[1], d[2]);
+    let ct = z;
+    let st = (x * x + y * y).sqrt();
+    let phi = y.atan2(x);
+    let fact = |n: u64| (1..=n).map(|k| k as f64).product::<f64>();
+    let legendre = |l: i64, m: i64| -> f64 {
+        // P_m^m, then the recurrence in l.
+        let mut pmm = 1.0;
+        for k in 1..=m {
+            pmm *= -((2 * k - 1) as f64) * st;
+        }
+        if l == m {
+            return pmm;
+        }
+        let mut p1 = ct * (2 * m + 1) as f64 * pmm;
+        let mut p0 = pmm;
+        for ll in (m + 2)..=l {
+            let p2 = ((2 * ll - 1) as f64 * ct * p1 - (ll + m - 1) as f64 * p0) / (ll - m) as f64;
+            p0 = p1;
+            p1 = p2;
+        }
+        p1
+    };
+    let mut out = vec![0f64; 16];
+    for l in 0..4i64 {
+        for m in -l..=l {
+            let am = m.abs();
+            let k = ((2 * l + 1) as f64 / (4.0 * std::f64::consts::PI) * fact((l - am) as u64)
+                / fact((l + am) as u64))
+            .sqrt();
+            let v = match m.cmp(&0) {
+                std::cmp::Ordering::Equal => k * legendre(l, 0),
+                std::cmp::Ordering::Greater => {
+                    2f64.sqrt() * k * (m as f64 * phi).cos() * legendre(l, m)
+                }
+                std::cmp::Ordering::Less => {
+                    2f64.sqrt() * k * (am as f64 * phi).sin() * legendre(l, am)
+                }
+            };
+            out[(l * l + l + m) as usize] = v;
+        }
+    }
+    out
+}
+
+/// `n` nearly uniform unit directions (a Fibonacci sphere).
+fn fibonacci_sphere(n: usize) -> Vec<[f64; 3]> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|i| {
+            let z = 1.0 - (2 * i + 1) as f64 / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let a = golden * i as f64;
+            [r * a.cos(), r * a.sin(), z]
+        })
+        .collect()
+}
+
+#[test]
+fn spherical_harmonics_match_their_definition_and_are_orthonormal() {
+    let mut worst = 0f64;
+    let mut r = rng(9);
+    for _ in 0..2000 {
+        let v: [f64; 3] = [0; 3].map(|_| r.gen_range(-1.0..1.0));
+        let len = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if len < 1e-3 {
+            continue;
+        }
+        let d = v.map(|x| (x / len) as f32);
+        let got = sh_basis(d);
+        let want = reference_sh(d.map(f64::from));
+        for (i, (&g, &w)) in got.iter().zip(&want).enumerate() {
+            let err = (g as f64 - w).abs();
+            worst = worst.max(err);
+            assert!(err < 2e-6, "coefficient {i} at {d:?}: {g} vs {w}");
+        }
+    }
+    eprintln!("worst SH error against the definition: {worst:.2e}");
+    // ∫ Y_i Y_j dω ≈ (4π/n) Σ Y_i Y_j over a Fibonacci sphere.
+    let n = 20_000;
+    let pts = fibonacci_sphere(n);
+    let ys: Vec<[f32; 16]> = pts.iter().map(|p| sh_basis(p.map(|v| v as f32))).collect();
+    let mut worst = 0f64;
+    for i in 0..16 {
+        for j in 0..16 {
+            let sum: f64 = ys.iter().map(|y| y[i] as f64 * y[j] as f64).sum();
+            let integral = sum * 4.0 * std::f64::consts::PI / n as f64;
+            let want = if i == j { 1.0 } else { 0.0 };
+            worst = worst.max((integral - want).abs());
+            assert!(
+                (integral - want).abs() < 1e-3,
+                "∫ Y_{i} Y_{j} = {integral} (want {want})"
+            );
+        }
+    }
+    eprintln!("worst orthonormality error over {n} points: {worst:.2e}");
+}
+
+fn coefficients(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+    let mut r = rng(seed);
+    let a = (0..n).map(|_| r.gen_range(-1.0..1.0)).collect();
+    let b = (0..3 * n).map(|_| r.gen_range(-1.0..1.0)).collect();
+    (a, b)
+}
+
+/// The layers of the two MLPs as the issue specifies them: (fan-in, fan-out, ReLU after).
+fn reference_layers(sh: &HashgridShape) -> [(usize, usize, bool); 5] {
+    let enc = sh.levels * sh.features;
+    [
+        (enc, 64, true),
+        (64, 16, false),
+        (32, 64, true),
+        (64, 64, true),
+        (64, 3, false),
+    ]
+}
+
+/// The field's forward in f64, from the spec: the reference encoding, the density MLP (its
+/// output 0 the raw density), the colour MLP on [its 16 outputs, the reference SH of the
+/// view direction]. `params` in the field's order: the table, then each layer's weights
+/// (fan-in × fan-out, fan-out fastest) and biases.
+fn reference_field(sh: &HashgridShape, params: &[Vec<f64>], p: [f64; 3], d: [f64; 3]) -> [f64; 4] {
+    let layers = reference_layers(sh);
+    let dense = |k: usize, x: &[f64]| -> Vec<f64> {
+        let (fan_in, fan_out, relu) = layers[k];
+        let (w, b) = (&params[1 + 2 * k], &params[2 + 2 * k]);
+        (0..fan_out)
+            .map(|j| {
+                let y = b[j] + (0..fan_in).map(|i| x[i] * w[i * fan_out + j]).sum::<f64>();
+                if relu {
+                    y.max(0.0)
+                } else {
+                    y
+                }
+            })
+            .collect()
+    };
+    let h = dense(0, &reference_encoding(sh, &params[0], p));
+    let geo = dense(1, &h);
+    let mut x = geo.clone();
+    x.extend(reference_sh(d));
+    let c = dense(4, &dense(3, &dense(2, &x)));
+    [geo[0], c[0], c[1], c[2]]
+}
+
+#[test]
+fn gradients_match_finite_differences_of_an_f64_reference() {
+    for method in ["nerf", "mipnerf"] {
+        let (batch, samples) = geometry(method, 4, 5);
+        let at = SampleGeometry::new(&batch, &samples);
+        let mut grid = HashGrid::new(&SHAPE, 11);
+        // The table U(±0.5), of the order a trained grid has, so that its entries move the
+        // outputs; biases U(±0.1); the weights the field's own (He-uniform).
+        {
+            let mut r = rng(12);
+            for (name, p) in grid.params_mut() {
+                let a = match name.as_str() {
+                    "hashgrid.table" => 0.5,
+                    n if n.contains(".b") => 0.1,
+                    _ => continue,
+                };
+                let v: Vec<f32> = (0..p.len()).map(|_| r.gen_range(-a..a)).collect();
+                p.write(&v);
+            }
+        }
+        // 16 rows, spread over the rays, carry the loss (the reference evaluates only those).
+        let (mut a, mut b) = coefficients(at.len(), 13);
+        let stride = at.len() / 16;
+        let kept: Vec<usize> = (0..at.len()).filter(|i| i % stride == 0).collect();
+        for i in (0..at.len()).filter(|i| i % stride != 0) {
+            a[i] = 0.0;
+            b[3 * i..3 * i + 3].fill(0.0);
+        }
+        // Each kept row's position as the field computes it (o + t·d in f32, the interval's
+        // centre for fenceposts) and its view direction.
+        let evals = samples.evals_per_ray();
+        let rows: Vec<([f64; 3], [f64; 3])> = kept
+            .iter()
+            .map(|&i| {
+                let (r, k) = (i / evals, i % evals);
+                let t = samples.ray(r);
+                let tk = if evals == samples.per_ray {
+                    t[k]
+                } else {
+                    0.5 * (t[k] + t[k + 1])
+                };
+                let (o, d) = (batch.origins[r], batch.directions[r]);
+                let p = [0, 1, 2].map(|c| (o[c] + tk * d[c]) as f64);
+                (p, batch.viewdir(r).map(f64::from))
+            })
+            .collect();
+        let mut params: Vec<Vec<f64>> = grid
+            .params_mut()
+            .iter()
+            .map(|(_, p)| p.read().iter().map(|&v| v as f64).collect())
+            .collect();
+        let ref_loss = |params: &[Vec<f64>]| -> f64 {
+            kept.iter()
+                .zip(&rows)
+                .map(|(&i, &(p, d))| {
+                    let o = reference_field(&SHAPE, params, p, d);
+                    a[i] as f64 * o[0] + (0..3).map(|c| b[3 * i + c] as f64 * o[1 + c]).sum::<f64>()
+                })
+                .sum()
+        };
+        // The reference is the field's function: the same outputs at the kept rows.
+        let (sigma, rgb) = grid.forward(at);
+        for (&i, &(p, d)) in kept.iter().zip(&rows) {
+            let o = reference_field(&SHAPE, &params, p, d);
+            let got = [sigma[i], rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
+            for c in 0..4 {
+                assert!(
+                    (got[c] as f64 - o[c]).abs() < 1e-4 * (1.0 + o[c].abs()),
+                    "{method}: row {i} output {c}: field {} vs reference {}",
+                    got[c],
+                    o[c]
+                );
+            }
+        }
+        let mut acc: Vec<Vec<f32>> = grid
+            .params_mut()
+            .iter()
+            .map(|(_, p)| vec![0f32; p.len()])
+            .collect();
+        grid.forward_backward(at, &mut |_, _| (a.clone(), b.clone()), &mut acc);
+        let names: Vec<String> = grid.params_mut().into_iter().map(|(n, _)| n).collect();
+        let mut r = rng(14);
+        for (k, name) in names.iter().enumerate() {
+            let analytic = &acc[k];
+            let touched: Vec<usize> = (0..analytic.len())
+                .filter(|&i| analytic[i] != 0.0)
+                .collect();
+            assert!(!touched.is_empty(), "{method}: {name}: no gradient");
+            let scale = analytic.iter().fold(0f32, |m, g| m.max(g.abs())) as f64;
+            // Up to 40 touched entries at random, and 10 the gradient says are untouched.
+            let mut picks: Vec<usize> = touched
+                .choose_multiple(&mut r, 40.min(touched.len()))
+                .copied()
+                .collect();
+            picks.extend((0..10).map(|_| r.gen_range(0..analytic.len())));
+            // Central differences of the f64 reference: a step of 1e−6 is far above its
+            // rounding and far below any ReLU's distance from its kink (almost surely).
+            let h = 1e-6;
+            let mut worst = 0f64;
+            for &i in &picks {
+                let v = params[k][i];
+                params[k][i] = v + h;
+                let up = ref_loss(&params);
+                params[k][i] = v - h;
+                let down = ref_loss(&params);
+                params[k][i] = v;
+                let fd = (up - down) / (2.0 * h);
+                let err = (fd - analytic[i] as f64).abs() / (fd.abs() + 1e-3 * scale);
+                worst = worst.max(err);
+                assert!(
+                    err < 1e-3,
+                    "{method}: {name}[{i}]: reference FD {fd} vs analytic {}",
+                    analytic[i]
+                );
+            }
+            eprintln!(
+                "{method}: {name}: {} checked, worst relative error {worst:.1e}",
+                picks.len()
+            );
+        }
+    }
+}
+
+#[test]
+fn the_backward_gives_the_same_bits_twice_and_on_any_thread_count() {
+    let (batch, samples) = geometry("nerf", 200, 3);
+    let at = SampleGeometry::new(&batch, &samples);
+    assert!(at.len() > 8 * msnerf::field::hashgrid::CHUNK);
+    let mut grid = HashGrid::new(&SHAPE, 21);
+    randomise(&mut grid, 0.3, 22);
+    let (a, b) = coefficients(at.len(), 23);
+    let pass = |grid: &mut HashGrid| {
+        let mut acc: Vec<Vec<f32>> = grid
+            .params_mut()
+            .iter()
+            .map(|(_, p)| vec![0f32; p.len()])
+            .collect();
+        grid.forward_backward(at, &mut |_, _| (a.clone(), b.clone()), &mut acc);
+        acc
+    };
+    let first = pass(&mut grid);
+    assert_eq!(first, pass(&mut grid), "twice in a row");
+    for threads in [1, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let again = pool.install(|| pass(&mut grid));
+        assert_eq!(first, again, "on {threads} threads");
+        let fwd = pool.install(|| grid.forward(at));
+        assert_eq!(fwd, grid.forward(at), "forward on {threads} threads");
+    }
+    // The seed fixes the initial parameters.
+    let mut x = HashGrid::new(&SHAPE, 5);
+    let mut y = HashGrid::new(&SHAPE, 5);
+    let read = |g: &mut HashGrid| -> Vec<Vec<f32>> {
+        g.params_mut().iter().map(|(_, p)| p.read()).collect()
+    };
+    assert_eq!(read(&mut x), read(&mut y));
+}
+
+#[test]
+fn a_hashgrid_preset_resolves_builds_and_refuses_other_kinds_fields() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/presets/hashgrid.toml"
+    );
+    let preset = load_preset(path).unwrap();
+    let origin = msnerf::config::check::Origin::File(path);
+    let shape = HashgridShape {
+        levels: 8,
+        features: 2,
+        log2_table: 14,
+        min_res: 16,
+        max_res: 256,
+        bound: 1.5,
+    };
+    assert_eq!(
+        preset.model.backbone(origin, "").unwrap(),
+        Backbone::Hashgrid(shape)
+    );
+    let m = Method::load("nerf", &preset).unwrap();
+    let nets = m.build_networks(&preset.model, 0).unwrap();
+    let one = HashGrid::new(&shape, 0).num_params();
+    assert_eq!(nets.num_params(), 2 * one);
+    let dir = temp_dir("hashgrid-preset");
+    let text = std::fs::read_to_string(path).unwrap();
+    // Only `bound` is required: the others take the documented defaults.
+    let minimal: String = text
+        .lines()
+        .filter(|l| {
+            !["levels", "features", "log2_table", "min_res", "max_res"]
+                .iter()
+                .any(|k| l.starts_with(k))
+        })
+        .map(|l| format!("{}\n", l.replace("bound = 1.5", "bound = 2.0")))
+        .collect();
+    let file = dir.join("minimal.toml");
+    std::fs::write(&file, minimal).unwrap();
+    let p = load_preset(s(&file)).unwrap();
+    assert_eq!(
+        p.model
+            .backbone(msnerf::config::check::Origin::File(s(&file)), "")
+            .unwrap(),
+        Backbone::Hashgrid(HashgridShape::with_bound(2.0))
+    );
+    for (edit, mention) in [
+        (
+            text.replace("bound = 1.5", "bound = 1.5\nwidth = 64"),
+            "model.width",
+        ),
+        (
+            text.replace("bound = 1.5", "bound = 1.5\nresolution = 8"),
+            "model.resolution",
+        ),
+        (text.replace("bound = 1.5 ", "#"), "model.bound"),
+        (text.replace("bound = 1.5", "bound = -1.0"), "model.bound"),
+        (text.replace("levels = 8", "levels = 0"), "model.levels"),
+        (text.replace("levels = 8", "levels = 33"), "model.levels"),
+        (
+            text.replace("features = 2", "features = 3"),
+            "model.features",
+        ),
+        (
+            text.replace("log2_table = 14", "log2_table = 9"),
+            "model.log2_table",
+        ),
+        (
+            text.replace("log2_table = 14", "log2_table = 23"),
+            "model.log2_table",
+        ),
+        (text.replace("min_res = 16", "min_res = 1"), "model.min_res"),
+        (
+            text.replace("max_res = 256", "max_res = 8"),
+            "model.max_res",
+        ),
+        (
+            text.replace(
+                "\nkind = \"hashgrid\"",
+                "\nkind = \"voxel\"\nresolution = 8",
+            ),
+            "model.levels",
+        ),
+        (
+            text.replace("\nkind = \"hashgrid\"", "\nkind = \"mlp\""),
+            "model.levels",
+        ),
+        (
+            text.replace("\nkind = \"hashgrid\"", "\nkind = \"hash\""),
+            "kind",
+        ),
+    ] {
+        let file = dir.join("bad.toml");
+        std::fs::write(&file, edit).unwrap();
+        let err = format!("{:#}", load_preset(s(&file)).unwrap_err());
+        assert!(err.contains(mention), "expected '{mention}' in: {err}");
+        assert!(err.contains("bad.toml"), "the file is named: {err}");
+    }
+}
+
+#[test]
+fn the_hashgrid_backbone_trains_on_the_embedded_scene_and_renders() {
+    let dir = temp_dir("hashgrid-train");
+    let (data, prep, run) = (dir.join("data"), dir.join("prep"), dir.join("run"));
+    ok(
+        env!("CARGO_BIN_EXE_synth"),
+        &["--scene", "checkers", "--out", s(&data)],
+    );
+    prep_embedded(&data, &prep);
+    let preset = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/presets/hashgrid.toml"
+    );
+    ok(
+        env!("CARGO_BIN_EXE_train"),
+        &[
+            "--prep",
+            s(&prep),
+            "--out",
+            s(&run),
+            "--method",
+            "nerf",
+            "--preset",
+            preset,
+            "--no-progress",
+        ],
+    );
+    let text = std::fs::read_to_string(run.join("train_summary.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["collapsed"], false);
+    assert_eq!(v["skipped_steps"], 0);
+    let val = v["val_psnr"].as_array().unwrap();
+    let bg = v["background_psnr"].as_array().unwrap();
+    for (l, (p, b)) in val.iter().zip(bg).enumerate() {
+        let (p, b) = (p.as_f64().unwrap(), b.as_f64().unwrap());
+        eprintln!("level {l}: val PSNR {p:.2}, background only {b:.2}");
+        assert!(
+            p > b + MARGIN_DB,
+            "level {l}: PSNR {p:.2} vs background {b:.2}"
+        );
+    }
+    // The checkpoint rebuilds the hash grid (the backbone is recorded) and renders.
+    let out = dir.join("render");
+    common::render(&run, &prep.join("test"), &out);
+    assert!(std::fs::read_dir(&out).unwrap().count() > 0);
+}
+
+/// How far above the background-only PSNR every scale must end (dB): measured 12.4, 13.9,
+/// 13.9, 12.6 (val 23.0, 25.1, 25.6, 25.0 against 10.7, 11.2, 11.7, 12.4), over 4 dB of
+/// headroom; the voxel grid's margin.
+const MARGIN_DB: f64 = 8.0;
