@@ -12,7 +12,7 @@
 //! - [`metrics`]: image metrics;
 //! - [`ray`]: what happens along one ray (sample placement, volume compositing);
 //! - [`field`]: the radiance field at a pass's samples: its backbones (the MLP, a voxel
-//!   grid) behind one trait, their input encodings, activations;
+//!   grid, a hash grid) behind one trait, their input encodings, activations;
 //! - [`method`]: a method resolved from its config: inputs, sampler, activations, loss;
 //! - [`render`]: the coarse → fine passes and the data-parallel drivers;
 //! - [`train`]: the optimiser and the training step;
