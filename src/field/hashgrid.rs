@@ -25,8 +25,8 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
 use crate::config::HashgridShape;
+use crate::field::FlatParam as Buf;
 use crate::field::{Field, FieldCost, Param, PassTimes, SampleGeometry, Upstream};
-use crate::ray::volume::Spacing;
 
 /// Rows per unit of parallel work (fixed: the chunks, not the threads, set the order of
 /// the sums).
@@ -151,22 +151,6 @@ pub fn sh_basis(d: [f32; 3]) -> [f32; SH] {
         1.445_305_7 * z * (xx - yy),
         0.590_043_6 * x * (3.0 * yy - xx),
     ]
-}
-
-/// One flat parameter buffer.
-#[derive(Clone)]
-struct Buf(Vec<f32>);
-
-impl Param for Buf {
-    fn len(&self) -> usize {
-        self.0.len()
-    }
-    fn read(&self) -> Vec<f32> {
-        self.0.clone()
-    }
-    fn write(&mut self, values: &[f32]) {
-        self.0.copy_from_slice(values);
-    }
 }
 
 /// The eight table offsets (floats) and trilinear weights of a position at one level.
@@ -305,10 +289,7 @@ impl HashGrid {
             let (o, d, v) = (rays.origins[r], rays.directions[r], rays.viewdir(r));
             let t = samples.ray(r);
             for k in 0..evals {
-                let tk = match samples.spacing {
-                    Spacing::Points => t[k],
-                    Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
-                };
+                let tk = samples.spacing.eval_depth(t, k);
                 out.push(([0, 1, 2].map(|c| o[c] + tk * d[c]), v));
             }
         }

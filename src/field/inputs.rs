@@ -187,10 +187,7 @@ impl Encoding {
             PositionEncoding::Pe { bands } => {
                 let mut p = [[0f32; 3]; BLOCK];
                 for k in 0..m {
-                    depth[k] = match spacing {
-                        Spacing::Points => t[k],
-                        Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
-                    };
+                    depth[k] = spacing.eval_depth(t, k);
                     p[k] = [0, 1, 2].map(|c| o[c] + depth[k] * dir[c]);
                 }
                 encoding::positional_encoding_rows(&p[..m], bands, rows, stride);

@@ -69,6 +69,22 @@ pub trait Param {
     fn write(&mut self, values: &[f32]);
 }
 
+/// A parameter that is one flat f32 buffer (the grid backbones' tables and layers).
+#[derive(Clone)]
+pub struct FlatParam(pub Vec<f32>);
+
+impl Param for FlatParam {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn read(&self) -> Vec<f32> {
+        self.0.clone()
+    }
+    fn write(&mut self, values: &[f32]) {
+        self.0.copy_from_slice(values);
+    }
+}
+
 /// The upstream gradient of a pass: given the raw density (n) and raw colour (n×3), the
 /// loss's gradients with respect to them.
 pub type Upstream<'a> = dyn FnMut(&[f32], &[f32]) -> (Vec<f32>, Vec<f32>) + 'a;

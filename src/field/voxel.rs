@@ -11,8 +11,8 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::config::VoxelShape;
+use crate::field::FlatParam as Values;
 use crate::field::{Field, FieldCost, Param, PassTimes, SampleGeometry, Upstream};
-use crate::ray::volume::Spacing;
 
 /// Raw values per vertex: density, then red, green, blue.
 const CHANNELS: usize = 4;
@@ -24,22 +24,6 @@ pub struct VoxelGrid {
     n: usize,
     bound: f32,
     values: Values,
-}
-
-/// The grid's one parameter buffer.
-#[derive(Clone)]
-struct Values(Vec<f32>);
-
-impl Param for Values {
-    fn len(&self) -> usize {
-        self.0.len()
-    }
-    fn read(&self) -> Vec<f32> {
-        self.0.clone()
-    }
-    fn write(&mut self, values: &[f32]) {
-        self.0.copy_from_slice(values);
-    }
 }
 
 /// The eight vertices around a point and their trilinear weights.
@@ -102,10 +86,7 @@ impl VoxelGrid {
             let (o, d) = (rays.origins[r], rays.directions[r]);
             let t = samples.ray(r);
             for k in 0..evals {
-                let tk = match samples.spacing {
-                    Spacing::Points => t[k],
-                    Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
-                };
+                let tk = samples.spacing.eval_depth(t, k);
                 out.push(self.corners([0, 1, 2].map(|c| o[c] + tk * d[c])));
             }
         }

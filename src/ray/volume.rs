@@ -21,6 +21,18 @@ pub enum Spacing {
     Intervals,
 }
 
+impl Spacing {
+    /// Where a point field evaluates sample `k` of a ray's positions `t`: the point, or the
+    /// interval's midpoint.
+    #[inline]
+    pub fn eval_depth(self, t: &[f32], k: usize) -> f32 {
+        match self {
+            Spacing::Points => t[k],
+            Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
+        }
+    }
+}
+
 /// Interval lengths in world units (δ·‖d‖) and the representative depth of each sample
 /// (the point itself, or the interval midpoint). `t` must be sorted.
 pub fn deltas_and_mids<F: Float>(

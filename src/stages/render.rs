@@ -18,7 +18,6 @@ use crate::io::image::{self, ExrChannel};
 use crate::method::Method;
 use crate::ray::batch::RayBatch;
 use crate::ray::occupancy::OccupancyGrid;
-use crate::ray::volume::Spacing;
 use crate::render::chunked::{release_cached_buffers, render_chunked};
 use crate::render::inspect::inspect_ray;
 use crate::render::pass::PassOutput;
@@ -194,10 +193,7 @@ pub fn grid_effect(grid: &OccupancyGrid, method: &Method, table: &RayTable) -> G
         for r in 0..batch.len() {
             let (o, d, t) = (batch.origins[r], batch.directions[r], samples.ray(r));
             for k in 0..samples.evals_per_ray() {
-                let tk = match samples.spacing {
-                    Spacing::Points => t[k],
-                    Spacing::Intervals => 0.5 * (t[k] + t[k + 1]),
-                };
+                let tk = samples.spacing.eval_depth(t, k);
                 count += usize::from(grid.is_occupied_at([0, 1, 2].map(|c| o[c] + tk * d[c])));
             }
         }
