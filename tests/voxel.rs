@@ -5,7 +5,7 @@
 //! background-only PSNR at every scale), then renders through the same stages.
 
 mod common;
-use common::{ok, prep_embedded, s, temp_dir};
+use common::{s, temp_dir};
 
 use msnerf::config::{load_preset, Backbone, VoxelShape};
 use msnerf::data::manifest::RayTable;
@@ -215,44 +215,7 @@ fn a_voxel_preset_resolves_builds_and_refuses_the_mlp_fields() {
 
 #[test]
 fn the_voxel_backbone_trains_on_the_embedded_scene_and_renders() {
-    let dir = temp_dir("voxel-train");
-    let (data, prep, run) = (dir.join("data"), dir.join("prep"), dir.join("run"));
-    ok(
-        env!("CARGO_BIN_EXE_synth"),
-        &["--scene", "checkers", "--out", s(&data)],
-    );
-    prep_embedded(&data, &prep);
-    let preset = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/presets/voxel.toml"
-    );
-    ok(
-        env!("CARGO_BIN_EXE_train"),
-        &[
-            "--prep",
-            s(&prep),
-            "--out",
-            s(&run),
-            "--method",
-            "nerf",
-            "--preset",
-            preset,
-            "--no-progress",
-        ],
-    );
-    let text = std::fs::read_to_string(run.join("train_summary.json")).unwrap();
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    assert_eq!(v["collapsed"], false);
-    assert_eq!(v["skipped_steps"], 0);
-    let val = v["val_psnr"].as_array().unwrap();
-    let bg = v["background_psnr"].as_array().unwrap();
-    for (l, (p, b)) in val.iter().zip(bg).enumerate() {
-        let (p, b) = (p.as_f64().unwrap(), b.as_f64().unwrap());
-        eprintln!("level {l}: val PSNR {p:.2}, background only {b:.2}");
-        assert!(p > b + 8.0, "level {l}: PSNR {p:.2} vs background {b:.2}");
-    }
-    // The checkpoint rebuilds the grid (the backbone is recorded) and renders.
-    let out = dir.join("render");
-    common::render(&run, &prep.join("test"), &out);
-    assert!(std::fs::read_dir(&out).unwrap().count() > 0);
+    // 8 dB above the background-only PSNR at every scale, then a render from the
+    // checkpoint, which rebuilds the grid (the backbone is recorded).
+    common::assert_backbone_trains_and_renders("voxel", 8.0);
 }

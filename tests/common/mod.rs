@@ -197,6 +197,56 @@ pub fn prep_embedded(data: &Path, prep: &Path) -> String {
     ok(env!("CARGO_BIN_EXE_prep"), &args)
 }
 
+/// Trains `nerf` on the embedded scene with the fixture preset
+/// `tests/fixtures/presets/<preset>.toml` (a backbone's own budget), asserts that the run
+/// did not collapse, skipped no step and ends every scale's validation PSNR more than
+/// `margin_db` above the background-only PSNR, then renders the test split from the
+/// checkpoint (which must rebuild the backbone it records).
+pub fn assert_backbone_trains_and_renders(preset: &str, margin_db: f64) {
+    let dir = temp_dir(&format!("{preset}-train"));
+    let (data, prep, run) = (dir.join("data"), dir.join("prep"), dir.join("run"));
+    ok(
+        env!("CARGO_BIN_EXE_synth"),
+        &["--scene", "checkers", "--out", s(&data)],
+    );
+    prep_embedded(&data, &prep);
+    let preset_file = format!(
+        "{}/tests/fixtures/presets/{preset}.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    ok(
+        env!("CARGO_BIN_EXE_train"),
+        &[
+            "--prep",
+            s(&prep),
+            "--out",
+            s(&run),
+            "--method",
+            "nerf",
+            "--preset",
+            &preset_file,
+            "--no-progress",
+        ],
+    );
+    let text = std::fs::read_to_string(run.join("train_summary.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["collapsed"], false);
+    assert_eq!(v["skipped_steps"], 0);
+    let val = v["val_psnr"].as_array().unwrap();
+    let bg = v["background_psnr"].as_array().unwrap();
+    for (l, (p, b)) in val.iter().zip(bg).enumerate() {
+        let (p, b) = (p.as_f64().unwrap(), b.as_f64().unwrap());
+        eprintln!("{preset}, level {l}: val PSNR {p:.2}, background only {b:.2}");
+        assert!(
+            p > b + margin_db,
+            "{preset}, level {l}: PSNR {p:.2} vs background {b:.2}"
+        );
+    }
+    let out = dir.join("render");
+    render(&run, &prep.join("test"), &out);
+    assert!(std::fs::read_dir(&out).unwrap().count() > 0);
+}
+
 /// The spacing of f32 values at magnitude |v| (subnormal spacing below the normal range).
 pub fn ulp_f32(v: f64) -> f64 {
     let a = v.abs();
