@@ -23,8 +23,9 @@ use rand::{Rng, SeedableRng};
 use msnerf::config::{load_preset, Backbone, HashgridShape};
 use msnerf::data::manifest::RayTable;
 use msnerf::field::hashgrid::{level_layout, level_resolutions, sh_basis, spatial_hash, HashGrid};
-use msnerf::field::{Field, SampleGeometry};
-use msnerf::method::Method;
+use msnerf::field::zip::hex_multisamples;
+use msnerf::field::{Encoding, Field, SampleGeometry};
+use msnerf::method::{Method, PositionEncoding, ScaleInput, ZipParts};
 use msnerf::ray::batch::RayBatch;
 use msnerf::ray::sampling::Samples;
 use msnerf::stages::bench::synthetic_rays;
@@ -313,9 +314,9 @@ fn coefficients(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
     (a, b)
 }
 
-/// The layers of the two MLPs as the issue specifies them: (fan-in, fan-out, ReLU after).
-fn reference_layers(sh: &HashgridShape) -> [(usize, usize, bool); 5] {
-    let enc = sh.levels * sh.features;
+/// The layers of the two MLPs as the issue specifies them: (fan-in, fan-out, ReLU after),
+/// for a density input of `enc` features.
+fn reference_layers(enc: usize) -> [(usize, usize, bool); 5] {
     [
         (enc, 64, true),
         (64, 16, false),
@@ -330,7 +331,12 @@ fn reference_layers(sh: &HashgridShape) -> [(usize, usize, bool); 5] {
 /// view direction]. `params` in the field's order: the table, then each layer's weights
 /// (fan-in × fan-out, fan-out fastest) and biases.
 fn reference_field(sh: &HashgridShape, params: &[Vec<f64>], p: [f64; 3], d: [f64; 3]) -> [f64; 4] {
-    let layers = reference_layers(sh);
+    reference_field_on(params, &reference_encoding(sh, &params[0], p), d)
+}
+
+/// [`reference_field`] on a given density input `x` (the encoding and whatever follows it).
+fn reference_field_on(params: &[Vec<f64>], x: &[f64], d: [f64; 3]) -> [f64; 4] {
+    let layers = reference_layers(x.len());
     let dense = |k: usize, x: &[f64]| -> Vec<f64> {
         let (fan_in, fan_out, relu) = layers[k];
         let (w, b) = (&params[1 + 2 * k], &params[2 + 2 * k]);
@@ -345,12 +351,136 @@ fn reference_field(sh: &HashgridShape, params: &[Vec<f64>], p: [f64; 3], d: [f64
             })
             .collect()
     };
-    let h = dense(0, &reference_encoding(sh, &params[0], p));
+    let h = dense(0, x);
     let geo = dense(1, &h);
     let mut x = geo.clone();
     x.extend(reference_sh(d));
     let c = dense(4, &dense(3, &dense(2, &x)));
     [geo[0], c[0], c[1], c[2]]
+}
+
+/// An f64 reference of the field: (parameters, row) → raw density and colour.
+type RowReference<'a> = dyn Fn(&[Vec<f64>], usize) -> [f64; 4] + 'a;
+
+/// The table U(±0.5), of the order a trained grid has, so that its entries move the
+/// outputs; biases U(±0.1); the weights the field's own (He-uniform).
+fn trained_like(grid: &mut HashGrid, seed: u64) {
+    let mut r = rng(seed);
+    for (name, p) in grid.params_mut() {
+        let a = match name.as_str() {
+            "hashgrid.table" => 0.5,
+            n if n.contains(".b") => 0.1,
+            _ => continue,
+        };
+        let v: Vec<f32> = (0..p.len()).map(|_| r.gen_range(-a..a)).collect();
+        p.write(&v);
+    }
+}
+
+/// Holds `grid`'s forward at 16 rows of the pass `at` to `reference` (params in f64, row →
+/// raw density and colour), then its parameter gradients of a loss on those rows to
+/// central finite differences of the reference.
+fn assert_gradients_match(
+    label: &str,
+    grid: &mut HashGrid,
+    at: SampleGeometry,
+    reference: &RowReference,
+) {
+    // 16 rows, spread over the rays, carry the loss (the reference evaluates only those).
+    let (mut a, mut b) = coefficients(at.len(), 13);
+    let stride = at.len() / 16;
+    let kept: Vec<usize> = (0..at.len()).filter(|i| i % stride == 0).collect();
+    for i in (0..at.len()).filter(|i| i % stride != 0) {
+        a[i] = 0.0;
+        b[3 * i..3 * i + 3].fill(0.0);
+    }
+    let mut params: Vec<Vec<f64>> = grid
+        .params_mut()
+        .iter()
+        .map(|(_, p)| p.read().iter().map(|&v| v as f64).collect())
+        .collect();
+    let ref_loss = |params: &[Vec<f64>]| -> f64 {
+        kept.iter()
+            .map(|&i| {
+                let o = reference(params, i);
+                a[i] as f64 * o[0] + (0..3).map(|c| b[3 * i + c] as f64 * o[1 + c]).sum::<f64>()
+            })
+            .sum()
+    };
+    // The reference is the field's function: the same outputs at the kept rows.
+    let (sigma, rgb) = grid.forward(at);
+    for &i in &kept {
+        let o = reference(&params, i);
+        let got = [sigma[i], rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
+        for c in 0..4 {
+            assert!(
+                (got[c] as f64 - o[c]).abs() < 1e-4 * (1.0 + o[c].abs()),
+                "{label}: row {i} output {c}: field {} vs reference {}",
+                got[c],
+                o[c]
+            );
+        }
+    }
+    let mut acc: Vec<Vec<f32>> = grid
+        .params_mut()
+        .iter()
+        .map(|(_, p)| vec![0f32; p.len()])
+        .collect();
+    grid.forward_backward(at, &mut |_, _| (a.clone(), b.clone()), &mut acc);
+    let names: Vec<String> = grid.params_mut().into_iter().map(|(n, _)| n).collect();
+    let mut r = rng(14);
+    for (k, name) in names.iter().enumerate() {
+        let analytic = &acc[k];
+        let touched: Vec<usize> = (0..analytic.len())
+            .filter(|&i| analytic[i] != 0.0)
+            .collect();
+        assert!(!touched.is_empty(), "{label}: {name}: no gradient");
+        let scale = analytic.iter().fold(0f32, |m, g| m.max(g.abs())) as f64;
+        // Up to 40 touched entries at random, and 10 the gradient says are untouched.
+        let mut picks: Vec<usize> = touched
+            .choose_multiple(&mut r, 40.min(touched.len()))
+            .copied()
+            .collect();
+        picks.extend((0..10).map(|_| r.gen_range(0..analytic.len())));
+        // Central differences of the f64 reference: a step of 1e−6 is far above its
+        // rounding and far below any ReLU's distance from its kink (almost surely).
+        let h = 1e-6;
+        let mut worst = 0f64;
+        for &i in &picks {
+            let v = params[k][i];
+            params[k][i] = v + h;
+            let up = ref_loss(&params);
+            params[k][i] = v - h;
+            let down = ref_loss(&params);
+            params[k][i] = v;
+            let fd = (up - down) / (2.0 * h);
+            let err = (fd - analytic[i] as f64).abs() / (fd.abs() + 1e-3 * scale);
+            worst = worst.max(err);
+            assert!(
+                err < 1e-3,
+                "{label}: {name}[{i}]: reference FD {fd} vs analytic {}",
+                analytic[i]
+            );
+        }
+        eprintln!(
+            "{label}: {name}: {} checked, worst relative error {worst:.1e}",
+            picks.len()
+        );
+    }
+}
+
+/// Row i of a pass as (ray, sample) and the sample's depth: the point's t, or the centre
+/// of the interval for fenceposts.
+fn row_depth(samples: &Samples, i: usize) -> (usize, usize, f32) {
+    let evals = samples.evals_per_ray();
+    let (r, k) = (i / evals, i % evals);
+    let t = samples.ray(r);
+    let tk = if evals == samples.per_ray {
+        t[k]
+    } else {
+        0.5 * (t[k] + t[k + 1])
+    };
+    (r, k, tk)
 }
 
 #[test]
@@ -359,120 +489,135 @@ fn gradients_match_finite_differences_of_an_f64_reference() {
         let (batch, samples) = geometry(method, 4, 5);
         let at = SampleGeometry::new(&batch, &samples);
         let mut grid = HashGrid::new(&SHAPE, 11);
-        // The table U(±0.5), of the order a trained grid has, so that its entries move the
-        // outputs; biases U(±0.1); the weights the field's own (He-uniform).
-        {
-            let mut r = rng(12);
-            for (name, p) in grid.params_mut() {
-                let a = match name.as_str() {
-                    "hashgrid.table" => 0.5,
-                    n if n.contains(".b") => 0.1,
-                    _ => continue,
-                };
-                let v: Vec<f32> = (0..p.len()).map(|_| r.gen_range(-a..a)).collect();
-                p.write(&v);
+        trained_like(&mut grid, 12);
+        // Each row's position as the field computes it (o + t·d in f32) and its view
+        // direction.
+        let reference = |params: &[Vec<f64>], i: usize| {
+            let (r, _, tk) = row_depth(&samples, i);
+            let (o, d) = (batch.origins[r], batch.directions[r]);
+            let p = [0, 1, 2].map(|c| (o[c] + tk * d[c]) as f64);
+            reference_field(&SHAPE, params, p, batch.viewdir(r).map(f64::from))
+        };
+        assert_gradients_match(method, &mut grid, at, &reference);
+    }
+}
+
+/// The f64 reference of a grid method's density input at row `i`: per level, the mean over
+/// the row's points (six multisamples, or the midpoint) of ω·(the level's reference
+/// features), with ω = erf(1/√(8σ²n²)) in f64 (1 without downweighting), then
+/// (2ω − 1)·rms[l] averaged the same way with the scale feature; then the footprint
+/// features of the midpoint's s = s0 + s1·t. `rms` (the scale feature's level scales) is
+/// held fixed: no gradient flows through it.
+fn reference_grid_input(
+    params: &[Vec<f64>],
+    (batch, samples): (&RayBatch, &Samples),
+    i: usize,
+    zip: ZipParts,
+    scale: ScaleInput,
+    rms: &[f64],
+) -> Vec<f64> {
+    let (r, k, tk) = row_depth(samples, i);
+    let (o, d) = (batch.origins[r], batch.directions[r]);
+    let bound = SHAPE.bound as f64;
+    let points: Vec<([f64; 3], f64)> = if zip.multisample {
+        let t = samples.ray(r);
+        let (pts, rho) = hex_multisamples(o, d, batch.shape, batch.radius[r], t[k], t[k + 1], k);
+        pts.iter()
+            .zip(rho)
+            .map(|(p, rho)| (p.map(f64::from), 0.5 * rho as f64 / (2.0 * bound)))
+            .collect()
+    } else {
+        let p = [0, 1, 2].map(|c| (o[c] + tk * d[c]) as f64);
+        let rho = batch.radius[r] as f64 * tk as f64 / 2f64.sqrt();
+        vec![(p, 0.5 * rho / (2.0 * bound))]
+    };
+    let (f, per) = (
+        SHAPE.features,
+        SHAPE.features + usize::from(zip.scale_feature),
+    );
+    let res = reference_resolutions(&SHAPE);
+    let mut x = vec![0f64; SHAPE.levels * per];
+    for (p, sigma) in &points {
+        let enc = reference_encoding(&SHAPE, &params[0], *p);
+        for (l, &n) in res.iter().enumerate() {
+            let w = if zip.downweight {
+                common::erf_series(1.0 / (8.0 * (sigma * n as f64).powi(2)).sqrt())
+            } else {
+                1.0
+            };
+            for j in 0..f {
+                x[l * per + j] += w * enc[l * f + j] / points.len() as f64;
+            }
+            if zip.scale_feature {
+                x[l * per + f] += (2.0 * w - 1.0) * rms[l] / points.len() as f64;
             }
         }
-        // 16 rows, spread over the rays, carry the loss (the reference evaluates only those).
-        let (mut a, mut b) = coefficients(at.len(), 13);
-        let stride = at.len() / 16;
-        let kept: Vec<usize> = (0..at.len()).filter(|i| i % stride == 0).collect();
-        for i in (0..at.len()).filter(|i| i % stride != 0) {
-            a[i] = 0.0;
-            b[3 * i..3 * i + 3].fill(0.0);
+    }
+    let [s0, s1] = batch.footprint[r];
+    let s = s0 as f64 + s1 as f64 * tk as f64;
+    match scale {
+        ScaleInput::None => {}
+        ScaleInput::Raw { multiplier } => x.push(s * multiplier as f64),
+        // The study's encoding, band by band: [sin(2^l π s), cos(2^l π s)].
+        ScaleInput::Pe { bands, multiplier } => {
+            for l in 0..bands {
+                let arg = 2f64.powi(l as i32) * std::f64::consts::PI * s * multiplier as f64;
+                x.extend([arg.sin(), arg.cos()]);
+            }
         }
-        // Each kept row's position as the field computes it (o + t·d in f32, the interval's
-        // centre for fenceposts) and its view direction.
-        let evals = samples.evals_per_ray();
-        let rows: Vec<([f64; 3], [f64; 3])> = kept
+        ScaleInput::Log { .. } => unreachable!("not in this test"),
+    }
+    x
+}
+
+#[test]
+fn zip_and_the_footprint_input_match_an_f64_reference_and_its_finite_differences() {
+    let all = ZipParts {
+        downweight: true,
+        multisample: true,
+        scale_feature: true,
+    };
+    let only_weights = ZipParts {
+        downweight: true,
+        ..ZipParts::default()
+    };
+    let pe = ScaleInput::Pe {
+        bands: 4,
+        multiplier: 1.0,
+    };
+    let raw = ScaleInput::Raw { multiplier: 30.0 };
+    for (label, zip, scale) in [
+        ("grid + scale pe", ZipParts::default(), pe),
+        ("downweight + scale raw", only_weights, raw),
+        ("zip + scale pe", all, pe),
+    ] {
+        let (mut batch, samples) = geometry("mipnerf", 4, 5);
+        // Wide cones (radius 0.05 at t = 1), so that ω spans 0.2 to 1 over the levels.
+        batch.radius.iter_mut().for_each(|r| *r = 0.05);
+        let at = SampleGeometry::new(&batch, &samples);
+        let encoding = Encoding {
+            position: PositionEncoding::Hash { zip },
+            scale,
+        };
+        let mut grid = HashGrid::with_encoding(&SHAPE, encoding, 11);
+        trained_like(&mut grid, 12);
+        let table = grid.params_mut()[0].1.read();
+        let mut offset = 0;
+        let rms: Vec<f64> = reference_resolutions(&SHAPE)
             .iter()
-            .map(|&i| {
-                let (r, k) = (i / evals, i % evals);
-                let t = samples.ray(r);
-                let tk = if evals == samples.per_ray {
-                    t[k]
-                } else {
-                    0.5 * (t[k] + t[k + 1])
-                };
-                let (o, d) = (batch.origins[r], batch.directions[r]);
-                let p = [0, 1, 2].map(|c| (o[c] + tk * d[c]) as f64);
-                (p, batch.viewdir(r).map(f64::from))
+            .map(|&n| {
+                let len = (n + 1).pow(3).min(1 << SHAPE.log2_table) as usize * SHAPE.features;
+                let e = &table[offset..offset + len];
+                offset += len;
+                (1e-8 + e.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / len as f64).sqrt()
             })
             .collect();
-        let mut params: Vec<Vec<f64>> = grid
-            .params_mut()
-            .iter()
-            .map(|(_, p)| p.read().iter().map(|&v| v as f64).collect())
-            .collect();
-        let ref_loss = |params: &[Vec<f64>]| -> f64 {
-            kept.iter()
-                .zip(&rows)
-                .map(|(&i, &(p, d))| {
-                    let o = reference_field(&SHAPE, params, p, d);
-                    a[i] as f64 * o[0] + (0..3).map(|c| b[3 * i + c] as f64 * o[1 + c]).sum::<f64>()
-                })
-                .sum()
+        let reference = |params: &[Vec<f64>], i: usize| {
+            let x = reference_grid_input(params, (&batch, &samples), i, zip, scale, &rms);
+            let (r, _, _) = row_depth(&samples, i);
+            reference_field_on(params, &x, batch.viewdir(r).map(f64::from))
         };
-        // The reference is the field's function: the same outputs at the kept rows.
-        let (sigma, rgb) = grid.forward(at);
-        for (&i, &(p, d)) in kept.iter().zip(&rows) {
-            let o = reference_field(&SHAPE, &params, p, d);
-            let got = [sigma[i], rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]];
-            for c in 0..4 {
-                assert!(
-                    (got[c] as f64 - o[c]).abs() < 1e-4 * (1.0 + o[c].abs()),
-                    "{method}: row {i} output {c}: field {} vs reference {}",
-                    got[c],
-                    o[c]
-                );
-            }
-        }
-        let mut acc: Vec<Vec<f32>> = grid
-            .params_mut()
-            .iter()
-            .map(|(_, p)| vec![0f32; p.len()])
-            .collect();
-        grid.forward_backward(at, &mut |_, _| (a.clone(), b.clone()), &mut acc);
-        let names: Vec<String> = grid.params_mut().into_iter().map(|(n, _)| n).collect();
-        let mut r = rng(14);
-        for (k, name) in names.iter().enumerate() {
-            let analytic = &acc[k];
-            let touched: Vec<usize> = (0..analytic.len())
-                .filter(|&i| analytic[i] != 0.0)
-                .collect();
-            assert!(!touched.is_empty(), "{method}: {name}: no gradient");
-            let scale = analytic.iter().fold(0f32, |m, g| m.max(g.abs())) as f64;
-            // Up to 40 touched entries at random, and 10 the gradient says are untouched.
-            let mut picks: Vec<usize> = touched
-                .choose_multiple(&mut r, 40.min(touched.len()))
-                .copied()
-                .collect();
-            picks.extend((0..10).map(|_| r.gen_range(0..analytic.len())));
-            // Central differences of the f64 reference: a step of 1e−6 is far above its
-            // rounding and far below any ReLU's distance from its kink (almost surely).
-            let h = 1e-6;
-            let mut worst = 0f64;
-            for &i in &picks {
-                let v = params[k][i];
-                params[k][i] = v + h;
-                let up = ref_loss(&params);
-                params[k][i] = v - h;
-                let down = ref_loss(&params);
-                params[k][i] = v;
-                let fd = (up - down) / (2.0 * h);
-                let err = (fd - analytic[i] as f64).abs() / (fd.abs() + 1e-3 * scale);
-                worst = worst.max(err);
-                assert!(
-                    err < 1e-3,
-                    "{method}: {name}[{i}]: reference FD {fd} vs analytic {}",
-                    analytic[i]
-                );
-            }
-            eprintln!(
-                "{method}: {name}: {} checked, worst relative error {worst:.1e}",
-                picks.len()
-            );
-        }
+        assert_gradients_match(label, &mut grid, at, &reference);
     }
 }
 
@@ -534,10 +679,17 @@ fn a_hashgrid_preset_resolves_builds_and_refuses_other_kinds_fields() {
         preset.model.backbone(origin, "").unwrap(),
         Backbone::Hashgrid(shape)
     );
-    let m = Method::load("nerf", &preset).unwrap();
+    // The grid method shares one field between the passes; a method of PE features is
+    // refused by the hash grid, naming the method and what to use.
+    let m = Method::load("grid", &preset).unwrap();
     let nets = m.build_networks(&preset.model, 0).unwrap();
-    let one = HashGrid::new(&shape, 0).num_params();
-    assert_eq!(nets.num_params(), 2 * one);
+    assert_eq!(nets.num_params(), HashGrid::new(&shape, 0).num_params());
+    let nerf = Method::load("nerf", &preset).unwrap();
+    let err = format!("{:#}", nerf.build_networks(&preset.model, 0).err().unwrap());
+    assert!(
+        err.contains("method 'nerf'") && err.contains("position_encoding = \"hash\""),
+        "{err}"
+    );
     let dir = temp_dir("hashgrid-preset");
     let text = std::fs::read_to_string(path).unwrap();
     // Only `bound` is required: the others take the documented defaults.
@@ -616,7 +768,7 @@ fn a_hashgrid_preset_resolves_builds_and_refuses_other_kinds_fields() {
 #[test]
 fn the_hashgrid_backbone_trains_on_the_embedded_scene_and_renders() {
     // The checkpoint rebuilds the hash grid (the backbone is recorded) and renders.
-    common::assert_backbone_trains_and_renders("hashgrid", MARGIN_DB);
+    common::assert_backbone_trains_and_renders("hashgrid", "grid", MARGIN_DB);
 }
 
 /// How far above the background-only PSNR every scale must end (dB): measured 12.4, 13.9,

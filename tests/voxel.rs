@@ -217,5 +217,5 @@ fn a_voxel_preset_resolves_builds_and_refuses_the_mlp_fields() {
 fn the_voxel_backbone_trains_on_the_embedded_scene_and_renders() {
     // 8 dB above the background-only PSNR at every scale, then a render from the
     // checkpoint, which rebuilds the grid (the backbone is recorded).
-    common::assert_backbone_trains_and_renders("voxel", 8.0);
+    common::assert_backbone_trains_and_renders("voxel", "nerf", 8.0);
 }

@@ -16,6 +16,9 @@ pub enum PositionKind {
     Pe,
     /// Integrated positional encoding over the conical frustum (Mip-NeRF), no identity.
     Ipe,
+    /// The backbone encodes the sample itself (the hash grid's levels, `[model] kind =
+    /// "hashgrid"`), with Zip-NeRF's parts where `zip_*` ask for them.
+    Hash,
 }
 
 /// `sampler`: where a ray's samples go, chosen independently of the position encoding
@@ -56,8 +59,9 @@ pub enum DensityActivation {
 pub struct MethodConfig {
     pub name: String,
     pub position_encoding: PositionKind,
-    /// PE: bands 0..L−1; IPE: degrees 0..L−1.
-    pub position_bands: usize,
+    /// PE: bands 0..L−1; IPE: degrees 0..L−1 (required for both; not for `"hash"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_bands: Option<usize>,
     pub sampler: SamplerKind,
     pub direction_bands: usize,
     pub scale_input: ScaleKind,
@@ -85,10 +89,24 @@ pub struct MethodConfig {
     #[serde(default)]
     pub resample_blur: Option<bool>,
     pub resample_padding: f32,
+    /// `position_encoding = "hash"` only, each needing intervals: Zip-NeRF's per-level
+    /// downweighting, its hexagonal multisamples, its appended scale feature
+    /// ([`crate::field::inputs::ZipParts`]; absent = off).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zip_downweight: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zip_multisample: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zip_scale_feature: Option<bool>,
 }
 
 /// The methods shipped in `pipelines/methods/`.
 pub const METHOD_NAMES: &[&str] = &["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"];
+
+/// The methods shipped for the hash-grid backbone (a preset with `[model] kind =
+/// "hashgrid"`, such as `grid`): the grid alone, with the study's footprint input and ours,
+/// and with Zip-NeRF's anti-aliasing.
+pub const GRID_METHOD_NAMES: &[&str] = &["grid", "grid_scale_pe", "grid_scale_log", "zip"];
 
 /// Reads a method file by name or path: (where it came from, its fields). Use
 /// [`crate::method::Method::load`] for the checked method.

@@ -35,8 +35,11 @@ macro_rules! embed {
 }
 
 const EMBEDDED: &[(&str, &str, &str)] = embed! {
-    "presets": ["tiny", "cpu", "cpu_own", "study", "paper"],
-    "methods": ["nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf"],
+    "presets": ["tiny", "cpu", "cpu_own", "study", "paper", "grid"],
+    "methods": [
+        "nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf",
+        "grid", "grid_scale_pe", "grid_scale_log", "zip",
+    ],
     "scenes": [
         "checkers", "checkers_400", "checkers_800", "alcove",
         "chair", "drums", "ficus", "hotdog", "lego", "materials", "mic", "ship",

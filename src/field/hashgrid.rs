@@ -25,8 +25,12 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
 use crate::config::HashgridShape;
+use crate::data::camera::RayShape;
+use crate::field::inputs::{PositionEncoding, ScaleInput, ZipParts};
+use crate::field::zip::{self, MULTISAMPLES};
 use crate::field::FlatParam as Buf;
-use crate::field::{Field, FieldCost, Param, PassTimes, SampleGeometry, Upstream};
+use crate::field::{Encoding, Field, FieldCost, Param, PassTimes, SampleGeometry, Upstream};
+use crate::ray::volume::Spacing;
 
 /// Rows per unit of parallel work (fixed: the chunks, not the threads, set the order of
 /// the sums).
@@ -163,6 +167,21 @@ pub struct HashGrid {
     shape: HashgridShape,
     levels: Vec<Level>,
     params: Vec<Buf>,
+    /// The method's inputs: Zip-NeRF's parts, and the footprint features appended to the
+    /// density MLP's input after the levels' features.
+    encoding: Encoding,
+    zip: ZipParts,
+}
+
+/// Where one evaluation reads the grid: one point (or six multisamples) with the std of
+/// each one's Gaussian in unit-cube units (0 without downweighting), and the unit view
+/// direction.
+#[derive(Clone, Copy)]
+struct Row {
+    points: [[f32; 3]; MULTISAMPLES],
+    sigma: [f32; MULTISAMPLES],
+    count: usize,
+    dir: [f32; 3],
 }
 
 /// What one chunk's forward keeps for its backward: per row the encoding, the SH basis, and
@@ -174,9 +193,29 @@ struct Kept {
 }
 
 impl HashGrid {
-    /// A seeded hash grid: table entries U(±1e−4) (the paper's), weights He-uniform
-    /// U(±√(6/fan_in)), biases zero except the raw density's ([`INIT_DENSITY_BIAS`]).
+    /// A seeded hash grid of the point alone (no footprint input, no Zip-NeRF parts): see
+    /// [`HashGrid::with_encoding`].
     pub fn new(shape: &HashgridShape, seed: u64) -> Self {
+        let plain = Encoding {
+            position: PositionEncoding::Hash {
+                zip: ZipParts::default(),
+            },
+            scale: ScaleInput::None,
+        };
+        Self::with_encoding(shape, plain, seed)
+    }
+
+    /// A seeded hash grid for a method's `encoding` (its position encoding must be
+    /// [`PositionEncoding::Hash`]; the method's resolution makes sure): table entries
+    /// U(±1e−4) (the paper's), weights He-uniform U(±√(6/fan_in)), biases zero except the
+    /// raw density's ([`INIT_DENSITY_BIAS`]).
+    pub fn with_encoding(shape: &HashgridShape, encoding: Encoding, seed: u64) -> Self {
+        let zip = match encoding.position {
+            PositionEncoding::Hash { zip } => zip,
+            other => panic!("a hash grid on {other:?} inputs"),
+        };
+        let per_level = shape.features + usize::from(zip.scale_feature);
+        let width = shape.levels * per_level + encoding.scale_features();
         let levels = level_layout(shape);
         let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
         let entries: usize = levels.iter().map(|l| l.entries * shape.features).sum();
@@ -184,10 +223,7 @@ impl HashGrid {
             .map(|_| rng.gen_range(-INIT_TABLE..INIT_TABLE))
             .collect();
         let mut params = vec![Buf(table)];
-        for (k, (fan_in, fan_out, _)) in layers(levels.len() * shape.features)
-            .into_iter()
-            .enumerate()
-        {
+        for (k, (fan_in, fan_out, _)) in layers(width).into_iter().enumerate() {
             let a = (6.0 / fan_in as f32).sqrt();
             params.push(Buf((0..fan_in * fan_out)
                 .map(|_| rng.gen_range(-a..a))
@@ -202,12 +238,21 @@ impl HashGrid {
             shape: *shape,
             levels,
             params,
+            encoding,
+            zip,
         }
     }
 
-    /// Features of the encoding per row (L·F).
+    /// Features of one level in the density MLP's input: F, and ω's feature with
+    /// `zip_scale_feature`.
+    fn per_level(&self) -> usize {
+        self.shape.features + usize::from(self.zip.scale_feature)
+    }
+
+    /// The density MLP's input per row: the levels' features (L·F, or L·(F + 1) with the
+    /// scale feature), then the method's footprint features.
     pub fn encoding_width(&self) -> usize {
-        self.levels.len() * self.shape.features
+        self.levels.len() * self.per_level() + self.encoding.scale_features()
     }
 
     /// The levels (resolution, entries, offset, dense).
@@ -255,42 +300,132 @@ impl HashGrid {
         true
     }
 
-    /// The encoding of one position (L·F features, level-major): zero outside the cube.
+    /// The encoding of one position (L·F features, level-major, without the scale feature
+    /// and the footprint): zero outside the cube.
     pub fn encode(&self, p: [f32; 3]) -> Vec<f32> {
-        let mut out = vec![0f32; self.encoding_width()];
+        let f = self.shape.features;
+        let mut out = vec![0f32; self.levels.len() * f];
         let mut cs = vec![[(0usize, 0f32); 8]; self.levels.len()];
-        self.encode_into(p, &mut cs, &mut out);
+        if self.corners(p, &mut cs) {
+            let table = &self.params[0].0;
+            for (l, corners) in cs.iter().enumerate() {
+                for &(at, w) in corners {
+                    for j in 0..f {
+                        out[l * f + j] += w * table[at + j];
+                    }
+                }
+            }
+        }
         out
     }
 
-    fn encode_into(&self, p: [f32; 3], cs: &mut [Corners], out: &mut [f32]) {
+    /// The levels' part of one row's density input into `out` (L·[`HashGrid::per_level`]):
+    /// each multisample's features scaled by its level weight ω (1 without downweighting),
+    /// then with the scale feature (2ω − 1)·`level_rms[l]`, averaged over the multisamples.
+    fn encode_row(&self, row: &Row, level_rms: &[f32], cs: &mut [Corners], out: &mut [f32]) {
         out.fill(0.0);
-        if !self.corners(p, cs) {
-            return;
-        }
-        let f = self.shape.features;
+        let (f, per) = (self.shape.features, self.per_level());
         let table = &self.params[0].0;
-        for (l, corners) in cs.iter().enumerate() {
-            let o = &mut out[l * f..(l + 1) * f];
-            for &(at, w) in corners {
-                for (j, v) in o.iter_mut().enumerate() {
-                    *v += w * table[at + j];
+        let share = 1.0 / row.count as f32;
+        for j in 0..row.count {
+            let inside = self.corners(row.points[j], cs);
+            for (l, (corners, level)) in cs.iter().zip(&self.levels).enumerate() {
+                let w = self.level_weight(row.sigma[j], level.res);
+                let o = &mut out[l * per..(l + 1) * per];
+                if inside {
+                    for &(at, c) in corners {
+                        let wc = share * w * c;
+                        for (v, &e) in o[..f].iter_mut().zip(&table[at..at + f]) {
+                            *v += wc * e;
+                        }
+                    }
+                }
+                if self.zip.scale_feature {
+                    o[f] += share * (2.0 * w - 1.0) * level_rms[l];
                 }
             }
         }
     }
 
-    /// Each evaluation's position and unit view direction, in row order.
-    fn rows(at: SampleGeometry) -> Vec<([f32; 3], [f32; 3])> {
+    /// ω of a multisample of std `sigma` at a level of `res` cells: 1 without downweighting.
+    #[inline]
+    fn level_weight(&self, sigma: f32, res: usize) -> f32 {
+        if self.zip.downweight {
+            zip::level_weight(sigma, res)
+        } else {
+            1.0
+        }
+    }
+
+    /// Per level, √(ε² + mean of its table entries²) with ε the initial range: the scale of
+    /// its features, by which the scale feature is multiplied (the paper's, so that the two
+    /// grow together; no gradient flows through it). Empty without the scale feature.
+    fn level_rms(&self) -> Vec<f32> {
+        if !self.zip.scale_feature {
+            return Vec::new();
+        }
+        let (f, table) = (self.shape.features, &self.params[0].0);
+        self.levels
+            .iter()
+            .map(|l| {
+                let e = &table[l.offset..l.offset + l.entries * f];
+                let mean = e.iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / e.len() as f64;
+                ((INIT_TABLE as f64).powi(2) + mean).sqrt() as f32
+            })
+            .collect()
+    }
+
+    /// A pass's inputs: where each row reads the grid, its footprint features (rows of the
+    /// method's [`Encoding::scale_features`]), and each level's scale ([`HashGrid::level_rms`]).
+    fn inputs(&self, at: SampleGeometry) -> (Vec<Row>, Vec<f32>, Vec<f32>) {
+        (
+            self.rows(at),
+            self.encoding.position_rows_all(at),
+            self.level_rms(),
+        )
+    }
+
+    /// Where each evaluation reads the grid, in row order: its point (o + t·d, the
+    /// interval's midpoint for fenceposts) or Zip-NeRF's six multisamples, each with its
+    /// Gaussian's std in unit-cube units when downweighting.
+    fn rows(&self, at: SampleGeometry) -> Vec<Row> {
         let (rays, samples) = (at.rays, at.samples);
         let evals = samples.evals_per_ray();
+        let to_unit = 1.0 / (2.0 * self.shape.bound);
         let mut out = Vec::with_capacity(at.len());
         for r in 0..rays.len() {
-            let (o, d, v) = (rays.origins[r], rays.directions[r], rays.viewdir(r));
+            let (o, d, dir) = (rays.origins[r], rays.directions[r], rays.viewdir(r));
             let t = samples.ray(r);
             for k in 0..evals {
-                let tk = samples.spacing.eval_depth(t, k);
-                out.push(([0, 1, 2].map(|c| o[c] + tk * d[c]), v));
+                let mut row = Row {
+                    points: [[0f32; 3]; MULTISAMPLES],
+                    sigma: [0f32; MULTISAMPLES],
+                    count: 1,
+                    dir,
+                };
+                if self.zip.multisample {
+                    debug_assert_eq!(samples.spacing, Spacing::Intervals);
+                    let (pts, offsets) =
+                        zip::hex_multisamples(o, d, rays.shape, rays.radius[r], t[k], t[k + 1], k);
+                    row.points = pts;
+                    row.count = MULTISAMPLES;
+                    for (s, rho) in row.sigma.iter_mut().zip(offsets) {
+                        *s = zip::SCALE_PER_OFFSET * rho * to_unit;
+                    }
+                } else {
+                    let tk = samples.spacing.eval_depth(t, k);
+                    row.points[0] = [0, 1, 2].map(|c| o[c] + tk * d[c]);
+                    if self.zip.downweight {
+                        // One point: the offset a multisample at the midpoint would have.
+                        let rho = std::f32::consts::FRAC_1_SQRT_2
+                            * match rays.shape {
+                                RayShape::Cone => rays.radius[r] * tk,
+                                RayShape::Cylinder => rays.radius[r],
+                            };
+                        row.sigma[0] = zip::SCALE_PER_OFFSET * rho * to_unit;
+                    }
+                }
+                out.push(row);
             }
         }
         out
@@ -319,15 +454,20 @@ impl HashGrid {
         }
     }
 
-    /// The forward of one chunk of rows, keeping what the backward needs.
-    fn forward_chunk(&self, rows: &[([f32; 3], [f32; 3])]) -> Kept {
+    /// The forward of one chunk of rows (`foot`: their footprint features), keeping what
+    /// the backward needs.
+    fn forward_chunk(&self, rows: &[Row], foot: &[f32], level_rms: &[f32]) -> Kept {
         let (n, width) = (rows.len(), self.encoding_width());
+        let grid_w = self.levels.len() * self.per_level();
+        let foot_w = width - grid_w;
         let mut enc = vec![0f32; n * width];
         let mut sh = vec![0f32; n * SH];
         let mut cs = vec![[(0usize, 0f32); 8]; self.levels.len()];
-        for (i, &(p, d)) in rows.iter().enumerate() {
-            self.encode_into(p, &mut cs, &mut enc[i * width..(i + 1) * width]);
-            sh[i * SH..(i + 1) * SH].copy_from_slice(&sh_basis(d));
+        for (i, row) in rows.iter().enumerate() {
+            let e = &mut enc[i * width..(i + 1) * width];
+            self.encode_row(row, level_rms, &mut cs, &mut e[..grid_w]);
+            e[grid_w..].copy_from_slice(&foot[i * foot_w..(i + 1) * foot_w]);
+            sh[i * SH..(i + 1) * SH].copy_from_slice(&sh_basis(row.dir));
         }
         let mut acts: [Vec<f32>; 5] = Default::default();
         self.layer(0, &enc, n, &mut acts[0]);
@@ -456,7 +596,8 @@ impl Field for HashGrid {
     }
 
     fn forward(&self, at: SampleGeometry) -> (Vec<f32>, Vec<f32>) {
-        let rows = Self::rows(at);
+        let (rows, foot, rms) = self.inputs(at);
+        let fw = self.encoding.scale_features();
         let (mut sigma, mut rgb) = (vec![0f32; rows.len()], vec![0f32; 3 * rows.len()]);
         rows.par_chunks(CHUNK)
             .zip(
@@ -464,7 +605,11 @@ impl Field for HashGrid {
                     .par_chunks_mut(CHUNK)
                     .zip(rgb.par_chunks_mut(3 * CHUNK)),
             )
-            .for_each(|(r, (s, c))| Self::outputs(&self.forward_chunk(r), s, c));
+            .enumerate()
+            .for_each(|(i, (r, (s, c)))| {
+                let foot = &foot[i * CHUNK * fw..(i * CHUNK + r.len()) * fw];
+                Self::outputs(&self.forward_chunk(r, foot, &rms), s, c)
+            });
         (sigma, rgb)
     }
 
@@ -475,12 +620,16 @@ impl Field for HashGrid {
         grad_acc: &mut [Vec<f32>],
     ) -> PassTimes {
         let t0 = Instant::now();
-        let rows = Self::rows(at);
+        let (rows, foot, rms) = self.inputs(at);
+        let fw = self.encoding.scale_features();
         let n = rows.len();
         let this = &*self;
         let kept: Vec<Kept> = rows
             .par_chunks(CHUNK)
-            .map(|r| this.forward_chunk(r))
+            .enumerate()
+            .map(|(i, r)| {
+                this.forward_chunk(r, &foot[i * CHUNK * fw..(i * CHUNK + r.len()) * fw], &rms)
+            })
             .collect();
         let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
         for (i, k) in kept.iter().enumerate() {
@@ -507,21 +656,26 @@ impl Field for HashGrid {
                 }
             }
         }
-        // The table: each row's encoding gradient to its corners by the same weights, row
-        // by row in row order.
-        let (width, f) = (this.encoding_width(), this.shape.features);
+        // The table: each row's encoding gradient to its corners by the same weights (each
+        // multisample's share and ω included), row by row in row order. The scale feature
+        // and the footprint features pass no gradient to the table.
+        let (width, f, per) = (this.encoding_width(), this.shape.features, this.per_level());
         let table = &mut grad_acc[0];
         let mut cs = vec![[(0usize, 0f32); 8]; this.levels.len()];
         for (chunk, (_, g_enc)) in rows.chunks(CHUNK).zip(&parts) {
-            for (&(p, _), g) in chunk.iter().zip(g_enc.chunks_exact(width)) {
-                if !this.corners(p, &mut cs) {
-                    continue;
-                }
-                for (l, corners) in cs.iter().enumerate() {
-                    let gl = &g[l * f..(l + 1) * f];
-                    for &(at, w) in corners {
-                        for (j, &v) in gl.iter().enumerate() {
-                            table[at + j] += w * v;
+            for (row, g) in chunk.iter().zip(g_enc.chunks_exact(width)) {
+                let share = 1.0 / row.count as f32;
+                for j in 0..row.count {
+                    if !this.corners(row.points[j], &mut cs) {
+                        continue;
+                    }
+                    for (l, (corners, level)) in cs.iter().zip(&this.levels).enumerate() {
+                        let gl = &g[l * per..l * per + f];
+                        let lw = share * this.level_weight(row.sigma[j], level.res);
+                        for &(at, w) in corners {
+                            for (j, &v) in gl.iter().enumerate() {
+                                table[at + j] += lw * w * v;
+                            }
                         }
                     }
                 }
@@ -539,8 +693,13 @@ impl Field for HashGrid {
             .iter()
             .map(|(i, o, _)| i * o)
             .sum();
+        let points = if self.zip.multisample {
+            MULTISAMPLES
+        } else {
+            1
+        };
         Some(FieldCost {
-            macs_per_sample: macs + 8 * self.encoding_width(),
+            macs_per_sample: macs + 8 * points * self.levels.len() * self.shape.features,
             kept_floats_per_row: self.encoding_width() + SH + 2 * HIDDEN + GEO + HIDDEN + 3,
         })
     }

@@ -30,6 +30,32 @@ pub enum PositionEncoding {
     Pe { bands: usize },
     /// Mip-NeRF: IPE of the frustum's Gaussian, degrees 0..degrees−1, no identity (6·degrees).
     Ipe { degrees: usize },
+    /// The backbone's own encoding of the sample (a hash grid's levels), with Zip-NeRF's
+    /// anti-aliasing parts where `zip` asks for them: no position features here; only the
+    /// footprint input is the method's.
+    Hash { zip: ZipParts },
+}
+
+/// Zip-NeRF's anti-aliasing of a grid (Barron et al. 2023, "Zip-NeRF"), each part
+/// switchable so that its share can be measured. All need intervals: they read the
+/// conical frustum of each interval.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ZipParts {
+    /// Each level's features scaled by ω = erf(1/√(8 σ² n²)): the share of an isotropic
+    /// Gaussian of std σ (grid units of the unit cube) inside a cell of a level of n cells.
+    pub downweight: bool,
+    /// Six points on a hexagonal pattern around the frustum (whose mean and covariance are
+    /// the frustum's), their features averaged, instead of one point at the midpoint.
+    pub multisample: bool,
+    /// Per level, the feature (2ω − 1)·√(ε² + mean(table²)) appended after the level's
+    /// features (needs `downweight`).
+    pub scale_feature: bool,
+}
+
+impl ZipParts {
+    pub fn any(&self) -> bool {
+        self.downweight || self.multisample || self.scale_feature
+    }
 }
 
 /// What of the pixel footprint s(t) (`footprint.npy`) the network is fed, after
@@ -76,6 +102,7 @@ impl Encoding {
         let pos = match self.position {
             PositionEncoding::Pe { bands } => 3 + 6 * bands,
             PositionEncoding::Ipe { degrees } => 6 * degrees,
+            PositionEncoding::Hash { .. } => 0,
         };
         pos + self.scale_features()
     }
@@ -93,16 +120,23 @@ impl Encoding {
     /// [`Encoding::position_features`]), view-direction features (one row of 27 per ray,
     /// shared by its samples), and the number of rows.
     pub fn features(&self, at: SampleGeometry) -> (Vec<f32>, ViewDirs, usize) {
+        (self.position_rows_all(at), self.view_features(at), at.len())
+    }
+
+    /// The position features (rows of [`Encoding::position_features`]) of every evaluation
+    /// of a pass: for a [`PositionEncoding::Hash`] field only its footprint features.
+    pub fn position_rows_all(&self, at: SampleGeometry) -> Vec<f32> {
         let (batch, samples) = (at.rays, at.samples);
         let in_f = self.position_features();
         let evals = samples.evals_per_ray();
-        let n = batch.len() * evals;
         // Every element is written below (rows of exactly the encoders' widths).
-        let mut x = fused::pooled_vec(n * in_f);
-        x.par_chunks_mut(evals * in_f)
-            .enumerate()
-            .for_each(|(r, xr)| self.ray_features(batch, samples, r, 0..evals, xr));
-        (x, self.view_features(at), n)
+        let mut x = fused::pooled_vec(at.len() * in_f);
+        if in_f > 0 {
+            x.par_chunks_mut(evals * in_f)
+                .enumerate()
+                .for_each(|(r, xr)| self.ray_features(batch, samples, r, 0..evals, xr));
+        }
+        x
     }
 
     /// The position features of network rows `rows` of a pass (row `r·evals + k` is ray
@@ -184,6 +218,11 @@ impl Encoding {
         let (o, dir) = (batch.origins[r], batch.directions[r]);
         let mut depth = [0f32; BLOCK];
         match self.position {
+            PositionEncoding::Hash { .. } => {
+                for (k, dk) in depth.iter_mut().enumerate().take(m) {
+                    *dk = spacing.eval_depth(t, k);
+                }
+            }
             PositionEncoding::Pe { bands } => {
                 let mut p = [[0f32; 3]; BLOCK];
                 for k in 0..m {

@@ -25,6 +25,7 @@ pub mod mlp;
 pub mod mlp_field;
 pub mod networks;
 pub mod voxel;
+pub mod zip;
 
 use anyhow::Result;
 
@@ -136,10 +137,37 @@ pub trait Field: Send {
 
 /// Builds a field of `backbone` on `encoding`'s inputs, seeded (same seed → same
 /// parameters).
+/// `encoding` must suit the backbone ([`check_inputs`]).
 pub fn build(backbone: &Backbone, encoding: Encoding, seed: u64) -> Result<Box<dyn Field>> {
+    check_inputs(backbone, &encoding)?;
     Ok(match backbone {
         Backbone::Mlp(shape) => Box::new(mlp_field::MlpField::new(encoding, shape, seed)?),
         Backbone::Voxel(shape) => Box::new(voxel::VoxelGrid::new(shape, seed)),
-        Backbone::Hashgrid(shape) => Box::new(hashgrid::HashGrid::new(shape, seed)),
+        Backbone::Hashgrid(shape) => {
+            Box::new(hashgrid::HashGrid::with_encoding(shape, encoding, seed))
+        }
     })
+}
+
+/// Whether a backbone reads inputs of `encoding`: the hash grid encodes the sample itself
+/// (the method's position encoding must be `"hash"`), the MLP needs features to read (PE or
+/// IPE), the voxel grid reads the point alone (no footprint input).
+pub fn check_inputs(backbone: &Backbone, encoding: &Encoding) -> Result<()> {
+    let hash = matches!(encoding.position, inputs::PositionEncoding::Hash { .. });
+    match backbone {
+        Backbone::Hashgrid(_) if !hash => anyhow::bail!(
+            "the hash-grid backbone ([model] kind = \"hashgrid\") encodes the samples itself, \
+             but the method encodes them with {:?}: use a method with position_encoding = \
+             \"hash\" (grid, grid_scale_pe, grid_scale_log, zip)",
+            encoding.position
+        ),
+        Backbone::Mlp(_) | Backbone::Voxel(_) if hash => anyhow::bail!(
+            "the method has position_encoding = \"hash\", which only the hash-grid backbone \
+             reads: use a preset with [model] kind = \"hashgrid\" (e.g. grid)"
+        ),
+        Backbone::Voxel(_) if encoding.scale_features() > 0 => anyhow::bail!(
+            "the voxel backbone reads no footprint input: use a method with scale_input = \"none\""
+        ),
+        _ => Ok(()),
+    }
 }

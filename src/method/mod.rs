@@ -22,7 +22,7 @@ use crate::field::networks::Networks;
 use crate::field::{self, activations, Encoding};
 use crate::ray::volume::Spacing;
 
-pub use crate::field::inputs::{PositionEncoding, ScaleInput, DIRECTION_BANDS};
+pub use crate::field::inputs::{PositionEncoding, ScaleInput, ZipParts, DIRECTION_BANDS};
 
 /// Which MLP evaluates which pass.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -229,6 +229,8 @@ impl Method {
     /// (same seed → same parameters).
     pub fn build_networks(&self, model: &ModelConfig, seed: u64) -> Result<Networks> {
         let backbone = model.backbone(Origin::Flag, "")?;
+        field::check_inputs(&backbone, &self.encoding())
+            .map_err(|e| anyhow::anyhow!("method '{}': {e}", self.name))?;
         let build = |k: u64| {
             field::build(
                 &backbone,
@@ -256,13 +258,56 @@ fn not_for(origin: Origin, field: &str, what: &str) -> Result<()> {
 }
 
 fn resolve_position(cfg: &MethodConfig, origin: Origin) -> Result<PositionEncoding> {
+    let zip_fields = [
+        ("zip_downweight", cfg.zip_downweight),
+        ("zip_multisample", cfg.zip_multisample),
+        ("zip_scale_feature", cfg.zip_scale_feature),
+    ];
+    let bands = |min: usize| -> Result<usize> {
+        if let Some((name, _)) = zip_fields.iter().find(|(_, v)| v.is_some()) {
+            not_for(origin, name, "a position encoding other than \"hash\"")?;
+        }
+        let Some(bands) = cfg.position_bands else {
+            bail!(
+                "{}: position_encoding = \"{}\" needs position_bands",
+                origin.source(),
+                if min == 0 { "pe" } else { "ipe" }
+            );
+        };
+        check::count(origin, "position_bands", bands, min, 16)
+    };
     Ok(match cfg.position_encoding {
-        PositionKind::Pe => PositionEncoding::Pe {
-            bands: check::count(origin, "position_bands", cfg.position_bands, 0, 16)?,
-        },
-        PositionKind::Ipe => PositionEncoding::Ipe {
-            degrees: check::count(origin, "position_bands", cfg.position_bands, 1, 16)?,
-        },
+        PositionKind::Pe => PositionEncoding::Pe { bands: bands(0)? },
+        PositionKind::Ipe => PositionEncoding::Ipe { degrees: bands(1)? },
+        PositionKind::Hash => {
+            if cfg.position_bands.is_some() {
+                not_for(
+                    origin,
+                    "position_bands",
+                    "position_encoding = \"hash\" (the grid's levels are the model's)",
+                )?;
+            }
+            let zip = ZipParts {
+                downweight: cfg.zip_downweight.unwrap_or(false),
+                multisample: cfg.zip_multisample.unwrap_or(false),
+                scale_feature: cfg.zip_scale_feature.unwrap_or(false),
+            };
+            if zip.any() && cfg.sampler != SamplerKind::Intervals {
+                bail!(
+                    "{}: zip_downweight / zip_multisample / zip_scale_feature read each \
+                     interval's conical frustum: they need sampler = \"intervals\"",
+                    origin.source()
+                );
+            }
+            if zip.scale_feature && !zip.downweight {
+                bail!(
+                    "{}: zip_scale_feature = true appends the downweighting's ω: it needs \
+                     zip_downweight = true",
+                    origin.source()
+                );
+            }
+            PositionEncoding::Hash { zip }
+        }
     })
 }
 

@@ -197,12 +197,12 @@ pub fn prep_embedded(data: &Path, prep: &Path) -> String {
     ok(env!("CARGO_BIN_EXE_prep"), &args)
 }
 
-/// Trains `nerf` on the embedded scene with the fixture preset
+/// Trains `method` on the embedded scene with the fixture preset
 /// `tests/fixtures/presets/<preset>.toml` (a backbone's own budget), asserts that the run
 /// did not collapse, skipped no step and ends every scale's validation PSNR more than
 /// `margin_db` above the background-only PSNR, then renders the test split from the
 /// checkpoint (which must rebuild the backbone it records).
-pub fn assert_backbone_trains_and_renders(preset: &str, margin_db: f64) {
+pub fn assert_backbone_trains_and_renders(preset: &str, method: &str, margin_db: f64) {
     let dir = temp_dir(&format!("{preset}-train"));
     let (data, prep, run) = (dir.join("data"), dir.join("prep"), dir.join("run"));
     ok(
@@ -222,7 +222,7 @@ pub fn assert_backbone_trains_and_renders(preset: &str, margin_db: f64) {
             "--out",
             s(&run),
             "--method",
-            "nerf",
+            method,
             "--preset",
             &preset_file,
             "--no-progress",
@@ -328,4 +328,24 @@ pub fn assert_kill_and_resume_bitwise(
         assert!(va == vb, "{na} differs after kill and resume");
     }
     (full.join("checkpoint.npz"), killed.join("checkpoint.npz"))
+}
+
+/// erf in f64: by its Taylor series 2/√π Σ (−1)ⁿ x^(2n+1) / (n! (2n + 1)) for |x| ≤ 3.5
+/// (the largest term is below 2e4, so the cancellation costs under 1e−11), above by the
+/// asymptotic series of erfc, e^(−x²)/(x√π)·(1 − 1/(2x²) + 3/(4x⁴) − 15/(8x⁶)), whose error
+/// there is below 1e−10 of erfc (itself below 7.5e−7).
+pub fn erf_series(x: f64) -> f64 {
+    if x.abs() > 3.5 {
+        let a = x.abs();
+        let y = 1.0 / (2.0 * a * a);
+        let erfc = (-a * a).exp() / (a * std::f64::consts::PI.sqrt())
+            * (1.0 - y + 3.0 * y * y - 15.0 * y * y * y);
+        return (1.0 - erfc).copysign(x);
+    }
+    let (mut term, mut sum) = (x, x);
+    for n in 1..200 {
+        term *= -x * x / n as f64;
+        sum += term / (2 * n + 1) as f64;
+    }
+    sum * 2.0 / std::f64::consts::PI.sqrt()
 }
