@@ -25,6 +25,7 @@ use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
 use crate::config::HashgridShape;
+use crate::cpu::{self, Epilogue, Term};
 use crate::data::camera::RayShape;
 use crate::field::inputs::{PositionEncoding, ScaleInput, ZipParts};
 use crate::field::zip::{self, MULTISAMPLES};
@@ -260,41 +261,59 @@ impl HashGrid {
         &self.levels
     }
 
-    /// Corners of `p` at every level into `out` (L entries); false outside the cube (or for
-    /// a non-finite position).
-    fn corners(&self, p: [f32; 3], out: &mut [Corners]) -> bool {
+    /// `p` in the unit cube of the grid; `None` outside it (or for a non-finite position).
+    fn unit(&self, p: [f32; 3]) -> Option<[f32; 3]> {
         let mut unit = [0f32; 3];
         for c in 0..3 {
             let u = (p[c] + self.shape.bound) / (2.0 * self.shape.bound);
             if !(0.0..=1.0).contains(&u) {
-                return false;
+                return None;
             }
             unit[c] = u;
         }
-        let f = self.shape.features;
+        Some(unit)
+    }
+
+    /// The eight corners of the unit-cube position `unit` at `level`: their table offsets
+    /// (floats, from the level's start) and trilinear weights.
+    fn level_corners(&self, unit: [f32; 3], level: &Level) -> Corners {
+        let (f, n) = (self.shape.features, level.res);
+        let mut base = [0u32; 3];
+        let mut frac = [0f32; 3];
+        for c in 0..3 {
+            let g = unit[c] * n as f32;
+            let i = (g.floor() as usize).min(n - 1);
+            base[c] = i as u32;
+            frac[c] = g - i as f32;
+        }
+        let mut out = [(0usize, 0f32); 8];
+        for (k, slot) in out.iter_mut().enumerate() {
+            let bit = |c: usize| ((k >> c) & 1) as u32;
+            let v = [base[0] + bit(0), base[1] + bit(1), base[2] + bit(2)];
+            let w: f32 = (0..3)
+                .map(|c| if bit(c) == 1 { frac[c] } else { 1.0 - frac[c] })
+                .product();
+            let entry = if level.dense {
+                let s = n + 1;
+                (v[2] as usize * s + v[1] as usize) * s + v[0] as usize
+            } else {
+                spatial_hash(v, self.shape.log2_table) as usize
+            };
+            *slot = (entry * f, w);
+        }
+        out
+    }
+
+    /// Corners of `p` at every level into `out` (L entries, offsets from the table's
+    /// start); false outside the cube (or for a non-finite position).
+    fn corners(&self, p: [f32; 3], out: &mut [Corners]) -> bool {
+        let Some(unit) = self.unit(p) else {
+            return false;
+        };
         for (level, o) in self.levels.iter().zip(out.iter_mut()) {
-            let n = level.res;
-            let mut base = [0u32; 3];
-            let mut frac = [0f32; 3];
-            for c in 0..3 {
-                let g = unit[c] * n as f32;
-                let i = (g.floor() as usize).min(n - 1);
-                base[c] = i as u32;
-                frac[c] = g - i as f32;
-            }
-            for (k, slot) in o.iter_mut().enumerate() {
-                let bit = |c: usize| ((k >> c) & 1) as u32;
-                let v = [base[0] + bit(0), base[1] + bit(1), base[2] + bit(2)];
-                let w: f32 = (0..3)
-                    .map(|c| if bit(c) == 1 { frac[c] } else { 1.0 - frac[c] })
-                    .product();
-                let entry = if level.dense {
-                    let s = n + 1;
-                    (v[2] as usize * s + v[1] as usize) * s + v[0] as usize
-                } else {
-                    spatial_hash(v, self.shape.log2_table) as usize
-                };
-                *slot = (level.offset + entry * f, w);
+            *o = self.level_corners(unit, level);
+            for slot in o.iter_mut() {
+                slot.0 += level.offset;
             }
         }
         true
@@ -431,32 +450,64 @@ impl HashGrid {
         out
     }
 
-    /// One layer over `rows` rows: y = x·W + b, ReLU'd when `relu`.
-    fn layer(&self, k: usize, x: &[f32], rows: usize, y: &mut Vec<f32>) {
+    /// What the MLPs' products need once a pass: the instruction set, and every layer's
+    /// weights transposed (fan-out × fan-in, rows padded with zeros to [`padded`] fan-in),
+    /// for the narrow output head and the input gradients.
+    fn products(&self) -> Products {
+        let transposed = layers(self.encoding_width())
+            .iter()
+            .enumerate()
+            .map(|(k, &(fan_in, fan_out, _))| {
+                let w = &self.params[1 + 2 * k].0;
+                let stride = padded(fan_in);
+                let mut t = vec![0f32; fan_out * stride];
+                for i in 0..fan_in {
+                    for o in 0..fan_out {
+                        t[o * stride + i] = w[i * fan_out + o];
+                    }
+                }
+                t
+            })
+            .collect();
+        Products {
+            isa: cpu::detected(),
+            transposed,
+        }
+    }
+
+    /// One layer over `rows` rows: y = x·W + b, ReLU'd when `relu`, through the vector
+    /// kernels (the 3-wide colour output through the head kernel).
+    fn layer(&self, pr: &Products, k: usize, x: &[f32], rows: usize, y: &mut Vec<f32>) {
         let (fan_in, fan_out, relu) = layers(self.encoding_width())[k];
         let (w, b) = (&self.params[1 + 2 * k].0, &self.params[2 + 2 * k].0);
         y.clear();
         y.resize(rows * fan_out, 0.0);
-        for (xr, yr) in x.chunks_exact(fan_in).zip(y.chunks_exact_mut(fan_out)) {
-            yr.copy_from_slice(b);
-            for (&xi, wr) in xr.iter().zip(w.chunks_exact(fan_out)) {
-                if xi != 0.0 {
-                    for (o, &wv) in yr.iter_mut().zip(wr) {
-                        *o += xi * wv;
-                    }
-                }
-            }
-            if relu {
-                for o in yr.iter_mut() {
-                    *o = o.max(0.0);
-                }
-            }
+        if fan_out.is_multiple_of(cpu::COLUMN_MULTIPLE) {
+            let term = Term {
+                a: x,
+                a_rs: fan_in,
+                a_ks: 1,
+                b: w,
+                b_rs: fan_out,
+                b_grouped: false,
+                k: fan_in,
+            };
+            let epi = Epilogue {
+                bias: Some(b),
+                relu,
+                ..Epilogue::STORE
+            };
+            cpu::gemm(pr.isa, rows, fan_out, &[term], y, fan_out, epi);
+        } else {
+            debug_assert!(!relu);
+            let wt = &pr.transposed[k];
+            cpu::head(pr.isa, rows, fan_in, fan_out, x, fan_in, wt, b, y, fan_out);
         }
     }
 
     /// The forward of one chunk of rows (`foot`: their footprint features), keeping what
     /// the backward needs.
-    fn forward_chunk(&self, rows: &[Row], foot: &[f32], level_rms: &[f32]) -> Kept {
+    fn forward_chunk(&self, pr: &Products, rows: &[Row], foot: &[f32], level_rms: &[f32]) -> Kept {
         let (n, width) = (rows.len(), self.encoding_width());
         let grid_w = self.levels.len() * self.per_level();
         let foot_w = width - grid_w;
@@ -470,19 +521,19 @@ impl HashGrid {
             sh[i * SH..(i + 1) * SH].copy_from_slice(&sh_basis(row.dir));
         }
         let mut acts: [Vec<f32>; 5] = Default::default();
-        self.layer(0, &enc, n, &mut acts[0]);
+        self.layer(pr, 0, &enc, n, &mut acts[0]);
         let (a0, rest) = acts.split_at_mut(1);
-        self.layer(1, &a0[0], n, &mut rest[0]);
+        self.layer(pr, 1, &a0[0], n, &mut rest[0]);
         let mut colour_in = Vec::with_capacity(n * (GEO + SH));
         for i in 0..n {
             colour_in.extend_from_slice(&rest[0][i * GEO..(i + 1) * GEO]);
             colour_in.extend_from_slice(&sh[i * SH..(i + 1) * SH]);
         }
-        self.layer(2, &colour_in, n, &mut rest[1]);
+        self.layer(pr, 2, &colour_in, n, &mut rest[1]);
         let (a2, rest) = rest.split_at_mut(2);
-        self.layer(3, &a2[1], n, &mut rest[0]);
+        self.layer(pr, 3, &a2[1], n, &mut rest[0]);
         let (a3, rest) = rest.split_at_mut(1);
-        self.layer(4, &a3[0], n, &mut rest[0]);
+        self.layer(pr, 4, &a3[0], n, &mut rest[0]);
         Kept { enc, sh, acts }
     }
 
@@ -495,56 +546,85 @@ impl HashGrid {
     }
 
     /// The backward of one layer over a chunk: `gy` (rows × fan-out, already through the
-    /// ReLU's mask) adds x ⊗ gy to the weight gradient and gy to the bias's; returns the
-    /// gradient of the layer's input.
+    /// ReLU's mask) adds xᵀ·gy to the weight gradient and the column sums of gy to the
+    /// bias's; returns the gradient of the first `n_in` inputs (a multiple of 16; rows of
+    /// `n_in`), masked where `mask` (the previous layer's ReLU'd output, rows of `n_in`) is
+    /// not positive.
+    #[allow(clippy::too_many_arguments)]
     fn layer_backward(
         &self,
+        pr: &Products,
         k: usize,
         x: &[f32],
         gy: &[f32],
-        gw: &mut [f32],
-        gb: &mut [f32],
+        (gw, gb): (&mut [f32], &mut [f32]),
+        n_in: usize,
+        mask: Option<&[f32]>,
     ) -> Vec<f32> {
         let (fan_in, fan_out, _) = layers(self.encoding_width())[k];
-        let w = &self.params[1 + 2 * k].0;
         let rows = gy.len() / fan_out;
-        let mut gx = vec![0f32; rows * fan_in];
-        for ((xr, gyr), gxr) in x
-            .chunks_exact(fan_in)
-            .zip(gy.chunks_exact(fan_out))
-            .zip(gx.chunks_exact_mut(fan_in))
-        {
+        for gyr in gy.chunks_exact(fan_out) {
             for (b, &g) in gb.iter_mut().zip(gyr) {
                 *b += g;
             }
-            for ((&xi, wr), (gwr, gxi)) in xr
-                .iter()
-                .zip(w.chunks_exact(fan_out))
-                .zip(gw.chunks_exact_mut(fan_out).zip(gxr.iter_mut()))
-            {
-                let mut acc = 0f32;
-                for ((gwv, &wv), &g) in gwr.iter_mut().zip(wr).zip(gyr) {
-                    *gwv += xi * g;
-                    acc += wv * g;
+        }
+        if fan_out.is_multiple_of(cpu::COLUMN_MULTIPLE) {
+            // dW (fan-in × fan-out) += xᵀ·gy.
+            let term = Term {
+                a: x,
+                a_rs: 1,
+                a_ks: fan_in,
+                b: gy,
+                b_rs: fan_out,
+                b_grouped: false,
+                k: rows,
+            };
+            let epi = Epilogue {
+                add_c: true,
+                ..Epilogue::STORE
+            };
+            cpu::gemm(pr.isa, fan_in, fan_out, &[term], gw, fan_out, epi);
+        } else {
+            // The 3-wide output: dW by plain sums in row order.
+            for (xr, gyr) in x.chunks_exact(fan_in).zip(gy.chunks_exact(fan_out)) {
+                for (&xi, gwr) in xr.iter().zip(gw.chunks_exact_mut(fan_out)) {
+                    for (gwv, &g) in gwr.iter_mut().zip(gyr) {
+                        *gwv += xi * g;
+                    }
                 }
-                *gxi = acc;
             }
         }
+        let mut gx = vec![0f32; rows * n_in];
+        // gx (rows × n_in) = gy·Wᵀ, Wᵀ's first n_in columns.
+        debug_assert!(n_in.is_multiple_of(cpu::COLUMN_MULTIPLE) && n_in <= padded(fan_in));
+        let term = Term {
+            a: gy,
+            a_rs: fan_out,
+            a_ks: 1,
+            b: &pr.transposed[k],
+            b_rs: padded(fan_in),
+            b_grouped: false,
+            k: fan_out,
+        };
+        let epi = Epilogue {
+            mask,
+            mask_rs: n_in,
+            ..Epilogue::STORE
+        };
+        cpu::gemm(pr.isa, rows, n_in, &[term], &mut gx, n_in, epi);
         gx
     }
 
-    /// Zeroes `g` where the layer's (ReLU'd) output `y` is not positive.
-    fn relu_mask(g: &mut [f32], y: &[f32]) {
-        for (g, &y) in g.iter_mut().zip(y) {
-            if y <= 0.0 {
-                *g = 0.0;
-            }
-        }
-    }
-
     /// The backward of one chunk: the MLP gradients (one buffer per MLP parameter, in
-    /// [`NAMES`] order after the table) and the gradient of each row's encoding.
-    fn backward_chunk(&self, kept: &Kept, gs: &[f32], gc: &[f32]) -> (Vec<Vec<f32>>, Vec<f32>) {
+    /// [`NAMES`] order after the table) and the gradient of each row's levels' features
+    /// (rows of [`padded`] L·[`HashGrid::per_level`]).
+    fn backward_chunk(
+        &self,
+        pr: &Products,
+        kept: &Kept,
+        gs: &[f32],
+        gc: &[f32],
+    ) -> (Vec<Vec<f32>>, Vec<f32>) {
         let n = gs.len();
         let mut grads: Vec<Vec<f32>> = self.params[1..]
             .iter()
@@ -555,27 +635,35 @@ impl HashGrid {
             colour_in.extend_from_slice(&kept.acts[1][i * GEO..(i + 1) * GEO]);
             colour_in.extend_from_slice(&kept.sh[i * SH..(i + 1) * SH]);
         }
-        let back = |k: usize, x: &[f32], gy: &[f32], grads: &mut Vec<Vec<f32>>| {
+        let grid_w = padded(self.levels.len() * self.per_level());
+        let mut back = |k: usize, x: &[f32], gy: &[f32], n_in: usize, mask: Option<&[f32]>| {
             let (w, b) = grads.split_at_mut(2 * k + 1);
-            self.layer_backward(k, x, gy, &mut w[2 * k], &mut b[0])
+            self.layer_backward(pr, k, x, gy, (&mut w[2 * k], &mut b[0]), n_in, mask)
         };
-        let mut g = back(4, &kept.acts[3], gc, &mut grads);
-        Self::relu_mask(&mut g, &kept.acts[3]);
-        let mut g = back(3, &kept.acts[2], &g, &mut grads);
-        Self::relu_mask(&mut g, &kept.acts[2]);
-        let g_in = back(2, &colour_in, &g, &mut grads);
-        // The density MLP's outputs feed the colour MLP; output 0 is also the raw density.
-        let mut g_geo = vec![0f32; n * GEO];
-        for i in 0..n {
-            g_geo[i * GEO..(i + 1) * GEO]
-                .copy_from_slice(&g_in[i * (GEO + SH)..i * (GEO + SH) + GEO]);
-            g_geo[i * GEO] += gs[i];
+        let g = back(4, &kept.acts[3], gc, HIDDEN, Some(&kept.acts[3]));
+        let g = back(3, &kept.acts[2], &g, HIDDEN, Some(&kept.acts[2]));
+        // Of the colour MLP's input only the density MLP's 16 outputs need a gradient.
+        let mut g_geo = back(2, &colour_in, &g, GEO, None);
+        // Output 0 is also the raw density.
+        for (i, &g) in gs.iter().enumerate() {
+            g_geo[i * GEO] += g;
         }
-        let mut g = back(1, &kept.acts[0], &g_geo, &mut grads);
-        Self::relu_mask(&mut g, &kept.acts[0]);
-        let g_enc = back(0, &kept.enc, &g, &mut grads);
+        let g = back(1, &kept.acts[0], &g_geo, HIDDEN, Some(&kept.acts[0]));
+        // Of the density MLP's input only the levels' features need one.
+        let g_enc = back(0, &kept.enc, &g, grid_w, None);
         (grads, g_enc)
     }
+}
+
+/// `n` rounded up to the kernels' column multiple (16).
+fn padded(n: usize) -> usize {
+    n.div_ceil(cpu::COLUMN_MULTIPLE) * cpu::COLUMN_MULTIPLE
+}
+
+/// The per-pass state of the MLPs' products ([`HashGrid::products`]).
+struct Products {
+    isa: cpu::Isa,
+    transposed: Vec<Vec<f32>>,
 }
 
 impl Field for HashGrid {
@@ -597,6 +685,7 @@ impl Field for HashGrid {
 
     fn forward(&self, at: SampleGeometry) -> (Vec<f32>, Vec<f32>) {
         let (rows, foot, rms) = self.inputs(at);
+        let pr = self.products();
         let fw = self.encoding.scale_features();
         let (mut sigma, mut rgb) = (vec![0f32; rows.len()], vec![0f32; 3 * rows.len()]);
         rows.par_chunks(CHUNK)
@@ -608,7 +697,7 @@ impl Field for HashGrid {
             .enumerate()
             .for_each(|(i, (r, (s, c)))| {
                 let foot = &foot[i * CHUNK * fw..(i * CHUNK + r.len()) * fw];
-                Self::outputs(&self.forward_chunk(r, foot, &rms), s, c)
+                Self::outputs(&self.forward_chunk(&pr, r, foot, &rms), s, c)
             });
         (sigma, rgb)
     }
@@ -621,6 +710,7 @@ impl Field for HashGrid {
     ) -> PassTimes {
         let t0 = Instant::now();
         let (rows, foot, rms) = self.inputs(at);
+        let pr = self.products();
         let fw = self.encoding.scale_features();
         let n = rows.len();
         let this = &*self;
@@ -628,7 +718,8 @@ impl Field for HashGrid {
             .par_chunks(CHUNK)
             .enumerate()
             .map(|(i, r)| {
-                this.forward_chunk(r, &foot[i * CHUNK * fw..(i * CHUNK + r.len()) * fw], &rms)
+                let foot = &foot[i * CHUNK * fw..(i * CHUNK + r.len()) * fw];
+                this.forward_chunk(&pr, r, foot, &rms)
             })
             .collect();
         let (mut sigma, mut rgb) = (vec![0f32; n], vec![0f32; 3 * n]);
@@ -646,7 +737,7 @@ impl Field for HashGrid {
         let parts: Vec<(Vec<Vec<f32>>, Vec<f32>)> = kept
             .par_iter()
             .zip(gs.par_chunks(CHUNK).zip(gc.par_chunks(3 * CHUNK)))
-            .map(|(k, (s, c))| this.backward_chunk(k, s, c))
+            .map(|(k, (s, c))| this.backward_chunk(&pr, k, s, c))
             .collect();
         // The weight gradients, chunk by chunk in chunk order.
         for (grads, _) in &parts {
@@ -657,30 +748,47 @@ impl Field for HashGrid {
             }
         }
         // The table: each row's encoding gradient to its corners by the same weights (each
-        // multisample's share and ω included), row by row in row order. The scale feature
-        // and the footprint features pass no gradient to the table.
-        let (width, f, per) = (this.encoding_width(), this.shape.features, this.per_level());
-        let table = &mut grad_acc[0];
-        let mut cs = vec![[(0usize, 0f32); 8]; this.levels.len()];
-        for (chunk, (_, g_enc)) in rows.chunks(CHUNK).zip(&parts) {
-            for (row, g) in chunk.iter().zip(g_enc.chunks_exact(width)) {
-                let share = 1.0 / row.count as f32;
-                for j in 0..row.count {
-                    if !this.corners(row.points[j], &mut cs) {
-                        continue;
-                    }
-                    for (l, (corners, level)) in cs.iter().zip(&this.levels).enumerate() {
+        // multisample's share and ω included). The levels' entries are disjoint, so the
+        // levels run in parallel, each row by row in row order: the same bits on any thread
+        // count. The scale feature and the footprint features pass no gradient to the table.
+        let (f, per, grid_w) = (
+            this.shape.features,
+            this.per_level(),
+            padded(this.levels.len() * this.per_level()),
+        );
+        let mut level_grads: Vec<&mut [f32]> = Vec::with_capacity(this.levels.len());
+        let mut rest: &mut [f32] = &mut grad_acc[0];
+        for level in &this.levels {
+            let (head, tail) = rest.split_at_mut(level.entries * f);
+            level_grads.push(head);
+            rest = tail;
+        }
+        level_grads
+            .into_par_iter()
+            .zip(this.levels.par_iter())
+            .enumerate()
+            .for_each(|(l, (table, level))| {
+                for (chunk, (_, g_enc)) in rows.chunks(CHUNK).zip(&parts) {
+                    for (row, g) in chunk.iter().zip(g_enc.chunks_exact(grid_w)) {
                         let gl = &g[l * per..l * per + f];
-                        let lw = share * this.level_weight(row.sigma[j], level.res);
-                        for &(at, w) in corners {
-                            for (j, &v) in gl.iter().enumerate() {
-                                table[at + j] += lw * w * v;
+                        if gl.iter().all(|&v| v == 0.0) {
+                            continue;
+                        }
+                        let share = 1.0 / row.count as f32;
+                        for j in 0..row.count {
+                            let Some(unit) = this.unit(row.points[j]) else {
+                                continue;
+                            };
+                            let lw = share * this.level_weight(row.sigma[j], level.res);
+                            for (at, w) in this.level_corners(unit, level) {
+                                for (e, &v) in table[at..at + f].iter_mut().zip(gl) {
+                                    *e += lw * w * v;
+                                }
                             }
                         }
                     }
                 }
-            }
-        }
+            });
         PassTimes {
             encoding: 0.0,
             forward,
