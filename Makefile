@@ -138,6 +138,8 @@ $(RUN)/scores.json: $(RUN)/render/$(split)/render_summary.json $(wildcard $(LPIP
 
 # ---- compare: every method on the same prepared data, same budget; SEEDS="0 1 2" trains
 # each method once per seed (runs <preset>-seed<k>) and reports mean ± std over seeds.
+# A method as <method>@<preset> runs at that preset instead (METHODS="nerf mipnerf
+# grid@grid zip@grid": the grid methods beside the MLP methods in one table).
 # The runs are make targets, so `make -j2 compare` trains two at once.
 METHODS ?= nerf scale_raw scale_pe mipnerf
 SEEDS   ?=
@@ -153,7 +155,8 @@ COMPARE_RUNS := $(foreach m,$(METHODS),$(foreach k,$(SEED_LIST),run/$(scene)/$(m
 compare: check-config $(COMPARE_RUNS)
 	$(BIN)/compare --scene-dir $(WORK) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(split) --run $(subst $(space),$(comma),$(strip $(RUN_NAMES))) --prep $(PREP)
 run/%: | $(BIN)/.built
-	@set -- $(subst /, ,$*); $(MAKE) --no-print-directory score scene=$$1 method=$$2 seed=$$(echo $$3 | sed 's/^-$$//') $(STAGE_VARS)
+	@set -- $(subst /, ,$*); m=$$2; p=$(preset); case $$m in *@*) p=$${m#*@}; m=$${m%@*};; esac; \
+	$(MAKE) --no-print-directory score scene=$$1 method=$$m seed=$$(echo $$3 | sed 's/^-$$//') $(STAGE_VARS) preset=$$p
 $(COMPARE_RUNS): run/$(scene)/prep
 run/$(scene)/prep: | $(BIN)/.built
 	@$(MAKE) --no-print-directory prep scene=$(scene) $(STAGE_VARS)
@@ -202,7 +205,8 @@ test-slurm: $(BIN)/.built
 # ---- tradeoff: accuracy vs training time and vs samples per ray, for every method (with
 # SEEDS, the mean over seeds and their range as a band)
 tradeoff: check-config
-	@for k in $(SEED_LIST); do for m in $(METHODS); do $(MAKE) --no-print-directory train scene=$(scene) method=$$m seed=$$(echo $$k | sed 's/^-$$//') $(STAGE_VARS) || exit 1; done; done
+	@for k in $(SEED_LIST); do for m in $(METHODS); do p=$(preset); case $$m in *@*) p=$${m#*@}; m=$${m%@*};; esac; \
+	  $(MAKE) --no-print-directory train scene=$(scene) method=$$m seed=$$(echo $$k | sed 's/^-$$//') $(STAGE_VARS) preset=$$p || exit 1; done; done
 	$(BIN)/tradeoff --scene-dir $(WORK) --run $(subst $(space),$(comma),$(strip $(RUN_NAMES))) --methods $(subst $(space),$(comma),$(strip $(METHODS))) --split $(PREP)/$(split)
 
 # ---- figures: the figures kept in git (pipelines/results/<scene>/): the comparison panels

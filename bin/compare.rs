@@ -22,7 +22,9 @@ struct Args {
     /// The scene's work directory (work/<scene>), holding prep/ and one directory per method.
     #[arg(long)]
     scene_dir: PathBuf,
-    /// Methods to compare, in table order.
+    /// Methods to compare, in table order. `<method>@<preset>` reads that preset's runs
+    /// (`grid@grid` beside `nerf` with `--run cpu-seed0` reads `grid/grid-seed0`): grid
+    /// and MLP methods in one table.
     #[arg(
         long,
         value_delimiter = ',',

@@ -18,7 +18,8 @@ struct Args {
     /// (`cpu-seed0,cpu-seed1,cpu-seed2`: lines are means over seeds, bands their range).
     #[arg(long, value_delimiter = ',', default_value = "cpu")]
     run: Vec<String>,
-    /// Methods.
+    /// Methods. `<method>@<preset>` reads that preset's runs (`zip@grid` with `--run
+    /// cpu` reads `zip/grid`): grid and MLP methods on the same axes.
     #[arg(
         long,
         value_delimiter = ',',

@@ -1,7 +1,8 @@
 //! The compare stage end to end on a tiny scene: compare.md has every method's row, the
 //! background-only reference row (equal to what `score_background` computes) and each
 //! method's margin over it; the figures are written, their panels named when a font is
-//! available.
+//! available. A grid method at its own preset (`grid@grid`) joins the MLP method's table,
+//! read from its preset's run directory.
 
 mod common;
 use common::{ok, s, temp_dir};
@@ -85,4 +86,58 @@ fn compare_reports_methods_beside_the_background_only_row() {
         );
     }
     assert!(figs.join("background_scores.json").is_file());
+
+    // A grid method trained at the grid preset, compared beside nerf's `tiny` run.
+    let grid_run = scene.join("grid").join("grid");
+    let g = [
+        "--prep",
+        s(&prep),
+        "--out",
+        s(&grid_run),
+        "--method",
+        "grid",
+        "--preset",
+        "grid",
+        "--iterations",
+        "30",
+        "--no-progress",
+    ];
+    ok(env!("CARGO_BIN_EXE_train"), &g);
+    let grid_render = grid_run.join("render").join("test");
+    common::render(&grid_run, &test, &grid_render);
+    let gs = [
+        "--prep",
+        s(&test),
+        "--render",
+        s(&grid_render),
+        "--out",
+        s(&grid_run),
+        "--method",
+        "grid",
+    ];
+    ok(env!("CARGO_BIN_EXE_score"), &gs);
+    let c = [
+        "--scene-dir",
+        s(&scene),
+        "--methods",
+        "nerf,grid@grid",
+        "--run",
+        "tiny",
+        "--levels",
+        "0",
+    ];
+    ok(env!("CARGO_BIN_EXE_compare"), &c);
+    let md = std::fs::read_to_string(scene.join("compare.md")).unwrap();
+    let grid_scores = msnerf::stages::score::load_scores(&grid_run.join("scores.json")).unwrap();
+    let grid_row = md
+        .lines()
+        .find(|l| l.starts_with("| grid@grid |"))
+        .unwrap_or_else(|| panic!("no grid@grid row: {md}"));
+    let cell: f64 = grid_row.split('|').nth(2).unwrap().trim().parse().unwrap();
+    assert!(
+        (cell - grid_scores.levels[0].psnr).abs() < 1e-2,
+        "{grid_row} vs the grid run's {:?}",
+        grid_scores.levels[0].psnr
+    );
+    assert!(row("nerf").is_some(), "{md}");
 }

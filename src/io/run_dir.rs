@@ -15,9 +15,18 @@ impl RunDir {
         Self { dir: dir.into() }
     }
 
-    /// `<scene_dir>/<method>/<run>`.
+    /// `<scene_dir>/<method>/<run>`. A method given as `<method>@<preset>` (a grid method
+    /// beside MLP methods in one comparison) reads the run of that preset instead: the
+    /// run name's preset, the part before its first `-`, replaced (`grid@grid` with run
+    /// `cpu-seed1` is `<scene_dir>/grid/grid-seed1`).
     pub fn of(scene_dir: &Path, method: &str, run: &str) -> Self {
-        Self::new(scene_dir.join(method).join(run))
+        match method.split_once('@') {
+            Some((name, preset)) => {
+                let rest = run.find('-').map_or("", |i| &run[i..]);
+                Self::new(scene_dir.join(name).join(format!("{preset}{rest}")))
+            }
+            None => Self::new(scene_dir.join(method).join(run)),
+        }
     }
 
     pub fn path(&self) -> &Path {
