@@ -359,6 +359,18 @@ fn reference_field_on(params: &[Vec<f64>], x: &[f64], d: [f64; 3]) -> [f64; 4] {
     [geo[0], c[0], c[1], c[2]]
 }
 
+/// The parameter gradients of one pass whose loss has gradients `a` (raw density) and `b`
+/// (raw colour), from zero.
+fn gradients(grid: &mut HashGrid, at: SampleGeometry, a: &[f32], b: &[f32]) -> Vec<Vec<f32>> {
+    let mut acc: Vec<Vec<f32>> = grid
+        .params_mut()
+        .iter()
+        .map(|(_, p)| vec![0f32; p.len()])
+        .collect();
+    grid.forward_backward(at, &mut |_, _| (a.to_vec(), b.to_vec()), &mut acc);
+    acc
+}
+
 /// An f64 reference of the field: (parameters, row) → raw density and colour.
 type RowReference<'a> = dyn Fn(&[Vec<f64>], usize) -> [f64; 4] + 'a;
 
@@ -421,12 +433,7 @@ fn assert_gradients_match(
             );
         }
     }
-    let mut acc: Vec<Vec<f32>> = grid
-        .params_mut()
-        .iter()
-        .map(|(_, p)| vec![0f32; p.len()])
-        .collect();
-    grid.forward_backward(at, &mut |_, _| (a.clone(), b.clone()), &mut acc);
+    let acc = gradients(grid, at, &a, &b);
     let names: Vec<String> = grid.params_mut().into_iter().map(|(n, _)| n).collect();
     let mut r = rng(14);
     for (k, name) in names.iter().enumerate() {
@@ -629,15 +636,7 @@ fn the_backward_gives_the_same_bits_twice_and_on_any_thread_count() {
     let mut grid = HashGrid::new(&SHAPE, 21);
     randomise(&mut grid, 0.3, 22);
     let (a, b) = coefficients(at.len(), 23);
-    let pass = |grid: &mut HashGrid| {
-        let mut acc: Vec<Vec<f32>> = grid
-            .params_mut()
-            .iter()
-            .map(|(_, p)| vec![0f32; p.len()])
-            .collect();
-        grid.forward_backward(at, &mut |_, _| (a.clone(), b.clone()), &mut acc);
-        acc
-    };
+    let pass = |grid: &mut HashGrid| gradients(grid, at, &a, &b);
     let first = pass(&mut grid);
     assert_eq!(first, pass(&mut grid), "twice in a row");
     for threads in [1, 3] {

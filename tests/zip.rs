@@ -14,7 +14,7 @@ use common::erf_series;
 
 use rand::{Rng, SeedableRng};
 
-use msnerf::config::{load_preset, MethodConfig};
+use msnerf::config::{load_preset, MethodConfig, GRID_METHOD_NAMES};
 use msnerf::data::camera::RayShape;
 use msnerf::field::encoding::RayLift;
 use msnerf::field::zip::{erf, hex_multisamples, level_weight, MULTISAMPLES};
@@ -218,14 +218,14 @@ fn the_grid_methods_resolve_and_refuse_what_does_not_apply() {
         scale_feature: true,
     };
     assert_eq!(zip.position, PositionEncoding::Hash { zip: all });
-    for name in ["grid", "grid_scale_pe", "grid_scale_log"] {
+    for &name in GRID_METHOD_NAMES {
         let m = Method::load(name, &grid).unwrap();
-        assert_eq!(
-            m.position,
-            PositionEncoding::Hash {
-                zip: ZipParts::default()
-            }
-        );
+        let want = if name == "zip" {
+            all
+        } else {
+            ZipParts::default()
+        };
+        assert_eq!(m.position, PositionEncoding::Hash { zip: want }, "{name}");
         assert!(m.build_networks(&grid.model, 0).is_ok(), "{name}");
     }
     assert_eq!(
