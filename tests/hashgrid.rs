@@ -774,3 +774,38 @@ fn the_hashgrid_backbone_trains_on_the_embedded_scene_and_renders() {
 /// 13.9, 12.6 (val 23.0, 25.1, 25.6, 25.0 against 10.7, 11.2, 11.7, 12.4), over 4 dB of
 /// headroom; the voxel grid's margin.
 const MARGIN_DB: f64 = 8.0;
+
+#[test]
+fn a_zip_run_killed_and_resumed_is_bitwise_identical() {
+    // The table, both MLPs and Adam's moments of Zip-NeRF's multisampled grid, with the
+    // study's footprint input left out (zip has none): killed at 40 % and resumed, the same
+    // bits as the uninterrupted run.
+    let dir = temp_dir("hashgrid-resume");
+    let prep = common::tiny_scene(&dir, 32, [16, 2, 1], 4);
+    let preset = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/presets/hashgrid.toml"
+    );
+    let args = |out: &std::path::Path| -> Vec<String> {
+        [
+            "--prep",
+            s(&prep),
+            "--out",
+            s(out),
+            "--method",
+            "zip",
+            "--preset",
+            preset,
+            "--iterations",
+            "80",
+            "--checkpoint-every",
+            "10",
+            "--no-progress",
+            "--allow-collapse",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect()
+    };
+    common::assert_kill_and_resume_bitwise(&dir, args, 0.4);
+}
