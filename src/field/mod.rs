@@ -68,6 +68,11 @@ pub trait Param {
     }
     fn read(&self) -> Vec<f32>;
     fn write(&mut self, values: &[f32]);
+    /// The values in place, where the parameter is one flat buffer: Adam updates it there
+    /// instead of copying it out and back (two copies of a hash table a step).
+    fn as_mut_slice(&mut self) -> Option<&mut [f32]> {
+        None
+    }
 }
 
 /// A parameter that is one flat f32 buffer (the grid backbones' tables and layers).
@@ -83,6 +88,9 @@ impl Param for FlatParam {
     }
     fn write(&mut self, values: &[f32]) {
         self.0.copy_from_slice(values);
+    }
+    fn as_mut_slice(&mut self) -> Option<&mut [f32]> {
+        Some(&mut self.0)
     }
 }
 

@@ -37,23 +37,32 @@ impl Adam {
         let bc2 = 1.0 - self.beta2.powi(t);
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
         for (k, (_, p)) in params.into_iter().enumerate() {
-            let mut w = p.read();
             let (m, v, g) = (&mut self.m[k], &mut self.v[k], &grads[k]);
-            assert!(
-                m.len() == w.len() && v.len() == w.len() && g.len() == w.len(),
-                "Adam: state of another size"
-            );
-            // Zipped (no index bounds checks), so the loop vectorises: division and square
-            // root are correctly rounded in vector lanes too, so the bits are the same.
-            let state = m.iter_mut().zip(v.iter_mut()).zip(g);
-            for (wi, ((mi, vi), &gi)) in w.iter_mut().zip(state) {
-                *mi = b1 * *mi + (1.0 - b1) * gi;
-                *vi = b2 * *vi + (1.0 - b2) * gi * gi;
-                let mh = *mi / bc1;
-                let vh = *vi / bc2;
-                *wi -= lr * mh / (vh.sqrt() + eps);
+            let mut step = |w: &mut [f32]| {
+                assert!(
+                    m.len() == w.len() && v.len() == w.len() && g.len() == w.len(),
+                    "Adam: state of another size"
+                );
+                // Zipped (no index bounds checks), so the loop vectorises: division and
+                // square root are correctly rounded in vector lanes too, so the bits are
+                // the same.
+                let state = m.iter_mut().zip(v.iter_mut()).zip(g);
+                for (wi, ((mi, vi), &gi)) in w.iter_mut().zip(state) {
+                    *mi = b1 * *mi + (1.0 - b1) * gi;
+                    *vi = b2 * *vi + (1.0 - b2) * gi * gi;
+                    let mh = *mi / bc1;
+                    let vh = *vi / bc2;
+                    *wi -= lr * mh / (vh.sqrt() + eps);
+                }
+            };
+            match p.as_mut_slice() {
+                Some(w) => step(w),
+                None => {
+                    let mut w = p.read();
+                    step(&mut w);
+                    p.write(&w);
+                }
             }
-            p.write(&w);
         }
     }
 }
