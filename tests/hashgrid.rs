@@ -9,10 +9,14 @@
 //! ReLU kinks, which spoil differences of the f32 forward at any step); the same bits
 //! from the same pass twice and on 1 and 3 threads; the preset fields checked per kind;
 //! and a run of the train binary on the embedded scene that beats the background-only
-//! PSNR at every scale by 8 dB (measured 12.4 to 13.9 dB), then renders.
+//! PSNR at every scale by 8 dB (measured 11.1 to 14.6 dB with the `grid` method), then
+//! renders. With the grid methods' inputs (Zip-NeRF's multisamples, level weights and
+//! scale feature; the footprint features), the forward and every gradient against an f64
+//! reference that recomputes them; a `zip` run killed and resumed, bit for bit.
 //!
 //! Swapped hash primes fail the hash, encoding and gradient tests; a corner dropped from
-//! the table's backward, or a ReLU mask left out, fails the gradient test.
+//! the table's backward, or a ReLU mask left out, fails the gradient test; the level
+//! weight left out of the table's backward fails the Zip-NeRF gradient test.
 
 mod common;
 use common::{s, temp_dir};
@@ -770,9 +774,9 @@ fn the_hashgrid_backbone_trains_on_the_embedded_scene_and_renders() {
     common::assert_backbone_trains_and_renders("hashgrid", "grid", MARGIN_DB);
 }
 
-/// How far above the background-only PSNR every scale must end (dB): measured 12.4, 13.9,
-/// 13.9, 12.6 (val 23.0, 25.1, 25.6, 25.0 against 10.7, 11.2, 11.7, 12.4), over 4 dB of
-/// headroom; the voxel grid's margin.
+/// How far above the background-only PSNR every scale must end (dB): measured with the
+/// `grid` method 13.1, 14.6, 14.5, 11.1 (val 23.8, 25.7, 26.2, 23.5 against 10.7, 11.2,
+/// 11.7, 12.4), over 3 dB of headroom; the voxel grid's margin.
 const MARGIN_DB: f64 = 8.0;
 
 #[test]
