@@ -35,7 +35,7 @@ macro_rules! embed {
 }
 
 const EMBEDDED: &[(&str, &str, &str)] = embed! {
-    "presets": ["tiny", "cpu", "cpu_own", "study", "paper", "grid"],
+    "presets": ["tiny", "cpu", "cpu_own", "study", "paper", "grid", "grid_800"],
     "methods": [
         "nerf", "scale_raw", "scale_pe", "scale_log", "mipnerf",
         "grid", "grid_scale_pe", "grid_scale_log", "zip",

@@ -7,17 +7,22 @@
 //! (N_l + 1)³ vertices fit in the table size T (dense, x fastest), otherwise T entries
 //! indexed by the paper's spatial hash (x₀·1 ⊕ x₁·2654435761 ⊕ x₂·805459861) mod T in
 //! wrapping u32 arithmetic. A position's features at a level are the trilinear
-//! interpolation of its cell's eight corners; the L·F features of all levels are the
-//! density MLP's input. Outside the cube the encoding is zero, with zero gradient.
+//! interpolation of its cell's eight corners. Outside the cube the encoding is zero, with
+//! zero gradient. With Zip-NeRF's parts ([`ZipParts`], [`crate::field::zip`]) a row reads
+//! six multisamples instead of one point, scales each one's level features by its weight
+//! ω and appends a feature of ω per level, all averaged over the multisamples.
 //!
-//! The two MLPs (the paper's NeRF network, smaller than NeRF's): density L·F → 64 (ReLU)
-//! → 16, whose output 0 is the raw density; colour [those 16, the real spherical harmonics
-//! of the view direction up to band 3 (16 coefficients)] → 64 (ReLU) → 64 (ReLU) → 3 raw
-//! colour. The method's activations are applied outside, as for every backbone.
+//! The two MLPs (the paper's NeRF network, smaller than NeRF's): density [the levels'
+//! features, the method's footprint features] → 64 (ReLU) → 16, whose output 0 is the raw
+//! density; colour [those 16, the real spherical harmonics of the view direction up to
+//! band 3 (16 coefficients)] → 64 (ReLU) → 64 (ReLU) → 3 raw colour. The method's
+//! activations are applied outside, as for every backbone.
 //!
-//! Plain f32 row loops, rows in fixed chunks of [`CHUNK`] spread over rayon; the backward
-//! sums each chunk's weight gradients in chunk order and scatters the table gradients row
-//! by row in row order, so the bits do not depend on the thread count.
+//! Rows go in fixed chunks of [`CHUNK`] over rayon; each chunk's layers run through the
+//! vector product kernels ([`crate::cpu::gemm`], [`crate::cpu::head`]). The backward sums
+//! each chunk's weight gradients in chunk order and scatters the table's gradient level
+//! by level in parallel, each level in row order, so the bits do not depend on the thread
+//! count.
 
 use std::time::Instant;
 

@@ -9,7 +9,8 @@
 //!
 //! The backbones: NeRF's MLP on positional encodings ([`mlp_field`], over the fused network
 //! of [`mlp`] and [`fused`]), a dense voxel grid ([`voxel`]), and a multiresolution hash
-//! grid with two small MLPs ([`hashgrid`], instant-NGP's). The modules below them:
+//! grid with two small MLPs ([`hashgrid`], instant-NGP's; Zip-NeRF's anti-aliasing of it
+//! in [`zip`]). The modules below them:
 //! the input encodings and their guards ([`encoding`], [`inputs`]), the output activations
 //! ([`activations`]), and a method's coarse and fine fields ([`networks`]). The vector code
 //! they run on (the products, the sine and cosine, the octaves, the instruction set) is
