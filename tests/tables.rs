@@ -103,10 +103,16 @@ fn method_cells_are_mean_and_std_over_the_committed_seeds() {
                     .collect();
                 let n = v.len() as f64;
                 let mean = v.iter().sum::<f64>() / n;
-                let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+                // One seed has no spread: its cell is the mean alone.
+                let want = if v.len() > 1 {
+                    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+                    format!("{mean:.2} ± {:.2}", var.sqrt())
+                } else {
+                    format!("{mean:.2}")
+                };
                 assert_eq!(
                     *cell,
-                    format!("{mean:.2} ± {std:.2}"),
+                    want,
                     "{}: {spec}: {} at level {level}",
                     file.display(),
                     cells[0]
