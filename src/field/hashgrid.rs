@@ -31,7 +31,6 @@ use rayon::prelude::*;
 
 use crate::config::HashgridShape;
 use crate::cpu::{self, Epilogue, Term};
-use crate::data::camera::RayShape;
 use crate::field::inputs::{PositionEncoding, ScaleInput, ZipParts};
 use crate::field::zip::{self, MULTISAMPLES};
 use crate::field::FlatParam as Buf;
@@ -441,11 +440,7 @@ impl HashGrid {
                     row.points[0] = [0, 1, 2].map(|c| o[c] + tk * d[c]);
                     if self.zip.downweight {
                         // One point: the offset a multisample at the midpoint would have.
-                        let rho = std::f32::consts::FRAC_1_SQRT_2
-                            * match rays.shape {
-                                RayShape::Cone => rays.radius[r] * tk,
-                                RayShape::Cylinder => rays.radius[r],
-                            };
+                        let rho = zip::offset(rays.shape, rays.radius[r], tk);
                         row.sigma[0] = zip::SCALE_PER_OFFSET * rho * to_unit;
                     }
                 }

@@ -80,6 +80,17 @@ fn perpendicular_basis(d: [f32; 3]) -> ([f32; 3], [f32; 3]) {
     (p1, cross(u, p1))
 }
 
+/// A multisample's distance from the ray at depth `t`: r·t/√2 for a cone of base radius
+/// r, r/√2 for a cylinder (six points on a circle of that radius have the disk's variance
+/// across the ray).
+pub fn offset(shape: RayShape, radius: f32, t: f32) -> f32 {
+    std::f32::consts::FRAC_1_SQRT_2
+        * match shape {
+            RayShape::Cone => radius * t,
+            RayShape::Cylinder => radius,
+        }
+}
+
 /// The six multisamples of interval `k` ([t0, t1]) of the ray o + t·d of base radius
 /// `radius` (at t = 1 for a cone, everywhere for a cylinder): their positions and their
 /// offsets ρ_j from the ray.
@@ -111,11 +122,7 @@ pub fn hex_multisamples(
             // A cylinder is uniform along the ray: mean s, variance h²/3.
             RayShape::Cylinder => s + h * (5.0f32 / 7.0).sqrt() * u,
         };
-        let rho = std::f32::consts::FRAC_1_SQRT_2
-            * match shape {
-                RayShape::Cone => radius * t,
-                RayShape::Cylinder => radius,
-            };
+        let rho = offset(shape, radius, t);
         let sixth = if odd {
             HEX_SIXTHS[MULTISAMPLES - 1 - j] + 0.5
         } else {
