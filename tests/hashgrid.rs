@@ -714,58 +714,55 @@ fn a_hashgrid_preset_resolves_builds_and_refuses_other_kinds_fields() {
             .unwrap(),
         Backbone::Hashgrid(HashgridShape::with_bound(2.0))
     );
-    for (edit, mention) in [
-        (
-            text.replace("bound = 1.5", "bound = 1.5\nwidth = 64"),
-            "model.width",
-        ),
-        (
-            text.replace("bound = 1.5", "bound = 1.5\nresolution = 8"),
-            "model.resolution",
-        ),
-        (text.replace("bound = 1.5 ", "#"), "model.bound"),
-        (text.replace("bound = 1.5", "bound = -1.0"), "model.bound"),
-        (text.replace("levels = 8", "levels = 0"), "model.levels"),
-        (text.replace("levels = 8", "levels = 33"), "model.levels"),
-        (
-            text.replace("features = 2", "features = 3"),
-            "model.features",
-        ),
-        (
-            text.replace("log2_table = 14", "log2_table = 9"),
-            "model.log2_table",
-        ),
-        (
-            text.replace("log2_table = 14", "log2_table = 23"),
-            "model.log2_table",
-        ),
-        (text.replace("min_res = 16", "min_res = 1"), "model.min_res"),
-        (
-            text.replace("max_res = 256", "max_res = 8"),
-            "model.max_res",
-        ),
-        (
-            text.replace(
-                "\nkind = \"hashgrid\"",
-                "\nkind = \"voxel\"\nresolution = 8",
+    common::assert_preset_edits_refused(
+        &dir,
+        vec![
+            (
+                text.replace("bound = 1.5", "bound = 1.5\nwidth = 64"),
+                "model.width",
             ),
-            "model.levels",
-        ),
-        (
-            text.replace("\nkind = \"hashgrid\"", "\nkind = \"mlp\""),
-            "model.levels",
-        ),
-        (
-            text.replace("\nkind = \"hashgrid\"", "\nkind = \"hash\""),
-            "kind",
-        ),
-    ] {
-        let file = dir.join("bad.toml");
-        std::fs::write(&file, edit).unwrap();
-        let err = format!("{:#}", load_preset(s(&file)).unwrap_err());
-        assert!(err.contains(mention), "expected '{mention}' in: {err}");
-        assert!(err.contains("bad.toml"), "the file is named: {err}");
-    }
+            (
+                text.replace("bound = 1.5", "bound = 1.5\nresolution = 8"),
+                "model.resolution",
+            ),
+            (text.replace("bound = 1.5 ", "#"), "model.bound"),
+            (text.replace("bound = 1.5", "bound = -1.0"), "model.bound"),
+            (text.replace("levels = 8", "levels = 0"), "model.levels"),
+            (text.replace("levels = 8", "levels = 33"), "model.levels"),
+            (
+                text.replace("features = 2", "features = 3"),
+                "model.features",
+            ),
+            (
+                text.replace("log2_table = 14", "log2_table = 9"),
+                "model.log2_table",
+            ),
+            (
+                text.replace("log2_table = 14", "log2_table = 23"),
+                "model.log2_table",
+            ),
+            (text.replace("min_res = 16", "min_res = 1"), "model.min_res"),
+            (
+                text.replace("max_res = 256", "max_res = 8"),
+                "model.max_res",
+            ),
+            (
+                text.replace(
+                    "\nkind = \"hashgrid\"",
+                    "\nkind = \"voxel\"\nresolution = 8",
+                ),
+                "model.levels",
+            ),
+            (
+                text.replace("\nkind = \"hashgrid\"", "\nkind = \"mlp\""),
+                "model.levels",
+            ),
+            (
+                text.replace("\nkind = \"hashgrid\"", "\nkind = \"hash\""),
+                "kind",
+            ),
+        ],
+    );
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! background-only PSNR at every scale), then renders through the same stages.
 
 mod common;
-use common::{s, temp_dir};
+use common::temp_dir;
 
 use msnerf::config::{load_preset, Backbone, VoxelShape};
 use msnerf::data::manifest::RayTable;
@@ -189,28 +189,25 @@ fn a_voxel_preset_resolves_builds_and_refuses_the_mlp_fields() {
     // A field of the other backbone, or a missing one, is an error naming it.
     let dir = temp_dir("voxel-preset");
     let text = std::fs::read_to_string(path).unwrap();
-    for (edit, mention) in [
-        (
-            text.replace("bound = 1.5", "bound = 1.5\nwidth = 64"),
-            "model.width",
-        ),
-        (text.replace("bound = 1.5", ""), "model.bound"),
-        (
-            text.replace("resolution = 48", "resolution = 1"),
-            "model.resolution",
-        ),
-        (
-            text.replace("kind = \"voxel\"", "kind = \"mlp\""),
-            "model.resolution",
-        ),
-        (text.replace("kind = \"voxel\"", "kind = \"hash\""), "kind"),
-    ] {
-        let file = dir.join("bad.toml");
-        std::fs::write(&file, edit).unwrap();
-        let err = format!("{:#}", load_preset(s(&file)).unwrap_err());
-        assert!(err.contains(mention), "expected '{mention}' in: {err}");
-        assert!(err.contains("bad.toml"), "the file is named: {err}");
-    }
+    common::assert_preset_edits_refused(
+        &dir,
+        vec![
+            (
+                text.replace("bound = 1.5", "bound = 1.5\nwidth = 64"),
+                "model.width",
+            ),
+            (text.replace("bound = 1.5", ""), "model.bound"),
+            (
+                text.replace("resolution = 48", "resolution = 1"),
+                "model.resolution",
+            ),
+            (
+                text.replace("kind = \"voxel\"", "kind = \"mlp\""),
+                "model.resolution",
+            ),
+            (text.replace("kind = \"voxel\"", "kind = \"hash\""), "kind"),
+        ],
+    );
 }
 
 #[test]

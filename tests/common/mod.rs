@@ -349,3 +349,15 @@ pub fn erf_series(x: f64) -> f64 {
     }
     sum * 2.0 / std::f64::consts::PI.sqrt()
 }
+
+/// Each edited preset text of `edits`, written to `dir/bad.toml`, is refused by
+/// `load_preset` with an error that names the file and contains its `mention`.
+pub fn assert_preset_edits_refused(dir: &Path, edits: Vec<(String, &str)>) {
+    for (edit, mention) in edits {
+        let file = dir.join("bad.toml");
+        std::fs::write(&file, edit).unwrap();
+        let err = format!("{:#}", msnerf::config::load_preset(s(&file)).unwrap_err());
+        assert!(err.contains(mention), "expected '{mention}' in: {err}");
+        assert!(err.contains("bad.toml"), "the file is named: {err}");
+    }
+}
