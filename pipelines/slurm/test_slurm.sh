@@ -22,7 +22,9 @@ pipelines/slurm/cluster.sh start
 export SLURM_CONF=${STATE:-/tmp/msnerf-slurm}/etc/slurm.conf
 root=work/test-slurm
 rm -rf "$root"
-sweep=(SCENES=checkers "METHODS=nerf mipnerf" "SEEDS=0 1 2" preset=tiny)
+methods="nerf mipnerf"
+seeds="0 1 2"
+sweep=(SCENES=checkers "METHODS=$methods" "SEEDS=$seeds" preset=tiny)
 echo "== Slurm sweep"
 status=0
 make --no-print-directory sweep-slurm "${sweep[@]}" WORKDIR=$root/slurm SLURM_FLAGS=--wait || status=$?
@@ -38,8 +40,10 @@ fail=0
 check() { echo "FAIL: $*" >&2; fail=1; }
 [ $status = $lstatus ] || check "the Slurm sweep exited $status, the local one $lstatus"
 n_ok=0
-for d in $root/local/checkers/*/tiny-seed*; do
-  other=$root/slurm/${d#$root/local/}
+# The sweep's runs by name: a glob over checkers/*/ would also take compare/, the report.
+for run in $(for m in $methods; do for k in $seeds; do echo "$m/tiny-seed$k"; done; done); do
+  d=$root/local/checkers/$run
+  other=$root/slurm/checkers/$run
   if [ -f "$d/scores.json" ] && [ ! -f "$d/sweep.failed" ]; then
     [ -f "$other/scores.json" ] && [ ! -f "$other/sweep.failed" ] || { check "$other failed, $d did not"; continue; }
     for f in "$d"/render/test/*.exr; do
