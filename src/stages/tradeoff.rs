@@ -125,13 +125,19 @@ pub fn pareto_front(points: &[(f64, f64)]) -> Vec<usize> {
         .collect()
 }
 
-const COLOURS: [RGBColor; 6] = [
+/// Ten distinct colours (matplotlib's "tab10"), so that the nine methods of one plot,
+/// five MLP methods and four grid methods, each get their own; six made pairs share one.
+const COLOURS: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
     RGBColor(214, 39, 40),
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
 ];
 
 /// A line plot: one series per (label, points), x and y labels.
