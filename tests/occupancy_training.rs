@@ -180,18 +180,13 @@ fn the_probe_density_does_not_depend_on_the_batch() {
 fn bad_occupancy_values_name_the_field_and_the_file() {
     let dir = temp_dir("occupancy-bad");
     let text = std::fs::read_to_string(PRESET).unwrap();
+    let mut edits = Vec::new();
     for (edit, field) in [
         ("resolution = 32", "occupancy.resolution"),
         ("update_every = 8", "occupancy.update_every"),
     ] {
-        let bad = text.replace(
-            edit,
-            &format!("{} = 0", field.trim_start_matches("occupancy.")),
-        );
-        let file = dir.join("bad.toml");
-        std::fs::write(&file, bad).unwrap();
-        let err = format!("{:#}", load_preset(s(&file)).unwrap_err());
-        assert!(err.contains(field) && err.contains("bad.toml"), "{err}");
+        let value = format!("{} = 0", field.trim_start_matches("occupancy."));
+        edits.push((text.replace(edit, &value), field));
     }
     for (line, field) in [
         ("decay = 1.5", "occupancy.decay"),
@@ -199,11 +194,9 @@ fn bad_occupancy_values_name_the_field_and_the_file() {
         ("cells = 4", "cells"),
     ] {
         let bad = text.replace("update_every = 8", &format!("update_every = 8\n{line}"));
-        let file = dir.join("bad.toml");
-        std::fs::write(&file, bad).unwrap();
-        let err = format!("{:#}", load_preset(s(&file)).unwrap_err());
-        assert!(err.contains(field), "expected '{field}' in: {err}");
+        edits.push((bad, field));
     }
+    common::assert_preset_edits_refused(&dir, edits);
 }
 
 #[test]
